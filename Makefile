@@ -57,3 +57,8 @@ firmware:
 	$(MAKE) -C firmware/skin_board
 	$(MAKE) -C firmware/valve_board
 	$(MAKE) -C firmware/valve_board COMBINED=1
+
+# docs/cli.md from the Typer app (tests/test_docs.py fails when it is out of date).
+.PHONY: docs
+docs: install
+	COLUMNS=100 TERM=dumb NO_COLOR=1 $(BIN)/typer --app app skinlearn.cli utils docs --name skinlearn --output docs/cli.md

@@ -17,7 +17,8 @@ In one run:
    at the same rate as the scheduler's own baseline.
 
 Goals (issue 8): tick compute p99 ≤ 0.5 ms; at 85 Hz against the emulator no missed deadline
-in 60 s. ``--rt-priority N`` runs the ticks under SCHED_FIFO (Linux, if permitted).
+in 60 s. ``--rt-priority N`` runs the ticks under SCHED_FIFO (Linux, if permitted);
+``--spin S`` busy-waits the last S seconds before each tick (``ControllerConfig.spin_s``).
 ``--watchdog-ticks N`` relaxes the skin watchdog for the emulator run only: on a loaded 2-CPU
 machine the emulated skin stream itself (measured with a bare read loop, no controller) goes
 silent for 20–30 ms about once a minute, which the default 2-tick watchdog treats as a stop.
@@ -151,9 +152,14 @@ def estimator_latency(folder: Path, n: int, n_gap: int) -> list[tuple[str, str, 
 
 
 def tick_compute(
-    estimator: OnnxEstimator, folder: Path, seconds: float, realtime: bool, rt_priority: int
+    estimator: OnnxEstimator,
+    folder: Path,
+    seconds: float,
+    realtime: bool,
+    rt_priority: int,
+    spin_s: float,
 ) -> dict[str, float]:
-    cfg = ControllerConfig(warmup=False)
+    cfg = ControllerConfig(warmup=False, spin_s=spin_s)
     rig = SimRig(realtime=realtime)
     ref = tabulate(PRESETS["uni-high"], 85.0, seconds, cfg.curvature_limit_rad)
     log = SessionLog(ControlWriter(folder / f"tick-{realtime}.mcap", pose_bodies=("base", "tip")))
@@ -191,6 +197,9 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=60.0, help="the emulator run")
     parser.add_argument("--steps", type=int, default=10000, help="estimator steps per engine")
     parser.add_argument("--rt-priority", type=int, default=0)
+    parser.add_argument(
+        "--spin", type=float, default=0.0, help="ControllerConfig.spin_s for every run, s"
+    )
     parser.add_argument("--skip-emulator", action="store_true")
     parser.add_argument("--only-emulator", action="store_true")
     parser.add_argument("--keep", type=Path, help="copy the emulator session's MCAP here")
@@ -201,7 +210,8 @@ def main() -> None:
         "stalls for 20-30 ms about once a minute on a loaded 2-CPU machine)",
     )
     args = parser.parse_args()
-    print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs; "
+          f"spin {args.spin * 1e3:g} ms, rt priority {args.rt_priority}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         if not args.only_emulator:
@@ -225,7 +235,7 @@ def main() -> None:
               f"{'cpu p50':>8s} {'cpu p99':>8s}")  # fmt: skip
         modes = [("twin, back to back", False, 120.0), ("twin, real time 85 Hz", True, 20.0)]
         for label, realtime, secs in [] if args.only_emulator else modes:
-            r = tick_compute(est, folder, secs, realtime, args.rt_priority)
+            r = tick_compute(est, folder, secs, realtime, args.rt_priority, args.spin)
             print(f"{label:30s} {r['ticks']:6.0f} {r['p50']:7.1f} {r['p99']:7.1f} "
                   f"{r['max']:8.1f} {r['cpu_p50']:8.1f} {r['cpu_p99']:8.1f}")  # fmt: skip
 
@@ -238,7 +248,7 @@ def main() -> None:
         emu, toml = start_emulator(folder)
         try:
             rig = HardwareRig(load_rig_config(toml))
-            cfg = dataclasses.replace(controller, warmup=False)
+            cfg = dataclasses.replace(controller, warmup=False, spin_s=args.spin)
             if args.watchdog_ticks is not None:
                 cfg = dataclasses.replace(cfg, watchdog_ticks=args.watchdog_ticks)
                 print(f"(skin watchdog relaxed to {args.watchdog_ticks} ticks for this run)")

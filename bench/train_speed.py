@@ -116,11 +116,22 @@ def main() -> None:
     print(f"{'tbptt':8}{wm['samples_per_s']:12,.0f}{w_time:16.1f}{w_it:12d}")
     m_time_text = f"{m_time:.1f}" if math.isfinite(m_time) else f"> {mm['train_wall_s']:.0f}"
     print(f"{'matlab':8}{mm['samples_per_s']:12,.0f}{m_time_text:>16}{m_it:12d}")
+
+    # the whole race: when each trainer first reached a ladder of β levels down to the target
+    print()
+    print(f"{'β ≤':>8}{'tbptt s':>10}{'matlab s':>10}{'ratio':>8}")
+    for level in (4.0, 2.0, 1.5, 1.25, 1.1, 1.0):
+        b = target * level
+        tw, _ = first_reaching(w_trace, b)
+        tm, _ = first_reaching(m_trace, b)
+        ratio_text = f"{tm / tw:.1f}×" if math.isfinite(tm) and math.isfinite(tw) else "—"
+        tm_text = f"{tm:.1f}" if math.isfinite(tm) else "never"
+        print(f"{b:7.3f}°{tw:10.1f}{tm_text:>10}{ratio_text:>8}")
     print()
     print(f"throughput ratio tbptt/matlab: {wm['samples_per_s'] / mm['samples_per_s']:.1f}×")
     ratio = m_time / w_time if math.isfinite(m_time) else mm["train_wall_s"] / w_time
     bound = "" if math.isfinite(m_time) else " (at least: MATLAB mode never reached it)"
-    print(f"wall-time ratio to β ≤ {target:.3f}°: {ratio:.1f}×{bound}  (goal ≥ 5×)")
+    print(f"wall-time ratio to β ≤ {target:.3f}°: {ratio:.2f}×{bound}  (goal ≥ 5×)")
 
 
 if __name__ == "__main__":

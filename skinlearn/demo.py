@@ -4,7 +4,7 @@ record the uni set (8 × 150 s at 85 Hz) and the bi set (7 sessions, 30 min at 6
 test session of each → build both datasets → train with β selection over hidden sizes →
 calibrate-pwm → deploy → run the paper's four trajectories → ``report.md`` with the figures.
 Every number in the report is read from what this run produced. ``quick`` shrinks every step
-(fewer, shorter sessions; one hidden size; short runs) for a smoke test in a few minutes.
+(fewer, shorter sessions; one hidden size; short runs) for a smoke test of about a minute.
 """
 
 from __future__ import annotations
@@ -132,6 +132,7 @@ def run_demo(out: str | Path, quick: bool = False, say: Callable[[str], None] = 
             out / "models" / kind,
             TrainConfig(max_epochs=plan.max_epochs),
             hidden=plan.hidden,
+            jobs=0,
         )
         walls[f"train {kind}"] = time.monotonic() - t
         data[kind] = {"counts": built.manifest.counts, "report": report}

@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from skinlearn import __version__
@@ -69,3 +70,60 @@ def test_bad_config_is_one_line_error(tmp_path: Path) -> None:
     )
     assert out.returncode == 1
     assert "unknown key 'mas_kg'" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_a_hardware_flag_overrides_only_its_own_key(tmp_path: Path) -> None:
+    from skinlearn.cli.common import rig_config_from_options
+
+    two_boards = tmp_path / "rig.toml"
+    two_boards.write_text(
+        'kind = "hardware"\n[skin]\nport = "/dev/ttyUSB0"\n[valves]\nport = "/dev/ttyUSB1"\n'
+    )
+    cfg = rig_config_from_options(str(two_boards), "/dev/ttyACM3", None, None)
+    assert (cfg.skin.port, cfg.valves.port) == ("/dev/ttyACM3", "/dev/ttyUSB1")
+    cfg = rig_config_from_options(str(two_boards), None, "/dev/ttyACM4", None)
+    assert (cfg.skin.port, cfg.valves.port) == ("/dev/ttyUSB0", "/dev/ttyACM4")
+    cfg = rig_config_from_options(str(two_boards), None, None, "10.0.0.2")
+    assert (cfg.skin.port, cfg.valves.port, cfg.mocap.server) == (
+        "/dev/ttyUSB0",
+        "/dev/ttyUSB1",
+        "10.0.0.2",
+    )
+    # nothing names a valve port: the skin port is one combined board
+    cfg = rig_config_from_options("sim", "COM4", None, None)
+    assert (cfg.kind, cfg.skin.port, cfg.valves.port) == ("hardware", "COM4", "COM4")
+    skin_only = tmp_path / "skin_only.toml"
+    skin_only.write_text('kind = "hardware"\n[skin]\nport = "/dev/ttyUSB0"\n')
+    cfg = rig_config_from_options(str(skin_only), "COM4", None, None)
+    assert (cfg.skin.port, cfg.valves.port) == ("COM4", "COM4")
+    cfg = rig_config_from_options("sim", "COM4", "COM5", None)
+    assert (cfg.skin.port, cfg.valves.port) == ("COM4", "COM5")
+
+
+def test_demo_quick_help_is_truthful() -> None:
+    result = runner.invoke(app, ["demo", "--help"], env={"COLUMNS": "200"})
+    assert result.exit_code == 0
+    assert "few minutes" not in result.output
+    assert "about a minute" in result.output
+
+
+def test_sim_run_keeps_the_config_seed_unless_seed_is_given(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import skinlearn.rig.sim as sim_rig
+
+    seeds: list[int] = []
+    real = sim_rig.SimRig
+
+    def spy(cfg, *args, **kwargs):  # type: ignore[no-untyped-def]
+        seeds.append(cfg.seed)
+        return real(cfg, *args, **kwargs)
+
+    monkeypatch.setattr(sim_rig, "SimRig", spy)
+    cfg = tmp_path / "twin.toml"
+    cfg.write_text("seed = 5\n")
+    base = ["sim", "run", "--duration", "0.5", "--no-warmup", "--out", str(tmp_path / "x.png")]
+    for extra in ([], ["--seed", "2"]):
+        result = runner.invoke(app, [*base, "--config", str(cfg), *extra])
+        assert result.exit_code == 0, result.output
+    assert seeds == [5, 2]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+import socket
 from dataclasses import replace
 from pathlib import Path
 
@@ -9,6 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from skinlearn.cli import app
+from skinlearn.cli.common import console
 from skinlearn.config import dumps_toml
 from skinlearn.rig.doctor import check_rig
 from skinlearn.rig.emulate import EmulatedRig, EmulatorConfig
@@ -25,14 +28,66 @@ def _by_name(checks):
     return {c.name: c for c in checks}
 
 
-def test_healthy_rig_passes_every_check(emulator: EmulatedRig) -> None:
-    checks = _by_name(check_rig(emulator.rig_config(), listen_s=0.5))
+def test_healthy_rig_passes_every_check(
+    emulator: EmulatedRig, caplog: pytest.LogCaptureFixture
+) -> None:
+    with caplog.at_level(logging.INFO):
+        checks = _by_name(check_rig(emulator.rig_config(), listen_s=0.5))
     assert all(c.status == "ok" for c in checks.values()), checks
     rate = float(checks["skin stream"].detail.split(" frames/s")[0])
     assert rate == pytest.approx(250, rel=0.05)
     assert "NatNet 3.0" in checks["NatNet"].detail
     assert "tracked in" in checks["tracking"].detail
-    assert "vents 200 ms" in checks["valve watchdog"].detail
+    # the watchdog check trips the watchdog on purpose: its pass, not a warning in the log
+    watchdog = checks["valve watchdog"].detail
+    assert watchdog.startswith("tripped on purpose, as expected: vented on its own")
+    assert 150 <= float(watchdog.split("its own ")[1].split(" ms")[0]) <= 600
+    warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert warnings == []
+    assert emulator.valve_board.trips >= 1  # it did trip
+
+
+def test_swapped_ports_are_named_as_swapped(emulator: EmulatedRig) -> None:
+    cfg = emulator.rig_config()
+    skin_path, valve_path = cfg.skin.port, cfg.valves.port
+    cfg = replace(
+        cfg, skin=replace(cfg.skin, port=valve_path), valves=replace(cfg.valves, port=skin_path)
+    )
+    checks = _by_name(check_rig(cfg, listen_s=0.3))
+    skin, valves = checks["skin board"], checks["valve board"]
+    assert skin.status == valves.status == "fail"
+    assert skin.detail.startswith(f"the valve board answers on {valve_path}")
+    assert valves.detail.startswith(f"the skin board answers on {skin_path}")
+    for c in (skin, valves):
+        assert c.fix.startswith("the ports look swapped")
+        assert f"the skin board is on {skin_path} and the valve board on {valve_path}" in c.fix
+        assert "flash" not in c.fix
+    assert "valve watchdog" not in checks and "skin stream" not in checks
+    assert emulator.valve_board.duty == (0.0, 0.0)
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_multicast_silence_points_at_the_interface_and_routing(emulator: EmulatedRig) -> None:
+    # The emulator streams unicast only: the handshake works, no multicast frame ever comes.
+    # A group and port of its own, so no other multicast stream on this host can answer.
+    cfg = emulator.rig_config()
+    group, port = "239.255.42.77", _free_udp_port()
+    cfg = replace(
+        cfg,
+        mocap=replace(cfg.mocap, multicast=True, multicast_group=group, data_port=port),
+    )
+    checks = _by_name(check_rig(cfg, listen_s=0.3))
+    assert checks["NatNet"].status == "ok" and "multicast" in checks["NatNet"].detail
+    stream = checks["mocap stream"]
+    assert stream.status == "fail"
+    assert f"{group}:{port}" in stream.detail
+    assert "[mocap] local (now 127.0.0.1)" in stream.fix
+    assert "multicast routing" in stream.fix and f"ip route get {group}" in stream.fix
 
 
 def test_missing_port_says_how_to_fix(emulator: EmulatedRig) -> None:
@@ -75,3 +130,21 @@ def test_cli_exit_codes(emulator: EmulatedRig, tmp_path: Path) -> None:
     res = runner.invoke(app, ["doctor", "--rig", str(good), "--skin-port", "/dev/nope"])
     assert res.exit_code == 1
     assert "check(s) failed" in res.output
+
+
+def test_cli_title_names_the_rig_and_fixes_keep_their_brackets(
+    emulator: EmulatedRig, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cfg = emulator.rig_config()
+    cfg = replace(cfg, mocap=replace(cfg.mocap, tip_body="ring2"))
+    toml = tmp_path / "lab.toml"
+    toml.write_text(dumps_toml(cfg).split("[twin]")[0])
+    monkeypatch.setattr(console, "width", 400)  # one line per row: the text as printed
+    res = CliRunner().invoke(app, ["doctor", "--rig", str(toml), "--natnet-server", "127.0.0.1"])
+    assert res.exit_code == 1
+    title = next(line for line in res.output.splitlines() if "skinlearn doctor:" in line)
+    assert "doctor: sim" not in title
+    assert f"{toml} + flags" in title
+    assert f"skin {cfg.skin.port}, valves {cfg.valves.port}, NatNet 127.0.0.1" in title
+    # rich markup would swallow "[mocap]" and leave "set  base_body"
+    assert "set [mocap] base_body and tip_body" in res.output

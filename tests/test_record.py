@@ -12,13 +12,16 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import NonSeekingReader, make_reader
+from typer.testing import CliRunner
 
+from skinlearn.cli import app, main
 from skinlearn.record.inspect import read_session, repair
 from skinlearn.record.patterns import PatternConfig, generate
 from skinlearn.record.session import RecordConfig, RecordingFault, record
-from skinlearn.rig.base import DeviceLost, Rig
+from skinlearn.rig.base import DeviceLost, Rig, RigError
 from skinlearn.rig.frames import MocapFrame, SkinFrame
 from skinlearn.rig.sim import SimRig
 
@@ -123,6 +126,10 @@ def test_device_fault_finishes_the_file(tmp_path: Path, mode: str, device: str) 
     with pytest.raises(RecordingFault) as info:
         record(rig, schedule, path, RecordConfig(rate_hz=85.0))
     assert info.value.device == device and device in str(info.value)
+    # the device is named once: "/dev/ttyACM0: serial port vanished (recording stopped; …)"
+    message = str(info.value)
+    assert message.startswith(f"{device}: ") and message.count(f"{device}:") == 1
+    assert not message.removeprefix(f"{device}: ").startswith(device)
     assert rig.vented_at is not None and rig.inner.duty == (0.0, 0.0)
     with path.open("rb") as f:  # finished and indexed
         assert make_reader(f).get_summary() is not None
@@ -256,3 +263,84 @@ def test_lost_skin_frames_are_counted(tmp_path: Path) -> None:
     sent = 10 * 250
     assert stats.skin_lost + stats.skin_frames == pytest.approx(sent, abs=3)
     assert stats.skin_lost == pytest.approx(sent / 50, abs=1)
+
+
+class UnpluggedRig(SimRig):
+    """A rig whose port is missing: connecting fails before the first tick."""
+
+    def connect(self) -> None:
+        raise RigError("/dev/ttyACM9", "cannot open serial port: no such device")
+
+
+def test_a_rig_that_cannot_connect_leaves_no_file(tmp_path: Path) -> None:
+    path = tmp_path / "raw" / "never.mcap"
+    with pytest.raises(RigError) as info:
+        record(UnpluggedRig(), generate(PatternConfig(duration_s=5.0)), path)
+    assert not isinstance(info.value, RecordingFault)  # nothing was recorded, nothing kept
+    assert str(info.value) == "/dev/ttyACM9: cannot open serial port: no such device"
+    assert not path.exists()
+
+
+def _main(monkeypatch: pytest.MonkeyPatch, args: list[str]) -> int:
+    monkeypatch.setattr(sys, "argv", ["skinlearn", *args])
+    with pytest.raises(SystemExit) as info:
+        main()
+    return int(info.value.code or 0)
+
+
+def test_cli_missing_port_one_line_error_and_no_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    missing = str(tmp_path / "ttyACM9")  # surely absent
+    out = tmp_path / "raw" / "x.mcap"
+    code = _main(monkeypatch, ["record", "--skin-port", missing, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert err.startswith(f"error: {missing}: cannot open serial port"), err
+    assert f"{missing}: {missing}:" not in err
+    assert not out.exists() and not out.parent.exists()  # no 0-tick file for `dataset build`
+
+
+def _twin_record(tmp_path: Path, name: str, *args: str) -> tuple[dict, np.ndarray]:
+    out = tmp_path / f"{name}.mcap"
+    base = ["record", "--pattern", "steps", "--no-warmup", "--duration", "1", "--out", str(out)]
+    res = CliRunner().invoke(app, [*base, *args])
+    assert res.exit_code == 0, res.output
+    src = read_session(out)
+    adc = np.array([m["adc"] for _, _, m in src.decoded("/skin")])
+    return src.session_metadata(), adc
+
+
+def test_twin_seed_of_the_rig_toml_applies_unless_seed_is_given(tmp_path: Path) -> None:
+    toml = tmp_path / "twin7.toml"
+    toml.write_text('kind = "sim"\n\n[twin]\nseed = 7\n')
+    meta_toml, adc_toml = _twin_record(tmp_path, "toml", "--rig", str(toml))
+    assert meta_toml["twin_seed"] == 7 and meta_toml["seed"] == 0  # the pattern's default
+    _, adc_seed7 = _twin_record(tmp_path, "seed7", "--seed", "7")
+    meta_sim, adc_sim = _twin_record(tmp_path, "sim")
+    assert meta_sim["twin_seed"] == 0
+    assert np.array_equal(adc_toml, adc_seed7)  # the TOML's seed 7 drove the twin
+    assert not np.array_equal(adc_toml, adc_sim)
+    meta_over, adc_over = _twin_record(tmp_path, "over", "--rig", str(toml), "--seed", "3")
+    assert meta_over["twin_seed"] == 3 and meta_over["seed"] == 3
+    assert not np.array_equal(adc_over, adc_toml)
+    attached = read_session(tmp_path / "over.mcap").attachments
+    assert "seed = 3" in next(a for a in attached if a.name == "rig.toml").data.decode()
+
+
+def test_steps_levels_option(tmp_path: Path) -> None:
+    out = tmp_path / "steps.mcap"
+    res = CliRunner().invoke(
+        app,
+        [
+            *("record", "--pattern", "steps", "--levels", "3", "--hold-max", "0.2"),
+            *("--duration", "1.2", "--no-warmup", "--out", str(out)),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    src = read_session(out)
+    duties = {round(m["duty"][0], 6) for _, _, m in src.decoded("/pwm")}
+    assert duties == {0.0, 0.5, 1.0}
+    assert src.session_metadata()["pattern"]["levels"] == 3
+    res = CliRunner().invoke(app, ["record", "--pattern", "steps", "--levels", "1"])
+    assert res.exit_code == 2 and "--levels" in res.output

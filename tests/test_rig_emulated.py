@@ -173,4 +173,33 @@ def test_cli_record_names_the_device_and_exits_nonzero(
     _, stderr = proc.communicate(timeout=20)
     assert proc.returncode == 1
     assert emulator.skin_pty.path in stderr and "Traceback" not in stderr
+    error = next(line for line in stderr.splitlines() if line.startswith("error:"))
+    path = emulator.skin_pty.path
+    assert error.startswith(f"error: {path}: ") and f"{path}: {path}:" not in error, error
     assert read_session(out).complete
+
+
+def test_cli_error_keeps_bracketed_text_and_leaves_no_file(
+    emulator: EmulatedRig,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from dataclasses import replace
+
+    from skinlearn.cli import main
+
+    cfg = emulator.rig_config()
+    cfg = replace(cfg, mocap=replace(cfg.mocap, tip_body="ring2"))
+    toml = tmp_path / "rig.toml"
+    toml.write_text(dumps_toml(cfg).split("[twin]")[0])
+    out = tmp_path / "raw" / "never.mcap"
+    monkeypatch.setattr(sys, "argv", ["skinlearn", "record", "--rig", str(toml), "--out", str(out)])
+    with pytest.raises(SystemExit) as info:
+        main()
+    err = capsys.readouterr().err
+    assert info.value.code == 1
+    server = f"127.0.0.1:{emulator.server.command_port}"
+    assert err.startswith(f"error: {server}: no rigid body named 'ring2'"), err
+    assert "set [mocap] base_body / tip_body" in err  # not swallowed as rich markup
+    assert not out.exists()  # the rig never connected: no 0-tick file in data/raw

@@ -7,11 +7,11 @@ import pytest
 import torch
 from twin_data import small
 
-from skinlearn.data.schema import manifest_hash
+from skinlearn.data.schema import DatasetError, manifest_hash
 from skinlearn.train import artifacts
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.evaluate import evaluate, predict
-from skinlearn.train.loop import FitReport, fit
+from skinlearn.train.loop import FitReport, Status, fit
 
 CFG = TrainConfig(hidden=8, window=64, batch=6, max_epochs=5, val_every=1, patience=50)
 
@@ -90,3 +90,29 @@ def test_sweep_saves_candidates_and_picks_smallest_beta(tmp_path: Path) -> None:
     m = json.loads((tmp_path / "m" / "metrics.json").read_text())
     assert m["chosen_hidden"] == report.chosen.config.hidden
     assert m["candidates"] == {str(h): b for h, b in betas.items()}
+
+
+def test_parallel_sweep_gives_the_sequential_results(tmp_path: Path) -> None:
+    seen: dict[int, list[Status]] = {}
+
+    def progress(h: int, s: Status) -> None:
+        seen.setdefault(h, []).append(s)
+
+    one = fit(small(), tmp_path / "a", CFG, hidden=(4, 8), baselines=False)
+    two = fit(small(), tmp_path / "b", CFG, hidden=(4, 8), baselines=False, jobs=2,
+              progress=progress)  # fmt: skip
+    assert [r.config.hidden for r in two.candidates] == [4, 8]
+    for r1, r2 in zip(one.candidates, two.candidates, strict=True):
+        assert r2.metrics["beta_rmse_deg"] == r1.metrics["beta_rmse_deg"]
+        assert r2.metrics["iterations"] == r1.metrics["iterations"]
+        for k, v in r1.model.state_dict().items():
+            assert torch.equal(v, r2.model.state_dict()[k]), k
+    assert sorted(seen) == [4, 8]
+    for h, statuses in seen.items():  # the last report of each candidate says it is done
+        assert statuses[-1].done and not any(s.done for s in statuses[:-1])
+        assert statuses[-1].iteration == two.candidates[(4, 8).index(h)].metrics["iterations"]
+
+
+def test_a_failing_candidate_in_a_worker_raises_its_error(tmp_path: Path) -> None:
+    with pytest.raises(DatasetError, match="no_such_dataset"):
+        fit(tmp_path / "no_such_dataset", tmp_path / "m", CFG, hidden=(4, 8), jobs=2)

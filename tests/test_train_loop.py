@@ -100,7 +100,7 @@ def test_matlab_mode_is_one_iteration_per_epoch() -> None:
 
 
 def test_learning_rate_drop_continues_from_the_best() -> None:
-    cfg = replace(PLAIN, max_epochs=400, patience=2, lr_drop=0.1, lr_drops=1)
+    cfg = replace(PLAIN, max_epochs=400, patience=2, lr=1e-3, lr_drop=0.1, lr_drops=1)
     r = train(cfg, small())
     rates = [v.lr for v in r.history]
     assert rates[0] == 1e-3 and rates[-1] == pytest.approx(1e-4)

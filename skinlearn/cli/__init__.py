@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 
 import typer
+from rich.markup import escape
 
 from skinlearn import __version__
 from skinlearn.cli import calibrate, dataset, deploy, doctor, mocap, record, rig, run, sim, train
@@ -55,7 +56,7 @@ def main() -> None:
     try:
         app(standalone_mode=False)
     except KNOWN_ERRORS as e:
-        console_err.print(f"[bold red]error:[/] {e}", highlight=False)
+        console_err.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False)
         sys.exit(1)
     except typer.Exit as e:
         sys.exit(e.exit_code)

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 
 from skinlearn.calibrate.experiment import CalibrationConfig
 from skinlearn.cli.common import (
@@ -19,6 +20,7 @@ from skinlearn.cli.common import (
     ValvePortOpt,
     console,
     rig_config_from_options,
+    with_twin_seed,
 )
 from skinlearn.record.session import SessionStats
 from skinlearn.rig.open import open_rig
@@ -36,7 +38,13 @@ def calibrate_cmd(
     duty_max: Annotated[float, typer.Option(help="Highest PWM level.")] = 1.0,
     step_torque: Annotated[float, typer.Option(help="Identification step, Nm (nominal).")] = 1.0,
     rate: Annotated[float, typer.Option(help="Tick rate in Hz.")] = 85.0,
-    seed: Annotated[int, typer.Option(help="Seeds the twin.")] = 0,
+    seed: Annotated[
+        int | None,
+        typer.Option(
+            help="Seeds the twin (default: twin.seed of the rig TOML, 0 for --rig sim).",
+            show_default=False,
+        ),
+    ] = None,
     from_file: Annotated[
         Path | None,
         typer.Option("--from", help="Refit offline from a recorded calibration session."),
@@ -82,19 +90,24 @@ def calibrate_cmd(
                 cfg = replace(CalibrationConfig(), **stored)
             report = fit_session(src, cfg)
         else:
-            rig_cfg = rig_config_from_options(rig, skin_port, valve_port, natnet_server)
-            the_rig = open_rig(rig_cfg, seed=seed)
+            rig_cfg = with_twin_seed(
+                rig_config_from_options(rig, skin_port, valve_port, natnet_server), seed
+            )
+            the_rig = open_rig(rig_cfg)
+            meta: dict[str, object] = {"rig_spec": rig}
+            if rig_cfg.kind == "sim":  # --seed, else the rig TOML's twin.seed
+                meta["twin_seed"] = rig_cfg.twin.seed
             mcap = record_out or Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-calib.mcap"
             with console.status("calibrating") as status:
 
                 def show(st: SessionStats) -> None:
                     status.update(f"calibrating: {st.elapsed_s:.0f} s, {st.ticks} ticks")
 
-                report, _ = calibrate(the_rig, cfg, mcap, rate, {"rig_spec": rig}, show)
-            console.print(f"recorded {mcap}")
+                report, _ = calibrate(the_rig, cfg, mcap, rate, meta, show)
+            console.print(f"recorded {escape(str(mcap))}")
     for w in report.warnings:
-        console.print(f"[yellow]warning:[/] {w}")
+        console.print(f"[yellow]warning:[/] {escape(w)}")
     report.calibration.save(out)
     png = rep.plot(report, plot_out or out.with_suffix(".png"))
     console.print(rep.table(report))
-    console.print(f"wrote {out} and {png} ({time.perf_counter() - t0:.1f} s)")
+    console.print(escape(f"wrote {out} and {png} ({time.perf_counter() - t0:.1f} s)"))

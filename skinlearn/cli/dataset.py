@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -42,7 +43,7 @@ SPLIT_NAMES = {"train": "train", "alpha": "α", "beta": "β", "test": "test"}
 
 
 def _warn(message: str) -> None:
-    console_err.print(f"[yellow]warning:[/] {message}", highlight=False)
+    console_err.print(f"[yellow]warning:[/] {escape(message)}", highlight=False)
 
 
 class _LazyProgress:

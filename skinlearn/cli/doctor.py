@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from skinlearn.cli.common import (
@@ -11,6 +12,7 @@ from skinlearn.cli.common import (
     SkinPortOpt,
     ValvePortOpt,
     console,
+    describe_rig,
     rig_config_from_options,
 )
 
@@ -29,16 +31,19 @@ def doctor_cmd(
     cfg = rig_config_from_options(rig, skin_port, valve_port, natnet_server)
     with console.status("checking the rig"):
         checks = check_rig(cfg)
-    t = Table(title=f"skinlearn doctor: {rig}")
+    flags = bool(skin_port or valve_port or natnet_server)
+    t = Table(title=escape(f"skinlearn doctor: {describe_rig(rig, cfg, flags)}"))
     t.add_column("")
     t.add_column("check")
     t.add_column("found")
     t.add_column("how to fix")
     for c in checks:
-        t.add_row(MARK[c.status], c.name, c.detail, c.fix)
+        t.add_row(MARK[c.status], escape(c.name), escape(c.detail), escape(c.fix))
     console.print(t)
     failed = [c for c in checks if c.status == "fail"]
     if failed:
-        console.print(f"[red]{len(failed)} check(s) failed[/]: {', '.join(c.name for c in failed)}")
+        console.print(
+            f"[red]{len(failed)} check(s) failed[/]: {escape(', '.join(c.name for c in failed))}"
+        )
         raise typer.Exit(1)
     console.print("[green]the rig is ready[/]")

@@ -17,6 +17,7 @@ import typer
 from rich import box
 from rich.console import Group
 from rich.live import Live
+from rich.markup import escape
 from rich.table import Table
 from rich.text import Text
 
@@ -57,7 +58,7 @@ GroupOpt = Annotated[
 
 
 def _fail(message: str) -> typer.Exit:
-    console_err.print(f"[bold red]error:[/] {message}", highlight=False)
+    console_err.print(f"[bold red]error:[/] {escape(message)}", highlight=False)
     return typer.Exit(1)
 
 

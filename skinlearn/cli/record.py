@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -20,6 +21,7 @@ from skinlearn.cli.common import (
     ValvePortOpt,
     console,
     rig_config_from_options,
+    with_twin_seed,
 )
 from skinlearn.config import dumps_toml
 from skinlearn.record.patterns import PatternConfig, Schedule, from_csv, generate
@@ -36,21 +38,26 @@ def _schedule(
         return from_csv(pattern), {"pattern": pattern}
     if pattern not in PAPER_RATE_HZ:
         raise typer.BadParameter("expected uni, bi, steps or a FILE.csv", param_hint="--pattern")
-    cfg = PatternConfig(
-        kind=pattern,  # type: ignore[arg-type]
-        duration_s=duration if duration is not None else (110.0 if pattern == "uni" else 257.0),
-        seed=seed,
-        warmup=warmup,
-        **params,  # type: ignore[arg-type]
-    )
+    if pattern == "steps":  # holds for --hold-max; --hold-min is uni's alone
+        params["hold_min_s"] = min(params["hold_min_s"], params["hold_max_s"])
+    try:
+        cfg = PatternConfig(
+            kind=pattern,  # type: ignore[arg-type]
+            duration_s=duration if duration is not None else (110.0 if pattern == "uni" else 257.0),
+            seed=seed,
+            warmup=warmup,
+            **params,  # type: ignore[arg-type]
+        )
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from e
     return generate(cfg), {"pattern": dataclasses.asdict(cfg)}
 
 
 def stats_table(stats: SessionStats, title: str) -> Table:
-    t = Table(title=title)
+    t = Table(title=escape(title))
     t.add_column("quantity")
     t.add_column("value", justify="right")
-    t.add_row("ended", stats.ended + (f": {stats.fault}" if stats.fault else ""))
+    t.add_row("ended", escape(stats.ended + (f": {stats.fault}" if stats.fault else "")))
     t.add_row("ticks", f"{stats.ticks} of {stats.planned_ticks}")
     t.add_row("duration", f"{stats.elapsed_s:.2f} s (wall {stats.wall_s:.1f} s)")
     t.add_row("achieved rate", f"{stats.achieved_rate_hz:.3f} Hz")
@@ -78,7 +85,14 @@ def record_cmd(
             "in all; 257 bi → 7 sessions make 30 min)."
         ),
     ] = None,
-    seed: Annotated[int, typer.Option(help="Seeds the pattern (and the twin).")] = 0,
+    seed: Annotated[
+        int | None,
+        typer.Option(
+            help="Seeds the pattern (default 0) and the twin (default: twin.seed of the "
+            "rig TOML, 0 for --rig sim).",
+            show_default=False,
+        ),
+    ] = None,
     out: Annotated[
         Path | None, typer.Option(help="MCAP file (default: data/raw/<time>-<pattern>.mcap).")
     ] = None,
@@ -94,14 +108,21 @@ def record_cmd(
     level_max: Annotated[float, typer.Option(help="Highest random PWM level.")] = 1.0,
     hold_min: Annotated[float, typer.Option(help="uni: shortest hold, s.")] = 0.6,
     hold_max: Annotated[float, typer.Option(help="uni: longest hold, s (steps: hold).")] = 1.4,
+    levels: Annotated[
+        int,
+        typer.Option(
+            min=2, help="steps: evenly spaced levels from --level-min to --level-max, in turn."
+        ),
+    ] = 8,
     switch_min: Annotated[float, typer.Option(help="bi: lowest switching rate, Hz.")] = 1.0,
     switch_max: Annotated[float, typer.Option(help="bi: highest switching rate, Hz.")] = 4.0,
 ) -> None:
     """Record a random-actuation session (the paper's training data) into one MCAP file."""
+    pattern_seed = 0 if seed is None else seed
     schedule, pattern_meta = _schedule(
         pattern,
         duration,
-        seed,
+        pattern_seed,
         warmup,
         level_min=level_min,
         level_max=level_max,
@@ -109,19 +130,26 @@ def record_cmd(
         hold_max_s=hold_max,
         rate_min_hz=switch_min,
         rate_max_hz=switch_max,
+        levels=levels,
     )
     rate_hz = rate if rate is not None else PAPER_RATE_HZ.get(pattern, 85.0)
-    rig_cfg = rig_config_from_options(rig, skin_port, valve_port, natnet_server)
+    rig_cfg = with_twin_seed(
+        rig_config_from_options(rig, skin_port, valve_port, natnet_server), seed
+    )
     if out is None:
         stem = Path(pattern).stem if pattern.endswith(".csv") else pattern
-        out = Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-{stem}-s{seed}.mcap"
-    the_rig = open_rig(rig_cfg, seed=seed)
+        out = Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-{stem}-s{pattern_seed}.mcap"
+    the_rig = open_rig(rig_cfg)
     attachments = {"rig.toml": ("application/toml", dumps_toml(rig_cfg).encode())}
-    meta = {**pattern_meta, "seed": seed, "rig_spec": rig}
+    meta: dict[str, object] = {**pattern_meta, "seed": pattern_seed, "rig_spec": rig}
+    if rig_cfg.kind == "sim":  # the twin's seed: --seed, else the rig TOML's twin.seed
+        meta["twin_seed"] = rig_cfg.twin.seed
     cfg = RecordConfig(rate_hz=rate_hz, notes=notes)
     console.print(
-        f"recording {schedule.duration_s:.0f} s at {rate_hz:g} Hz "
-        f"from {the_rig.info.description or the_rig.info.kind} → {out}"
+        escape(
+            f"recording {schedule.duration_s:.0f} s at {rate_hz:g} Hz "
+            f"from {the_rig.info.description or the_rig.info.kind} → {out}"
+        )
     )
     with Progress(
         TextColumn("[bold]recording"),
@@ -149,7 +177,7 @@ def record_cmd(
             console.print(stats_table(e.stats, f"session {out.name} (fault)"))
             raise
     console.print(stats_table(stats, f"session {out.name}"))
-    console.print(f"wrote {out}")
+    console.print(f"wrote {escape(str(out))}")
 
 
 def inspect_cmd(
@@ -167,7 +195,7 @@ def inspect_cmd(
 
     src = read_session(file)
     state = "complete" if src.complete else f"TRUNCATED ({src.error}); recovered what it holds"
-    console.print(f"[bold]{file}[/]: {state}")
+    console.print(f"[bold]{escape(str(file))}[/]: {escape(state)}")
     stats = src.channel_stats()
     t = Table(title="channels")
     for col in ("topic", "schema", "messages", "rate [Hz]", "span [s]", "sequence gaps"):
@@ -197,19 +225,23 @@ def inspect_cmd(
         f"{e['kind']}{' (' + e['message'] + ')' if e['message'] else ''}"
         for _, _, e in src.decoded("/events")
     ]
-    st.add_row("events", ", ".join(events) or "none")
+    st.add_row("events", escape(", ".join(events)) or "none")
     meta = src.session_metadata()
-    for key in ("software", "git_commit", "start_time_utc", "rate_hz", "notes", "seed"):
+    keys = ("software", "git_commit", "start_time_utc", "rate_hz", "notes", "seed", "twin_seed")
+    for key in keys:
         if key in meta:
-            st.add_row(key, str(meta[key]))
+            st.add_row(key, escape(str(meta[key])))
     summary = src.summary()
     if summary:
         st.add_row(
-            "recorded summary", f"{summary.get('ticks')} ticks, ended {summary.get('ended')}"
+            "recorded summary",
+            escape(f"{summary.get('ticks')} ticks, ended {summary.get('ended')}"),
         )
-    st.add_row("attachments", ", ".join(a.name for a in src.attachments) or "none")
+    st.add_row("attachments", escape(", ".join(a.name for a in src.attachments)) or "none")
     console.print(st)
     if repair:
         target = out or file.with_suffix(".repaired.mcap")
         repair_file(file, target)
-        console.print(f"wrote {target} ({len(src.messages)} messages, finished and indexed)")
+        console.print(
+            f"wrote {escape(str(target))} ({len(src.messages)} messages, finished and indexed)"
+        )

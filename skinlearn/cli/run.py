@@ -14,6 +14,7 @@ from types import FrameType
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -43,7 +44,7 @@ def result_table(r: RunResult, title: str) -> Table:
     t.add_column("value", justify="right")
     t.add_column("paper", justify="right")
     paper = PAPER_RMSE_DEG.get(r.trajectory)
-    t.add_row("ended", r.ended + (f": {r.fault}" if r.fault else ""), "")
+    t.add_row("ended", escape(r.ended + (f": {r.fault}" if r.fault else "")), "")
     t.add_row("trajectory", r.trajectory, "")
     t.add_row(
         "ticks",

@@ -9,6 +9,7 @@ from typing import Annotated
 
 import numpy as np
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from skinlearn.cli.common import console
@@ -33,7 +34,14 @@ def run_cmd(
     duration: Annotated[float, typer.Option(help="Seconds of pattern after the warm-up.")] = 60.0,
     pattern: Annotated[str, typer.Option(help="uni, bi or steps.")] = "bi",
     rate: Annotated[float, typer.Option(help="Control rate in Hz.")] = 85.0,
-    seed: Annotated[int, typer.Option(help="Seeds the twin and the pattern.")] = 0,
+    seed: Annotated[
+        int | None,
+        typer.Option(
+            help="Seeds the pattern (default 0) and the twin (default: seed of the --config "
+            "TOML, 0 without one).",
+            show_default=False,
+        ),
+    ] = None,
     warmup: Annotated[bool, typer.Option(help="Two inflate/deflate cycles first.")] = True,
     config: Annotated[Path | None, typer.Option(help="Twin config TOML.")] = None,
     out: Annotated[Path, typer.Option(help="PNG to write.")] = Path("data/twin_session.png"),
@@ -45,15 +53,20 @@ def run_cmd(
 
     if pattern not in ("uni", "bi", "steps"):
         raise typer.BadParameter("expected uni, bi or steps", param_hint="--pattern")
-    twin_cfg = load_twin_config(config, seed)
+    twin_cfg = load_twin_config(config, seed)  # without --seed, the config's seed stays
+    pattern_seed = 0 if seed is None else seed
     schedule = generate(
-        PatternConfig(kind=pattern, duration_s=duration, seed=seed, warmup=warmup)  # type: ignore[arg-type]
+        PatternConfig(kind=pattern, duration_s=duration, seed=pattern_seed, warmup=warmup)  # type: ignore[arg-type]
     )
     t0 = time.perf_counter()
     with console.status(f"simulating {schedule.duration_s:.0f} s of twin time"):
         trace = run(SimRig(twin_cfg), schedule, rate)
     wall = time.perf_counter() - t0
-    path = plot_session(trace, out, title=f"twin session: {pattern}, seed {seed}")
+    path = plot_session(
+        trace,
+        out,
+        title=f"twin session: {pattern}, pattern seed {pattern_seed}, twin seed {twin_cfg.seed}",
+    )
     valid = ~np.isnan(trace.mocap_q)
     table = Table(title="twin session")
     table.add_column("quantity")
@@ -76,7 +89,7 @@ def run_cmd(
             f"{trace.skin_adc[:, i].min()} … {trace.skin_adc[:, i].max()} counts",
         )
     console.print(table)
-    console.print(f"wrote {path}")
+    console.print(f"wrote {escape(str(path))}")
 
 
 @app.command("config")
@@ -89,19 +102,21 @@ def config_cmd(
         typer.echo(text, nl=False)
     else:
         out.write_text(text)
-        console.print(f"wrote {out}")
+        console.print(f"wrote {escape(str(out))}")
 
 
 def demo_cmd(
     out: Annotated[Path, typer.Option(help="Folder for everything the run makes.")] = Path(
         "data/demo"
     ),
-    quick: Annotated[bool, typer.Option(help="A small smoke run (a few minutes).")] = False,
+    quick: Annotated[
+        bool, typer.Option(help="A small smoke run of the same chain (about a minute).")
+    ] = False,
 ) -> None:
     """The whole pipeline on the twin (record → dataset → train → calibrate → deploy → run)
     and a report with the paper's numbers beside ours."""
     from skinlearn.demo import run_demo
 
     t0 = time.perf_counter()
-    report = run_demo(out, quick=quick, say=lambda m: console.print(f"[bold]›[/] {m}"))
-    console.print(f"wrote {report} ({(time.perf_counter() - t0) / 60:.1f} min)")
+    report = run_demo(out, quick=quick, say=lambda m: console.print(f"[bold]›[/] {escape(m)}"))
+    console.print(escape(f"wrote {report} ({(time.perf_counter() - t0) / 60:.1f} min)"))

@@ -115,6 +115,14 @@ def train_cmd(
     threads: Annotated[
         int | None, typer.Option(help=f"torch threads. {_default('threads')}")
     ] = None,
+    jobs: Annotated[
+        int,
+        typer.Option(
+            help="Hidden sizes trained at once, each in its own process (0: one per CPU). "
+            "The results do not depend on it.",
+            min=0,
+        ),
+    ] = 0,
     baselines: Annotated[bool, typer.Option(help="Fit and report the two baselines.")] = True,
 ) -> None:
     """Train the curvature LSTM on a dataset and save it in models/NAME/."""
@@ -151,13 +159,7 @@ def train_cmd(
 
         def show(h: int, s: Status) -> None:
             if h not in tasks:
-                for task in bar.tasks:  # the previous hidden size has finished
-                    if not task.finished:
-                        bar.update(task.id, total=task.completed)
-                        bar.stop_task(task.id)
                 tasks[h] = bar.add_task("", total=None, h=h, alpha="—", best="—", left="—")
-            if s.iteration % 25 and s.iteration != s.iterations_per_epoch:
-                return
             bar.update(
                 tasks[h],
                 completed=s.iteration,
@@ -166,19 +168,10 @@ def train_cmd(
                 best=_fmt(s.best_rmse_deg),
                 left=s.patience_left,
             )
+            if s.done:
+                bar.stop_task(tasks[h])
 
-        report = fit(data, out, cfg, sizes, progress=show, baselines=baselines)
-        for h, r in zip(sizes, report.candidates, strict=True):
-            if h in tasks:
-                last = r.history[-1]
-                bar.update(
-                    tasks[h],
-                    completed=r.metrics["iterations"],
-                    total=r.metrics["iterations"],
-                    alpha=_fmt(last.alpha_rmse_deg),
-                    best=_fmt(min(v.alpha_rmse_deg for v in r.history)),
-                    left=last.patience_left,
-                )
+        report = fit(data, out, cfg, sizes, progress=show, baselines=baselines, jobs=jobs)
 
     table = Table(title=f"curvature estimators on {data} (RMSE in degrees)")
     for col in ("model", "setting", "α", "β", "test", "iterations", "train s"):

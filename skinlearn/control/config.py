@@ -85,9 +85,15 @@ class ControllerConfig:
     Timing:
         prewarm_lead_s: 0.0005 — this long before each tick, run the tick's computations
             once on the previous inputs and throw the results away (the law is pure, the
-            estimator's state is not advanced), so that the tick itself runs with warm caches.
-            Measured here: the first ONNX step after an 11 ms sleep takes ~0.35 ms, ~0.03–0.06
-            ms after a pre-warm 0.5 ms earlier. 0 turns it off.
+            estimator's state is not advanced), so that the tick itself runs with warmer
+            caches. Measured here: the first ONNX step after an 11 ms sleep takes ~0.3–0.45
+            ms, ~0.07–0.15 ms after the pre-warm. 0 turns it off.
+        spin_s: 0.0 — busy-wait this long before each deadline instead of sleeping (set it
+            ≥ ``prewarm_lead_s`` to spin from the pre-warm on). On a PC with a core to spare
+            for the controller it keeps the CPU awake and the caches warm (tick compute p99
+            on the twin in real time 0.35 ms with 1 ms, 0.66–0.76 ms without). Off by
+            default: on this 2-vCPU virtual machine the spinning starved the emulated boards
+            in the other process (their stream stalled for 25–27 ms, twice in three runs).
 
     Session:
         rate_hz: None — the tick rate; None takes the bundle's (the estimator's) rate, which
@@ -115,6 +121,7 @@ class ControllerConfig:
     curvature_limit_rad: float = math.radians(70.0)
     watchdog_ticks: int = 2
     prewarm_lead_s: float = 0.0005
+    spin_s: float = 0.0
     rate_hz: float | None = None
     warmup: bool = True
     warmup_interval_s: float = 5.0
@@ -148,8 +155,8 @@ class ControllerConfig:
             raise ValueError("curvature_limit_rad must be within (0, π)")
         if self.watchdog_ticks < 1:
             raise ValueError("watchdog_ticks must be >= 1")
-        if self.prewarm_lead_s < 0:
-            raise ValueError("prewarm_lead_s must be >= 0")
+        if self.prewarm_lead_s < 0 or self.spin_s < 0:
+            raise ValueError("prewarm_lead_s and spin_s must be >= 0")
         if self.rate_hz is not None and not 1 <= self.rate_hz <= 1000:
             raise ValueError("rate_hz must be within [1, 1000]")
         if self.warmup_interval_s <= 0:

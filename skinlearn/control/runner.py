@@ -5,8 +5,10 @@ in this order:
 
 0. *before its deadline* (``prewarm_lead_s``, 0.5 ms): run the estimator, the law and the
    torque map once on the previous inputs and discard the results — the law is pure and the
-   estimator's state is not advanced — so that the tick runs with warm caches;
-1. wait for its scheduled time t₀ + j/rate on the rig's clock (drift-free);
+   estimator's state is not advanced — so that the tick runs with warmer caches;
+1. wait for its scheduled time t₀ + j/rate on the rig's clock (drift-free): asleep, or for
+   the last ``spin_s`` busy (``Rig.spin_until``: the CPU does not idle, so the caches stay
+   warm and a late wake-up from sleep has that lead to spare);
 2. take every skin and mocap frame that arrived; the newest skin frame feeds the estimator and
    the watchdog, every valid mocap frame gives a curvature;
 3. estimate: the model gets the newest skin ADC counts and the PWM duty *in force* (the command
@@ -34,7 +36,6 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
-import json
 import math
 import os
 import time
@@ -179,6 +180,7 @@ class ControlLoop:
         self.filter = FilteredDerivative(cfg.qdot_cutoff_hz, self.dt_s, cfg.qdot_filter_order)
         self.differentiate_error = cfg.qdot_of == "error"
         self.prewarm_ns = round(cfg.prewarm_lead_s * 1e9)
+        self.spin_ns = round(cfg.spin_s * 1e9)
         self.ref_t, self.ref_q, self.ref_qd, self.ref_qdd = reference
         self.n_track = len(self.ref_t)
         if cfg.warmup:
@@ -261,7 +263,11 @@ class ControlLoop:
             rig.wait_until(scheduled - self.prewarm_ns)
             if rig.now_ns() <= scheduled - self.prewarm_ns // 2:  # never into the deadline
                 self._prewarm()
-        rig.wait_until(scheduled)
+        if self.spin_ns:
+            rig.wait_until(scheduled - self.spin_ns)  # at once if that has passed
+            rig.spin_until(scheduled)
+        else:
+            rig.wait_until(scheduled)
         c0 = time.perf_counter_ns()
         cpu0 = time.thread_time_ns()
         now = rig.now_ns()
@@ -594,15 +600,7 @@ def run_session(
     writer: cschema.ControlWriter | None = None
     session_log: SessionLog | None = None
     if out is not None:
-        channel_meta = {
-            schema.SKIN.name: {"channels": ",".join(info.skin_channels)},
-            schema.PWM.name: {"compartments": ",".join(info.compartments)},
-            schema.CURVATURE.name: {
-                "base_body": info.base_body,
-                "tip_body": info.tip_body,
-                "normal_in_base": json.dumps(list(info.normal_in_base)),
-            },
-        }
+        channel_meta = schema.channel_metadata(info)
         writer = cschema.ControlWriter(
             out, channel_metadata=channel_meta, pose_bodies=(info.base_body, info.tip_body)
         )

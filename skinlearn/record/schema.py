@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from skinlearn.rig.base import RigInfo
 from skinlearn.rig.frames import MocapFrame, SkinFrame
 
 PROFILE = "skinlearn"
@@ -170,6 +171,20 @@ TRUTH = Topic(
     ),
 )
 TOPICS = (SKIN, PWM, MOCAP, CURVATURE, TICK, EVENTS, TRUTH)
+
+
+def channel_metadata(info: RigInfo) -> dict[str, dict[str, str]]:
+    """Per-topic channel metadata of a session on a rig: what the skin channels, the PWM
+    columns and the curvature's bodies are."""
+    return {
+        SKIN.name: {"channels": ",".join(info.skin_channels)},
+        PWM.name: {"compartments": ",".join(info.compartments)},
+        CURVATURE.name: {
+            "base_body": info.base_body,
+            "tip_body": info.tip_body,
+            "normal_in_base": json.dumps(list(info.normal_in_base)),
+        },
+    }
 
 
 def pose_topic(body: str) -> Topic:

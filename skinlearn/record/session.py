@@ -6,15 +6,16 @@ timestamps, derives the curvature of each mocap frame, and commands the actuatio
 actuation is a fixed :class:`~skinlearn.record.patterns.Schedule` or anything with the same
 ``command(t_s, observation)`` method that decides online (the calibration's step
 experiment). The
-session opens the file, runs the ticks on a drift-free schedule (tick k at t₀ + k/rate, never
-"sleep one period"), and in ``finally`` vents, logs the end, stores the summary and finishes the
-file — whether the schedule ended, Ctrl-C stopped it or a device failed.
+session connects the rig (a rig that cannot connect raises before any file exists), opens the
+file, runs the ticks on a drift-free schedule (tick k at t₀ + k/rate, never "sleep one
+period"), and in ``finally`` vents, logs the end, stores the summary and finishes the file —
+whether the schedule ended, Ctrl-C stopped it or a device failed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-import json
 import math
 import subprocess
 import time
@@ -326,47 +327,52 @@ def record(
 
     Returns the session's figures. Ctrl-C ends the session cleanly (``ended="interrupted"``);
     a device failure finishes the file and raises :class:`RecordingFault` naming the device.
+    A rig that fails to connect raises its :class:`RigError` and writes no file.
     """
     cfg = cfg or RecordConfig()
     out = Path(out)
-    info = rig.info
-    channel_meta = {
-        schema.SKIN.name: {"channels": ",".join(info.skin_channels)},
-        schema.PWM.name: {"compartments": ",".join(info.compartments)},
-        schema.CURVATURE.name: {
-            "base_body": info.base_body,
-            "tip_body": info.tip_body,
-            "normal_in_base": json.dumps(list(info.normal_in_base)),
-        },
-    }
     wall0 = time.monotonic()
-    writer = SessionWriter(
-        out,
-        channel_metadata=channel_meta,
-        pose_bodies=(info.base_body, info.tip_body),
-        flush_interval_s=cfg.flush_interval_s,
-    )
-    meta = {
-        "software": f"skinlearn {__version__}",
-        "git_commit": git_commit(),
-        "start_time_utc": datetime.now(UTC).isoformat(),
-        "rate_hz": cfg.rate_hz,
-        "duration_s": schedule.duration_s,
-        "warmup_end_s": schedule.warmup_end_s,
-        "notes": cfg.notes,
-        "rig": dataclasses.asdict(info),
-        "record_config": dataclasses.asdict(cfg),
-        **(session_metadata or {}),
-    }
-    writer.metadata("session", meta)
-    for name, (media_type, data) in (attachments or {}).items():
-        writer.attachment(name, media_type, data)
-    writer.flush()
-    recorder = Recorder(rig, schedule, cfg, writer)
+    commit = git_commit()
+    # Connect first: a rig that cannot connect (a missing port, no NatNet server) raises its
+    # RigError here and leaves no file behind, so no empty session lands among the data.
+    rig.connect()
+    writer: SessionWriter | None = None
+    try:
+        info = rig.info  # after connect: the hardware rig learns the mocap rate there
+        channel_meta = schema.channel_metadata(info)
+        writer = SessionWriter(
+            out,
+            channel_metadata=channel_meta,
+            pose_bodies=(info.base_body, info.tip_body),
+            flush_interval_s=cfg.flush_interval_s,
+        )
+        meta = {
+            "software": f"skinlearn {__version__}",
+            "git_commit": commit,
+            "start_time_utc": datetime.now(UTC).isoformat(),
+            "rate_hz": cfg.rate_hz,
+            "duration_s": schedule.duration_s,
+            "warmup_end_s": schedule.warmup_end_s,
+            "notes": cfg.notes,
+            "rig": dataclasses.asdict(info),
+            "record_config": dataclasses.asdict(cfg),
+            **(session_metadata or {}),
+        }
+        writer.metadata("session", meta)
+        for name, (media_type, data) in (attachments or {}).items():
+            writer.attachment(name, media_type, data)
+        writer.flush()
+        recorder = Recorder(rig, schedule, cfg, writer)
+    except BaseException:
+        with contextlib.suppress(RigError):
+            rig.close()  # vents
+        if writer is not None:  # nothing was recorded: leave no session-less file
+            writer.close()
+            out.unlink(missing_ok=True)
+        raise
     fault: RigError | None = None
     with frozen_heap():
         try:
-            rig.connect()
             recorder.start()
             last_progress = 0.0
             for k in range(recorder.stats.planned_ticks):
@@ -412,5 +418,6 @@ def record(
         if on_progress is not None:
             on_progress(stats)
     if fault is not None:
-        raise RecordingFault(fault.device, str(fault), stats, out) from fault
+        message = str(fault).removeprefix(f"{fault.device}: ")  # RigError names its device
+        raise RecordingFault(fault.device, message, stats, out) from fault
     return stats

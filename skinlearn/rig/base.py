@@ -99,6 +99,14 @@ class Rig(ABC):
     def wait_until(self, t_ns: int) -> None:
         """Return at ``t_ns`` on the rig's clock (at once if that has passed)."""
 
+    def spin_until(self, t_ns: int) -> None:
+        """Like :meth:`wait_until`, but busy-wait where the rig runs in real time.
+
+        For the last fraction of a millisecond before a deadline: a thread that sleeps lets
+        its CPU idle and its caches go cold, and wakes up late on a busy machine. Rigs on
+        virtual time just advance to ``t_ns``."""
+        self.wait_until(t_ns)
+
     @abstractmethod
     def set_pwm(self, duty: Sequence[float]) -> None:
         """Command a PWM duty in [0, 1] per compartment (clamped to ``info.max_duty``)."""

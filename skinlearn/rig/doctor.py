@@ -9,8 +9,10 @@ ones that depend on it.
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,8 +22,17 @@ from skinlearn.rig.base import RigError
 from skinlearn.rig.config import RigConfig
 from skinlearn.rig.frames import MocapFrame
 from skinlearn.rig.natnet.client import NatNetClient, NatNetClientConfig
+from skinlearn.rig.serial import link as serial_link
 from skinlearn.rig.serial.link import BoardPort, SkinLink, ValveLink
-from skinlearn.rig.serial.protocol import PROTOCOL_VERSION
+from skinlearn.rig.serial.protocol import (
+    PROTOCOL_VERSION,
+    Identify,
+    Message,
+    SkinData,
+    SkinIdentity,
+    ValveIdentity,
+    encode,
+)
 
 OK, WARN, FAIL, SKIP = "ok", "warn", "fail", "skip"
 
@@ -40,6 +51,86 @@ PORT_FIX = (
     "(`sudo usermod -aG dialout $USER`, then log in again); close the Arduino serial monitor"
 )
 FIRMWARE_FIX = "flash the firmware: `make firmware`, then upload (see docs/protocol.md)"
+IDENTIFY_TIMEOUT_S = 3.0  # opening an Arduino's port resets it; it answers after ~2 s
+OTHER_BOARD_GRACE_S = 0.5  # once the other board has answered, how long to wait for this one
+
+BoardKind = str  # "skin" or "valve"
+
+
+def _probe(
+    port: BoardPort, want: BoardKind, timeout_s: float = IDENTIFY_TIMEOUT_S
+) -> dict[str, object]:
+    """Ask the board on ``port`` what it is (``I``, resent every 0.25 s) until the ``want``
+    board answers, the other kind of board has answered (and ``want`` did not within
+    :data:`OTHER_BOARD_GRACE_S`), or ``timeout_s`` passes.
+
+    Returns what answered, by kind: ``"skin"`` / ``"valve"`` → its identity, ``"frames"`` →
+    True when skin frames arrived (a skin board streams from boot). Raises :class:`RigError`
+    if the port is lost meanwhile."""
+    seen: dict[str, object] = {}
+
+    def listen(msg: Message, host_time_ns: int) -> None:
+        if isinstance(msg, SkinIdentity):
+            seen.setdefault("skin", msg)
+        elif isinstance(msg, ValveIdentity):
+            seen.setdefault("valve", msg)
+        elif isinstance(msg, SkinData):
+            seen["frames"] = True
+
+    def other() -> bool:
+        return bool(set(seen) - {want, "frames"}) or (want != "skin" and "frames" in seen)
+
+    port.add_listener(listen)
+    try:
+        deadline = time.monotonic() + timeout_s
+        other_since: float | None = None
+        while True:
+            port.write(encode(Identify()))
+            with port.cond:
+                port.cond.wait_for(lambda: want in seen or port.lost is not None, 0.25)
+            port.check()
+            now = time.monotonic()
+            if want in seen or now >= deadline:
+                break
+            if other():
+                other_since = now if other_since is None else other_since
+                if now - other_since >= OTHER_BOARD_GRACE_S:
+                    break
+    finally:
+        port.remove_listener(listen)
+    return dict(seen)
+
+
+class _ExpectedTrip(logging.Filter):
+    """Turns the valve link's watchdog-trip warning for ``port`` into a debug record: during
+    the watchdog check the trip is what the check waits for, not a fault."""
+
+    def __init__(self, port: str) -> None:
+        super().__init__()
+        self.port = port
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if (
+            record.levelno == logging.WARNING
+            and "watchdog vented" in str(record.msg)
+            and record.args
+            and isinstance(record.args, tuple)
+            and record.args[0] == self.port
+        ):
+            record.levelno, record.levelname = logging.DEBUG, "DEBUG"
+            record.msg = f"{record.msg} (expected: doctor's watchdog check)"
+            return serial_link.log.isEnabledFor(logging.DEBUG)
+        return True
+
+
+@contextlib.contextmanager
+def _expected_watchdog_trip(port: str) -> Iterator[None]:
+    f = _ExpectedTrip(port)
+    serial_link.log.addFilter(f)
+    try:
+        yield
+    finally:
+        serial_link.log.removeFilter(f)
 
 
 class Doctor:
@@ -49,6 +140,7 @@ class Doctor:
         self.cfg = cfg
         self.listen_s = listen_s
         self.checks: list[Check] = []
+        self._answered: dict[str, dict[str, object]] = {}  # port role → what answered there
 
     def add(self, name: str, status: str, detail: str, fix: str = "") -> bool:
         self.checks.append(Check(name, status, detail, fix))
@@ -81,17 +173,15 @@ class Doctor:
                 except RigError as e:
                     self.add("valve port", FAIL, str(e), PORT_FIX)
             if vport is not None:
-                valves = ValveLink(
-                    vport,
-                    compartments=len(cfg.valves.compartments),
-                    max_duty=cfg.max_duty,
-                    keepalive_s=0.0,
-                )
-                self._valves(valves)
-                if not combined:
-                    valves.close()
-                    vport.close()
-                    valves = None
+                try:
+                    valves = self._valves(vport)
+                finally:
+                    if not combined:
+                        if valves is not None:
+                            with contextlib.suppress(RigError):
+                                valves.close()
+                        vport.close()
+                        valves = None
             self._mocap()
         finally:
             for part in (valves, skin):
@@ -105,14 +195,22 @@ class Doctor:
     def _skin(self, skin: SkinLink) -> None:
         cfg = self.cfg.skin
         try:
-            ident = skin.identify(timeout_s=3.0)
+            seen = _probe(skin.port, "skin")
         except RigError as e:
-            self.add(
-                "skin board",
-                FAIL,
-                f"no answer to identify: {e}",
-                FIRMWARE_FIX + "; check the baud rate (115200)",
-            )
+            self.add("skin board", FAIL, f"no answer to identify: {e}", PORT_FIX)
+            return
+        self._answered["skin"] = seen
+        ident = seen.get("skin")
+        if not isinstance(ident, SkinIdentity):
+            if isinstance(seen.get("valve"), ValveIdentity):
+                self._wrong_board("skin board", "valve", seen)
+            else:
+                self.add(
+                    "skin board",
+                    FAIL,
+                    f"no answer to identify within {IDENTIFY_TIMEOUT_S:g} s",
+                    FIRMWARE_FIX + "; check the baud rate (115200)",
+                )
             return
         if ident.protocol != PROTOCOL_VERSION:
             self.add(
@@ -180,33 +278,105 @@ class Doctor:
                     ),
                 )
 
-    def _valves(self, valves: ValveLink) -> None:
+    def _wrong_board(self, check: str, found: BoardKind, seen: dict[str, object]) -> None:
+        """The other board answered where ``check``'s board was expected; when both ports
+        hold the other board, the ports are swapped and both checks say so."""
+        cfg = self.cfg
+        combined = cfg.skin.port == cfg.valves.port
+        ident = seen.get(found)
+        firmware = (
+            f" (firmware {ident.firmware})"
+            if isinstance(ident, SkinIdentity | ValveIdentity)
+            else " (its frames)"
+        )
+        if check == "skin board":
+            port, key, flag = cfg.skin.port, "[skin] port", "--skin-port"
+        else:
+            port, key, flag = cfg.valves.port, "[valves] port", "--valve-port"
+        detail = f"the {found} board answers on {port}{firmware}, not the {check}"
+        if combined:
+            fix = (
+                f"this board is only the {found} board: flash the combined build "
+                "(`make -C firmware/valve_board COMBINED=1`), or give the other board its "
+                "own port in [skin] port / [valves] port"
+            )
+        else:
+            fix = f"{port} is the {found} board's port: set {key} (or {flag}) to the {check}'s port"
+        self.add(check, FAIL, detail, fix)
+        other_seen = self._answered.get("skin" if check == "valve board" else "valve", {})
+        if (
+            not combined
+            and check == "valve board"
+            and isinstance(other_seen.get("valve"), ValveIdentity)
+        ):
+            swapped = (
+                f"the ports look swapped: the skin board is on {cfg.valves.port} and the "
+                f"valve board on {cfg.skin.port}; exchange [skin] port and [valves] port "
+                "(or --skin-port and --valve-port), or swap the USB cables"
+            )
+            for c in self.checks:
+                if c.name in ("skin board", "valve board") and c.status == FAIL:
+                    c.fix = swapped
+
+    def _valves(self, port: BoardPort) -> ValveLink | None:
+        """The valve checks on ``port``; the link to the board if one answered (the caller
+        closes it, which vents)."""
         try:
-            ident = valves.identify(timeout_s=3.0)
+            seen = _probe(port, "valve")
         except RigError as e:
-            self.add("valve board", FAIL, f"no answer to identify: {e}", FIRMWARE_FIX)
-            return
+            self.add("valve board", FAIL, f"no answer to identify: {e}", PORT_FIX)
+            return None
+        self._answered["valve"] = seen
+        probed = seen.get("valve")
+        if not isinstance(probed, ValveIdentity):
+            if isinstance(seen.get("skin"), SkinIdentity) or "frames" in seen:
+                self._wrong_board("valve board", "skin", seen)
+            else:
+                self.add(
+                    "valve board",
+                    FAIL,
+                    f"no answer to identify within {IDENTIFY_TIMEOUT_S:g} s",
+                    FIRMWARE_FIX + "; check the baud rate (115200)",
+                )
+            return None
+        valves = ValveLink(
+            port,
+            compartments=len(self.cfg.valves.compartments),
+            max_duty=self.cfg.max_duty,
+            keepalive_s=0.0,
+        )
+        try:
+            ident = valves.identify(timeout_s=IDENTIFY_TIMEOUT_S)
+        except RigError as e:
+            self.add("valve board", FAIL, str(e), FIRMWARE_FIX)
+            return valves
         self.add(
             "valve board",
             OK,
             f"firmware {ident.firmware}, {ident.compartments} "
             f"compartments, clamps at {ident.max_duty_permille / 10:.0f} %",
         )
-        # the watchdog: one vent command, then silence; the board must trip on its own
-        before = valves.stats.watchdog_trips
-        valves.set_duty([0.0] * len(self.cfg.valves.compartments), wait=True, timeout_s=1.0)
-        deadline = time.monotonic() + 0.6
-        while valves.stats.watchdog_trips == before and time.monotonic() < deadline:
-            time.sleep(0.01)
-        tripped = valves.stats.watchdog_trips > before
+        # The watchdog: one vent command, then silence; the board must trip on its own. The
+        # trip is what this check waits for, so the link's warning about it is not shown.
+        with _expected_watchdog_trip(valves.name):
+            before = valves.stats.watchdog_trips
+            valves.set_duty([0.0] * len(self.cfg.valves.compartments), wait=True, timeout_s=1.0)
+            sent = time.monotonic()
+            deadline = sent + 0.6
+            while valves.stats.watchdog_trips == before and time.monotonic() < deadline:
+                time.sleep(0.005)
+            after_ms = 1e3 * (time.monotonic() - sent)
+            tripped = valves.stats.watchdog_trips > before
         self.add(
             "valve watchdog",
             OK if tripped else FAIL,
-            "vents 200 ms after the last command"
+            f"tripped on purpose, as expected: vented on its own {after_ms:.0f} ms after the "
+            "last command (the firmware's watchdog: 200 ms)"
             if tripped
             else "the board did not report a watchdog trip within 0.6 s",
             "" if tripped else "reflash the valve firmware; do not run the robot until this passes",
         )
+        return valves
 
     def _mocap(self) -> None:
         m = self.cfg.mocap
@@ -272,15 +442,30 @@ class Doctor:
             time.sleep(self.listen_s)
             frames = client.read()
         except RigError as e:
-            self.add(
-                "mocap stream",
-                FAIL,
-                str(e),
-                "Motive answers but streams nothing: unpause live mode; for unicast "
-                "set Transmission Type to Unicast; for multicast check [mocap] local",
-            )
+            self.add("mocap stream", FAIL, str(e), self._silent_fix())
             return
         self._tracking(frames, self._latency(frames))
+
+    def _silent_fix(self) -> str:
+        """How to fix a NatNet server that answers commands but whose frames never arrive."""
+        m = self.cfg.mocap
+        if not m.multicast:
+            return (
+                "Motive answers but streams nothing here: unpause live mode and check "
+                "Broadcast Frame Data; set Motive's Transmission Type to Unicast (as "
+                "[mocap] multicast = false says); check the firewall lets UDP in from Motive"
+            )
+        local = "the OS's choice" if m.local == "0.0.0.0" else m.local
+        return (
+            "the handshake works, so the multicast frames are not reaching this PC: set "
+            f"[mocap] local (now {local}) to this PC's address on Motive's network, the "
+            "interface the group is joined on; check multicast routing (on Linux "
+            f"`ip route get {m.multicast_group}` must leave through that interface; a switch "
+            "with IGMP snooping must see the join, most Wi-Fi drops multicast) and that "
+            f"Motive multicasts to {m.multicast_group}:{m.data_port}; or use Unicast "
+            "([mocap] multicast = false and Motive's Transmission Type); also check Motive "
+            "is live and streaming"
+        )
 
     def _latency(self, frames: list[MocapFrame]) -> str:
         lat = [f.latency_s for f in frames if math.isfinite(f.latency_s)]
@@ -292,8 +477,14 @@ class Doctor:
             self.add(
                 "mocap stream",
                 FAIL,
-                "no frames in the listening window",
-                "check Motive is live and streaming",
+                f"no frames in {self.listen_s:g} s "
+                + (
+                    f"on multicast group {m.multicast_group}:{m.data_port}"
+                    if m.multicast
+                    else "(unicast)"
+                )
+                + " although Motive answered the handshake",
+                self._silent_fix(),
             )
             return
         both = [

@@ -124,6 +124,11 @@ class HardwareRig(Rig):
         if delay > 0:
             time.sleep(delay)
 
+    def spin_until(self, t_ns: int) -> None:
+        clock = time.monotonic_ns
+        while clock() < t_ns:
+            pass
+
     def _need(self) -> tuple[SkinLink, ValveLink, NatNetClient]:
         if self.skin is None or self.valves is None or self.mocap is None:
             raise RigError("rig", "not connected (use the rig as a context manager)")

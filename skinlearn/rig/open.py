@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import tomllib
 from pathlib import Path
 
 from skinlearn.config import ConfigError, load_toml
@@ -18,6 +19,19 @@ def load_rig_config(spec: str | Path) -> RigConfig:
     if path.suffix != ".toml":
         raise ConfigError(f"--rig {spec}: expected 'sim' or a rig .toml file")
     return load_toml(RigConfig, path)
+
+
+def names_key(spec: str | Path, table: str, key: str) -> bool:
+    """Whether the rig TOML ``spec`` sets ``key`` in ``[table]`` itself (not by default);
+    False for ``"sim"`` and for a file that cannot be read (:func:`load_rig_config` says why)."""
+    if str(spec) == "sim":
+        return False
+    try:
+        data = tomllib.loads(Path(spec).read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return False
+    section = data.get(table)
+    return isinstance(section, dict) and key in section
 
 
 def open_rig(cfg: RigConfig, seed: int | None = None) -> Rig:

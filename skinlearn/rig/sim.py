@@ -65,6 +65,13 @@ class SimRig(Rig):
             self.twin.advance(t_ns)
             self._now_ns = t_ns
 
+    def spin_until(self, t_ns: int) -> None:
+        if self.realtime:
+            clock, wall = time.monotonic_ns, self._wall0_ns + t_ns
+            while clock() < wall:
+                pass
+        self.wait_until(t_ns)
+
     def set_pwm(self, duty: Sequence[float]) -> None:
         self.duty = clamp_duty(duty, self.info.max_duty, 2)
         self.twin.set_duty(self.duty[0], self.duty[1])

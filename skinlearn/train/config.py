@@ -18,9 +18,9 @@ read as iterations stop training far too early (measured in ``docs/training.md``
 ``val_unit="iteration"`` gives that literal reading for comparison.
 
 The defaults are the TBPTT trainer that meets issue 6's targets on the twin; they differ from
-the paper's settings in ``dropout``, ``ema``, ``learn_init``, ``burn_in``, ``val_every`` and
-``min_delta`` (each attribute says why). :meth:`TrainConfig.paper` is the paper's recipe as
-MATLAB ran it.
+the paper's settings in ``lr``, ``lr_drop``, ``dropout``, ``ema``, ``learn_init``, ``burn_in``,
+``val_every`` and ``min_delta`` (each attribute says why). :meth:`TrainConfig.paper` is the
+paper's recipe as MATLAB ran it.
 """
 
 from __future__ import annotations
@@ -51,7 +51,10 @@ class TrainConfig:
             for ~0.2 s; a deployed estimator starts from the learned state (it is part of the
             weights).
 
-        lr: Adam learning rate (MATLAB's default and the paper's, 1e-3).
+        lr: Adam learning rate. The paper's (MATLAB's default) is 1e-3; the default 2e-3 is
+            measured on the pipeline's paper-scale uni twin data with the other defaults: H = 30
+            stops after 62–70 s at 0.27–0.29° test RMSE (seeds 0, 1), where 1e-3 needs 184 s
+            for 0.26° (or, stopped at a 2 % gain, 52 s for 0.35°).
         weight_decay: L2 regularisation 1e-4, *coupled* (added to the gradient, torch
             ``Adam(weight_decay=…)``), as MATLAB's L2Regularization is, not AdamW; applied to
             weights only (MATLAB's BiasL2Factor is 0).
@@ -88,7 +91,8 @@ class TrainConfig:
         min_delta: with > 0, an α loss resets the patience only if it is at least this
             fraction below the loss at the last reset; the best weights are kept either way.
             0 is MATLAB's rule. With a smooth (averaged) curve that creeps down for hundreds of
-            epochs, 0.01 stops once 5 validations (50 epochs) gain less than 1 %.
+            epochs, 0.02 stops once 5 validations (50 epochs) gain less than 2 % (at 0.01 the
+            last, slowest phase runs on for ~800 epochs at about 1 % per 40 epochs).
         max_epochs: hard limit on passes over the training data.
 
         seed: seeds torch (weights) and numpy (piece order); same seed, same result.
@@ -102,7 +106,7 @@ class TrainConfig:
     init: Init = "matlab"
     learn_init: bool = True
 
-    lr: float = 1e-3
+    lr: float = 2e-3
     weight_decay: float = 1e-4
     lr_drop: float = 0.3
     lr_drops: int = 2
@@ -117,7 +121,7 @@ class TrainConfig:
     val_every: int = 10
     val_unit: ValUnit = "epoch"
     patience: int = 5
-    min_delta: float = 0.01
+    min_delta: float = 0.02
     max_epochs: int = 3000
 
     seed: int = 0
@@ -159,6 +163,7 @@ class TrainConfig:
             val_every=25,
             patience=5,
             min_delta=0.0,
+            lr=1e-3,
             lr_drop=1.0,
             lr_drops=0,
         )

@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import copy
 import math
+import multiprocessing
+import os
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -101,6 +104,7 @@ class Status:
     patience_left: int = 0
     iterations_per_epoch: int = 0
     max_iterations: int = 0
+    done: bool = False  # the candidate has finished (fit's last call for it)
 
 
 @dataclass
@@ -423,6 +427,59 @@ class FitReport:
     wall_s: float
 
 
+def _done(r: TrainResult) -> Status:
+    m = r.metrics
+    last = r.history[-1] if r.history else None
+    return Status(
+        iteration=m["iterations"],
+        epoch=m["epochs"],
+        alpha_rmse_deg=last.alpha_rmse_deg if last is not None else math.nan,
+        best_rmse_deg=min((v.alpha_rmse_deg for v in r.history), default=math.nan),
+        patience_left=last.patience_left if last is not None else 0,
+        iterations_per_epoch=m["iterations_per_epoch"],
+        max_iterations=m["iterations"],
+        done=True,
+    )
+
+
+def _train_in_child(cfg: TrainConfig, data: str | Path, queue: Any) -> TrainResult:
+    """One candidate in a worker process; its progress goes to ``queue`` four times a second."""
+    last = [0.0]
+
+    def report(s: Status) -> None:
+        now = time.monotonic()
+        if now - last[0] >= 0.25:
+            last[0] = now
+            queue.put((cfg.hidden, replace(s)))
+
+    return train(cfg, data, report if queue is not None else None)
+
+
+def _train_parallel(
+    configs: list[TrainConfig],
+    data: str | Path,
+    progress: Callable[[int, Status], None] | None,
+    jobs: int,
+) -> list[TrainResult]:
+    """Train ``configs`` in ``jobs`` spawned processes; results in the order of ``configs``."""
+    ctx = multiprocessing.get_context("spawn")  # not fork: torch's thread pools do not survive it
+    with ctx.Manager() as manager, ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
+        queue = manager.Queue() if progress is not None else None
+        futures = [pool.submit(_train_in_child, c, data, queue) for c in configs]
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+            while queue is not None and not queue.empty():
+                h, s = queue.get()
+                if progress is not None:
+                    progress(h, s)
+            for f in finished:
+                r = f.result()  # a worker's TrainError is raised here
+                if progress is not None:
+                    progress(r.config.hidden, _done(r))
+        return [f.result() for f in futures]
+
+
 def fit(
     data: str | Path,
     out: str | Path,
@@ -430,21 +487,34 @@ def fit(
     hidden: Sequence[int] | None = None,
     progress: Callable[[int, Status], None] | None = None,
     baselines: bool = True,
+    jobs: int = 1,
 ) -> FitReport:
     """Train one model per hidden size (default: ``cfg.hidden`` alone), pick the smallest β
     RMSE, run the baselines, save the chosen model in ``out`` (and each candidate in
     ``out/candidates/hH`` when there are several). ``progress(hidden, status)`` follows
-    training."""
+    training; its last call for a candidate has ``status.done``.
+
+    ``jobs`` > 1 trains that many candidates at once, each in its own process with
+    ``cfg.threads`` torch threads (0: one per CPU). A candidate's result does not depend on
+    ``jobs``: each is seeded alone and runs the same single-threaded kernels.
+    """
     from skinlearn.train import artifacts
 
     hidden = (cfg.hidden,) if hidden is None else tuple(hidden)
     if not hidden:
         raise TrainError("no hidden sizes given")
+    jobs = min(len(hidden), jobs if jobs > 0 else os.cpu_count() or 1)
     t0 = time.perf_counter()
-    results = []
-    for h in hidden:
-        cb = None if progress is None else (lambda s, h=h: progress(h, s))
-        results.append(train(replace(cfg, hidden=h), data, cb))
+    configs = [replace(cfg, hidden=h) for h in hidden]
+    if jobs == 1:
+        results = []
+        for c in configs:
+            cb = None if progress is None else (lambda s, h=c.hidden: progress(h, s))
+            results.append(train(c, data, cb))
+            if progress is not None:
+                progress(c.hidden, _done(results[-1]))
+    else:
+        results = _train_parallel(configs, data, progress, jobs)
     chosen = min(results, key=lambda r: (r.metrics["beta_rmse_deg"], r.config.hidden))
     base = run_baselines(chosen.blocks, chosen.metrics["rate_hz"]) if baselines else []
     wall = time.perf_counter() - t0
