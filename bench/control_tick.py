@@ -281,8 +281,9 @@ def main() -> None:
               f" µs, max {r.compute_max_ms * 1e3:.1f} µs; cpu p99 {r.cpu_p99_ms * 1e3:.1f} µs; "
               f"skin frames {r.skin_frames}, mocap frames {r.mocap_frames}; longest skin "
               f"silence {r.max_skin_silence_ms:.1f} ms")  # fmt: skip
+        untrained = "" if args.bundle else " (an untrained LSTM: pass --bundle for real figures)"
         print(f"tracking RMSE (mocap) {r.rmse_tracking_mocap_deg:.2f}°, estimation RMSE "
-              f"{r.rmse_estimation_mocap_deg:.2f}°")  # fmt: skip
+              f"{r.rmse_estimation_mocap_deg:.2f}°{untrained}")  # fmt: skip
     print(f"\nload average after: {os.getloadavg()[0]:.2f}")
 
 

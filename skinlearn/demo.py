@@ -31,7 +31,7 @@ from skinlearn.record.session import RecordConfig, record
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import TwinConfig
 from skinlearn.train.config import TrainConfig
-from skinlearn.train.loop import fit
+from skinlearn.train.loop import Status, fit
 
 PAPER: dict[str, Any] = {
     "uni": {
@@ -91,8 +91,18 @@ class DemoPlan:
         )
 
 
-def run_demo(out: str | Path, quick: bool = False, say: Callable[[str], None] = print) -> Path:
-    """Run the pipeline into ``out`` and return the report's path."""
+def _labelled(progress: Callable[[str, Status], None], kind: str) -> Callable[[int, Status], None]:
+    return lambda h, status: progress(f"{kind} H={h}", status)
+
+
+def run_demo(
+    out: str | Path,
+    quick: bool = False,
+    say: Callable[[str], None] = print,
+    progress: Callable[[str, Status], None] | None = None,
+) -> Path:
+    """Run the pipeline into ``out`` and return the report's path. ``say`` hears each step;
+    ``progress(label, status)`` follows the training of each model ("uni H=30", …)."""
     out = Path(out)
     plan = DemoPlan.quick() if quick else DemoPlan.full()
     t0 = time.monotonic()
@@ -127,11 +137,13 @@ def run_demo(out: str | Path, quick: bool = False, say: Callable[[str], None] = 
         walls[f"dataset {kind}"] = time.monotonic() - t
         t = time.monotonic()
         say(f"train {kind} (H = {', '.join(map(str, plan.hidden))})")
+        follow = _labelled(progress, kind) if progress is not None else None
         report = fit(
             out / "data" / kind,
             out / "models" / kind,
             TrainConfig(max_epochs=plan.max_epochs),
             hidden=plan.hidden,
+            progress=follow,
             jobs=0,
         )
         walls[f"train {kind}"] = time.monotonic() - t

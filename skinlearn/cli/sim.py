@@ -115,8 +115,12 @@ def demo_cmd(
 ) -> None:
     """The whole pipeline on the twin (record → dataset → train → calibrate → deploy → run)
     and a report with the paper's numbers beside ours."""
+    from skinlearn.cli.train import training_progress
     from skinlearn.demo import run_demo
 
     t0 = time.perf_counter()
-    report = run_demo(out, quick=quick, say=lambda m: console.print(f"[bold]›[/] {escape(m)}"))
+    with training_progress() as show:
+        report = run_demo(
+            out, quick=quick, say=lambda m: console.print(f"[bold]›[/] {escape(m)}"), progress=show
+        )
     console.print(escape(f"wrote {report} ({(time.perf_counter() - t0) / 60:.1f} min)"))

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import fields, replace
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -13,6 +15,9 @@ from rich.table import Table
 
 from skinlearn.cli.common import console
 from skinlearn.train.config import TrainConfig
+
+if TYPE_CHECKING:  # the loop imports torch: only when a command trains
+    from skinlearn.train.loop import Status
 
 D = TrainConfig()  # every default below comes from here
 
@@ -35,6 +40,40 @@ def parse_hidden(text: str) -> list[int]:
 
 def _fmt(v: float | None, digits: int = 3) -> str:
     return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
+
+
+@contextmanager
+def training_progress() -> Iterator[Callable[[str, Status], None]]:
+    """Live progress bars, one per model being trained: ``show(label, status)`` adds or
+    updates the bar of ``label`` (iteration, α, best α so far, patience left)."""
+    columns = (
+        TextColumn("{task.fields[label]:<9}"),
+        BarColumn(bar_width=24),
+        TextColumn("it {task.completed:>6.0f}"),
+        TextColumn("α {task.fields[alpha]}°"),
+        TextColumn("best {task.fields[best]}°"),
+        TextColumn("patience left {task.fields[left]}"),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=console, refresh_per_second=4) as bar:
+        tasks: dict[str, Any] = {}
+
+        def show(label: str, s: Status) -> None:
+            if label not in tasks:
+                tasks[label] = bar.add_task("", total=None, label=label, alpha="—", best="—",
+                                            left="—")  # fmt: skip
+            bar.update(
+                tasks[label],
+                completed=s.iteration,
+                total=s.max_iterations or None,
+                alpha=_fmt(s.alpha_rmse_deg),
+                best=_fmt(s.best_rmse_deg),
+                left=s.patience_left,
+            )
+            if s.done:
+                bar.stop_task(tasks[label])
+
+        yield show
 
 
 def train_cmd(
@@ -126,7 +165,7 @@ def train_cmd(
     baselines: Annotated[bool, typer.Option(help="Fit and report the two baselines.")] = True,
 ) -> None:
     """Train the curvature LSTM on a dataset and save it in models/NAME/."""
-    from skinlearn.train.loop import Status, fit
+    from skinlearn.train.loop import fit
 
     given: dict[str, Any] = {
         "seed": seed, "max_epochs": max_epochs, "mode": mode, "dropout": dropout,
@@ -145,33 +184,16 @@ def train_cmd(
         raise typer.BadParameter(str(e)) from e
     out = out if out is not None else Path("models") / data.resolve().name
 
-    columns = (
-        TextColumn("H={task.fields[h]:<3}"),
-        BarColumn(bar_width=24),
-        TextColumn("it {task.completed:>6.0f}"),
-        TextColumn("α {task.fields[alpha]}°"),
-        TextColumn("best {task.fields[best]}°"),
-        TextColumn("patience left {task.fields[left]}"),
-        TimeElapsedColumn(),
-    )
-    with Progress(*columns, console=console, refresh_per_second=4) as bar:
-        tasks: dict[int, Any] = {}
-
-        def show(h: int, s: Status) -> None:
-            if h not in tasks:
-                tasks[h] = bar.add_task("", total=None, h=h, alpha="—", best="—", left="—")
-            bar.update(
-                tasks[h],
-                completed=s.iteration,
-                total=s.max_iterations or None,
-                alpha=_fmt(s.alpha_rmse_deg),
-                best=_fmt(s.best_rmse_deg),
-                left=s.patience_left,
-            )
-            if s.done:
-                bar.stop_task(tasks[h])
-
-        report = fit(data, out, cfg, sizes, progress=show, baselines=baselines, jobs=jobs)
+    with training_progress() as show:
+        report = fit(
+            data,
+            out,
+            cfg,
+            sizes,
+            progress=lambda h, st: show(f"H={h}", st),
+            baselines=baselines,
+            jobs=jobs,
+        )
 
     table = Table(title=f"curvature estimators on {data} (RMSE in degrees)")
     for col in ("model", "setting", "α", "β", "test", "iterations", "train s"):
