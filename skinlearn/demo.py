@@ -258,6 +258,8 @@ def write_report(
         ),
         "",
         "![uni prediction](models/uni/prediction.png)",
+        "![bi dataset](dataset-bi.png)",
+        "![bi prediction](models/bi/prediction.png)",
         "",
         "## Calibration",
         "",
@@ -287,7 +289,9 @@ def write_report(
         )
     lines += (
         [""]
-        + [f"![{n}](runs/{n}-tracking.png)" for n in runs]
+        + [f"![{n}](runs/{n}-tracking.png) ![{n} error](runs/{n}-error.png)" for n in runs]
+        + ["", "Adapted parameters Θ̂ = [m·L², K, D] over each run:", ""]
+        + [f"![{n} parameters](runs/{n}-params.png)" for n in runs]
         + ["", "## Wall time", "", "| step | s |", "|---|---|"]
     )
     lines += [f"| {k} | {v:.1f} |" for k, v in walls.items()]
