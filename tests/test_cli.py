@@ -98,6 +98,11 @@ def test_a_hardware_flag_overrides_only_its_own_key(tmp_path: Path) -> None:
     assert (cfg.skin.port, cfg.valves.port) == ("COM4", "COM4")
     cfg = rig_config_from_options("sim", "COM4", "COM5", None)
     assert (cfg.skin.port, cfg.valves.port) == ("COM4", "COM5")
+    # a combined board in the file moves as one
+    combined = tmp_path / "combined.toml"
+    combined.write_text('kind = "hardware"\n[skin]\nport = "COM3"\n[valves]\nport = "COM3"\n')
+    cfg = rig_config_from_options(str(combined), "COM7", None, None)
+    assert (cfg.skin.port, cfg.valves.port) == ("COM7", "COM7")
 
 
 def test_demo_quick_help_is_truthful() -> None:

@@ -14,11 +14,13 @@ from test_control_fixtures import FakeRig, ScriptedEstimator, make_bundle
 from skinlearn.calibrate.pwm_map import Calibration
 from skinlearn.control.bundle import load_bundle
 from skinlearn.control.config import NOMINAL_THETA, ControllerConfig
+from skinlearn.control.estimator import EstimatorError
 from skinlearn.control.runner import ControlLoop, run_session
 from skinlearn.control.schema import CONTROL
 from skinlearn.control.trajectory import PRESETS, tabulate
 from skinlearn.control.twin import TruthEstimator, twin_calibration
 from skinlearn.record.inspect import read_session
+from skinlearn.rig.base import RigError
 from skinlearn.rig.sim import SimRig
 
 CAL = twin_calibration()
@@ -295,3 +297,65 @@ def test_a_failing_log_is_a_fault_and_vents(
             out=tmp_path / "y.mcap",
         )
     assert rig.commands[-1][1] == (0.0, 0.0) and len(rig.commands) == 85 + 2
+
+
+@pytest.mark.parametrize(
+    ("spin_s", "expected"),
+    [
+        # asleep to the pre-warm, asleep to the deadline
+        (0.0, [("wait", -500_000), ("prewarm", -500_000), ("wait", 0)]),
+        # a spin shorter than the pre-warm lead: asleep to it, then busy
+        (0.0002, [("wait", -500_000), ("prewarm", -500_000), ("wait", -200_000), ("spin", 0)]),
+        # a longer one: busy from 1 ms before the deadline, through the pre-warm
+        (0.001, [("wait", -1_000_000), ("spin", -500_000), ("prewarm", -500_000), ("spin", 0)]),
+    ],
+)
+def test_tick_sleeps_prewarms_and_spins_in_order(
+    spin_s: float, expected: list[tuple[str, int]]
+) -> None:
+    calls: list[tuple[str, int]] = []
+
+    class Recording(FakeRig):
+        def wait_until(self, t_ns: int) -> None:
+            calls.append(("wait", t_ns))
+            super().wait_until(t_ns)
+
+        def spin_until(self, t_ns: int) -> None:
+            calls.append(("spin", t_ns))
+            super().wait_until(t_ns)
+
+    rig = Recording()
+    cfg = ControllerConfig(warmup=False, prewarm_lead_s=0.0005, spin_s=spin_s)
+    ref = tabulate(PRESETS["uni-low"], 85.0, 1.0, cfg.curvature_limit_rad)
+    loop = ControlLoop(rig, ScriptedEstimator(lambda k: 0.0), CAL, cfg, ref, 85.0)
+    loop._prewarm = lambda: calls.append(("prewarm", rig.t))  # type: ignore[method-assign]
+    rig.connect()
+    loop.start()
+    loop.tick(0)
+    calls.clear()
+    loop.tick(1)
+    deadline = loop.t0_ns + round(loop.period_ns)
+    got = [(kind, t - deadline) for kind, t in calls]
+    assert got == expected
+
+
+def test_a_rig_that_cannot_connect_leaves_no_file(tmp_path: Path) -> None:
+    class Unplugged(FakeRig):
+        def connect(self) -> None:
+            raise RigError("/dev/ttyACM9", "cannot open serial port: no such file")
+
+    out = tmp_path / "run.mcap"
+    with pytest.raises(RigError, match="ttyACM9"):
+        est = ScriptedEstimator(lambda k: 0.0)
+        run_session(Unplugged(), est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
+                    duration_s=1.0, rate_hz=85.0, out=out)  # fmt: skip
+    assert not out.exists()
+
+
+def test_a_bundle_the_rig_cannot_feed_is_refused_after_connect_and_vents(tmp_path: Path) -> None:
+    rig = FakeRig()
+    est = ScriptedEstimator(lambda k: 0.0, features=("pwm_a", "skin_c"))
+    with pytest.raises(EstimatorError, match="skin_c"):
+        run_session(rig, est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
+                    duration_s=1.0, rate_hz=85.0, out=tmp_path / "run.mcap")  # fmt: skip
+    assert rig.closed and not (tmp_path / "run.mcap").exists()

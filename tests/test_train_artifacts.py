@@ -1,6 +1,8 @@
 """models/NAME/: every artifact written, weights load with weights_only=True, round trip."""
 
 import json
+import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -8,7 +10,7 @@ import torch
 from twin_data import small
 
 from skinlearn.data.schema import DatasetError, manifest_hash
-from skinlearn.train import artifacts
+from skinlearn.train import TrainError, artifacts
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.evaluate import evaluate, predict
 from skinlearn.train.loop import FitReport, Status, fit
@@ -116,3 +118,22 @@ def test_parallel_sweep_gives_the_sequential_results(tmp_path: Path) -> None:
 def test_a_failing_candidate_in_a_worker_raises_its_error(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="no_such_dataset"):
         fit(tmp_path / "no_such_dataset", tmp_path / "m", CFG, hidden=(4, 8), jobs=2)
+
+
+def test_an_error_stops_the_running_candidates(tmp_path: Path) -> None:
+    """A progress callback that fails stops the sweep at once: the workers still training
+    (for minutes, with this limit) are stopped, not waited for."""
+
+    def fail(h: int, s: Status) -> None:
+        raise RuntimeError("display broke")
+
+    long = replace(CFG, max_epochs=100_000, patience=10**6)
+    t0 = time.monotonic()
+    with pytest.raises(RuntimeError, match="display broke"):
+        fit(small(), tmp_path / "m", long, hidden=(4, 8), jobs=2, progress=fail)
+    assert time.monotonic() - t0 < 60  # a full run of either candidate takes far longer
+
+
+def test_negative_jobs_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(TrainError, match="jobs must be >= 0"):
+        fit(small(), tmp_path / "m", CFG, hidden=(4, 8), jobs=-1)

@@ -58,13 +58,16 @@ def rig_config_from_options(
     rig: str, skin_port: str | None, valve_port: str | None, natnet_server: str | None
 ) -> RigConfig:
     """The rig a command was pointed at. Any hardware flag makes it a hardware rig; each flag
-    overrides only its own key of the TOML. The valves go on the skin port (one combined
-    board) only when neither ``--valve-port`` nor the TOML names a valve port."""
+    overrides only its own key of the TOML. ``--skin-port`` alone also moves the valves when
+    they are on one combined board: when the TOML names no valve port, or the same port for
+    both."""
     cfg = load_rig_config(rig)
     if skin_port or valve_port or natnet_server:
         if valve_port:
             valves = valve_port
-        elif skin_port and not names_key(rig, "valves", "port"):
+        elif skin_port and (
+            not names_key(rig, "valves", "port") or cfg.valves.port == cfg.skin.port
+        ):
             valves = skin_port
         else:
             valves = cfg.valves.port

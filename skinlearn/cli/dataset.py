@@ -151,7 +151,9 @@ def build_cmd(
         f"decoded {result.decoded:,} messages on the build's topics ({result.messages:,} in the "
         f"files) in {result.decode_s:.2f} s: {rate:,.0f} msg/s; whole build {result.total_s:.2f} s"
     )
-    console.print(f"features {', '.join(m.features)} at {m.rate_hz:g} Hz; wrote {result.folder}")
+    console.print(
+        escape(f"features {', '.join(m.features)} at {m.rate_hz:g} Hz; wrote {result.folder}")
+    )
 
 
 @app.command("info")
@@ -213,7 +215,7 @@ def info_cmd(
     if plot:
         sid = session or info.sessions[0].session
         path = plot_session(folder, plot_out or folder / f"{sid}.png", sid)
-        console.print(f"wrote {path}")
+        console.print(escape(f"wrote {path}"))
 
 
 @app.command("import")

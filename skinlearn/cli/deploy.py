@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from skinlearn.cli.common import console
@@ -45,4 +46,4 @@ def deploy_cmd(
     t.add_row("test RMSE (training)", f"{rep.test_rmse_deg:.3f}°")
     t.add_row("files", "model.onnx, calibration.json, controller.toml")
     console.print(t)
-    console.print(f"run it: skinlearn run {rep.bundle} --trajectory uni-low")
+    console.print(escape(f"run it: skinlearn run {rep.bundle} --trajectory uni-low"))

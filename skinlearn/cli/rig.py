@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 from rich.live import Live
+from rich.markup import escape
 from rich.table import Table
 
 from skinlearn.cli.common import console
@@ -95,4 +96,4 @@ def config_cmd(
         typer.echo(text, nl=False)
     else:
         out.write_text(text)
-        console.print(f"wrote {out}")
+        console.print(escape(f"wrote {out}"))

@@ -25,6 +25,7 @@ from skinlearn.cli.common import (
     ValvePortOpt,
     console,
     rig_config_from_options,
+    with_twin_seed,
 )
 from skinlearn.config import dumps_toml
 from skinlearn.control.bundle import load_bundle
@@ -138,7 +139,10 @@ def run_cmd(
             "first (default: the controller config's, on).",
         ),
     ] = None,
-    seed: Annotated[int | None, typer.Option(help="Reseed the twin (sim only).")] = None,
+    seed: Annotated[
+        int | None,
+        typer.Option(help="Seeds the twin (default: twin.seed of the rig TOML, 0 for --rig sim)."),
+    ] = None,
     rt_priority: Annotated[
         int,
         typer.Option(
@@ -159,8 +163,10 @@ def run_cmd(
     if trajectory is None:
         trajectory = "bi-low" if len(b.features) > 2 else "uni-low"
     traj = parse_trajectory(trajectory)
-    rig_cfg = rig_config_from_options(rig, skin_port, valve_port, natnet_server)
-    the_rig = open_rig(rig_cfg, seed=seed)
+    rig_cfg = with_twin_seed(
+        rig_config_from_options(rig, skin_port, valve_port, natnet_server), seed
+    )
+    the_rig = open_rig(rig_cfg)
     if out is None:
         stem = (
             trajectory
@@ -173,11 +179,12 @@ def run_cmd(
         "bundle": str(bundle),
         "trajectory_spec": trajectory,
         "rig_spec": rig,
-        "seed": seed,
         "paper_law": paper,
         "model_metadata": b.estimator.metadata,
         "rig_toml": dumps_toml(rig_cfg),
     }
+    if rig_cfg.kind == "sim":  # --seed, else the rig TOML's twin.seed
+        meta["twin_seed"] = rig_cfg.twin.seed
     console.print(
         f"running {traj.name} at {b.rate_hz:g} Hz on "
         f"{the_rig.info.description or the_rig.info.kind} → {out}"
@@ -236,7 +243,7 @@ def run_cmd(
         signal.signal(signal.SIGTERM, previous)
     console.print(result_table(result, f"run {out.name}"))
     for f in (str(out), *result.figures):
-        console.print(f"wrote {f}")
+        console.print(escape(f"wrote {f}"))
     if result.ended == "interrupted":
         console.print("interrupted: vented")
         raise typer.Exit(130)

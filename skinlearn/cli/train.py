@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -238,7 +239,7 @@ def train_cmd(
             f"{split} RMSE {own:.3f}° vs the better baseline's {better:.3f}°: "
             f"{abs(gain):.0f} % {'lower' if gain >= 0 else 'higher'}"
         )
-    console.print(f"wrote {report.out}")
+    console.print(escape(f"wrote {report.out}"))
 
 
 def evaluate_cmd(
@@ -283,4 +284,4 @@ def evaluate_cmd(
             plot,
             title=f"{model.name} on {data.name}: session {ev.blocks[0].session}",
         )
-        console.print(f"wrote {plot}")
+        console.print(escape(f"wrote {plot}"))

@@ -88,12 +88,13 @@ class ControllerConfig:
             estimator's state is not advanced), so that the tick itself runs with warmer
             caches. Measured here: the first ONNX step after an 11 ms sleep takes ~0.3–0.45
             ms, ~0.07–0.15 ms after the pre-warm. 0 turns it off.
-        spin_s: 0.0 — busy-wait this long before each deadline instead of sleeping (set it
-            ≥ ``prewarm_lead_s`` to spin from the pre-warm on). On a PC with a core to spare
-            for the controller it keeps the CPU awake and the caches warm (tick compute p99
-            on the twin in real time 0.35 ms with 1 ms, 0.66–0.76 ms without). Off by
-            default: on this 2-vCPU virtual machine the spinning starved the emulated boards
-            in the other process (their stream stalled for 25–27 ms, twice in three runs).
+        spin_s: 0.0 — busy-wait this long before each deadline instead of sleeping (from
+            before the pre-warm if it is longer than ``prewarm_lead_s``); the loop yields to
+            the process's other threads on every turn. On a PC with a core to spare for the
+            controller it keeps the CPU awake and the caches warm: against the emulator,
+            tick compute p99 0.46 ms with 1 ms, 0.58–0.64 ms without. Off by default: on this
+            2-vCPU virtual machine the spinning starved the emulated boards in the other
+            process (their stream went silent for 32–62 ms, docs/control.md).
 
     Session:
         rate_hz: None — the tick rate; None takes the bundle's (the estimator's) rate, which

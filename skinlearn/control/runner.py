@@ -260,14 +260,10 @@ class ControlLoop:
         rig = self.rig
         scheduled = self.t0_ns + round(j * self.period_ns)
         if self.prewarm_ns and rig.now_ns() < scheduled - self.prewarm_ns:
-            rig.wait_until(scheduled - self.prewarm_ns)
+            self._wait(scheduled - self.prewarm_ns, scheduled)
             if rig.now_ns() <= scheduled - self.prewarm_ns // 2:  # never into the deadline
                 self._prewarm()
-        if self.spin_ns:
-            rig.wait_until(scheduled - self.spin_ns)  # at once if that has passed
-            rig.spin_until(scheduled)
-        else:
-            rig.wait_until(scheduled)
+        self._wait(scheduled, scheduled)
         c0 = time.perf_counter_ns()
         cpu0 = time.thread_time_ns()
         now = rig.now_ns()
@@ -338,6 +334,17 @@ class ControlLoop:
             self.log.kick()
         self.ticks_done = j + 1
         self.timing[j] = (late, time.perf_counter_ns() - c0, c1 - c0, time.thread_time_ns() - cpu0)
+
+    def _wait(self, t_ns: int, deadline_ns: int) -> None:
+        """Until ``t_ns``: asleep, and busy for whatever part lies within ``spin_s`` of the
+        deadline."""
+        spin_from = deadline_ns - self.spin_ns
+        if self.spin_ns and t_ns > spin_from:
+            if self.rig.now_ns() < spin_from:
+                self.rig.wait_until(spin_from)
+            self.rig.spin_until(t_ns)
+        else:
+            self.rig.wait_until(t_ns)
 
     def _prewarm(self) -> None:
         """Run the tick's computations on the previous inputs and discard the results (the
@@ -587,7 +594,8 @@ def run_session(
             permitted); the log's writer thread keeps the normal policy.
 
     Ctrl-C ends the session cleanly (``ended="interrupted"``). A fault (watchdog, curvature
-    limit, a device, the log) vents, finishes the file and raises :class:`SessionFault`.
+    limit, a device, the log) vents, finishes the file and raises :class:`SessionFault`. A rig
+    that fails to connect raises its :class:`RigError` and writes no file.
     """
     cfg = cfg or ControllerConfig()
     rate = rate_hz or cfg.rate_hz or float(getattr(estimator, "rate_hz", DEFAULT_RATE_HZ))
@@ -596,39 +604,50 @@ def run_session(
     reference = tabulate(trajectory, rate, duration_s, cfg.curvature_limit_rad)
     result = RunResult(trajectory=trajectory.name, rate_hz=rate, duration_s=duration_s)
     wall0 = time.monotonic()
-    info = rig.info
+    # Connect first: a rig that cannot connect (a missing port, no NatNet server) raises its
+    # RigError here and leaves no file behind.
+    rig.connect()
     writer: cschema.ControlWriter | None = None
     session_log: SessionLog | None = None
-    if out is not None:
-        channel_meta = schema.channel_metadata(info)
-        writer = cschema.ControlWriter(
-            out, channel_metadata=channel_meta, pose_bodies=(info.base_body, info.tip_body)
-        )
-        result.path = str(out)
-        writer.metadata(
-            "session",
-            {
-                "software": f"skinlearn {__version__}",
-                "kind": "control",
-                "trajectory": trajectory.name,
-                "rate_hz": rate,
-                "duration_s": duration_s,
-                "rig": dataclasses.asdict(info),
-                "controller_config": dataclasses.asdict(cfg),
-                "features": list(estimator.features),
-                **(metadata or {}),
-            },
-        )
-        writer.attachment("calibration.json", "application/json", calibration.to_json().encode())
-        session_log = SessionLog(writer)  # its thread starts before any priority change
-    loop = ControlLoop(rig, estimator, calibration, cfg, reference, rate, session_log)
+    try:
+        info = rig.info  # after connect: the hardware rig learns the mocap rate there
+        loop = ControlLoop(rig, estimator, calibration, cfg, reference, rate)  # checks features
+        if out is not None:
+            channel_meta = schema.channel_metadata(info)
+            writer = cschema.ControlWriter(
+                out, channel_metadata=channel_meta, pose_bodies=(info.base_body, info.tip_body)
+            )
+            result.path = str(out)
+            writer.metadata(
+                "session",
+                {
+                    "software": f"skinlearn {__version__}",
+                    "kind": "control",
+                    "trajectory": trajectory.name,
+                    "rate_hz": rate,
+                    "duration_s": duration_s,
+                    "rig": dataclasses.asdict(info),
+                    "controller_config": dataclasses.asdict(cfg),
+                    "features": list(estimator.features),
+                    **(metadata or {}),
+                },
+            )
+            writer.attachment(
+                "calibration.json", "application/json", calibration.to_json().encode()
+            )
+            session_log = SessionLog(writer)  # its thread starts before any priority change
+            loop.log = session_log
+    except BaseException:
+        rig.close()  # vents
+        if writer is not None:
+            writer.close()
+        raise
     result.planned_ticks = loop.n_ticks
     result.warmup_ticks = loop.n_warm
     failure: RigError | None = None
     policy = set_realtime_priority(rt_priority)
     with frozen_heap():
         try:
-            rig.connect()
             loop.start()
             last = 0.0
             for j in range(loop.n_ticks):

@@ -103,8 +103,9 @@ class Rig(ABC):
         """Like :meth:`wait_until`, but busy-wait where the rig runs in real time.
 
         For the last fraction of a millisecond before a deadline: a thread that sleeps lets
-        its CPU idle and its caches go cold, and wakes up late on a busy machine. Rigs on
-        virtual time just advance to ``t_ns``."""
+        its CPU idle and its caches go cold, and wakes up late on a busy machine. The loop
+        yields (``time.sleep(0)``) on every turn, so the process's other threads — the serial
+        and NatNet readers — still run. Rigs on virtual time just advance to ``t_ns``."""
         self.wait_until(t_ns)
 
     @abstractmethod

@@ -21,6 +21,7 @@ from skinlearn.kinematics import curvature_from_poses
 from skinlearn.rig.base import RigError
 from skinlearn.rig.config import RigConfig
 from skinlearn.rig.frames import MocapFrame
+from skinlearn.rig.hardware import IDENTIFY_TIMEOUT_S
 from skinlearn.rig.natnet.client import NatNetClient, NatNetClientConfig
 from skinlearn.rig.serial import link as serial_link
 from skinlearn.rig.serial.link import BoardPort, SkinLink, ValveLink
@@ -51,7 +52,6 @@ PORT_FIX = (
     "(`sudo usermod -aG dialout $USER`, then log in again); close the Arduino serial monitor"
 )
 FIRMWARE_FIX = "flash the firmware: `make firmware`, then upload (see docs/protocol.md)"
-IDENTIFY_TIMEOUT_S = 3.0  # opening an Arduino's port resets it; it answers after ~2 s
 OTHER_BOARD_GRACE_S = 0.5  # once the other board has answered, how long to wait for this one
 
 BoardKind = str  # "skin" or "valve"
@@ -208,7 +208,7 @@ class Doctor:
                 self.add(
                     "skin board",
                     FAIL,
-                    f"no answer to identify within {IDENTIFY_TIMEOUT_S:g} s",
+                    f"no answer to identify on {skin.port.name} within {IDENTIFY_TIMEOUT_S:g} s",
                     FIRMWARE_FIX + "; check the baud rate (115200)",
                 )
             return
@@ -335,7 +335,7 @@ class Doctor:
                 self.add(
                     "valve board",
                     FAIL,
-                    f"no answer to identify within {IDENTIFY_TIMEOUT_S:g} s",
+                    f"no answer to identify on {port.name} within {IDENTIFY_TIMEOUT_S:g} s",
                     FIRMWARE_FIX + "; check the baud rate (115200)",
                 )
             return None

@@ -127,7 +127,7 @@ class HardwareRig(Rig):
     def spin_until(self, t_ns: int) -> None:
         clock = time.monotonic_ns
         while clock() < t_ns:
-            pass
+            time.sleep(0)  # lets the other threads (and the GIL) go for a moment
 
     def _need(self) -> tuple[SkinLink, ValveLink, NatNetClient]:
         if self.skin is None or self.valves is None or self.mocap is None:

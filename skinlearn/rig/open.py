@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import tomllib
 from pathlib import Path
 
@@ -34,15 +33,12 @@ def names_key(spec: str | Path, table: str, key: str) -> bool:
     return isinstance(section, dict) and key in section
 
 
-def open_rig(cfg: RigConfig, seed: int | None = None) -> Rig:
-    """The rig described by ``cfg`` (not yet connected; use it as a context manager).
-
-    ``seed`` reseeds the twin (so sessions recorded with different seeds differ)."""
+def open_rig(cfg: RigConfig) -> Rig:
+    """The rig described by ``cfg`` (not yet connected; use it as a context manager)."""
     if cfg.kind == "sim":
         from skinlearn.rig.sim import SimRig
 
-        twin = cfg.twin if seed is None else dataclasses.replace(cfg.twin, seed=seed)
-        return SimRig(twin, max_duty=cfg.max_duty, realtime=cfg.realtime)
+        return SimRig(cfg.twin, max_duty=cfg.max_duty, realtime=cfg.realtime)
     from skinlearn.rig.hardware import HardwareRig
 
     return HardwareRig(cfg)

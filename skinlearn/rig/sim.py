@@ -69,7 +69,7 @@ class SimRig(Rig):
         if self.realtime:
             clock, wall = time.monotonic_ns, self._wall0_ns + t_ns
             while clock() < wall:
-                pass
+                time.sleep(0)  # lets the other threads (and the GIL) go for a moment
         self.wait_until(t_ns)
 
     def set_pwm(self, duty: Sequence[float]) -> None:

@@ -53,8 +53,8 @@ class TrainConfig:
 
         lr: Adam learning rate. The paper's (MATLAB's default) is 1e-3; the default 2e-3 is
             measured on the pipeline's paper-scale uni twin data with the other defaults: H = 30
-            stops after 62–70 s at 0.27–0.29° test RMSE (seeds 0, 1), where 1e-3 needs 184 s
-            for 0.26° (or, stopped at a 2 % gain, 52 s for 0.35°).
+            stops after 54–70 s at 0.288° test RMSE (seed 0; seed 1: 62 s, 0.269°), where 1e-3
+            needs 184 s for 0.256° with a 1 % gain, or stops after 52 s at 0.347° with 2 %.
         weight_decay: L2 regularisation 1e-4, *coupled* (added to the gradient, torch
             ``Adam(weight_decay=…)``), as MATLAB's L2Regularization is, not AdamW; applied to
             weights only (MATLAB's BiasL2Factor is 0).

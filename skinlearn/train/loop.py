@@ -7,6 +7,7 @@ Read :func:`train` top to bottom; every option is explained in :mod:`skinlearn.t
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import multiprocessing
@@ -16,6 +17,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from queue import Empty
 from typing import Any
 
 import numpy as np
@@ -455,28 +457,55 @@ def _train_in_child(cfg: TrainConfig, data: str | Path, queue: Any) -> TrainResu
     return train(cfg, data, report if queue is not None else None)
 
 
+def _usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def _train_parallel(
     configs: list[TrainConfig],
     data: str | Path,
     progress: Callable[[int, Status], None] | None,
     jobs: int,
 ) -> list[TrainResult]:
-    """Train ``configs`` in ``jobs`` spawned processes; results in the order of ``configs``."""
+    """Train ``configs`` in ``jobs`` spawned processes; results in the order of ``configs``.
+
+    The first error (a worker's, or the progress callback's) cancels the candidates not yet
+    started, stops waiting for the running ones and is raised at once. Spawned workers
+    re-import the caller's main module: scripts that call this need the usual
+    ``if __name__ == "__main__":`` guard."""
     ctx = multiprocessing.get_context("spawn")  # not fork: torch's thread pools do not survive it
-    with ctx.Manager() as manager, ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
-        queue = manager.Queue() if progress is not None else None
-        futures = [pool.submit(_train_in_child, c, data, queue) for c in configs]
-        pending = set(futures)
-        while pending:
-            finished, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
-            while queue is not None and not queue.empty():
-                h, s = queue.get()
-                if progress is not None:
-                    progress(h, s)
-            for f in finished:
-                r = f.result()  # a worker's TrainError is raised here
-                if progress is not None:
-                    progress(r.config.hidden, _done(r))
+    with contextlib.ExitStack() as stack:
+        queue: Any = None
+        if progress is not None:
+            queue = stack.enter_context(ctx.Manager()).Queue()
+        pool = ProcessPoolExecutor(jobs, mp_context=ctx)
+        try:
+            futures = [pool.submit(_train_in_child, c, data, queue) for c in configs]
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                while progress is not None:
+                    try:
+                        h, st = queue.get_nowait()
+                    except Empty:
+                        break
+                    progress(h, st)
+                for f in finished:
+                    r = f.result()  # a worker's error is raised here
+                    if progress is not None:
+                        progress(r.config.hidden, _done(r))
+        except BaseException:
+            # a running candidate would otherwise train on for minutes, and the interpreter
+            # waits for it at exit; the executor has no public way to stop a running call
+            workers = getattr(pool, "_processes", None) or {}
+            for worker in list(workers.values()):
+                worker.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown()
         return [f.result() for f in futures]
 
 
@@ -494,16 +523,19 @@ def fit(
     ``out/candidates/hH`` when there are several). ``progress(hidden, status)`` follows
     training; its last call for a candidate has ``status.done``.
 
-    ``jobs`` > 1 trains that many candidates at once, each in its own process with
-    ``cfg.threads`` torch threads (0: one per CPU). A candidate's result does not depend on
-    ``jobs``: each is seeded alone and runs the same single-threaded kernels.
+    ``jobs``: how many candidates train at once, each in its own process with ``cfg.threads``
+    torch threads; 1 (the default) trains them one after the other in this process, 0 takes
+    one per CPU this process may use (the CLI's default). A candidate's result does not depend
+    on ``jobs``: each is seeded alone and runs the same kernels with the same thread count.
     """
     from skinlearn.train import artifacts
 
     hidden = (cfg.hidden,) if hidden is None else tuple(hidden)
     if not hidden:
         raise TrainError("no hidden sizes given")
-    jobs = min(len(hidden), jobs if jobs > 0 else os.cpu_count() or 1)
+    if jobs < 0:
+        raise TrainError(f"jobs must be >= 0 (0: one per CPU), got {jobs}")
+    jobs = min(len(hidden), jobs or _usable_cpus())
     t0 = time.perf_counter()
     configs = [replace(cfg, hidden=h) for h in hidden]
     if jobs == 1:
