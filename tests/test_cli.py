@@ -132,3 +132,21 @@ def test_sim_run_keeps_the_config_seed_unless_seed_is_given(
         result = runner.invoke(app, [*base, "--config", str(cfg), *extra])
         assert result.exit_code == 0, result.output
     assert seeds == [5, 2]
+
+
+def test_usage_errors_through_the_entry_point_exit_2_with_the_flag_named(tmp_path: Path) -> None:
+    """The installed command (not CliRunner): a bad option value is a usage message, exit 2,
+    naming the flags the user typed."""
+    import subprocess
+    import sys
+
+    res = subprocess.run(
+        [sys.executable, "-m", "skinlearn", "record", "--hold-min", "2", "--hold-max", "1"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert res.returncode == 2, res.stderr
+    assert "need 0 < --hold-min <= --hold-max" in res.stderr
+    assert "Traceback" not in res.stderr and not (tmp_path / "data").exists()

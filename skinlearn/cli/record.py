@@ -31,6 +31,18 @@ from skinlearn.rig.open import open_rig
 PAPER_RATE_HZ = {"uni": 85.0, "bi": 60.0, "steps": 85.0}
 
 
+# PatternConfig's fields as record's options name them
+FLAGS = {
+    "duration_s": "--duration",
+    "level_min": "--level-min",
+    "level_max": "--level-max",
+    "hold_min_s": "--hold-min",
+    "hold_max_s": "--hold-max",
+    "rate_min_hz": "--switch-min",
+    "rate_max_hz": "--switch-max",
+}
+
+
 def _schedule(
     pattern: str, duration: float | None, seed: int, warmup: bool, **params: float
 ) -> tuple[Schedule, dict[str, object]]:
@@ -49,7 +61,10 @@ def _schedule(
             **params,  # type: ignore[arg-type]
         )
     except ValueError as e:
-        raise typer.BadParameter(str(e)) from e
+        message = str(e)
+        for field, flag in FLAGS.items():  # the user typed flags, not field names
+            message = message.replace(field, flag)
+        raise typer.BadParameter(message) from e
     return generate(cfg), {"pattern": dataclasses.asdict(cfg)}
 
 
