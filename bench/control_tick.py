@@ -13,8 +13,10 @@ In one run:
    (with the pre-warm; thread CPU time beside the wall time shows what preemption adds);
 3. **85 Hz against ``skinlearn rig emulate``** — the hardware rig (serial boards on ptys,
    NatNet on 127.0.0.1) for ``--seconds``: ticks against planned, late ticks (> 2 ms after
-   their deadline: missed deadlines), lateness p99, tick compute p99; plus a sleep-only loop
-   at the same rate as the scheduler's own baseline.
+   their deadline: missed deadlines), lateness p99, tick compute p99; plus two baselines of
+   the machine's own: a sleep-only loop at the same rate just before, and an idle process
+   beside the run that notes when it wakes late (``common.StallWatch``), with the late ticks
+   that fall in one of its stalls, and the hypervisor's steal time over the run.
 
 Goals (issue 8): tick compute p99 ≤ 0.5 ms; at 85 Hz against the emulator no missed deadline
 in 60 s. ``--rt-priority N`` runs the ticks under SCHED_FIFO (Linux, if permitted);
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import shutil
 import tempfile
@@ -39,15 +42,23 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from common import sleep_baseline, start_emulator
+from common import StallWatch, coinciding, sleep_baseline, start_emulator
 from torch import nn
 
 from skinlearn.control.bundle import load_bundle
 from skinlearn.control.config import ControllerConfig
 from skinlearn.control.estimator import OnnxEstimator
 from skinlearn.control.logger import SessionLog
-from skinlearn.control.runner import COMPUTE, CPU, LATE, ControlLoop, SessionFault, run_session
-from skinlearn.control.schema import ControlWriter
+from skinlearn.control.runner import (
+    COMPUTE,
+    CPU,
+    LATE,
+    LATE_THRESHOLD_NS,
+    ControlLoop,
+    SessionFault,
+    run_session,
+)
+from skinlearn.control.schema import CONTROL, ControlWriter
 from skinlearn.control.trajectory import PRESETS, tabulate
 from skinlearn.control.twin import twin_calibration
 from skinlearn.rig.hardware import HardwareRig
@@ -191,6 +202,23 @@ def tick_compute(
     }
 
 
+def late_ticks(mcap: Path, period_ns: int) -> tuple[np.ndarray, int]:
+    """From a session's control log: the late ticks as (due, started) ns, and how many ticks
+    sent their command after the next tick was due (overran their period)."""
+    from mcap.reader import make_reader
+
+    late, overran = [], 0
+    with mcap.open("rb") as f:
+        for _, _, msg in make_reader(f).iter_messages(topics=[CONTROL.name]):
+            rec = json.loads(msg.data)
+            late_ns = round(rec["late_us"] * 1e3)
+            if late_ns > LATE_THRESHOLD_NS:
+                late.append((msg.log_time - late_ns, msg.log_time))
+            if late_ns + rec["command_us"] * 1e3 > period_ns:
+                overran += 1
+    return np.asarray(late, dtype=np.int64).reshape(-1, 2), overran
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bundle", type=Path, help="a bundle (default: an exported LSTM)")
@@ -253,6 +281,7 @@ def main() -> None:
                 cfg = dataclasses.replace(cfg, watchdog_ticks=args.watchdog_ticks)
                 print(f"(skin watchdog relaxed to {args.watchdog_ticks} ticks for this run)")
             est.reset()
+            watcher = StallWatch(args.seconds + 3.0, folder)
             try:
                 r = run_session(
                     rig,
@@ -268,6 +297,7 @@ def main() -> None:
             except SessionFault as e:  # a finding, not a crash of the bench
                 print(f"FAULT: {e}")
                 r = e.result
+            stalls, stolen = watcher.result()
         finally:
             emu.terminate()
             emu.wait(timeout=10)
@@ -281,6 +311,16 @@ def main() -> None:
               f" µs, max {r.compute_max_ms * 1e3:.1f} µs; cpu p99 {r.cpu_p99_ms * 1e3:.1f} µs; "
               f"skin frames {r.skin_frames}, mocap frames {r.mocap_frames}; longest skin "
               f"silence {r.max_skin_silence_ms:.1f} ms")  # fmt: skip
+        late, overran = late_ticks(folder / "emulated.mcap", round(1e9 / rate))
+        long = (stalls[:, 1] - stalls[:, 0]) * 1e-6 if len(stalls) else np.zeros(0)
+        print(f"an idle process beside it (1 ms sleeps) woke > 2 ms late {(long > 2).sum()} "
+              f"times, longest {long.max() if len(long) else 0:.1f} ms; late ticks during "
+              f"such a stall: {coinciding(late, stalls)} of {len(late)}; ticks whose command "
+              f"went out after the next tick was due: {overran}")  # fmt: skip
+        if stolen is not None:
+            share = stolen / (1e3 * (args.seconds + 3.0) * (os.cpu_count() or 1))
+            print(f"hypervisor steal over the run: {stolen:.0f} ms of CPU time "
+                  f"({share:.2%} of the CPUs)")  # fmt: skip
         untrained = "" if args.bundle else " (an untrained LSTM: pass --bundle for real figures)"
         print(f"tracking RMSE (mocap) {r.rmse_tracking_mocap_deg:.2f}°, estimation RMSE "
               f"{r.rmse_estimation_mocap_deg:.2f}°{untrained}")  # fmt: skip
