@@ -4,7 +4,7 @@ In one run:
 
 1. **estimator step** — the same LSTM (H = 30, the paper's size; F = 2 and 4 inputs) stepped
    one sample at a time by onnxruntime (through ``skinlearn.control.estimator.OnnxEstimator``,
-   FACTS §10 session settings) and by torch eager (``torch.no_grad``, one thread), interleaved
+   sources §10 session settings) and by torch eager (``torch.no_grad``, one thread), interleaved
    in blocks; p50/p99 back to back, and — what a control loop sees — each call after an
    11.8 ms sleep;
 2. **tick compute** — ``ControlLoop.tick`` on the twin, everything in the tick except the

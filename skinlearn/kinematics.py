@@ -4,7 +4,7 @@ Quaternions are ``(x, y, z, w)`` tuples (NatNet's order), unit length, Hamilton 
 Plain ``math`` on tuples: these run per mocap frame in real-time loops, where small numpy
 arrays cost more than they save.
 
-Degree of curvature (FACTS §7). For a constant-curvature segment the bending angle
+Degree of curvature (sources §7). For a constant-curvature segment the bending angle
 :math:`\theta = \kappa\ell` equals the rotation of the tip frame relative to the base frame about
 the bending-plane normal :math:`n`. With the relative rotation
 :math:`r = q_{base}^{-1} q_{tip} = (\mathbf v, w)`, its twist about :math:`n` (the swing–twist

@@ -43,7 +43,7 @@ def test_regressor_identity(q: float, qd: float, qd_r: float, qdd_r: float) -> N
 
 @pytest.mark.parametrize("q", [-1.2, -0.3, 0.0, 0.05, 0.7, 1.1])
 def test_regressor_matches_closed_forms_of_facts(q: float) -> None:
-    """Y[0] with q̇ = 0 is f(q)q̈_r, f from FACTS §3: the closed form, or below |q| = 0.2
+    """Y[0] with q̇ = 0 is f(q)q̈_r, f from sources §3: the closed form, or below |q| = 0.2
     (where the closed form cancels) the series 1/36 − q²/720 + q⁴/33600."""
     if abs(q) < 0.2:
         f = 1 / 36 - q**2 / 720 + q**4 / 33600

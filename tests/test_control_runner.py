@@ -214,7 +214,7 @@ def test_reference_is_checked_before_anything_moves() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(PRESETS))
 def test_theta_bounded_over_120_s_with_noise_and_lag(name: str) -> None:
-    """FACTS §2's condition (estimate = truth lagged 30 ms + 1° white noise), 120 s: Θ̂ stays
+    """sources §2's condition (estimate = truth lagged 30 ms + 1° white noise), 120 s: Θ̂ stays
     within the bounds and near the nominal model; the tracking holds."""
     rate = _rate(name)
     rig = SimRig()

@@ -28,7 +28,7 @@ from skinlearn.sim.config import TwinConfig
 
 
 def test_paper_totals() -> None:
-    # FACTS §1: uni 115,410 points → 80,786 / 17,312 / 17,312; bi 107,090 → 74,962 / 16,064 ×2
+    # sources §1: uni 115,410 points → 80,786 / 17,312 / 17,312; bi 107,090 → 74,962 / 16,064 ×2
     assert split_totals(115_410) == (80_786, 17_312, 17_312)
     assert split_totals(107_090) == (74_962, 16_064, 16_064)
     # 0.15 × 115,410 = 17,311.5 exactly: half up, and no binary rounding of 0.15 in the way

@@ -1,6 +1,6 @@
 r"""Fit the calibration from a recorded step experiment.
 
-Per compartment (FACTS §1, the paper's procedure):
+Per compartment (sources §1, the paper's procedure):
 
 1. the steady curvature :math:`\theta_{ss,i}` of each PWM level (the mean mocap curvature over
    the level's last steady window) gives the torque :math:`\tau_i = K_{nom}|\theta_{ss,i}|`;

@@ -109,7 +109,8 @@ def record_cmd(
         ),
     ] = None,
     out: Annotated[
-        Path | None, typer.Option(help="MCAP file (default: data/raw/<time>-<pattern>.mcap).")
+        Path | None,
+        typer.Option(help="MCAP file (default: data/raw/<time>-<pattern>-s<seed>.mcap)."),
     ] = None,
     rig: RigOpt = "sim",
     skin_port: SkinPortOpt = None,

@@ -2,7 +2,7 @@ r"""Torque → PWM at tick speed: the calibration's map with its cubics precompu
 
 :meth:`skinlearn.calibrate.pwm_map.Calibration.duty_for_torque` builds a numpy ``Polynomial``
 on every call (20–100 µs). :class:`TorqueToDuty` evaluates the same cubics by Horner's rule on
-plain floats, with exactly the same rules (FACTS §1; ``docs/calibration.md``):
+plain floats, with exactly the same rules (sources §1; ``docs/calibration.md``):
 
 .. math::
 

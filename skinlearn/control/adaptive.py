@@ -1,7 +1,7 @@
 r"""Slotine–Li adaptive tracking control of the PCC segment, with the usual robustifications.
 
 With the curvature :math:`q` (rad), the reference :math:`q_d(t)` and its derivatives
-(FACTS §2; Slotine & Li 1987 — the paper's minus sign in :math:`s` is a typo):
+(sources §2; Slotine & Li 1987 — the paper's minus sign in :math:`s` is a typo):
 
 .. math::
 

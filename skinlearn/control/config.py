@@ -18,7 +18,7 @@ from skinlearn.config import ConfigError, dumps_toml, load_toml
 Triple = tuple[float, float, float]
 
 # The paper's nominal model in the calibration's torque units (τ = K_nom·θ_ss, K_nom = 1
-# Nm/rad): m1·L1² = 0.110 kg × (0.124 m)² (FACTS §1, before the skins), K = K_nom, D = 0.2.
+# Nm/rad): m1·L1² = 0.110 kg × (0.124 m)² (sources §1, before the skins), K = K_nom, D = 0.2.
 NOMINAL_THETA: Triple = (0.110 * 0.124**2, 1.0, 0.2)
 
 
@@ -26,21 +26,21 @@ NOMINAL_THETA: Triple = (0.110 * 0.124**2, 1.0, 0.2)
 class ControllerConfig:
     """Gains, robustification, the q̇ filter, safety limits and the tick rate.
 
-    Slotine–Li law (FACTS §1, the paper's values):
+    Slotine–Li law (sources §1, the paper's values):
         lambda_per_s: 3.2 — λ, the error's decay rate on s = 0 (1/s).
         gamma: (1.2, 1.2, 1.2) — the diagonal of Γ (the paper's scalar Γ = 1.2).
         kd: 0.8 — K_D (Nms/rad).
         theta0: (0.6, 0.1, 0.1) — Θ̂(0) = [m·L², K, D], deliberately far from the nominal
             values (the paper's choice; m·L² is ~300× too large, K and D too small).
 
-    Robustification (FACTS §2; Ioannou & Sun 1996):
+    Robustification (sources §2; Ioannou & Sun 1996):
         projection: true — keep Θ̂ in [theta_min, theta_max] after every update.
         theta_min: (1e-4, 0.05, 0.01) — every parameter stays positive: m·L² ≥ 1e-4 kg·m²
             (a 20 g, 7 cm segment), K ≥ 0.05 Nm/rad, D ≥ 0.01 Nms/rad (a twentieth of the
             nominal values).
         theta_max: (1.0, 5.0, 1.0) — m·L² ≤ 1 (the bound contains the paper's Θ̂(0) = 0.6, so
             the paper's start is not projected away; physically m·L² ~ 0.002), K ≤ 5× and
-            D ≤ 5× nominal. These cap the noise-driven drift FACTS §2 measured (D to 2.6 in
+            D ≤ 5× nominal. These cap the noise-driven drift sources §2 measured (D to 2.6 in
             60 s), where the loop blew up.
         sigma: 0.05 — σ-modification: leakage of Θ̂ towards sigma_anchor with time constant
             1/(Γσ) ≈ 17 s. On the twin (1–2° noise, 30–50 ms lag, 120–300 s) it bounds the
@@ -100,7 +100,7 @@ class ControllerConfig:
         rate_hz: None — the tick rate; None takes the bundle's (the estimator's) rate, which
             it must equal (the LSTM's dynamics are rate-specific: 85 Hz uni, 60 Hz bi).
         warmup: true — two inflate/deflate cycles of each compartment before the trajectory,
-            5 s each (FACTS §1: done before every experiment); the estimator runs through them.
+            5 s each (sources §1: done before every experiment); the estimator runs through them.
         warmup_interval_s: 5.0.
     """
 
@@ -166,7 +166,7 @@ class ControllerConfig:
     @classmethod
     def paper(cls, **changes: object) -> ControllerConfig:
         """The paper's law exactly: its gains and Θ̂(0), no projection, σ-modification, dead
-        zone or saturation freeze (FACTS §1). The paper does not say how it obtained q̇; the
+        zone or saturation freeze (sources §1). The paper does not say how it obtained q̇; the
         q̇ filter keeps its defaults."""
         base = cls(
             projection=False,

@@ -1,6 +1,6 @@
 """The curvature estimator at run time: one ONNX step per tick, through onnxruntime.
 
-The model (``model.onnx`` of a bundle) is a single-step stateful LSTM (FACTS §10):
+The model (``model.onnx`` of a bundle) is a single-step stateful LSTM (sources §10):
 
 - inputs ``x`` float32 [1, F] — raw features in the order of the metadata key ``features``
   (``pwm_a,skin_a`` or ``pwm_a,pwm_b,skin_a,skin_b``: PWM duty in [0, 1] and raw ADC counts;
@@ -11,7 +11,7 @@ The model (``model.onnx`` of a bundle) is a single-step stateful LSTM (FACTS §1
 
 onnxruntime is stateless, so :class:`OnnxEstimator` carries ``h`` and ``c`` from step to step.
 The session runs on one thread, sequentially, without spinning, and is warmed up before use
-(FACTS §10: ~19 µs a step at H = 30). A non-finite output is returned as it is and flagged
+(sources §10: ~19 µs a step at H = 30). A non-finite output is returned as it is and flagged
 (``last_finite``), and the state is not advanced with it; ``strict=True`` raises
 :class:`NonFiniteEstimate` instead.
 
@@ -61,7 +61,7 @@ def prewarm(estimator: object) -> None:
 
 
 def session_options() -> Any:
-    """onnxruntime options for the lowest single-step latency (FACTS §10)."""
+    """onnxruntime options for the lowest single-step latency (sources §10)."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()

@@ -1,4 +1,4 @@
-r"""The PCC model of one planar segment in linear-in-parameters form (FACTS §3).
+r"""The PCC model of one planar segment in linear-in-parameters form (sources §3).
 
 .. math::
 

@@ -2,7 +2,7 @@ r"""Reference trajectories :math:`q_d(t)` with :math:`\dot q_d` and :math:`\ddot
 
 Three kinds, chosen by :func:`parse_trajectory`:
 
-- the paper's four **presets** (FACTS §1), with analytic derivatives:
+- the paper's four **presets** (sources §1), with analytic derivatives:
 
   ==========  =========================================
   uni-low     :math:`\pi/8 - (\pi/9)\cos(\pi t/12)`
@@ -92,7 +92,7 @@ PRESETS: dict[str, Sinusoid] = {
     "bi-low": Sinusoid("bi-low", 0.0, 0.0, PI / 6, PI / 6, formula="(π/6)·sin(πt/6)"),
     "bi-high": Sinusoid("bi-high", 0.0, 0.0, PI / 6, PI / 4, formula="(π/6)·sin(πt/4)"),
 }
-"""The paper's trajectories (FACTS §1)."""
+"""The paper's trajectories (sources §1)."""
 
 PAPER_RMSE_DEG: dict[str, tuple[float, float]] = {
     "uni-low": (4.35, 2.78),

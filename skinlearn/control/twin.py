@@ -26,7 +26,7 @@ def twin_calibration(cfg: TwinConfig | None = None, k_nominal: float = 1.0) -> C
     Per compartment: duties from the dead zone to saturation, the steady torque of each
     (``steady_pressure_kpa`` → ``compartment_torque_nm``), the steady curvature it holds
     against the true stiffness, θ = τ/K, and the torque in the calibration's nominal units,
-    τ_nom = K_nom·θ (FACTS §1). A cubic duty(τ_nom) and its inverse are fitted with
+    τ_nom = K_nom·θ (sources §1). A cubic duty(τ_nom) and its inverse are fitted with
     ``numpy.polynomial.Polynomial.fit``. Friction is ignored.
     """
     cfg = cfg or TwinConfig()
@@ -71,7 +71,7 @@ class TruthEstimator:
     """A "perfect" estimator: the twin's true curvature, optionally delayed and noisy.
 
     ``lag_ticks`` delays it by whole ticks and ``noise_rad`` adds white Gaussian noise, to
-    mimic an estimator (FACTS §2 measured drift with 30 ms lag and 1° noise). Takes no
+    mimic an estimator (sources §2 measured drift with 30 ms lag and 1° noise). Takes no
     features. Needs a rig that knows its ground truth (the twin).
     """
 

@@ -1,6 +1,6 @@
 """Actuation patterns: piecewise-constant PWM schedules for compartments A and B.
 
-The paper's training data (FACTS §1):
+The paper's training data (sources §1):
 
 - ``uni``: compartment A only, a random level held for about a second (hold times uniform in
   ``[hold_min_s, hold_max_s]``);

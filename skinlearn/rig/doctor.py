@@ -14,6 +14,7 @@ import math
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -54,7 +55,7 @@ PORT_FIX = (
 FIRMWARE_FIX = "flash the firmware: `make firmware`, then upload (see docs/protocol.md)"
 OTHER_BOARD_GRACE_S = 0.5  # once the other board has answered, how long to wait for this one
 
-BoardKind = str  # "skin" or "valve"
+BoardKind = Literal["skin", "valve"]
 
 
 def _probe(

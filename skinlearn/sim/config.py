@@ -2,8 +2,8 @@
 
 One :class:`TwinConfig` (seedable, loadable from TOML with ``[segment]``, ``[pneumatics]``,
 ``[skin_a]``, ``[skin_b]``, ``[skin_board]``, ``[mocap]`` tables) describes the whole twin.
-``skinlearn sim config`` prints the defaults as TOML. References: ``docs/twin.md`` and the
-team's FACTS sheet (§1 the paper, §3 the PCC model, §4 the skins, §5 the pneumatics, §6–7 the
+``skinlearn sim config`` prints the defaults as TOML. References: ``docs/twin.md`` and
+``docs/sources.md`` (§1 the paper, §3 the PCC model, §4 the skins, §5 the pneumatics, §6–7 the
 motion capture). SI units throughout; angles in radians, pressures in kPa (gauge).
 """
 
@@ -52,7 +52,7 @@ class SegmentConfig:
 class PneumaticsConfig:
     """Two compartments fed by PWM-driven solenoid valves from one supply.
 
-    Steady pressure from duty :math:`u` (FACTS §5): effective duty
+    Steady pressure from duty :math:`u` (sources §5): effective duty
     :math:`e = \\mathrm{clip}((u - u_0)/(u_1 - u_0), 0, 1)` with a dead zone below :math:`u_0`
     (minimum valve on-time × 100 Hz) and saturation above :math:`u_1`;
     :math:`p_{ss} = p_s (1 - (1 - e)^{\\gamma})`. Chamber pressure follows
@@ -68,7 +68,7 @@ class PneumaticsConfig:
             ripple at 100 Hz is filtered by τ ≥ 0.08 s to well under 1 %).
         dead_zone_duty: 0.06; saturation_duty: 0.92.
         fill_exponent: γ = 1.6, a concave duty→pressure curve.
-        tau_fill_s: 0.12; tau_vent_s: 0.08 — within FACTS §5's 0.05–0.5 s.
+        tau_fill_s: 0.12; tau_vent_s: 0.08 — within sources §5's 0.05–0.5 s.
         torque_max_nm: (1.15, 1.00) — torque at full supply for A and B; with K ≈ 1 this bends
             the segment to ≈ 60°, the range of the paper's trajectories; A and B differ as
             hand-made chambers do.
@@ -94,7 +94,7 @@ class PneumaticsConfig:
 
 @dataclass(frozen=True)
 class SkinConfig:
-    """One stretchable piezoresistive skin strip (FACTS §4), read through a voltage divider.
+    """One stretchable piezoresistive skin strip (sources §4), read through a voltage divider.
 
     Strain: :math:`\\varepsilon = \\varepsilon_0 + \\sigma\\,t\\,q/L + c_p\\,p/p_s`, the pre-stretch
     plus bending (σ = +1 for the skin over compartment A, which is on the convex side when
@@ -195,7 +195,7 @@ class MocapConfig:
         rate_hz: 120 — Motive's usual rate (the real capture in tests/fixtures runs at 120).
         position_noise_m: 0.0002 — sub-millimetre, as for small rigid bodies.
         orientation_noise_rad: 0.0015 (~0.09°) per axis.
-        latency_s: 0.0055 — mid-exposure to transmit (FACTS §6: ≈ 4.6 + 0.9 ms).
+        latency_s: 0.0055 — mid-exposure to transmit (sources §6: ≈ 4.6 + 0.9 ms).
         network_s: 0.0003 — transmit to host receipt.
         loss_interval_s: 60 — mean time between tracking losses of a body.
         loss_duration_s: 0.15 — mean duration of a loss (exponential); the last pose repeats

@@ -5,15 +5,15 @@ Two training modes share one loop (``skinlearn.train.loop``):
 - ``tbptt`` (default): each contiguous train block is cut into pieces, ``batch`` pieces run side
   by side, and each iteration is ``window`` time steps of truncated back-propagation through
   time with the LSTM state carried from one window to the next (detached). An *epoch* is one
-  pass over every training sample: about ``N / (batch · window)`` iterations (18 on the
-  paper-scale uni set).
+  pass over every training sample: about ``N / (batch · window)`` iterations (20 on the
+  paper-scale uni set, the burn-in rows padding the pieces).
 - ``matlab``: what MATLAB's ``trainNetwork`` does with a handful of long sequences: every train
   block is one sequence, padded on the right to the longest, all in one mini-batch, so one
   iteration is one full-sequence BPTT pass and an epoch is one iteration.
 
 Validation on α counts ``val_every`` *epochs* by default, in both modes. In MATLAB mode that is
 exactly the paper's "validation frequency 25 (iterations)", because there an iteration is an
-epoch (FACTS §9). In TBPTT mode 25 iterations are about 1.4 epochs, and the paper's numbers
+epoch (sources §9). In TBPTT mode 25 iterations are about 1.25 epochs, and the paper's numbers
 read as iterations stop training far too early (measured in ``docs/training.md``);
 ``val_unit="iteration"`` gives that literal reading for comparison.
 
@@ -151,7 +151,7 @@ class TrainConfig:
 
     @classmethod
     def paper(cls, **changes: Any) -> TrainConfig:
-        """The paper's recipe as MATLAB ran it (FACTS §1, §9): whole sequences, one iteration
+        """The paper's recipe as MATLAB ran it (sources §1, §9): whole sequences, one iteration
         per epoch, dropout 0.1, zero initial state, no averaging, validation every 25
         iterations (= epochs) with patience 5 and MATLAB's stopping rule, a constant rate."""
         paper = cls(

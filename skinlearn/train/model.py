@@ -1,6 +1,6 @@
 """The estimator: normalise → dropout → one LSTM layer → fully connected → curvature (rad).
 
-The paper's network (FACTS §1) with the input normalisation inside the model, so that a saved
+The paper's network (sources §1) with the input normalisation inside the model, so that a saved
 model maps raw inputs (PWM duty, ADC counts) to radians on its own. The LSTM is torch's
 (gate order i, f, g, o):
 
