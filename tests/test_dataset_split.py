@@ -127,4 +127,5 @@ def test_paper_scale_uni_build(tmp_path: Path) -> None:
         assert np.allclose(np.diff(g["t_s"].to_numpy()), 1 / 85, atol=1e-9)
     assert 0 < manifest.invalid < 0.02 * n
     assert manifest.features == ("pwm_a", "skin_a")
-    assert result.decoded == 8 * 80_999  # ticks, commands, skin, curvature, events
+    # ticks, commands (and the vent on exit), skin, curvature, events
+    assert result.decoded == 8 * 81_000
