@@ -314,9 +314,9 @@ def main() -> None:
         late, overran = late_ticks(folder / "emulated.mcap", round(1e9 / rate))
         long = (stalls[:, 1] - stalls[:, 0]) * 1e-6 if len(stalls) else np.zeros(0)
         print(f"an idle process beside it (1 ms sleeps) woke > 2 ms late {(long > 2).sum()} "
-              f"times, longest {long.max() if len(long) else 0:.1f} ms; late ticks during "
-              f"such a stall: {coinciding(late, stalls)} of {len(late)}; ticks whose command "
-              f"went out after the next tick was due: {overran}")  # fmt: skip
+              f"times, longest {long.max() if len(long) else 0:.1f} ms; late ticks during one "
+              f"of its stalls (> 1 ms): {coinciding(late, stalls)} of {len(late)}; ticks "
+              f"whose command went out after the next tick was due: {overran}")  # fmt: skip
         if stolen is not None:
             share = stolen / (1e3 * (args.seconds + 3.0) * (os.cpu_count() or 1))
             print(f"hypervisor steal over the run: {stolen:.0f} ms of CPU time "
