@@ -84,6 +84,7 @@ class StallWatch:
     """:func:`watch` in its own process beside a benchmark, and the steal time over it."""
 
     def __init__(self, seconds: float, folder: Path) -> None:
+        self.seconds = seconds
         self.out = folder / "stalls.npy"
         self.steal0 = steal_ms()
         self.proc = subprocess.Popen(

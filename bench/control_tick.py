@@ -318,7 +318,7 @@ def main() -> None:
               f"of its stalls (> 1 ms): {coinciding(late, stalls)} of {len(late)}; ticks "
               f"whose command went out after the next tick was due: {overran}")  # fmt: skip
         if stolen is not None:
-            share = stolen / (1e3 * (args.seconds + 3.0) * (os.cpu_count() or 1))
+            share = stolen / (1e3 * watcher.seconds * (os.cpu_count() or 1))
             print(f"hypervisor steal over the run: {stolen:.0f} ms of CPU time "
                   f"({share:.2%} of the CPUs)")  # fmt: skip
         untrained = "" if args.bundle else " (an untrained LSTM: pass --bundle for real figures)"
