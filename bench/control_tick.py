@@ -7,7 +7,7 @@ In one run:
    sources §10 session settings) and by torch eager (``torch.no_grad``, one thread), interleaved
    in blocks; p50/p99 back to back, and — what a control loop sees — each call after an
    11.8 ms sleep;
-2. **tick compute** — ``ControlLoop.tick`` on the twin, everything in the tick except the
+2. **tick compute** — ``ControlPolicy.tick`` on the twin, everything in the tick except the
    wait: estimator, filter, law, safety, torque map, command, bookkeeping and queuing the log
    (MCAP written by the log's thread): back to back, and paced in real time at 85 Hz
    (with the pre-warm; thread CPU time beside the wall time shows what preemption adds);
@@ -43,24 +43,24 @@ from pathlib import Path
 import numpy as np
 import torch
 from common import StallWatch, coinciding, sleep_baseline, start_emulator
+from skinlearn.control.logger import SessionLog
+from skinlearn.control.twin import twin_calibration
 from torch import nn
 
 from skinlearn.control.bundle import load_bundle
 from skinlearn.control.config import ControllerConfig
 from skinlearn.control.estimator import OnnxEstimator
-from skinlearn.control.logger import SessionLog
 from skinlearn.control.runner import (
     COMPUTE,
     CPU,
     LATE,
     LATE_THRESHOLD_NS,
-    ControlLoop,
+    ControlPolicy,
     SessionFault,
-    run_session,
+    run_trajectory,
 )
 from skinlearn.control.schema import CONTROL, ControlWriter
 from skinlearn.control.trajectory import PRESETS, tabulate
-from skinlearn.control.twin import twin_calibration
 from skinlearn.rig.hardware import HardwareRig
 from skinlearn.rig.open import load_rig_config
 from skinlearn.rig.sim import SimRig
@@ -175,7 +175,7 @@ def tick_compute(
     ref = tabulate(PRESETS["uni-high"], 85.0, seconds, cfg.curvature_limit_rad)
     log = SessionLog(ControlWriter(folder / f"tick-{realtime}.mcap", pose_bodies=("base", "tip")))
     estimator.reset()
-    loop = ControlLoop(rig, estimator, twin_calibration(), cfg, ref, 85.0, log)
+    loop = ControlPolicy(rig, estimator, twin_calibration(), cfg, ref, 85.0, log)
     if rt_priority > 0:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
     try:
@@ -283,7 +283,7 @@ def main() -> None:
             est.reset()
             watcher = StallWatch(args.seconds + 3.0, folder)
             try:
-                r = run_session(
+                r = run_trajectory(
                     rig,
                     est,
                     cal,
@@ -304,7 +304,7 @@ def main() -> None:
             if args.keep is not None:
                 args.keep.mkdir(parents=True, exist_ok=True)
                 shutil.copy(folder / "emulated.mcap", args.keep / "emulated.mcap")
-        print(f"ended {r.ended}; ticks {r.ticks} of {r.planned_ticks}; missed deadlines (late "
+        print(f"ended {r.session.ended}; ticks {r.session.ticks} of {r.planned_ticks}; missed deadlines (late "
               f"> 2 ms) {r.late_ticks}; lateness p99 {r.late_p99_ms:.3f} ms, max "
               f"{r.late_max_ms:.3f} ms")  # fmt: skip
         print(f"tick compute p50 {r.compute_p50_ms * 1e3:.1f} µs, p99 {r.compute_p99_ms * 1e3:.1f}"

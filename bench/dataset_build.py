@@ -41,7 +41,7 @@ from skinlearn.data.build import (
     split_totals,
 )
 from skinlearn.record.patterns import PatternConfig, generate
-from skinlearn.record.session import RecordConfig, record
+from skinlearn.record.session import SessionConfig, record
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import TwinConfig
 
@@ -65,7 +65,7 @@ def recordings(folder: Path, sessions: int, pattern_s: float, rate_hz: float) ->
         if not path.exists():
             partial = path.with_suffix(".partial")
             schedule = generate(PatternConfig(kind="uni", duration_s=pattern_s, seed=seed))
-            record(SimRig(TwinConfig(seed=seed)), schedule, partial, RecordConfig(rate_hz=rate_hz))
+            record(SimRig(TwinConfig(seed=seed)), schedule, partial, SessionConfig(rate_hz=rate_hz))
             partial.rename(path)
         paths.append(path)
     return paths

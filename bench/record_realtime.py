@@ -29,7 +29,7 @@ from common import sleep_baseline, start_emulator
 
 from skinlearn.record.inspect import read_session
 from skinlearn.record.patterns import PatternConfig, generate
-from skinlearn.record.session import RecordConfig, record
+from skinlearn.record.session import SessionConfig, record
 from skinlearn.rig.hardware import HardwareRig
 from skinlearn.rig.open import load_rig_config
 
@@ -50,7 +50,7 @@ def main() -> None:
                 rig,
                 generate(PatternConfig(duration_s=args.seconds, warmup=False)),
                 folder / "rt.mcap",
-                RecordConfig(rate_hz=args.rate),
+                SessionConfig(rate_hz=args.rate),
             )
             late = (
                 np.asarray(

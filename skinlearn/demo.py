@@ -21,13 +21,13 @@ from skinlearn.calibrate.experiment import CalibrationConfig
 from skinlearn.calibrate.report import plot as plot_calibration
 from skinlearn.calibrate.run import calibrate
 from skinlearn.control.bundle import load_bundle
-from skinlearn.control.runner import run_session
+from skinlearn.control.runner import run_trajectory
 from skinlearn.control.trajectory import parse_trajectory
 from skinlearn.data.build import BuildSettings, build_dataset
 from skinlearn.data.info import plot_session
 from skinlearn.deploy.export import deploy
 from skinlearn.record.patterns import PatternConfig, generate
-from skinlearn.record.session import RecordConfig, record
+from skinlearn.record.session import SessionConfig, record
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import TwinConfig
 from skinlearn.train.config import TrainConfig
@@ -121,7 +121,7 @@ def run_demo(
                 SimRig(TwinConfig(seed=seed)),
                 generate(pattern),
                 path,
-                RecordConfig(rate_hz=plan.rate_hz[kind]),
+                SessionConfig(rate_hz=plan.rate_hz[kind]),
             )
             paths.append(path)
         walls[f"record {kind}"] = time.monotonic() - t
@@ -150,9 +150,11 @@ def run_demo(
         data[kind] = {"counts": built.manifest.counts, "report": report}
     t = time.monotonic()
     say("calibrate-pwm")
-    cal_report, _ = calibrate(
+    cal_report, cal_stats = calibrate(
         SimRig(TwinConfig(seed=900)), CalibrationConfig(), out / "raw" / "calibration.mcap"
     )
+    if cal_report is None:
+        raise RuntimeError(f"the calibration session ended {cal_stats.ended}")
     cal_path = cal_report.calibration.save(out / "calibration.json")
     plot_calibration(cal_report, out / "calibration.png")
     walls["calibrate-pwm"] = time.monotonic() - t
@@ -166,7 +168,7 @@ def run_demo(
         for level in ("low", "high"):
             name = f"{kind}-{level}"
             say(f"run {name}")
-            res = run_session(
+            res = run_trajectory(
                 SimRig(TwinConfig(seed=500)),
                 bundle.estimator,
                 bundle.calibration,

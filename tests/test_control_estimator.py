@@ -18,8 +18,8 @@ from skinlearn.control.estimator import (
     EstimatorError,
     NonFiniteEstimate,
     OnnxEstimator,
-    feature_sources,
 )
+from skinlearn.record.contract import ContractError, feature_sources
 
 
 def test_onnx_steps_match_torch_eager_with_carried_state(tmp_path: Path) -> None:
@@ -84,7 +84,7 @@ def test_contract_violations_are_named(tmp_path: Path) -> None:
 def test_feature_sources() -> None:
     src = feature_sources(["pwm_a", "pwm_b", "skin_a", "skin_b"], ("A", "B"), ("B", "A"))
     assert src == [("pwm", 0), ("pwm", 1), ("skin", 1), ("skin", 0)]
-    with pytest.raises(EstimatorError, match="feature 'skin_c' is not one this rig provides"):
+    with pytest.raises(ContractError, match="feature 'skin_c' is not one this rig provides"):
         feature_sources(["skin_c"], ("A", "B"), ("A", "B"))
 
 
@@ -129,7 +129,7 @@ def test_controller_config_round_trips_through_toml(tmp_path: Path) -> None:
 def test_runner_imports_without_torch() -> None:
     code = (
         "import sys\n"
-        "import skinlearn.control.runner, skinlearn.control.bundle, skinlearn.control.twin\n"
+        "import skinlearn.control.runner, skinlearn.control.bundle, skinlearn.record.session\n"
         "import skinlearn.control.estimator, skinlearn.control.plot\n"
         "assert 'torch' not in sys.modules, 'torch was imported'\n"
         "import skinlearn.cli.run\n"
@@ -145,13 +145,13 @@ def test_runner_works_with_torch_unimportable(tmp_path: Path) -> None:
         "import sys\n"
         "sys.modules['torch'] = None  # any 'import torch' now raises ImportError\n"
         "from skinlearn.control.bundle import load_bundle\n"
-        "from skinlearn.control.runner import run_session\n"
+        "from skinlearn.control.runner import run_trajectory\n"
         "from skinlearn.control.trajectory import PRESETS\n"
         "from skinlearn.rig.sim import SimRig\n"
         f"b = load_bundle({str(folder)!r})\n"
         "cfg = b.controller.__class__(warmup=False)\n"
-        "r = run_session(SimRig(), b.estimator, b.calibration, PRESETS['uni-low'], cfg,\n"
+        "r = run_trajectory(SimRig(), b.estimator, b.calibration, PRESETS['uni-low'], cfg,\n"
         "                duration_s=1.0)\n"
-        "assert r.ended == 'completed' and r.ticks == 85, r\n"
+        "assert r.session.ended == 'completed' and r.session.ticks == 85, r\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)

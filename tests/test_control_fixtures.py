@@ -17,9 +17,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from stand_ins import twin_calibration
+
 from skinlearn.control.config import ControllerConfig
-from skinlearn.control.twin import twin_calibration
-from skinlearn.rig.base import Rig, RigInfo, clamp_duty
+from skinlearn.rig.base import Rig, RigInfo
 from skinlearn.rig.frames import MocapFrame, SkinFrame
 
 
@@ -143,8 +144,11 @@ class FakeRig(Rig):
                 self._seq = (self._seq + 1) & 0xFFFF
             self._next_skin += 4_000_000
 
-    def set_pwm(self, duty: Sequence[float]) -> None:
-        self.commands.append((self.t, clamp_duty(duty, self.info.max_duty, 2)))
+    realtime = False
+
+    def _send_pwm(self, duty: tuple[float, ...]) -> tuple[float, ...]:
+        self.commands.append((self.t, duty))
+        return duty
 
     def read_skin(self) -> list[SkinFrame]:
         out, self._skin = self._skin, []

@@ -9,17 +9,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from stand_ins import TruthEstimator, twin_calibration
 from test_control_fixtures import FakeRig, ScriptedEstimator, make_bundle
 
 from skinlearn.calibrate.pwm_map import Calibration
 from skinlearn.control.bundle import load_bundle
 from skinlearn.control.config import NOMINAL_THETA, ControllerConfig
-from skinlearn.control.estimator import EstimatorError
-from skinlearn.control.runner import ControlLoop, run_session
+from skinlearn.control.runner import ControlPolicy, run_trajectory, session_config
 from skinlearn.control.schema import CONTROL
 from skinlearn.control.trajectory import PRESETS, tabulate
-from skinlearn.control.twin import TruthEstimator, twin_calibration
+from skinlearn.record.contract import ContractError
 from skinlearn.record.inspect import read_session
+from skinlearn.record.session import Session
 from skinlearn.rig.base import RigError
 from skinlearn.rig.sim import SimRig
 
@@ -37,10 +38,10 @@ def test_presets_tracked_on_the_twin_with_a_perfect_estimator(name: str) -> None
     paper's: 30 s including the adaptation transient (K̂ 0.1 → 1)."""
     rig = SimRig()
     cfg = ControllerConfig(warmup=False)
-    r = run_session(
+    r = run_trajectory(
         rig, TruthEstimator(rig), CAL, PRESETS[name], cfg, duration_s=30.0, rate_hz=_rate(name)
     )
-    assert r.ended == "completed" and r.ticks == round(30 * _rate(name))
+    assert r.session.ended == "completed" and r.session.ticks == round(30 * _rate(name))
     assert r.rmse_tracking_truth_deg < 1.7
     assert abs(r.rmse_tracking_mocap_deg - r.rmse_tracking_truth_deg) < 0.05
     assert r.rmse_estimation_mocap_deg < 0.15  # truth vs mocap: noise and interpolation only
@@ -53,8 +54,8 @@ def test_tick_feeds_the_duty_in_force_and_the_newest_skin() -> None:
     of the newest frame, in the bundle's feature order."""
     rig = FakeRig()
     est = ScriptedEstimator(lambda k: 0.05, features=("skin_b", "pwm_a", "pwm_b", "skin_a"))
-    loop_holder: list[ControlLoop] = []
-    r = run_session(
+    loop_holder: list[ControlPolicy] = []
+    r = run_trajectory(
         rig,
         est,
         CAL,
@@ -66,7 +67,7 @@ def test_tick_feeds_the_duty_in_force_and_the_newest_skin() -> None:
         progress_interval_s=0.0,
     )
     loop = loop_holder[-1]
-    assert r.ticks == 60 == len(est.inputs)
+    assert r.session.ticks == 60 == len(est.inputs)
     assert est.inputs[0][1:3] == [0.0, 0.0]
     for k in range(1, 60):
         assert est.inputs[k][1:3] == pytest.approx(list(loop.h_duty[k - 1]))
@@ -78,8 +79,8 @@ def test_warmup_plays_the_papers_cycles_first() -> None:
     rig = FakeRig()
     est = ScriptedEstimator(lambda k: 0.0)
     cfg = ControllerConfig(warmup_interval_s=0.5)
-    holder: list[ControlLoop] = []
-    r = run_session(
+    holder: list[ControlPolicy] = []
+    r = run_trajectory(
         rig,
         est,
         CAL,
@@ -91,7 +92,7 @@ def test_warmup_plays_the_papers_cycles_first() -> None:
         progress_interval_s=0.0,
     )
     loop = holder[-1]
-    assert r.warmup_ticks == 400 and r.ticks == 500  # 8 intervals of 0.5 s, then 1 s
+    assert r.warmup_ticks == 400 and r.session.ticks == 500  # 8 intervals of 0.5 s, then 1 s
     d = loop.h_duty
     assert (d[0:50, 0] == 1.0).all() and (d[50:100] == 0).all()
     assert (d[100:150, 0] == 1.0).all() and (d[200:250, 1] == 1.0).all()
@@ -102,7 +103,7 @@ def test_warmup_plays_the_papers_cycles_first() -> None:
 def test_session_file_holds_every_tick(tmp_path: Path) -> None:
     rig = SimRig()
     out = tmp_path / "run.mcap"
-    r = run_session(
+    r = run_trajectory(
         rig,
         TruthEstimator(rig),
         CAL,
@@ -116,21 +117,21 @@ def test_session_file_holds_every_tick(tmp_path: Path) -> None:
     src = read_session(out)
     assert src.complete
     ctl = [m for _, _, m in src.decoded(CONTROL.name)]
-    assert len(ctl) == r.ticks == r.warmup_ticks + 255
+    assert len(ctl) == r.session.ticks == r.warmup_ticks + 255
     track = [c for c in ctl if c["phase"] == "track"]
     assert len(track) == 255 and track[0]["t_s"] == 0.0
     assert set(CONTROL.schema["required"]) <= set(track[10])
     assert track[10]["q_true_rad"] is not None and len(track[10]["theta"]) == 3
-    assert len(src.decoded("/pwm")) == r.ticks + 1  # every tick, and the final vent
+    assert len(src.decoded("/pwm")) == r.session.ticks + 1  # every tick, and the final vent
     assert src.decoded("/pwm")[-1][2]["duty"] == [0.0, 0.0]
-    assert len(src.decoded("/skin")) == r.skin_frames
+    assert len(src.decoded("/skin")) == r.session.skin_frames
     kinds = [e["kind"] for _, _, e in src.decoded("/events")]
     assert kinds[0] == "start" and kinds[-1] == "stop"
     meta = src.session_metadata()
     assert meta["kind"] == "control" and meta["trajectory"] == "uni-high"
     assert meta["controller_config"]["sigma"] == 0.05
-    summary = src.decoded("/control/summary")[0][2]
-    assert summary["ticks"] == r.ticks
+    summary = src.summary()
+    assert summary["ticks"] == r.session.ticks and summary["vent"] == "acknowledged"
     assert summary["rmse_tracking_mocap_deg"] == pytest.approx(r.rmse_tracking_mocap_deg)
     assert [a.name for a in src.attachments] == ["calibration.json"]
     assert len(r.figures) == 3
@@ -145,8 +146,8 @@ def test_rmse_against_mocap_and_truth_on_a_known_offset() -> None:
     rig = SimRig()
     truth = TruthEstimator(rig)
     est = ScriptedEstimator(lambda k: truth.step([]) + math.radians(2.0), features=())
-    holder: list[ControlLoop] = []
-    r = run_session(
+    holder: list[ControlPolicy] = []
+    r = run_trajectory(
         rig,
         est,
         CAL,
@@ -167,7 +168,7 @@ def test_rmse_against_mocap_and_truth_on_a_known_offset() -> None:
 
 def test_onnx_bundle_runs_closed_loop_on_the_twin(tmp_path: Path) -> None:
     b = load_bundle(make_bundle(tmp_path / "b"))
-    r = run_session(
+    r = run_trajectory(
         SimRig(),
         b.estimator,
         b.calibration,
@@ -175,7 +176,7 @@ def test_onnx_bundle_runs_closed_loop_on_the_twin(tmp_path: Path) -> None:
         dataclasses.replace(b.controller, warmup=False),
         duration_s=2.0,
     )
-    assert r.ended == "completed" and r.rate_hz == 85.0 and r.ticks == 170
+    assert r.session.ended == "completed" and r.rate_hz == 85.0 and r.session.ticks == 170
     assert math.isfinite(r.rmse_estimation_mocap_deg)
 
 
@@ -183,7 +184,7 @@ def test_real_calibration_file_drives_the_runner(tmp_path: Path) -> None:
     """A calibration as written to disk (JSON round trip) is what the runner uses."""
     path = CAL.save(tmp_path / "calibration.json")
     rig = SimRig()
-    r = run_session(
+    r = run_trajectory(
         rig,
         TruthEstimator(rig),
         Calibration.load(path),
@@ -200,7 +201,7 @@ def test_reference_is_checked_before_anything_moves() -> None:
     from skinlearn.control.trajectory import TrajectoryError, parse_trajectory
 
     with pytest.raises(TrajectoryError, match="beyond the curvature limit"):
-        run_session(
+        run_trajectory(
             rig,
             ScriptedEstimator(lambda k: 0.0),
             CAL,
@@ -220,8 +221,8 @@ def test_theta_bounded_over_120_s_with_noise_and_lag(name: str) -> None:
     rig = SimRig()
     est = TruthEstimator(rig, noise_rad=math.radians(1.0), lag_ticks=round(0.030 * rate))
     cfg = ControllerConfig(warmup=False)
-    r = run_session(rig, est, CAL, PRESETS[name], cfg, duration_s=120.0, rate_hz=rate)
-    assert r.ended == "completed"
+    r = run_trajectory(rig, est, CAL, PRESETS[name], cfg, duration_s=120.0, rate_hz=rate)
+    assert r.session.ended == "completed"
     for lo, a, b, hi in zip(cfg.theta_min, r.theta_min, r.theta_max, cfg.theta_max, strict=True):
         assert lo <= a <= b <= hi
     assert 0.9 < r.theta_final[1] < 1.1
@@ -239,12 +240,13 @@ def test_tabulated_reference_matches_the_ticks() -> None:
 def test_a_failing_log_is_a_fault_and_vents(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from skinlearn.control import schema as cschema
-    from skinlearn.control.runner import SessionFault
+    from skinlearn.record import session as engine
+    from skinlearn.record.session import SessionFault
+    from skinlearn.record.writer import SessionWriter
 
     calls = {"n": 0}
     limit = 50
-    original = cschema.ControlWriter.write
+    original = SessionWriter.write
 
     def write(self, topic, log_time_ns, data, publish_time_ns=None):  # type: ignore[no-untyped-def]
         calls["n"] += 1
@@ -252,7 +254,7 @@ def test_a_failing_log_is_a_fault_and_vents(
             raise OSError("No space left on device")
         original(self, topic, log_time_ns, data, publish_time_ns)
 
-    monkeypatch.setattr(cschema.ControlWriter, "write", write)
+    monkeypatch.setattr(SessionWriter, "write", write)
 
     class PacedRig(FakeRig):  # sleeps a little per tick, as a real rig does, so the log runs
         def wait_until(self, t_ns: int) -> None:
@@ -260,8 +262,8 @@ def test_a_failing_log_is_a_fault_and_vents(
             super().wait_until(t_ns)
 
     rig = PacedRig()
-    with pytest.raises(SessionFault, match="session log: writing the session file failed"):
-        run_session(
+    with pytest.raises(SessionFault, match="writing the session file failed"):
+        run_trajectory(
             rig,
             ScriptedEstimator(lambda k: 0.1),
             CAL,
@@ -273,10 +275,8 @@ def test_a_failing_log_is_a_fault_and_vents(
     assert rig.closed and rig.commands[-1][1] == (0.0, 0.0)
     assert len(rig.commands) < 10 * 85  # stopped early, not at the end
     # found only when the file is finished: still a fault, after a completed trajectory
-    monkeypatch.setattr(cschema.ControlWriter, "write", original)
-    from skinlearn.control import logger
-
-    orig_drain = logger.SessionLog._drain
+    monkeypatch.setattr(SessionWriter, "write", original)
+    orig_drain = engine.SessionLog._drain
 
     def drain(self):  # type: ignore[no-untyped-def]
         if self._stop:
@@ -284,10 +284,10 @@ def test_a_failing_log_is_a_fault_and_vents(
             return
         orig_drain(self)
 
-    monkeypatch.setattr(logger.SessionLog, "_drain", drain)
+    monkeypatch.setattr(engine.SessionLog, "_drain", drain)
     rig = FakeRig()
-    with pytest.raises(SessionFault, match="session log: writing the session file failed"):
-        run_session(
+    with pytest.raises(SessionFault, match="writing the session file failed"):
+        run_trajectory(
             rig,
             ScriptedEstimator(lambda k: 0.1),
             CAL,
@@ -296,7 +296,7 @@ def test_a_failing_log_is_a_fault_and_vents(
             duration_s=1.0,
             out=tmp_path / "y.mcap",
         )
-    assert rig.commands[-1][1] == (0.0, 0.0) and len(rig.commands) == 85 + 2
+    assert rig.commands[-1][1] == (0.0, 0.0) and len(rig.commands) == 85 + 3
 
 
 @pytest.mark.parametrize(
@@ -327,9 +327,12 @@ def test_tick_sleeps_prewarms_and_spins_in_order(
     rig = Recording()
     cfg = ControllerConfig(warmup=False, prewarm_lead_s=0.0005, spin_s=spin_s)
     ref = tabulate(PRESETS["uni-low"], 85.0, 1.0, cfg.curvature_limit_rad)
-    loop = ControlLoop(rig, ScriptedEstimator(lambda k: 0.0), CAL, cfg, ref, 85.0)
-    loop._prewarm = lambda: calls.append(("prewarm", rig.t))  # type: ignore[method-assign]
+    policy = ControlPolicy(ScriptedEstimator(lambda k: 0.0), CAL, cfg, ref, 85.0)
+    policy.prewarm = lambda: calls.append(("prewarm", rig.t))  # type: ignore[method-assign]
     rig.connect()
+    session_cfg = session_config(cfg, 85.0, rig.info.skin_rate_hz)
+    policy.start(rig, session_cfg)
+    loop = Session(rig, policy, session_cfg)
     loop.start()
     loop.tick(0)
     calls.clear()
@@ -347,7 +350,7 @@ def test_a_rig_that_cannot_connect_leaves_no_file(tmp_path: Path) -> None:
     out = tmp_path / "run.mcap"
     with pytest.raises(RigError, match="ttyACM9"):
         est = ScriptedEstimator(lambda k: 0.0)
-        run_session(Unplugged(), est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
+        run_trajectory(Unplugged(), est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
                     duration_s=1.0, rate_hz=85.0, out=out)  # fmt: skip
     assert not out.exists()
 
@@ -355,7 +358,7 @@ def test_a_rig_that_cannot_connect_leaves_no_file(tmp_path: Path) -> None:
 def test_a_bundle_the_rig_cannot_feed_is_refused_after_connect_and_vents(tmp_path: Path) -> None:
     rig = FakeRig()
     est = ScriptedEstimator(lambda k: 0.0, features=("pwm_a", "skin_c"))
-    with pytest.raises(EstimatorError, match="skin_c"):
-        run_session(rig, est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
+    with pytest.raises(ContractError, match="skin_c"):
+        run_trajectory(rig, est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
                     duration_s=1.0, rate_hz=85.0, out=tmp_path / "run.mcap")  # fmt: skip
     assert rig.closed and not (tmp_path / "run.mcap").exists()

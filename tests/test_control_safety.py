@@ -11,15 +11,15 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from stand_ins import TruthEstimator, twin_calibration
 from test_control_fixtures import FakeRig, ScriptedEstimator
 
 from skinlearn.control.config import ControllerConfig
-from skinlearn.control.runner import SessionFault, run_session
-from skinlearn.control.safety import clamp_pwm
+from skinlearn.control.runner import run_trajectory
 from skinlearn.control.trajectory import PRESETS
-from skinlearn.control.twin import TruthEstimator, twin_calibration
 from skinlearn.record.inspect import read_session
-from skinlearn.rig.base import DeviceLost
+from skinlearn.record.session import SessionFault
+from skinlearn.rig.base import DeviceLost, clamp_duty
 from skinlearn.rig.frames import SkinFrame
 from skinlearn.rig.sim import SimRig
 
@@ -53,9 +53,10 @@ class DroppingSimRig(SimRig):
             self.last_frame_ns = frames[-1].host_time_ns
         return frames
 
-    def set_pwm(self, duty: object) -> None:
-        super().set_pwm(duty)  # type: ignore[arg-type]
-        self.commands.append((self.now_ns(), self.duty))
+    def _send_pwm(self, duty: tuple[float, ...]) -> tuple[float, ...]:
+        sent = super()._send_pwm(duty)
+        self.commands.append((self.now_ns(), sent))
+        return sent
 
 
 @pytest.mark.parametrize("stop_s", [1.0, 1.0031, 1.0117, 2.5])
@@ -63,10 +64,10 @@ def test_skin_stream_stops_vent_within_two_ticks(stop_s: float, tmp_path: Path) 
     rig = DroppingSimRig(round(stop_s * 1e9))
     est = TruthEstimator(rig)
     with pytest.raises(SessionFault, match="skin board: no skin frame for") as e:
-        run_session(
+        run_trajectory(
             rig, est, CAL, PRESETS["uni-high"], CFG, duration_s=5.0, out=tmp_path / "s.mcap"
         )
-    assert e.value.fault is not None and e.value.fault.kind == "skin_timeout"
+    assert e.value.kind == "skin_timeout"
     # Ticks after the first missing frame was due (4 ms after the last one): the vent is on
     # the second of them at the latest.
     t0 = rig.commands[1][0]  # the first tick's command (commands[0] is connect's vent)
@@ -76,7 +77,7 @@ def test_skin_stream_stops_vent_within_two_ticks(stop_s: float, tmp_path: Path) 
     assert rig.commands[vent][0] <= ticks_after[1]
     assert rig.commands[vent][0] - t0 < (stop_s + 2.1 / RATE) * 1e9 + FRAME_NS
     assert all(d == 0.0 for _, duty in rig.commands[vent:] for d in duty)
-    assert e.value.result.ended == "fault" and e.value.result.fault_kind == "skin_timeout"
+    assert e.value.result.session.ended == "fault" and e.value.kind == "skin_timeout"
     events = [m for _, _, m in read_session(tmp_path / "s.mcap").decoded("/events")]
     assert any(ev["kind"] == "fault" and ev["device"] == "skin board" for ev in events)
 
@@ -89,12 +90,12 @@ def test_skin_watchdog_on_the_fake_rig_counts_ticks() -> None:
     rig = FakeRig(skin_stops_ns=300_000_000)
     est = ScriptedEstimator(lambda k: 0.1)
     with pytest.raises(SessionFault) as e:
-        run_session(rig, est, CAL, PRESETS["uni-low"], CFG, duration_s=2.0)
+        run_trajectory(rig, est, CAL, PRESETS["uni-low"], CFG, duration_s=2.0)
     tick_times = [t for t, _ in rig.commands[1:]]
     after = [t for t in tick_times if t > 300_000_000]
     vent = _vent_index(rig.commands, 296_000_000)
     assert rig.commands[vent][0] == after[1] == 320_588_235
-    assert "(> 15.8 ms, 2 ticks)" in str(e.value)
+    assert "(> 15.8 ms) at tick 27" in str(e.value)
 
 
 def test_one_late_skin_frame_does_not_trip_the_watchdog() -> None:
@@ -106,9 +107,9 @@ def test_one_late_skin_frame_does_not_trip_the_watchdog() -> None:
             self._skin = [f for f in self._skin if not 500e6 < f.host_time_ns < 514e6]
 
     rig = Gappy()
-    r = run_session(rig, ScriptedEstimator(lambda k: 0.1), CAL, PRESETS["uni-low"], CFG,
+    r = run_trajectory(rig, ScriptedEstimator(lambda k: 0.1), CAL, PRESETS["uni-low"], CFG,
                     duration_s=2.0)  # fmt: skip
-    assert r.ended == "completed"
+    assert r.session.ended == "completed"
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
@@ -118,11 +119,11 @@ def test_non_finite_estimate_vents_in_the_same_tick(
     rig = FakeRig()
     est = ScriptedEstimator(lambda k: bad if k == 40 else 0.1)
     with (
-        caplog.at_level(logging.ERROR, logger="skinlearn.control"),
+        caplog.at_level(logging.ERROR, logger="skinlearn"),
         pytest.raises(SessionFault, match="estimator: estimate not finite at tick 40") as e,
     ):
-        run_session(rig, est, CAL, PRESETS["uni-high"], CFG, duration_s=2.0)
-    assert e.value.fault is not None and e.value.fault.kind == "non_finite"
+        run_trajectory(rig, est, CAL, PRESETS["uni-high"], CFG, duration_s=2.0)
+    assert e.value.kind == "non_finite"
     # commands: connect's vent, ticks 0..39 driving, then tick 40 vents, then close vents
     assert len(rig.commands) == 1 + 40 + 1 + 1
     assert any(d > 0 for d in rig.commands[40][1])
@@ -137,7 +138,7 @@ def test_curvature_limit_vents() -> None:
     with pytest.raises(
         SessionFault, match=r"estimated curvature 7\d\.\d° beyond the limit ±70\.0°"
     ):
-        run_session(rig, est, CAL, PRESETS["uni-low"], CFG, duration_s=2.0)
+        run_trajectory(rig, est, CAL, PRESETS["uni-low"], CFG, duration_s=2.0)
     assert rig.commands[-1][1] == (0.0, 0.0) and rig.commands[-2][1] == (0.0, 0.0)
 
 
@@ -146,7 +147,7 @@ def test_torque_not_finite_vents() -> None:
     cfg = ControllerConfig.paper(warmup=False, theta0=(1e308, 1e308, 1e308))
     rig = FakeRig()
     with pytest.raises(SessionFault, match="controller: torque not finite at tick 0"):
-        run_session(
+        run_trajectory(
             rig, ScriptedEstimator(lambda k: 1.0), CAL, PRESETS["bi-low"], cfg, duration_s=1.0
         )
     assert rig.commands[-1][1] == (0.0, 0.0)
@@ -160,7 +161,7 @@ def test_ctrl_c_vents_and_finishes(tmp_path: Path) -> None:
             raise KeyboardInterrupt
         return 0.1
 
-    result = run_session(
+    result = run_trajectory(
         rig,
         ScriptedEstimator(script),
         CAL,
@@ -169,8 +170,11 @@ def test_ctrl_c_vents_and_finishes(tmp_path: Path) -> None:
         duration_s=5.0,
         out=tmp_path / "i.mcap",
     )
-    assert result.ended == "interrupted" and result.ticks == 30
-    assert any(d > 0 for d in rig.commands[-2][1]) and rig.commands[-1][1] == (0.0, 0.0)
+    assert result.session.ended == "interrupted" and result.session.ticks == 30
+    # the engine's vent, then the rig's own on close
+    assert any(d > 0 for d in rig.commands[-3][1])
+    assert rig.commands[-2][1] == rig.commands[-1][1] == (0.0, 0.0)
+    assert result.session.vent == "acknowledged" and result.session.signal == "SIGINT"
     src = read_session(tmp_path / "i.mcap")
     assert src.complete
     assert [m["kind"] for _, _, m in src.decoded("/events")][-1] == "interrupted"
@@ -185,7 +189,7 @@ def test_device_loss_vents_and_names_the_device() -> None:
 
     rig = LosingRig()
     with pytest.raises(SessionFault, match="/dev/ttyACM0: port vanished; vented"):
-        run_session(
+        run_trajectory(
             rig, ScriptedEstimator(lambda k: 0.1), CAL, PRESETS["uni-low"], CFG, duration_s=2.0
         )
     assert rig.closed and rig.commands[-1][1] == (0.0, 0.0)
@@ -194,7 +198,7 @@ def test_device_loss_vents_and_names_the_device() -> None:
 def test_no_skin_frames_at_all_is_a_fault() -> None:
     rig = FakeRig(skin_stops_ns=0)
     with pytest.raises(SessionFault, match=r"no skin frame within 0\.5 s of starting"):
-        run_session(
+        run_trajectory(
             rig, ScriptedEstimator(lambda k: 0.0), CAL, PRESETS["uni-low"], CFG, duration_s=1.0
         )
     assert all(duty == (0.0, 0.0) for _, duty in rig.commands)
@@ -205,7 +209,7 @@ def test_no_skin_frames_at_all_is_a_fault() -> None:
     m=st.floats(0.01, 1.0),
 )
 def test_clamp_pwm_bounds_anything(d: list[float], m: float) -> None:
-    out = clamp_pwm(d, m)
+    out = clamp_duty(d, m, len(d))
     assert all(0.0 <= x <= m for x in out)
     assert all(o == 0.0 for o, x in zip(out, d, strict=True) if not x > 0)
 
@@ -235,7 +239,7 @@ def test_pwm_never_above_the_clamp(
     rig = FakeRig(max_duty=1.0)  # the rig's own clamp must not be what saves us
     est = ScriptedEstimator(lambda k: estimates[k % len(estimates)])
     with contextlib.suppress(SessionFault):
-        run_session(rig, est, CAL, PRESETS[traj], cfg, duration_s=len(estimates) / RATE)
+        run_trajectory(rig, est, CAL, PRESETS[traj], cfg, duration_s=len(estimates) / RATE)
     assert rig.commands
     for _, duty in rig.commands:
         assert all(0.0 <= x <= max_duty for x in duty), duty

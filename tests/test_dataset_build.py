@@ -30,7 +30,7 @@ from skinlearn.data.schema import FEATURES_BI, FEATURES_UNI
 from skinlearn.data.table import read_dataset
 from skinlearn.record import schema as rec
 from skinlearn.record.patterns import PatternConfig, generate
-from skinlearn.record.session import RecordConfig, record
+from skinlearn.record.session import SessionConfig, record
 from skinlearn.record.writer import SessionWriter
 from skinlearn.rig.frames import MocapFrame, SkinFrame
 from skinlearn.rig.sim import SimRig
@@ -418,7 +418,7 @@ def _record(path: Path, seed: int, seconds: float, flush_interval_s: float = 0.5
         SimRig(TwinConfig(seed=seed)),
         schedule,
         path,
-        RecordConfig(rate_hz=85.0, flush_interval_s=flush_interval_s),
+        SessionConfig(rate_hz=85.0, flush_interval_s=flush_interval_s),
     )
     return path
 
@@ -535,6 +535,6 @@ def test_truncated_before_any_tick_is_an_error(recordings: list[Path], tmp_path:
 def test_session_without_mocap_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "nomocap.mcap"
     schedule = generate(PatternConfig(kind="uni", duration_s=2.0, warmup=False))
-    record(NoMocapRig(TwinConfig()), schedule, path, RecordConfig(rate_hz=85.0))
+    record(NoMocapRig(TwinConfig()), schedule, path, SessionConfig(rate_hz=85.0))
     with pytest.raises(BuildError, match=r"nomocap.mcap: no motion capture \(/curvature\)"):
         build([path], tmp_path / "ds")

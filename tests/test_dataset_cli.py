@@ -18,7 +18,7 @@ from skinlearn.cli import app
 from skinlearn.cli import main as cli_main
 from skinlearn.data.table import read_dataset
 from skinlearn.record.patterns import PatternConfig, generate
-from skinlearn.record.session import RecordConfig, record
+from skinlearn.record.session import SessionConfig, record
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import TwinConfig
 
@@ -35,7 +35,7 @@ def sessions(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
         schedule = generate(
             PatternConfig(kind="uni", duration_s=4.0, seed=seed, warmup_interval_s=0.25)
         )
-        record(SimRig(TwinConfig(seed=seed)), schedule, path, RecordConfig(rate_hz=85.0))
+        record(SimRig(TwinConfig(seed=seed)), schedule, path, SessionConfig(rate_hz=85.0))
         paths.append(path)
     return paths
 
@@ -128,7 +128,10 @@ def test_truncated_file_warns_on_the_command_line(
     full = tmp_path / "full.mcap"
     schedule = generate(PatternConfig(kind="uni", duration_s=4.0, seed=0, warmup_interval_s=0.25))
     record(
-        SimRig(TwinConfig(seed=0)), schedule, full, RecordConfig(rate_hz=85.0, flush_interval_s=0.0)
+        SimRig(TwinConfig(seed=0)),
+        schedule,
+        full,
+        SessionConfig(rate_hz=85.0, flush_interval_s=0.0),
     )
     data = full.read_bytes()
     cut = tmp_path / "cut.mcap"

@@ -22,7 +22,7 @@ from skinlearn.data.build import (
 )
 from skinlearn.data.table import read_dataset
 from skinlearn.record.patterns import PatternConfig, generate
-from skinlearn.record.session import RecordConfig, record
+from skinlearn.record.session import SessionConfig, record
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import TwinConfig
 
@@ -100,7 +100,7 @@ def paper_uni_sessions() -> list[Path]:
         if not path.exists():
             partial = CACHE / f".uni-{seed:02d}.{os.getpid()}.partial"
             schedule = generate(PatternConfig(kind="uni", duration_s=110.0, seed=seed))
-            record(SimRig(TwinConfig(seed=seed)), schedule, partial, RecordConfig(rate_hz=85.0))
+            record(SimRig(TwinConfig(seed=seed)), schedule, partial, SessionConfig(rate_hz=85.0))
             partial.rename(path)
         paths.append(path)
     return paths

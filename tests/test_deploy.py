@@ -9,13 +9,13 @@ import numpy as np
 import onnx
 import pytest
 import torch
+from stand_ins import twin_calibration
 from twin_data import small
 from typer.testing import CliRunner
 
 from skinlearn.cli import app
 from skinlearn.config import ConfigError
 from skinlearn.control.bundle import load_bundle
-from skinlearn.control.twin import twin_calibration
 from skinlearn.deploy.export import check_parity, deploy, parity_session
 from skinlearn.train.artifacts import load_metrics, load_model
 from skinlearn.train.config import TrainConfig

@@ -9,7 +9,6 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,7 @@ from typer.testing import CliRunner
 from skinlearn.cli import app, main
 from skinlearn.record.inspect import read_session, repair
 from skinlearn.record.patterns import PatternConfig, generate
-from skinlearn.record.session import RecordConfig, RecordingFault, record
+from skinlearn.record.session import SessionConfig, SessionFault, record
 from skinlearn.rig.base import DeviceLost, Rig, RigError
 from skinlearn.rig.frames import MocapFrame, SkinFrame
 from skinlearn.rig.sim import SimRig
@@ -32,7 +31,7 @@ JS = Path(__file__).parent / "js"
 def uni_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
     path = tmp_path_factory.mktemp("rec") / "uni.mcap"
     schedule = generate(PatternConfig(kind="uni", duration_s=110.0, seed=1))  # 150 s in all
-    stats = record(SimRig(), schedule, path, RecordConfig(rate_hz=85.0))
+    stats = record(SimRig(), schedule, path, SessionConfig(rate_hz=85.0))
     return path, stats
 
 
@@ -102,8 +101,10 @@ class FaultyRig(Rig):
     def wait_until(self, t_ns: int) -> None:
         self.inner.wait_until(t_ns)
 
-    def set_pwm(self, duty: Sequence[float]) -> None:
-        self.inner.set_pwm(duty)
+    realtime = False
+
+    def _send_pwm(self, duty: tuple[float, ...]) -> tuple[float, ...]:
+        return self.inner.set_pwm(duty)
 
     def read_skin(self) -> list[SkinFrame]:
         if self.mode == "port" and self.now_ns() > self.fail_after_ns:
@@ -123,8 +124,8 @@ def test_device_fault_finishes_the_file(tmp_path: Path, mode: str, device: str) 
     path = tmp_path / "fault.mcap"
     rig = FaultyRig(5.0, mode)
     schedule = generate(PatternConfig(duration_s=20.0, warmup=False))
-    with pytest.raises(RecordingFault) as info:
-        record(rig, schedule, path, RecordConfig(rate_hz=85.0))
+    with pytest.raises(SessionFault) as info:
+        record(rig, schedule, path, SessionConfig(rate_hz=85.0))
     assert info.value.device == device and device in str(info.value)
     # the device is named once: "/dev/ttyACM0: serial port vanished (recording stopped; …)"
     message = str(info.value)
@@ -258,7 +259,7 @@ def test_lost_skin_frames_are_counted(tmp_path: Path) -> None:
         rig,
         generate(PatternConfig(duration_s=10.0, warmup=False)),
         tmp_path / "d.mcap",
-        RecordConfig(rate_hz=85.0),
+        SessionConfig(rate_hz=85.0),
     )
     sent = 10 * 250
     assert stats.skin_lost + stats.skin_frames == pytest.approx(sent, abs=3)
@@ -276,7 +277,7 @@ def test_a_rig_that_cannot_connect_leaves_no_file(tmp_path: Path) -> None:
     path = tmp_path / "raw" / "never.mcap"
     with pytest.raises(RigError) as info:
         record(UnpluggedRig(), generate(PatternConfig(duration_s=5.0)), path)
-    assert not isinstance(info.value, RecordingFault)  # nothing was recorded, nothing kept
+    assert not isinstance(info.value, SessionFault)  # nothing was recorded, nothing kept
     assert str(info.value) == "/dev/ttyACM9: cannot open serial port: no such device"
     assert not path.exists()
 

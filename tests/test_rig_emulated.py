@@ -14,7 +14,7 @@ import pytest
 from skinlearn.config import dumps_toml
 from skinlearn.record.inspect import read_session
 from skinlearn.record.patterns import PatternConfig, generate
-from skinlearn.record.session import RecordConfig, RecordingFault, record
+from skinlearn.record.session import SessionConfig, SessionFault, record
 from skinlearn.rig.base import DeviceLost, RigError
 from skinlearn.rig.emulate import EmulatedRig, EmulatorConfig
 from skinlearn.rig.hardware import HardwareRig
@@ -123,12 +123,12 @@ def test_recording_against_the_emulator_survives_faults(
     )
     timer.start()
     try:
-        with pytest.raises(RecordingFault) as info:
+        with pytest.raises(SessionFault) as info:
             record(
                 rig,
                 generate(PatternConfig(duration_s=10, warmup=False)),
                 out,
-                RecordConfig(rate_hz=85.0),
+                SessionConfig(rate_hz=85.0),
             )
     finally:
         timer.cancel()

@@ -6,13 +6,13 @@ import math
 
 import numpy as np
 import pytest
+from skinlearn.sim.session import run
 
 from skinlearn.kinematics import curvature_from_poses
 from skinlearn.record.patterns import PatternConfig, generate
 from skinlearn.rig.frames import U32, unwrap_u32
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import MocapConfig, SkinBoardConfig, SkinConfig, TwinConfig
-from skinlearn.sim.session import run
 from skinlearn.sim.twin import Twin
 
 S = 1_000_000_000

@@ -22,7 +22,7 @@ from typing import cast
 
 from skinlearn.data.build import BuildSettings, FeatureChoice, build_dataset
 from skinlearn.record.patterns import PatternConfig, PatternKind, generate
-from skinlearn.record.session import RecordConfig, record
+from skinlearn.record.session import SessionConfig, record
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import TwinConfig
 
@@ -56,7 +56,7 @@ def _record(
         kind=cast(PatternKind, kind), duration_s=duration_s, seed=seed, warmup=warmup
     )
     path = folder / f"{name}.mcap"
-    record(SimRig(TwinConfig(seed=seed)), generate(pattern), path, RecordConfig(rate_hz=rate_hz))
+    record(SimRig(TwinConfig(seed=seed)), generate(pattern), path, SessionConfig(rate_hz=rate_hz))
     return path
 
 

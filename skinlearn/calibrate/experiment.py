@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from skinlearn.record.session import Observation
+from skinlearn.record.session import Tick
 
 
 @dataclass(frozen=True)
@@ -115,7 +115,7 @@ def _duty(compartment: str, level: float) -> tuple[float, float]:
 
 
 class StepExperiment:
-    """The experiment as an :class:`~skinlearn.record.session.Actuation`.
+    """The experiment as an :class:`~skinlearn.record.session.ActuationPolicy`.
 
     ``fit_levels`` turns the measured levels of one compartment into a torque → duty
     function for the identification step (the analysis refits from the file at the end).
@@ -148,10 +148,10 @@ class StepExperiment:
             plan += [("step_rest", c, 0.0), ("step", c, 0.0), ("step_vent", c, 0.0)]
         return plan
 
-    def _log(self, obs: Observation, kind: str, **data: object) -> None:
+    def _log(self, obs: Tick, kind: str, **data: object) -> None:
         obs.events.append((kind, json.dumps(data)))
 
-    def command(self, t_s: float, obs: Observation) -> tuple[float, float] | None:
+    def command(self, t_s: float, obs: Tick) -> tuple[float, float] | None:
         cfg = self.cfg
         if self._i >= len(self._steps):
             return None
@@ -189,7 +189,7 @@ class StepExperiment:
             return self._step_duty[comp]
         return (0.0, 0.0)
 
-    def _start_phase(self, t_s: float, obs: Observation, kind: str, comp: str) -> None:
+    def _start_phase(self, t_s: float, obs: Tick, kind: str, comp: str) -> None:
         if kind == "step":
             to_duty = self._fit_levels(self.levels[comp])
             self._step_duty[comp] = to_duty(self.cfg.step_torque_nm)
@@ -198,7 +198,7 @@ class StepExperiment:
             )
 
     def _finish_phase(
-        self, t_s: float, obs: Observation, kind: str, comp: str, duty: float, settled: bool
+        self, t_s: float, obs: Tick, kind: str, comp: str, duty: float, settled: bool
     ) -> None:
         if kind == "level":
             theta = self._detector.mean()

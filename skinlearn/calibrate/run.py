@@ -10,7 +10,7 @@ from typing import Any
 from skinlearn.calibrate.experiment import CalibrationConfig, StepExperiment
 from skinlearn.calibrate.fit import FitReport, Level, fit_compartment, fit_session
 from skinlearn.record.inspect import read_session
-from skinlearn.record.session import RecordConfig, SessionStats, record
+from skinlearn.record.session import SessionConfig, SessionStats, record
 from skinlearn.rig.base import Rig
 
 
@@ -51,15 +51,18 @@ def calibrate(
     rate_hz: float = 85.0,
     session_metadata: dict[str, Any] | None = None,
     on_progress: Callable[[SessionStats], None] | None = None,
-) -> tuple[FitReport, SessionStats]:
-    """Record the step experiment on ``rig`` into ``out_mcap`` and fit it."""
+) -> tuple[FitReport | None, SessionStats]:
+    """Record the step experiment on ``rig`` into ``out_mcap`` and fit it (no report when a
+    signal interrupted the experiment: ``stats.ended`` says so)."""
     dispatch = _PerCompartment(cfg)
     experiment = StepExperiment(cfg, dispatch)
     dispatch.experiment = experiment
     meta = {"calibration_config": _as_dict(cfg), **(session_metadata or {})}
     stats = record(
-        rig, experiment, out_mcap, RecordConfig(rate_hz=rate_hz), meta, on_progress=on_progress
+        rig, experiment, out_mcap, SessionConfig(rate_hz=rate_hz), meta, on_progress=on_progress
     )
+    if stats.ended != "completed":  # a signal stopped it: nothing complete to fit
+        return None, stats
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         report = fit_session(read_session(out_mcap), cfg)

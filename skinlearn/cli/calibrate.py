@@ -103,8 +103,12 @@ def calibrate_cmd(
                 def show(st: SessionStats) -> None:
                     status.update(f"calibrating: {st.elapsed_s:.0f} s, {st.ticks} ticks")
 
-                report, _ = calibrate(the_rig, cfg, mcap, rate, meta, show)
+                fitted, stats = calibrate(the_rig, cfg, mcap, rate, meta, show)
             console.print(f"recorded {escape(str(mcap))}")
+            if fitted is None:
+                console.print(f"interrupted by {stats.signal}: vent {escape(stats.vent)}; no fit")
+                raise typer.Exit(stats.exit_code)
+            report = fitted
     for w in report.warnings:
         console.print(f"[yellow]warning:[/] {escape(w)}")
     report.calibration.save(out)

@@ -25,7 +25,7 @@ from skinlearn.cli.common import (
 )
 from skinlearn.config import dumps_toml
 from skinlearn.record.patterns import PatternConfig, Schedule, from_csv, generate
-from skinlearn.record.session import RecordConfig, RecordingFault, SessionStats, record
+from skinlearn.record.session import SessionConfig, SessionFault, SessionStats, record
 from skinlearn.rig.open import open_rig
 
 PAPER_RATE_HZ = {"uni": 85.0, "bi": 60.0, "steps": 85.0}
@@ -83,6 +83,7 @@ def stats_table(stats: SessionStats, title: str) -> Table:
     t.add_row("mocap frames", f"{stats.mocap_frames} (gaps: {stats.mocap_gaps})")
     t.add_row("mocap tracking lost", f"{stats.mocap_tracking_lost} frames")
     t.add_row("messages written", f"{stats.messages}")
+    t.add_row("vent", escape(stats.vent))
     return t
 
 
@@ -160,7 +161,7 @@ def record_cmd(
     meta: dict[str, object] = {**pattern_meta, "seed": pattern_seed, "rig_spec": rig}
     if rig_cfg.kind == "sim":  # the twin's seed: --seed, else the rig TOML's twin.seed
         meta["twin_seed"] = rig_cfg.twin.seed
-    cfg = RecordConfig(rate_hz=rate_hz, notes=notes)
+    cfg = SessionConfig(rate_hz=rate_hz, notes=notes)
     console.print(
         escape(
             f"recording {schedule.duration_s:.0f} s at {rate_hz:g} Hz "
@@ -188,12 +189,15 @@ def record_cmd(
 
         try:
             stats = record(the_rig, schedule, out, cfg, meta, attachments, on_progress=show)
-        except RecordingFault as e:
+        except SessionFault as e:
             progress.stop()
             console.print(stats_table(e.stats, f"session {out.name} (fault)"))
             raise
     console.print(stats_table(stats, f"session {out.name}"))
     console.print(f"wrote {escape(str(out))}")
+    if stats.exit_code:
+        console.print(f"interrupted by {stats.signal}: vent {escape(stats.vent)}")
+        raise typer.Exit(stats.exit_code)
 
 
 def inspect_cmd(

@@ -7,10 +7,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import signal
 from datetime import datetime
 from pathlib import Path
-from types import FrameType
 from typing import Annotated
 
 import typer
@@ -30,8 +28,9 @@ from skinlearn.cli.common import (
 from skinlearn.config import dumps_toml
 from skinlearn.control.bundle import load_bundle
 from skinlearn.control.config import ControllerConfig
-from skinlearn.control.runner import ControlLoop, RunResult, SessionFault, run_session
+from skinlearn.control.runner import ControlPolicy, RunResult, run_trajectory
 from skinlearn.control.trajectory import PAPER_RMSE_DEG, PRESETS, parse_trajectory
+from skinlearn.record.session import SessionFault
 from skinlearn.rig.open import open_rig
 
 
@@ -40,16 +39,17 @@ def _deg(x: float) -> str:
 
 
 def result_table(r: RunResult, title: str) -> Table:
+    s = r.session
     t = Table(title=title)
     t.add_column("quantity")
     t.add_column("value", justify="right")
     t.add_column("paper", justify="right")
     paper = PAPER_RMSE_DEG.get(r.trajectory)
-    t.add_row("ended", escape(r.ended + (f": {r.fault}" if r.fault else "")), "")
+    t.add_row("ended", escape(s.ended + (f": {s.fault}" if s.fault else "")), "")
     t.add_row("trajectory", r.trajectory, "")
     t.add_row(
         "ticks",
-        f"{r.ticks} of {r.planned_ticks} ({r.warmup_ticks} warm-up) at {r.rate_hz:g} Hz",
+        f"{s.ticks} of {s.planned_ticks} ({r.warmup_ticks} warm-up) at {r.rate_hz:g} Hz",
         "",
     )
     t.add_row(
@@ -75,22 +75,19 @@ def result_table(r: RunResult, title: str) -> Table:
     t.add_row("torque saturated", f"{100 * r.saturated_fraction:.1f} % of ticks", "")
     t.add_row(
         "late ticks (> 2 ms)",
-        f"{r.late_ticks} (p99 {r.late_p99_ms:.3f} ms, max {r.late_max_ms:.3f} ms)",
+        f"{s.late_ticks} (p99 {s.late_p99_ms:.3f} ms, max {s.late_max_ms:.3f} ms)",
         "",
     )
     t.add_row(
         "tick compute p50 / p99 / max",
-        f"{r.compute_p50_ms:.3f} / {r.compute_p99_ms:.3f} / {r.compute_max_ms:.3f} ms",
+        f"{s.compute_p50_ms:.3f} / {s.compute_p99_ms:.3f} / {s.compute_max_ms:.3f} ms",
         "",
     )
-    t.add_row("tick thread CPU p99", f"{r.cpu_p99_ms:.3f} ms", "")
-    t.add_row("longest skin silence", f"{r.max_skin_silence_ms:.1f} ms", "")
-    t.add_row("frames", f"skin {r.skin_frames}, mocap {r.mocap_frames}", "")
+    t.add_row("tick thread CPU p99", f"{s.cpu_p99_ms:.3f} ms", "")
+    t.add_row("longest skin silence", f"{s.max_skin_silence_ms:.1f} ms", "")
+    t.add_row("frames", f"skin {s.skin_frames}, mocap {s.mocap_frames}", "")
+    t.add_row("vent", escape(s.vent), "")
     return t
-
-
-def _sigterm(signum: int, frame: FrameType | None) -> None:
-    raise KeyboardInterrupt  # the session's finally vents, as for Ctrl-C
 
 
 def run_cmd(
@@ -189,61 +186,58 @@ def run_cmd(
         f"running {traj.name} at {b.rate_hz:g} Hz on "
         f"{the_rig.info.description or the_rig.info.kind} → {out}"
     )
-    previous = signal.signal(signal.SIGTERM, _sigterm)
-    try:
-        with Progress(
-            TextColumn("[bold]{task.fields[phase]}"),
-            BarColumn(),
-            TextColumn("{task.fields[figures]}"),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            console=console,
-            transient=True,
-        ) as progress:
-            task = progress.add_task("run", total=None, phase="starting", figures="")
+    with Progress(
+        TextColumn("[bold]{task.fields[phase]}"),
+        BarColumn(),
+        TextColumn("{task.fields[figures]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=True,
+    ) as progress:
+        task = progress.add_task("run", total=None, phase="starting", figures="")
 
-            def show(loop: ControlLoop) -> None:
-                j = loop.ticks_done - 1
-                if j < 0:
-                    return
-                k = j - loop.n_warm
-                th = loop.state.theta
-                progress.update(
-                    task,
-                    total=loop.n_ticks,
-                    completed=loop.ticks_done,
-                    phase="warm-up" if k < 0 else "tracking",
-                    figures=(
-                        f"q̂ {math.degrees(loop.h_q_hat[j]):6.1f}°"
-                        + (f"  q_d {math.degrees(loop.h_q_ref[j]):6.1f}°" if k >= 0 else "")
-                        + f"  Θ̂ [{th[0]:.3g}, {th[1]:.3g}, {th[2]:.3g}]"
-                    ),
-                )
+        def show(loop: ControlPolicy) -> None:
+            j = loop.ticks_done - 1
+            if j < 0:
+                return
+            k = j - loop.n_warm
+            th = loop.state.theta
+            progress.update(
+                task,
+                total=loop.n_ticks,
+                completed=loop.ticks_done,
+                phase="warm-up" if k < 0 else "tracking",
+                figures=(
+                    f"q̂ {math.degrees(loop.h_q_hat[j]):6.1f}°"
+                    + (f"  q_d {math.degrees(loop.h_q_ref[j]):6.1f}°" if k >= 0 else "")
+                    + f"  Θ̂ [{th[0]:.3g}, {th[1]:.3g}, {th[2]:.3g}]"
+                ),
+            )
 
-            try:
-                result = run_session(
-                    the_rig,
-                    b.estimator,
-                    b.calibration,
-                    traj,
-                    cfg,
-                    duration_s=duration,
-                    rate_hz=b.rate_hz,
-                    out=out,
-                    figures=prefix,
-                    metadata=meta,
-                    on_progress=show,
-                    rt_priority=rt_priority,
-                )
-            except SessionFault as e:
-                progress.stop()
-                console.print(result_table(e.result, f"run {out.name} (fault)"))
-                raise
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+        try:
+            result = run_trajectory(
+                the_rig,
+                b.estimator,
+                b.calibration,
+                traj,
+                cfg,
+                duration_s=duration,
+                rate_hz=b.rate_hz,
+                out=out,
+                figures=prefix,
+                metadata=meta,
+                on_progress=show,
+                rt_priority=rt_priority,
+            )
+        except SessionFault as e:
+            progress.stop()
+            console.print(result_table(e.result, f"run {out.name} (fault)"))
+            raise
     console.print(result_table(result, f"run {out.name}"))
     for f in (str(out), *result.figures):
         console.print(escape(f"wrote {f}"))
-    if result.ended == "interrupted":
-        console.print("interrupted: vented")
-        raise typer.Exit(130)
+    if result.session.ended == "interrupted":
+        console.print(f"interrupted by {result.session.signal}: vent {result.session.vent}")
+    if result.session.exit_code:
+        raise typer.Exit(result.session.exit_code)

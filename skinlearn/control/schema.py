@@ -3,7 +3,7 @@
 A control session also carries the recorder's channels (``/skin``, ``/mocap``, ``/curvature``,
 ``/pwm``, ``/tick``, ``/events``, ``/twin/truth``; :mod:`skinlearn.record.schema`), so it can be
 inspected with ``skinlearn inspect`` and used as data. The controller adds one message per tick
-on ``/control`` and the final figures on ``/control/summary``.
+on ``/control``; its final figures are in the file's ``summary`` metadata.
 """
 
 from __future__ import annotations
@@ -11,11 +11,9 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from skinlearn.record.schema import Topic
-from skinlearn.record.writer import SessionWriter
 
 _num = {"type": "number"}
 _num_or_null = {"type": ["number", "null"]}
@@ -70,16 +68,7 @@ CONTROL = Topic(
         "required": list(_CONTROL_PROPS),
     },
 )
-SUMMARY = Topic(
-    "/control/summary",
-    "skinlearn.ControlSummary",
-    {
-        "title": "skinlearn.ControlSummary",
-        "description": "The session's figures (RMSE in degrees, timing in ms), written once.",
-        "type": "object",
-    },
-)
-TOPICS = (CONTROL, SUMMARY)
+TOPICS = (CONTROL,)
 
 
 def _f(x: float) -> float | None:
@@ -141,29 +130,3 @@ def encode_control(r: ControlRecord) -> bytes:
         separators=(",", ":"),
         allow_nan=False,
     ).encode()
-
-
-def encode_summary(values: dict[str, Any]) -> bytes:
-    def clean(v: Any) -> Any:
-        if isinstance(v, float):
-            return _f(v)
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, list | tuple):
-            return [clean(x) for x in v]
-        return v
-
-    return json.dumps(clean(values), separators=(",", ":"), allow_nan=False).encode()
-
-
-class ControlWriter(SessionWriter):
-    """The session writer with the controller's channels registered as well."""
-
-    def __init__(
-        self,
-        path: str | Path,
-        channel_metadata: dict[str, dict[str, str]] | None = None,
-        pose_bodies: tuple[str, ...] = (),
-        flush_interval_s: float = 0.5,
-    ) -> None:
-        super().__init__(path, channel_metadata, pose_bodies, flush_interval_s, extra_topics=TOPICS)

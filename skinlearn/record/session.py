@@ -1,29 +1,49 @@
-"""Record one session: drive an actuation on a rig at a fixed rate and log every stream to MCAP.
+"""The session engine: one life cycle for every loop that drives a rig.
 
-The tick (:meth:`Recorder.tick`) is separate from the session (:func:`record`): a tick waits for
-its scheduled time, takes every skin and mocap frame that arrived, logs them with their own
-timestamps, derives the curvature of each mocap frame, and commands the actuation's PWM. An
-actuation is a fixed :class:`~skinlearn.record.patterns.Schedule` or anything with the same
-``command(t_s, observation)`` method that decides online (the calibration's step
-experiment). The
-session connects the rig (a rig that cannot connect raises before any file exists), opens the
-file, runs the ticks on a drift-free schedule (tick k at t₀ + k/rate, never "sleep one
-period"), and in ``finally`` vents, logs the end, stores the summary and finishes the file —
-whether the schedule ended, Ctrl-C stopped it or a device failed.
+``record``, ``calibrate-pwm``, ``run`` and the twin's quick look all run through
+:func:`run_session`. What differs between them is a :class:`Policy` — a random pattern, the
+step experiment, the adaptive controller — that decides each tick's PWM and says what else it
+wants logged. Everything else is here, once:
+
+1. **connect** the rig (a rig that cannot connect raises before any file exists), open the
+   session file, write the session metadata;
+2. optionally wait for the first skin frame (``first_skin_timeout_s``); tick 0 is then;
+3. **ticks** on a drift-free schedule, tick k at t₀ + k/rate (never "sleep one period"); a tick
+   that starts more than ``late_threshold_s`` after its time is late. A tick takes every skin
+   and mocap frame that arrived (:class:`~skinlearn.rig.health.StreamHealth` counts gaps,
+   resets and silence; each mocap frame gives a curvature), checks the streams' silence,
+   asks the policy for the duty, sends it — ``Rig.set_pwm`` clamps once and returns what was
+   sent, and that is what the file logs — and then queues its messages;
+4. **finally**, whatever ended the loop (the policy, a fault, a signal, a full disk): vent, and
+   log the vent only when it happened; one closing event; the summary; finish the file.
+
+SIGINT, SIGTERM and SIGHUP end a session the same way (``ended = "interrupted"``, the signal
+named in the summary); :attr:`SessionStats.exit_code` is then 128 + the signal's number. A
+fault — a device, a safety check of the policy (:class:`TickFault`), the session file —
+finishes the file and raises :class:`SessionFault`.
+
+The log runs inline on the twin (virtual time: as fast as the CPU allows) and on a writer
+thread when the rig runs in real time, so that JSON encoding and compression stay off the tick
+(:class:`SessionLog`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import logging
 import math
+import signal
 import subprocess
+import threading
 import time
-from collections.abc import Callable
+from array import array
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -34,56 +54,110 @@ from skinlearn.record import schema
 from skinlearn.record.writer import SessionWriter
 from skinlearn.rig.base import DeviceLost, Rig, RigError
 from skinlearn.rig.frames import MocapFrame, SkinFrame
+from skinlearn.rig.health import StreamHealth
+
+Message = tuple[str, int, bytes, int | None]
+"""(topic, log_time_ns, data, publish_time_ns)."""
+
+logger = logging.getLogger("skinlearn.session")
+
+MAX_DURATION_S = 24 * 3600.0  # one session at most a day long
 
 
 @dataclass(frozen=True)
-class RecordConfig:
-    """How to record.
+class SessionConfig:
+    """How a session runs.
 
     Attributes:
-        rate_hz: tick rate (60–200 Hz; the paper: 85 uni, 60 bi).
+        rate_hz: tick rate (1–1000 Hz; the paper: 85 uni, 60 bi).
         skin_timeout_s: no skin frame for this long is a fault of the skin board.
-        mocap_timeout_s: no mocap frame for this long is a fault of the mocap stream.
-        flush_interval_s: wall-time bound on what a crash can lose.
+        mocap_timeout_s: no mocap frame for this long is a fault of the mocap stream
+            (None: the session goes on without mocap, as the controller does).
+        first_skin_timeout_s: wait up to this long for the first skin frame and start tick 0
+            then (None: tick 0 is at once).
+        late_threshold_s: a tick that starts more than this after its time is late.
+        flush_interval_s: wall-time bound on what a crash (kill -9) can lose.
+        prewarm_lead_s: call the policy's ``prewarm`` this long before each deadline.
+        spin_s: busy-wait (``Rig.spin_until``) the last ``spin_s`` before each deadline.
         notes: the operator's notes, stored in the file.
     """
 
     rate_hz: float = 85.0
     skin_timeout_s: float = 0.25
-    mocap_timeout_s: float = 0.5
+    mocap_timeout_s: float | None = 0.5
+    first_skin_timeout_s: float | None = None
+    late_threshold_s: float = 0.002
     flush_interval_s: float = 0.5
+    prewarm_lead_s: float = 0.0
+    spin_s: float = 0.0
     notes: str = ""
 
     def __post_init__(self) -> None:
-        if not 1.0 <= self.rate_hz <= 1000.0:
-            raise ValueError(f"rate_hz must be within [1, 1000], got {self.rate_hz}")
+        def check(name: str, value: float | None, lo: float, hi: float) -> None:
+            if value is not None and not (math.isfinite(value) and lo <= value <= hi):
+                raise ValueError(f"{name} must be within [{lo:g}, {hi:g}], got {value}")
+
+        check("rate_hz", self.rate_hz, 1.0, 1000.0)
+        check("skin_timeout_s", self.skin_timeout_s, 1e-4, 60.0)
+        check("mocap_timeout_s", self.mocap_timeout_s, 1e-4, 60.0)
+        check("first_skin_timeout_s", self.first_skin_timeout_s, 0.0, 60.0)
+        check("late_threshold_s", self.late_threshold_s, 0.0, 10.0)
+        check("flush_interval_s", self.flush_interval_s, 0.0, 60.0)
+        check("prewarm_lead_s", self.prewarm_lead_s, 0.0, 1.0)
+        check("spin_s", self.spin_s, 0.0, 1.0)
 
 
 @dataclass
 class SessionStats:
-    """Figures of a session, shown while it runs and stored in its summary metadata."""
+    """Figures of a session, shown while it runs and stored in its summary metadata.
+
+    ``ended`` is completed | interrupted | fault | error; ``vent`` says how the session's last
+    vent went: "acknowledged" (the rig confirmed zero duty), "failed: …" (it could not be
+    sent; the valve firmware vents on its own 200 ms after the last command), or "" while
+    running."""
 
     ticks: int = 0
     planned_ticks: int = 0
     late_ticks: int = 0
     late_p99_ms: float = 0.0
     late_max_ms: float = 0.0
+    compute_p50_ms: float = 0.0
+    compute_p99_ms: float = 0.0
+    compute_max_ms: float = 0.0
+    command_p99_ms: float = 0.0
+    cpu_p99_ms: float = 0.0
     elapsed_s: float = 0.0
     planned_s: float = 0.0
     skin_frames: int = 0
     skin_lost: int = 0
     skin_resets: int = 0
+    max_skin_silence_ms: float = 0.0
     mocap_frames: int = 0
     mocap_tracking_lost: int = 0
     mocap_gaps: int = 0
     messages: int = 0
     wall_s: float = 0.0
-    ended: str = "running"  # completed | interrupted | fault
+    ended: str = "running"
     fault: str = ""
+    fault_kind: str = ""
+    fault_device: str = ""
+    fault_tick: int = -1
+    signal: str = ""
+    vent: str = ""
+    path: str = ""
 
     @property
     def achieved_rate_hz(self) -> float:
         return (self.ticks - 1) / self.elapsed_s if self.elapsed_s > 0 else 0.0
+
+    @property
+    def exit_code(self) -> int:
+        """What a command should exit with: 0, 128 + the signal's number, or 1."""
+        if self.ended == "completed":
+            return 0
+        if self.ended == "interrupted" and self.signal:
+            return 128 + int(signal.Signals[self.signal])
+        return 1
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -91,199 +165,258 @@ class SessionStats:
         return d
 
 
-LATE_THRESHOLD_NS = 2_000_000  # a tick that starts more than 2 ms after its time is late
-
-
+# -- what a policy sees, and what it may raise -----------------------------------------------
 @dataclass
-class _StreamState:
-    last_seq: int | None = None
-    last_device_us: int | None = None
-    last_frame: int | None = None
-    last_host_ns: int | None = None
-    curvature: float = math.nan
+class Tick:
+    """One tick as the policy sees it (one object, updated in place every tick).
 
+    Attributes:
+        k: the tick's index; ``t_s`` = k / rate, its scheduled time since tick 0.
+        scheduled_ns / now_ns / late_ns: when it was due, when it ran, and the difference.
+        skins: the skin frames that arrived since the last tick (oldest first); ``skin`` the
+            newest frame so far (None before the first), ``skin_adc`` its counts.
+        mocaps: the mocap frames since the last tick with their curvature and validity;
+            ``curvature_rad`` / ``curvature_valid`` the newest (NaN before the first valid).
+        duty_in_force: the duty sent at the previous tick — in force during this one.
+        command_ns: from the deadline to the PWM sent (for ``Policy.after``).
+        truth: the rig's ground truth where it knows it (the twin).
+        events: (kind, message) pairs a policy appends; they are logged to ``/events``.
+    """
 
-@dataclass
-class Observation:
-    """What an actuation sees at a tick: the newest valid mocap curvature (NaN before the
-    first), the newest skin ADC counts, the rig's ground truth where it has one. Events an
-    actuation appends to ``events`` as (kind, message) are logged to ``/events``."""
-
+    k: int = -1
     t_s: float = 0.0
+    scheduled_ns: int = 0
+    now_ns: int = 0
+    late_ns: int = 0
+    skins: list[SkinFrame] = field(default_factory=list)
+    mocaps: list[tuple[MocapFrame, float, bool]] = field(default_factory=list)
+    skin: SkinFrame | None = None
+    command_ns: int = 0
     curvature_rad: float = math.nan
     curvature_valid: bool = False
-    skin_adc: tuple[int, ...] = ()
+    duty_in_force: tuple[float, ...] = ()
     truth: dict[str, Any] | None = None
     events: list[tuple[str, str]] = field(default_factory=list)
 
-
-class Actuation(Protocol):
-    """Decides the PWM of each tick. ``duration_s`` bounds the session; ``command`` returns
-    None to end it early."""
-
     @property
-    def duration_s(self) -> float: ...
-
-    @property
-    def warmup_end_s(self) -> float: ...
-
-    def command(self, t_s: float, obs: Observation) -> tuple[float, float] | None: ...
+    def skin_adc(self) -> tuple[int, ...]:
+        return self.skin.adc if self.skin is not None else ()
 
 
-class Recorder:
-    """Runs the ticks of one session against ``rig``, writing to ``writer``."""
+class TickFault(RigError):
+    """A safety check found the session unsafe to continue (``kind``: 'skin_timeout',
+    'mocap_timeout', 'non_finite', 'curvature_limit', 'log_failed', …; ``tick`` where)."""
 
-    def __init__(
-        self, rig: Rig, schedule: Actuation, cfg: RecordConfig, writer: SessionWriter
-    ) -> None:
-        self.rig, self.schedule, self.cfg, self.writer = rig, schedule, cfg, writer
-        self.period_ns = 1e9 / cfg.rate_hz
-        self.stats = SessionStats(
-            planned_ticks=round(schedule.duration_s * cfg.rate_hz), planned_s=schedule.duration_s
-        )
-        self._late_ns: list[int] = []
-        self._skin = _StreamState()
-        self._mocap = _StreamState()
-        self.obs = Observation()
-        self.done = False
-        self._warmup_started = False
-        self._warmup_ended = schedule.warmup_end_s <= 0
-        self.t0_ns = 0
-        info = rig.info
-        self._base, self._tip, self._normal = info.base_body, info.tip_body, info.normal_in_base
-        self._skin_timeout_ns = round(cfg.skin_timeout_s * 1e9)
-        self._mocap_timeout_ns = round(cfg.mocap_timeout_s * 1e9)
+    def __init__(self, kind: str, device: str, message: str, tick: int) -> None:
+        super().__init__(device, message)
+        self.kind, self.message, self.tick = kind, message, tick
 
-    def start(self) -> None:
-        self.t0_ns = self.rig.now_ns()
-        self._skin.last_host_ns = self._mocap.last_host_ns = self.t0_ns
-        self.event(
-            self.t0_ns, "start", f"{self.stats.planned_ticks} ticks at {self.cfg.rate_hz} Hz"
-        )
 
-    def event(self, t_ns: int, kind: str, message: str = "", device: str = "") -> None:
-        self.writer.write(schema.EVENTS.name, t_ns, schema.encode_event(kind, message, device))
+class Policy:
+    """What a session does each tick. Subclasses set ``duration_s`` (the planned length of
+    the ticks; None ends at the policy's word) and override :meth:`command`.
 
-    def tick(self, k: int) -> None:
-        """Tick ``k``: wait for t₀ + k·period, log what arrived, command the actuation.
+    ``command`` runs on the critical path, before the PWM goes out: it returns the duties (one
+    per compartment, clamped by the rig), or None to end the session. ``after`` runs once the
+    command is out with the duties that were sent: bookkeeping, and a function that returns
+    the extra messages the policy wants logged (called on the log's thread: encoding stays off
+    the tick). ``topics``
+    are registered in the file for them. ``prewarm`` runs shortly before each deadline where
+    the session asks for it, and must not change the policy's state. ``metadata`` goes into
+    the session metadata; ``warmup_end_s`` marks the end of a warm-up (0: none)."""
 
-        Sets :attr:`done` (and commands nothing) when the actuation has finished."""
-        rig, w, st = self.rig, self.writer, self.stats
-        scheduled = self.t0_ns + round(k * self.period_ns)
-        rig.wait_until(scheduled)
-        now = rig.now_ns()
-        late = now - scheduled
-        self._late_ns.append(late)
-        if late > LATE_THRESHOLD_NS:
-            st.late_ticks += 1
-        for f in rig.read_skin():
-            self._log_skin(f)
-        for m in rig.read_mocap():
-            self._log_mocap(m)
-        self._check_streams(now)
-        t_rel = (scheduled - self.t0_ns) * 1e-9
-        if not self._warmup_started and self.schedule.warmup_end_s > 0:
-            self._warmup_started = True
-            self.event(now, "warmup_start")
-        if not self._warmup_ended and t_rel >= self.schedule.warmup_end_s:
-            self._warmup_ended = True
-            self.event(now, "warmup_end")
-        obs = self.obs
-        obs.t_s = t_rel
-        obs.truth = rig.ground_truth()
-        command = self.schedule.command(t_rel, obs)
-        for kind, message in obs.events:
-            self.event(now, kind, message)
-        obs.events.clear()
-        if command is None:
-            self.done = True
+    duration_s: float = 0.0
+    warmup_end_s: float = 0.0
+    topics: tuple[schema.Topic, ...] = ()
+
+    def start(self, rig: Rig, cfg: SessionConfig) -> None:
+        """Before tick 0 (after connecting)."""
+
+    def command(self, tick: Tick) -> Sequence[float] | None:
+        raise NotImplementedError
+
+    def after(self, tick: Tick, sent: tuple[float, ...]) -> Callable[[], list[Message]] | None:
+        return None
+
+    def prewarm(self) -> None:
+        """Warm the caches for the next tick without changing any state."""
+
+    def metadata(self) -> dict[str, Any]:
+        return {}
+
+
+class ActuationPolicy(Policy):
+    """An open-loop actuation as a policy: a :class:`~skinlearn.record.patterns.Schedule`, or
+    anything with ``duration_s``, ``warmup_end_s`` and ``command(t_s, tick)`` (the
+    calibration's step experiment, which decides online from the tick's curvature)."""
+
+    def __init__(self, actuation: Any) -> None:
+        self.actuation = actuation
+        self.duration_s = float(actuation.duration_s)
+        self.warmup_end_s = float(actuation.warmup_end_s)
+
+    def command(self, tick: Tick) -> Sequence[float] | None:
+        duty: Sequence[float] | None = self.actuation.command(tick.t_s, tick)
+        return duty
+
+
+class SessionFault(RigError):
+    """A fault ended a session; the rig was vented (see ``stats.vent``) and the file finished
+    with everything before the fault. ``stats`` holds the figures, ``kind`` what failed."""
+
+    def __init__(self, device: str, message: str, stats: SessionStats) -> None:
+        kept = f" ({stats.ticks} ticks kept in {stats.path})" if stats.path else ""
+        vent = "vented" if stats.vent == "acknowledged" else f"vent {stats.vent or 'not sent'}"
+        super().__init__(device, f"{message}; {vent}{kept}")
+        self.stats = stats
+        self.kind = stats.fault_kind
+        self.result: Any = None  # what the caller made of the session (the controller's figures)
+
+
+# -- the session log ---------------------------------------------------------------------------
+class SessionLog:
+    """Messages of the ticks into the session file, inline or through a writer thread.
+
+    A tick hands over one payload and the function that turns it into messages
+    (:meth:`put`). Inline, that happens at once. Threaded, the tick appends to a deque (a few
+    hundred ns) and a daemon thread encodes, writes and flushes — so neither JSON encoding nor
+    chunk compression lands in a real-time tick. A write that fails (disk full, a closed file)
+    is kept in :attr:`error`; the engine checks it every tick and ends the session."""
+
+    def __init__(self, writer: SessionWriter, threaded: bool, idle_wait_s: float = 0.05) -> None:
+        self.writer = writer
+        self.error: BaseException | None = None
+        self._queue: deque[tuple[Callable[[Any], list[Message]], Any]] = deque()
+        self._wake = threading.Event()
+        self._stop = False
+        self._idle = idle_wait_s
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._thread = threading.Thread(target=self._run, name="skinlearn-log", daemon=True)
+            self._thread.start()
+
+    def put(self, expand: Callable[[Any], list[Message]], payload: Any) -> None:
+        if self.error is not None:
             return
-        duty = command
-        rig.set_pwm(duty)
-        applied = tuple(min(max(d, 0.0), rig.info.max_duty) for d in duty)
-        w.write(schema.PWM.name, now, schema.encode_pwm(k, applied), scheduled)
-        w.write(
-            schema.TICK.name,
-            now,
-            schema.encode_tick(
-                k,
-                scheduled,
-                late,
-                -1 if self._skin.last_seq is None else self._skin.last_seq,
-                -1 if self._mocap.last_frame is None else self._mocap.last_frame,
-            ),
-            scheduled,
-        )
-        if obs.truth is not None:
-            w.write(schema.TRUTH.name, now, schema.encode_truth(obs.truth), scheduled)
-        st.ticks = k + 1
-        st.elapsed_s = (now - self.t0_ns) * 1e-9
-        w.maybe_flush()
+        if self._thread is None:
+            try:
+                self._write(expand(payload))
+                self.writer.maybe_flush()
+            except Exception as e:
+                self.error = e
+        else:
+            self._queue.append((expand, payload))
+            self._wake.set()
 
-    def _log_skin(self, f: SkinFrame) -> None:
-        s, st = self._skin, self.stats
-        if s.last_seq is not None and s.last_device_us is not None:
-            back = (s.last_device_us - f.device_time_us) % (1 << 32)
-            if 0 < back < (1 << 31):  # device time went backwards, not a wrap: a reset
-                st.skin_resets += 1
-            else:
-                st.skin_lost += (f.seq - s.last_seq - 1) % (1 << 16)
-        s.last_seq, s.last_device_us, s.last_host_ns = f.seq, f.device_time_us, f.host_time_ns
-        st.skin_frames += 1
-        self.obs.skin_adc = f.adc
-        # publish_time: the board's clock (wraps every 71.6 min; the frame keeps the raw µs)
-        self.writer.write(
-            schema.SKIN.name, f.host_time_ns, schema.encode_skin(f), f.device_time_us * 1000
-        )
+    def _write(self, messages: list[Message]) -> None:
+        for topic, t, data, pub in messages:
+            self.writer.write(topic, t, data, pub)
 
-    def _log_mocap(self, m: MocapFrame) -> None:
-        s, st, w = self._mocap, self.stats, self.writer
-        if s.last_frame is not None and m.frame_number != s.last_frame + 1:
-            st.mocap_gaps += 1
-        s.last_frame, s.last_host_ns = m.frame_number, m.host_time_ns
-        st.mocap_frames += 1
-        publish = round(m.timestamp_s * 1e9)
-        w.write(schema.MOCAP.name, m.host_time_ns, schema.encode_mocap(m), publish)
+    def _drain(self) -> None:
+        q = self._queue
+        while q:
+            expand, payload = q.popleft()
+            self._write(expand(payload))
+            time.sleep(0)  # hand the GIL over: the tick and the rig's reader threads come first
+        self.writer.maybe_flush()
+
+    def _run(self) -> None:
+        try:
+            while not self._stop:
+                self._wake.wait(self._idle)
+                self._wake.clear()
+                self._drain()
+        except Exception as e:  # kept for the engine to raise as a fault
+            self.error = e
+
+    def close(self) -> None:
+        """Write everything still queued (on the caller's thread) and stop the thread."""
+        self._stop = True
+        if self._thread is not None:
+            self._wake.set()
+            self._thread.join(timeout=10.0)
+        if self.error is None:
+            try:
+                self._drain()
+            except Exception as e:
+                self.error = e
+
+
+def _messages(p: tuple[Any, ...]) -> list[Message]:
+    """A tick's messages: its raw frames, each mocap frame's poses and curvature, the duty it
+    sent (/pwm), the tick itself (/tick), the twin's truth, its events, the policy's extras."""
+    k, scheduled, now, late, skins, mocaps, bodies, sent, skin_seq, frame, truth, events, extra = p
+    out: list[Message] = [
+        (schema.SKIN.name, f.host_time_ns, schema.encode_skin(f), f.device_time_us * 1000)
+        for f in skins
+    ]
+    for m, q, valid in mocaps:
+        t = m.host_time_ns
+        publish = round(m.timestamp_s * 1e9) if math.isfinite(m.timestamp_s) else t
+        out.append((schema.MOCAP.name, t, schema.encode_mocap(m), publish))
         for b in m.bodies:
-            if b.name in (self._base, self._tip):
-                w.write(
-                    f"/mocap/{b.name}",
-                    m.host_time_ns,
-                    schema.encode_pose(m.host_time_ns, b.position_m, b.orientation, "mocap"),
-                    publish,
-                )
-        base, tip = m.body(self._base), m.body(self._tip)
-        valid = base is not None and tip is not None and base.valid and tip.valid
-        if not valid:
-            st.mocap_tracking_lost += 1
-        elif base is not None and tip is not None:
-            s.curvature = curvature_from_poses(base.orientation, tip.orientation, self._normal)
-        self.obs.curvature_rad, self.obs.curvature_valid = s.curvature, valid
-        w.write(
-            schema.CURVATURE.name,
-            m.host_time_ns,
-            schema.encode_curvature(m.frame_number, s.curvature, valid, m.latency_s),
-            publish,
-        )
+            if b.name in bodies:
+                pose = schema.encode_pose(t, b.position_m, b.orientation, "mocap")
+                out.append((f"/mocap/{b.name}", t, pose, publish))
+        curv = schema.encode_curvature(m.frame_number, q, valid, m.latency_s)
+        out.append((schema.CURVATURE.name, t, curv, publish))
+    for kind, message in events:
+        out.append((schema.EVENTS.name, now, schema.encode_event(kind, message), None))
+    if sent is not None:
+        out.append((schema.PWM.name, now, schema.encode_pwm(k, sent), scheduled))
+        tick = schema.encode_tick(k, scheduled, late, skin_seq, frame)
+        out.append((schema.TICK.name, now, tick, scheduled))
+        if truth is not None:
+            out.append((schema.TRUTH.name, now, schema.encode_truth(truth), scheduled))
+    if extra is not None:
+        out.extend(extra())
+    return out
 
-    def _check_streams(self, now: int) -> None:
-        info = self.rig.info
-        if info.skin_channels and now - (self._skin.last_host_ns or now) > self._skin_timeout_ns:
-            raise DeviceLost("skin board", f"no skin frame for {self.cfg.skin_timeout_s:g} s")
-        if (
-            info.mocap_rate_hz > 0
-            and now - (self._mocap.last_host_ns or now) > self._mocap_timeout_ns
-        ):
-            raise DeviceLost("mocap", f"no mocap frame for {self.cfg.mocap_timeout_s:g} s")
 
-    def finish_stats(self) -> SessionStats:
-        st = self.stats
-        if self._late_ns:
-            late = np.asarray(self._late_ns, dtype=float)
-            st.late_p99_ms = float(np.percentile(late, 99) * 1e-6)
-            st.late_max_ms = float(late.max() * 1e-6)
-        st.messages = self.writer.messages
-        return st
+def _messages_of(messages: list[Message]) -> list[Message]:
+    return messages
+
+
+# -- signals -----------------------------------------------------------------------------------
+class Interrupted(KeyboardInterrupt):
+    """A signal (SIGINT, SIGTERM, SIGHUP) asked the session to stop."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+STOP_SIGNALS = tuple(
+    s
+    for s in (signal.SIGINT, getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None))
+    if s is not None
+)
+
+
+@contextlib.contextmanager
+def _stop_signals() -> Iterator[Callable[[], None]]:
+    """SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` in the session's thread. The
+    yielded function shields what follows from a second signal (the clean-up must finish);
+    the previous handlers come back at the end. Off the main thread nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: None
+        return
+    shielded = False
+
+    def handler(signum: int, frame: object) -> None:
+        if not shielded:
+            raise Interrupted(signum)
+
+    def shield() -> None:
+        nonlocal shielded
+        shielded = True
+
+    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    try:
+        yield shield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def git_commit() -> str:
@@ -300,124 +433,381 @@ def git_commit() -> str:
         return "unknown"
 
 
-class RecordingFault(RigError):
-    """A device failed during a recording; the file was finished and holds what came before.
+def _percentile_ms(values: array[int], q: float) -> float:
+    return float(np.percentile(np.frombuffer(values, dtype=np.int64), q) * 1e-6) if values else 0.0
 
-    ``stats`` and ``path`` describe what was kept."""
 
-    def __init__(self, device: str, message: str, stats: SessionStats, path: Path) -> None:
-        super().__init__(
-            device, f"{message} (recording stopped; {stats.ticks} ticks kept in {path})"
+# -- the engine ------------------------------------------------------------------------------
+class Session:
+    """The ticks of one session of ``policy`` on ``rig``, logging to ``log`` (None: none).
+
+    :func:`run_session` drives it; tests drive :meth:`start` and :meth:`tick` directly."""
+
+    def __init__(
+        self, rig: Rig, policy: Policy, cfg: SessionConfig, log: SessionLog | None = None
+    ) -> None:
+        self.rig, self.policy, self.cfg, self.log = rig, policy, cfg, log
+        info = rig.info
+        self.period_ns = 1e9 / cfg.rate_hz
+        self.late_threshold_ns = round(cfg.late_threshold_s * 1e9)
+        self.skin_timeout_ns = round(cfg.skin_timeout_s * 1e9)
+        self.mocap_timeout_ns = (
+            round(cfg.mocap_timeout_s * 1e9) if cfg.mocap_timeout_s is not None else None
         )
-        self.stats = stats
-        self.path = path
+        self.prewarm_ns = round(cfg.prewarm_lead_s * 1e9)
+        self.spin_ns = round(cfg.spin_s * 1e9)
+        planned = policy.duration_s
+        if not (math.isfinite(planned) and 0 < planned <= MAX_DURATION_S):
+            raise ValueError(
+                f"a session lasts (0, {MAX_DURATION_S:g}] s; the policy asks for {planned} s"
+            )
+        self.stats = SessionStats(
+            planned_ticks=round(planned * cfg.rate_hz), planned_s=planned, path=""
+        )
+        self.health = StreamHealth()
+        self.tick_state = Tick(duty_in_force=(0.0,) * len(info.compartments))
+        self.t0_ns = 0
+        self._bodies = (info.base_body, info.tip_body)
+        self._normal = info.normal_in_base
+        self._curvature = math.nan
+        self._warmup = "pending" if policy.warmup_end_s > 0 else "none"
+        # Per-tick timing (int64 ns): lateness, compute (deadline → end of bookkeeping),
+        # command (deadline → PWM sent), the thread's CPU time for the compute span.
+        self.late, self.compute = array("q"), array("q")
+        self.command, self.cpu = array("q"), array("q")
+
+    # -- steps ---------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Tick 0's time: now, or the first skin frame's arrival."""
+        rig, cfg, tk = self.rig, self.cfg, self.tick_state
+        t = rig.now_ns()
+        self.health.start(t)
+        if cfg.first_skin_timeout_s is not None and rig.info.skin_channels:
+            deadline = t + round(cfg.first_skin_timeout_s * 1e9)
+            while tk.skin is None:
+                self._intake()
+                if tk.skin is not None:
+                    break
+                if rig.now_ns() >= deadline:
+                    raise TickFault(
+                        "skin_timeout",
+                        "skin board",
+                        f"no skin frame within {cfg.first_skin_timeout_s:g} s of starting",
+                        -1,
+                    )
+                t += round(self.period_ns / 4)
+                rig.wait_until(t)
+            if self.log is not None and (tk.skins or tk.mocaps):
+                self._log_frames_only()
+        self.t0_ns = rig.now_ns()
+        self.health.start(self.t0_ns)
+        self.event(self.t0_ns, "start", f"{self.stats.planned_ticks} ticks at {cfg.rate_hz:g} Hz")
+
+    def event(self, t_ns: int, kind: str, message: str = "", device: str = "") -> None:
+        if self.log is not None:
+            data = schema.encode_event(kind, message, device)
+            self.log.put(_messages_of, [(schema.EVENTS.name, t_ns, data, None)])
+
+    def tick(self, k: int) -> bool:
+        """Tick ``k``; False when the policy has ended the session (nothing was sent)."""
+        rig, tk, policy, log = self.rig, self.tick_state, self.policy, self.log
+        scheduled = self.t0_ns + round(k * self.period_ns)
+        if self.prewarm_ns and rig.now_ns() < scheduled - self.prewarm_ns:
+            self._wait(scheduled - self.prewarm_ns, scheduled)
+            if rig.now_ns() <= scheduled - self.prewarm_ns // 2:  # never into the deadline
+                policy.prewarm()
+        self._wait(scheduled, scheduled)
+        c0, cpu0 = time.perf_counter_ns(), time.thread_time_ns()
+        now = rig.now_ns()
+        tk.k, tk.scheduled_ns, tk.now_ns, tk.late_ns = k, scheduled, now, now - scheduled
+        tk.t_s = (scheduled - self.t0_ns) * 1e-9
+        if log is not None and log.error is not None:
+            raise TickFault(
+                "log_failed",
+                self.stats.path or "session file",
+                f"writing the session file failed ({log.error}) at tick {k}",
+                k,
+            )
+        self._intake()
+        self._check_streams(k, now)
+        if self._warmup == "pending":
+            self._warmup = "running"
+            tk.events.append(("warmup_start", ""))
+        if self._warmup == "running" and tk.t_s >= policy.warmup_end_s:
+            self._warmup = "ended"
+            tk.events.append(("warmup_end", ""))
+        tk.truth = rig.ground_truth()
+        duty = policy.command(tk)
+        if duty is None:
+            self._log_frames_only()
+            return False
+        sent = rig.set_pwm(duty)
+        c1 = time.perf_counter_ns()
+        tk.command_ns = c1 - c0
+        extra = policy.after(tk, sent)
+        tk.duty_in_force = sent
+        if log is not None:
+            h = self.health
+            log.put(_messages, (
+                k, scheduled, now, tk.late_ns, tk.skins, tk.mocaps, self._bodies, sent,
+                h.last_skin_seq, h.last_mocap_frame, tk.truth, tk.events, extra,
+            ))  # fmt: skip
+            tk.skins, tk.mocaps, tk.events = [], [], []
+        else:
+            tk.skins.clear()
+            tk.mocaps.clear()
+            tk.events.clear()
+        st = self.stats
+        st.ticks, st.elapsed_s = k + 1, (now - self.t0_ns) * 1e-9
+        if tk.late_ns > self.late_threshold_ns:
+            st.late_ticks += 1
+        self.late.append(tk.late_ns)
+        self.command.append(c1 - c0)
+        self.compute.append(time.perf_counter_ns() - c0)
+        self.cpu.append(time.thread_time_ns() - cpu0)
+        return True
+
+    # -- parts of a tick -----------------------------------------------------------------------
+    def _wait(self, t_ns: int, deadline_ns: int) -> None:
+        """Until ``t_ns``: asleep, and busy for whatever part lies within ``spin_s`` of the
+        deadline."""
+        spin_from = deadline_ns - self.spin_ns
+        if self.spin_ns and t_ns > spin_from:
+            if self.rig.now_ns() < spin_from:
+                self.rig.wait_until(spin_from)
+            self.rig.spin_until(t_ns)
+        else:
+            self.rig.wait_until(t_ns)
+
+    def _intake(self) -> None:
+        """Take every frame that arrived; each mocap frame gets its curvature."""
+        tk, h, rig = self.tick_state, self.health, self.rig
+        skins = rig.read_skin()
+        if skins:
+            for f in skins:
+                h.skin(f)
+            tk.skins.extend(skins)
+            tk.skin = skins[-1]
+        base_name, tip_name = self._bodies
+        for m in rig.read_mocap():
+            base, tip = m.body(base_name), m.body(tip_name)
+            valid = base is not None and tip is not None and base.valid and tip.valid
+            if valid and base is not None and tip is not None:
+                self._curvature = curvature_from_poses(
+                    base.orientation, tip.orientation, self._normal
+                )
+            h.mocap(m, valid)
+            tk.mocaps.append((m, self._curvature, valid))
+            tk.curvature_rad, tk.curvature_valid = self._curvature, valid
+
+    def _check_streams(self, k: int, now: int) -> None:
+        silent = self.health.skin_silence_ns(now)
+        if self.rig.info.skin_channels and silent > self.skin_timeout_ns:
+            raise TickFault(
+                "skin_timeout",
+                "skin board",
+                f"no skin frame for {silent * 1e-6:.1f} ms "
+                f"(> {self.skin_timeout_ns * 1e-6:.1f} ms) at tick {k}",
+                k,
+            )
+        if (
+            self.mocap_timeout_ns is not None
+            and self.rig.info.mocap_rate_hz > 0
+            and self.health.mocap_silence_ns(now) > self.mocap_timeout_ns
+        ):
+            raise TickFault(
+                "mocap_timeout",
+                "mocap",
+                f"no mocap frame for {self.health.mocap_silence_ns(now) * 1e-6:.0f} ms "
+                f"(> {self.mocap_timeout_ns * 1e-6:.0f} ms) at tick {k}",
+                k,
+            )
+
+    def _log_frames_only(self) -> None:
+        """Log the frames taken without a command (before tick 0, or at the last tick)."""
+        tk = self.tick_state
+        if self.log is not None:
+            self.log.put(_messages, (
+                tk.k, 0, tk.now_ns, 0, tk.skins, tk.mocaps, self._bodies, None, -1, -1, None,
+                tk.events, None,
+            ))  # fmt: skip
+            tk.skins, tk.mocaps, tk.events = [], [], []
+
+    def vent(self) -> None:
+        """Vent, and log the vent only if it happened (``stats.vent``)."""
+        rig = self.rig
+        try:
+            sent = rig.vent()
+        except RigError as e:
+            lost = isinstance(e, DeviceLost)
+            self.stats.vent = f"failed: {e}" + (" (the port is gone)" if lost else "")
+            return
+        self.stats.vent = "acknowledged"
+        if self.log is not None:
+            t = rig.now_ns()
+            data = schema.encode_pwm(-1, sent)
+            self.log.put(_messages_of, [(schema.PWM.name, t, data, t)])
+
+    def finish_stats(self) -> SessionStats:
+        st, h = self.stats, self.health
+        if self.late:
+            st.late_p99_ms = _percentile_ms(self.late, 99)
+            st.late_max_ms = max(self.late) * 1e-6
+            st.compute_p50_ms = _percentile_ms(self.compute, 50)
+            st.compute_p99_ms = _percentile_ms(self.compute, 99)
+            st.compute_max_ms = max(self.compute) * 1e-6
+            st.command_p99_ms = _percentile_ms(self.command, 99)
+            st.cpu_p99_ms = _percentile_ms(self.cpu, 99)
+        st.skin_frames, st.skin_lost, st.skin_resets = h.skin_frames, h.skin_lost, h.skin_resets
+        st.max_skin_silence_ms = h.max_skin_silence_ns * 1e-6
+        st.mocap_frames, st.mocap_gaps = h.mocap_frames, h.mocap_gaps
+        st.mocap_tracking_lost = h.mocap_tracking_lost
+        return st
+
+
+def run_session(
+    rig: Rig,
+    policy: Policy,
+    out: str | Path | None,
+    cfg: SessionConfig | None = None,
+    session_metadata: dict[str, Any] | None = None,
+    attachments: dict[str, tuple[str, bytes]] | None = None,
+    on_progress: Callable[[Session], None] | None = None,
+    progress_interval_s: float = 0.25,
+    on_end: Callable[[Session], dict[str, Any]] | None = None,
+) -> SessionStats:
+    """Run ``policy`` on ``rig`` and log the session to the MCAP file ``out`` (None: no file).
+
+    ``on_end`` runs after the vent, before the summary is written: what it returns is merged
+    into the summary metadata (the controller's figures). Returns the session's figures; a
+    fault finishes the file and raises :class:`SessionFault`; a signal ends the session with
+    ``ended = "interrupted"``. A rig that fails to connect raises its :class:`RigError` and
+    writes no file; so does a file that cannot be created.
+    """
+    cfg = cfg or SessionConfig()
+    wall0 = time.monotonic()
+    commit = git_commit()
+    rig.connect()
+    writer: SessionWriter | None = None
+    try:
+        info = rig.info  # after connect: the hardware rig learns the mocap rate there
+        policy.start(rig, cfg)
+        session = Session(rig, policy, cfg)
+        if out is not None:
+            writer = SessionWriter(
+                out,
+                channel_metadata=schema.channel_metadata(info),
+                pose_bodies=(info.base_body, info.tip_body),
+                flush_interval_s=cfg.flush_interval_s,
+                extra_topics=policy.topics,
+            )
+            writer.metadata("session", {
+                "software": f"skinlearn {__version__}",
+                "git_commit": commit,
+                "start_time_utc": datetime.now(UTC).isoformat(),
+                "rate_hz": cfg.rate_hz,
+                "duration_s": policy.duration_s,
+                "warmup_end_s": policy.warmup_end_s,
+                "notes": cfg.notes,
+                "rig": dataclasses.asdict(info),
+                "session_config": dataclasses.asdict(cfg),
+                **policy.metadata(),
+                **(session_metadata or {}),
+            })  # fmt: skip
+            for name, (media_type, data) in (attachments or {}).items():
+                writer.attachment(name, media_type, data)
+            writer.flush()
+            session.log = SessionLog(writer, threaded=rig.realtime)
+            session.stats.path = str(out)
+    except BaseException:
+        with contextlib.suppress(RigError):
+            rig.close()  # vents
+        if writer is not None:  # nothing was recorded: leave no session-less file
+            with contextlib.suppress(Exception):
+                writer.close()
+            Path(out).unlink(missing_ok=True)  # type: ignore[arg-type]
+        raise
+    st = session.stats
+    failure: RigError | None = None
+    with frozen_heap(), _stop_signals() as shield:
+        try:
+            session.start()
+            last = 0.0
+            for k in range(st.planned_ticks):
+                if not session.tick(k):
+                    break
+                if on_progress is not None and time.monotonic() - last >= progress_interval_s:
+                    last = time.monotonic()
+                    on_progress(session)
+            st.ended = "completed"
+        except Interrupted as e:
+            st.ended, st.signal = "interrupted", signal.Signals(e.signum).name
+        except KeyboardInterrupt:
+            st.ended, st.signal = "interrupted", "SIGINT"
+        except RigError as e:
+            failure = e
+            st.ended, st.fault, st.fault_device = "fault", e.message, e.device
+            st.fault_kind = e.kind if isinstance(e, TickFault) else "device"
+            st.fault_tick = e.tick if isinstance(e, TickFault) else st.ticks
+            logger.error("%s: %s", e.device, e.message)
+        finally:
+            shield()
+            if st.ended == "running":  # an unexpected exception is on its way out
+                st.ended = "error"
+            session.vent()
+            t_end = rig.now_ns()
+            with contextlib.suppress(RigError):
+                rig.close()
+            log = session.log
+            if log is not None and st.ended == "fault" and st.fault_kind != "log_failed":
+                session.event(t_end, "fault", st.fault, st.fault_device)
+            kind = {"completed": "stop", "interrupted": "interrupted"}.get(st.ended)
+            if kind is not None:
+                message = st.ended + (f" by {st.signal}" if st.signal else "")
+                session.event(t_end, kind, message)
+            if log is not None:
+                log.close()  # writes what is still queued, on this thread
+                if log.error is not None and st.fault_kind != "log_failed":
+                    failure = failure or RigError(str(out), "")
+                    st.ended, st.fault_kind, st.fault_device = "fault", "log_failed", str(out)
+                    st.fault = f"writing the session file failed ({log.error})"
+            session.finish_stats()
+            extra = on_end(session) if on_end is not None else {}
+            st.wall_s = time.monotonic() - wall0
+            if writer is not None:
+                st.messages = writer.messages
+                _finish_file(writer, log, {**st.as_dict(), **extra})
+        if on_progress is not None:
+            on_progress(session)
+    if failure is not None:
+        raise SessionFault(st.fault_device, st.fault, st) from failure
+    return st
+
+
+def _finish_file(writer: SessionWriter, log: SessionLog | None, summary: dict[str, Any]) -> None:
+    """The summary and the file's end; a file that cannot take them (a full disk) is closed
+    as it is — the robot is vented, and ``inspect --repair`` recovers its complete chunks."""
+    try:
+        if log is None or log.error is None:
+            writer.metadata("summary", summary)
+        writer.close()
+    except Exception:
+        writer.abandon()
 
 
 def record(
     rig: Rig,
-    schedule: Actuation,
+    actuation: Any,
     out: str | Path,
-    cfg: RecordConfig | None = None,
+    cfg: SessionConfig | None = None,
     session_metadata: dict[str, Any] | None = None,
     attachments: dict[str, tuple[str, bytes]] | None = None,
     on_progress: Callable[[SessionStats], None] | None = None,
     progress_interval_s: float = 0.25,
 ) -> SessionStats:
-    """Record ``schedule`` (a Schedule or any Actuation) on ``rig`` into the MCAP file ``out``.
-
-    Returns the session's figures. Ctrl-C ends the session cleanly (``ended="interrupted"``);
-    a device failure finishes the file and raises :class:`RecordingFault` naming the device.
-    A rig that fails to connect raises its :class:`RigError` and writes no file.
-    """
-    cfg = cfg or RecordConfig()
-    out = Path(out)
-    wall0 = time.monotonic()
-    commit = git_commit()
-    # Connect first: a rig that cannot connect (a missing port, no NatNet server) raises its
-    # RigError here and leaves no file behind, so no empty session lands among the data.
-    rig.connect()
-    writer: SessionWriter | None = None
-    try:
-        info = rig.info  # after connect: the hardware rig learns the mocap rate there
-        channel_meta = schema.channel_metadata(info)
-        writer = SessionWriter(
-            out,
-            channel_metadata=channel_meta,
-            pose_bodies=(info.base_body, info.tip_body),
-            flush_interval_s=cfg.flush_interval_s,
-        )
-        meta = {
-            "software": f"skinlearn {__version__}",
-            "git_commit": commit,
-            "start_time_utc": datetime.now(UTC).isoformat(),
-            "rate_hz": cfg.rate_hz,
-            "duration_s": schedule.duration_s,
-            "warmup_end_s": schedule.warmup_end_s,
-            "notes": cfg.notes,
-            "rig": dataclasses.asdict(info),
-            "record_config": dataclasses.asdict(cfg),
-            **(session_metadata or {}),
-        }
-        writer.metadata("session", meta)
-        for name, (media_type, data) in (attachments or {}).items():
-            writer.attachment(name, media_type, data)
-        writer.flush()
-        recorder = Recorder(rig, schedule, cfg, writer)
-    except BaseException:
-        with contextlib.suppress(RigError):
-            rig.close()  # vents
-        if writer is not None:  # nothing was recorded: leave no session-less file
-            writer.close()
-            out.unlink(missing_ok=True)
-        raise
-    fault: RigError | None = None
-    with frozen_heap():
-        try:
-            recorder.start()
-            last_progress = 0.0
-            for k in range(recorder.stats.planned_ticks):
-                recorder.tick(k)
-                if recorder.done:
-                    break
-                if (
-                    on_progress is not None
-                    and time.monotonic() - last_progress >= progress_interval_s
-                ):
-                    last_progress = time.monotonic()
-                    on_progress(recorder.stats)
-            recorder.stats.ended = "completed"
-        except KeyboardInterrupt:
-            recorder.stats.ended = "interrupted"
-        except RigError as e:
-            fault = e
-            recorder.stats.ended = "fault"
-            recorder.stats.fault = str(e)
-        finally:
-            t_end = rig.now_ns()
-            vent_error = ""
-            try:
-                rig.close()  # vents
-            except RigError as e:  # the device that failed may not take the vent command
-                vent_error = f"; venting failed: {e}"
-            if not vent_error:
-                zero = tuple(0.0 for _ in info.compartments)
-                writer.write(schema.PWM.name, t_end, schema.encode_pwm(-1, zero), t_end)
-            if recorder.stats.ended == "running":  # an unexpected exception is on its way out
-                recorder.stats.ended = "error"
-            kind = {"completed": "stop", "interrupted": "interrupted"}.get(
-                recorder.stats.ended, "fault"
-            )
-            device = fault.device if fault is not None else ""
-            recorder.event(
-                t_end, kind, (recorder.stats.fault or recorder.stats.ended) + vent_error, device
-            )
-            stats = recorder.finish_stats()
-            stats.wall_s = time.monotonic() - wall0
-            writer.metadata("summary", stats.as_dict())
-            writer.close()
-        if on_progress is not None:
-            on_progress(stats)
-    if fault is not None:
-        message = str(fault).removeprefix(f"{fault.device}: ")  # RigError names its device
-        raise RecordingFault(fault.device, message, stats, out) from fault
-    return stats
+    """Record an open-loop ``actuation`` (a Schedule, the step experiment) into ``out``."""
+    show = (lambda s: on_progress(s.stats)) if on_progress is not None else None
+    return run_session(
+        rig, ActuationPolicy(actuation), out, cfg, session_metadata, attachments, show,
+        progress_interval_s,
+    )  # fmt: skip

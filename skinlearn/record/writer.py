@@ -8,6 +8,7 @@ everything older than about that interval — a non-seeking reader recovers
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -108,6 +109,13 @@ class SessionWriter:
         try:
             self._writer.finish()
         finally:
+            self._file.close()
+
+    def abandon(self) -> None:
+        """Close the file as it is, unfinished (after a write failed, e.g. a full disk): its
+        complete chunks stay recoverable with ``skinlearn inspect --repair``."""
+        self._finished = True
+        with contextlib.suppress(OSError):
             self._file.close()
 
     def __enter__(self) -> SessionWriter:

@@ -13,13 +13,17 @@ A tick of a loop looks like::
             rig.wait_until(t)
             skin = rig.read_skin()      # every frame that arrived since the last call
             mocap = rig.read_mocap()
-            rig.set_pwm((duty_a, duty_b))
+            sent = rig.set_pwm((duty_a, duty_b))   # the duties that went out
 
-Closing a rig vents every compartment, whatever ended the loop.
+``set_pwm`` is the one place where duties are clamped (to ``[0, info.max_duty]``, NaN → 0) and
+it returns what was actually sent; :meth:`Rig.vent` returns what the rig confirmed. Loops log
+those, never their own guess. Closing a rig vents every compartment, whatever ended the loop.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -32,8 +36,9 @@ class RigError(RuntimeError):
     """A device of the rig failed. ``device`` names it (a port, an address, 'twin')."""
 
     def __init__(self, device: str, message: str) -> None:
-        super().__init__(f"{device}: {message}")
+        super().__init__(f"{device}: {message}" if message else device)
         self.device = device
+        self.message = message
 
 
 class DeviceLost(RigError):
@@ -79,9 +84,13 @@ def clamp_duty(duty: Sequence[float], max_duty: float, n: int) -> tuple[float, .
 
 
 class Rig(ABC):
-    """The soft-robot rig: set PWM, read skin and mocap frames, over the rig's clock."""
+    """The soft-robot rig: set PWM, read skin and mocap frames, over the rig's clock.
+
+    ``realtime`` is True where the rig's clock is the wall clock (the emulator, the hardware,
+    a paced twin) and False on virtual time."""
 
     info: RigInfo
+    realtime: bool = True
 
     @abstractmethod
     def connect(self) -> None:
@@ -108,9 +117,20 @@ class Rig(ABC):
         and NatNet readers — still run. Rigs on virtual time just advance to ``t_ns``."""
         self.wait_until(t_ns)
 
+    def set_pwm(self, duty: Sequence[float]) -> tuple[float, ...]:
+        """Command a PWM duty in [0, 1] per compartment: clamped once, here, to
+        ``[0, info.max_duty]`` (NaN → 0), then sent. Returns the duties that went out."""
+        return self._send_pwm(clamp_duty(duty, self.info.max_duty, len(self.info.compartments)))
+
     @abstractmethod
-    def set_pwm(self, duty: Sequence[float]) -> None:
-        """Command a PWM duty in [0, 1] per compartment (clamped to ``info.max_duty``)."""
+    def _send_pwm(self, duty: tuple[float, ...]) -> tuple[float, ...]:
+        """Send duties already clamped; return what was sent (after the link's quantisation)."""
+
+    def limit_duty(self, max_duty: float) -> None:
+        """Lower the clamp of :meth:`set_pwm` to ``max_duty`` (never raise it)."""
+        if not (math.isfinite(max_duty) and 0.0 < max_duty <= 1.0):
+            raise ValueError(f"max_duty must be within (0, 1], got {max_duty}")
+        self.info = dataclasses.replace(self.info, max_duty=min(self.info.max_duty, max_duty))
 
     @abstractmethod
     def read_skin(self) -> list[SkinFrame]:
@@ -124,9 +144,11 @@ class Rig(ABC):
         """The true state where the rig knows it (the twin does; real hardware returns None)."""
         return None
 
-    def vent(self) -> None:
-        """Command zero duty on every compartment."""
-        self.set_pwm([0.0] * len(self.info.compartments))
+    def vent(self) -> tuple[float, ...]:
+        """Command zero duty on every compartment; return the duties the rig confirmed.
+
+        Raises :class:`RigError` where the vent could not be sent or was not confirmed."""
+        return self.set_pwm([0.0] * len(self.info.compartments))
 
     def __enter__(self) -> Rig:
         self.connect()

@@ -9,9 +9,8 @@ Both links stamp every frame with ``time.monotonic_ns()`` on receipt, which is a
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
 
-from skinlearn.rig.base import DeviceLost, Rig, RigError, RigInfo, clamp_duty
+from skinlearn.rig.base import DeviceLost, Rig, RigError, RigInfo
 from skinlearn.rig.config import RigConfig
 from skinlearn.rig.frames import MocapFrame, SkinFrame
 from skinlearn.rig.natnet.client import NatNetClient, NatNetClientConfig
@@ -96,6 +95,7 @@ class HardwareRig(Rig):
                 )
             rate = self.mocap.frame_rate_hz or 0.0
             self.info = RigInfo(**{**self.info.__dict__, "mocap_rate_hz": rate})
+            self.limit_duty(self.valves.max_duty)  # the board's own ceiling, if lower
         except BaseException:
             self.close()
             raise
@@ -134,9 +134,12 @@ class HardwareRig(Rig):
             raise RigError("rig", "not connected (use the rig as a context manager)")
         return self.skin, self.valves, self.mocap
 
-    def set_pwm(self, duty: Sequence[float]) -> None:
-        _, valves, _ = self._need()
-        valves.set_duty(clamp_duty(duty, self.info.max_duty, len(self.info.compartments)))
+    def _send_pwm(self, duty: tuple[float, ...]) -> tuple[float, ...]:
+        return self._need()[1].set_duty(duty)
+
+    def vent(self) -> tuple[float, ...]:
+        """Zero duty, waiting for the valve board's acknowledgement (what it applied)."""
+        return self._need()[1].vent(wait=True)
 
     def read_skin(self) -> list[SkinFrame]:
         return self._need()[0].read()

@@ -9,9 +9,8 @@ emulated rig and on the hardware.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
 
-from skinlearn.rig.base import Rig, RigInfo, clamp_duty
+from skinlearn.rig.base import Rig, RigInfo
 from skinlearn.rig.frames import MocapFrame, SkinFrame
 from skinlearn.sim.config import TwinConfig
 from skinlearn.sim.twin import Twin
@@ -72,9 +71,10 @@ class SimRig(Rig):
                 time.sleep(0)  # lets the other threads (and the GIL) go for a moment
         self.wait_until(t_ns)
 
-    def set_pwm(self, duty: Sequence[float]) -> None:
-        self.duty = clamp_duty(duty, self.info.max_duty, 2)
-        self.twin.set_duty(self.duty[0], self.duty[1])
+    def _send_pwm(self, duty: tuple[float, ...]) -> tuple[float, ...]:
+        self.duty = duty
+        self.twin.set_duty(duty[0], duty[1])
+        return duty
 
     def ground_truth(self) -> dict[str, float | list[float]]:
         st = self.twin.state

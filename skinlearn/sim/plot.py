@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -10,7 +11,27 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from skinlearn.sim.session import SessionTrace
+
+@dataclass
+class SessionTrace:
+    """Arrays of one twin session. Times in seconds of twin time since the first tick.
+
+    ``tick_*``: at the control rate (duty commanded, true curvature and pressures);
+    ``skin_*``: every skin frame (host receive time, ADC counts per channel);
+    ``mocap_*``: every mocap frame (host receive time, curvature from the base and tip
+    poses in rad, NaN while either body is not tracked).
+    """
+
+    tick_t: np.ndarray
+    tick_duty: np.ndarray
+    tick_q: np.ndarray
+    tick_pressure_kpa: np.ndarray
+    skin_t: np.ndarray
+    skin_adc: np.ndarray
+    skin_channels: tuple[str, ...]
+    mocap_t: np.ndarray
+    mocap_q: np.ndarray
+    warmup_end_s: float
 
 
 def plot_session(trace: SessionTrace, out: str | Path, title: str = "") -> Path:

@@ -33,7 +33,7 @@ from typing import Self
 
 import serial
 
-from skinlearn.rig.base import DeviceLost, RigError, clamp_duty
+from skinlearn.rig.base import DeviceLost, RigError
 from skinlearn.rig.frames import SkinFrame, unwrap_u32
 from skinlearn.rig.serial.protocol import (
     BAUD,
@@ -610,12 +610,13 @@ class ValveLink:
 
     def set_duty(
         self, duty: Sequence[float], *, wait: bool = False, timeout_s: float = 0.2
-    ) -> tuple[float, ...] | None:
-        """Command a PWM duty per compartment, as fractions of the period in [0, 1].
+    ) -> tuple[float, ...]:
+        """Command a PWM duty per compartment, as fractions of the period in [0, :attr:`max_duty`].
 
-        Duties are clamped to [0, :attr:`max_duty`] (NaN vents) and sent as per mille. With
+        The link does not clamp (the rig does, once: ``Rig.set_pwm``): a duty outside
+        [0, max_duty], or NaN, is refused with ValueError. Duties go out as per mille. With
         ``wait`` the call blocks until the acknowledgement and returns the duties the board
-        applied (after its own clamping); else it returns None at once.
+        applied (after its own clamping); else it returns the duties sent, at once.
 
         Raises:
             DeviceLost: the port vanished, or commands went unacknowledged for
@@ -624,7 +625,12 @@ class ValveLink:
                 refused the command.
             ValueError: not one duty per compartment.
         """
-        permille = duty_to_permille(clamp_duty(duty, self.max_duty, self.compartments))
+        if len(duty) != self.compartments or not all(0.0 <= d <= self.max_duty for d in duty):
+            raise ValueError(
+                f"{self.name}: duties must be {self.compartments} values in "
+                f"[0, {self.max_duty:g}], got {list(duty)}"
+            )
+        permille = duty_to_permille(duty)
         self._check_alive()
         with self._send_lock:
             self._tag = (self._tag + 1) & 0xFFFF
@@ -640,7 +646,7 @@ class ValveLink:
             )
             self._keepalive.start()
         if not wait:
-            return None
+            return permille_to_duty(permille)
         with self.port.cond:
             self.port.cond.wait_for(
                 lambda: (
@@ -658,7 +664,7 @@ class ValveLink:
             raise RigError(self.name, f"no acknowledgement within {timeout_s:g} s")
         return permille_to_duty(ack.duty_permille)
 
-    def vent(self, *, wait: bool = True, timeout_s: float = 0.2) -> tuple[float, ...] | None:
+    def vent(self, *, wait: bool = True, timeout_s: float = 0.2) -> tuple[float, ...]:
         """Command zero duty on every compartment (see :meth:`set_duty`)."""
         return self.set_duty([0.0] * self.compartments, wait=wait, timeout_s=timeout_s)
 

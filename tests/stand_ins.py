@@ -2,7 +2,7 @@
 exist: a calibration computed from the twin's own pneumatics, and a "perfect" estimator that
 reads the twin's truth.
 
-For tests, benches and studies on the twin only; the CLI never offers them.
+For tests and benches on the twin only: not part of the library.
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def twin_calibration(cfg: TwinConfig | None = None, k_nominal: float = 1.0) -> C
         k_nominal_nm_per_rad=k_nominal,
         max_duty=1.0,
         actuator_tau_s=0.5 * (p.tau_fill_s + p.tau_vent_s),
-        info={"source": "twin pneumatics model (skinlearn.control.twin.twin_calibration)"},
+        info={"source": "twin pneumatics model (tests/stand_ins.py twin_calibration)"},
     )
 
 
