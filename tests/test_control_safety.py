@@ -4,7 +4,6 @@ and the PWM clamp under any input."""
 from __future__ import annotations
 
 import contextlib
-import logging
 import math
 from pathlib import Path
 
@@ -113,23 +112,17 @@ def test_one_late_skin_frame_does_not_trip_the_watchdog() -> None:
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
-def test_non_finite_estimate_vents_in_the_same_tick(
-    bad: float, caplog: pytest.LogCaptureFixture
-) -> None:
+def test_non_finite_estimate_vents_in_the_same_tick(bad: float) -> None:
     rig = FakeRig()
     est = ScriptedEstimator(lambda k: bad if k == 40 else 0.1)
-    with (
-        caplog.at_level(logging.ERROR, logger="skinlearn"),
-        pytest.raises(SessionFault, match="estimator: estimate not finite at tick 40") as e,
-    ):
+    with pytest.raises(SessionFault, match="estimator: estimate not finite at tick 40") as e:
         run_trajectory(rig, est, CAL, PRESETS["uni-high"], CFG, duration_s=2.0)
     assert e.value.kind == "non_finite"
     # commands: connect's vent, ticks 0..39 driving, then tick 40 vents, then close vents
     assert len(rig.commands) == 1 + 40 + 1 + 1
     assert any(d > 0 for d in rig.commands[40][1])
     assert rig.commands[41][1] == (0.0, 0.0) and rig.commands[42][1] == (0.0, 0.0)
-    assert rig.closed
-    assert "estimate not finite at tick 40" in caplog.text
+    assert rig.closed and e.value.stats.fault_tick == 40
 
 
 def test_curvature_limit_vents() -> None:

@@ -54,7 +54,7 @@ def _root(
 def main() -> None:
     """Entry point: run the app; known library errors become one line and exit code 1."""
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)  # typer.Exit(code) comes back as a return value here
     except KNOWN_ERRORS as e:
         console_err.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False)
         sys.exit(1)
@@ -69,3 +69,4 @@ def main() -> None:
             raise
         show()
         sys.exit(getattr(e, "exit_code", 1))
+    sys.exit(code if isinstance(code, int) else 0)

@@ -72,17 +72,19 @@ PWM = Topic(
         "'compartments'), after clamping.",
     ),
 )
+_vec_or_null = {"type": "array", "items": _num_or_null}
 _body = _object(
     "RigidBody",
     {
         "id": _int,
         "name": _str,
-        "position_m": _vec,
-        "orientation": _vec,
+        "position_m": _vec_or_null,
+        "orientation": _vec_or_null,
         "valid": _bool,
-        "mean_error_m": _num,
+        "mean_error_m": _num_or_null,
     },
-    "A rigid body: position (m), orientation (qx, qy, qz, qw), tracking-valid flag.",
+    "A rigid body: position (m), orientation (qx, qy, qz, qw), tracking-valid flag. A "
+    "number the mocap system sent as NaN or infinity is null (and the body not valid).",
 )
 MOCAP = Topic(
     "/mocap",
@@ -91,7 +93,7 @@ MOCAP = Topic(
         "skinlearn.MocapFrame",
         {
             "frame_number": _int,
-            "timestamp_s": _num,
+            "timestamp_s": _num_or_null,
             "latency_s": _num_or_null,
             "bodies": {"type": "array", "items": _body},
         },
@@ -216,16 +218,16 @@ def encode_mocap(f: MocapFrame) -> bytes:
     return _dumps(
         {
             "frame_number": f.frame_number,
-            "timestamp_s": f.timestamp_s,
+            "timestamp_s": _finite(f.timestamp_s),
             "latency_s": _finite(f.latency_s),
             "bodies": [
                 {
                     "id": b.id,
                     "name": b.name,
-                    "position_m": list(b.position_m),
-                    "orientation": list(b.orientation),
+                    "position_m": [_finite(x) for x in b.position_m],
+                    "orientation": [_finite(x) for x in b.orientation],
                     "valid": b.valid,
-                    "mean_error_m": b.mean_error_m,
+                    "mean_error_m": _finite(b.mean_error_m),
                 }
                 for b in f.bodies
             ],

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import logging
 import math
 import signal
 import subprocess
@@ -58,8 +57,6 @@ from skinlearn.rig.health import StreamHealth
 
 Message = tuple[str, int, bytes, int | None]
 """(topic, log_time_ns, data, publish_time_ns)."""
-
-logger = logging.getLogger("skinlearn.session")
 
 MAX_DURATION_S = 24 * 3600.0  # one session at most a day long
 
@@ -355,7 +352,7 @@ def _messages(p: tuple[Any, ...]) -> list[Message]:
         publish = round(m.timestamp_s * 1e9) if math.isfinite(m.timestamp_s) else t
         out.append((schema.MOCAP.name, t, schema.encode_mocap(m), publish))
         for b in m.bodies:
-            if b.name in bodies:
+            if b.name in bodies and all(map(math.isfinite, (*b.position_m, *b.orientation))):
                 pose = schema.encode_pose(t, b.position_m, b.orientation, "mocap")
                 out.append((f"/mocap/{b.name}", t, pose, publish))
         curv = schema.encode_curvature(m.frame_number, q, valid, m.latency_s)
@@ -719,13 +716,15 @@ def run_session(
             writer.flush()
             session.log = SessionLog(writer, threaded=rig.realtime)
             session.stats.path = str(out)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(RigError):
             rig.close()  # vents
         if writer is not None:  # nothing was recorded: leave no session-less file
-            with contextlib.suppress(Exception):
-                writer.close()
-            Path(out).unlink(missing_ok=True)  # type: ignore[arg-type]
+            writer.abandon()
+            if writer.path.is_file():  # never a device such as /dev/full
+                writer.path.unlink(missing_ok=True)
+        if isinstance(e, OSError):  # the file cannot be created or written: say which
+            raise RigError(str(out), f"cannot write the session file ({e.strerror or e})") from e
         raise
     st = session.stats
     failure: RigError | None = None
@@ -749,7 +748,6 @@ def run_session(
             st.ended, st.fault, st.fault_device = "fault", e.message, e.device
             st.fault_kind = e.kind if isinstance(e, TickFault) else "device"
             st.fault_tick = e.tick if isinstance(e, TickFault) else st.ticks
-            logger.error("%s: %s", e.device, e.message)
         finally:
             shield()
             if st.ended == "running":  # an unexpected exception is on its way out

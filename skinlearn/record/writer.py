@@ -37,6 +37,7 @@ class SessionWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: IO[bytes] = self.path.open("wb")
+        self._finished = False
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE, library=f"skinlearn/{FORMAT_VERSION}")
         self._channels: dict[str, int] = {}
@@ -47,7 +48,6 @@ class SessionWriter:
         metadata = channel_metadata or {}
         for topic in (*TOPICS, *(pose_topic(b) for b in pose_bodies), *extra_topics):
             self._register(topic, metadata.get(topic.name, {}))
-        self._finished = False
         self.flush()  # schemas and channels on disk before the first message
 
     def _register(self, topic: Topic, metadata: dict[str, str]) -> None:
