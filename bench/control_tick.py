@@ -7,7 +7,7 @@ In one run:
    sources §10 session settings) and by torch eager (``torch.no_grad``, one thread), interleaved
    in blocks; p50/p99 back to back, and — what a control loop sees — each call after an
    11.8 ms sleep;
-2. **tick compute** — ``ControlPolicy.tick`` on the twin, everything in the tick except the
+2. **tick compute** — a control tick (``Session.tick`` with ``ControlPolicy``) on the twin, everything in the tick except the
    wait: estimator, filter, law, safety, torque map, command, bookkeeping and queuing the log
    (MCAP written by the log's thread): back to back, and paced in real time at 85 Hz
    (with the pre-warm; thread CPU time beside the wall time shows what preemption adds);
@@ -35,6 +35,7 @@ import dataclasses
 import json
 import os
 import shutil
+import sys
 import tempfile
 import time
 import warnings
@@ -43,29 +44,24 @@ from pathlib import Path
 import numpy as np
 import torch
 from common import StallWatch, coinciding, sleep_baseline, start_emulator
-from skinlearn.control.logger import SessionLog
-from skinlearn.control.twin import twin_calibration
 from torch import nn
 
 from skinlearn.control.bundle import load_bundle
 from skinlearn.control.config import ControllerConfig
 from skinlearn.control.estimator import OnnxEstimator
-from skinlearn.control.runner import (
-    COMPUTE,
-    CPU,
-    LATE,
-    LATE_THRESHOLD_NS,
-    ControlPolicy,
-    SessionFault,
-    run_trajectory,
-)
-from skinlearn.control.schema import CONTROL, ControlWriter
+from skinlearn.control.runner import ControlPolicy, run_trajectory, session_config
+from skinlearn.control.schema import CONTROL
 from skinlearn.control.trajectory import PRESETS, tabulate
+from skinlearn.record.session import Session, SessionConfig, SessionFault, run_session
 from skinlearn.rig.hardware import HardwareRig
 from skinlearn.rig.open import load_rig_config
 from skinlearn.rig.sim import SimRig
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from stand_ins import twin_calibration
+
 GAP_S = 1 / 85.0
+LATE_THRESHOLD_NS = round(SessionConfig.late_threshold_s * 1e9)
 
 
 class Step(nn.Module):
@@ -173,32 +169,32 @@ def tick_compute(
     cfg = ControllerConfig(warmup=False, spin_s=spin_s)
     rig = SimRig(realtime=realtime)
     ref = tabulate(PRESETS["uni-high"], 85.0, seconds, cfg.curvature_limit_rad)
-    log = SessionLog(ControlWriter(folder / f"tick-{realtime}.mcap", pose_bodies=("base", "tip")))
     estimator.reset()
-    loop = ControlPolicy(rig, estimator, twin_calibration(), cfg, ref, 85.0, log)
+    policy = ControlPolicy(estimator, twin_calibration(), cfg, ref, 85.0)
+    timing: dict[str, np.ndarray] = {}
+
+    def keep(session: Session) -> dict[str, float]:
+        timing["compute"] = np.frombuffer(session.compute, dtype=np.int64) * 1e-3
+        timing["cpu"] = np.frombuffer(session.cpu, dtype=np.int64) * 1e-3
+        return {}
+
     if rt_priority > 0:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
     try:
-        rig.connect()
-        loop.start()
-        for j in range(loop.n_ticks):
-            loop.tick(j)
+        st = run_session(rig, policy, folder / f"tick-{realtime}.mcap",
+                         session_config(cfg, 85.0, rig.info.skin_rate_hz), on_end=keep)  # fmt: skip
     finally:
         if rt_priority > 0:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        rig.close()
-        log.close()
-        log.writer.close()
-    tm = loop.timing[: loop.ticks_done]
-    comp, cpu = tm[:, COMPUTE] * 1e-3, tm[:, CPU] * 1e-3
+    comp, cpu = timing["compute"], timing["cpu"]
     return {
-        "ticks": float(loop.ticks_done),
+        "ticks": float(st.ticks),
         "p50": pct(comp, 50),
         "p99": pct(comp, 99),
         "max": float(comp.max()),
         "cpu_p50": pct(cpu, 50),
         "cpu_p99": pct(cpu, 99),
-        "late": float((tm[:, LATE] > 2_000_000).sum()),
+        "late": float(st.late_ticks),
     }
 
 
@@ -304,13 +300,15 @@ def main() -> None:
             if args.keep is not None:
                 args.keep.mkdir(parents=True, exist_ok=True)
                 shutil.copy(folder / "emulated.mcap", args.keep / "emulated.mcap")
-        print(f"ended {r.session.ended}; ticks {r.session.ticks} of {r.planned_ticks}; missed deadlines (late "
-              f"> 2 ms) {r.late_ticks}; lateness p99 {r.late_p99_ms:.3f} ms, max "
-              f"{r.late_max_ms:.3f} ms")  # fmt: skip
-        print(f"tick compute p50 {r.compute_p50_ms * 1e3:.1f} µs, p99 {r.compute_p99_ms * 1e3:.1f}"
-              f" µs, max {r.compute_max_ms * 1e3:.1f} µs; cpu p99 {r.cpu_p99_ms * 1e3:.1f} µs; "
-              f"skin frames {r.skin_frames}, mocap frames {r.mocap_frames}; longest skin "
-              f"silence {r.max_skin_silence_ms:.1f} ms")  # fmt: skip
+        st = r.session
+        print(f"ended {st.ended}; ticks {st.ticks} of {st.planned_ticks}; missed deadlines "
+              f"(late > 2 ms) {st.late_ticks}; lateness p99 {st.late_p99_ms:.3f} ms, max "
+              f"{st.late_max_ms:.3f} ms")  # fmt: skip
+        print(f"tick compute p50 {st.compute_p50_ms * 1e3:.1f} µs, p99 "
+              f"{st.compute_p99_ms * 1e3:.1f} µs, max {st.compute_max_ms * 1e3:.1f} µs; cpu "
+              f"p99 {st.cpu_p99_ms * 1e3:.1f} µs; skin frames {st.skin_frames}, mocap frames "
+              f"{st.mocap_frames}; longest skin silence "
+              f"{st.max_skin_silence_ms:.1f} ms")  # fmt: skip
         late, overran = late_ticks(folder / "emulated.mcap", round(1e9 / rate))
         long = (stalls[:, 1] - stalls[:, 0]) * 1e-6 if len(stalls) else np.zeros(0)
         print(f"an idle process beside it (1 ms sleeps) woke > 2 ms late {(long > 2).sum()} "

@@ -3,13 +3,16 @@
 import dataclasses
 import itertools
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
-from skinlearn.sim.session import run
 
 from skinlearn.kinematics import curvature_from_poses
+from skinlearn.record.inspect import read_session
 from skinlearn.record.patterns import PatternConfig, generate
+from skinlearn.record.session import SessionConfig, record
+from skinlearn.record.trace import session_trace
 from skinlearn.rig.frames import U32, unwrap_u32
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import MocapConfig, SkinBoardConfig, SkinConfig, TwinConfig
@@ -89,10 +92,12 @@ def test_positive_curvature_from_compartment_a() -> None:
     assert twin.q < -0.4
 
 
-def test_mocap_curvature_matches_truth_and_reports_latency() -> None:
+def test_mocap_curvature_matches_truth_and_reports_latency(tmp_path: Path) -> None:
     cfg = TwinConfig(mocap=MocapConfig(loss_interval_s=1e9))
     rig = SimRig(cfg)
-    trace = run(rig, generate(PatternConfig(kind="bi", duration_s=20, warmup=False)), 100.0)
+    schedule = generate(PatternConfig(kind="bi", duration_s=20, warmup=False))
+    record(rig, schedule, tmp_path / "m.mcap", SessionConfig(rate_hz=100.0))
+    trace = session_trace(tmp_path / "m.mcap")
     # compare mocap curvature with the truth at mid-exposure (host time minus latency)
     latency = cfg.mocap.latency_s + cfg.mocap.network_s
     truth = np.interp(trace.mocap_t - latency, trace.tick_t, trace.tick_q)
@@ -132,12 +137,12 @@ def test_mount_pose_is_arbitrary_but_curvature_is_exact() -> None:
         assert math.dist(tp, quiet.mount_position_m) <= twin.cfg.segment.length_m + 1e-12
 
 
-def plateau_reading(trace, t_start: float, t_end: float) -> float:
-    sel = (trace.skin_t > t_start) & (trace.skin_t < t_end)
-    return float(trace.skin_adc[sel, 0].mean())
+def plateau_reading(skin: list, t_start: float, t_end: float) -> float:
+    """Mean skin-A counts of the frames received within (t_start, t_end) s of twin time."""
+    return float(np.mean([m["adc"][0] for t, _, m in skin if t_start < t * 1e-9 < t_end]))
 
 
-def test_warmup_removes_first_cycle_effect() -> None:
+def test_warmup_removes_first_cycle_effect(tmp_path: Path) -> None:
     """Identical inflation cycles: the first reads high; after the warm-up they agree."""
     board = SkinBoardConfig(adc_noise_counts=0.0)
     cfg = TwinConfig(
@@ -154,7 +159,8 @@ def test_warmup_removes_first_cycle_effect() -> None:
             warmup=True,
         )
     )
-    trace = run(SimRig(cfg), schedule, 100.0)
+    record(SimRig(cfg), schedule, tmp_path / "w.mcap", SessionConfig(rate_hz=100.0))
+    trace = read_session(tmp_path / "w.mcap").decoded("/skin")
     # plateaus of A's inflation: warm-up cycles at 0-5 and 10-15 s; later steps at 40-45, 50-55
     first = plateau_reading(trace, 4.0, 5.0)
     second = plateau_reading(trace, 14.0, 15.0)

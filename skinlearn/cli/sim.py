@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import Annotated
 
 import numpy as np
 import typer
@@ -16,10 +16,6 @@ from skinlearn.cli.common import console
 from skinlearn.config import dumps_toml, load_toml
 from skinlearn.record.patterns import PatternConfig, generate
 from skinlearn.sim.config import TwinConfig
-
-if TYPE_CHECKING:
-    from skinlearn.record.inspect import SessionFile
-    from skinlearn.sim.plot import SessionTrace
 
 app = typer.Typer(help="Run and inspect the digital twin of the rig.", no_args_is_help=True)
 
@@ -52,8 +48,8 @@ def run_cmd(
 ) -> None:
     """Run the twin through an actuation pattern, record it, and plot curvature, pressures
     and skins (the session file goes beside the PNG)."""
-    from skinlearn.record.inspect import read_session
     from skinlearn.record.session import SessionConfig, record
+    from skinlearn.record.trace import session_trace
     from skinlearn.rig.sim import SimRig
     from skinlearn.sim.plot import plot_session
 
@@ -69,7 +65,7 @@ def run_cmd(
     with console.status(f"simulating {schedule.duration_s:.0f} s of twin time"):
         record(SimRig(twin_cfg), schedule, mcap, SessionConfig(rate_hz=rate))
     wall = time.perf_counter() - t0
-    trace = _trace(read_session(mcap), schedule.warmup_end_s)
+    trace = session_trace(mcap, schedule.warmup_end_s)
     path = plot_session(
         trace,
         out,
@@ -98,36 +94,6 @@ def run_cmd(
         )
     console.print(table)
     console.print(f"wrote {escape(str(path))} and {escape(str(mcap))}")
-
-
-def _trace(src: SessionFile, warmup_end_s: float) -> SessionTrace:
-    """The arrays of a recorded twin session, times from its first tick."""
-    from skinlearn.sim.plot import SessionTrace
-
-    ticks = src.decoded("/tick")
-    t0 = ticks[0][2]["scheduled_ns"] if ticks else 0
-    pwm = [m for _, _, m in src.decoded("/pwm") if m["tick"] >= 0]
-    truth = [(t, m) for t, _, m in src.decoded("/twin/truth")]
-    skin = src.decoded("/skin")
-    curv = src.decoded("/curvature")
-    return SessionTrace(
-        tick_t=np.array([(t - t0) * 1e-9 for t, _ in truth]),
-        tick_duty=np.array([m["duty"] for m in pwm], dtype=float).reshape(-1, 2),
-        tick_q=np.array([m["curvature_rad"] for _, m in truth], dtype=float),
-        tick_pressure_kpa=np.array([m["pressure_kpa"] for _, m in truth]).reshape(-1, 2),
-        skin_t=np.array([(t - t0) * 1e-9 for t, _, _ in skin]),
-        skin_adc=np.array([m["adc"] for _, _, m in skin], dtype=int),
-        skin_channels=tuple(
-            next(c.metadata for c in src.channels.values() if c.topic == "/skin")["channels"].split(
-                ","
-            )
-        ),
-        mocap_t=np.array([(t - t0) * 1e-9 for t, _, _ in curv]),
-        mocap_q=np.array(
-            [c["curvature_rad"] if c["valid"] else math.nan for _, _, c in curv], dtype=float
-        ),
-        warmup_end_s=warmup_end_s,
-    )
 
 
 @app.command("config")
