@@ -399,7 +399,10 @@ def small(elements: st.SearchStrategy[Any], n: int = 3) -> st.SearchStrategy[tup
 
 
 ALL_VERSIONS = [
+    NatNetVersion(2, 0),
     NatNetVersion(2, 5),
+    NatNetVersion(2, 6),
+    NatNetVersion(2, 7),
     NatNetVersion(2, 9),
     NatNetVersion(2, 11),
     V3,
@@ -449,7 +452,8 @@ def frames_for(v: NatNetVersion) -> st.SearchStrategy[FrameOfData]:
         latency=st.just(0.0) if v3 else f32,
         timecode=u32,
         timecode_subframe=u32,
-        timestamp_s=f64 if v >= (2, 7) else f32,
+        # no timestamp field before 2.6; f32 in 2.6, f64 from 2.7
+        timestamp_s=f64 if v >= (2, 7) else f32 if v26 else st.none(),
         mid_exposure_ticks=u64 if v3 else st.just(0),
         camera_data_received_ticks=u64 if v3 else st.just(0),
         transmit_ticks=u64 if v3 else st.just(0),
@@ -560,9 +564,15 @@ def test_round_trip_2x_per_body_markers() -> None:
         1,
         (RigidBodyMarker((1.0, 1.0, 1.0), 5, 0.5),),
     )
-    frame = FrameOfData(9, rigid_bodies=(body,), latency=0.5, timestamp_s=2.5)
-    for v in (NatNetVersion(2, 5), NatNetVersion(2, 10)):
-        assert decode_packet(build_frame(frame, v), v) == frame
+    frame = FrameOfData(9, rigid_bodies=(body,), latency=2.5, timestamp_s=2.5)
+    v25, v210 = NatNetVersion(2, 5), NatNetVersion(2, 10)
+    assert decode_packet(build_frame(frame, v210), v210) == frame
+    # 2.5 has no timestamp field: the builder leaves it out, the parser reports None
+    assert decode_packet(build_frame(frame, v25), v25) == replace(frame, timestamp_s=None)
+    # 2.10 adds: the f64 timestamp, body params, the force plate count, frame params
+    assert len(build_frame(frame, v210)) - len(build_frame(frame, v25)) == 8 + 2 + 4 + 2
+    with pytest.raises(ValueError, match="timestamp"):
+        build_frame(replace(frame, timestamp_s=None), v210)
 
 
 @settings(max_examples=200, deadline=None)

@@ -491,7 +491,7 @@ def _expand_frames(p: tuple[Any, ...]) -> list[Message]:
         for f in skins
     ]
     for m, q, valid in curvatures:
-        publish = round(m.timestamp_s * 1e9)
+        publish = m.timestamp_ns  # None: no usable mocap timestamp, the log time stands in
         t = m.host_time_ns
         out.append((schema.MOCAP.name, t, schema.encode_mocap(m), publish))
         for b in m.bodies:

@@ -242,7 +242,7 @@ class Recorder:
             st.mocap_gaps += 1
         s.last_frame, s.last_host_ns = m.frame_number, m.host_time_ns
         st.mocap_frames += 1
-        publish = round(m.timestamp_s * 1e9)
+        publish = m.timestamp_ns  # None: no usable mocap timestamp, the log time stands in
         w.write(schema.MOCAP.name, m.host_time_ns, schema.encode_mocap(m), publish)
         for b in m.bodies:
             if b.name in (self._base, self._tip):

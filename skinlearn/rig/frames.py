@@ -13,6 +13,7 @@ Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]  # (qx, qy, qz, qw), as NatNet sends it
 
 U32 = 1 << 32
+_U64_NS_LIMIT_S = 18e9  # a u64 holds 1.8e19 ns: timestamps from 18e9 s on do not fit
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,8 +37,10 @@ class SkinFrame:
 class RigidBody:
     """One rigid body of a motion-capture frame, in the mocap system's world frame.
 
-    ``valid`` is Motive's tracking-valid flag (params bit 0). A body that lost tracking keeps
-    its last pose with ``valid`` False, so the pose alone cannot tell a lost body.
+    ``valid`` is Motive's tracking-valid flag (params bit 0), and False as well when the
+    position, orientation or mean error is not finite (NaN/inf as received: kept, not used). A
+    body that lost tracking keeps its last pose with ``valid`` False, so the pose alone cannot
+    tell a lost body: read ``valid`` before the pose.
     """
 
     id: int
@@ -65,10 +68,13 @@ class MocapFrame:
 
     Attributes:
         frame_number: the mocap system's frame counter.
-        timestamp_s: the mocap system's own timestamp of the frame (seconds since it started).
-        latency_s: the mocap system's latency for this frame, transmit minus mid-exposure
-            (NaN where the source does not report it).
-        bodies: the tracked rigid bodies.
+        timestamp_s: the mocap system's own timestamp of the frame (seconds since it started);
+            NaN where the source does not report a usable one (NatNet before 2.6 has no
+            timestamp field; a non-finite value is not usable).
+        latency_s: the mocap system's latency for this frame, transmit minus mid-exposure,
+            seconds (NaN where the source does not report it, e.g. NatNet before 3.0); never
+            infinite.
+        bodies: the rigid bodies, tracked or not (see :attr:`RigidBody.valid`).
         host_time_ns: when the host received the frame, on the host's monotonic clock.
     """
 
@@ -78,6 +84,16 @@ class MocapFrame:
     bodies: tuple[RigidBody, ...]
     host_time_ns: int
     markers: tuple[Marker, ...] = field(default=())
+
+    @property
+    def timestamp_ns(self) -> int | None:
+        """``timestamp_s`` in integer nanoseconds, or None when the frame has no usable
+        timestamp (NaN, negative, or beyond the u64 nanosecond range of ~584 years) — a log's
+        publish time then falls back to its log time, as MCAP prescribes."""
+        ts = self.timestamp_s
+        if not 0.0 <= ts < _U64_NS_LIMIT_S:  # False for NaN too
+            return None
+        return round(ts * 1e9)
 
     def body(self, name_or_id: str | int) -> RigidBody | None:
         """The rigid body with this name (or id), or None if the frame has none."""

@@ -11,12 +11,14 @@ which is a parameter of the version-dependent parsers (FRAMEOFDATA and MODELDEF)
 NatNet                    FRAMEOFDATA differences
 ========================  ====================================================================
 2.0 – 2.x                 each rigid body carries its own marker list (positions, then ids and
-                          sizes) before its mean error; a latency float precedes the timecode
+                          sizes) before its mean error; a "latency" float precedes the timecode;
+                          the frame ends latency, timecode, subframe, end-of-data tag (no
+                          timestamp, no frame params)
 2.1                       skeletons section
 2.3                       labeled markers section (id, position, size)
-2.6                       rigid-body params (bit 0 = tracking valid), labeled-marker params,
-                          frame params
-2.7                       frame timestamp f64 (f32 before)
+2.6                       frame timestamp (f32) after the timecode; rigid-body params (bit 0 =
+                          tracking valid), labeled-marker params, frame params
+2.7                       frame timestamp becomes f64
 2.9 / 2.11                force plates / devices sections
 3.0, 3.1                  no per-body markers, no latency float; labeled-marker residual;
                           mid-exposure, camera-data-received and transmit high-resolution ticks
@@ -25,6 +27,11 @@ NatNet                    FRAMEOFDATA differences
                           skeletons and labeled markers; a precision (PTP) timestamp after the
                           ticks; every MODELDEF description is preceded by its byte size
 ========================  ====================================================================
+
+The pre-3.0 "latency" float is not a delay: in real Motive 1.6–1.9 streams it carries the
+frame's timestamp in seconds (the same value as the timestamp field), and what older servers put
+there is not documented. It is decoded into :attr:`FrameOfData.latency` as it is and never used
+as a latency (see :func:`to_mocap_frame`).
 
 Versions newer than 4.1 are read with the 4.1 rules; MODELDEF descriptions there are read up to
 their announced size, so a newer description with extra fields still yields its name and id.
@@ -629,10 +636,13 @@ class FrameOfData:
         frame_number: the server's frame counter (u32).
         marker_sets, other_markers, rigid_bodies, skeletons, assets, labeled_markers,
             force_plates, devices: the frame's sections (empty when absent in the version).
-        latency: NatNet before 3.0 only: a capture-to-send delay whose unit the stream does
-            not define; not used for latency (0.0 from 3.0).
+        latency: NatNet before 3.0 only (0.0 from 3.0): the float the SDK calls "software
+            latency". It is not a delay: real Motive 1.6–1.9 streams put the frame's timestamp
+            in seconds there (equal to ``timestamp_s``); older servers' use of it is not
+            documented. Kept as sent, never read as a latency.
         timecode / timecode_subframe: SMPTE timecode (hh mm ss ff packed in bytes) and subframe.
-        timestamp_s: the server's timestamp of the frame, seconds.
+        timestamp_s: the server's timestamp of the frame, seconds (f32 on the wire in 2.6, f64
+            from 2.7); None for NatNet before 2.6, whose frames have no timestamp field.
         mid_exposure_ticks / camera_data_received_ticks / transmit_ticks: high-resolution
             clock at mid-exposure, at camera data arrival and at transmission (3.0+; 0 if not
             reported, e.g. mid-exposure on USB cameras).
@@ -653,7 +663,7 @@ class FrameOfData:
     latency: float = 0.0
     timecode: int = 0
     timecode_subframe: int = 0
-    timestamp_s: float = 0.0
+    timestamp_s: float | None = 0.0
     mid_exposure_ticks: int = 0
     camera_data_received_ticks: int = 0
     transmit_ticks: int = 0
@@ -673,12 +683,14 @@ class FrameOfData:
         """System latency, (transmit − mid-exposure) / clock frequency, in seconds.
 
         NaN when the frame or the server does not report it (NatNet before 3.0, a zero
-        mid-exposure tick, an unknown or zero clock frequency).
+        mid-exposure tick, a transmit tick before mid-exposure, an unknown, zero or
+        non-finite clock frequency), never infinite.
         """
         mid, tx = self.mid_exposure_ticks, self.transmit_ticks
-        if not clock_hz or mid == 0 or tx < mid:
+        if clock_hz is None or not 0 < clock_hz < math.inf or mid == 0 or tx < mid:
             return math.nan
-        return (tx - mid) / clock_hz
+        latency = (tx - mid) / clock_hz
+        return latency if math.isfinite(latency) else math.nan
 
 
 Message: TypeAlias = (
@@ -983,10 +995,9 @@ def parse_frame(payload: bytes, version: NatNetVersion) -> FrameOfData:
     if version < _V3_0:
         latency = float(r.unpack(_F32, "latency")[0])
     timecode, subframe = r.unpack(_TIMECODE, "timecode")
-    if version >= _V2_7:
-        timestamp = float(r.unpack(_F64, "timestamp")[0])
-    else:
-        timestamp = float(r.unpack(_F32, "timestamp")[0])
+    timestamp: float | None = None  # no timestamp field before 2.6
+    if version >= _V2_6:
+        timestamp = float(r.unpack(_timestamp_layout(version), "timestamp")[0])
     mid = rx = tx = 0
     if version >= _V3_0:
         mid, rx, tx = r.unpack(_TICKS, "high-resolution timestamps")
@@ -1023,6 +1034,11 @@ def parse_frame(payload: bytes, version: NatNetVersion) -> FrameOfData:
         precision_timestamp_frac=int(ptp_frac),
         params=params,
     )
+
+
+def _timestamp_layout(version: NatNetVersion) -> struct.Struct:
+    """The frame timestamp's layout (2.6+): f32 in 2.6, f64 from 2.7."""
+    return _F64 if version >= _V2_7 else _F32
 
 
 def _section(r: _Reader, item_min_bytes: int, what: str, sized: bool) -> tuple[int, int | None]:
@@ -1324,8 +1340,9 @@ def _pack_channels(items: tuple[ChannelData, ...], sized: bool) -> bytes:
 def build_frame(frame: FrameOfData, version: NatNetVersion) -> bytes:
     """FRAMEOFDATA packet laid out for NatNet ``version``.
 
-    Sections and fields the version does not have are left out (e.g. assets before 4.1,
-    per-body markers from 3.0), so a round trip keeps exactly what the version can carry.
+    Sections and fields the version does not have are left out (e.g. the timestamp before 2.6,
+    assets before 4.1, per-body markers from 3.0), so a round trip keeps exactly what the
+    version can carry. Raises ValueError for a 2.6+ frame whose ``timestamp_s`` is None.
     """
     _check_version(version)
     sized = version >= _V4_1
@@ -1383,7 +1400,10 @@ def build_frame(frame: FrameOfData, version: NatNetVersion) -> bytes:
     if version < _V3_0:
         out.append(_F32.pack(frame.latency))
     out.append(_TIMECODE.pack(frame.timecode, frame.timecode_subframe))
-    out.append((_F64 if version >= _V2_7 else _F32).pack(frame.timestamp_s))
+    if version >= _V2_6:
+        if frame.timestamp_s is None:
+            raise ValueError(f"a NatNet {version} frame carries a timestamp: timestamp_s is None")
+        out.append(_timestamp_layout(version).pack(frame.timestamp_s))
     if version >= _V3_0:
         out.append(
             _TICKS.pack(
@@ -1523,11 +1543,21 @@ def to_mocap_frame(
         frame: the decoded FRAMEOFDATA.
         host_time_ns: when the host received the datagram (monotonic clock, ns).
         names: rigid-body id → name (from MODELDEF); unknown ids get "".
-        clock_hz: the server's high-resolution clock frequency (SERVERINFO), ticks/s; the
-            latency is (transmit − mid-exposure) / clock_hz seconds, NaN when unknown.
+        clock_hz: the server's high-resolution clock frequency (SERVERINFO), ticks/s.
 
-    The top-level rigid bodies become ``bodies`` (``valid`` from params bit 0) and the labeled
-    markers ``markers``; skeleton bones and asset bodies are not carried over.
+    What the record says, and where it comes from:
+
+    - ``bodies``: the top-level rigid bodies. A body is ``valid`` when params bit 0 says it is
+      tracked *and* its position, orientation and mean error are all finite: a NaN or an
+      infinity anywhere in them makes the body untracked for this frame (its numbers are kept
+      as sent, so nothing is hidden, but no consumer may use them).
+    - ``markers``: the labeled markers. Skeleton bones and asset bodies are not carried over.
+    - ``timestamp_s``: the frame's timestamp field (NatNet 2.6+); NaN when the frame has none
+      (before 2.6) or sent a non-finite one.
+    - ``latency_s``: Motive's system latency, (transmit − mid-exposure) / ``clock_hz`` seconds,
+      from the high-resolution ticks (NatNet 3.0+); NaN when they or the clock are missing.
+      The pre-3.0 "latency" float is never used: it is not a delay (Motive 1.6–1.9 put the
+      frame timestamp in it), so a 2.x frame has NaN latency rather than a wrong one.
     """
     names = names or {}
     bodies = tuple(
@@ -1535,7 +1565,7 @@ def to_mocap_frame(
             id=b.id,
             position_m=b.position_m,
             orientation=b.orientation,
-            valid=bool(b.params & TRACKING_VALID),
+            valid=b.tracking_valid and _all_finite(*b.position_m, *b.orientation, b.mean_error_m),
             mean_error_m=b.mean_error_m,
             name=names.get(b.id, ""),
         )
@@ -1544,11 +1574,16 @@ def to_mocap_frame(
     markers = tuple(
         Marker(m.id, m.position_m, m.size_m, m.params, m.residual) for m in frame.labeled_markers
     )
+    ts = frame.timestamp_s
     return MocapFrame(
         frame_number=frame.frame_number,
-        timestamp_s=frame.timestamp_s,
+        timestamp_s=ts if ts is not None and math.isfinite(ts) else math.nan,
         latency_s=frame.latency_s(clock_hz),
         bodies=bodies,
         host_time_ns=host_time_ns,
         markers=markers,
     )
+
+
+def _all_finite(*values: float) -> bool:
+    return all(map(math.isfinite, values))

@@ -278,17 +278,20 @@ class NatNetServer:
         """Stream one frame of rigid bodies (and labeled markers).
 
         The transmit tick is now; mid-exposure is ``latency_s`` seconds earlier (so a client
-        measures that latency); camera data counts as received at transmit time.
-        ``timestamp_s`` defaults to the server clock in seconds. Returns how many destinations
-        the frame went to.
+        measures that latency, NatNet 3.0+); camera data counts as received at transmit time.
+        ``timestamp_s`` defaults to the server clock in seconds; it is sent in the timestamp
+        field (NatNet 2.6+) and, before 3.0, also in the "latency" float, as Motive 1.6–1.9 do.
+        Returns how many destinations the frame went to.
         """
         tx = self.ticks()
         mid = tx - round(latency_s * self.config.clock_hz)
+        ts = tx / self.config.clock_hz if timestamp_s is None else timestamp_s
         frame = FrameOfData(
             frame_number=frame_number,
             rigid_bodies=tuple(bodies),
             labeled_markers=tuple(markers),
-            timestamp_s=tx / self.config.clock_hz if timestamp_s is None else timestamp_s,
+            latency=ts if self.config.natnet_version < (3, 0) else 0.0,
+            timestamp_s=ts,
             mid_exposure_ticks=max(mid, 1),
             camera_data_received_ticks=tx,
             transmit_ticks=tx,
