@@ -2,21 +2,34 @@
 
 from __future__ import annotations
 
+import contextlib
+import math
 import random
 import re
 import selectors
 import socket
+import struct
 import subprocess
 import sys
-from collections.abc import Iterator
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
 from skinlearn.cli.mocap import app
-from skinlearn.rig.natnet.packets import FrameOfData, NatNetVersion, decode_packet
+from skinlearn.rig.natnet.packets import (
+    FrameOfData,
+    ModelDef,
+    NatNetVersion,
+    RigidBodyData,
+    RigidBodyDescription,
+    build_frame,
+    decode_packet,
+)
 from skinlearn.rig.natnet.pcap import read_udp
+from skinlearn.rig.natnet.server import NatNetServer, NatNetServerConfig
 
 CAPTURE = Path(__file__).parent / "fixtures" / "natnet-motive-2.1" / "traffic.pcapng"
 runner = CliRunner()
@@ -130,3 +143,90 @@ def test_replay_rejects_files_that_are_not_captures(tmp_path: Path) -> None:
     assert "not a pcap or pcapng file" in result.output
     missing = runner.invoke(app, ["replay", str(tmp_path / "none.pcapng")])
     assert missing.exit_code == 1 and "no such file" in missing.output
+
+
+@contextlib.contextmanager
+def streaming_server(version: NatNetVersion, frame: Callable[[int], bytes]) -> Iterator[int]:
+    """A unicast NatNetServer in this process announcing ``version`` and sending the packet
+    ``frame(n)`` for n = 1, 2, ... at 100 Hz; yields its command port."""
+    model = ModelDef(tuple(RigidBodyDescription(n, i) for i, n in ((1, "base"), (2, "tip"))))
+    cfg = NatNetServerConfig(
+        natnet_version=version, command_port=0, multicast=False, data_port=free_udp_port()
+    )
+    stop = threading.Event()
+    with NatNetServer(cfg, model) as server:
+
+        def stream() -> None:
+            n = 0
+            while not stop.wait(0.01):
+                n += 1
+                server.send_packet(frame(n))
+
+        sender = threading.Thread(target=stream, daemon=True)
+        sender.start()
+        try:
+            yield server.command_port
+        finally:
+            stop.set()
+            sender.join(timeout=2)
+
+
+def listen_command(port: int) -> list[str]:
+    exe = str(Path(sys.executable).with_name("skinlearn"))
+    return [exe, "mocap", "listen", "--command-port", str(port), "--unicast", "--duration", "1"]
+
+
+def test_installed_listen_shows_a_nan_body_as_lost() -> None:
+    """A body whose pose is NaN (or whose error is inf) is shown untracked, not crashed on."""
+    v3 = NatNetVersion(3, 0)
+    base = RigidBodyData(1, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), 0.0005, 1)
+    tip = RigidBodyData(2, (math.nan, 0.5, 0.25), (0.0, 0.0, 0.0, 1.0), math.inf, 1)
+
+    def frame(n: int) -> bytes:
+        return build_frame(FrameOfData(n, rigid_bodies=(base, tip)), v3)
+
+    with streaming_server(v3, frame) as port:
+        out = subprocess.run(listen_command(port), capture_output=True, text=True, timeout=60)
+    text = out.stdout + out.stderr
+    assert out.returncode == 0, text
+    assert "Traceback" not in text
+    assert re.search(r"^\s*2\s+tip\s.*LOST", out.stdout, re.MULTILINE), text
+    assert re.search(r"^\s*1\s+base\s.*valid", out.stdout, re.MULTILINE), text
+    # summary: tip never tracked, base always
+    assert re.search(r"^2\s+tip\s+\d+\s+0\.0\s", out.stdout, re.MULTILINE), text
+    assert re.search(r"^1\s+base\s+\d+\s+100\.0\s", out.stdout, re.MULTILINE), text
+
+
+def motive_1_5_frame(n: int) -> bytes:
+    """A NatNet 2.5 frame as Motive 1.5 sends it, field by field: one rigid body (id 1) with
+    no markers, ending "latency", timecode, subframe, end-of-data tag (no timestamp)."""
+    payload = b"".join(
+        [
+            struct.pack("<I", n),  # frame number
+            struct.pack("<i", 0),  # marker sets
+            struct.pack("<i", 0),  # other markers
+            struct.pack("<i", 1),  # rigid bodies
+            struct.pack("<i3f4f", 1, 0.25, 0.5, 0.75, 0.0, 0.0, 0.0, 1.0),  # id, xyz, quat
+            struct.pack("<i", 0),  # the body's markers
+            struct.pack("<f", 0.0005),  # mean error
+            struct.pack("<i", 0),  # skeletons
+            struct.pack("<i", 0),  # labeled markers
+            struct.pack("<f", n / 100),  # "latency"
+            struct.pack("<II", 0, 0),  # timecode, subframe
+            struct.pack("<i", 0),  # end-of-data tag
+        ]
+    )
+    return struct.pack("<HH", 7, len(payload)) + payload
+
+
+def test_installed_listen_reads_a_motive_1_5_stream() -> None:
+    """NatNet 2.5 frames (no timestamp field) decode: the body is shown, nothing undecodable."""
+    with streaming_server(NatNetVersion(2, 5), motive_1_5_frame) as port:
+        out = subprocess.run(listen_command(port), capture_output=True, text=True, timeout=60)
+    text = out.stdout + out.stderr
+    assert out.returncode == 0, text
+    assert "NatNet 2.5" in out.stdout
+    frames = re.search(r"frames received\s*│\s*(\d+)", out.stdout)
+    assert frames is not None and int(frames.group(1)) >= 30, text  # ~100 Hz for 1 s
+    assert re.search(r"undecodable / unknown id / other senders\s*│\s*0 / 0 / 0", out.stdout), text
+    assert re.search(r"^\s*1\s+base\s+0\.250\s+0\.500\s+0\.750\s.*valid", out.stdout, re.M), text

@@ -3,6 +3,7 @@ keep-alives, and multicast on lo where the kernel allows it). Nothing here leave
 
 from __future__ import annotations
 
+import math
 import random
 import socket
 import time
@@ -379,3 +380,42 @@ def test_two_multicast_clients_share_the_group() -> None:
         server.send_frame(7, [TIP])
         assert [f.frame_number for f in read_n(a, 1)] == [7]
         assert [f.frame_number for f in read_n(b, 1)] == [7]
+
+
+@pytest.mark.parametrize("version", [NatNetVersion(2, 5), NatNetVersion(2, 6)], ids=str)
+def test_a_natnet_2_x_server_streams_frames(version: NatNetVersion) -> None:
+    """Motive 1.x: before 2.6 frames have no timestamp; no 2.x frame carries a latency (the
+    "latency" float holds the timestamp, so the client must not report it as one)."""
+    cfg = server_config(version, multicast=False)
+    with NatNetServer(cfg, MODEL) as server, NatNetClient(client_config(server, False)) as client:
+        assert server.wait_for_unicast_client(2.0)
+        for n in range(1, 4):
+            server.send_frame(n, [TIP, BASE_LOST], timestamp_s=10.0 + n / 8)
+        frames = read_n(client, 3)
+        assert client.stats().decode_errors == 0
+    assert [f.frame_number for f in frames] == [1, 2, 3]
+    tip = frames[0].body("tip")
+    assert tip is not None and tip.position_m == TIP.position_m
+    assert all(math.isnan(f.latency_s) for f in frames)
+    if version < (2, 6):
+        assert all(math.isnan(f.timestamp_s) and f.timestamp_ns is None for f in frames)
+        assert tip.valid  # no params before 2.6: every body counts as tracked
+    else:
+        assert [f.timestamp_s for f in frames] == [10.125, 10.25, 10.375]
+        assert tip.valid and not frames[0].bodies[1].valid
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf], ids=str)
+def test_a_body_with_nan_or_inf_arrives_untracked_and_the_stream_goes_on(
+    pair: tuple[NatNetServer, NatNetClient], bad: float
+) -> None:
+    server, client = pair
+    broken = replace(TIP, position_m=(bad, 0.5, -0.125))  # params still say "tracked"
+    server.send_frame(1, [broken, replace(BASE_LOST, params=1)])
+    server.send_frame(2, [TIP, replace(BASE_LOST, params=1)])
+    first, second = read_n(client, 2)
+    tip, base = first.body("tip"), first.body("base")
+    assert tip is not None and base is not None
+    assert not tip.valid and base.valid
+    assert second.body("tip") == replace(tip, position_m=TIP.position_m, valid=True)
+    assert client.stats().decode_errors == 0

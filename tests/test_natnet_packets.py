@@ -7,6 +7,8 @@ import contextlib
 import math
 import re
 import struct
+import time
+import tracemalloc
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -608,6 +610,127 @@ def test_truncations_and_corruptions_only_raise_decode_errors(
         decode_packet(build_packet(MessageId.MODELDEF, mpayload[:cut]), version)
 
 
+# --- malformed real packets --------------------------------------------------------------------
+
+
+def real_packets() -> list[bytes]:
+    """Every single-packet fixture and, from the capture, every datagram of a kind not yet
+    seen plus the first 20 frames (the capture holds 518 near-identical frames)."""
+    packets = [p.read_bytes() for p in sorted(FIXTURES.glob("*.bin"))]
+    frames = 0
+    for d in read_udp(FIXTURES / "traffic.pcapng"):
+        is_frame = split_packet(d.payload)[0] == MessageId.FRAMEOFDATA
+        if (is_frame and frames < 20) or (not is_frame and d.payload not in packets):
+            packets.append(d.payload)
+            frames += is_frame
+    return packets
+
+
+REAL_PACKETS = real_packets()
+FUZZ_VERSIONS = [*ALL_VERSIONS, NatNetVersion(4, 2), NatNetVersion(1, 5)]
+
+
+def decode_or_refuse(packet: bytes, version: NatNetVersion) -> Message | None:
+    """Decode ``packet``; a NatNetDecodeError is the one accepted failure. A frame that decodes
+    must convert to a MocapFrame in which no body with a NaN/inf number counts as tracked."""
+    try:
+        msg = decode_packet(packet, version)
+    except NatNetDecodeError:
+        return None
+    if isinstance(msg, FrameOfData):
+        mocap = to_mocap_frame(msg, 0, {}, CLOCK_HZ)
+        for b in mocap.bodies:
+            finite = all(math.isfinite(v) for v in (*b.position_m, *b.orientation))
+            assert b.valid <= (finite and math.isfinite(b.mean_error_m))
+        assert not math.isinf(mocap.latency_s) and not math.isinf(mocap.timestamp_s)
+    return msg
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    which=st.integers(0, len(REAL_PACKETS) - 1),
+    cut=st.integers(0, 2000),
+    fix_header=st.booleans(),
+    flips=st.lists(st.tuples(st.integers(0, 2000), st.integers(0, 255)), max_size=4),
+    version=st.sampled_from(FUZZ_VERSIONS),
+)
+def test_cut_and_flipped_real_packets_only_raise_decode_errors(
+    which: int,
+    cut: int,
+    fix_header: bool,
+    flips: list[tuple[int, int]],
+    version: NatNetVersion,
+) -> None:
+    packet = bytearray(REAL_PACKETS[which][: max(0, len(REAL_PACKETS[which]) - cut)])
+    for at, value in flips:
+        if packet:
+            packet[at % len(packet)] = value
+    if fix_header and len(packet) >= 4:  # a consistent header: the payload itself is short
+        struct.pack_into("<H", packet, 2, len(packet) - 4)
+    decode_or_refuse(bytes(packet), version)
+
+
+@pytest.mark.parametrize("name", ["mocapframe_packet_v3.bin", "modeldef_packet_v3.bin"])
+def test_every_strict_prefix_of_a_real_frame_or_modeldef_is_refused(name: str) -> None:
+    packet = fixture(name)
+    mid, payload = split_packet(packet)
+    for cut in range(len(payload)):
+        with pytest.raises(NatNetDecodeError):
+            decode_packet(build_packet(mid, payload[:cut]), V3)
+
+
+def _count_fuzz_packets() -> list[Any]:
+    """The real frame and MODELDEF (3.0), and rich frames in the 2.5, 2.10 and 4.1 layouts."""
+    body = RigidBodyData(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), 0.25, 1)
+    marker = LabeledMarker(65537, (1.0, 2.0, 3.0), 0.015625, 8, 0.5)
+    channels = (ChannelData(3, ((1.0, 2.0), (3.0,))),)
+    rich = FrameOfData(
+        frame_number=42,
+        marker_sets=(MarkerSetData("tip", ((0.5, 0.25, 0.125),)),),
+        other_markers=((1.0, 1.0, 1.0),),
+        rigid_bodies=(body,),
+        skeletons=(SkeletonData(1, (body,)),),
+        assets=(AssetData(5, (body,), (marker,)),),
+        labeled_markers=(marker,),
+        force_plates=channels,
+        devices=channels,
+        timestamp_s=12.5,
+    )
+    with_markers = replace(
+        rich, rigid_bodies=(replace(body, markers=(RigidBodyMarker((1.0,) * 3, 2, 0.5),)),)
+    )
+    out = [
+        pytest.param(fixture("mocapframe_packet_v3.bin"), V3, id="real frame"),
+        pytest.param(fixture("modeldef_packet_v3.bin"), V3, id="real modeldef"),
+        pytest.param(build_frame(rich, V41), V41, id="4.1 frame"),
+    ]
+    for v in (NatNetVersion(2, 5), NatNetVersion(2, 10)):
+        out.append(pytest.param(build_frame(with_markers, v), v, id=f"{v} frame"))
+    return out
+
+
+@pytest.mark.parametrize(("packet", "version"), _count_fuzz_packets())
+def test_huge_counts_anywhere_are_refused_quickly(packet: bytes, version: NatNetVersion) -> None:
+    """Every 4-byte word of the payload, in turn, set to 2^31 − 1, −2^31 and −1 (as counts: far
+    more items than bytes, or negative): refused or decoded, fast, without allocating."""
+    mid, payload = split_packet(packet)
+    worst_s = 0.0
+    tracemalloc.start()
+    try:
+        for at in range(len(payload) - 3):
+            for word in (0x7FFFFFFF, 0x80000000, 0xFFFFFFFF):
+                corrupt = bytearray(payload)
+                struct.pack_into("<I", corrupt, at, word)
+                t0 = time.perf_counter()
+                decode_or_refuse(build_packet(mid, bytes(corrupt)), version)
+                worst_s = max(worst_s, time.perf_counter() - t0)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert worst_s < 0.05, f"slowest decode {worst_s * 1e3:.1f} ms"
+    assert peak < 4 << 20, f"{peak} bytes allocated at the peak"
+
+
 def test_every_message_round_trips() -> None:
     messages: list[Message] = [
         Connect("skinlearn", NatNetVersion(0, 1), NatNetVersion(4, 1), False, NatNetVersion(4, 1)),
@@ -628,8 +751,6 @@ def test_every_message_round_trips() -> None:
 
 def test_parser_is_fast_enough_for_120_hz() -> None:
     """Decoding the real frame takes well under a millisecond (a 120 Hz frame lasts 8.3 ms)."""
-    import time
-
     packet = fixture("mocapframe_packet_v3.bin")
     n = 2000
     t0 = time.perf_counter()
