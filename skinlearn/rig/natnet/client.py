@@ -19,8 +19,10 @@ message ids, datagrams from other senders and frame-number gaps are counted
 :class:`~skinlearn.rig.base.DeviceLost`.
 
 Latency: each frame's ``latency_s`` is Motive's own system latency, (transmit − mid-exposure) /
-clock frequency, from the frame's high-resolution ticks and SERVERINFO's clock (NatNet 3.0+).
-The host-side arrival time is ``host_time_ns``; the two clocks are not synchronised.
+clock frequency, from the frame's high-resolution ticks and SERVERINFO's clock (NatNet 3.0+);
+NaN before 3.0, whose "latency" float is not a delay. The host-side arrival time is
+``host_time_ns``; the two clocks are not synchronised. Bodies with NaN/inf numbers arrive
+untracked (see :func:`~skinlearn.rig.natnet.packets.to_mocap_frame`).
 """
 
 from __future__ import annotations
