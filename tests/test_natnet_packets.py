@@ -712,7 +712,8 @@ def _count_fuzz_packets() -> list[Any]:
 @pytest.mark.parametrize(("packet", "version"), _count_fuzz_packets())
 def test_huge_counts_anywhere_are_refused_quickly(packet: bytes, version: NatNetVersion) -> None:
     """Every 4-byte word of the payload, in turn, set to 2^31 − 1, −2^31 and −1 (as counts: far
-    more items than bytes, or negative): refused or decoded, fast, without allocating."""
+    more items than bytes, or negative): refused or decoded, fast, without allocating. Time is
+    this thread's CPU time, so a busy machine descheduling the test does not count."""
     mid, payload = split_packet(packet)
     worst_s = 0.0
     tracemalloc.start()
@@ -721,9 +722,9 @@ def test_huge_counts_anywhere_are_refused_quickly(packet: bytes, version: NatNet
             for word in (0x7FFFFFFF, 0x80000000, 0xFFFFFFFF):
                 corrupt = bytearray(payload)
                 struct.pack_into("<I", corrupt, at, word)
-                t0 = time.perf_counter()
+                t0 = time.thread_time()
                 decode_or_refuse(build_packet(mid, bytes(corrupt)), version)
-                worst_s = max(worst_s, time.perf_counter() - t0)
+                worst_s = max(worst_s, time.thread_time() - t0)
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
