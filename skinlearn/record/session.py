@@ -349,7 +349,7 @@ def _messages(p: tuple[Any, ...]) -> list[Message]:
     ]
     for m, q, valid in mocaps:
         t = m.host_time_ns
-        publish = round(m.timestamp_s * 1e9) if math.isfinite(m.timestamp_s) else t
+        publish = m.timestamp_ns if m.timestamp_ns is not None else t
         out.append((schema.MOCAP.name, t, schema.encode_mocap(m), publish))
         for b in m.bodies:
             if b.name in bodies and all(map(math.isfinite, (*b.position_m, *b.orientation))):
