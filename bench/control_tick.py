@@ -9,7 +9,8 @@ In one run:
    11.8 ms sleep;
 2. **tick compute** — a control tick (``Session.tick`` with ``ControlPolicy``) on the twin,
    everything in the tick except the wait: estimator, filter, law, safety, torque map,
-   command, bookkeeping and queuing the log (MCAP written by the log's thread): back to back, and paced in real time at 85 Hz
+   command, bookkeeping and queuing the log (MCAP written by the log's thread): back to back,
+   and paced in real time at 85 Hz
    (with the pre-warm; thread CPU time beside the wall time shows what preemption adds);
 3. **85 Hz against ``skinlearn rig emulate``** — the hardware rig (serial boards on ptys,
    NatNet on 127.0.0.1) for ``--seconds``: ticks against planned, late ticks (> 2 ms after
