@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 
-from skinlearn.rig.frames import Quat, Vec3
+from skinlearn.frames import Quat, Vec3
 
 IDENTITY: Quat = (0.0, 0.0, 0.0, 1.0)
 

@@ -21,7 +21,7 @@ from stand_ins import twin_calibration
 
 from skinlearn.control.config import ControllerConfig
 from skinlearn.rig.base import Rig, RigInfo
-from skinlearn.rig.frames import MocapFrame, SkinFrame
+from skinlearn.frames import MocapFrame, SkinFrame
 
 
 def export_lstm(

@@ -19,7 +19,7 @@ from skinlearn.control.trajectory import PRESETS
 from skinlearn.record.inspect import read_session
 from skinlearn.record.session import SessionFault
 from skinlearn.rig.base import DeviceLost, clamp_duty
-from skinlearn.rig.frames import SkinFrame
+from skinlearn.frames import SkinFrame
 from skinlearn.rig.sim import SimRig
 
 CAL = twin_calibration()

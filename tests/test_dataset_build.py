@@ -32,7 +32,7 @@ from skinlearn.record import schema as rec
 from skinlearn.record.patterns import PatternConfig, generate
 from skinlearn.record.session import SessionConfig, record
 from skinlearn.record.writer import SessionWriter
-from skinlearn.rig.frames import MocapFrame, SkinFrame
+from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import TwinConfig
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from skinlearn.rig.base import DeviceLost, RigError
-from skinlearn.rig.frames import MocapFrame
+from skinlearn.frames import MocapFrame
 from skinlearn.rig.natnet.client import NatNetClient, NatNetClientConfig
 from skinlearn.rig.natnet.packets import (
     FRAME_MODELS_CHANGED,

@@ -17,7 +17,7 @@ import struct
 
 import pytest
 
-from skinlearn.rig.frames import MocapFrame
+from skinlearn.frames import MocapFrame
 from skinlearn.rig.natnet.packets import (
     AssetData,
     ChannelData,

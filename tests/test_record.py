@@ -21,7 +21,7 @@ from skinlearn.record.inspect import read_session, repair
 from skinlearn.record.patterns import PatternConfig, generate
 from skinlearn.record.session import SessionConfig, SessionFault, record
 from skinlearn.rig.base import DeviceLost, Rig, RigError
-from skinlearn.rig.frames import MocapFrame, SkinFrame
+from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.rig.sim import SimRig
 
 JS = Path(__file__).parent / "js"

@@ -18,7 +18,7 @@ import pytest
 import serial
 
 from skinlearn.rig.base import DeviceLost, RigError
-from skinlearn.rig.frames import SkinFrame
+from skinlearn.frames import SkinFrame
 from skinlearn.rig.serial.boards import CombinedBoardModel, SkinBoardModel, ValveBoardModel
 from skinlearn.rig.serial.link import BoardPort, SkinLink, StreamTracker, ValveLink
 from skinlearn.rig.serial.protocol import (

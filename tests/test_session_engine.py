@@ -19,7 +19,7 @@ from skinlearn.record.inspect import read_session
 from skinlearn.record.patterns import PatternConfig, generate
 from skinlearn.record.session import SessionConfig, SessionFault, record
 from skinlearn.rig.base import DeviceLost
-from skinlearn.rig.frames import MocapFrame, RigidBody
+from skinlearn.frames import MocapFrame, RigidBody
 from skinlearn.rig.sim import SimRig
 
 SKINLEARN = str(Path(sys.executable).with_name("skinlearn"))

@@ -13,7 +13,7 @@ from skinlearn.record.inspect import read_session
 from skinlearn.record.patterns import PatternConfig, generate
 from skinlearn.record.session import SessionConfig, record
 from skinlearn.record.trace import session_trace
-from skinlearn.rig.frames import U32, unwrap_u32
+from skinlearn.frames import U32, unwrap_u32
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import MocapConfig, SkinBoardConfig, SkinConfig, TwinConfig
 from skinlearn.sim.twin import Twin

@@ -23,7 +23,7 @@ from rich.text import Text
 
 from skinlearn.cli.common import console, console_err
 from skinlearn.rig.base import RigError
-from skinlearn.rig.frames import MocapFrame, RigidBody
+from skinlearn.frames import MocapFrame, RigidBody
 from skinlearn.rig.natnet.client import ClientStats, NatNetClient, NatNetClientConfig
 from skinlearn.rig.natnet.packets import (
     DEFAULT_COMMAND_PORT,

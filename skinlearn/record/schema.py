@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from skinlearn.rig.base import RigInfo
-from skinlearn.rig.frames import MocapFrame, SkinFrame
+from skinlearn.frames import MocapFrame, SkinFrame
 
 PROFILE = "skinlearn"
 FORMAT_VERSION = "1"

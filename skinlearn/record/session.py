@@ -52,7 +52,7 @@ from skinlearn.realtime import frozen_heap
 from skinlearn.record import schema
 from skinlearn.record.writer import SessionWriter
 from skinlearn.rig.base import DeviceLost, Rig, RigError
-from skinlearn.rig.frames import MocapFrame, SkinFrame
+from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.rig.health import StreamHealth
 
 Message = tuple[str, int, bytes, int | None]

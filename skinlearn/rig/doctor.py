@@ -21,7 +21,7 @@ import numpy as np
 from skinlearn.kinematics import curvature_from_poses
 from skinlearn.rig.base import RigError
 from skinlearn.rig.config import RigConfig
-from skinlearn.rig.frames import MocapFrame
+from skinlearn.frames import MocapFrame
 from skinlearn.rig.hardware import IDENTIFY_TIMEOUT_S
 from skinlearn.rig.natnet.client import NatNetClient, NatNetClientConfig
 from skinlearn.rig.serial import link as serial_link

@@ -12,7 +12,7 @@ import time
 
 from skinlearn.rig.base import DeviceLost, Rig, RigError, RigInfo
 from skinlearn.rig.config import RigConfig
-from skinlearn.rig.frames import MocapFrame, SkinFrame
+from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.rig.natnet.client import NatNetClient, NatNetClientConfig
 from skinlearn.rig.serial.link import BoardPort, SkinLink, ValveLink
 

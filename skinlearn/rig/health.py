@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from skinlearn.rig.frames import U32, MocapFrame, SkinFrame
+from skinlearn.frames import U32, MocapFrame, SkinFrame
 
 
 @dataclass

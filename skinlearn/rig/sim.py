@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 
 from skinlearn.rig.base import Rig, RigInfo
-from skinlearn.rig.frames import MocapFrame, SkinFrame
+from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.sim.config import TwinConfig
 from skinlearn.sim.twin import Twin
 

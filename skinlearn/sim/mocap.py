@@ -26,7 +26,7 @@ from skinlearn.kinematics import (
     quat_mul,
     rotate,
 )
-from skinlearn.rig.frames import MocapFrame, Quat, RigidBody, Vec3
+from skinlearn.frames import MocapFrame, Quat, RigidBody, Vec3
 from skinlearn.sim.config import MocapConfig
 from skinlearn.sim.noise import Stream
 

@@ -3,9 +3,9 @@
 :class:`Twin` advances in its own time (integer nanoseconds from 0) in fixed physics steps and
 emits what the devices would send, stamped with the time the host would receive it:
 
-- :class:`~skinlearn.rig.frames.SkinFrame` at the skin board's rate (ADC counts per channel,
+- :class:`~skinlearn.frames.SkinFrame` at the skin board's rate (ADC counts per channel,
   u16 sequence number, the board's drifting and wrapping µs clock);
-- :class:`~skinlearn.rig.frames.MocapFrame` at the mocap rate (base and tip rigid bodies).
+- :class:`~skinlearn.frames.MocapFrame` at the mocap rate (base and tip rigid bodies).
 
 Events between physics steps see the state linearly interpolated to their exact time. The
 twin never sleeps: :class:`skinlearn.rig.sim.SimRig` runs it in virtual time behind the Rig
@@ -17,7 +17,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
-from skinlearn.rig.frames import U32, MocapFrame, SkinFrame
+from skinlearn.frames import U32, MocapFrame, SkinFrame
 from skinlearn.sim import segment
 from skinlearn.sim.config import TwinConfig
 from skinlearn.sim.mocap import SimMocap

@@ -2,7 +2,7 @@
 
 - :mod:`~skinlearn.rig.natnet.packets`: pure functions bytes ↔ dataclasses, per NatNet version.
 - :mod:`~skinlearn.rig.natnet.client`: :class:`NatNetClient`, frames as
-  :class:`~skinlearn.rig.frames.MocapFrame`.
+  :class:`~skinlearn.frames.MocapFrame`.
 - :mod:`~skinlearn.rig.natnet.server`: :class:`NatNetServer` (emulated rig, tests, replays).
 - :mod:`~skinlearn.rig.natnet.pcap`: UDP datagrams out of pcap/pcapng captures.
 """

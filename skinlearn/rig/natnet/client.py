@@ -1,4 +1,4 @@
-"""A NatNet client: receive Motive's stream as :class:`~skinlearn.rig.frames.MocapFrame` records.
+"""A NatNet client: receive Motive's stream as :class:`~skinlearn.frames.MocapFrame` records.
 
 Connecting runs the handshake on the command channel (unicast to the server's port 1510):
 CONNECT → SERVERINFO (NatNet version, high-resolution clock frequency, data port, multicast
@@ -39,7 +39,7 @@ from dataclasses import dataclass, replace
 from types import TracebackType
 
 from skinlearn.rig.base import DeviceLost, RigError
-from skinlearn.rig.frames import MocapFrame, unwrap_u32
+from skinlearn.frames import MocapFrame, unwrap_u32
 from skinlearn.rig.natnet.packets import (
     DEFAULT_COMMAND_PORT,
     DEFAULT_DATA_PORT,

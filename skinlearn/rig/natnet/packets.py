@@ -56,7 +56,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import NamedTuple, TypeAlias
 
-from skinlearn.rig.frames import Marker, MocapFrame, Quat, RigidBody, Vec3
+from skinlearn.frames import Marker, MocapFrame, Quat, RigidBody, Vec3
 
 __all__ = [
     "DEFAULT_COMMAND_PORT",
@@ -1537,7 +1537,7 @@ def to_mocap_frame(
     names: Mapping[int, str] | None = None,
     clock_hz: float | None = None,
 ) -> MocapFrame:
-    """Convert a decoded frame to the rig's :class:`~skinlearn.rig.frames.MocapFrame`.
+    """Convert a decoded frame to the rig's :class:`~skinlearn.frames.MocapFrame`.
 
     Args:
         frame: the decoded FRAMEOFDATA.

@@ -3,7 +3,7 @@
 - :class:`BoardPort` owns one port: a reader thread stamps every chunk it receives with
   ``time.monotonic_ns()``, decodes it with a :class:`~skinlearn.rig.serial.protocol.LineDecoder`
   and hands the messages to listeners.
-- :class:`SkinLink` turns ``S`` lines into :class:`~skinlearn.rig.frames.SkinFrame` s and
+- :class:`SkinLink` turns ``S`` lines into :class:`~skinlearn.frames.SkinFrame` s and
   counts lost frames and board resets.
 - :class:`ValveLink` sends duties, tracks acknowledgements and keeps the board's 200 ms
   watchdog fed while the host is alive but idle.
@@ -34,7 +34,7 @@ from typing import Self
 import serial
 
 from skinlearn.rig.base import DeviceLost, RigError
-from skinlearn.rig.frames import SkinFrame, unwrap_u32
+from skinlearn.frames import SkinFrame, unwrap_u32
 from skinlearn.rig.serial.protocol import (
     BAUD,
     PROTOCOL_VERSION,
@@ -346,7 +346,7 @@ class SkinLinkStats:
 
 
 class SkinLink:
-    """The skin board's stream as :class:`~skinlearn.rig.frames.SkinFrame` s.
+    """The skin board's stream as :class:`~skinlearn.frames.SkinFrame` s.
 
     Args:
         port: a URL or device path, an open ``serial.SerialBase``, or a shared
