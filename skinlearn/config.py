@@ -8,6 +8,7 @@ changes. Unknown keys and wrongly typed values are errors that name the file and
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -21,6 +22,64 @@ T = TypeVar("T")
 
 class ConfigError(ValueError):
     """A configuration file or mapping is malformed; the message names the source and key."""
+
+
+def _num(v: float) -> str:
+    return str(int(v)) if float(v).is_integer() and abs(v) < 1e15 else f"{v:g}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """The documented bounds of a numeric setting: finite numbers in ``[lo, hi]`` (``(lo, hi]``
+    when ``open_lo``). NaN and ±inf are never inside. The command line reads its flags' bounds
+    from here (see :func:`field_range`), so a bound is written once, beside its default."""
+
+    lo: float
+    hi: float
+    unit: str = ""
+    open_lo: bool = False
+
+    def __contains__(self, value: object) -> bool:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            return False
+        if not math.isfinite(value) or value > self.hi:
+            return False
+        return value > self.lo if self.open_lo else value >= self.lo
+
+    def __str__(self) -> str:
+        unit = f" {self.unit}" if self.unit else ""
+        return f"{'(' if self.open_lo else '['}{_num(self.lo)}, {_num(self.hi)}]{unit}"
+
+    def check(self, name: str, value: float) -> None:
+        """Raise ValueError naming ``name`` unless ``value`` is a finite number in range."""
+        if value not in self:
+            raise ValueError(f"{name} must be a finite number in {self}, got {value!r}")
+
+
+def bounded(default: Any, lo: float, hi: float, unit: str = "", open_lo: bool = False) -> Any:
+    """A dataclass field with a default and a :class:`Range` (checked by :func:`check_ranges`)."""
+    return dataclasses.field(default=default, metadata={"range": Range(lo, hi, unit, open_lo)})
+
+
+def field_range(cls: type, name: str) -> Range:
+    """The :class:`Range` declared on field ``name`` of dataclass ``cls``."""
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            r = f.metadata.get("range")
+            if not isinstance(r, Range):
+                raise KeyError(f"{cls.__name__}.{name} declares no range")
+            return r
+    raise KeyError(f"{cls.__name__} has no field {name!r}")
+
+
+def check_ranges(obj: Any) -> None:
+    """Raise ValueError for the first field of dataclass ``obj`` outside its declared range
+    (fields that are None are unset and pass)."""
+    for f in dataclasses.fields(obj):
+        r = f.metadata.get("range")
+        value = getattr(obj, f.name)
+        if isinstance(r, Range) and value is not None:
+            r.check(f.name, value)
 
 
 def _check_scalar(value: Any, hint: Any, where: str) -> Any:

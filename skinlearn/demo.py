@@ -26,7 +26,7 @@ from skinlearn.control.trajectory import parse_trajectory
 from skinlearn.data.build import BuildSettings, build_dataset
 from skinlearn.data.info import plot_session
 from skinlearn.deploy.export import deploy
-from skinlearn.record.patterns import PatternConfig, generate
+from skinlearn.record.patterns import PAPER_RATE_HZ, PatternConfig, generate
 from skinlearn.record.session import RecordConfig, record
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import TwinConfig
@@ -73,7 +73,7 @@ class DemoPlan:
         return cls(
             {"uni": 8, "bi": 7},
             {"uni": 150.0, "bi": 1800.0 / 7},
-            {"uni": 85.0, "bi": 60.0},
+            {k: PAPER_RATE_HZ[k] for k in ("uni", "bi")},
             (10, 20, 30, 40, 50),
             3000,
             120.0,
@@ -84,7 +84,7 @@ class DemoPlan:
         return cls(
             {"uni": 3, "bi": 3},
             {"uni": 60.0, "bi": 60.0},
-            {"uni": 85.0, "bi": 60.0},
+            {k: PAPER_RATE_HZ[k] for k in ("uni", "bi")},
             (30,),
             60,
             40.0,

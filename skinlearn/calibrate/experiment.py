@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from skinlearn.config import bounded, check_ranges
 from skinlearn.record.session import Observation
 
 
@@ -51,10 +52,10 @@ class CalibrationConfig:
     """
 
     compartments: tuple[str, ...] = ("A", "B")
-    levels: int = 12
-    duty_min: float = 0.05
-    duty_max: float = 1.0
-    settle_s: float = 6.0
+    levels: int = bounded(12, 4, 1000)
+    duty_min: float = bounded(0.05, 0.0, 1.0)
+    duty_max: float = bounded(1.0, 0.0, 1.0)
+    settle_s: float = bounded(6.0, 0.0, 600.0, "s", open_lo=True)
     min_settle_s: float = 0.8
     window_s: float = 0.5
     steady_std_rad: float = math.radians(0.25)
@@ -63,13 +64,14 @@ class CalibrationConfig:
     dead_zone_rad: float = math.radians(0.6)
     saturation_gain_fraction: float = 0.4
     k_nominal_nm_per_rad: float = 1.0
-    step_torque_nm: float = 1.0
+    step_torque_nm: float = bounded(1.0, 0.0, 100.0, "Nm", open_lo=True)
     step_fraction: float = 0.8
     step_hold_s: float = 3.0
 
     def __post_init__(self) -> None:
         if self.levels < 4:
             raise ValueError(f"need at least 4 levels for a cubic fit, got {self.levels}")
+        check_ranges(self)
         if not 0 <= self.duty_min < self.duty_max <= 1:
             raise ValueError("need 0 <= duty_min < duty_max <= 1")
         if not set(self.compartments) <= {"A", "B"} or not self.compartments:

@@ -25,9 +25,17 @@ from typing import Literal
 
 import numpy as np
 
-from skinlearn.config import ConfigError
+from skinlearn.config import ConfigError, bounded, check_ranges
 
 PatternKind = Literal["uni", "bi", "steps"]
+
+# The paper's tick rate for each pattern's sessions (sources §1): 85 Hz uni, 60 Hz bi.
+PAPER_RATE_HZ: dict[str, float] = {"uni": 85.0, "bi": 60.0, "steps": 85.0}
+# The paper's lengths of the random part: 110 s uni (150 s with the warm-up), 257 s bi
+# (7 such sessions make the 30 min of bi data).
+PAPER_DURATION_S: dict[str, float] = {"uni": 110.0, "bi": 257.0, "steps": 257.0}
+MAX_DURATION_S = 24 * 3600.0  # a session is at most a day long
+SEED_MAX = 2**32 - 1  # seeds are 32-bit, as numpy's legacy generators and torch accept
 
 
 @dataclass(frozen=True)
@@ -49,24 +57,23 @@ class PatternConfig:
     """
 
     kind: PatternKind = "uni"
-    duration_s: float = 150.0
-    seed: int = 0
-    level_min: float = 0.0
-    level_max: float = 1.0
-    hold_min_s: float = 0.6
-    hold_max_s: float = 1.4
-    rate_min_hz: float = 1.0
-    rate_max_hz: float = 4.0
-    off_fraction: float = 0.15
-    levels: int = 8
+    duration_s: float = bounded(150.0, 0.0, MAX_DURATION_S, "s", open_lo=True)
+    seed: int = bounded(0, 0, SEED_MAX)
+    level_min: float = bounded(0.0, 0.0, 1.0)
+    level_max: float = bounded(1.0, 0.0, 1.0)
+    hold_min_s: float = bounded(0.6, 0.05, 60.0, "s")
+    hold_max_s: float = bounded(1.4, 0.05, 60.0, "s")
+    rate_min_hz: float = bounded(1.0, 0.01, 20.0, "Hz")
+    rate_max_hz: float = bounded(4.0, 0.01, 20.0, "Hz")
+    off_fraction: float = bounded(0.15, 0.0, 1.0)
+    levels: int = bounded(8, 2, 1000)
     compartment: Literal["A", "B"] = "A"
     warmup: bool = True
-    warmup_interval_s: float = 5.0
-    warmup_duty: float = 1.0
+    warmup_interval_s: float = bounded(5.0, 0.0, 60.0, "s", open_lo=True)
+    warmup_duty: float = bounded(1.0, 0.0, 1.0)
 
     def __post_init__(self) -> None:
-        if self.duration_s <= 0:
-            raise ValueError("duration_s must be > 0")
+        check_ranges(self)
         if not 0 <= self.level_min <= self.level_max <= 1:
             raise ValueError("need 0 <= level_min <= level_max <= 1")
         if not 0 < self.hold_min_s <= self.hold_max_s:

@@ -28,9 +28,11 @@ from typing import Any, Protocol
 import numpy as np
 
 from skinlearn import __version__
+from skinlearn.config import bounded, check_ranges
 from skinlearn.kinematics import curvature_from_poses
 from skinlearn.realtime import frozen_heap
 from skinlearn.record import schema
+from skinlearn.record.patterns import PAPER_RATE_HZ
 from skinlearn.record.writer import SessionWriter
 from skinlearn.rig.base import DeviceLost, Rig, RigError
 from skinlearn.rig.frames import MocapFrame, SkinFrame
@@ -48,15 +50,14 @@ class RecordConfig:
         notes: the operator's notes, stored in the file.
     """
 
-    rate_hz: float = 85.0
-    skin_timeout_s: float = 0.25
-    mocap_timeout_s: float = 0.5
-    flush_interval_s: float = 0.5
+    rate_hz: float = bounded(PAPER_RATE_HZ["uni"], 1.0, 1000.0, "Hz")
+    skin_timeout_s: float = bounded(0.25, 0.0, 60.0, "s", open_lo=True)
+    mocap_timeout_s: float = bounded(0.5, 0.0, 60.0, "s", open_lo=True)
+    flush_interval_s: float = bounded(0.5, 0.0, 60.0, "s")
     notes: str = ""
 
     def __post_init__(self) -> None:
-        if not 1.0 <= self.rate_hz <= 1000.0:
-            raise ValueError(f"rate_hz must be within [1, 1000], got {self.rate_hz}")
+        check_ranges(self)
 
 
 @dataclass

@@ -34,6 +34,7 @@ class RigError(RuntimeError):
     def __init__(self, device: str, message: str) -> None:
         super().__init__(f"{device}: {message}")
         self.device = device
+        self.message = message  # without the device: pass this on with ``device``, not str()
 
 
 class DeviceLost(RigError):

@@ -31,6 +31,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from skinlearn.config import bounded, check_ranges
+from skinlearn.rig.natnet.packets import (
+    DEFAULT_COMMAND_PORT,
+    DEFAULT_DATA_PORT,
+    DEFAULT_MULTICAST_GROUP,
+)
 from skinlearn.sim.config import TwinConfig
 
 
@@ -51,18 +57,21 @@ class ValvePortConfig:
 
 @dataclass(frozen=True)
 class MocapLinkConfig:
-    """NatNet stream settings. Ports are Motive's defaults (1510 command, 1511 data)."""
+    """NatNet stream settings. Group and ports default to Motive's (from the protocol module)."""
 
     server: str = "127.0.0.1"
     local: str = "0.0.0.0"
     multicast: bool = True
-    multicast_group: str = "239.255.42.99"
-    command_port: int = 1510
-    data_port: int = 1511
+    multicast_group: str = DEFAULT_MULTICAST_GROUP
+    command_port: int = bounded(DEFAULT_COMMAND_PORT, 1, 65535)
+    data_port: int = bounded(DEFAULT_DATA_PORT, 1, 65535)
     base_body: str = "base"
     tip_body: str = "tip"
     normal_in_base: tuple[float, float, float] = (0.0, 1.0, 0.0)
-    timeout_s: float = 0.5
+    timeout_s: float = bounded(0.5, 0.0, 60.0, "s", open_lo=True)
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
 
 
 @dataclass(frozen=True)

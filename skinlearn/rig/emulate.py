@@ -28,6 +28,9 @@ from pathlib import Path
 from skinlearn.config import dumps_toml
 from skinlearn.rig.config import MocapLinkConfig, RigConfig, SkinPortConfig, ValvePortConfig
 from skinlearn.rig.natnet.packets import (
+    DEFAULT_COMMAND_PORT,
+    DEFAULT_DATA_PORT,
+    DEFAULT_MULTICAST_GROUP,
     TRACKING_VALID,
     ModelDef,
     NatNetVersion,
@@ -58,10 +61,10 @@ class EmulatorConfig:
     combined: bool = False
     max_duty_permille: int = 900
     natnet_version: str = "3.0"
-    command_port: int = 1510
-    data_port: int = 1511
+    command_port: int = DEFAULT_COMMAND_PORT
+    data_port: int = DEFAULT_DATA_PORT
     multicast: bool = True
-    multicast_group: str = "239.255.42.99"
+    multicast_group: str = DEFAULT_MULTICAST_GROUP
     step_s: float = 0.0005
 
 
