@@ -28,7 +28,7 @@ def start_emulator(folder: Path) -> tuple[subprocess.Popen[bytes], Path]:
     toml = folder / "emulated-rig.toml"
     proc = subprocess.Popen(
         [sys.executable, "-m", "skinlearn", "rig", "emulate", "--command-port", "0",
-         "--no-multicast", "--write-rig", str(toml)],
+         "--unicast", "--write-rig", str(toml)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )  # fmt: skip

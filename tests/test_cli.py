@@ -127,7 +127,8 @@ def test_sim_run_keeps_the_config_seed_unless_seed_is_given(
     monkeypatch.setattr(sim_rig, "SimRig", spy)
     cfg = tmp_path / "twin.toml"
     cfg.write_text("seed = 5\n")
-    base = ["sim", "run", "--duration", "0.5", "--no-warmup", "--out", str(tmp_path / "x.png")]
+    base = ["sim", "run", "--duration", "0.5", "--no-warmup", "--out", str(tmp_path / "x.png"),
+            "--overwrite"]  # fmt: skip
     for extra in ([], ["--seed", "2"]):
         result = runner.invoke(app, [*base, "--config", str(cfg), *extra])
         assert result.exit_code == 0, result.output

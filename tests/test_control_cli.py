@@ -47,7 +47,7 @@ def test_paper_flag_and_expression(bundle: Path, tmp_path: Path) -> None:
     result = runner.invoke(
         app,
         ["run", str(bundle), "--trajectory", "0.2*sin(pi*t/2)", "--duration", "1",
-         "--no-warmup", "--paper", "--no-figures", "--out", str(out)],
+         "--no-warmup", "--paper", "--no-plot", "--out", str(out)],
     )  # fmt: skip
     assert result.exit_code == 0, result.output
     cfg = read_session(out).session_metadata()["controller_config"]

@@ -98,7 +98,7 @@ def replay_port() -> Iterator[int]:
 def test_listen_shows_the_replayed_rigid_body(replay_port: int, mode: str) -> None:
     if mode == "--multicast" and not MULTICAST:
         pytest.skip("the kernel refuses multicast on the loopback interface")
-    args = ["listen", "--server", "127.0.0.1", "--command-port", str(replay_port), mode]
+    args = ["listen", "--natnet-server", "127.0.0.1", "--command-port", str(replay_port), mode]
     result = runner.invoke(app, [*args, "--duration", "0.6"])
     out = result.output
     assert result.exit_code == 0, out

@@ -192,7 +192,7 @@ def test_ctrl_c_ends_cleanly_with_a_valid_file(tmp_path: Path, realtime_rig: Pat
     _wait_for_ticks(out, 1.0)
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=30)
-    assert proc.returncode == 0, stderr
+    assert proc.returncode == 130, stderr  # vented and finished, but not completed
     assert "interrupted" in stdout
     with out.open("rb") as f:
         assert make_reader(f).get_summary() is not None

@@ -21,7 +21,7 @@ FAST = ["--max-epochs", "3", "--val-every", "1", "--batch", "4", "--window", "64
 def test_train_then_evaluate(tmp_path: Path) -> None:
     out = tmp_path / "models" / "small"
     result = runner.invoke(
-        app, ["train", "--data", str(small()), "--hidden", "4,6", "--out", str(out), *FAST]
+        app, ["train", str(small()), "--hidden", "4,6", "--out", str(out), *FAST]
     )
     assert result.exit_code == 0, result.output
     assert re.search(r"LSTM\s*│\s*H=\d ← chosen", result.output)
@@ -33,7 +33,7 @@ def test_train_then_evaluate(tmp_path: Path) -> None:
     assert (out / "candidates" / "h4" / "weights.pt").exists()
 
     png = tmp_path / "eval.png"
-    result = runner.invoke(app, ["evaluate", str(out), str(small()), "--plot", str(png)])
+    result = runner.invoke(app, ["evaluate", str(out), str(small()), "--plot-out", str(png)])
     assert result.exit_code == 0, result.output
     found = re.search(r"step by step \(as deployed\)\s*│\s*([0-9.]+)°", result.output)
     assert found and abs(float(found.group(1)) - m["test_rmse_deg"]) < 1e-3
@@ -44,17 +44,15 @@ def test_default_out_is_models_slash_dataset_name(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.chdir(tmp_path)
-    result = runner.invoke(
-        app, ["train", "--data", str(small()), "--hidden", "4", "--no-baselines", *FAST]
-    )
+    result = runner.invoke(app, ["train", str(small()), "--hidden", "4", "--no-baselines", *FAST])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "models" / "small-uni" / "weights.pt").exists()
 
 
 def test_bad_options_and_inputs(tmp_path: Path) -> None:
-    result = runner.invoke(app, ["train", "--data", str(small()), "--hidden", "x"])
+    result = runner.invoke(app, ["train", str(small()), "--hidden", "x"])
     assert result.exit_code == 2 and "expected integers" in result.output
-    result = runner.invoke(app, ["train", "--data", str(small()), "--mode", "keras"])
+    result = runner.invoke(app, ["train", str(small()), "--mode", "keras"])
     assert result.exit_code == 2 and "mode must be" in result.output
     result = runner.invoke(app, ["evaluate", str(tmp_path), str(small())])
     assert result.exit_code == 1 and isinstance(result.exception, TrainError)

@@ -52,9 +52,10 @@ def _root(
 
 
 def main() -> None:
-    """Entry point: run the app; known library errors become one line and exit code 1."""
+    """Entry point: run the app and exit with its code. Known library errors become one line
+    and exit code 1, usage errors one line and 2, Ctrl-C 130."""
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)  # returns a typer.Exit's code (130 for Ctrl-C)
     except KNOWN_ERRORS as e:
         console_err.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False)
         sys.exit(1)
@@ -63,9 +64,14 @@ def main() -> None:
     except typer.Abort:
         console_err.print("aborted")
         sys.exit(130)
-    except typer.TyperException as e:  # usage errors (typer's own copy of click)
+    except typer.BadParameter as e:  # usage errors (typer's own copy of click): one line
+        where = f"{e.ctx.command_path}: " if e.ctx is not None else ""
+        console_err.print(f"{escape(where + e.format_message())}", highlight=False)
+        sys.exit(e.exit_code)
+    except typer.TyperException as e:
         show = getattr(e, "show", None)
         if show is None:
             raise
         show()
         sys.exit(getattr(e, "exit_code", 1))
+    sys.exit(code if isinstance(code, int) else 0)

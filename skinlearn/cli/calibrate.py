@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 from dataclasses import replace
@@ -14,16 +15,26 @@ from rich.markup import escape
 
 from skinlearn.calibrate.experiment import CalibrationConfig
 from skinlearn.cli.common import (
+    JsonOpt,
     NatNetOpt,
+    OverwriteOpt,
     RigOpt,
     SkinPortOpt,
+    TwinSeedOpt,
     ValvePortOpt,
-    console,
+    check_out,
+    deprecated,
+    field_number,
+    hidden_alias,
+    output_console,
+    print_json,
     rig_config_from_options,
     with_twin_seed,
 )
-from skinlearn.record.session import SessionStats
+from skinlearn.record.session import RecordConfig, SessionStats
 from skinlearn.rig.open import open_rig
+
+C = CalibrationConfig  # the defaults and ranges of the experiment's flags
 
 
 def calibrate_cmd(
@@ -32,32 +43,37 @@ def calibrate_cmd(
     valve_port: ValvePortOpt = None,
     natnet_server: NatNetOpt = None,
     compartment: Annotated[str, typer.Option(help="A, B or both.")] = "both",
-    levels: Annotated[int, typer.Option(help="PWM levels per compartment (≥ 4).")] = 12,
-    settle_s: Annotated[float, typer.Option(help="Longest wait for a level to settle, s.")] = 6.0,
-    duty_min: Annotated[float, typer.Option(help="Lowest PWM level.")] = 0.05,
-    duty_max: Annotated[float, typer.Option(help="Highest PWM level.")] = 1.0,
-    step_torque: Annotated[float, typer.Option(help="Identification step, Nm (nominal).")] = 1.0,
-    rate: Annotated[float, typer.Option(help="Tick rate in Hz.")] = 85.0,
-    seed: Annotated[
-        int | None,
-        typer.Option(
-            help="Seeds the twin (default: twin.seed of the rig TOML, 0 for --rig sim).",
-            show_default=False,
-        ),
-    ] = None,
+    levels: Annotated[int, field_number(C, "levels", "PWM levels per compartment.")] = C.levels,
+    settle_s: Annotated[
+        float, field_number(C, "settle_s", "Longest wait for a level to settle, s.")
+    ] = C.settle_s,
+    duty_min: Annotated[float, field_number(C, "duty_min", "Lowest PWM level.")] = C.duty_min,
+    duty_max: Annotated[float, field_number(C, "duty_max", "Highest PWM level.")] = C.duty_max,
+    step_torque: Annotated[
+        float, field_number(C, "step_torque_nm", "Identification step, Nm (nominal).")
+    ] = C.step_torque_nm,
+    rate: Annotated[
+        float, field_number(RecordConfig, "rate_hz", "Tick rate in Hz.")
+    ] = RecordConfig.rate_hz,
+    seed: TwinSeedOpt = None,
     from_file: Annotated[
         Path | None,
         typer.Option("--from", help="Refit offline from a recorded calibration session."),
     ] = None,
-    record_out: Annotated[
-        Path | None, typer.Option("--record", help="Where the session MCAP goes.")
+    out: Annotated[
+        Path | None,
+        typer.Option(help="The session MCAP (default: data/raw/<time>-calib.mcap)."),
     ] = None,
-    out: Annotated[Path, typer.Option(help="calibration.json to write.")] = Path(
-        "calibration.json"
-    ),
+    record_alias: Annotated[Path | None, hidden_alias("--record")] = None,
+    calibration: Annotated[
+        Path, typer.Option(help="calibration.json to write (what 'deploy' reads).")
+    ] = Path("calibration.json"),
+    plot: Annotated[bool, typer.Option(help="Write the fit's PNG.")] = True,
     plot_out: Annotated[
-        Path | None, typer.Option("--plot", help="PNG (default: next to --out).")
+        Path | None, typer.Option(help="PNG path (default: --calibration's, as .png).")
     ] = None,
+    overwrite: OverwriteOpt = False,
+    as_json: JsonOpt = False,
 ) -> None:
     """Step through PWM levels, fit torque → PWM cubics, and identify K and D."""
     from skinlearn.calibrate import report as rep
@@ -65,8 +81,18 @@ def calibrate_cmd(
     from skinlearn.calibrate.run import calibrate
     from skinlearn.record.inspect import read_session
 
+    console = output_console(as_json)
+    out = deprecated(record_alias, "--record", "--out") or out
+    if out is not None and out.suffix == ".json":  # --out used to be the calibration
+        raise typer.BadParameter(
+            f"{out} looks like a calibration; --out is the session MCAP, "
+            "the calibration goes to --calibration",
+            param_hint="'--out'",
+        )
     if compartment not in ("A", "B", "both"):
-        raise typer.BadParameter("expected A, B or both", param_hint="--compartment")
+        raise typer.BadParameter("expected A, B or both", param_hint="'--compartment'")
+    check_out(calibration, overwrite, "'--calibration'")
+    png = check_out(plot_out or calibration.with_suffix(".png"), overwrite, "'--plot-out'")
     comps = ("A", "B") if compartment == "both" else (compartment,)
     try:
         cfg = CalibrationConfig(
@@ -79,6 +105,7 @@ def calibrate_cmd(
         )
     except ValueError as e:
         raise typer.BadParameter(str(e)) from e
+    mcap: Path | None = None
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the report carries them; printed below
@@ -90,6 +117,9 @@ def calibrate_cmd(
                 cfg = replace(CalibrationConfig(), **stored)
             report = fit_session(src, cfg)
         else:
+            mcap = check_out(
+                out or Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-calib.mcap", overwrite
+            )
             rig_cfg = with_twin_seed(
                 rig_config_from_options(rig, skin_port, valve_port, natnet_server), seed
             )
@@ -97,7 +127,6 @@ def calibrate_cmd(
             meta: dict[str, object] = {"rig_spec": rig}
             if rig_cfg.kind == "sim":  # --seed, else the rig TOML's twin.seed
                 meta["twin_seed"] = rig_cfg.twin.seed
-            mcap = record_out or Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-calib.mcap"
             with console.status("calibrating") as status:
 
                 def show(st: SessionStats) -> None:
@@ -107,7 +136,11 @@ def calibrate_cmd(
             console.print(f"recorded {escape(str(mcap))}")
     for w in report.warnings:
         console.print(f"[yellow]warning:[/] {escape(w)}")
-    report.calibration.save(out)
-    png = rep.plot(report, plot_out or out.with_suffix(".png"))
+    report.calibration.save(calibration)
+    written = [str(calibration)]
+    if plot:
+        written.append(str(rep.plot(report, png)))
     console.print(rep.table(report))
-    console.print(escape(f"wrote {out} and {png} ({time.perf_counter() - t0:.1f} s)"))
+    console.print(escape(f"wrote {' and '.join(written)} ({time.perf_counter() - t0:.1f} s)"))
+    if as_json:
+        print_json({**dataclasses.asdict(report), "session": mcap, "wrote": written})

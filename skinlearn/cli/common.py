@@ -3,15 +3,21 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Annotated
+import json
+import math
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
 
 from skinlearn.calibrate import CalibrationError
-from skinlearn.config import ConfigError
+from skinlearn.config import ConfigError, Range, field_range
 from skinlearn.data.schema import DatasetError
 from skinlearn.record.inspect import SessionFileError
+from skinlearn.record.patterns import PatternConfig
 from skinlearn.rig.base import RigError
 from skinlearn.rig.config import RigConfig
 from skinlearn.rig.open import load_rig_config, names_key
@@ -30,6 +36,135 @@ KNOWN_ERRORS: tuple[type[Exception], ...] = (
     TrainError,
     FileNotFoundError,
 )
+
+
+# -- numbers: every numeric flag has a finite, documented range -------------------------------
+
+
+def _range_check(rng: Range) -> Callable[[Any], Any]:
+    def check(value: Any) -> Any:
+        values = value if isinstance(value, list | tuple) else [value]
+        for v in values:
+            if v is None or v in rng:
+                continue
+            if isinstance(v, float) and not math.isfinite(v):
+                raise typer.BadParameter(f"{v} is not a finite number (range {rng})")
+            raise typer.BadParameter(f"{v} is outside {rng}")
+        return value
+
+    return check
+
+
+def number(rng: Range, help: str, *names: str, **kwargs: Any) -> Any:
+    """A ``typer.Option`` for a number in ``rng``: NaN, ±inf and values outside are usage
+    errors (exit 2) naming the flag and the value; the range is shown in ``--help``."""
+    return typer.Option(*names, help=f"{help} Range {rng}.", callback=_range_check(rng), **kwargs)
+
+
+def field_number(cls: type, name: str, help: str, *names: str, **kwargs: Any) -> Any:
+    """:func:`number` with the range declared on dataclass field ``cls.name`` (the one source
+    of the bound; the command's default comes from the same dataclass)."""
+    return number(field_range(cls, name), help, *names, **kwargs)
+
+
+def number_argument(rng: Range, help: str, **kwargs: Any) -> Any:
+    """:func:`number` for a positional argument."""
+    return typer.Argument(help=f"{help} Range {rng}.", callback=_range_check(rng), **kwargs)
+
+
+# Ranges shared by several commands (a dataclass field's own range is read with field_number).
+SERVER_PORT = Range(0, 65535)  # a port to serve on; 0 lets the system pick a free one
+CLIENT_PORT = Range(1, 65535)  # a port to connect to
+WATCH_S = Range(0.0, 24 * 3600.0, "s", open_lo=True)  # how long to watch or serve a stream
+
+
+TWIN_SEED_HELP = "the twin (default: twin.seed of the rig TOML, 0 for --rig sim)"
+SeedOpt = Annotated[
+    int | None,
+    field_number(
+        PatternConfig,
+        "seed",
+        f"Seeds the pattern (default 0) and {TWIN_SEED_HELP}.",
+        show_default=False,
+    ),
+]
+TwinSeedOpt = Annotated[
+    int | None,
+    field_number(PatternConfig, "seed", f"Seeds {TWIN_SEED_HELP}.", show_default=False),
+]
+
+
+# -- output files ------------------------------------------------------------------------------
+
+OverwriteOpt = Annotated[
+    bool, typer.Option("--overwrite", help="Replace output files that already exist.")
+]
+
+
+def check_out(path: Path, overwrite: bool, flag: str = "'--out'") -> Path:
+    """Refuse, as a usage error naming ``flag``, an output path that is a folder, or a file
+    that exists unless ``overwrite``. Checked before any work starts."""
+    if path.is_dir():
+        raise typer.BadParameter(f"{path} is a folder; give a file name", param_hint=flag)
+    if path.exists() and not overwrite:
+        raise typer.BadParameter(f"{path} exists; pass --overwrite to replace it", param_hint=flag)
+    return path
+
+
+# -- renamed flags ----------------------------------------------------------------------------
+
+
+def hidden_alias(name: str, help: str = "") -> Any:
+    """A hidden option keeping a renamed flag working (see :func:`deprecated`)."""
+    return typer.Option(name, hidden=True, help=help)
+
+
+def deprecated(old_value: Any, old: str, new: str) -> Any:
+    """``old_value`` of the renamed flag ``old`` (None when not given), with a warning on
+    stderr that names the new spelling ``new``."""
+    if old_value is not None:
+        console_err.print(f"[yellow]warning:[/] {old} is now {new}", highlight=False)
+    return old_value
+
+
+# -- machine-readable results ------------------------------------------------------------------
+
+JsonOpt = Annotated[
+    bool,
+    typer.Option(
+        "--json",
+        help="Print the result as one JSON object on stdout (tables and progress go to stderr).",
+    ),
+]
+
+
+def plain(obj: Any) -> Any:
+    """``obj`` as JSON-ready data: dataclasses become objects, paths strings, tuples lists,
+    NaN and ±inf null (JSON has no such numbers)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        return {str(k): plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [plain(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if hasattr(obj, "tolist"):  # numpy scalars and arrays
+        return plain(obj.tolist())
+    return obj
+
+
+def print_json(obj: Any) -> None:
+    """Write ``obj`` (see :func:`plain`) to stdout as one line of strict JSON."""
+    sys.stdout.write(json.dumps(plain(obj), allow_nan=False) + "\n")
+    sys.stdout.flush()
+
+
+def output_console(as_json: bool) -> Console:
+    """Where a command's tables and progress go: stdout, or stderr when stdout carries JSON."""
+    return console_err if as_json else console
 
 
 # -- the rig: --rig sim | RIG.toml, or hardware flags ------------------------------------------

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Annotated
@@ -18,7 +19,16 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from skinlearn.cli.common import console, console_err
+from skinlearn.cli.common import (
+    JsonOpt,
+    check_out,
+    console,
+    console_err,
+    number,
+    output_console,
+    print_json,
+)
+from skinlearn.config import Range
 
 app = typer.Typer(
     help="Build, import and inspect training datasets (data/NAME/ticks.parquet + manifest).",
@@ -38,6 +48,10 @@ Features = Annotated[
 ]
 Name = Annotated[str, typer.Option("--name", help="Dataset name (default: the folder name).")]
 Overwrite = Annotated[bool, typer.Option("--overwrite", help="Replace an existing dataset.")]
+GAP_S = Range(0.0, 10.0, "s")
+IMPORT_RATE_HZ = Range(0.0, 10000.0, "Hz", open_lo=True)
+PWM_SCALE = Range(0.0, 1e6, open_lo=True)
+DROP_S = Range(0.0, 3600.0, "s")
 
 SPLIT_NAMES = {"train": "train", "alpha": "α", "beta": "β", "test": "test"}
 
@@ -103,10 +117,10 @@ def build_cmd(
     test: Test = None,
     split: Split = "70/15/15",
     max_gap_s: Annotated[
-        float, typer.Option(help="Longest mocap gap (s) interpolated across; longer is invalid.")
+        float, number(GAP_S, "Longest mocap gap (s) interpolated across; longer is invalid.")
     ] = 0.1,
     max_skin_age_s: Annotated[
-        float, typer.Option(help="A tick whose newest skin frame is older (s) is invalid.")
+        float, number(GAP_S, "A tick whose newest skin frame is older (s) is invalid.")
     ] = 0.1,
     keep_warmup: Annotated[bool, typer.Option(help="Keep the warm-up cycles' ticks.")] = False,
     features: Features = "auto",
@@ -164,12 +178,18 @@ def info_cmd(
         str | None, typer.Option(help="Session to plot (default: the first).")
     ] = None,
     plot_out: Annotated[
-        Path | None, typer.Option(help="PNG path (default: FOLDER/SESSION.png).")
+        Path | None,
+        typer.Option(help="PNG path (default: FOLDER/SESSION.png); implies --plot."),
     ] = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace the PNG if it exists.")
+    ] = False,
+    as_json: JsonOpt = False,
 ) -> None:
     """Print counts, durations, ranges and the invalid fraction; --plot draws a session."""
     from skinlearn.data.info import dataset_info, plot_session
 
+    console = output_console(as_json)
     info = dataset_info(folder)
     m = info.manifest
     console.print(
@@ -212,10 +232,21 @@ def info_cmd(
             continue
         ranges.add_row(r.column, f"{r.low:.4g}", f"{r.high:.4g}", r.unit, f"{r.missing:,}")
     console.print(ranges)
-    if plot:
+    png: Path | None = None
+    if plot or plot_out is not None:
         sid = session or info.sessions[0].session
-        path = plot_session(folder, plot_out or folder / f"{sid}.png", sid)
-        console.print(escape(f"wrote {path}"))
+        png = plot_session(folder, check_out(plot_out or folder / f"{sid}.png", overwrite,
+                                             "'--plot-out'"), sid)  # fmt: skip
+        console.print(escape(f"wrote {png}"))
+    if as_json:
+        print_json(
+            {
+                **dataclasses.asdict(info),
+                "duration_s": info.duration_s,
+                "invalid_fraction": info.invalid_fraction,
+                "plot": png,
+            }
+        )
 
 
 @app.command("import")
@@ -230,15 +261,16 @@ def import_cmd(
             "curvature_deg t_s session valid.",
         ),
     ],
-    rate: Annotated[float, typer.Option("--rate", help="Sampling rate of the rows, Hz.")],
+    rate: Annotated[float, number(IMPORT_RATE_HZ, "Sampling rate of the rows, Hz.", "--rate")],
     out: Out,
     test: Test = None,
     split: Split = "70/15/15",
     pwm_scale: Annotated[
-        float, typer.Option(help="Full-scale PWM value in the source (100 for %, 255 for 8 bit).")
+        float,
+        number(PWM_SCALE, "Full-scale PWM value in the source (100 for %, 255 for 8 bit)."),
     ] = 1.0,
     drop_first_s: Annotated[
-        float, typer.Option(help="Seconds to drop at the start of each session (a warm-up).")
+        float, number(DROP_S, "Seconds to drop at the start of each session (a warm-up).")
     ] = 0.0,
     features: Features = "auto",
     name: Name = "",

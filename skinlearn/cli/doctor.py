@@ -7,12 +7,14 @@ from rich.markup import escape
 from rich.table import Table
 
 from skinlearn.cli.common import (
+    JsonOpt,
     NatNetOpt,
     RigOpt,
     SkinPortOpt,
     ValvePortOpt,
-    console,
     describe_rig,
+    output_console,
+    print_json,
     rig_config_from_options,
 )
 
@@ -24,10 +26,13 @@ def doctor_cmd(
     skin_port: SkinPortOpt = None,
     valve_port: ValvePortOpt = None,
     natnet_server: NatNetOpt = None,
+    as_json: JsonOpt = False,
 ) -> None:
-    """Check ports, firmware, the skin stream, the valve watchdog, NatNet and tracking."""
+    """Check ports, firmware, the skin stream, the valve watchdog, NatNet and tracking.
+    Exits 1 when a check failed."""
     from skinlearn.rig.doctor import check_rig
 
+    console = output_console(as_json)
     cfg = rig_config_from_options(rig, skin_port, valve_port, natnet_server)
     with console.status("checking the rig"):
         checks = check_rig(cfg)
@@ -41,6 +46,8 @@ def doctor_cmd(
         t.add_row(MARK[c.status], escape(c.name), escape(c.detail), escape(c.fix))
     console.print(t)
     failed = [c for c in checks if c.status == "fail"]
+    if as_json:
+        print_json({"rig": describe_rig(rig, cfg, flags), "ready": not failed, "checks": checks})
     if failed:
         console.print(
             f"[red]{len(failed)} check(s) failed[/]: {escape(', '.join(c.name for c in failed))}"

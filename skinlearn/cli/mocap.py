@@ -21,7 +21,17 @@ from rich.markup import escape
 from rich.table import Table
 from rich.text import Text
 
-from skinlearn.cli.common import console, console_err
+from skinlearn.cli.common import (
+    CLIENT_PORT,
+    SERVER_PORT,
+    WATCH_S,
+    console,
+    console_err,
+    deprecated,
+    hidden_alias,
+    number,
+)
+from skinlearn.config import Range
 from skinlearn.rig.base import RigError
 from skinlearn.rig.frames import MocapFrame, RigidBody
 from skinlearn.rig.natnet.client import ClientStats, NatNetClient, NatNetClientConfig
@@ -46,15 +56,35 @@ app = typer.Typer(
 )
 
 ServerOpt = Annotated[
-    str, typer.Option("--server", help="The NatNet server's address (Motive's Local Interface).")
+    str,
+    typer.Option("--natnet-server", help="The NatNet server's address (Motive's Local Interface)."),
 ]
-CommandPortOpt = Annotated[int, typer.Option(help="The server's command port.")]
+LocalHelp = "Local interface address"
+MulticastOpt = Annotated[
+    bool, typer.Option("--multicast/--unicast", help="Match Motive's Transmission Type.")
+]
 DataPortOpt = Annotated[
-    int | None, typer.Option(help="Multicast data port (default: what the server announces).")
+    int | None,
+    number(CLIENT_PORT, "Multicast data port (default: what the server announces)."),
 ]
 GroupOpt = Annotated[
     str | None, typer.Option(help="Multicast group (default: what the server announces).")
 ]
+RATE_SCALE = Range(0.01, 100.0)
+TIMEOUT_S = Range(0.0, 60.0, "s", open_lo=True)
+REFRESH_HZ = Range(0.0, 30.0, "Hz", open_lo=True)
+
+
+def parse_version(text: str | None) -> NatNetVersion | None:
+    """``--natnet-version`` as a version (None stays None); a usage error if it is not one."""
+    if text is None:
+        return None
+    try:
+        return NatNetVersion.parse(text)
+    except ValueError:
+        raise typer.BadParameter(
+            f"{text!r} is not a NatNet version (like 3.0 or 4.1)", param_hint="'--natnet-version'"
+        ) from None
 
 
 def _fail(message: str) -> typer.Exit:
@@ -218,38 +248,34 @@ def _summary(client: NatNetClient, state: _ListenState, stats: ClientStats) -> G
 @app.command()
 def listen(
     server: ServerOpt = "127.0.0.1",
+    server_alias: Annotated[str | None, hidden_alias("--server")] = None,
     local: Annotated[
         str | None,
         typer.Option(
-            help="Local interface address to receive on (default: 127.0.0.1 for a loopback "
-            "server, else any)."
+            help=f"{LocalHelp} to receive on (default: 127.0.0.1 for a loopback server, else any)."
         ),
     ] = None,
-    multicast: Annotated[
-        bool,
-        typer.Option("--multicast/--unicast", help="Match Motive's Transmission Type."),
-    ] = True,
+    multicast: MulticastOpt = True,
     duration: Annotated[
-        float | None, typer.Option(help="Stop after this many seconds (default: at Ctrl-C).")
+        float | None, number(WATCH_S, "Stop after this many seconds (default: at Ctrl-C).")
     ] = None,
-    command_port: CommandPortOpt = DEFAULT_COMMAND_PORT,
+    command_port: Annotated[
+        int, number(CLIENT_PORT, "The server's command port.")
+    ] = DEFAULT_COMMAND_PORT,
     data_port: DataPortOpt = None,
     group: GroupOpt = None,
     timeout: Annotated[
         float,
-        typer.Option(help="Give up after this many seconds without a frame (or an answer)."),
+        number(TIMEOUT_S, "Give up after this many seconds without a frame (or an answer)."),
     ] = 2.0,
-    refresh: Annotated[float, typer.Option(help="Table refreshes per second.")] = 4.0,
+    refresh: Annotated[float, number(REFRESH_HZ, "Table refreshes per second.")] = 4.0,
 ) -> None:
     """Watch a live stream: rigid bodies, frame rate and Motive's latency.
 
     A table refreshed a few times a second shows each rigid body's id, name, position (m),
     orientation quaternion and tracking state; a summary follows at the end.
     """
-    if duration is not None and duration <= 0:
-        raise _fail("--duration must be positive")
-    if refresh <= 0 or timeout <= 0:
-        raise _fail("--refresh and --timeout must be positive")
+    server = deprecated(server_alias, "--server", "--natnet-server") or server
     cfg = NatNetClientConfig(
         server_address=server,
         local_address=local or ("127.0.0.1" if _is_loopback(server) else "0.0.0.0"),
@@ -304,18 +330,24 @@ def replay(
     file: Annotated[Path, typer.Argument(help="A pcapng or pcap capture of a NatNet session.")],
     loop: Annotated[bool, typer.Option("--loop", help="Start over at the end.")] = False,
     rate_scale: Annotated[
-        float, typer.Option(help="Playback speed: 2 plays twice as fast, 0.5 half as fast.")
+        float, number(RATE_SCALE, "Playback speed: 2 plays twice as fast, 0.5 half as fast.")
     ] = 1.0,
-    unicast: Annotated[
+    multicast: Annotated[
         bool,
-        typer.Option("--unicast", help="Stream only to clients that send KEEPALIVE."),
-    ] = False,
-    bind: Annotated[str, typer.Option(help="Address to serve on.")] = "127.0.0.1",
-    command_port: CommandPortOpt = DEFAULT_COMMAND_PORT,
+        typer.Option(
+            "--multicast/--unicast",
+            help="Stream to the multicast group, or only to clients that send KEEPALIVE.",
+        ),
+    ] = True,
+    local: Annotated[str, typer.Option(help=f"{LocalHelp} to serve on.")] = "127.0.0.1",
+    bind_alias: Annotated[str | None, hidden_alias("--bind")] = None,
+    command_port: Annotated[
+        int, number(SERVER_PORT, "The command port to serve on (0: any free one).")
+    ] = DEFAULT_COMMAND_PORT,
     data_port: DataPortOpt = None,
     group: GroupOpt = None,
     duration: Annotated[
-        float | None, typer.Option(help="Stop after this many seconds (default: at the end).")
+        float | None, number(WATCH_S, "Stop after this many seconds (default: at the end).")
     ] = None,
     natnet_version: Annotated[
         str | None,
@@ -327,10 +359,10 @@ def replay(
     The capture's own SERVERINFO and MODELDEF answer the handshake; its frames are then sent
     as they were captured, with their original inter-arrival times.
     """
+    bind = deprecated(bind_alias, "--bind", "--local") or local
+    version = parse_version(natnet_version)
     if not file.exists():
         raise _fail(f"no such file: {file}")
-    if rate_scale <= 0:
-        raise _fail("--rate-scale must be positive")
     try:
         session = load_session(file)
     except (PcapError, OSError) as e:
@@ -338,19 +370,15 @@ def replay(
     if not session.frames:
         raise _fail(f"{file}: no NatNet frames in the capture")
     if session.server_info is None:
-        if natnet_version is None:
+        if version is None:
             raise _fail(f"{file}: no SERVERINFO in the capture; give --natnet-version")
-        try:
-            version = NatNetVersion.parse(natnet_version)
-        except ValueError as e:
-            raise _fail(str(e)) from e
         session.server_info = ServerInfo("Motive", NatNetVersion(0), version)
     info = session.server_info
     base = NatNetServerConfig(
         bind_address=bind,
         command_port=command_port,
         data_port=data_port or info.data_port or DEFAULT_DATA_PORT,
-        multicast=not unicast,
+        multicast=multicast,
         multicast_group=group or info.multicast_group or DEFAULT_MULTICAST_GROUP,
         multicast_interface=bind if bind != "0.0.0.0" else "127.0.0.1",
         multicast_ttl=0 if _is_loopback(bind) else 1,
@@ -366,7 +394,7 @@ def replay(
     except RigError as e:
         raise _fail(str(e)) from e
     try:
-        how = "unicast" if unicast else f"multicast {cfg.multicast_group}:{cfg.data_port}"
+        how = "unicast" if not multicast else f"multicast {cfg.multicast_group}:{cfg.data_port}"
         console.print(
             f"serving {file.name}: {len(session.frames)} frames ({span_s:.1f} s) of "
             f"{cfg.app_name} {cfg.app_version}, NatNet {cfg.natnet_version} on "

@@ -16,19 +16,31 @@ from rich.table import Table
 
 from skinlearn.cli.common import (
     NatNetOpt,
+    OverwriteOpt,
     RigOpt,
+    SeedOpt,
     SkinPortOpt,
     ValvePortOpt,
+    check_out,
     console,
+    console_err,
+    field_number,
     rig_config_from_options,
     with_twin_seed,
 )
 from skinlearn.config import dumps_toml
-from skinlearn.record.patterns import PatternConfig, Schedule, from_csv, generate
+from skinlearn.record.patterns import (
+    PAPER_DURATION_S,
+    PAPER_RATE_HZ,
+    PatternConfig,
+    Schedule,
+    from_csv,
+    generate,
+)
 from skinlearn.record.session import RecordConfig, RecordingFault, SessionStats, record
 from skinlearn.rig.open import open_rig
 
-PAPER_RATE_HZ = {"uni": 85.0, "bi": 60.0, "steps": 85.0}
+P = PatternConfig  # the defaults and ranges of the pattern flags
 
 
 # PatternConfig's fields as record's options name them
@@ -55,7 +67,7 @@ def _schedule(
     try:
         cfg = PatternConfig(
             kind=pattern,  # type: ignore[arg-type]
-            duration_s=duration if duration is not None else (110.0 if pattern == "uni" else 257.0),
+            duration_s=duration if duration is not None else PAPER_DURATION_S[pattern],
             seed=seed,
             warmup=warmup,
             **params,  # type: ignore[arg-type]
@@ -91,47 +103,63 @@ def record_cmd(
         str, typer.Option(help="uni, bi, steps, or a CSV schedule (t_s, duty_a, duty_b).")
     ] = "uni",
     rate: Annotated[
-        float | None, typer.Option(help="Tick rate in Hz (default: 85 uni/steps, 60 bi).")
+        float | None,
+        field_number(
+            RecordConfig,
+            "rate_hz",
+            "Tick rate in Hz (default: "
+            + ", ".join(f"{r:g} {k}" for k, r in PAPER_RATE_HZ.items())
+            + ").",
+        ),
     ] = None,
     duration: Annotated[
         float | None,
-        typer.Option(
-            help="Seconds of pattern after the warm-up (default: 110 uni → 150 s "
-            "in all; 257 bi → 7 sessions make 30 min)."
+        field_number(
+            PatternConfig,
+            "duration_s",
+            "Seconds of pattern after the warm-up (default: "
+            f"{PAPER_DURATION_S['uni']:g} uni → 150 s in all; {PAPER_DURATION_S['bi']:g} bi "
+            "→ 7 sessions make 30 min).",
         ),
     ] = None,
-    seed: Annotated[
-        int | None,
-        typer.Option(
-            help="Seeds the pattern (default 0) and the twin (default: twin.seed of the "
-            "rig TOML, 0 for --rig sim).",
-            show_default=False,
-        ),
-    ] = None,
+    seed: SeedOpt = None,
     out: Annotated[
         Path | None,
         typer.Option(help="MCAP file (default: data/raw/<time>-<pattern>-s<seed>.mcap)."),
     ] = None,
+    overwrite: OverwriteOpt = False,
     rig: RigOpt = "sim",
     skin_port: SkinPortOpt = None,
     valve_port: ValvePortOpt = None,
     natnet_server: NatNetOpt = None,
     warmup: Annotated[
         bool, typer.Option(help="Two inflate/deflate cycles of each compartment first.")
-    ] = True,
+    ] = P.warmup,
     notes: Annotated[str, typer.Option(help="Operator notes stored in the file.")] = "",
-    level_min: Annotated[float, typer.Option(help="Lowest random PWM level.")] = 0.0,
-    level_max: Annotated[float, typer.Option(help="Highest random PWM level.")] = 1.0,
-    hold_min: Annotated[float, typer.Option(help="uni: shortest hold, s.")] = 0.6,
-    hold_max: Annotated[float, typer.Option(help="uni: longest hold, s (steps: hold).")] = 1.4,
+    level_min: Annotated[
+        float, field_number(P, "level_min", "Lowest random PWM level.")
+    ] = P.level_min,
+    level_max: Annotated[
+        float, field_number(P, "level_max", "Highest random PWM level.")
+    ] = P.level_max,
+    hold_min: Annotated[
+        float, field_number(P, "hold_min_s", "uni: shortest hold, s.")
+    ] = P.hold_min_s,
+    hold_max: Annotated[
+        float, field_number(P, "hold_max_s", "uni: longest hold, s (steps: hold).")
+    ] = P.hold_max_s,
     levels: Annotated[
         int,
-        typer.Option(
-            min=2, help="steps: evenly spaced levels from --level-min to --level-max, in turn."
+        field_number(
+            P, "levels", "steps: evenly spaced levels from --level-min to --level-max, in turn."
         ),
-    ] = 8,
-    switch_min: Annotated[float, typer.Option(help="bi: lowest switching rate, Hz.")] = 1.0,
-    switch_max: Annotated[float, typer.Option(help="bi: highest switching rate, Hz.")] = 4.0,
+    ] = P.levels,
+    switch_min: Annotated[
+        float, field_number(P, "rate_min_hz", "bi: lowest switching rate, Hz.")
+    ] = P.rate_min_hz,
+    switch_max: Annotated[
+        float, field_number(P, "rate_max_hz", "bi: highest switching rate, Hz.")
+    ] = P.rate_max_hz,
 ) -> None:
     """Record a random-actuation session (the paper's training data) into one MCAP file."""
     pattern_seed = 0 if seed is None else seed
@@ -148,13 +176,14 @@ def record_cmd(
         rate_max_hz=switch_max,
         levels=levels,
     )
-    rate_hz = rate if rate is not None else PAPER_RATE_HZ.get(pattern, 85.0)
+    rate_hz = rate if rate is not None else PAPER_RATE_HZ.get(pattern, RecordConfig.rate_hz)
     rig_cfg = with_twin_seed(
         rig_config_from_options(rig, skin_port, valve_port, natnet_server), seed
     )
     if out is None:
         stem = Path(pattern).stem if pattern.endswith(".csv") else pattern
         out = Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-{stem}-s{pattern_seed}.mcap"
+    check_out(out, overwrite)
     the_rig = open_rig(rig_cfg)
     attachments = {"rig.toml": ("application/toml", dumps_toml(rig_cfg).encode())}
     meta: dict[str, object] = {**pattern_meta, "seed": pattern_seed, "rig_spec": rig}
@@ -194,6 +223,9 @@ def record_cmd(
             raise
     console.print(stats_table(stats, f"session {out.name}"))
     console.print(f"wrote {escape(str(out))}")
+    if stats.ended == "interrupted":  # Ctrl-C: vented, the file finished; still a failure
+        console_err.print("interrupted: vented")
+        raise typer.Exit(130)
 
 
 def inspect_cmd(
@@ -204,11 +236,13 @@ def inspect_cmd(
     out: Annotated[
         Path | None, typer.Option(help="Where --repair writes (default: FILE.repaired.mcap).")
     ] = None,
+    overwrite: OverwriteOpt = False,
 ) -> None:
     """Summarise a session file: duration, channels, rates, gaps, tracking loss, metadata."""
     from skinlearn.record.inspect import read_session
     from skinlearn.record.inspect import repair as repair_file
 
+    target = check_out(out or file.with_suffix(".repaired.mcap"), overwrite) if repair else None
     src = read_session(file)
     state = "complete" if src.complete else f"TRUNCATED ({src.error}); recovered what it holds"
     console.print(f"[bold]{escape(str(file))}[/]: {escape(state)}")
@@ -255,8 +289,7 @@ def inspect_cmd(
         )
     st.add_row("attachments", escape(", ".join(a.name for a in src.attachments)) or "none")
     console.print(st)
-    if repair:
-        target = out or file.with_suffix(".repaired.mcap")
+    if target is not None:
         repair_file(file, target)
         console.print(
             f"wrote {escape(str(target))} ({len(src.messages)} messages, finished and indexed)"

@@ -11,31 +11,62 @@ from rich.live import Live
 from rich.markup import escape
 from rich.table import Table
 
-from skinlearn.cli.common import console
+from skinlearn.cli.common import (
+    CLIENT_PORT,
+    SERVER_PORT,
+    WATCH_S,
+    OverwriteOpt,
+    check_out,
+    console,
+    deprecated,
+    field_number,
+    number,
+)
+from skinlearn.cli.mocap import parse_version
 from skinlearn.config import dumps_toml
+from skinlearn.record.patterns import PatternConfig
 from skinlearn.rig.config import RigConfig
+from skinlearn.rig.emulate import EmulatorConfig
+
+E = EmulatorConfig  # the emulator's defaults
 
 app = typer.Typer(help="The emulated rig and rig configuration.", no_args_is_help=True)
 
 
 @app.command("emulate")
 def emulate_cmd(
-    seed: Annotated[int, typer.Option(help="Seeds the twin.")] = 0,
-    combined: Annotated[bool, typer.Option(help="One board doing both (one port).")] = False,
-    natnet_version: Annotated[str, typer.Option(help="3.0 (Motive 2.x) or 4.1 (3.x).")] = "3.0",
-    command_port: Annotated[int, typer.Option(help="NatNet command port (0: any).")] = 1510,
-    data_port: Annotated[int, typer.Option(help="NatNet multicast data port.")] = 1511,
-    multicast: Annotated[bool, typer.Option(help="Also stream multicast on 127.0.0.1.")] = True,
+    seed: Annotated[int, field_number(PatternConfig, "seed", "Seeds the twin.")] = 0,
+    combined: Annotated[bool, typer.Option(help="One board doing both (one port).")] = E.combined,
+    natnet_version: Annotated[
+        str, typer.Option(help="3.0 (Motive 2.x) or 4.1 (3.x).")
+    ] = E.natnet_version,
+    command_port: Annotated[
+        int, number(SERVER_PORT, "NatNet command port (0: any free one).")
+    ] = E.command_port,
+    data_port: Annotated[int, number(CLIENT_PORT, "NatNet multicast data port.")] = E.data_port,
+    multicast: Annotated[
+        bool,
+        typer.Option(
+            "--multicast/--unicast", help="Also stream multicast on 127.0.0.1, or unicast only."
+        ),
+    ] = E.multicast,
+    no_multicast_alias: Annotated[bool, typer.Option("--no-multicast", hidden=True)] = False,
     write_rig: Annotated[
-        Path, typer.Option(help="Write a rig TOML that connects to this emulator.")
+        Path, typer.Option(help="Write a rig TOML that connects to this emulator (replaced).")
     ] = Path("emulated-rig.toml"),
-    duration: Annotated[float | None, typer.Option(help="Stop after S seconds.")] = None,
+    duration: Annotated[float | None, number(WATCH_S, "Stop after S seconds.")] = None,
 ) -> None:
     """Run the twin in real time behind two pseudo-terminal boards and a NatNet server."""
     from dataclasses import replace
 
-    from skinlearn.rig.emulate import EmulatedRig, EmulatorConfig
+    from skinlearn.rig.emulate import EmulatedRig
     from skinlearn.sim.config import TwinConfig
+
+    if deprecated(True if no_multicast_alias else None, "--no-multicast", "--unicast"):
+        multicast = False
+    parse_version(natnet_version)
+    if write_rig.is_dir():
+        raise typer.BadParameter(f"{write_rig} is a folder", param_hint="'--write-rig'")
 
     cfg = EmulatorConfig(
         twin=replace(TwinConfig(), seed=seed),
@@ -86,6 +117,7 @@ def emulate_cmd(
 def config_cmd(
     out: Annotated[Path | None, typer.Option(help="Write here instead of printing.")] = None,
     hardware: Annotated[bool, typer.Option(help="A hardware rig (else the twin).")] = True,
+    overwrite: OverwriteOpt = False,
 ) -> None:
     """Print a rig TOML with every key and its default (edit, then pass with --rig)."""
     cfg = RigConfig(kind="hardware" if hardware else "sim")
@@ -95,5 +127,5 @@ def config_cmd(
     if out is None:
         typer.echo(text, nl=False)
     else:
-        out.write_text(text)
+        check_out(out, overwrite).write_text(text)
         console.print(escape(f"wrote {out}"))

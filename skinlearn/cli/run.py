@@ -19,20 +19,32 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from skinlearn.cli.common import (
+    JsonOpt,
     NatNetOpt,
+    OverwriteOpt,
     RigOpt,
     SkinPortOpt,
+    TwinSeedOpt,
     ValvePortOpt,
-    console,
+    check_out,
+    deprecated,
+    number,
+    output_console,
+    print_json,
     rig_config_from_options,
     with_twin_seed,
 )
-from skinlearn.config import dumps_toml
+from skinlearn.config import Range, dumps_toml
 from skinlearn.control.bundle import load_bundle
 from skinlearn.control.config import ControllerConfig
 from skinlearn.control.runner import ControlLoop, RunResult, SessionFault, run_session
 from skinlearn.control.trajectory import PAPER_RMSE_DEG, PRESETS, parse_trajectory
 from skinlearn.rig.open import open_rig
+
+# A run keeps its whole history in memory (for the RMSE and the figures; 128 bytes a tick,
+# 92 MB for an hour at 200 Hz), so a run is at most an hour; record long sessions instead.
+RUN_DURATION = Range(0.0, 3600.0, "s", open_lo=True)
+RT_PRIORITY = Range(0, 99)  # SCHED_FIFO priorities are 1–99; 0 is normal scheduling
 
 
 def _deg(x: float) -> str:
@@ -110,7 +122,8 @@ def run_cmd(
         ),
     ] = None,
     duration: Annotated[
-        float | None, typer.Option(help="Seconds of tracking (default: 60, a CSV's span).")
+        float | None,
+        number(RUN_DURATION, "Seconds of tracking (default: 60, a CSV's span)."),
     ] = None,
     rig: RigOpt = "sim",
     skin_port: SkinPortOpt = None,
@@ -119,7 +132,15 @@ def run_cmd(
     out: Annotated[
         Path | None, typer.Option(help="MCAP file (default: data/runs/<time>-<trajectory>.mcap).")
     ] = None,
-    figures: Annotated[bool, typer.Option(help="Write the tracking and error PNGs.")] = True,
+    overwrite: OverwriteOpt = False,
+    plot: Annotated[bool, typer.Option(help="Write the tracking and error PNGs.")] = True,
+    plot_out: Annotated[
+        Path | None,
+        typer.Option(help="Path prefix of the PNGs (default: --out without its suffix)."),
+    ] = None,
+    figures_alias: Annotated[
+        bool | None, typer.Option("--figures/--no-figures", hidden=True)
+    ] = None,
     controller: Annotated[
         Path | None, typer.Option(help="A controller TOML to use instead of the bundle's.")
     ] = None,
@@ -139,19 +160,23 @@ def run_cmd(
             "first (default: the controller config's, on).",
         ),
     ] = None,
-    seed: Annotated[
-        int | None,
-        typer.Option(help="Seeds the twin (default: twin.seed of the rig TOML, 0 for --rig sim)."),
-    ] = None,
+    seed: TwinSeedOpt = None,
     rt_priority: Annotated[
         int,
-        typer.Option(
-            help="Run the ticks under SCHED_FIFO at this priority (Linux; needs "
-            "CAP_SYS_NICE; 0: normal scheduling)."
+        number(
+            RT_PRIORITY,
+            "Run the ticks under SCHED_FIFO at this priority (Linux; needs CAP_SYS_NICE; "
+            "0: normal scheduling).",
         ),
     ] = 0,
+    as_json: JsonOpt = False,
 ) -> None:
     """Track a degree-of-curvature trajectory: skins → ONNX estimate → adaptive control → PWM."""
+    if deprecated(figures_alias, "--figures/--no-figures", "--plot/--no-plot") is not None:
+        plot = bool(figures_alias)
+    console = output_console(as_json)
+    if out is not None:
+        check_out(out, overwrite)
     b = load_bundle(bundle)
     cfg = ControllerConfig.load(controller) if controller is not None else b.controller
     if paper:
@@ -173,8 +198,10 @@ def run_cmd(
             if trajectory in PRESETS
             else ("csv" if trajectory.endswith(".csv") else "expr")
         )
-        out = Path("data/runs") / f"{datetime.now():%Y%m%d-%H%M%S}-{stem}.mcap"
-    prefix = out.with_suffix("") if figures else None
+        out = check_out(
+            Path("data/runs") / f"{datetime.now():%Y%m%d-%H%M%S}-{stem}.mcap", overwrite
+        )
+    prefix = (plot_out or out.with_suffix("")) if plot else None
     meta = {
         "bundle": str(bundle),
         "trajectory_spec": trajectory,
@@ -238,10 +265,14 @@ def run_cmd(
             except SessionFault as e:
                 progress.stop()
                 console.print(result_table(e.result, f"run {out.name} (fault)"))
+                if as_json:
+                    print_json(e.result)
                 raise
     finally:
         signal.signal(signal.SIGTERM, previous)
     console.print(result_table(result, f"run {out.name}"))
+    if as_json:
+        print_json(result)
     for f in (str(out), *result.figures):
         console.print(escape(f"wrote {f}"))
     if result.ended == "interrupted":

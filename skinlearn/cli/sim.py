@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from datetime import datetime
 from pathlib import Path
 from typing import Annotated
 
@@ -12,10 +13,15 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from skinlearn.cli.common import console
-from skinlearn.config import dumps_toml, load_toml
+from skinlearn.cli.common import OverwriteOpt, check_out, console, field_number, number
+from skinlearn.config import Range, dumps_toml, load_toml
 from skinlearn.record.patterns import PatternConfig, generate
+from skinlearn.record.session import RecordConfig
 from skinlearn.sim.config import TwinConfig
+
+# The twin's quick look keeps the whole trace in memory for its plot (skin at 250 Hz): at most an
+# hour of twin time; record longer sessions with 'skinlearn record'.
+SIM_DURATION = Range(0.0, 3600.0, "s", open_lo=True)
 
 app = typer.Typer(help="Run and inspect the digital twin of the rig.", no_args_is_help=True)
 
@@ -31,20 +37,29 @@ def load_twin_config(path: Path | None, seed: int | None) -> TwinConfig:
 
 @app.command("run")
 def run_cmd(
-    duration: Annotated[float, typer.Option(help="Seconds of pattern after the warm-up.")] = 60.0,
+    duration: Annotated[
+        float, number(SIM_DURATION, "Seconds of pattern after the warm-up.")
+    ] = 60.0,
     pattern: Annotated[str, typer.Option(help="uni, bi or steps.")] = "bi",
-    rate: Annotated[float, typer.Option(help="Control rate in Hz.")] = 85.0,
+    rate: Annotated[
+        float, field_number(RecordConfig, "rate_hz", "Control rate in Hz.")
+    ] = RecordConfig.rate_hz,
     seed: Annotated[
         int | None,
-        typer.Option(
-            help="Seeds the pattern (default 0) and the twin (default: seed of the --config "
+        field_number(
+            PatternConfig,
+            "seed",
+            "Seeds the pattern (default 0) and the twin (default: seed of the --config "
             "TOML, 0 without one).",
             show_default=False,
         ),
     ] = None,
     warmup: Annotated[bool, typer.Option(help="Two inflate/deflate cycles first.")] = True,
     config: Annotated[Path | None, typer.Option(help="Twin config TOML.")] = None,
-    out: Annotated[Path, typer.Option(help="PNG to write.")] = Path("data/twin_session.png"),
+    out: Annotated[
+        Path | None, typer.Option(help="PNG to write (default: data/twin-<time>.png).")
+    ] = None,
+    overwrite: OverwriteOpt = False,
 ) -> None:
     """Run the twin through an actuation pattern and plot curvature, pressures and skins."""
     from skinlearn.rig.sim import SimRig
@@ -52,7 +67,10 @@ def run_cmd(
     from skinlearn.sim.session import run
 
     if pattern not in ("uni", "bi", "steps"):
-        raise typer.BadParameter("expected uni, bi or steps", param_hint="--pattern")
+        raise typer.BadParameter("expected uni, bi or steps", param_hint="'--pattern'")
+    if out is None:
+        out = Path("data") / f"twin-{datetime.now():%Y%m%d-%H%M%S}.png"
+    check_out(out, overwrite)
     twin_cfg = load_twin_config(config, seed)  # without --seed, the config's seed stays
     pattern_seed = 0 if seed is None else seed
     schedule = generate(
@@ -95,13 +113,14 @@ def run_cmd(
 @app.command("config")
 def config_cmd(
     out: Annotated[Path | None, typer.Option(help="Write here instead of printing.")] = None,
+    overwrite: OverwriteOpt = False,
 ) -> None:
     """Print the twin's default configuration as TOML (edit it and pass it to --config)."""
     text = dumps_toml(TwinConfig())
     if out is None:
         typer.echo(text, nl=False)
     else:
-        out.write_text(text)
+        check_out(out, overwrite).write_text(text)
         console.print(f"wrote {escape(str(out))}")
 
 

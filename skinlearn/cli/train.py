@@ -14,7 +14,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from skinlearn.cli.common import console
+from skinlearn.cli.common import check_out, console, deprecated, hidden_alias
 from skinlearn.train.config import TrainConfig
 
 if TYPE_CHECKING:  # the loop imports torch: only when a command trains
@@ -78,7 +78,8 @@ def training_progress() -> Iterator[Callable[[str, Status], None]]:
 
 
 def train_cmd(
-    data: Annotated[Path, typer.Option("--data", help="Dataset folder (data/NAME).")],
+    data: Annotated[Path | None, typer.Argument(help="Dataset folder (data/NAME).")] = None,
+    data_alias: Annotated[Path | None, hidden_alias("--data")] = None,
     hidden: Annotated[
         str,
         typer.Option(
@@ -168,6 +169,10 @@ def train_cmd(
     """Train the curvature LSTM on a dataset and save it in models/NAME/."""
     from skinlearn.train.loop import fit
 
+    data = deprecated(data_alias, "--data DATA", "a positional DATA") or data
+    if data is None:
+        raise typer.BadParameter("give the dataset folder", param_hint="'DATA'")
+
     given: dict[str, Any] = {
         "seed": seed, "max_epochs": max_epochs, "mode": mode, "dropout": dropout,
         "learn_init": learn_init, "ema": ema, "window": window, "batch": batch,
@@ -251,7 +256,14 @@ def evaluate_cmd(
             help="auto (the test split if any, else all), all, train, alpha, beta or test."
         ),
     ] = "auto",
-    plot: Annotated[Path | None, typer.Option(help="Write a prediction PNG here.")] = None,
+    plot: Annotated[bool, typer.Option(help="Write a prediction PNG.")] = False,
+    plot_out: Annotated[
+        Path | None,
+        typer.Option(help="PNG path (default: MODEL/prediction-DATA.png); implies --plot."),
+    ] = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace the PNG if it exists.")
+    ] = False,
 ) -> None:
     """Score a saved model on a held-out dataset, step by step with carried state (as
     deployed), and check it agrees with the full-sequence result."""
@@ -262,6 +274,10 @@ def evaluate_cmd(
         raise typer.BadParameter(
             "expected auto, all, train, alpha, beta or test", param_hint="--split"
         )
+    png = None
+    if plot or plot_out is not None:
+        png = plot_out or model / f"prediction-{data.name}.png"
+        check_out(png, overwrite, "'--plot-out'")
     ev = evaluate(model, data, split)
     table = Table(title=f"{model} on {data} ({ev.split})")
     table.add_column("quantity")
@@ -273,7 +289,7 @@ def evaluate_cmd(
     for s, v in ev.sessions.items():
         table.add_row(f"  session {s}", f"{v:.4f}°")
     console.print(table)
-    if plot is not None:
+    if png is not None:
         import json
 
         features = tuple(json.loads((model / "config.json").read_text())["features"])
@@ -281,7 +297,7 @@ def evaluate_cmd(
             ev.blocks[0],
             ev.predictions[0],
             features,
-            plot,
+            png,
             title=f"{model.name} on {data.name}: session {ev.blocks[0].session}",
         )
-        console.print(escape(f"wrote {plot}"))
+        console.print(escape(f"wrote {png}"))
