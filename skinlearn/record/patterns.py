@@ -66,7 +66,7 @@ class PatternConfig:
     rate_min_hz: float = bounded(1.0, 0.01, 20.0, "Hz")
     rate_max_hz: float = bounded(4.0, 0.01, 20.0, "Hz")
     off_fraction: float = bounded(0.15, 0.0, 1.0)
-    levels: int = bounded(8, 2, 1000)
+    levels: int = bounded(8, 1, 1000)
     compartment: Literal["A", "B"] = "A"
     warmup: bool = True
     warmup_interval_s: float = bounded(5.0, 0.0, 60.0, "s", open_lo=True)
