@@ -20,8 +20,8 @@ from typing import Any
 from stand_ins import twin_calibration
 
 from skinlearn.control.config import ControllerConfig
-from skinlearn.rig.base import Rig, RigInfo
 from skinlearn.frames import MocapFrame, SkinFrame
+from skinlearn.rig.base import Rig, RigInfo
 
 
 def export_lstm(

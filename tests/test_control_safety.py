@@ -16,10 +16,10 @@ from test_control_fixtures import FakeRig, ScriptedEstimator
 from skinlearn.control.config import ControllerConfig
 from skinlearn.control.runner import run_trajectory
 from skinlearn.control.trajectory import PRESETS
+from skinlearn.frames import SkinFrame
 from skinlearn.record.inspect import read_session
 from skinlearn.record.session import SessionFault
 from skinlearn.rig.base import DeviceLost, clamp_duty
-from skinlearn.frames import SkinFrame
 from skinlearn.rig.sim import SimRig
 
 CAL = twin_calibration()

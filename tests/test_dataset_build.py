@@ -28,11 +28,11 @@ from skinlearn.data.build import (
 )
 from skinlearn.data.schema import FEATURES_BI, FEATURES_UNI
 from skinlearn.data.table import read_dataset
+from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.record import schema as rec
 from skinlearn.record.patterns import PatternConfig, generate
 from skinlearn.record.session import SessionConfig, record
 from skinlearn.record.writer import SessionWriter
-from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import TwinConfig
 

@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from skinlearn.frames import U32, unwrap_u32
 from skinlearn.kinematics import curvature_from_poses
 from skinlearn.record.inspect import read_session
 from skinlearn.record.patterns import PatternConfig, generate
 from skinlearn.record.session import SessionConfig, record
 from skinlearn.record.trace import session_trace
-from skinlearn.frames import U32, unwrap_u32
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import MocapConfig, SkinBoardConfig, SkinConfig, TwinConfig
 from skinlearn.sim.twin import Twin

@@ -15,8 +15,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from skinlearn.rig.base import RigInfo
 from skinlearn.frames import MocapFrame, SkinFrame
+from skinlearn.rig.base import RigInfo
 
 PROFILE = "skinlearn"
 FORMAT_VERSION = "1"

@@ -47,12 +47,14 @@ from typing import Any
 import numpy as np
 
 from skinlearn import __version__
+from skinlearn.config import bounded, check_ranges
+from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.kinematics import curvature_from_poses
 from skinlearn.realtime import frozen_heap
 from skinlearn.record import schema
+from skinlearn.record.patterns import PAPER_RATE_HZ
 from skinlearn.record.writer import SessionWriter
 from skinlearn.rig.base import DeviceLost, Rig, RigError
-from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.rig.health import StreamHealth
 
 Message = tuple[str, int, bytes, int | None]
@@ -79,29 +81,18 @@ class SessionConfig:
         notes: the operator's notes, stored in the file.
     """
 
-    rate_hz: float = 85.0
-    skin_timeout_s: float = 0.25
-    mocap_timeout_s: float | None = 0.5
-    first_skin_timeout_s: float | None = None
-    late_threshold_s: float = 0.002
-    flush_interval_s: float = 0.5
-    prewarm_lead_s: float = 0.0
-    spin_s: float = 0.0
+    rate_hz: float = bounded(PAPER_RATE_HZ["uni"], 1.0, 1000.0, "Hz")
+    skin_timeout_s: float = bounded(0.25, 0.0, 60.0, "s", open_lo=True)
+    mocap_timeout_s: float | None = bounded(0.5, 0.0, 60.0, "s", open_lo=True)
+    first_skin_timeout_s: float | None = bounded(None, 0.0, 60.0, "s")
+    late_threshold_s: float = bounded(0.002, 0.0, 10.0, "s")
+    flush_interval_s: float = bounded(0.5, 0.0, 60.0, "s")
+    prewarm_lead_s: float = bounded(0.0, 0.0, 1.0, "s")
+    spin_s: float = bounded(0.0, 0.0, 1.0, "s")
     notes: str = ""
 
     def __post_init__(self) -> None:
-        def check(name: str, value: float | None, lo: float, hi: float) -> None:
-            if value is not None and not (math.isfinite(value) and lo <= value <= hi):
-                raise ValueError(f"{name} must be within [{lo:g}, {hi:g}], got {value}")
-
-        check("rate_hz", self.rate_hz, 1.0, 1000.0)
-        check("skin_timeout_s", self.skin_timeout_s, 1e-4, 60.0)
-        check("mocap_timeout_s", self.mocap_timeout_s, 1e-4, 60.0)
-        check("first_skin_timeout_s", self.first_skin_timeout_s, 0.0, 60.0)
-        check("late_threshold_s", self.late_threshold_s, 0.0, 10.0)
-        check("flush_interval_s", self.flush_interval_s, 0.0, 60.0)
-        check("prewarm_lead_s", self.prewarm_lead_s, 0.0, 1.0)
-        check("spin_s", self.spin_s, 0.0, 1.0)
+        check_ranges(self)
 
 
 @dataclass

@@ -38,7 +38,7 @@ class RigError(RuntimeError):
     def __init__(self, device: str, message: str) -> None:
         super().__init__(f"{device}: {message}" if message else device)
         self.device = device
-        self.message = message
+        self.message = message  # without the device: pass this on with ``device``, not str()
 
 
 class DeviceLost(RigError):

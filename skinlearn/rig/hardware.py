@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import time
 
+from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.rig.base import DeviceLost, Rig, RigError, RigInfo
 from skinlearn.rig.config import RigConfig
-from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.rig.natnet.client import NatNetClient, NatNetClientConfig
 from skinlearn.rig.serial.link import BoardPort, SkinLink, ValveLink
 

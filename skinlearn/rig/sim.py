@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import time
 
-from skinlearn.rig.base import Rig, RigInfo
 from skinlearn.frames import MocapFrame, SkinFrame
+from skinlearn.rig.base import Rig, RigInfo
 from skinlearn.sim.config import TwinConfig
 from skinlearn.sim.twin import Twin
 

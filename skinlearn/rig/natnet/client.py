@@ -38,8 +38,8 @@ from collections import deque
 from dataclasses import dataclass, replace
 from types import TracebackType
 
-from skinlearn.rig.base import DeviceLost, RigError
 from skinlearn.frames import MocapFrame, unwrap_u32
+from skinlearn.rig.base import DeviceLost, RigError
 from skinlearn.rig.natnet.packets import (
     DEFAULT_COMMAND_PORT,
     DEFAULT_DATA_PORT,

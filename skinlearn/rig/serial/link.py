@@ -33,8 +33,8 @@ from typing import Self
 
 import serial
 
-from skinlearn.rig.base import DeviceLost, RigError
 from skinlearn.frames import SkinFrame, unwrap_u32
+from skinlearn.rig.base import DeviceLost, RigError
 from skinlearn.rig.serial.protocol import (
     BAUD,
     PROTOCOL_VERSION,
