@@ -343,5 +343,5 @@ def test_steps_levels_option(tmp_path: Path) -> None:
     duties = {round(m["duty"][0], 6) for _, _, m in src.decoded("/pwm")}
     assert duties == {0.0, 0.5, 1.0}
     assert src.session_metadata()["pattern"]["levels"] == 3
-    res = CliRunner().invoke(app, ["record", "--pattern", "steps", "--levels", "1"])
+    res = CliRunner().invoke(app, ["record", "--pattern", "steps", "--levels", "0"])
     assert res.exit_code == 2 and "--levels" in res.output

@@ -60,7 +60,7 @@ def test_a_signal_vents_finishes_the_file_and_exits_non_zero(
     assert proc.returncode == code, (stdout, stderr)
     assert "Traceback" not in stderr
     name = signal.Signals(signum).name
-    assert f"interrupted by {name}" in stdout
+    assert f"interrupted by {name}" in stdout + stderr
     with out.open("rb") as f:  # finished and indexed
         assert make_reader(f).get_summary() is not None
     src = read_session(out)

@@ -103,10 +103,11 @@ OverwriteOpt = Annotated[
 
 def check_out(path: Path, overwrite: bool, flag: str = "'--out'") -> Path:
     """Refuse, as a usage error naming ``flag``, an output path that is a folder, or a file
-    that exists unless ``overwrite``. Checked before any work starts."""
+    that exists unless ``overwrite`` (a device such as /dev/null is not a file: it passes).
+    Checked before any work starts."""
     if path.is_dir():
         raise typer.BadParameter(f"{path} is a folder; give a file name", param_hint=flag)
-    if path.exists() and not overwrite:
+    if path.is_file() and not overwrite:
         raise typer.BadParameter(f"{path} exists; pass --overwrite to replace it", param_hint=flag)
     return path
 

@@ -261,11 +261,11 @@ def run_cmd(
             progress.stop()
             console.print(result_table(e.result, f"run {out.name} (fault)"))
             if as_json:
-                print_json(e.result)
+                print_json(e.result.as_dict())
             raise
     console.print(result_table(result, f"run {out.name}"))
     if as_json:
-        print_json(result)
+        print_json(result.as_dict())
     for f in (str(out), *result.figures):
         console.print(escape(f"wrote {f}"))
     if result.session.ended == "interrupted":
