@@ -48,7 +48,7 @@ def calibrate(
     rig: Rig,
     cfg: CalibrationConfig,
     out_mcap: str | Path,
-    rate_hz: float = 85.0,
+    rate_hz: float = SessionConfig.rate_hz,
     session_metadata: dict[str, Any] | None = None,
     on_progress: Callable[[SessionStats], None] | None = None,
 ) -> tuple[FitReport | None, SessionStats]:
