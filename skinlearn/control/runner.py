@@ -226,31 +226,31 @@ class ControlPolicy(Policy):
         q_true = self._record(tick, sent)
         j, k = tick.k, tick.k - self.n_warm
         st, ref = self.state, self._ref
-        rec = cschema.ControlRecord(
+        msg = cschema.ControlMsg(
             tick=j,
             phase="track" if k >= 0 else "warmup",
             t_s=k * self.dt_s,
-            q_ref=ref.q if k >= 0 else 0.0,
-            qd_ref=ref.qd,
-            qdd_ref=ref.qdd,
-            q_hat=self._q_hat,
-            qd_hat=self._qd_hat,
-            q_mocap=self._mocap_q_valid if self._mocap_q_valid is not None else math.nan,
-            q_true=q_true,
-            q_err=st.q_err if k >= 0 else math.nan,
-            s=st.s if k >= 0 else math.nan,
-            tau=self._tau,
-            tau_model=st.tau_model if k >= 0 else math.nan,
+            q_ref_rad=ref.q if k >= 0 else 0.0,
+            qd_ref_rad_s=ref.qd,
+            qdd_ref_rad_s2=ref.qdd,
+            q_hat_rad=self._q_hat,
+            qd_hat_rad_s=self._qd_hat,
+            q_mocap_rad=self._mocap_q_valid,
+            q_true_rad=q_true,
+            q_err_rad=st.q_err if k >= 0 else None,
+            s_rad_s=st.s if k >= 0 else None,
+            tau_nm=self._tau,
+            tau_model_nm=st.tau_model if k >= 0 else None,
             saturated=self._saturated,
-            duty=sent,
-            theta=st.theta,
+            duty=list(sent),
+            theta=list(st.theta),
             adapting=st.adapting if k >= 0 else False,
             projected=st.projected if k >= 0 else False,
             late_us=tick.late_ns * 1e-3,
             command_us=tick.command_ns * 1e-3,
         )
         now, scheduled = tick.now_ns, tick.scheduled_ns
-        return lambda: [(cschema.CONTROL.name, now, cschema.encode_control(rec), scheduled)]
+        return lambda: [(cschema.CONTROL.name, now, cschema.CONTROL.encode(msg), scheduled)]
 
     def _record(self, tick: Tick, duty: tuple[float, ...]) -> float:
         truth = tick.truth

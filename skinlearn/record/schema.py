@@ -1,18 +1,26 @@
-"""The session file: MCAP channels, their JSON Schemas, and the encoders for each message.
+"""The session file: its MCAP channels, each defined once — fields, JSON Schema, encoder.
 
-Pure functions from records to bytes; the writer (:mod:`skinlearn.record.writer`) owns the
-file. Every message is JSON (compact, UTF-8) with a JSON Schema, which Foxglove plots as it is.
-Times: ``log_time`` is the host's receive time in ns on the recording's monotonic clock (virtual
-on the twin); ``publish_time`` is the device's own time in ns where the device has one (skin
-board µs clock unwrapped, mocap timestamp), else the tick's scheduled time. See
+Each topic's message is a dataclass (:class:`SkinMsg`, :class:`TickMsg`, …); the topic's JSON
+Schema is derived from its fields' types, its encoder writes exactly those fields, and readers
+(the dataset build) take the field names from it, so the three cannot drift apart. Every
+message is JSON (compact, UTF-8), which Foxglove plots as it is. JSON has no NaN or infinity:
+a field typed ``float | None`` stores a non-finite value as null; a plain ``float`` must be
+finite. Times: ``log_time`` is the host's receive time in ns on the recording's monotonic clock
+(virtual on the twin); ``publish_time`` is the device's own time in ns where the device has one
+(skin board µs clock, mocap timestamp), else the tick's scheduled time. See
 ``docs/recording.md``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import types
+import typing
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 from skinlearn.frames import MocapFrame, SkinFrame
@@ -22,156 +30,243 @@ PROFILE = "skinlearn"
 FORMAT_VERSION = "1"
 
 
+# -- the messages ------------------------------------------------------------------------------
+@dataclass(slots=True)
+class SkinMsg:
+    """One skin-board frame: u16 sequence, u32 µs device clock, raw 10-bit ADC counts in the
+    channel order given by the channel metadata key 'channels'."""
+
+    seq: int
+    device_time_us: int
+    adc: list[int]
+
+
+@dataclass(slots=True)
+class PwmMsg:
+    """PWM duty in [0, 1] per compartment (channel metadata 'compartments'): what the rig sent
+    at a tick (after its clamp), or, with tick -1, the vent it confirmed at the end."""
+
+    tick: int
+    duty: list[float]
+
+
+@dataclass(slots=True)
+class RigidBodyMsg:
+    """A rigid body: position (m), orientation (qx, qy, qz, qw), tracking-valid flag. A number
+    the mocap system sent as NaN or infinity is null (and the body not valid)."""
+
+    id: int
+    name: str
+    position_m: list[float | None]
+    orientation: list[float | None]
+    valid: bool
+    mean_error_m: float | None
+
+
+@dataclass(slots=True)
+class MocapMsg:
+    """One motion-capture frame as received, every rigid body with its tracking flag."""
+
+    frame_number: int
+    timestamp_s: float | None
+    latency_s: float | None
+    bodies: list[RigidBodyMsg]
+
+
+@dataclass(slots=True)
+class CurvatureMsg:
+    """Degree of curvature from the base and tip poses of one mocap frame; valid only when
+    both bodies are tracked (else the last valid value is repeated). latency_s is the mocap
+    system's latency of the frame: the pose is from log_time - latency_s."""
+
+    frame_number: int
+    curvature_rad: float | None
+    curvature_deg: float | None
+    valid: bool
+    latency_s: float | None
+
+
+@dataclass(slots=True)
+class TickMsg:
+    """A tick: its scheduled time, how late it ran, the newest skin sequence and mocap frame
+    it had read (-1 if none yet): the frames the train/deploy contract pairs with its duty."""
+
+    tick: int
+    scheduled_ns: int
+    late_ns: int
+    skin_seq: int
+    mocap_frame: int
+
+
+@dataclass(slots=True)
+class EventMsg:
+    """A session event: start, warmup_start, warmup_end, stop, interrupted, fault, and the
+    calibration's calib_* events."""
+
+    kind: str
+    message: str
+    device: str
+
+
+@dataclass(slots=True)
+class TruthMsg:
+    """The digital twin's true state at a tick (only on the twin)."""
+
+    curvature_rad: float
+    rate_rad_s: float
+    pressure_kpa: list[float]
+    torque_nm: float
+
+
+@dataclass(slots=True)
+class TimeMsg:
+    sec: int
+    nsec: int
+
+
+@dataclass(slots=True)
+class Vector3Msg:
+    x: float
+    y: float
+    z: float
+
+
+@dataclass(slots=True)
+class QuaternionMsg:
+    x: float
+    y: float
+    z: float
+    w: float
+
+
+@dataclass(slots=True)
+class PoseMsg:
+    position: Vector3Msg
+    orientation: QuaternionMsg
+
+
+@dataclass(slots=True)
+class PoseInFrameMsg:
+    """A rigid body's pose in the mocap world frame (Foxglove well-known schema)."""
+
+    timestamp: TimeMsg
+    frame_id: str
+    pose: PoseMsg
+
+
+# -- topics: schema and encoder from the message's fields --------------------------------------
+def _finite(x: float | None) -> float | None:
+    """JSON has no NaN or infinity: store a missing value as null."""
+    return x if x is not None and math.isfinite(x) else None
+
+
+def _is_nullable_float(t: Any) -> bool:
+    return isinstance(t, types.UnionType) and set(typing.get_args(t)) == {float, type(None)}
+
+
+def _json_schema(t: Any) -> dict[str, Any]:
+    """The JSON Schema of a field type (int, float, float | None, str, bool, list[...], a
+    message dataclass)."""
+    if dataclasses.is_dataclass(t):
+        hints = typing.get_type_hints(t)
+        props = {f.name: _json_schema(hints[f.name]) for f in dataclasses.fields(t)}
+        out: dict[str, Any] = {"type": "object", "properties": props, "required": list(props)}
+        return out
+    if _is_nullable_float(t):
+        return {"type": ["number", "null"]}
+    if typing.get_origin(t) is list:
+        return {"type": "array", "items": _json_schema(typing.get_args(t)[0])}
+    names = {int: "integer", float: "number", str: "string", bool: "boolean"}
+    return {"type": names[t]}
+
+
+def _plain(t: Any) -> Callable[[Any], Any] | None:
+    """A function from a field's value to what JSON stores (null for a non-finite
+    ``float | None``), or None where the value is stored as it is (a plain ``float`` must be
+    finite: ``json.dumps(allow_nan=False)`` refuses anything else)."""
+    if dataclasses.is_dataclass(t):
+        hints = typing.get_type_hints(t)
+        parts = [(f.name, _plain(hints[f.name])) for f in dataclasses.fields(t)]
+        if all(fn is None for _, fn in parts):
+            names = [name for name, _ in parts]
+            return lambda v: {name: getattr(v, name) for name in names}
+        return lambda v: {
+            name: getattr(v, name) if fn is None else fn(getattr(v, name)) for name, fn in parts
+        }
+    if _is_nullable_float(t):
+        return _finite
+    if typing.get_origin(t) is list:
+        item = _plain(typing.get_args(t)[0])
+        return None if item is None else (lambda v: [item(x) for x in v])
+    return None
+
+
+def _template(message: type) -> bytes | None:
+    """For a message of integers and lists of integers only: its JSON as a %-format (the
+    fastest encoder CPython has, for the topics written most often)."""
+    hints = typing.get_type_hints(message)
+    parts = []
+    for f in dataclasses.fields(message):
+        t = hints[f.name]
+        if t is int:
+            parts.append(f'"{f.name}":%d')
+        elif typing.get_origin(t) is list and typing.get_args(t) == (int,):
+            parts.append(f'"{f.name}":[%s]')
+        else:
+            return None
+    return ("{" + ",".join(parts) + "}").encode()
+
+
 @dataclass(frozen=True)
 class Topic:
+    """A channel of the session file: its topic name, schema name and message type."""
+
     name: str
     schema_name: str
-    schema: dict[str, Any]
+    message: type
+
+    @cached_property
+    def fields(self) -> tuple[str, ...]:
+        """The message's field names, in order (what readers look up)."""
+        return tuple(f.name for f in dataclasses.fields(self.message))
+
+    @cached_property
+    def schema(self) -> dict[str, Any]:
+        out = {"title": self.schema_name, "description": " ".join(
+            (self.message.__doc__ or "").split()
+        )}  # fmt: skip
+        return {**out, **_json_schema(self.message)}
+
+    @cached_property
+    def _to_plain(self) -> Callable[[Any], Any]:
+        fn = _plain(self.message)
+        assert fn is not None
+        return fn
+
+    @cached_property
+    def template(self) -> bytes | None:
+        return _template(self.message)
+
+    def encode(self, msg: Any) -> bytes:
+        """``msg`` (an instance of :attr:`message`) as compact JSON."""
+        if type(msg) is not self.message:
+            raise TypeError(f"{self.name} encodes {self.message.__name__}, not {type(msg)}")
+        return json.dumps(self._to_plain(msg), separators=(",", ":"), allow_nan=False).encode()
+
+    def encode_ints(self, *values: int | bytes) -> bytes:
+        """The fast path of an all-integer message: its fields' values in order (a list of
+        integers pre-joined as b"1,2,3"). Same bytes as :meth:`encode`."""
+        assert self.template is not None, f"{self.name} is not all integers"
+        return self.template % values
 
 
-_num = {"type": "number"}
-_num_or_null = {"type": ["number", "null"]}  # JSON has no NaN: a missing value is null
-_int = {"type": "integer"}
-_str = {"type": "string"}
-_bool = {"type": "boolean"}
-_vec = {"type": "array", "items": _num}
-_time = {
-    "type": "object",
-    "properties": {"sec": _int, "nsec": _int},
-    "required": ["sec", "nsec"],
-}
-
-
-def _object(title: str, props: dict[str, Any], description: str) -> dict[str, Any]:
-    return {
-        "title": title,
-        "description": description,
-        "type": "object",
-        "properties": props,
-        "required": list(props),
-    }
-
-
-SKIN = Topic(
-    "/skin",
-    "skinlearn.SkinFrame",
-    _object(
-        "skinlearn.SkinFrame",
-        {"seq": _int, "device_time_us": _int, "adc": {"type": "array", "items": _int}},
-        "One skin-board frame: u16 sequence, u32 µs device clock, raw 10-bit ADC counts in "
-        "the channel order given by the channel metadata key 'channels'.",
-    ),
-)
-PWM = Topic(
-    "/pwm",
-    "skinlearn.PwmCommand",
-    _object(
-        "skinlearn.PwmCommand",
-        {"tick": _int, "duty": _vec},
-        "PWM duty in [0, 1] commanded at a tick, per compartment (channel metadata "
-        "'compartments'), after clamping.",
-    ),
-)
-_vec_or_null = {"type": "array", "items": _num_or_null}
-_body = _object(
-    "RigidBody",
-    {
-        "id": _int,
-        "name": _str,
-        "position_m": _vec_or_null,
-        "orientation": _vec_or_null,
-        "valid": _bool,
-        "mean_error_m": _num_or_null,
-    },
-    "A rigid body: position (m), orientation (qx, qy, qz, qw), tracking-valid flag. A "
-    "number the mocap system sent as NaN or infinity is null (and the body not valid).",
-)
-MOCAP = Topic(
-    "/mocap",
-    "skinlearn.MocapFrame",
-    _object(
-        "skinlearn.MocapFrame",
-        {
-            "frame_number": _int,
-            "timestamp_s": _num_or_null,
-            "latency_s": _num_or_null,
-            "bodies": {"type": "array", "items": _body},
-        },
-        "One motion-capture frame as received, every rigid body with its tracking flag.",
-    ),
-)
-POSE_SCHEMA = _object(
-    "foxglove.PoseInFrame",
-    {
-        "timestamp": _time,
-        "frame_id": _str,
-        "pose": {
-            "type": "object",
-            "properties": {
-                "position": {
-                    "type": "object",
-                    "properties": {"x": _num, "y": _num, "z": _num},
-                },
-                "orientation": {
-                    "type": "object",
-                    "properties": {"x": _num, "y": _num, "z": _num, "w": _num},
-                },
-            },
-        },
-    },
-    "A rigid body's pose in the mocap world frame (Foxglove well-known schema).",
-)
-CURVATURE = Topic(
-    "/curvature",
-    "skinlearn.Curvature",
-    _object(
-        "skinlearn.Curvature",
-        {
-            "frame_number": _int,
-            "curvature_rad": _num_or_null,
-            "curvature_deg": _num_or_null,
-            "valid": _bool,
-            "latency_s": _num_or_null,
-        },
-        "Degree of curvature from the base and tip poses of one mocap frame; valid only "
-        "when both bodies are tracked (else the last valid value is repeated). latency_s is "
-        "the mocap system's latency of the frame: the pose is from log_time - latency_s.",
-    ),
-)
-TICK = Topic(
-    "/tick",
-    "skinlearn.Tick",
-    _object(
-        "skinlearn.Tick",
-        {
-            "tick": _int,
-            "scheduled_ns": _int,
-            "late_ns": _int,
-            "skin_seq": _int,
-            "mocap_frame": _int,
-        },
-        "A control tick: its scheduled time, how late it ran, the newest skin sequence and "
-        "mocap frame at the tick (-1 if none yet).",
-    ),
-)
-EVENTS = Topic(
-    "/events",
-    "skinlearn.Event",
-    _object(
-        "skinlearn.Event",
-        {"kind": _str, "message": _str, "device": _str},
-        "A session event: warmup_start, warmup_end, start, stop, interrupted, fault.",
-    ),
-)
-TRUTH = Topic(
-    "/twin/truth",
-    "skinlearn.TwinTruth",
-    _object(
-        "skinlearn.TwinTruth",
-        {"curvature_rad": _num, "rate_rad_s": _num, "pressure_kpa": _vec, "torque_nm": _num},
-        "The digital twin's true state at a tick (only on the twin).",
-    ),
-)
+SKIN = Topic("/skin", "skinlearn.SkinFrame", SkinMsg)
+PWM = Topic("/pwm", "skinlearn.PwmCommand", PwmMsg)
+MOCAP = Topic("/mocap", "skinlearn.MocapFrame", MocapMsg)
+CURVATURE = Topic("/curvature", "skinlearn.Curvature", CurvatureMsg)
+TICK = Topic("/tick", "skinlearn.Tick", TickMsg)
+EVENTS = Topic("/events", "skinlearn.Event", EventMsg)
+TRUTH = Topic("/twin/truth", "skinlearn.TwinTruth", TruthMsg)
 TOPICS = (SKIN, PWM, MOCAP, CURVATURE, TICK, EVENTS, TRUTH)
 
 
@@ -190,49 +285,24 @@ def channel_metadata(info: RigInfo) -> dict[str, dict[str, str]]:
 
 
 def pose_topic(body: str) -> Topic:
-    return Topic(f"/mocap/{body}", "foxglove.PoseInFrame", POSE_SCHEMA)
+    return Topic(f"/mocap/{body}", "foxglove.PoseInFrame", PoseInFrameMsg)
 
 
-def _dumps(obj: Any) -> bytes:
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
-
-
-def _finite(x: float) -> float | None:
-    """JSON has no NaN or infinity: store a missing value as null."""
-    return x if math.isfinite(x) else None
-
-
+# -- from skinlearn's records to messages --------------------------------------------------------
 def encode_skin(f: SkinFrame) -> bytes:
-    return b'{"seq":%d,"device_time_us":%d,"adc":[%s]}' % (
-        f.seq,
-        f.device_time_us,
-        b",".join(b"%d" % a for a in f.adc),
-    )
+    return SKIN.encode_ints(f.seq, f.device_time_us, b",".join(b"%d" % a for a in f.adc))
 
 
 def encode_pwm(tick: int, duty: tuple[float, ...]) -> bytes:
-    return _dumps({"tick": tick, "duty": list(duty)})
+    return PWM.encode(PwmMsg(tick, list(duty)))
 
 
 def encode_mocap(f: MocapFrame) -> bytes:
-    return _dumps(
-        {
-            "frame_number": f.frame_number,
-            "timestamp_s": _finite(f.timestamp_s),
-            "latency_s": _finite(f.latency_s),
-            "bodies": [
-                {
-                    "id": b.id,
-                    "name": b.name,
-                    "position_m": [_finite(x) for x in b.position_m],
-                    "orientation": [_finite(x) for x in b.orientation],
-                    "valid": b.valid,
-                    "mean_error_m": _finite(b.mean_error_m),
-                }
-                for b in f.bodies
-            ],
-        }
-    )
+    bodies = [
+        RigidBodyMsg(b.id, b.name, list(b.position_m), list(b.orientation), b.valid, b.mean_error_m)
+        for b in f.bodies
+    ]
+    return MOCAP.encode(MocapMsg(f.frame_number, f.timestamp_s, f.latency_s, bodies))
 
 
 def encode_pose(
@@ -240,47 +310,30 @@ def encode_pose(
 ) -> bytes:
     x, y, z = position
     qx, qy, qz, qw = orientation
-    return _dumps(
-        {
-            "timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000},
-            "frame_id": frame_id,
-            "pose": {
-                "position": {"x": x, "y": y, "z": z},
-                "orientation": {"x": qx, "y": qy, "z": qz, "w": qw},
-            },
-        }
-    )
+    pose = PoseMsg(Vector3Msg(x, y, z), QuaternionMsg(qx, qy, qz, qw))
+    msg = PoseInFrameMsg(TimeMsg(t_ns // 1_000_000_000, t_ns % 1_000_000_000), frame_id, pose)
+    return _POSE.encode(msg)
+
+
+_POSE = pose_topic("")
 
 
 def encode_curvature(
     frame_number: int, curvature_rad: float, valid: bool, latency_s: float
 ) -> bytes:
-    return _dumps(
-        {
-            "frame_number": frame_number,
-            "curvature_rad": _finite(curvature_rad),
-            "curvature_deg": _finite(math.degrees(curvature_rad)),
-            "valid": valid,
-            "latency_s": _finite(latency_s),
-        }
-    )
+    msg = CurvatureMsg(frame_number, curvature_rad, math.degrees(curvature_rad), valid, latency_s)
+    return CURVATURE.encode(msg)
 
 
 def encode_tick(
     tick: int, scheduled_ns: int, late_ns: int, skin_seq: int, mocap_frame: int
 ) -> bytes:
-    return b'{"tick":%d,"scheduled_ns":%d,"late_ns":%d,"skin_seq":%d,"mocap_frame":%d}' % (
-        tick,
-        scheduled_ns,
-        late_ns,
-        skin_seq,
-        mocap_frame,
-    )
+    return TICK.encode_ints(tick, scheduled_ns, late_ns, skin_seq, mocap_frame)
 
 
 def encode_event(kind: str, message: str = "", device: str = "") -> bytes:
-    return _dumps({"kind": kind, "message": message, "device": device})
+    return EVENTS.encode(EventMsg(kind, message, device))
 
 
 def encode_truth(values: dict[str, Any]) -> bytes:
-    return _dumps(values)
+    return TRUTH.encode(TruthMsg(**values))
