@@ -28,9 +28,9 @@ from pathlib import Path
 
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.data import blocks, load
-from skinlearn.train.evaluate import predict, rmse_deg
 from skinlearn.train.loop import Validation, train
 from skinlearn.train.model import CurvatureLSTM
+from skinlearn.train.score import predict, rmse_deg
 
 Trace = list[tuple[float, int, float]]  # (train wall s, iteration, β RMSE)
 

@@ -31,7 +31,8 @@ from skinlearn.record.session import RecordConfig, record
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import TwinConfig
 from skinlearn.train.config import TrainConfig
-from skinlearn.train.loop import Status, fit
+from skinlearn.train.loop import Status
+from skinlearn.train.sweep import fit
 
 PAPER: dict[str, Any] = {
     "uni": {

@@ -19,7 +19,7 @@ from skinlearn.control.twin import twin_calibration
 from skinlearn.deploy.export import check_parity, deploy, parity_session
 from skinlearn.train.artifacts import load_metrics, load_model
 from skinlearn.train.config import TrainConfig
-from skinlearn.train.loop import fit
+from skinlearn.train.sweep import fit
 
 CFG = TrainConfig(hidden=8, window=64, batch=6, max_epochs=4, val_every=1, patience=50)
 

@@ -12,7 +12,7 @@ import pytest
 from twin_data import paper_bi, paper_uni
 
 from skinlearn.train.config import TrainConfig
-from skinlearn.train.loop import FitReport, fit
+from skinlearn.train.sweep import FitReport, fit
 
 pytestmark = pytest.mark.slow
 

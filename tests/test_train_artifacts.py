@@ -12,8 +12,10 @@ from twin_data import small
 from skinlearn.data.schema import DatasetError, manifest_hash
 from skinlearn.train import TrainError, artifacts
 from skinlearn.train.config import TrainConfig
-from skinlearn.train.evaluate import evaluate, predict
-from skinlearn.train.loop import FitReport, Status, fit
+from skinlearn.train.evaluate import evaluate
+from skinlearn.train.loop import Status
+from skinlearn.train.score import predict
+from skinlearn.train.sweep import FitReport, fit
 
 CFG = TrainConfig(hidden=8, window=64, batch=6, max_epochs=5, val_every=1, patience=50)
 

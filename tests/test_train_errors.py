@@ -11,7 +11,8 @@ from skinlearn.data.table import read_dataset, write_dataset
 from skinlearn.train import TrainError
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.evaluate import evaluate
-from skinlearn.train.loop import fit, train
+from skinlearn.train.loop import train
+from skinlearn.train.sweep import fit
 
 CFG = TrainConfig(hidden=4, window=64, batch=4, max_epochs=1, val_every=1)
 

@@ -9,8 +9,8 @@ from twin_data import small
 
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.data import blocks, load
-from skinlearn.train.evaluate import predict, rmse_deg
 from skinlearn.train.loop import EarlyStopping, train
+from skinlearn.train.score import predict, rmse_deg
 
 TINY = TrainConfig(hidden=8, window=64, batch=6, max_epochs=6, val_every=1, patience=50)
 # MATLAB's stopping rule on the raw weights, for the tests of its semantics

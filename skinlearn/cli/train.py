@@ -166,7 +166,7 @@ def train_cmd(
     baselines: Annotated[bool, typer.Option(help="Fit and report the two baselines.")] = True,
 ) -> None:
     """Train the curvature LSTM on a dataset and save it in models/NAME/."""
-    from skinlearn.train.loop import fit
+    from skinlearn.train.sweep import fit
 
     given: dict[str, Any] = {
         "seed": seed, "max_epochs": max_epochs, "mode": mode, "dropout": dropout,

@@ -28,7 +28,7 @@ from sklearn.pipeline import Pipeline, make_pipeline
 from sklearn.preprocessing import PolynomialFeatures, StandardScaler
 
 from skinlearn.train.data import Block
-from skinlearn.train.evaluate import rmse_deg
+from skinlearn.train.score import rmse_deg
 
 LAG_TIMES_S = (0.0, 0.05, 0.1, 0.2, 0.4, 0.8)
 STATIC_DEGREES = (1, 2, 3, 4, 5)

@@ -1,23 +1,18 @@
 """The training loop: config → data → model → iterate (validate on α, stop early, keep the best
-apart from the last) → score. :func:`train` trains one model; :func:`fit` trains one per hidden
-size, adds the baselines, picks the smallest β RMSE and saves ``models/NAME/``.
+apart from the last) → score. :func:`train` trains one model; :mod:`skinlearn.train.sweep`
+trains one per hidden size and saves the chosen one.
 
 Read :func:`train` top to bottom; every option is explained in :mod:`skinlearn.train.config`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import math
-import multiprocessing
-import os
 import time
-from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
-from queue import Empty
 from typing import Any
 
 import numpy as np
@@ -25,12 +20,13 @@ import torch
 
 from skinlearn.data.schema import manifest_hash
 from skinlearn.train import TrainError
-from skinlearn.train.baselines import BaselineResult, run_baselines
+from skinlearn.train.baselines import BaselineResult
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.data import (
     Block,
     Normalisation,
     Padded,
+    Piece,
     blocks,
     cut_pieces,
     fit_normalisation,
@@ -38,8 +34,8 @@ from skinlearn.train.data import (
     pad,
     whole,
 )
-from skinlearn.train.evaluate import predict, rmse_deg, torch_settings
-from skinlearn.train.model import CurvatureLSTM
+from skinlearn.train.model import CurvatureLSTM, State
+from skinlearn.train.score import predict, rmse_deg, torch_settings
 
 
 @dataclass
@@ -206,7 +202,10 @@ def train(
     """Train one model on the dataset folder ``data``. ``progress`` is called after every
     iteration; ``on_validate`` after every α validation with the scored weights (its own time
     is not counted; if it returns True, training stops there). Runs with ``cfg.threads``
-    torch threads and deterministic kernels, and restores the caller's settings after."""
+    torch threads and deterministic kernels, and restores the caller's settings after.
+
+    Raises :class:`TrainError` as soon as the training loss is not finite (the model has
+    diverged: nothing of it is worth keeping)."""
     with torch_settings(cfg.threads, deterministic=True):
         return _train(cfg, data, progress, on_validate)
 
@@ -220,9 +219,6 @@ def _train(
     # ---- data -------------------------------------------------------------------------
     table, manifest = load(data)
     features = tuple(manifest.features)
-    missing = [f for f in features if f not in table.columns]
-    if missing:
-        raise TrainError(f"{data}: manifest features {missing} are not table columns")
     split = split_blocks(table, features, str(data))
     norm = fit_normalisation(split["train"], features)
     alpha = pad(whole(split["alpha"]), norm)
@@ -232,8 +228,7 @@ def _train(
     else:
         pieces = cut_pieces(split["train"], cfg.batch, cfg.burn_in)
         per_group, window = cfg.batch, cfg.window
-    fixed_groups = [pad(pieces, norm)] if len(pieces) <= per_group else None
-    n_groups = math.ceil(len(pieces) / per_group)
+    fixed = [pad(pieces, norm)] if len(pieces) <= per_group else None  # one batch, every epoch
 
     # ---- model ------------------------------------------------------------------------
     rng = seed_everything(cfg.seed)
@@ -243,140 +238,27 @@ def _train(
     model.set_normalisation(norm)
     model.h0.requires_grad_(cfg.learn_init)
     model.c0.requires_grad_(cfg.learn_init)
-    lr = cfg.lr
-    opt = make_optimizer(model, cfg, lr)
-    # the weights that are validated and kept: the trained ones, or their moving average
-    scored = copy.deepcopy(model) if cfg.ema > 0 else model
 
     # ---- loop -------------------------------------------------------------------------
-    stopper = EarlyStopping(cfg.patience, cfg.min_delta)
-    drops_left = cfg.lr_drops if cfg.lr_drop < 1 else 0
-    best_state = copy.deepcopy(scored.state_dict())
-    best_iteration, best_epoch = 0, 0
-    history: list[Validation] = []
-    losses: list[float] = []
-    status = Status(patience_left=cfg.patience)
-    iteration, epoch, since_val, samples = 0, 0, 0, 0
-    stop_reason = "max_epochs"
-    callback_s = 0.0
-    t0, cpu0 = time.perf_counter(), time.process_time()
-
-    def validate(final: bool = False) -> bool:
-        """Score α, update early stopping; True when training should stop."""
-        nonlocal best_state, best_iteration, best_epoch, lr, opt, drops_left, since_val
-        nonlocal callback_s, stop_reason
-        rmse = alpha_rmse_deg(scored, alpha, norm.target_std)
-        improved = stopper.update(rmse)
-        if improved:
-            best_state = copy.deepcopy(scored.state_dict())
-            best_iteration, best_epoch = iteration, epoch
-        recent = losses[len(losses) - since_val :] if since_val else [math.nan]
-        record = Validation(
-            iteration=iteration,
-            epoch=epoch,
-            alpha_rmse_deg=rmse,
-            train_loss=float(np.mean(recent)),
-            best=improved,
-            patience_left=stopper.left,
-            lr=lr,
-            wall_s=time.perf_counter() - t0 - callback_s,
-        )
-        history.append(record)
-        since_val = 0
-        status.alpha_rmse_deg, status.best_rmse_deg = rmse, stopper.best
-        status.patience_left = stopper.left
-        if on_validate is not None:
-            tc = time.perf_counter()
-            halt = on_validate(scored, record)
-            callback_s += time.perf_counter() - tc
-            if halt and not final:
-                stop_reason = "callback"
-                return True
-        if final or not stopper.stop:
-            return False
-        if drops_left > 0:  # continue from the best weights with a smaller rate
-            drops_left -= 1
-            lr *= cfg.lr_drop
-            model.load_state_dict(best_state)
-            scored.load_state_dict(best_state)
-            opt = make_optimizer(model, cfg, lr)
-            stopper.bad = 0
-            status.patience_left = stopper.left
-            return False
-        stop_reason = "early_stop"
-        return True
-
+    run = _Run(cfg, model, alpha, norm.target_std, progress, on_validate)
     model.train()
-    stop = False
-    while epoch < cfg.max_epochs and not stop:
-        if fixed_groups is not None:
-            groups = fixed_groups
-        else:
-            order = rng.permutation(len(pieces))
-            groups = [
-                pad([pieces[i] for i in order[g * per_group : (g + 1) * per_group]], norm)
-                for g in range(n_groups)
-            ]
-        for group in groups:
-            length = group.x.shape[1]
-            step = window or length
-            # sequences that begin a session start from the model's initial state (learned or
-            # zero); the others from a copy that passes no gradient back to it
-            h0, c0 = model.initial_state(group.x.shape[0])
-            first = group.session_start[:, None]
-            state = (
-                torch.where(first, h0, h0.detach())[None],
-                torch.where(first, c0, c0.detach())[None],
-            )
-            for s in range(0, length, step):
-                x, z, m = (
-                    group.x[:, s : s + step],
-                    group.z[:, s : s + step],
-                    group.mask[:, s : s + step],
-                )
-                n = m.sum()
-                if n == 0:  # only burn-in or padding here: carry the state, no update
-                    with torch.no_grad():
-                        _, state = model.forward_z(x, state)
-                    continue
-                pred, (h, c) = model.forward_z(x, state)
-                state = (h.detach(), c.detach())
-                loss = 0.5 * ((pred - z) ** 2 * m).sum() / n
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                if cfg.grad_clip > 0:
-                    torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-                opt.step()
-                if scored is not model:  # exponential moving average, warmed up
-                    decay = min(cfg.ema, (1 + iteration) / (10 + iteration))
-                    with torch.no_grad():
-                        for pe, p in zip(scored.parameters(), model.parameters(), strict=True):
-                            pe.lerp_(p, 1 - decay)
-                iteration += 1
-                since_val += 1
-                samples += int(n)
-                losses.append(float(loss.detach()))
-                status.iteration, status.loss = iteration, losses[-1]
-                if progress is not None:
-                    progress(status)
-                if cfg.val_unit == "iteration" and iteration % cfg.val_every == 0 and validate():
-                    stop = True
-                    break
-            if stop:
+    while run.epoch < cfg.max_epochs and run.stop_reason is None:
+        state: State | None = None
+        groups = fixed or _shuffled_groups(pieces, per_group, rng, norm)
+        for group, a, b in _windows(groups, window):
+            if a == 0:
+                state = _start_state(model, group)
+            assert state is not None
+            state = run.step(group.x[:, a:b], group.z[:, a:b], group.mask[:, a:b], state)
+            if run.stop_reason is not None:
                 break
-        epoch += 1
-        status.epoch = epoch
-        if epoch == 1:
-            status.iterations_per_epoch = iteration
-            status.max_iterations = iteration * cfg.max_epochs
-        if not stop and cfg.val_unit == "epoch" and epoch % cfg.val_every == 0 and validate():
-            stop = True
-    if not history or history[-1].iteration != iteration:
-        validate(final=True)  # the last weights are always scored once
-    train_s = time.perf_counter() - t0 - callback_s
-    train_cpu_s = time.process_time() - cpu0
-    last_state = copy.deepcopy(scored.state_dict())
-    model.load_state_dict(best_state)
+        run.end_epoch()
+    if not run.history or run.history[-1].iteration != run.iteration:
+        run.validate(final=True)  # the last weights are always scored once
+    train_s = time.perf_counter() - run.t0 - run.callback_s
+    train_cpu_s = time.process_time() - run.cpu0
+    last_state = copy.deepcopy(run.scored.state_dict())
+    model.load_state_dict(run.best_state)
     model.eval()
 
     # ---- score ------------------------------------------------------------------------
@@ -387,17 +269,17 @@ def _train(
         "beta_rmse_deg": rmse["beta"],
         "test_rmse_deg": rmse["test"] if split["test"] else None,
         "train_rmse_deg": rmse["train"],
-        "iterations": iteration,
-        "epochs": epoch,
-        "iterations_per_epoch": status.iterations_per_epoch,
-        "best_iteration": best_iteration,
-        "best_epoch": best_epoch,
-        "validations": len(history),
-        "stopped": stop_reason,
+        "iterations": run.iteration,
+        "epochs": run.epoch,
+        "iterations_per_epoch": run.status.iterations_per_epoch,
+        "best_iteration": run.best_iteration,
+        "best_epoch": run.best_epoch,
+        "validations": len(run.history),
+        "stopped": run.stop_reason or "max_epochs",
         "train_wall_s": train_s,
         "train_cpu_s": train_cpu_s,  # process CPU time, callbacks included
-        "samples_per_s": samples / train_s if train_s > 0 else math.nan,
-        "dataset": str(data),
+        "samples_per_s": run.samples / train_s if train_s > 0 else math.nan,
+        "dataset": str(Path(data).resolve()),
         "dataset_name": manifest.name,
         "rate_hz": manifest.rate_hz,
         "manifest_sha256": manifest_hash(data),
@@ -410,157 +292,168 @@ def _train(
         normalisation=norm,
         model=model,
         last_state=last_state,
-        history=history,
-        losses=losses,
+        history=run.history,
+        losses=run.losses,
         metrics=metrics,
         predictions=preds,
         blocks=split,
     )
 
 
-@dataclass
-class FitReport:
-    """The result of ``skinlearn train``: every candidate, the baselines, the choice."""
+def _shuffled_groups(
+    pieces: list[Piece], per_group: int, rng: np.random.Generator, norm: Normalisation
+) -> list[Padded]:
+    """One epoch's batches: ``per_group`` pieces each, in a new random order every epoch."""
+    order = rng.permutation(len(pieces))
+    return [
+        pad([pieces[i] for i in order[g : g + per_group]], norm)
+        for g in range(0, len(pieces), per_group)
+    ]
 
-    out: Path
-    candidates: list[TrainResult]
-    chosen: TrainResult
-    baselines: list[BaselineResult]
-    wall_s: float
+
+def _windows(groups: list[Padded], window: int | None) -> Iterator[tuple[Padded, int, int]]:
+    """(batch, first step, end step) of every TBPTT window of an epoch, batch by batch; a
+    window of None is the whole sequence."""
+    for group in groups:
+        length = group.x.shape[1]
+        step = window or length
+        for a in range(0, length, step):
+            yield group, a, min(a + step, length)
 
 
-def _done(r: TrainResult) -> Status:
-    m = r.metrics
-    last = r.history[-1] if r.history else None
-    return Status(
-        iteration=m["iterations"],
-        epoch=m["epochs"],
-        alpha_rmse_deg=last.alpha_rmse_deg if last is not None else math.nan,
-        best_rmse_deg=min((v.alpha_rmse_deg for v in r.history), default=math.nan),
-        patience_left=last.patience_left if last is not None else 0,
-        iterations_per_epoch=m["iterations_per_epoch"],
-        max_iterations=m["iterations"],
-        done=True,
+def _start_state(model: CurvatureLSTM, group: Padded) -> State:
+    """The state a batch starts from: sequences that begin a session start from the model's
+    initial state (learned or zero), the others from a copy that passes no gradient back."""
+    h0, c0 = model.initial_state(group.x.shape[0])
+    first = group.session_start[:, None]
+    return (
+        torch.where(first, h0, h0.detach())[None],
+        torch.where(first, c0, c0.detach())[None],
     )
 
 
-def _train_in_child(cfg: TrainConfig, data: str | Path, queue: Any) -> TrainResult:
-    """One candidate in a worker process; its progress goes to ``queue`` four times a second."""
-    last = [0.0]
+class _Run:
+    """What changes while one model trains: the counters, the optimiser and its rate, early
+    stopping and the best weights so far. :meth:`step` is one iteration, :meth:`validate` one
+    α validation; ``stop_reason`` is set when training should stop."""
 
-    def report(s: Status) -> None:
-        now = time.monotonic()
-        if now - last[0] >= 0.25:
-            last[0] = now
-            queue.put((cfg.hidden, replace(s)))
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        model: CurvatureLSTM,
+        alpha: Padded,
+        target_std: float,
+        progress: Callable[[Status], None] | None,
+        on_validate: Callable[[CurvatureLSTM, Validation], bool | None] | None,
+    ) -> None:
+        self.cfg, self.model, self.alpha, self.target_std = cfg, model, alpha, target_std
+        self.progress, self.on_validate = progress, on_validate
+        self.lr = cfg.lr
+        self.opt = make_optimizer(model, cfg, self.lr)
+        # the weights that are validated and kept: the trained ones, or their moving average
+        self.scored = copy.deepcopy(model) if cfg.ema > 0 else model
+        self.stopper = EarlyStopping(cfg.patience, cfg.min_delta)
+        self.drops_left = cfg.lr_drops if cfg.lr_drop < 1 else 0
+        self.best_state = copy.deepcopy(self.scored.state_dict())
+        self.best_iteration = self.best_epoch = 0
+        self.iteration = self.epoch = self.since_val = self.samples = 0
+        self.history: list[Validation] = []
+        self.losses: list[float] = []
+        self.status = Status(patience_left=cfg.patience)
+        self.stop_reason: str | None = None  # "early_stop" or "callback"; None: max_epochs
+        self.callback_s = 0.0
+        self.t0, self.cpu0 = time.perf_counter(), time.process_time()
 
-    return train(cfg, data, report if queue is not None else None)
+    def step(self, x: torch.Tensor, z: torch.Tensor, m: torch.Tensor, state: State) -> State:
+        """One TBPTT iteration on a window: half-MSE on the masked rows, Adam step, the moving
+        average; returns the (detached) state to carry into the next window. A window with
+        no row in the loss (burn-in, padding) only carries the state."""
+        model, cfg = self.model, self.cfg
+        n = m.sum()
+        if n == 0:
+            with torch.no_grad():
+                _, state = model.forward_z(x, state)
+            return state
+        pred, (h, c) = model.forward_z(x, state)
+        loss = 0.5 * ((pred - z) ** 2 * m).sum() / n
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        self.opt.step()
+        if self.scored is not model:  # exponential moving average, warmed up
+            decay = min(cfg.ema, (1 + self.iteration) / (10 + self.iteration))
+            with torch.no_grad():
+                for pe, p in zip(self.scored.parameters(), model.parameters(), strict=True):
+                    pe.lerp_(p, 1 - decay)
+        self.iteration += 1
+        self.since_val += 1
+        self.samples += int(n)
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            raise TrainError(
+                f"training diverged: the loss is {value} at iteration {self.iteration} "
+                f"(learning rate {self.lr:g}); no model is kept"
+            )
+        self.losses.append(value)
+        self.status.iteration, self.status.loss = self.iteration, value
+        if self.progress is not None:
+            self.progress(self.status)
+        if cfg.val_unit == "iteration" and self.iteration % cfg.val_every == 0:
+            self.validate()
+        return (h.detach(), c.detach())
 
+    def end_epoch(self) -> None:
+        self.epoch += 1
+        self.status.epoch = self.epoch
+        if self.epoch == 1:
+            self.status.iterations_per_epoch = self.iteration
+            self.status.max_iterations = self.iteration * self.cfg.max_epochs
+        due = self.cfg.val_unit == "epoch" and self.epoch % self.cfg.val_every == 0
+        if self.stop_reason is None and due:
+            self.validate()
 
-def _usable_cpus() -> int:
-    """CPUs this process may run on (its affinity mask where the OS has one)."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
-
-
-def _train_parallel(
-    configs: list[TrainConfig],
-    data: str | Path,
-    progress: Callable[[int, Status], None] | None,
-    jobs: int,
-) -> list[TrainResult]:
-    """Train ``configs`` in ``jobs`` spawned processes; results in the order of ``configs``.
-
-    The first error (a worker's, or the progress callback's) cancels the candidates not yet
-    started, stops waiting for the running ones and is raised at once. Spawned workers
-    re-import the caller's main module: scripts that call this need the usual
-    ``if __name__ == "__main__":`` guard."""
-    ctx = multiprocessing.get_context("spawn")  # not fork: torch's thread pools do not survive it
-    with contextlib.ExitStack() as stack:
-        queue: Any = None
-        if progress is not None:
-            queue = stack.enter_context(ctx.Manager()).Queue()
-        pool = ProcessPoolExecutor(jobs, mp_context=ctx)
-        try:
-            futures = [pool.submit(_train_in_child, c, data, queue) for c in configs]
-            pending = set(futures)
-            while pending:
-                finished, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
-                while progress is not None:
-                    try:
-                        h, st = queue.get_nowait()
-                    except Empty:
-                        break
-                    progress(h, st)
-                for f in finished:
-                    r = f.result()  # a worker's error is raised here
-                    if progress is not None:
-                        progress(r.config.hidden, _done(r))
-        except BaseException:
-            # a running candidate would otherwise train on for minutes, and the interpreter
-            # waits for it at exit; the executor has no public way to stop a running call
-            workers = getattr(pool, "_processes", None) or {}
-            for worker in list(workers.values()):
-                worker.terminate()
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-        pool.shutdown()
-        return [f.result() for f in futures]
-
-
-def fit(
-    data: str | Path,
-    out: str | Path,
-    cfg: TrainConfig,
-    hidden: Sequence[int] | None = None,
-    progress: Callable[[int, Status], None] | None = None,
-    baselines: bool = True,
-    jobs: int = 1,
-) -> FitReport:
-    """Train one model per hidden size (default: ``cfg.hidden`` alone), pick the smallest β
-    RMSE, run the baselines, save the chosen model in ``out`` (and each candidate in
-    ``out/candidates/hH`` when there are several). ``progress(hidden, status)`` follows
-    training; its last call for a candidate has ``status.done``.
-
-    ``jobs``: how many candidates train at once, each in its own process with ``cfg.threads``
-    torch threads; 1 (the default) trains them one after the other in this process, 0 takes
-    one per CPU this process may use (the CLI's default). A candidate's result does not depend
-    on ``jobs``: each is seeded alone and runs the same kernels with the same thread count.
-    """
-    from skinlearn.train import artifacts
-
-    hidden = (cfg.hidden,) if hidden is None else tuple(hidden)
-    if not hidden:
-        raise TrainError("no hidden sizes given")
-    if jobs < 0:
-        raise TrainError(f"jobs must be >= 0 (0: one per CPU), got {jobs}")
-    jobs = min(len(hidden), jobs or _usable_cpus())
-    t0 = time.perf_counter()
-    configs = [replace(cfg, hidden=h) for h in hidden]
-    if jobs == 1:
-        results = []
-        for c in configs:
-            cb = None if progress is None else (lambda s, h=c.hidden: progress(h, s))
-            results.append(train(c, data, cb))
-            if progress is not None:
-                progress(c.hidden, _done(results[-1]))
-    else:
-        results = _train_parallel(configs, data, progress, jobs)
-    chosen = min(results, key=lambda r: (r.metrics["beta_rmse_deg"], r.config.hidden))
-    base = run_baselines(chosen.blocks, chosen.metrics["rate_hz"]) if baselines else []
-    wall = time.perf_counter() - t0
-    out = Path(out)
-    for r in results:
-        r.metrics["chosen_hidden"] = chosen.config.hidden
-        r.metrics["candidates"] = {
-            str(c.config.hidden): c.metrics["beta_rmse_deg"] for c in results
-        }
-        r.metrics["baselines"] = {b.name: b.to_dict() for b in base}
-        r.baselines = base
-        r.metrics["fit_wall_s"] = wall
-    if len(results) > 1:
-        for r in results:
-            artifacts.save(out / "candidates" / f"h{r.config.hidden}", r)
-    artifacts.save(out, chosen)
-    return FitReport(out=out, candidates=results, chosen=chosen, baselines=base, wall_s=wall)
+    def validate(self, final: bool = False) -> None:
+        """Score α and update early stopping; sets ``stop_reason`` when training should stop
+        (never for the ``final`` scoring of the last weights). When the patience runs out
+        and a rate drop is left, continue from the best weights at the smaller rate."""
+        cfg, stopper = self.cfg, self.stopper
+        rmse = alpha_rmse_deg(self.scored, self.alpha, self.target_std)
+        improved = stopper.update(rmse)
+        if improved:
+            self.best_state = copy.deepcopy(self.scored.state_dict())
+            self.best_iteration, self.best_epoch = self.iteration, self.epoch
+        recent = self.losses[len(self.losses) - self.since_val :] if self.since_val else [math.nan]
+        record = Validation(
+            iteration=self.iteration,
+            epoch=self.epoch,
+            alpha_rmse_deg=rmse,
+            train_loss=float(np.mean(recent)),
+            best=improved,
+            patience_left=stopper.left,
+            lr=self.lr,
+            wall_s=time.perf_counter() - self.t0 - self.callback_s,
+        )
+        self.history.append(record)
+        self.since_val = 0
+        self.status.alpha_rmse_deg, self.status.best_rmse_deg = rmse, stopper.best
+        self.status.patience_left = stopper.left
+        if self.on_validate is not None:
+            tc = time.perf_counter()
+            halt = self.on_validate(self.scored, record)
+            self.callback_s += time.perf_counter() - tc
+            if halt and not final:
+                self.stop_reason = "callback"
+                return
+        if final or not stopper.stop:
+            return
+        if self.drops_left > 0:  # continue from the best weights with a smaller rate
+            self.drops_left -= 1
+            self.lr *= cfg.lr_drop
+            self.model.load_state_dict(self.best_state)
+            self.scored.load_state_dict(self.best_state)
+            self.opt = make_optimizer(self.model, cfg, self.lr)
+            stopper.bad = 0
+            self.status.patience_left = stopper.left
+            return
+        self.stop_reason = "early_stop"

@@ -1,0 +1,68 @@
+"""Scoring a model on blocks: predictions and RMSE in degrees over the valid rows.
+
+Every block runs from the model's initial state. :func:`predict` runs the blocks side by side
+as padded sequences (fast; used for α validation and the training report). :func:`predict_steps`
+runs each block alone, one tick at a time through :meth:`CurvatureLSTM.step` with (h, c)
+carried by the caller — exactly as the deployed estimator will.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import numpy as np
+import torch
+
+from skinlearn.train.data import Block, stack_inputs
+from skinlearn.train.model import CurvatureLSTM
+
+
+@contextmanager
+def torch_settings(threads: int = 1, deterministic: bool = True) -> Iterator[None]:
+    """Run with ``threads`` intra-op threads and deterministic kernels, then restore the
+    process's settings (a library call should not change them for its caller)."""
+    before = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
+    torch.set_num_threads(threads)
+    torch.use_deterministic_algorithms(deterministic)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before[0])
+        torch.use_deterministic_algorithms(before[1])
+
+
+def rmse_deg(blocks_: list[Block], preds: list[np.ndarray]) -> float:
+    """Root-mean-square error in degrees over the valid rows of all blocks (NaN if none)."""
+    err = [p[b.valid] - b.y_rad[b.valid] for b, p in zip(blocks_, preds, strict=True)]
+    e = np.concatenate(err) if err else np.array([])
+    return math.degrees(float(np.sqrt(np.mean(e**2)))) if len(e) else math.nan
+
+
+@torch.no_grad()
+def predict(model: CurvatureLSTM, blocks_: list[Block]) -> list[np.ndarray]:
+    """Full-sequence predictions (rad) per block, all blocks in one padded batch."""
+    if not blocks_:
+        return []
+    was_training = model.training
+    model.eval()
+    y, _ = model(stack_inputs(blocks_))
+    model.train(was_training)
+    return [y[i, : len(b)].double().numpy() for i, b in enumerate(blocks_)]
+
+
+@torch.no_grad()
+def predict_steps(model: CurvatureLSTM, blocks_: list[Block]) -> list[np.ndarray]:
+    """Step-by-step predictions (rad) per block: batch 1, state carried tick to tick."""
+    model.eval()
+    out = []
+    for b in blocks_:
+        state = model.initial_state(1)
+        x = torch.from_numpy(b.x)
+        y = np.empty(len(b))
+        for t in range(len(b)):
+            q, state = model.step(x[t : t + 1], state)
+            y[t] = float(q[0])
+        out.append(y)
+    return out
