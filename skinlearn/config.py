@@ -8,6 +8,7 @@ changes. Unknown keys and wrongly typed values are errors that name the file and
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -148,6 +149,18 @@ def load_toml(cls: type[T], path: str | Path, table: str | None = None) -> T:
         where = f"{path}[{table}]"
         data = data.get(table, {})
     return from_dict(cls, data, where)
+
+
+def json_safe(v: Any) -> Any:
+    """``v`` with every NaN or infinite float replaced by None (JSON's null), recursively
+    through dicts, lists and tuples: plain JSON has no NaN."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: json_safe(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [json_safe(x) for x in v]
+    return v
 
 
 def dumps_toml(obj: Any) -> str:

@@ -64,7 +64,7 @@ def test_parity_check_catches_a_different_model(
     model, _ = load_model(model_dir)
     with torch.no_grad():
         model.head.bias += 0.01  # the torch model no longer matches the exported one
-    _, inputs = parity_session(model_dir, load_metrics(model_dir))
+    _, inputs = parity_session(model_dir, load_metrics(model_dir), model, ("pwm_a", "skin_a"))
     assert check_parity(model, tmp_path / "b" / "model.onnx", inputs[:200]) > 1e-3
 
 

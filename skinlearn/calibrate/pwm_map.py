@@ -14,6 +14,12 @@ A, negative drives B — and the other one vents:
 
 A torque beyond the calibrated range saturates at the range's end and is reported as
 saturated. The map never returns a duty outside :math:`[0, u_{max}]`.
+
+Every number the map is made of must be finite and in its range (checked when a map is made
+and when a file is read; errors name the file and the field). ``calibration.json`` is plain
+JSON: a value that was not identified (K, D or the actuator lag when the session had no
+torque step, a level that never settled) is written as ``null``, and NaN or Infinity tokens
+are refused.
 """
 
 from __future__ import annotations
@@ -26,7 +32,24 @@ from typing import Any
 
 from numpy.polynomial import Polynomial
 
-from skinlearn.config import ConfigError
+from skinlearn.config import ConfigError, json_safe
+
+
+def _number(name: str, v: Any, unknown_ok: bool = False) -> float:
+    """``v`` as a float; NaN only where the value may be unknown; never ±inf."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise ValueError(f"{name} must be a number, got {v!r}")
+    v = float(v)
+    if math.isinf(v) or (math.isnan(v) and not unknown_ok):
+        raise ValueError(f"{name} must be a finite number, got {v}")
+    return v
+
+
+def _coefficients(name: str, v: Any) -> None:
+    if not isinstance(v, tuple) or not 1 <= len(v) <= 4:
+        raise ValueError(f"{name} must hold 1 to 4 polynomial coefficients, got {v!r}")
+    for i, c in enumerate(v):
+        _number(f"{name}[{i}]", c)
 
 
 @dataclass(frozen=True)
@@ -55,6 +78,29 @@ class CompartmentMap:
     residual_max_fraction: float = 0.0
     levels: tuple[tuple[float, float, float, bool], ...] = ()
 
+    def __post_init__(self) -> None:
+        _coefficients("torque_to_duty", self.torque_to_duty)
+        _coefficients("duty_to_torque", self.duty_to_torque)
+        if not _number("torque_max_nm", self.torque_max_nm) >= 0:
+            raise ValueError(f"torque_max_nm must be >= 0, got {self.torque_max_nm}")
+        if not 0 <= _number("dead_zone_duty", self.dead_zone_duty) <= 1:
+            raise ValueError(f"dead_zone_duty must be within [0, 1], got {self.dead_zone_duty}")
+        if not self.dead_zone_duty <= _number("duty_at_max", self.duty_at_max) <= 1:
+            raise ValueError(
+                f"duty_at_max must be within [dead_zone_duty, 1], got {self.duty_at_max}"
+            )
+        for name in ("residual_rms_nm", "residual_max_fraction"):
+            if not _number(name, getattr(self, name)) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for i, level in enumerate(self.levels):
+            if len(level) != 4 or not isinstance(level[3], bool):
+                raise ValueError(
+                    f"levels[{i}] must be [duty, curvature rad, torque Nm, settled], got {level}"
+                )
+            _number(f"levels[{i}][0] (duty)", level[0])
+            _number(f"levels[{i}][1] (curvature)", level[1], unknown_ok=True)
+            _number(f"levels[{i}][2] (torque)", level[2], unknown_ok=True)
+
     def duty(self, torque_magnitude_nm: float) -> float:
         """Duty for a torque magnitude (clamped to the calibrated range, never negative)."""
         t = min(max(torque_magnitude_nm, 0.0), self.torque_max_nm)
@@ -70,8 +116,15 @@ class CompartmentMap:
 
 @dataclass(frozen=True)
 class Estimate:
+    """An identified parameter and its standard deviation (NaN: not identified)."""
+
     value: float
     std: float
+
+    def __post_init__(self) -> None:
+        _number("value", self.value, unknown_ok=True)
+        if not _number("std", self.std, unknown_ok=True) >= 0 and not math.isnan(self.std):
+            raise ValueError(f"std must be >= 0, got {self.std}")
 
 
 @dataclass(frozen=True)
@@ -86,6 +139,17 @@ class Calibration:
     actuator_tau_s: float = math.nan
     info: dict[str, Any] = field(default_factory=dict)
     version: int = 1
+
+    def __post_init__(self) -> None:
+        if set(self.compartments) != {"A", "B"}:
+            raise ValueError(f"compartments must be A and B, got {sorted(self.compartments)}")
+        if not _number("k_nominal_nm_per_rad", self.k_nominal_nm_per_rad) > 0:
+            raise ValueError(f"k_nominal_nm_per_rad must be > 0, got {self.k_nominal_nm_per_rad}")
+        if not 0 < _number("max_duty", self.max_duty) <= 1:
+            raise ValueError(f"max_duty must be within (0, 1], got {self.max_duty}")
+        tau = _number("actuator_tau_s", self.actuator_tau_s, unknown_ok=True)
+        if not (math.isnan(tau) or tau > 0):
+            raise ValueError(f"actuator_tau_s must be > 0, got {tau}")
 
     def duty_for_torque(self, torque_nm: float) -> tuple[tuple[float, float], bool]:
         """(duty A, duty B) for a signed torque, and whether it saturated the range."""
@@ -112,7 +176,8 @@ class Calibration:
 
     # -- file ---------------------------------------------------------------------------------
     def to_json(self) -> str:
-        return json.dumps(asdict(self), indent=2, sort_keys=True)
+        """Plain JSON; a value that is not identified (NaN) is written as null."""
+        return json.dumps(json_safe(asdict(self)), indent=2, sort_keys=True, allow_nan=False)
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
@@ -122,36 +187,75 @@ class Calibration:
 
     @classmethod
     def load(cls, path: str | Path) -> Calibration:
+        """Read ``calibration.json``; every error names the file and the field."""
         path = Path(path)
         try:
-            data = json.loads(path.read_text())
+            data = json.loads(path.read_text(), parse_constant=_Token)
         except FileNotFoundError as e:
             raise ConfigError(f"{path}: no such file") from e
         except json.JSONDecodeError as e:
             raise ConfigError(f"{path}: not JSON ({e})") from e
+        where = str(path)
         try:
-            comps = {
-                k: CompartmentMap(
+            if not isinstance(data, dict):
+                raise ValueError(f"expected a JSON object, got {type(data).__name__}")
+            comps = data["compartments"]
+            if not isinstance(comps, dict):
+                raise ValueError("compartments must be an object with A and B")
+            maps = {}
+            for name, v in comps.items():
+                where = f"{path}: compartments.{name}"
+                if not isinstance(v, dict):
+                    raise ValueError(f"expected an object, got {v!r}")
+                levels = v.get("levels", ())
+                if not isinstance(levels, list | tuple):
+                    raise ValueError(f"levels must be a list, got {levels!r}")
+                maps[name] = CompartmentMap(
                     **{
                         **v,
-                        "torque_to_duty": tuple(v["torque_to_duty"]),
-                        "duty_to_torque": tuple(v["duty_to_torque"]),
-                        "levels": tuple(tuple(lv) for lv in v.get("levels", ())),
+                        "torque_to_duty": _tuple(v["torque_to_duty"], "torque_to_duty"),
+                        "duty_to_torque": _tuple(v["duty_to_torque"], "duty_to_torque"),
+                        "levels": tuple(
+                            tuple(_null_to_nan(x) for x in _tuple(lv, f"levels[{i}]"))
+                            for i, lv in enumerate(levels)
+                        ),
                     }
                 )
-                for k, v in data["compartments"].items()
-            }
-            if set(comps) != {"A", "B"}:
-                raise ConfigError(f"{path}: compartments must be A and B, got {sorted(comps)}")
+            estimates = {}
+            for key in ("stiffness_nm_per_rad", "damping_nms_per_rad"):
+                where = f"{path}: {key}"
+                est = data[key]
+                if not isinstance(est, dict):
+                    raise ValueError(f"expected an object with value and std, got {est!r}")
+                estimates[key] = Estimate(**{k: _null_to_nan(x) for k, x in est.items()})
+            where = str(path)
             return cls(
-                compartments=comps,
-                stiffness_nm_per_rad=Estimate(**data["stiffness_nm_per_rad"]),
-                damping_nms_per_rad=Estimate(**data["damping_nms_per_rad"]),
+                compartments=maps,
+                **estimates,
                 k_nominal_nm_per_rad=data.get("k_nominal_nm_per_rad", 1.0),
                 max_duty=data.get("max_duty", 1.0),
-                actuator_tau_s=data.get("actuator_tau_s", math.nan),
+                actuator_tau_s=_null_to_nan(data.get("actuator_tau_s")),
                 info=data.get("info", {}),
                 version=data.get("version", 1),
             )
-        except (KeyError, TypeError) as e:
-            raise ConfigError(f"{path}: not a skinlearn calibration (missing or bad {e})") from e
+        except KeyError as e:
+            raise ConfigError(f"{where}: not a skinlearn calibration (missing {e})") from e
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"{where}: {e}") from e
+
+
+class _Token(str):
+    """A NaN, Infinity or -Infinity token: kept as text, so that the field's check names it."""
+
+    def __repr__(self) -> str:
+        return str(self)
+
+
+def _tuple(v: Any, name: str) -> tuple[Any, ...]:
+    if not isinstance(v, list | tuple):
+        raise ValueError(f"{name} must be a list, got {v!r}")
+    return tuple(v)
+
+
+def _null_to_nan(v: Any) -> Any:
+    return math.nan if v is None else v

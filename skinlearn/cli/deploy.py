@@ -41,9 +41,11 @@ def deploy_cmd(
     t.add_row(
         "parity, torch vs onnxruntime",
         f"{rep.parity_max_rad:.2e} rad max over {rep.parity_steps} steps "
-        f"(session {rep.parity_session}; limit {PARITY_TOLERANCE_RAD:g})",
+        f"(limit {PARITY_TOLERANCE_RAD:g})",
     )
-    t.add_row("test RMSE (training)", f"{rep.test_rmse_deg:.3f}°")
+    t.add_row("parity inputs", rep.parity_inputs)
+    test = "— (no test split)" if rep.test_rmse_deg is None else f"{rep.test_rmse_deg:.3f}°"
+    t.add_row("test RMSE (training)", test)
     t.add_row("files", "model.onnx, calibration.json, controller.toml")
     console.print(t)
     console.print(escape(f"run it: skinlearn run {rep.bundle} --trajectory uni-low"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -10,15 +11,32 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from skinlearn.cli.common import console
+from skinlearn.cli.common import console, console_err
+from skinlearn.config import json_safe
 from skinlearn.train.config import TrainConfig
 
 if TYPE_CHECKING:  # the loop imports torch: only when a command trains
+    from skinlearn.train.evaluate import Evaluation
     from skinlearn.train.loop import Status
+    from skinlearn.train.sweep import FitReport
+
+JsonOpt = Annotated[
+    bool,
+    typer.Option(
+        "--json", help="Print one JSON object with the result on stdout (progress on stderr)."
+    ),
+]
+
+
+def print_json(result: dict[str, Any]) -> None:
+    """One line of plain JSON on stdout (NaN and inf as null)."""
+    typer.echo(json.dumps(json_safe(result), allow_nan=False))
+
 
 D = TrainConfig()  # every default below comes from here
 
@@ -44,9 +62,9 @@ def _fmt(v: float | None, digits: int = 3) -> str:
 
 
 @contextmanager
-def training_progress() -> Iterator[Callable[[str, Status], None]]:
-    """Live progress bars, one per model being trained: ``show(label, status)`` adds or
-    updates the bar of ``label`` (iteration, α, best α so far, patience left)."""
+def training_progress(out: Console = console) -> Iterator[Callable[[str, Status], None]]:
+    """Live progress bars on ``out``, one per model being trained: ``show(label, status)`` adds
+    or updates the bar of ``label`` (iteration, α, best α so far, patience left)."""
     columns = (
         TextColumn("{task.fields[label]:<9}"),
         BarColumn(bar_width=24),
@@ -56,7 +74,7 @@ def training_progress() -> Iterator[Callable[[str, Status], None]]:
         TextColumn("patience left {task.fields[left]}"),
         TimeElapsedColumn(),
     )
-    with Progress(*columns, console=console, refresh_per_second=4) as bar:
+    with Progress(*columns, console=out, refresh_per_second=4) as bar:
         tasks: dict[str, Any] = {}
 
         def show(label: str, s: Status) -> None:
@@ -164,6 +182,7 @@ def train_cmd(
         ),
     ] = 0,
     baselines: Annotated[bool, typer.Option(help="Fit and report the two baselines.")] = True,
+    as_json: JsonOpt = False,
 ) -> None:
     """Train the curvature LSTM on a dataset and save it in models/NAME/."""
     from skinlearn.train.sweep import fit
@@ -185,7 +204,7 @@ def train_cmd(
         raise typer.BadParameter(str(e)) from e
     out = out if out is not None else Path("models") / data.resolve().name
 
-    with training_progress() as show:
+    with training_progress(console_err if as_json else console) as show:
         report = fit(
             data,
             out,
@@ -195,7 +214,34 @@ def train_cmd(
             baselines=baselines,
             jobs=jobs,
         )
+    if as_json:
+        print_json(fit_summary(report))
+    else:
+        print_fit(report, data)
 
+
+_SCORES = ("alpha_rmse_deg", "beta_rmse_deg", "test_rmse_deg", "train_rmse_deg")
+
+
+def fit_summary(report: FitReport) -> dict[str, Any]:
+    """``train --json``: the model folder, every candidate, the baselines, the choice."""
+    keep = (*_SCORES, "iterations", "epochs", "best_iteration", "stopped", "train_wall_s",
+            "samples_per_s")  # fmt: skip
+    return {
+        "model": str(report.out),
+        "dataset": report.chosen.metrics["dataset"],
+        "chosen_hidden": report.chosen.config.hidden,
+        "candidates": [
+            {"hidden": r.config.hidden, **{k: r.metrics[k] for k in keep}}
+            for r in report.candidates
+        ],
+        "baselines": [{"name": b.name, **b.to_dict()} for b in report.baselines],
+        "wall_s": report.wall_s,
+    }
+
+
+def print_fit(report: FitReport, data: Path) -> None:
+    """``train``'s table: every candidate and baseline, the stop, the comparison."""
     table = Table(title=f"curvature estimators on {data} (RMSE in degrees)")
     for col in ("model", "setting", "α", "β", "test", "iterations", "train s"):
         table.add_column(col, justify="left" if col in ("model", "setting") else "right")
@@ -252,6 +298,7 @@ def evaluate_cmd(
         ),
     ] = "auto",
     plot: Annotated[Path | None, typer.Option(help="Write a prediction PNG here.")] = None,
+    as_json: JsonOpt = False,
 ) -> None:
     """Score a saved model on a held-out dataset, step by step with carried state (as
     deployed), and check it agrees with the full-sequence result."""
@@ -263,7 +310,38 @@ def evaluate_cmd(
             "expected auto, all, train, alpha, beta or test", param_hint="--split"
         )
     ev = evaluate(model, data, split)
-    table = Table(title=f"{model} on {data} ({ev.split})")
+    if plot is not None:
+        features = tuple(json.loads((model / "config.json").read_text())["features"])
+        plot_prediction(
+            ev.blocks[0],
+            ev.predictions[0],
+            features,
+            plot,
+            title=f"{model.name} on {data.name}: session {ev.blocks[0].session}",
+        )
+    if as_json:
+        print_json(
+            {
+                "model": ev.model,
+                "data": ev.data,
+                "split": ev.split,
+                "rows": ev.rows,
+                "valid_rows": ev.valid_rows,
+                "rmse_deg": ev.rmse_deg,
+                "full_sequence_rmse_deg": ev.full_sequence_rmse_deg,
+                "max_difference_deg": ev.max_difference_deg,
+                "sessions": ev.sessions,
+                "plot": None if plot is None else str(plot),
+            }
+        )
+        return
+    print_evaluation(ev)
+    if plot is not None:
+        console.print(escape(f"wrote {plot}"))
+
+
+def print_evaluation(ev: Evaluation) -> None:
+    table = Table(title=f"{ev.model} on {ev.data} ({ev.split})")
     table.add_column("quantity")
     table.add_column("value", justify="right")
     table.add_row("RMSE, step by step (as deployed)", f"{ev.rmse_deg:.4f}°")
@@ -273,15 +351,3 @@ def evaluate_cmd(
     for s, v in ev.sessions.items():
         table.add_row(f"  session {s}", f"{v:.4f}°")
     console.print(table)
-    if plot is not None:
-        import json
-
-        features = tuple(json.loads((model / "config.json").read_text())["features"])
-        plot_prediction(
-            ev.blocks[0],
-            ev.predictions[0],
-            features,
-            plot,
-            title=f"{model.name} on {data.name}: session {ev.blocks[0].session}",
-        )
-        console.print(escape(f"wrote {plot}"))

@@ -128,6 +128,13 @@ class ControllerConfig:
     warmup_interval_s: float = 5.0
 
     def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.type == "Triple" and (not isinstance(value, tuple) or len(value) != 3):
+                raise ValueError(f"{f.name} must hold 3 numbers (for m·L², K and D), got {value!r}")
+            for v in value if isinstance(value, tuple) else (value,):
+                if isinstance(v, float) and not math.isfinite(v):
+                    raise ValueError(f"{f.name} must be finite, got {value}")
         if self.lambda_per_s <= 0 or self.kd < 0:
             raise ValueError("lambda_per_s must be > 0 and kd >= 0")
         if any(g < 0 for g in self.gamma):

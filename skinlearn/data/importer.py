@@ -16,7 +16,10 @@ read with ``scipy.io.loadmat``) a vector variable ``NAME``, a field of a struct 
 (or ``FIELD`` alone when the file holds one struct; struct arrays from ``table2struct`` work
 too), or a column of a matrix ``M(:,K)`` (1-based, as in MATLAB).
 
-The PWM and skin inputs must be numbers everywhere; the first bad value is named. The
+The PWM and skin inputs must be finite numbers everywhere, and no mapped field may hold an
+infinity; the first bad value is named. ``--features bi`` needs all four inputs mapped; a
+mapped B column that is not a model input (``--features uni``, or ``auto`` with compartment B
+never driven) is kept in the table with a warning. The
 imported table is split exactly like a built one (:func:`skinlearn.data.build.split_blocks`).
 """
 
@@ -44,7 +47,7 @@ from skinlearn.data.build import (
     match_test,
     split_counts,
 )
-from skinlearn.data.schema import MANIFEST_FILE, DatasetError, Manifest, SourceFile
+from skinlearn.data.schema import FEATURES_BI, MANIFEST_FILE, DatasetError, Manifest, SourceFile
 from skinlearn.data.table import write_dataset
 
 #: Dataset columns a mapping may fill.
@@ -98,6 +101,12 @@ class ImportSettings:
         check_mapping(self.mapping)
         if self.features not in ("auto", "uni", "bi"):
             raise ImportTableError(f"features must be auto, uni or bi, got {self.features!r}")
+        unmapped = [c for c in FEATURES_BI if c not in self.mapping]
+        if self.features == "bi" and unmapped:
+            raise ImportTableError(
+                f"--features bi needs {' and '.join(unmapped)}: nothing is mapped to "
+                f"{'them' if len(unmapped) > 1 else 'it'} (--map {unmapped[0]}=FIELD)"
+            )
 
 
 @dataclass
@@ -288,6 +297,12 @@ def _numeric(src: _Source, field_name: str, column: str, allow_nan: bool) -> np.
             f"{src.path}: field {field_name!r} ({column}) is not numeric: row {i + 1} is "
             f"{raw[i]!r} ({int(bad.sum())} such rows)"
         )
+    if np.isinf(values).any():
+        i = int(np.argmax(np.isinf(values)))
+        raise ImportTableError(
+            f"{src.path}: field {field_name!r} ({column}) is {raw[i]!r} at row {i + 1} "
+            f"({int(np.isinf(values).sum())} such rows): values must be finite"
+        )
     if not allow_nan and np.isnan(values).any():
         i = int(np.argmax(np.isnan(values)))
         raise ImportTableError(
@@ -428,10 +443,18 @@ def import_tables(
     )
     counts, invalid_by_split = split_counts(table)
     digests = dict(sources)
+    features = choose_features(table, cfg.features, str(out))
+    unused = [c for c in ("pwm_b", "skin_b") if c in cfg.mapping and c not in features]
+    if unused:
+        why = "--features uni" if cfg.features == "uni" else "compartment B is never driven"
+        warn.append(
+            f"{', '.join(f'{c} ({cfg.mapping[c]})' for c in unused)}: mapped and kept in the "
+            f"table, but not a model input ({why}; features {', '.join(features)})"
+        )
     manifest = Manifest(
         name=cfg.name or out.name,
         rate_hz=cfg.rate_hz,
-        features=choose_features(table, cfg.features, str(out)),
+        features=features,
         counts=counts,
         invalid=int((~table["valid"]).sum()),
         sources=tuple(

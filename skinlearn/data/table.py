@@ -9,6 +9,7 @@ import pandas as pd
 
 from skinlearn.data.schema import (
     COLUMNS,
+    FEATURES_BI,
     MANIFEST_FILE,
     SPLITS,
     TABLE_FILE,
@@ -52,7 +53,9 @@ def read_dataset(folder: str | Path) -> tuple[pd.DataFrame, Manifest]:
     except Exception as e:  # pyarrow raises several types for a damaged file
         raise DatasetError(f"{table_path}: not a readable Parquet file ({e})") from e
     check_table(table, str(table_path))
-    return table.astype(DTYPES), manifest
+    table = table.astype(DTYPES)
+    check_features(table, manifest.features, str(table_path))
+    return table, manifest
 
 
 def check_table(table: pd.DataFrame, where: str) -> None:
@@ -67,3 +70,32 @@ def check_table(table: pd.DataFrame, where: str) -> None:
     valid = table["valid"].to_numpy(bool)
     if np.isnan(table["curvature_rad"].to_numpy(float)[valid]).any():
         raise DatasetError(f"{where}: valid rows with NaN curvature")
+    for column in ("t_s", *FEATURES_BI, "curvature_rad"):
+        values = table[column].to_numpy(np.float64)
+        if np.isinf(values).any():
+            _refuse(table, column, np.isinf(values), where)
+
+
+def check_features(table: pd.DataFrame, features: tuple[str, ...], where: str) -> None:
+    """A model's inputs must be input columns and hold a finite number at every row."""
+    unknown = [f for f in features if f not in FEATURES_BI]
+    if unknown:
+        raise DatasetError(
+            f"{where}: features {unknown} are not input columns (expected some of {FEATURES_BI})"
+        )
+    for column in features:
+        bad = ~np.isfinite(table[column].to_numpy(np.float64))
+        if bad.any():
+            _refuse(table, column, bad, where, "a model input needs a number at every row")
+
+
+def _refuse(
+    table: pd.DataFrame, column: str, bad: np.ndarray, where: str, why: str = "not finite"
+) -> None:
+    """Name the first bad row of ``column`` (1-based, with its session and time)."""
+    i = int(np.argmax(bad))
+    raise DatasetError(
+        f"{where}: column {column} is {table[column].iloc[i]} at row {i + 1} "
+        f"(session {table['session'].iloc[i]}, t = {table['t_s'].iloc[i]:.3f} s; "
+        f"{int(bad.sum())} such row(s)): {why}"
+    )

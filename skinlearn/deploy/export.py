@@ -10,7 +10,10 @@ The input and output normalisation are inside the graph, exported in eval mode (
 the identity), so one ``nn.LSTM`` becomes one ONNX LSTM node. metadata_props carry the
 features, units, rate, hidden size, the initial state, the dataset's manifest hash and the
 model's metrics. After export: ``onnx.checker``, then step-by-step parity with the torch model
-over a whole held-out session.
+over a whole held-out session of the model's dataset (found from ``metrics.json``: relative to
+the model folder, or its absolute path), or, when that dataset is not found, over
+``SYNTHETIC_STEPS`` synthetic steps around the training inputs' statistics (the report says
+which). The bundle appears only when every check passed.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import tempfile
 import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -30,14 +34,17 @@ from torch import nn
 
 from skinlearn import __version__
 from skinlearn.calibrate.pwm_map import Calibration
-from skinlearn.config import ConfigError, dumps_toml
+from skinlearn.config import ConfigError, dumps_toml, json_safe
 from skinlearn.control.bundle import CALIBRATION_FILE, CONTROLLER_FILE, MODEL_FILE
 from skinlearn.control.config import ControllerConfig
 from skinlearn.control.estimator import OnnxEstimator
+from skinlearn.data.schema import MANIFEST_FILE, manifest_hash
+from skinlearn.data.table import read_dataset
 from skinlearn.train.artifacts import load_metrics, load_model
 from skinlearn.train.model import CurvatureLSTM
 
 PARITY_TOLERANCE_RAD = 1e-5
+SYNTHETIC_STEPS = 2000  # parity steps when the model's dataset is not found
 
 
 class DeployError(ConfigError):
@@ -67,8 +74,8 @@ class DeployReport:
     bundle: Path
     parity_max_rad: float
     parity_steps: int
-    parity_session: str
-    test_rmse_deg: float
+    parity_inputs: str  # what the parity check ran on
+    test_rmse_deg: float | None  # None: the model's dataset had no test split
     hidden: int
     features: tuple[str, ...]
     rate_hz: float
@@ -103,26 +110,73 @@ def export_onnx(model: CurvatureLSTM, path: Path, metadata: dict[str, str]) -> o
     return proto
 
 
-def parity_session(model_dir: Path, metrics: dict[str, Any]) -> tuple[str, np.ndarray]:
-    """A whole held-out session of the model's dataset: its raw inputs, (T, F)."""
-    from skinlearn.train import data as train_data
+def find_dataset(model_dir: Path, metrics: dict[str, Any]) -> tuple[Path | None, list[Path]]:
+    """The model's dataset folder, looked for relative to the model folder (as saved), then at
+    its absolute path, then as recorded relative to the working directory (models saved
+    before the relative path was kept); and every place tried."""
+    tried: list[Path] = []
+    if metrics.get("dataset_from_model"):
+        tried.append(model_dir / str(metrics["dataset_from_model"]))
+    if metrics.get("dataset"):
+        recorded = Path(str(metrics["dataset"]))
+        tried.append(recorded if recorded.is_absolute() else Path.cwd() / recorded)
+    for path in tried:
+        if (path / MANIFEST_FILE).is_file():
+            return path, tried
+    return None, tried
 
-    dataset = Path(str(metrics.get("dataset", "")))
-    if not dataset.exists():
-        raise DeployError(f"{model_dir}: its dataset {dataset} is gone; parity needs a session")
-    table, _ = train_data.load(dataset)
-    features = tuple(json.loads((model_dir / "config.json").read_text())["features"])
+
+def parity_session(
+    model_dir: Path, metrics: dict[str, Any], model: CurvatureLSTM, features: tuple[str, ...]
+) -> tuple[str, np.ndarray]:
+    """Raw inputs (T, F) for the parity check and what they are: a whole held-out (test,
+    else β) session of the model's dataset; when the dataset is not found,
+    ``SYNTHETIC_STEPS`` synthetic steps around the model's training input statistics."""
+    dataset, tried = find_dataset(model_dir, metrics)
+    if dataset is None:
+        where = " or ".join(str(p) for p in tried) or "nowhere (metrics.json names none)"
+        return (
+            f"{SYNTHETIC_STEPS} synthetic steps (dataset not found at {where})",
+            synthetic_inputs(model, features, SYNTHETIC_STEPS),
+        )
+    table, manifest = read_dataset(dataset)
+    if tuple(manifest.features) != features:
+        raise DeployError(
+            f"{dataset}: has features {', '.join(manifest.features)}, the model takes "
+            f"{', '.join(features)}: not the model's dataset"
+        )
     for split in ("test", "beta"):
         sel = table[table["split"] == split]
         if len(sel):
             session = str(sel["session"].iloc[0])
             rows = sel[sel["session"] == session]
-            return session, rows.loc[:, list(features)].to_numpy(np.float32)
+            label = f"{split} session {session} of {dataset}"
+            if metrics.get("manifest_sha256") not in (None, manifest_hash(dataset)):
+                label += " (rebuilt since training: its manifest differs)"
+            return label, rows.loc[:, list(features)].to_numpy(np.float32)
     raise DeployError(f"{dataset}: no test or β session for the parity check")
 
 
+def synthetic_inputs(model: CurvatureLSTM, features: tuple[str, ...], steps: int) -> np.ndarray:
+    """``steps`` rows of slowly varying inputs around the training inputs' mean and standard
+    deviation (the model's normalisation): per input an AR(1) process
+    :math:`a_t = 0.98\\,a_{t-1} + \\sqrt{1 - 0.98^2}\\,e_t` with unit variance, scaled,
+    shifted and clipped to the input's physical range (duty [0, 1], ADC counts [0, 1023])."""
+    rng = np.random.default_rng(0)
+    phi = 0.98
+    e = rng.standard_normal((steps, len(features)))
+    a = np.empty_like(e)
+    a[0] = e[0]
+    for t in range(1, steps):
+        a[t] = phi * a[t - 1] + math.sqrt(1 - phi**2) * e[t]
+    x = model.in_mean.numpy() + model.in_std.numpy() * a
+    high = np.array([1.0 if f.startswith("pwm") else 1023.0 for f in features])
+    return np.clip(x, 0.0, high).astype(np.float32)
+
+
 def check_parity(model: CurvatureLSTM, onnx_path: Path, inputs: np.ndarray) -> float:
-    """Max |torch step − onnxruntime step| in rad over every tick of ``inputs``."""
+    """Max |torch step − onnxruntime step| in rad over every tick of ``inputs``; inf as soon
+    as either output is not finite (NaN never matches, not even NaN)."""
     est = OnnxEstimator(onnx_path, warmup_steps=0)
     est.reset()
     h, c = model.initial_state(1)
@@ -130,8 +184,10 @@ def check_parity(model: CurvatureLSTM, onnx_path: Path, inputs: np.ndarray) -> f
     with torch.no_grad():
         for row in inputs:
             y_t, (h, c) = model.step(torch.from_numpy(row)[None], (h, c))
-            y_o = est.step(row.tolist())
-            worst = max(worst, abs(float(y_t[0]) - y_o))
+            diff = abs(float(y_t[0]) - est.step(row.tolist()))
+            if not math.isfinite(diff):
+                return math.inf
+            worst = max(worst, diff)
     return worst
 
 
@@ -141,14 +197,24 @@ def deploy(
     out: str | Path,
     controller: ControllerConfig | None = None,
 ) -> DeployReport:
-    """Export ``model_dir``'s best model, check it, and write the bundle folder ``out``."""
+    """Export ``model_dir``'s best model, check it, and write the bundle folder ``out``.
+
+    The bundle is written into a temporary folder beside ``out`` and renamed into place only
+    when every check passed; a failed deploy leaves no bundle behind (and an earlier bundle at
+    ``out`` as it was)."""
     model_dir, out = Path(model_dir), Path(out)
     model, config = load_model(model_dir)
     metrics = load_metrics(model_dir)
     Calibration.load(calibration)  # a bad file fails here, before any work, named
     features = tuple(config["features"])
-    rate = float(metrics["rate_hz"])
+    rate = metrics.get("rate_hz")
+    if isinstance(rate, bool) or not isinstance(rate, int | float) or not 1 <= rate <= 1000:
+        raise DeployError(f"{model_dir / 'metrics.json'}: rate_hz {rate!r} is not a tick rate")
+    rate = float(rate)
+    if out.exists() and not _is_bundle(out):
+        raise DeployError(f"{out}: exists and is not a bundle; choose another --out")
     h0, c0 = model.initial_state(1)
+    test_rmse = metrics.get("test_rmse_deg")
     meta = {
         "features": ",".join(features),
         "units": json.dumps(
@@ -165,36 +231,63 @@ def deploy(
         "dataset": str(metrics.get("dataset_name", "")),
         "dataset_manifest_sha256": str(metrics.get("manifest_sha256", "")),
         "metrics": json.dumps(
-            {
-                k: metrics[k]
-                for k in ("alpha_rmse_deg", "beta_rmse_deg", "test_rmse_deg")
-                if k in metrics
-            }
+            json_safe(
+                {
+                    k: metrics[k]
+                    for k in ("alpha_rmse_deg", "beta_rmse_deg", "test_rmse_deg")
+                    if k in metrics
+                }
+            )
         ),
         "producer": f"skinlearn {__version__}",
     }
-    out.mkdir(parents=True, exist_ok=True)
-    onnx_path = out / MODEL_FILE
-    export_onnx(model, onnx_path, meta)
-    session, inputs = parity_session(model_dir, metrics)
-    worst = check_parity(model, onnx_path, inputs)
-    if not math.isfinite(worst) or worst > PARITY_TOLERANCE_RAD:
-        raise DeployError(
-            f"{onnx_path}: the ONNX model differs from the torch model by {worst:.2e} rad on "
-            f"session {session} (tolerance {PARITY_TOLERANCE_RAD:g})"
+    label, inputs = parity_session(model_dir, metrics, model, features)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    try:
+        onnx_path = partial / MODEL_FILE
+        export_onnx(model, onnx_path, meta)
+        worst = check_parity(model, onnx_path, inputs)
+        if not worst <= PARITY_TOLERANCE_RAD:
+            raise DeployError(
+                f"{model_dir}: the ONNX model differs from the torch model by {worst:.2e} rad "
+                f"on {label} (tolerance {PARITY_TOLERANCE_RAD:g}); no bundle written"
+            )
+        shutil.copyfile(calibration, partial / CALIBRATION_FILE)
+        ctl = replace(controller or ControllerConfig(), rate_hz=rate)
+        (partial / CONTROLLER_FILE).write_text(
+            f"# Controller settings for {model_dir.name}; see docs/control.md.\n" + dumps_toml(ctl)
         )
-    shutil.copyfile(calibration, out / CALIBRATION_FILE)
-    ctl = replace(controller or ControllerConfig(), rate_hz=rate)
-    (out / CONTROLLER_FILE).write_text(
-        f"# Controller settings for {model_dir.name}; see docs/control.md.\n" + dumps_toml(ctl)
-    )
+        _move_into_place(partial, out)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
     return DeployReport(
         out,
         worst,
         len(inputs),
-        session,
-        float(metrics.get("test_rmse_deg", math.nan)),
+        label,
+        float(test_rmse) if isinstance(test_rmse, int | float) else None,
         model.hidden,
         features,
         rate,
     )
+
+
+BUNDLE_FILES = (MODEL_FILE, CALIBRATION_FILE, CONTROLLER_FILE)
+
+
+def _is_bundle(folder: Path) -> bool:
+    """An earlier bundle (or an empty folder) that a new deploy may replace."""
+    return folder.is_dir() and all(p.name in BUNDLE_FILES for p in folder.iterdir())
+
+
+def _move_into_place(partial: Path, out: Path) -> None:
+    """Rename the finished bundle to ``out``, replacing an earlier bundle there."""
+    if not out.exists():
+        partial.rename(out)
+        return
+    old = partial.with_suffix(".old")
+    out.rename(old)
+    partial.rename(out)
+    shutil.rmtree(old, ignore_errors=True)

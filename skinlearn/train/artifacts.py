@@ -9,7 +9,8 @@ last.pt             the state_dict at the last iteration (kept apart from the be
 config.json         the TrainConfig, the model's shape and its input features
 normalisation.json  the train-split input and target statistics (also in weights.pt)
 metrics.json        α, β, train and test RMSE (degrees), baselines, iterations, wall time,
-                    the dataset manifest's SHA-256
+                    the dataset (absolute and relative to the model folder) and its
+                    manifest's SHA-256
 history.json        every α validation and the training loss of every iteration
 loss_curve.png      training loss and α RMSE against iteration
 prediction.png      raw strain, actuation, prediction vs truth (the paper's figure layout)
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -27,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from skinlearn.config import json_safe
 from skinlearn.train import TrainError
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.data import Block, Normalisation
@@ -41,21 +44,40 @@ LOSS_PNG, PREDICTION_PNG = "loss_curve.png", "prediction.png"
 FORMAT_VERSION = 1
 
 
-def _json_safe(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_json_safe(x) for x in v]
-    return v
+def nonfinite(state: dict[str, torch.Tensor]) -> str | None:
+    """The name of the first tensor of ``state`` holding a NaN or an infinity (None: none)."""
+    for name, tensor in state.items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            return name
+    return None
 
 
 def save(folder: str | Path, result: TrainResult) -> Path:
-    """Write every artifact of ``result`` into ``folder`` (created if needed)."""
+    """Write every artifact of ``result`` into ``folder`` (created if needed). A model whose
+    weights or training losses are not finite is refused (nothing is written).
+
+    metrics.json records the dataset twice: ``dataset`` as an absolute path and
+    ``dataset_from_model`` relative to ``folder``, so that the dataset is found again from
+    any working directory, and after model and data moved together."""
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     model = result.model
+    for what, state in (("weights", model.state_dict()), ("last weights", result.last_state)):
+        bad = nonfinite(state)
+        if bad is not None:
+            raise TrainError(f"{folder}: not saved: the {what} hold NaN or inf ({bad})")
+    bad_loss = next((i for i, v in enumerate(result.losses) if not math.isfinite(v)), None)
+    if bad_loss is not None:
+        raise TrainError(
+            f"{folder}: not saved: the training loss is {result.losses[bad_loss]} at "
+            f"iteration {bad_loss + 1}"
+        )
+    folder.mkdir(parents=True, exist_ok=True)
+    dataset = Path(result.metrics["dataset"]).resolve()
+    metrics = {
+        **result.metrics,
+        "dataset": str(dataset),
+        "dataset_from_model": os.path.relpath(dataset, folder.resolve()),
+    }
     torch.save(model.state_dict(), folder / WEIGHTS)
     torch.save(result.last_state, folder / LAST)
     config = {
@@ -66,12 +88,12 @@ def save(folder: str | Path, result: TrainResult) -> Path:
     }
     (folder / CONFIG).write_text(json.dumps(config, indent=2) + "\n")
     (folder / NORMALISATION).write_text(result.normalisation.to_json() + "\n")
-    (folder / METRICS).write_text(json.dumps(_json_safe(result.metrics), indent=2) + "\n")
+    (folder / METRICS).write_text(json.dumps(json_safe(metrics), indent=2) + "\n")
     history = {
         "validations": [asdict(v) for v in result.history],
         "loss": result.losses,
     }
-    (folder / HISTORY).write_text(json.dumps(_json_safe(history)) + "\n")
+    (folder / HISTORY).write_text(json.dumps(json_safe(history)) + "\n")
     plot_loss(result, folder / LOSS_PNG)
     split = "test" if result.blocks.get("test") else "beta"
     block, pred = result.blocks[split][0], result.predictions[split][0]
@@ -108,6 +130,9 @@ def load_model(folder: str | Path) -> tuple[CurvatureLSTM, dict[str, Any]]:
         model.load_state_dict(state)
     except Exception as e:  # unpickling and shape errors come in several types
         raise TrainError(f"{folder / WEIGHTS}: cannot load ({e})") from e
+    bad = nonfinite(state)
+    if bad is not None:
+        raise TrainError(f"{folder / WEIGHTS}: {bad} holds NaN or inf: not a usable model")
     model.eval()
     return model, config
 
@@ -122,7 +147,15 @@ def load_normalisation(folder: str | Path) -> Normalisation:
 
 
 def load_metrics(folder: str | Path) -> dict[str, Any]:
-    result: dict[str, Any] = json.loads((Path(folder) / METRICS).read_text())
+    path = Path(folder) / METRICS
+    try:
+        result = json.loads(path.read_text())
+    except FileNotFoundError as e:
+        raise TrainError(f"{path}: missing (is {folder} a model saved by skinlearn?)") from e
+    except json.JSONDecodeError as e:
+        raise TrainError(f"{path}: not JSON ({e})") from e
+    if not isinstance(result, dict):
+        raise TrainError(f"{path}: not a skinlearn metrics file")
     return result
 
 

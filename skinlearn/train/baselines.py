@@ -4,7 +4,8 @@ same way the LSTM's hidden size is:
 - **static polynomial**: curvature = polynomial of the *current* inputs (PWM, raw strain),
   degree 1–5; it cannot represent hysteresis, relaxation or actuator lag.
 - **lagged ridge (NARX-style)**: curvature = polynomial of the inputs at a few past times
-  (``LAG_TIMES_S``, 0 to 0.8 s: the pneumatic and bending time constants), degree 1–3 (higher
+  (``LAG_TIMES_S``, 0 to 0.8 s: the pneumatic and bending time constants, each rounded to the
+  nearest row; times that round to the same row count once), degree 1–3 (higher
   degrees are skipped when the expansion would exceed ``MAX_FEATURES`` columns). It uses no
   past *outputs*: at deployment there is no measured curvature to feed back, so this is the
   input-only (NFIR) form of NARX.
@@ -123,10 +124,22 @@ def fit_select(
     )
 
 
+def lag_rows(rate_hz: float) -> tuple[int, ...]:
+    """The distinct row delays nearest to ``LAG_TIMES_S`` at ``rate_hz`` (at a low rate several
+    lag times round to the same row: 0 and 0.05 s are both row 0 at 10 Hz)."""
+    return tuple(sorted({round(t * rate_hz) for t in LAG_TIMES_S}))
+
+
+def describe_lags(lags: tuple[int, ...], rate_hz: float) -> str:
+    """``"5 lags (0, 1, 2, 4, 8 rows) to 0.8 s"``: what the model really sees."""
+    rows = ", ".join(str(d) for d in lags)
+    return f"{len(lags)} lags ({rows} rows) to {max(lags) / rate_hz:.3g} s"
+
+
 def run_baselines(split: dict[str, list[Block]], rate_hz: float) -> list[BaselineResult]:
     """Both baselines on the blocks of a dataset (keys train, alpha, beta and maybe test)."""
     n = split["train"][0].x.shape[1]
-    lags = tuple(sorted({round(t * rate_hz) for t in LAG_TIMES_S}))
+    lags = lag_rows(rate_hz)
     static = fit_select(
         "static polynomial",
         split,
@@ -141,6 +154,6 @@ def run_baselines(split: dict[str, list[Block]], rate_hz: float) -> list[Baselin
         lambda x: lag(x, lags),
         n * len(lags),
         NARX_DEGREES,
-        lambda d: f"degree {d}, {len(LAG_TIMES_S)} lags to {max(LAG_TIMES_S):g} s",
+        lambda d: f"degree {d}, {describe_lags(lags, rate_hz)}",
     )
     return [static, narx]

@@ -25,7 +25,8 @@ paper's recipe as MATLAB ran it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import math
+from dataclasses import dataclass, fields, replace
 from typing import Any, Literal
 
 Mode = Literal["tbptt", "matlab"]
@@ -128,6 +129,10 @@ class TrainConfig:
     threads: int = 1
 
     def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"{f.name} must be a finite number, got {value}")
         positive = ("hidden", "window", "batch", "val_every", "patience", "max_epochs", "threads")
         for name in positive:
             if getattr(self, name) < 1:
