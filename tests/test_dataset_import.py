@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import scipy.io
+from installed_cli import error_line, skinlearn
 
 from skinlearn.data.importer import ImportSettings, ImportTableError, import_tables, parse_map
 from skinlearn.data.schema import FEATURES_BI, FEATURES_UNI
@@ -200,3 +201,52 @@ def test_unreadable_files(tmp_path: Path) -> None:
         import_tables([tmp_path / "p.parquet"], tmp_path / "ds", settings())
     with pytest.raises(ImportTableError, match="no such file"):
         import_tables([tmp_path / "none.csv"], tmp_path / "ds", settings())
+
+
+# -- through the installed command (issue 13: defects 7 and 10) ------------------------------
+
+CLI_MAP = ["--map", "t_s=Time,pwm_a=PWM1,skin_a=Strain1,curvature_deg=Angle", "--rate", "50",
+           "--pwm-scale", "100"]  # fmt: skip
+
+
+def test_cli_refuses_an_infinite_skin_value_by_name(tmp_path: Path) -> None:
+    src = lab_table()
+    src["Strain1"] = src["Strain1"].astype(float)
+    src.loc[5, "Strain1"] = np.inf
+    src.to_csv(tmp_path / "run1.csv", index=False)
+    proc = skinlearn("dataset", "import", tmp_path / "run1.csv", *CLI_MAP, "--out", tmp_path / "d")
+    line = error_line(proc)
+    assert "run1.csv" in line and "'Strain1' (skin_a)" in line and "row 6" in line
+    assert "inf" in line
+    assert not (tmp_path / "d").exists()
+
+
+def test_cli_bi_features_need_pwm_b(tmp_path: Path) -> None:
+    src = lab_table()
+    src["Strain2"] = src["Strain1"] + 10
+    src.to_csv(tmp_path / "run1.csv", index=False)
+    proc = skinlearn(
+        "dataset", "import", tmp_path / "run1.csv", *CLI_MAP, "--map", "skin_b=Strain2",
+        "--features", "bi", "--out", tmp_path / "d",
+    )  # fmt: skip
+    line = error_line(proc)
+    assert "--features bi needs pwm_b" in line and "--map pwm_b=FIELD" in line
+    assert not (tmp_path / "d").exists()
+
+
+def test_cli_warns_once_when_a_mapped_skin_b_is_not_a_feature(tmp_path: Path) -> None:
+    src = lab_table()
+    src["Strain2"] = src["Strain1"] + 10
+    src.to_csv(tmp_path / "run1.csv", index=False)
+    proc = skinlearn(
+        "dataset", "import", tmp_path / "run1.csv", *CLI_MAP, "--map", "skin_b=Strain2",
+        "--features", "uni", "--out", tmp_path / "d",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    warnings = [ln for ln in proc.stderr.splitlines() if "warning" in ln]
+    assert len(warnings) == 1, proc.stderr
+    assert "skin_b (Strain2)" in warnings[0] and "--features uni" in warnings[0]
+    table, manifest = read_dataset(tmp_path / "d")
+    assert manifest.features == FEATURES_UNI
+    np.testing.assert_array_equal(table["skin_b"], (src["Strain2"]).astype(np.float32))
+    assert manifest.settings["warnings"] == [warnings[0].split("warning: ", 1)[1]]
