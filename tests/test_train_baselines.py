@@ -62,3 +62,13 @@ def test_baselines_on_bidirectional_twin_data(kind: str) -> None:
     static, narx = run_baselines(split, manifest.rate_hz)
     assert narx.setting.startswith("degree 2")  # degree 3 of 24 lagged inputs is too wide
     assert static.test_rmse_deg is not None and static.test_rmse_deg < 5.0
+
+
+def test_lagged_ridge_label_counts_the_distinct_lags() -> None:
+    """At 10 Hz the lag times 0 and 0.05 s are both row 0: five lags, not six (issue 13)."""
+    rng = np.random.default_rng(1)
+    split = {s: [synthetic(s, 400, rng)] for s in ("train", "alpha", "beta", "test")}
+    _, narx = run_baselines(split, rate_hz=10.0)
+    assert narx.setting.endswith(", 5 lags (0, 1, 2, 4, 8 rows) to 0.8 s"), narx.setting
+    _, narx = run_baselines(split, rate_hz=85.0)
+    assert narx.setting.endswith(", 6 lags (0, 4, 8, 17, 34, 68 rows) to 0.8 s"), narx.setting

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from installed_cli import skinlearn
 from twin_data import small
 from typer.testing import CliRunner
 
@@ -69,3 +70,31 @@ def test_library_error_is_one_line_and_exit_1(tmp_path: Path) -> None:
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "weights.pt: missing" in lines[0]
+
+
+def test_train_and_evaluate_print_one_json_result(tmp_path: Path) -> None:
+    """``--json``: one machine-readable object on stdout and nothing else (progress and
+    notes on stderr), through the installed command."""
+    out = tmp_path / "m"
+    proc = skinlearn("train", "--data", small(), "--hidden", "4", "--out", out, "--json", *FAST)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert len(lines) == 1
+    result = json.loads(lines[0])
+    m = json.loads((out / "metrics.json").read_text())
+    assert result["model"] == str(out) and result["chosen_hidden"] == m["chosen_hidden"]
+    assert [c["hidden"] for c in result["candidates"]] == [4]
+    chosen = result["candidates"][0]
+    assert chosen["beta_rmse_deg"] == m["beta_rmse_deg"]
+    assert chosen["test_rmse_deg"] == m["test_rmse_deg"]
+    assert [b["name"] for b in result["baselines"]] == ["static polynomial", "lagged ridge (NARX)"]
+
+    png = tmp_path / "e.png"
+    proc = skinlearn("evaluate", out, small(), "--json", "--plot", png)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert len(lines) == 1
+    ev = json.loads(lines[0])
+    assert ev["split"] == "test" and ev["plot"] == str(png) and png.exists()
+    assert abs(ev["rmse_deg"] - m["test_rmse_deg"]) < 1e-3
+    assert ev["valid_rows"] <= ev["rows"] and ev["max_difference_deg"] < 1e-3
