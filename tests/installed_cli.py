@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -10,9 +11,15 @@ SKINLEARN = Path(sys.executable).parent / "skinlearn"
 
 
 def skinlearn(*args: str | Path, cwd: str | Path | None = None) -> subprocess.CompletedProcess[str]:
-    """Run ``skinlearn ARGS`` and capture its output (never raises on a non-zero exit)."""
+    """Run ``skinlearn ARGS`` and capture its output (never raises on a non-zero exit). Tables
+    are printed 300 columns wide, so that a test can find a long cell on one line."""
     return subprocess.run(
-        [str(SKINLEARN), *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=600
+        [str(SKINLEARN), *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=600,
+        env={**os.environ, "COLUMNS": "300"},
     )
 
 

@@ -25,11 +25,15 @@ def deploy_cmd(
     ] = None,
 ) -> None:
     """Export to single-step ONNX, check it, verify parity with torch, write the bundle."""
+    from skinlearn.calibrate.pwm_map import Calibration
     from skinlearn.control.config import ControllerConfig
+
+    # the two small files first: a bad one is named before torch and onnx are even loaded
+    ctl = ControllerConfig.load(controller) if controller is not None else None
+    Calibration.load(calibration)
     from skinlearn.deploy.export import PARITY_TOLERANCE_RAD, deploy
 
     target = out or model.parent / f"{model.name}-bundle"
-    ctl = ControllerConfig.load(controller) if controller is not None else None
     with console.status(f"exporting {model} and checking parity"):
         rep = deploy(model, calibration, target, ctl)
     t = Table(title=f"bundle {rep.bundle}")

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import tempfile
 import warnings
@@ -116,7 +117,7 @@ def find_dataset(model_dir: Path, metrics: dict[str, Any]) -> tuple[Path | None,
     before the relative path was kept); and every place tried."""
     tried: list[Path] = []
     if metrics.get("dataset_from_model"):
-        tried.append(model_dir / str(metrics["dataset_from_model"]))
+        tried.append(Path(os.path.normpath(model_dir / str(metrics["dataset_from_model"]))))
     if metrics.get("dataset"):
         recorded = Path(str(metrics["dataset"]))
         tried.append(recorded if recorded.is_absolute() else Path.cwd() / recorded)
