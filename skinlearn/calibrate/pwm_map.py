@@ -193,7 +193,9 @@ class Calibration:
             data = json.loads(path.read_text(), parse_constant=_Token)
         except FileNotFoundError as e:
             raise ConfigError(f"{path}: no such file") from e
-        except json.JSONDecodeError as e:
+        except OSError as e:
+            raise ConfigError(f"{path}: cannot be read ({e.strerror})") from e
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise ConfigError(f"{path}: not JSON ({e})") from e
         where = str(path)
         try:
