@@ -209,5 +209,24 @@ def load_toml(cls: type[T], path: str | Path, table: str | None = None) -> T:
     return from_dict(cls, data, where)
 
 
+def json_safe(v: Any) -> Any:
+    """``v`` as plain JSON data: dataclasses become objects, paths strings, tuples lists,
+    numpy values Python ones, and every NaN or infinite float None (JSON's null),
+    recursively: plain JSON has no NaN."""
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return {f.name: json_safe(getattr(v, f.name)) for f in dataclasses.fields(v)}
+    if isinstance(v, dict):
+        return {str(k): json_safe(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [json_safe(x) for x in v]
+    if isinstance(v, Path):
+        return str(v)
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if hasattr(v, "tolist"):  # numpy scalars and arrays
+        return json_safe(v.tolist())
+    return v
+
+
 def dumps_toml(obj: Any) -> str:
     return tomli_w.dumps(to_dict(obj))

@@ -14,7 +14,7 @@ import typer
 from rich.console import Console
 
 from skinlearn.calibrate import CalibrationError
-from skinlearn.config import ConfigError, Range, field_range
+from skinlearn.config import ConfigError, Range, field_range, json_safe
 from skinlearn.data.schema import DatasetError
 from skinlearn.record.inspect import SessionFileError
 from skinlearn.record.patterns import PatternConfig
@@ -139,27 +139,10 @@ JsonOpt = Annotated[
 ]
 
 
-def plain(obj: Any) -> Any:
-    """``obj`` as JSON-ready data: dataclasses become objects, paths strings, tuples lists,
-    NaN and ±inf null (JSON has no such numbers)."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, dict):
-        return {str(k): plain(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [plain(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if hasattr(obj, "tolist"):  # numpy scalars and arrays
-        return plain(obj.tolist())
-    return obj
-
-
 def print_json(obj: Any) -> None:
-    """Write ``obj`` (see :func:`plain`) to stdout as one line of strict JSON."""
-    sys.stdout.write(json.dumps(plain(obj), allow_nan=False) + "\n")
+    """Write ``obj`` (see :func:`skinlearn.config.json_safe`) to stdout as one line of strict
+    JSON."""
+    sys.stdout.write(json.dumps(json_safe(obj), allow_nan=False) + "\n")
     sys.stdout.flush()
 
 

@@ -25,11 +25,15 @@ def deploy_cmd(
     ] = None,
 ) -> None:
     """Export to single-step ONNX, check it, verify parity with torch, write the bundle."""
+    from skinlearn.calibrate.pwm_map import Calibration
     from skinlearn.control.config import ControllerConfig
+
+    # the two small files first: a bad one is named before torch and onnx are even loaded
+    ctl = ControllerConfig.load(controller) if controller is not None else None
+    Calibration.load(calibration)
     from skinlearn.deploy.export import PARITY_TOLERANCE_RAD, deploy
 
     target = out or model.parent / f"{model.name}-bundle"
-    ctl = ControllerConfig.load(controller) if controller is not None else None
     with console.status(f"exporting {model} and checking parity"):
         rep = deploy(model, calibration, target, ctl)
     t = Table(title=f"bundle {rep.bundle}")
@@ -41,9 +45,11 @@ def deploy_cmd(
     t.add_row(
         "parity, torch vs onnxruntime",
         f"{rep.parity_max_rad:.2e} rad max over {rep.parity_steps} steps "
-        f"(session {rep.parity_session}; limit {PARITY_TOLERANCE_RAD:g})",
+        f"(limit {PARITY_TOLERANCE_RAD:g})",
     )
-    t.add_row("test RMSE (training)", f"{rep.test_rmse_deg:.3f}°")
+    t.add_row("parity inputs", rep.parity_inputs)
+    test = "— (no test split)" if rep.test_rmse_deg is None else f"{rep.test_rmse_deg:.3f}°"
+    t.add_row("test RMSE (training)", test)
     t.add_row("files", "model.onnx, calibration.json, controller.toml")
     console.print(t)
     console.print(escape(f"run it: skinlearn run {rep.bundle} --trajectory uni-low"))
