@@ -105,3 +105,23 @@ def test_no_import_cycles() -> None:
     for m in sorted(top):
         if m not in state:
             visit(m, [m])
+
+
+def test_train_has_no_import_cycle_even_through_late_imports() -> None:
+    """train/ reads as a chain (config → data → model → score → loop → … → sweep): no module
+    imports, at any depth of its body, one that imports it back."""
+    train = {m: {n for n in GRAPH[m] if n.startswith("skinlearn.train.")}
+             for m in MODULES if m.startswith("skinlearn.train.")}  # fmt: skip
+    for m, deps in train.items():
+        for n in deps:
+            assert m not in _reach(train, n), f"{m} ⇄ {n}"
+
+
+def _reach(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        for n in graph.get(todo.pop(), ()):
+            if n not in seen:
+                seen.add(n)
+                todo.append(n)
+    return seen
