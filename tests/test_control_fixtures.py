@@ -158,7 +158,8 @@ class FakeRig(Rig):
         return []
 
     def ground_truth(self) -> dict[str, float | list[float]]:
-        return {"curvature_rad": self.truth_q}
+        return {"curvature_rad": self.truth_q, "rate_rad_s": 0.0, "pressure_kpa": [0.0, 0.0],
+                "torque_nm": 0.0}  # fmt: skip
 
 
 class ScriptedEstimator:

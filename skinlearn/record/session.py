@@ -485,8 +485,7 @@ class Session:
                     )
                 t += round(self.period_ns / 4)
                 rig.wait_until(t)
-            if self.log is not None and (tk.skins or tk.mocaps):
-                self._log_frames_only()
+            self.log_pending()
         self.t0_ns = rig.now_ns()
         self.health.start(self.t0_ns)
         self.event(self.t0_ns, "start", f"{self.stats.planned_ticks} ticks at {cfg.rate_hz:g} Hz")
@@ -527,7 +526,7 @@ class Session:
         tk.truth = rig.ground_truth()
         duty = policy.command(tk)
         if duty is None:
-            self._log_frames_only()
+            self.log_pending()
             return False
         sent = rig.set_pwm(duty)
         c1 = time.perf_counter_ns()
@@ -611,10 +610,11 @@ class Session:
                 k,
             )
 
-    def _log_frames_only(self) -> None:
-        """Log the frames taken without a command (before tick 0, or at the last tick)."""
+    def log_pending(self) -> None:
+        """Log the frames and events taken without a command: before tick 0, at the tick that
+        ended the session, or the one a fault or a signal cut short."""
         tk = self.tick_state
-        if self.log is not None:
+        if self.log is not None and (tk.skins or tk.mocaps or tk.events):
             self.log.put(_messages, (
                 tk.k, 0, tk.now_ns, 0, tk.skins, tk.mocaps, self._bodies, None, -1, -1, None,
                 tk.events, None,
@@ -743,6 +743,7 @@ def run_session(
             shield()
             if st.ended == "running":  # an unexpected exception is on its way out
                 st.ended = "error"
+            session.log_pending()  # the frames the last tick took: nothing recorded is lost
             session.vent()
             t_end = rig.now_ns()
             with contextlib.suppress(RigError):
