@@ -11,17 +11,24 @@ Three kinds, chosen by :func:`parse_trajectory`:
   bi-high     :math:`(\pi/6)\sin(\pi t/4)`
   ==========  =========================================
 
+- a **CSV file** with a header, a ``t_s`` column and one of ``q_deg`` / ``q_rad``, interpolated
+  by scipy's natural cubic spline (continuous :math:`\ddot q_d`; :math:`\ddot q_d = 0` at the
+  ends), which also gives the derivatives;
+
 - an **expression** of ``t`` in radians, e.g. ``0.3*sin(pi*t/5) + 10*deg``. The grammar is
   numbers, ``t``, ``pi``, ``deg`` (= π/180), ``+ - * / **``, unary ``-``/``+``, parentheses and
-  the functions ``sin cos tan exp sqrt abs`` of one argument. It is parsed with :mod:`ast`
-  into a small expression tree — nothing is ever evaluated by Python — and differentiated
-  symbolically, so :math:`\dot q_d` and :math:`\ddot q_d` are exact;
-
-- a **CSV file** with a header, a ``t_s`` column and one of ``q_deg`` / ``q_rad``, interpolated
-  by a natural cubic spline (continuous :math:`\ddot q_d`; zero curvature at the ends).
+  the functions ``sin cos tan exp sqrt abs`` of one argument. It is parsed with :mod:`ast` and
+  checked against that allow-list; nothing is ever evaluated by Python — the tree is turned into
+  numpy operations on an array of times. The expression is sampled every
+  :data:`GRID_STEP_S` over the times asked for and takes the CSV's path: a cubic spline
+  (not-a-knot ends, since the expression is known there) gives :math:`\dot q_d` and
+  :math:`\ddot q_d`. For ``pi/6*sin(pi*t/4)`` tabulated at 85 Hz over 30 s the largest errors
+  are 3e-15 rad in :math:`q_d`, 1.2e-11 rad/s in :math:`\dot q_d` and 1.8e-8 rad/s² in
+  :math:`\ddot q_d` (``tests/test_control_trajectory.py`` measures them).
 
 Every kind evaluates on arrays of times (:meth:`Trajectory.sample`): the runner tabulates the
-reference at its tick times before it starts, and refuses a reference that is not finite.
+reference at its tick times before it starts. A non-finite value (a CSV cell, an expression
+outside its domain) is refused with the row or the time where it occurs.
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 from skinlearn.config import ConfigError
 from skinlearn.control.adaptive import Reference
@@ -103,276 +111,128 @@ PAPER_RMSE_DEG: dict[str, tuple[float, float]] = {
 """The paper's (tracking RMSE, estimation RMSE) in degrees, against motion capture."""
 
 
-# -- expressions ---------------------------------------------------------------------------------
-class Expr:
-    """A node of an expression tree in ``t``."""
+# -- splines: CSV files, and sampled expressions -----------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Spline(Trajectory):
+    """A cubic spline through samples ``(t, q)`` (scipy's ``CubicSpline``), held at its ends."""
 
-    def eval(self, t: Array) -> Array:
-        raise NotImplementedError
+    name: str
+    spline: CubicSpline
+    default_duration_s: float | None = None
 
-    def diff(self) -> Expr:
-        raise NotImplementedError
+    @property
+    def end_s(self) -> float:
+        return float(self.spline.x[-1])
 
-
-@dataclass(frozen=True)
-class Const(Expr):
-    value: float
-
-    def eval(self, t: Array) -> Array:
-        return np.full_like(t, self.value)
-
-    def diff(self) -> Expr:
-        return ZERO
-
-    def __str__(self) -> str:
-        return repr(self.value)
+    def sample(self, t_s: Array) -> tuple[Array, Array, Array]:
+        s = self.spline
+        x = np.clip(np.asarray(t_s, dtype=float), s.x[0], s.x[-1])
+        return s(x), s(x, 1), s(x, 2)
 
 
-@dataclass(frozen=True)
-class Time(Expr):
-    def eval(self, t: Array) -> Array:
-        return t
+def load_csv(path: str | Path) -> Spline:
+    """A natural cubic spline through a CSV file's ``t_s`` and ``q_deg`` or ``q_rad`` columns.
 
-    def diff(self) -> Expr:
-        return ONE
-
-    def __str__(self) -> str:
-        return "t"
-
-
-ZERO, ONE, TWO = Const(0.0), Const(1.0), Const(2.0)
-
-
-def _fold(op: Callable[..., float], *args: float) -> Const:
+    Times must start at or before 0 and increase strictly; values must be finite numbers."""
+    path = Path(path)
     try:
-        value = op(*args)
-    except (OverflowError, ZeroDivisionError, ValueError) as e:
-        raise TrajectoryError(f"expression: a constant part cannot be evaluated ({e})") from e
-    if isinstance(value, complex) or not math.isfinite(value):
-        raise TrajectoryError("expression: a constant part is not a finite real number")
-    return Const(float(value))
+        with path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            cols = [c.strip() for c in (reader.fieldnames or [])]
+            units = [c for c in ("q_deg", "q_rad") if c in cols]
+            if "t_s" not in cols or len(units) != 1:
+                raise TrajectoryError(
+                    f"{path}: need a 't_s' column and exactly one of 'q_deg' or 'q_rad' "
+                    f"(found: {', '.join(cols) or 'no header'})"
+                )
+            reader.fieldnames = cols
+            rows: list[tuple[float, float]] = []
+            for line, row in enumerate(reader, start=2):
+                values = []
+                for col in ("t_s", units[0]):
+                    try:
+                        values.append(float(row[col]))
+                    except (TypeError, ValueError):
+                        raise TrajectoryError(
+                            f"{path}:{line}: {col} {row[col]!r} is not a number"
+                        ) from None
+                    if not math.isfinite(values[-1]):
+                        raise TrajectoryError(f"{path}:{line}: {col} {row[col]!r} is not finite")
+                if rows and values[0] <= rows[-1][0]:
+                    raise TrajectoryError(f"{path}:{line}: t_s must increase strictly")
+                rows.append((values[0], values[1]))
+    except FileNotFoundError as e:
+        raise TrajectoryError(f"{path}: no such file") from e
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise TrajectoryError(f"{path}: not a CSV text file ({e})") from e
+    if len(rows) < 2:
+        raise TrajectoryError(f"{path}: need at least two rows")
+    t, q = np.asarray(rows).T
+    if t[0] > 0:
+        raise TrajectoryError(f"{path}: t_s must start at 0 (or before); it starts at {t[0]:g}")
+    if units[0] == "q_deg":
+        q = np.radians(q)
+    spline = CubicSpline(t, q, bc_type="natural")
+    return Spline(str(path), spline, default_duration_s=float(t[-1]))
 
 
-def add(a: Expr, b: Expr) -> Expr:
-    if isinstance(a, Const) and isinstance(b, Const):
-        return _fold(lambda x, y: x + y, a.value, b.value)
-    if a == ZERO:
-        return b
-    if b == ZERO:
-        return a
-    return Bin("+", a, b)
-
-
-def sub(a: Expr, b: Expr) -> Expr:
-    if isinstance(a, Const) and isinstance(b, Const):
-        return _fold(lambda x, y: x - y, a.value, b.value)
-    if b == ZERO:
-        return a
-    if a == ZERO:
-        return neg(b)
-    return Bin("-", a, b)
-
-
-def mul(a: Expr, b: Expr) -> Expr:
-    if isinstance(a, Const) and isinstance(b, Const):
-        return _fold(lambda x, y: x * y, a.value, b.value)
-    if a == ZERO or b == ZERO:
-        return ZERO
-    if a == ONE:
-        return b
-    if b == ONE:
-        return a
-    return Bin("*", a, b)
-
-
-def div(a: Expr, b: Expr) -> Expr:
-    if b == ZERO:
-        raise TrajectoryError("expression: division by zero")
-    if isinstance(a, Const) and isinstance(b, Const):
-        return _fold(lambda x, y: x / y, a.value, b.value)
-    if a == ZERO:
-        return ZERO
-    if b == ONE:
-        return a
-    return Bin("/", a, b)
-
-
-def power(a: Expr, b: Expr) -> Expr:
-    if isinstance(a, Const) and isinstance(b, Const):
-        return _fold(lambda x, y: x**y, a.value, b.value)
-    if b == ZERO:
-        return ONE
-    if b == ONE:
-        return a
-    return Bin("**", a, b)
-
-
-def neg(a: Expr) -> Expr:
-    if isinstance(a, Const):
-        return Const(-a.value)
-    if isinstance(a, Neg):
-        return a.arg
-    return Neg(a)
-
-
-@dataclass(frozen=True)
-class Neg(Expr):
-    arg: Expr
-
-    def eval(self, t: Array) -> Array:
-        return -self.arg.eval(t)
-
-    def diff(self) -> Expr:
-        return neg(self.arg.diff())
-
-    def __str__(self) -> str:
-        return f"(-{self.arg})"
-
-
-@dataclass(frozen=True)
-class Bin(Expr):
-    op: str
-    a: Expr
-    b: Expr
-
-    def eval(self, t: Array) -> Array:
-        x, y = self.a.eval(t), self.b.eval(t)
-        if self.op == "+":
-            return x + y
-        if self.op == "-":
-            return x - y
-        if self.op == "*":
-            return x * y
-        if self.op == "/":
-            return x / y
-        return np.power(x, y)
-
-    def diff(self) -> Expr:
-        a, b, op = self.a, self.b, self.op
-        da, db = a.diff(), b.diff()
-        if op == "+":
-            return add(da, db)
-        if op == "-":
-            return sub(da, db)
-        if op == "*":
-            return add(mul(da, b), mul(a, db))
-        if op == "/":
-            return div(sub(mul(da, b), mul(a, db)), power(b, TWO))
-        # a ** b
-        if isinstance(b, Const):
-            return mul(mul(b, power(a, Const(b.value - 1.0))), da)
-        if isinstance(a, Const):
-            if a.value <= 0:
-                raise TrajectoryError("expression: c**f(t) needs a positive base c")
-            return mul(mul(self, Const(math.log(a.value))), db)
-        return mul(self, add(mul(db, call("log", a)), div(mul(b, da), a)))
-
-    def __str__(self) -> str:
-        return f"({self.a} {self.op} {self.b})"
-
-
-_NUMPY_FUNCS: dict[str, Callable[[Array], Array]] = {
+# -- expressions ---------------------------------------------------------------------------------
+FUNCTIONS: dict[str, Callable[[Array], Array]] = {
     "sin": np.sin,
     "cos": np.cos,
     "tan": np.tan,
     "exp": np.exp,
     "sqrt": np.sqrt,
     "abs": np.abs,
-    "log": np.log,  # only in derivatives
-    "sign": np.sign,  # only in derivatives
 }
-FUNCTIONS = ("sin", "cos", "tan", "exp", "sqrt", "abs")
 """The functions an expression may call."""
-NAMES = {"t": None, "pi": math.pi, "deg": math.pi / 180}
-"""The names an expression may use (``t`` is time in s; ``deg`` converts degrees to rad)."""
-
-
-def _sign(x: float) -> float:
-    return math.copysign(1.0, x) if x else 0.0
-
-
-_MATH_FUNCS: dict[str, Callable[[float], float]] = {
-    "sin": math.sin,
-    "cos": math.cos,
-    "tan": math.tan,
-    "exp": math.exp,
-    "sqrt": math.sqrt,
-    "abs": abs,
-    "log": math.log,
-    "sign": _sign,
-}
-
-
-def call(fn: str, arg: Expr) -> Expr:
-    if isinstance(arg, Const):
-        return _fold(_MATH_FUNCS[fn], arg.value)
-    return Call(fn, arg)
-
-
-@dataclass(frozen=True)
-class Call(Expr):
-    fn: str
-    arg: Expr
-
-    def eval(self, t: Array) -> Array:
-        return _NUMPY_FUNCS[self.fn](self.arg.eval(t))
-
-    def diff(self) -> Expr:
-        u, du = self.arg, self.arg.diff()
-        if du == ZERO:
-            return ZERO
-        fn = self.fn
-        if fn == "sin":
-            outer: Expr = call("cos", u)
-        elif fn == "cos":
-            outer = neg(call("sin", u))
-        elif fn == "tan":
-            outer = add(ONE, power(self, TWO))
-        elif fn == "exp":
-            outer = self
-        elif fn == "sqrt":
-            outer = div(ONE, mul(TWO, self))
-        elif fn == "abs":
-            outer = call("sign", u)
-        elif fn == "log":
-            outer = div(ONE, u)
-        else:  # sign: piecewise constant
-            return ZERO
-        return mul(outer, du)
-
-    def __str__(self) -> str:
-        return f"{self.fn}({self.arg})"
-
-
-_BINOPS: dict[type[ast.operator], Callable[[Expr, Expr], Expr]] = {
-    ast.Add: add,
-    ast.Sub: sub,
-    ast.Mult: mul,
-    ast.Div: div,
-    ast.Pow: power,
+NAMES = {"pi": math.pi, "deg": math.pi / 180}
+"""The constants an expression may use besides ``t`` (time in s); ``deg`` converts to rad."""
+_OPERATORS: dict[type[ast.AST], Callable[..., Array]] = {
+    ast.Add: np.add,
+    ast.Sub: np.subtract,
+    ast.Mult: np.multiply,
+    ast.Div: np.divide,
+    ast.Pow: np.power,
+    ast.USub: np.negative,
+    ast.UAdd: np.positive,
 }
 _WHAT = {
     ast.Attribute: "attribute access",
     ast.Subscript: "subscripts",
-    ast.Lambda: "lambda",
     ast.Compare: "comparisons",
     ast.BoolOp: "and/or",
     ast.IfExp: "if-else",
-    ast.List: "lists",
-    ast.Tuple: "tuples",
-    ast.Dict: "dicts",
-    ast.Set: "sets",
-    ast.ListComp: "comprehensions",
-    ast.GeneratorExp: "comprehensions",
-    ast.JoinedStr: "strings",
     ast.NamedExpr: "assignment",
-    ast.Starred: "starred arguments",
+    ast.Lambda: "lambda",
 }
 MAX_EXPRESSION_CHARS = 500
+MAX_EXPONENT = 100.0
+"""A constant exponent larger than this in magnitude is refused (no reference needs one)."""
+GRID_STEP_S = 1e-3
+"""An expression is sampled this often (or coarser, to stay within ``MAX_GRID`` samples)."""
+MAX_GRID = 200_001
+
+Value = float | Callable[[Array], Array]
+"""A compiled sub-expression: a constant, or a function of the array of times."""
 
 
-def parse_expression(text: str) -> Expr:
-    """Parse the restricted grammar (module docstring) into an :class:`Expr` tree."""
+def _finite(where: str, value: float) -> float:
+    if not math.isfinite(value):
+        raise TrajectoryError(f"{where}: a constant part is not a finite number")
+    return value
+
+
+def _apply(where: str, op: Callable[..., Array], *args: Value) -> Value:
+    """``op`` of the arguments; folded to a constant when every argument is one."""
+    if all(isinstance(a, float) for a in args):
+        with np.errstate(all="ignore"):
+            return _finite(where, float(op(*args)))
+    return lambda t: op(*(a if isinstance(a, float) else a(t) for a in args))
+
+
+def compile_expression(text: str) -> Callable[[Array], Array]:
+    """Parse the restricted grammar (module docstring) into a function of an array of times."""
     where = f"expression {text!r}"
     if len(text) > MAX_EXPRESSION_CHARS:
         raise TrajectoryError(f"expression: longer than {MAX_EXPRESSION_CHARS} characters")
@@ -383,34 +243,36 @@ def parse_expression(text: str) -> Expr:
     except (RecursionError, MemoryError, ValueError) as e:
         raise TrajectoryError(f"{where}: cannot be parsed ({type(e).__name__})") from e
 
-    def build(node: ast.AST, depth: int = 0) -> Expr:
+    def build(node: ast.AST, depth: int = 0) -> Value:
         if depth > 100:
             raise TrajectoryError(f"{where}: nested too deeply")
         if isinstance(node, ast.Constant):
             v = node.value
             if isinstance(v, bool) or not isinstance(v, int | float):
                 raise TrajectoryError(f"{where}: only numbers are allowed, not {v!r}")
-            return _fold(float, v)
+            return _finite(where, float(v))
         if isinstance(node, ast.Name):
-            if node.id not in NAMES:
-                raise TrajectoryError(
-                    f"{where}: unknown name {node.id!r} (allowed: {', '.join(NAMES)})"
-                )
-            value = NAMES[node.id]
-            return Time() if value is None else Const(value)
-        if isinstance(node, ast.UnaryOp):
-            if isinstance(node.op, ast.USub):
-                return neg(build(node.operand, depth + 1))
-            if isinstance(node.op, ast.UAdd):
-                return build(node.operand, depth + 1)
-            raise TrajectoryError(f"{where}: operator {type(node.op).__name__} not allowed")
-        if isinstance(node, ast.BinOp):
-            op = _BINOPS.get(type(node.op))
+            if node.id == "t":
+                return lambda t: t
+            if node.id in NAMES:
+                return NAMES[node.id]
+            raise TrajectoryError(
+                f"{where}: unknown name {node.id!r} (allowed: t, {', '.join(NAMES)})"
+            )
+        if isinstance(node, ast.UnaryOp | ast.BinOp):
+            op = _OPERATORS.get(type(node.op))
             if op is None:
                 raise TrajectoryError(
                     f"{where}: operator {type(node.op).__name__} not allowed (use + - * / **)"
                 )
-            return op(build(node.left, depth + 1), build(node.right, depth + 1))
+            if isinstance(node, ast.UnaryOp):
+                return _apply(where, op, build(node.operand, depth + 1))
+            a, b = build(node.left, depth + 1), build(node.right, depth + 1)
+            if op is np.power and isinstance(b, float) and abs(b) > MAX_EXPONENT:
+                raise TrajectoryError(
+                    f"{where}: exponent {b:g} too large (at most {MAX_EXPONENT:g} in magnitude)"
+                )
+            return _apply(where, op, a, b)
         if isinstance(node, ast.Call):
             fn = node.func
             if not isinstance(fn, ast.Name) or fn.id not in FUNCTIONS:
@@ -420,134 +282,43 @@ def parse_expression(text: str) -> Expr:
                 )
             if len(node.args) != 1 or node.keywords:
                 raise TrajectoryError(f"{where}: {fn.id}() takes exactly one argument")
-            return call(fn.id, build(node.args[0], depth + 1))
+            return _apply(where, FUNCTIONS[fn.id], build(node.args[0], depth + 1))
         what = _WHAT.get(type(node), type(node).__name__)
         raise TrajectoryError(f"{where}: {what} not allowed")
 
-    return build(tree.body)
+    f = build(tree.body)
+    if isinstance(f, float):
+        value = f
+        return lambda t: np.full_like(t, value)
+    return f
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Expression(Trajectory):
-    """:math:`q_d(t)` given as an expression; derivatives are its symbolic derivatives."""
+    """:math:`q_d(t)` given as an expression; sampled finely and splined (module docstring)."""
 
     name: str
-    q: Expr
-    qd: Expr
-    qdd: Expr
+    f: Callable[[Array], Array]
     default_duration_s: float | None = None
 
     @classmethod
     def parse(cls, text: str) -> Expression:
-        q = parse_expression(text)
-        qd = q.diff()
-        return cls(name=text, q=q, qd=qd, qdd=qd.diff())
+        return cls(name=text, f=compile_expression(text))
 
     def sample(self, t_s: Array) -> tuple[Array, Array, Array]:
         t = np.asarray(t_s, dtype=float)
+        lo = float(t.min())
+        span = max(float(t.max()) - lo, 8 * GRID_STEP_S)
+        step = max(GRID_STEP_S, span / (MAX_GRID - 1))
+        grid = lo + step * np.arange(math.ceil(span / step) + 1)
         with np.errstate(all="ignore"):
-            return self.q.eval(t), self.qd.eval(t), self.qdd.eval(t)
-
-
-# -- CSV -------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class CubicSpline(Trajectory):
-    """Natural cubic spline through ``(t_s, q_rad)``; ``m`` holds its second derivatives."""
-
-    name: str
-    t: Array
-    y: Array
-    m: Array
-    default_duration_s: float | None = None
-
-    @classmethod
-    def through(cls, name: str, t: Array, y: Array) -> CubicSpline:
-        n = len(t)
-        m = np.zeros(n)
-        if n > 2:
-            h = np.diff(t)
-            slope = np.diff(y) / h
-            rhs = 6.0 * np.diff(slope)
-            diag = 2.0 * (h[:-1] + h[1:])
-            off = h[1:-1]
-            # Thomas algorithm on the (n-2) interior knots.
-            c = np.zeros(n - 2)
-            d = np.zeros(n - 2)
-            c[0] = off[0] / diag[0] if n > 3 else 0.0
-            d[0] = rhs[0] / diag[0]
-            for i in range(1, n - 2):
-                den = diag[i] - h[i] * c[i - 1]
-                c[i] = off[i] / den if i < n - 3 else 0.0
-                d[i] = (rhs[i] - h[i] * d[i - 1]) / den
-            for i in range(n - 4, -1, -1):
-                d[i] -= c[i] * d[i + 1]
-            m[1:-1] = d
-        return cls(name=name, t=t, y=y, m=m, default_duration_s=float(t[-1]))
-
-    def sample(self, t_s: Array) -> tuple[Array, Array, Array]:
-        t, y, m = self.t, self.y, self.m
-        x = np.clip(np.asarray(t_s, dtype=float), t[0], t[-1])
-        i = np.clip(np.searchsorted(t, x, side="right") - 1, 0, len(t) - 2)
-        h = t[i + 1] - t[i]
-        a = (t[i + 1] - x) / h
-        b = (x - t[i]) / h
-        q = a * y[i] + b * y[i + 1] + ((a**3 - a) * m[i] + (b**3 - b) * m[i + 1]) * h * h / 6
-        qd = (
-            (y[i + 1] - y[i]) / h
-            - (3 * a * a - 1) * h * m[i] / 6
-            + (3 * b * b - 1) * h * m[i + 1] / 6
-        )
-        qdd = a * m[i] + b * m[i + 1]
-        return q, qd, qdd
-
-
-def load_csv(path: str | Path) -> CubicSpline:
-    """A trajectory from a CSV file with columns ``t_s`` and ``q_deg`` or ``q_rad``.
-
-    Times must start at or before 0 and increase strictly; values must be finite numbers.
-    """
-    path = Path(path)
-    try:
-        with path.open(newline="") as f:
-            reader = csv.DictReader(f)
-            cols = [c.strip() for c in (reader.fieldnames or [])]
-            if "t_s" not in cols:
-                raise TrajectoryError(
-                    f"{path}: no 't_s' column in the header (found: {', '.join(cols) or 'none'})"
-                )
-            units = [c for c in ("q_deg", "q_rad") if c in cols]
-            if len(units) != 1:
-                raise TrajectoryError(
-                    f"{path}: need exactly one of the columns 'q_deg' or 'q_rad' "
-                    f"(found: {', '.join(cols)})"
-                )
-            col = units[0]
-            reader.fieldnames = cols
-            ts: list[float] = []
-            qs: list[float] = []
-            for line, row in enumerate(reader, start=2):
-                try:
-                    t, q = float(row["t_s"]), float(row[col])
-                except (TypeError, ValueError) as e:
-                    raise TrajectoryError(f"{path}:{line}: not a number ({e})") from e
-                if not (math.isfinite(t) and math.isfinite(q)):
-                    raise TrajectoryError(f"{path}:{line}: values must be finite")
-                if ts and t <= ts[-1]:
-                    raise TrajectoryError(f"{path}:{line}: t_s must increase strictly")
-                ts.append(t)
-                qs.append(q)
-    except FileNotFoundError as e:
-        raise TrajectoryError(f"{path}: no such file") from e
-    except (UnicodeDecodeError, csv.Error) as e:
-        raise TrajectoryError(f"{path}: not a CSV text file ({e})") from e
-    if len(ts) < 2:
-        raise TrajectoryError(f"{path}: need at least two rows")
-    if ts[0] > 0:
-        raise TrajectoryError(f"{path}: t_s must start at 0 (or before); it starts at {ts[0]}")
-    y = np.asarray(qs, dtype=float)
-    if col == "q_deg":
-        y = np.radians(y)
-    return CubicSpline.through(str(path), np.asarray(ts, dtype=float), y)
+            q = self.f(grid)
+        bad = ~np.isfinite(q)
+        if bad.any():
+            raise TrajectoryError(
+                f"expression {self.name!r}: q_d is not finite at t = {grid[bad.argmax()]:g} s"
+            )
+        return Spline(self.name, CubicSpline(grid, q)).sample(t)
 
 
 def parse_trajectory(spec: str) -> Trajectory:
@@ -567,20 +338,15 @@ def tabulate(
 ) -> tuple[Array, Array, Array, Array]:
     """The reference at the tick times ``k / rate_hz`` for ``k`` in ``[0, duration·rate)``.
 
-    Raises :class:`TrajectoryError` where it is not finite or leaves ``±limit_rad``."""
+    Raises :class:`TrajectoryError` where a CSV is too short or the reference leaves
+    ``±limit_rad``."""
     n = max(1, round(duration_s * rate_hz))
     t = np.arange(n) / rate_hz
-    if isinstance(traj, CubicSpline) and duration_s > traj.t[-1] + 1e-9:
+    if isinstance(traj, Spline) and duration_s > traj.end_s + 1e-9:
         raise TrajectoryError(
-            f"{traj.name}: covers {traj.t[-1]:g} s, shorter than the requested {duration_s:g} s"
+            f"{traj.name}: covers {traj.end_s:g} s, shorter than the requested {duration_s:g} s"
         )
     q, qd, qdd = traj.sample(t)
-    for name, v in (("q_d", q), ("dq_d/dt", qd), ("d²q_d/dt²", qdd)):
-        bad = ~np.isfinite(v)
-        if bad.any():
-            raise TrajectoryError(
-                f"trajectory {traj.name!r}: {name} is not finite at t = {t[bad.argmax()]:g} s"
-            )
     over = np.abs(q) > limit_rad
     if over.any():
         k = int(over.argmax())
