@@ -30,13 +30,24 @@ def emulate_cmd(
         Path, typer.Option(help="Write a rig TOML that connects to this emulator.")
     ] = Path("emulated-rig.toml"),
     duration: Annotated[float | None, typer.Option(help="Stop after S seconds.")] = None,
+    fault: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--fault",
+            help="Inject a fault, KIND[=VALUE]@T[:DURATION], T in s after the host first "
+            "connects; repeatable. Kinds: mocap-stop, mocap-nan, skin-drop[=FRACTION], "
+            "skin-vanish, valve-vanish, freeze, slow-board[=HZ] (docs/protocol.md, fault drills).",
+        ),
+    ] = None,
 ) -> None:
     """Run the twin in real time behind two pseudo-terminal boards and a NatNet server."""
     from dataclasses import replace
 
-    from skinlearn.rig.emulate import EmulatedRig, EmulatorConfig
+    from skinlearn.rig.emulate import EmulatedRig, EmulatorConfig, parse_fault
     from skinlearn.sim.config import TwinConfig
 
+    specs = fault or []
+    faults = tuple(parse_fault(f) for f in specs)
     cfg = EmulatorConfig(
         twin=replace(TwinConfig(), seed=seed),
         combined=combined,
@@ -44,6 +55,7 @@ def emulate_cmd(
         command_port=command_port,
         data_port=data_port,
         multicast=multicast,
+        faults=faults,
     )
     with EmulatedRig(cfg) as em:
         em.write_rig_toml(write_rig)
@@ -63,13 +75,22 @@ def emulate_cmd(
             f"{cfg.twin.mocap.tip_body} (id {cfg.twin.mocap.tip_id})",
         )
         info.add_row("rig config", f"{write_rig}  →  skinlearn record --rig {write_rig}")
+        if specs:
+            info.add_row("faults", escape(", ".join(specs)) + " (s after the host connects)")
         console.print(info)
         console.print("running until Ctrl-C")
         t0 = time.monotonic()
+        shown: set[int] = set()
         try:
             with Live(console=console, refresh_per_second=2, transient=False) as live:
                 while duration is None or time.monotonic() - t0 < duration:
                     em.check()
+                    now = {i for i, f in enumerate(faults) if f in em.active_faults()}
+                    for i in sorted(now ^ shown):
+                        clock = em.fault_clock_s() or 0.0
+                        state = "begins" if i in now else "ends"
+                        live.console.print(escape(f"fault {specs[i]} {state} at {clock:.2f} s"))
+                    shown = now
                     st, tw = em.stats, em.twin.state
                     live.update(
                         f"t {time.monotonic() - t0:7.1f} s   skin frames {st.skin_frames_sent}   "

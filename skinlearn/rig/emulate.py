@@ -12,20 +12,26 @@ devices would have sent by now: one skin line per sample the twin's skin board t
 with its sample time (so a stall of the emulator's thread delays lines, as a busy USB link
 would, but never drops or re-times them), and each mocap frame once its modelled transmit time
 has passed.
+
+Faults can be injected (:class:`Fault`, ``skinlearn rig emulate --fault``): each one acts in
+that loop from its time on, counted from the host's first connection (the first bytes a host
+sends to the valve board), so a drill does not depend on how long the host took to start.
 """
 
 from __future__ import annotations
 
 import contextlib
 import gc
+import math
 import os
 import threading
 import time
 import tty
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Literal, get_args
 
-from skinlearn.config import dumps_toml
+from skinlearn.config import ConfigError, dumps_toml
 from skinlearn.rig.config import MocapLinkConfig, RigConfig, SkinPortConfig, ValvePortConfig
 from skinlearn.rig.natnet.packets import (
     TRACKING_VALID,
@@ -38,6 +44,91 @@ from skinlearn.rig.natnet.server import NatNetServer, NatNetServerConfig
 from skinlearn.rig.serial.boards import CombinedBoardModel, SkinBoardModel, ValveBoardModel
 from skinlearn.sim.config import TwinConfig
 from skinlearn.sim.twin import Twin
+
+FaultKind = Literal[
+    "mocap-stop", "mocap-nan", "skin-drop", "skin-vanish", "valve-vanish", "freeze", "slow-board"
+]
+FAULT_KINDS: tuple[FaultKind, ...] = get_args(FaultKind)
+SLOW_BOARD_HZ = 25
+"""slow-board's skin rate when the spec gives none (a tenth of the boot rate)."""
+MAX_FAULT_S = 86_400.0
+"""Fault times and durations are at most a day."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One injected fault, active for ``at_s <= t < at_s + duration_s`` where ``t`` is seconds
+    since the host first connected (``duration_s`` None: until the emulator stops).
+
+    Kinds: ``mocap-stop`` (no frames; the server still answers commands), ``mocap-nan`` (the
+    base body's position and orientation are NaN, tracking flagged valid), ``skin-drop`` (drop
+    the fraction ``value`` of skin lines, evenly spread; default 1 = all; the board's sequence
+    numbers still advance, so the host sees gaps), ``skin-vanish`` / ``valve-vanish`` (the
+    pseudo-terminal is closed: the host's port errors; permanent), ``freeze`` (the emulator's
+    loop does nothing: no line, no frame, no valve command read; afterwards what queued up
+    arrives in a burst), ``slow-board`` (the skin board samples at ``value`` Hz, default
+    :data:`SLOW_BOARD_HZ`, still reporting its configured rate).
+    """
+
+    kind: FaultKind
+    at_s: float
+    duration_s: float | None = None
+    value: float | None = None
+
+    def active(self, t_s: float | None) -> bool:
+        return (
+            t_s is not None
+            and t_s >= self.at_s
+            and (self.duration_s is None or t_s < self.at_s + self.duration_s)
+        )
+
+
+def parse_fault(text: str) -> Fault:
+    """``KIND[=VALUE]@T[:DURATION]`` (seconds), e.g. ``mocap-stop@1.5``, ``freeze@1:0.5``,
+    ``skin-drop=0.5@1:2``, ``slow-board=10@2``. Raises :class:`ConfigError` naming the spec."""
+
+    def fail(why: str) -> ConfigError:
+        return ConfigError(f"--fault {text!r}: {why} (form: KIND[=VALUE]@T[:DURATION])")
+
+    def seconds(part: str, what: str) -> float:
+        try:
+            v = float(part)
+        except ValueError:
+            raise fail(f"{what} {part!r} is not a number of seconds") from None
+        if not 0 <= v <= MAX_FAULT_S:
+            raise fail(f"{what} {part} must be in [0, {MAX_FAULT_S:g}] s")
+        return v
+
+    head, at, when = text.strip().partition("@")
+    if not at:
+        raise fail("no '@T'")
+    kind, eq, raw_value = head.partition("=")
+    if kind not in FAULT_KINDS:
+        raise fail(f"unknown kind {kind!r} (kinds: {', '.join(FAULT_KINDS)})")
+    start, colon, length = when.partition(":")
+    at_s = seconds(start, "time")
+    duration = seconds(length, "duration") if colon else None
+    if duration == 0:
+        raise fail("a duration must be > 0")
+    if duration is not None and kind.endswith("vanish"):
+        raise fail("a vanished port does not come back: drop ':DURATION'")
+    value: float | None = None
+    if eq:
+        if kind not in ("skin-drop", "slow-board"):
+            raise fail(f"{kind} takes no value")
+        try:
+            value = float(raw_value)
+        except ValueError:
+            raise fail(f"value {raw_value!r} is not a number") from None
+        if kind == "skin-drop" and not 0 < value <= 1:
+            raise fail(f"skin-drop's fraction {raw_value} must be in (0, 1]")
+        if kind == "slow-board" and not (value.is_integer() and 1 <= value <= 1000):
+            raise fail(f"slow-board's rate {raw_value} must be a whole number of Hz in [1, 1000]")
+    elif kind == "skin-drop":
+        value = 1.0
+    elif kind == "slow-board":
+        value = float(SLOW_BOARD_HZ)
+    return Fault(kind, at_s, duration, value)
 
 
 @dataclass(frozen=True)
@@ -52,6 +143,7 @@ class EmulatorConfig:
         command_port / data_port: NatNet ports (0 for the command port picks a free one).
         multicast: also stream to the multicast group on 127.0.0.1.
         step_s: the emulator's loop period.
+        faults: injected faults (:class:`Fault`).
     """
 
     twin: TwinConfig = field(default_factory=TwinConfig)
@@ -63,6 +155,7 @@ class EmulatorConfig:
     multicast: bool = True
     multicast_group: str = "239.255.42.99"
     step_s: float = 0.0005
+    faults: tuple[Fault, ...] = ()
 
 
 class _Pty:
@@ -103,6 +196,7 @@ class EmulatorStats:
     mocap_frames_sent: int = 0
     valve_commands: int = 0
     watchdog_trips: int = 0
+    skin_lines_dropped: int = 0
 
 
 class EmulatedRig:
@@ -138,7 +232,15 @@ class EmulatedRig:
                 )
             ),
         )
+        for f in cfg.faults:
+            if f.kind == "slow-board" and (f.value or 0) >= self.skin_board.rate_hz:
+                raise ConfigError(
+                    f"--fault slow-board={f.value:g}: the skin board runs at "
+                    f"{self.skin_board.rate_hz} Hz; a slow board needs a lower rate"
+                )
         self.stats = EmulatorStats()
+        self._host_t0_ns: int | None = None  # when the host first sent the valve board a byte
+        self._drop_credit = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._mocap_on = True
@@ -192,6 +294,18 @@ class EmulatedRig:
         """The mocap stream stops (Motive paused); the server still answers commands."""
         self._mocap_on = False
 
+    def fault_clock_s(self, t_ns: int | None = None) -> float | None:
+        """Seconds since the host first connected (None before): the faults' time base."""
+        if self._host_t0_ns is None:
+            return None
+        if t_ns is None:
+            t_ns = time.monotonic_ns() - self._t0_ns
+        return (t_ns - self._host_t0_ns) * 1e-9
+
+    def active_faults(self, t_ns: int | None = None) -> list[Fault]:
+        t_s = self.fault_clock_s(t_ns)
+        return [f for f in self.cfg.faults if f.active(t_s)]
+
     # -- where to connect ---------------------------------------------------------------------
     def rig_config(self, max_duty: float = 1.0) -> RigConfig:
         """The hardware rig config that connects to this emulator."""
@@ -240,8 +354,17 @@ class EmulatedRig:
 
     def _step(self, t_ns: int) -> None:
         now_us = t_ns // 1000
+        active = {f.kind: f for f in self.active_faults(t_ns)}
+        if "freeze" in active:
+            return
+        if "skin-vanish" in active:
+            self.skin_pty.close()
+        if "valve-vanish" in active:
+            self.valve_pty.close()
         valve = self.combined if self.combined is not None else self.valve_board
         data = self.valve_pty.read()
+        if data and self._host_t0_ns is None:
+            self._host_t0_ns = t_ns
         if data:
             self.valve_pty.write(valve.feed(data, now_us))
         else:
@@ -255,12 +378,21 @@ class EmulatedRig:
             skin_in = self.skin_pty.read()
             if skin_in:
                 self.skin_pty.write(board.feed(skin_in, now_us))
-        if board.rate_hz != round(twin.skin_rate_hz):
-            twin.set_skin_rate(board.rate_hz)
+        slow = active.get("slow-board")
+        rate = round(slow.value or 0) if slow is not None else board.rate_hz
+        if rate != round(twin.skin_rate_hz):
+            twin.set_skin_rate(rate)
+        drop = active.get("skin-drop")
         lines = []
         while twin.skin_out:
             sample = twin.skin_out.popleft()
             line = board.frame(sample.adc, sample.device_time_us)  # b"" while the host stopped it
+            if line and drop is not None:
+                self._drop_credit += drop.value or 0.0
+                if self._drop_credit >= 1.0:
+                    self._drop_credit -= 1.0
+                    self.stats.skin_lines_dropped += 1
+                    continue
             if line:
                 lines.append(line)
         if lines:
@@ -268,13 +400,14 @@ class EmulatedRig:
             self.stats.skin_frames_sent += len(lines)
         while twin.mocap_out and twin.mocap_out[0].host_time_ns <= t_ns:
             f = twin.mocap_out.popleft()
-            if not self._mocap_on:
+            if not self._mocap_on or "mocap-stop" in active:
                 continue
+            nan_id = self.cfg.twin.mocap.base_id if "mocap-nan" in active else None
             bodies = [
                 RigidBodyData(
                     b.id,
-                    b.position_m,
-                    b.orientation,
+                    (math.nan,) * 3 if b.id == nan_id else b.position_m,
+                    (math.nan,) * 4 if b.id == nan_id else b.orientation,
                     b.mean_error_m,
                     TRACKING_VALID if b.valid else 0,
                 )
