@@ -34,9 +34,10 @@ def emulate_cmd(
         list[str] | None,
         typer.Option(
             "--fault",
-            help="Inject a fault, KIND[=VALUE]@T[:DURATION], T in s after the host first "
-            "connects; repeatable. Kinds: mocap-stop, mocap-nan, skin-drop[=FRACTION], "
-            "skin-vanish, valve-vanish, freeze, slow-board[=HZ] (docs/protocol.md, fault drills).",
+            metavar="KIND[=VALUE]@T[:DURATION]",
+            help="Inject a fault T s after the host first connects, for DURATION s (default: "
+            "to the end); repeatable. Kinds: mocap-stop, mocap-nan, skin-drop[=FRACTION], "
+            "skin-vanish, valve-vanish, freeze, slow-board[=HZ] (docs/protocol.md §9).",
         ),
     ] = None,
 ) -> None:
