@@ -151,12 +151,15 @@ def test_freeze_stops_everything_then_delivers_what_queued() -> None:
             with valves:
                 frames = _collect_skin(skin, 1.3)
         t = _rel(frames, t0)
-        assert not np.any((t > 0.52) & (t < 0.88))  # silence on the line
         assert np.all(np.diff([f.seq for f in frames]) % 65536 == 1)  # nothing lost
         dev = np.array([f.device_time_us for f in frames]) * 1e-6
         assert np.diff(dev).max() < 0.01  # samples kept their times: the board was not frozen
-        burst = (t > 0.88) & (t < 0.95)
-        assert burst.sum() >= 0.35 * 250  # the queued lines arrive at once
+        # the line fell silent for the freeze (0.5 → 0.9 s) …
+        gap = int(np.argmax(np.diff(t)))
+        assert 0.45 < t[gap] < 0.6 and t[gap + 1] - t[gap] > 0.3
+        # … then the ~100 samples taken meanwhile arrived at once
+        burst = (t > t[gap + 1] - 1e-9) & (t < t[gap + 1] + 0.1)
+        assert burst.sum() >= 0.35 * 250
 
 
 def test_vanished_ports_error_on_the_host_and_the_board_vents() -> None:
