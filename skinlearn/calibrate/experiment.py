@@ -23,7 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from skinlearn.record.session import Observation
+from skinlearn.config import bounded, check_ranges
+from skinlearn.record.session import Tick
 
 
 @dataclass(frozen=True)
@@ -51,10 +52,10 @@ class CalibrationConfig:
     """
 
     compartments: tuple[str, ...] = ("A", "B")
-    levels: int = 12
-    duty_min: float = 0.05
-    duty_max: float = 1.0
-    settle_s: float = 6.0
+    levels: int = bounded(12, 4, 1000)
+    duty_min: float = bounded(0.05, 0.0, 1.0)
+    duty_max: float = bounded(1.0, 0.0, 1.0)
+    settle_s: float = bounded(6.0, 0.0, 600.0, "s", open_lo=True)
     min_settle_s: float = 0.8
     window_s: float = 0.5
     steady_std_rad: float = math.radians(0.25)
@@ -63,13 +64,14 @@ class CalibrationConfig:
     dead_zone_rad: float = math.radians(0.6)
     saturation_gain_fraction: float = 0.4
     k_nominal_nm_per_rad: float = 1.0
-    step_torque_nm: float = 1.0
+    step_torque_nm: float = bounded(1.0, 0.0, 100.0, "Nm", open_lo=True)
     step_fraction: float = 0.8
     step_hold_s: float = 3.0
 
     def __post_init__(self) -> None:
         if self.levels < 4:
             raise ValueError(f"need at least 4 levels for a cubic fit, got {self.levels}")
+        check_ranges(self)
         if not 0 <= self.duty_min < self.duty_max <= 1:
             raise ValueError("need 0 <= duty_min < duty_max <= 1")
         if not set(self.compartments) <= {"A", "B"} or not self.compartments:
@@ -115,7 +117,7 @@ def _duty(compartment: str, level: float) -> tuple[float, float]:
 
 
 class StepExperiment:
-    """The experiment as an :class:`~skinlearn.record.session.Actuation`.
+    """The experiment as an :class:`~skinlearn.record.session.ActuationPolicy`.
 
     ``fit_levels`` turns the measured levels of one compartment into a torque → duty
     function for the identification step (the analysis refits from the file at the end).
@@ -148,10 +150,10 @@ class StepExperiment:
             plan += [("step_rest", c, 0.0), ("step", c, 0.0), ("step_vent", c, 0.0)]
         return plan
 
-    def _log(self, obs: Observation, kind: str, **data: object) -> None:
+    def _log(self, obs: Tick, kind: str, **data: object) -> None:
         obs.events.append((kind, json.dumps(data)))
 
-    def command(self, t_s: float, obs: Observation) -> tuple[float, float] | None:
+    def command(self, t_s: float, obs: Tick) -> tuple[float, float] | None:
         cfg = self.cfg
         if self._i >= len(self._steps):
             return None
@@ -189,7 +191,7 @@ class StepExperiment:
             return self._step_duty[comp]
         return (0.0, 0.0)
 
-    def _start_phase(self, t_s: float, obs: Observation, kind: str, comp: str) -> None:
+    def _start_phase(self, t_s: float, obs: Tick, kind: str, comp: str) -> None:
         if kind == "step":
             to_duty = self._fit_levels(self.levels[comp])
             self._step_duty[comp] = to_duty(self.cfg.step_torque_nm)
@@ -198,7 +200,7 @@ class StepExperiment:
             )
 
     def _finish_phase(
-        self, t_s: float, obs: Observation, kind: str, comp: str, duty: float, settled: bool
+        self, t_s: float, obs: Tick, kind: str, comp: str, duty: float, settled: bool
     ) -> None:
         if kind == "level":
             theta = self._detector.mean()

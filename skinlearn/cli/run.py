@@ -7,10 +7,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import signal
 from datetime import datetime
 from pathlib import Path
-from types import FrameType
 from typing import Annotated
 
 import typer
@@ -19,20 +17,33 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from skinlearn.cli.common import (
+    JsonOpt,
     NatNetOpt,
+    OverwriteOpt,
     RigOpt,
     SkinPortOpt,
+    TwinSeedOpt,
     ValvePortOpt,
-    console,
+    check_out,
+    deprecated,
+    number,
+    output_console,
+    print_json,
     rig_config_from_options,
     with_twin_seed,
 )
-from skinlearn.config import dumps_toml
+from skinlearn.config import Range, dumps_toml
 from skinlearn.control.bundle import load_bundle
 from skinlearn.control.config import ControllerConfig
-from skinlearn.control.runner import ControlLoop, RunResult, SessionFault, run_session
+from skinlearn.control.runner import ControlPolicy, RunResult, run_trajectory
 from skinlearn.control.trajectory import PAPER_RMSE_DEG, PRESETS, parse_trajectory
+from skinlearn.record.session import SessionFault
 from skinlearn.rig.open import open_rig
+
+# A run keeps its whole history in memory (for the RMSE and the figures; 128 bytes a tick,
+# 92 MB for an hour at 200 Hz), so a run is at most an hour; record long sessions instead.
+RUN_DURATION = Range(0.0, 3600.0, "s", open_lo=True)
+RT_PRIORITY = Range(0, 99)  # SCHED_FIFO priorities are 1–99; 0 is normal scheduling
 
 
 def _deg(x: float) -> str:
@@ -40,16 +51,17 @@ def _deg(x: float) -> str:
 
 
 def result_table(r: RunResult, title: str) -> Table:
+    s = r.session
     t = Table(title=title)
     t.add_column("quantity")
     t.add_column("value", justify="right")
     t.add_column("paper", justify="right")
     paper = PAPER_RMSE_DEG.get(r.trajectory)
-    t.add_row("ended", escape(r.ended + (f": {r.fault}" if r.fault else "")), "")
+    t.add_row("ended", escape(s.ended + (f": {s.fault}" if s.fault else "")), "")
     t.add_row("trajectory", r.trajectory, "")
     t.add_row(
         "ticks",
-        f"{r.ticks} of {r.planned_ticks} ({r.warmup_ticks} warm-up) at {r.rate_hz:g} Hz",
+        f"{s.ticks} of {s.planned_ticks} ({r.warmup_ticks} warm-up) at {r.rate_hz:g} Hz",
         "",
     )
     t.add_row(
@@ -75,22 +87,19 @@ def result_table(r: RunResult, title: str) -> Table:
     t.add_row("torque saturated", f"{100 * r.saturated_fraction:.1f} % of ticks", "")
     t.add_row(
         "late ticks (> 2 ms)",
-        f"{r.late_ticks} (p99 {r.late_p99_ms:.3f} ms, max {r.late_max_ms:.3f} ms)",
+        f"{s.late_ticks} (p99 {s.late_p99_ms:.3f} ms, max {s.late_max_ms:.3f} ms)",
         "",
     )
     t.add_row(
         "tick compute p50 / p99 / max",
-        f"{r.compute_p50_ms:.3f} / {r.compute_p99_ms:.3f} / {r.compute_max_ms:.3f} ms",
+        f"{s.compute_p50_ms:.3f} / {s.compute_p99_ms:.3f} / {s.compute_max_ms:.3f} ms",
         "",
     )
-    t.add_row("tick thread CPU p99", f"{r.cpu_p99_ms:.3f} ms", "")
-    t.add_row("longest skin silence", f"{r.max_skin_silence_ms:.1f} ms", "")
-    t.add_row("frames", f"skin {r.skin_frames}, mocap {r.mocap_frames}", "")
+    t.add_row("tick thread CPU p99", f"{s.cpu_p99_ms:.3f} ms", "")
+    t.add_row("longest skin silence", f"{s.max_skin_silence_ms:.1f} ms", "")
+    t.add_row("frames", f"skin {s.skin_frames}, mocap {s.mocap_frames}", "")
+    t.add_row("vent", escape(s.vent), "")
     return t
-
-
-def _sigterm(signum: int, frame: FrameType | None) -> None:
-    raise KeyboardInterrupt  # the session's finally vents, as for Ctrl-C
 
 
 def run_cmd(
@@ -110,7 +119,8 @@ def run_cmd(
         ),
     ] = None,
     duration: Annotated[
-        float | None, typer.Option(help="Seconds of tracking (default: 60, a CSV's span).")
+        float | None,
+        number(RUN_DURATION, "Seconds of tracking (default: 60, a CSV's span)."),
     ] = None,
     rig: RigOpt = "sim",
     skin_port: SkinPortOpt = None,
@@ -119,7 +129,15 @@ def run_cmd(
     out: Annotated[
         Path | None, typer.Option(help="MCAP file (default: data/runs/<time>-<trajectory>.mcap).")
     ] = None,
-    figures: Annotated[bool, typer.Option(help="Write the tracking and error PNGs.")] = True,
+    overwrite: OverwriteOpt = False,
+    plot: Annotated[bool, typer.Option(help="Write the tracking and error PNGs.")] = True,
+    plot_out: Annotated[
+        Path | None,
+        typer.Option(help="Path prefix of the PNGs (default: --out without its suffix)."),
+    ] = None,
+    figures_alias: Annotated[
+        bool | None, typer.Option("--figures/--no-figures", hidden=True)
+    ] = None,
     controller: Annotated[
         Path | None, typer.Option(help="A controller TOML to use instead of the bundle's.")
     ] = None,
@@ -139,19 +157,23 @@ def run_cmd(
             "first (default: the controller config's, on).",
         ),
     ] = None,
-    seed: Annotated[
-        int | None,
-        typer.Option(help="Seeds the twin (default: twin.seed of the rig TOML, 0 for --rig sim)."),
-    ] = None,
+    seed: TwinSeedOpt = None,
     rt_priority: Annotated[
         int,
-        typer.Option(
-            help="Run the ticks under SCHED_FIFO at this priority (Linux; needs "
-            "CAP_SYS_NICE; 0: normal scheduling)."
+        number(
+            RT_PRIORITY,
+            "Run the ticks under SCHED_FIFO at this priority (Linux; needs CAP_SYS_NICE; "
+            "0: normal scheduling).",
         ),
     ] = 0,
+    as_json: JsonOpt = False,
 ) -> None:
     """Track a degree-of-curvature trajectory: skins → ONNX estimate → adaptive control → PWM."""
+    if deprecated(figures_alias, "--figures/--no-figures", "--plot/--no-plot") is not None:
+        plot = bool(figures_alias)
+    console = output_console(as_json)
+    if out is not None:
+        check_out(out, overwrite)
     b = load_bundle(bundle)
     cfg = ControllerConfig.load(controller) if controller is not None else b.controller
     if paper:
@@ -173,8 +195,10 @@ def run_cmd(
             if trajectory in PRESETS
             else ("csv" if trajectory.endswith(".csv") else "expr")
         )
-        out = Path("data/runs") / f"{datetime.now():%Y%m%d-%H%M%S}-{stem}.mcap"
-    prefix = out.with_suffix("") if figures else None
+        out = check_out(
+            Path("data/runs") / f"{datetime.now():%Y%m%d-%H%M%S}-{stem}.mcap", overwrite
+        )
+    prefix = (plot_out or out.with_suffix("")) if plot else None
     meta = {
         "bundle": str(bundle),
         "trajectory_spec": trajectory,
@@ -189,61 +213,62 @@ def run_cmd(
         f"running {traj.name} at {b.rate_hz:g} Hz on "
         f"{the_rig.info.description or the_rig.info.kind} → {out}"
     )
-    previous = signal.signal(signal.SIGTERM, _sigterm)
-    try:
-        with Progress(
-            TextColumn("[bold]{task.fields[phase]}"),
-            BarColumn(),
-            TextColumn("{task.fields[figures]}"),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            console=console,
-            transient=True,
-        ) as progress:
-            task = progress.add_task("run", total=None, phase="starting", figures="")
+    with Progress(
+        TextColumn("[bold]{task.fields[phase]}"),
+        BarColumn(),
+        TextColumn("{task.fields[figures]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=True,
+    ) as progress:
+        task = progress.add_task("run", total=None, phase="starting", figures="")
 
-            def show(loop: ControlLoop) -> None:
-                j = loop.ticks_done - 1
-                if j < 0:
-                    return
-                k = j - loop.n_warm
-                th = loop.state.theta
-                progress.update(
-                    task,
-                    total=loop.n_ticks,
-                    completed=loop.ticks_done,
-                    phase="warm-up" if k < 0 else "tracking",
-                    figures=(
-                        f"q̂ {math.degrees(loop.h_q_hat[j]):6.1f}°"
-                        + (f"  q_d {math.degrees(loop.h_q_ref[j]):6.1f}°" if k >= 0 else "")
-                        + f"  Θ̂ [{th[0]:.3g}, {th[1]:.3g}, {th[2]:.3g}]"
-                    ),
-                )
+        def show(loop: ControlPolicy) -> None:
+            j = loop.ticks_done - 1
+            if j < 0:
+                return
+            k = j - loop.n_warm
+            th = loop.state.theta
+            progress.update(
+                task,
+                total=loop.n_ticks,
+                completed=loop.ticks_done,
+                phase="warm-up" if k < 0 else "tracking",
+                figures=(
+                    f"q̂ {math.degrees(loop.h_q_hat[j]):6.1f}°"
+                    + (f"  q_d {math.degrees(loop.h_q_ref[j]):6.1f}°" if k >= 0 else "")
+                    + f"  Θ̂ [{th[0]:.3g}, {th[1]:.3g}, {th[2]:.3g}]"
+                ),
+            )
 
-            try:
-                result = run_session(
-                    the_rig,
-                    b.estimator,
-                    b.calibration,
-                    traj,
-                    cfg,
-                    duration_s=duration,
-                    rate_hz=b.rate_hz,
-                    out=out,
-                    figures=prefix,
-                    metadata=meta,
-                    on_progress=show,
-                    rt_priority=rt_priority,
-                )
-            except SessionFault as e:
-                progress.stop()
-                console.print(result_table(e.result, f"run {out.name} (fault)"))
-                raise
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+        try:
+            result = run_trajectory(
+                the_rig,
+                b.estimator,
+                b.calibration,
+                traj,
+                cfg,
+                duration_s=duration,
+                rate_hz=b.rate_hz,
+                out=out,
+                figures=prefix,
+                metadata=meta,
+                on_progress=show,
+                rt_priority=rt_priority,
+            )
+        except SessionFault as e:
+            progress.stop()
+            console.print(result_table(e.result, f"run {out.name} (fault)"))
+            if as_json:
+                print_json(e.result.as_dict())
+            raise
     console.print(result_table(result, f"run {out.name}"))
+    if as_json:
+        print_json(result.as_dict())
     for f in (str(out), *result.figures):
         console.print(escape(f"wrote {f}"))
-    if result.ended == "interrupted":
-        console.print("interrupted: vented")
-        raise typer.Exit(130)
+    if result.session.ended == "interrupted":
+        console.print(f"interrupted by {result.session.signal}: vent {result.session.vent}")
+    if result.session.exit_code:
+        raise typer.Exit(result.session.exit_code)

@@ -8,6 +8,7 @@ everything older than about that interval — a non-seeking reader recovers
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -36,6 +37,7 @@ class SessionWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: IO[bytes] = self.path.open("wb")
+        self._finished = False
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE, library=f"skinlearn/{FORMAT_VERSION}")
         self._channels: dict[str, int] = {}
@@ -46,7 +48,6 @@ class SessionWriter:
         metadata = channel_metadata or {}
         for topic in (*TOPICS, *(pose_topic(b) for b in pose_bodies), *extra_topics):
             self._register(topic, metadata.get(topic.name, {}))
-        self._finished = False
         self.flush()  # schemas and channels on disk before the first message
 
     def _register(self, topic: Topic, metadata: dict[str, str]) -> None:
@@ -108,6 +109,13 @@ class SessionWriter:
         try:
             self._writer.finish()
         finally:
+            self._file.close()
+
+    def abandon(self) -> None:
+        """Close the file as it is, unfinished (after a write failed, e.g. a full disk): its
+        complete chunks stay recoverable with ``skinlearn inspect --repair``."""
+        self._finished = True
+        with contextlib.suppress(OSError):
             self._file.close()
 
     def __enter__(self) -> SessionWriter:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 
+from skinlearn.frames import MocapFrame, Quat, RigidBody, Vec3
 from skinlearn.kinematics import (
     pcc_tip_position,
     quat_conj,
@@ -26,7 +27,6 @@ from skinlearn.kinematics import (
     quat_mul,
     rotate,
 )
-from skinlearn.rig.frames import MocapFrame, Quat, RigidBody, Vec3
 from skinlearn.sim.config import MocapConfig
 from skinlearn.sim.noise import Stream
 

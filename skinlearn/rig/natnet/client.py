@@ -1,4 +1,4 @@
-"""A NatNet client: receive Motive's stream as :class:`~skinlearn.rig.frames.MocapFrame` records.
+"""A NatNet client: receive Motive's stream as :class:`~skinlearn.frames.MocapFrame` records.
 
 Connecting runs the handshake on the command channel (unicast to the server's port 1510):
 CONNECT → SERVERINFO (NatNet version, high-resolution clock frequency, data port, multicast
@@ -19,8 +19,10 @@ message ids, datagrams from other senders and frame-number gaps are counted
 :class:`~skinlearn.rig.base.DeviceLost`.
 
 Latency: each frame's ``latency_s`` is Motive's own system latency, (transmit − mid-exposure) /
-clock frequency, from the frame's high-resolution ticks and SERVERINFO's clock (NatNet 3.0+).
-The host-side arrival time is ``host_time_ns``; the two clocks are not synchronised.
+clock frequency, from the frame's high-resolution ticks and SERVERINFO's clock (NatNet 3.0+);
+NaN before 3.0, whose "latency" float is not a delay. The host-side arrival time is
+``host_time_ns``; the two clocks are not synchronised. Bodies with NaN/inf numbers arrive
+untracked (see :func:`~skinlearn.rig.natnet.packets.to_mocap_frame`).
 """
 
 from __future__ import annotations
@@ -36,8 +38,8 @@ from collections import deque
 from dataclasses import dataclass, replace
 from types import TracebackType
 
+from skinlearn.frames import MocapFrame, unwrap_u32
 from skinlearn.rig.base import DeviceLost, RigError
-from skinlearn.rig.frames import MocapFrame, unwrap_u32
 from skinlearn.rig.natnet.packets import (
     DEFAULT_COMMAND_PORT,
     DEFAULT_DATA_PORT,
