@@ -10,7 +10,8 @@ the data rely on:
 - the vent, logged exactly when it happened: after the last tick's command, a ``/pwm`` message
   with tick -1 and zero duties and an ``/events`` record at or after it — and, where the vent
   could not be sent or was not acknowledged (vanished or frozen valve board, kill -9), no such
-  ``/pwm`` message (the file says so in ``/events`` instead, except after kill -9).
+  ``/pwm`` message; the file says so instead (in ``/events`` or the summary's ``vent``),
+  except after kill -9.
 
 Each case is one short session (3 s of a 3 s run, faults 1.5 s after the host connects, signals
 1.5 s after the file appears). Every check of a case is evaluated and the failing ones are
@@ -110,7 +111,7 @@ class Emulators:
         tmp = self.root / f"emulator-{i}"
         tmp.mkdir()
         toml = tmp / "rig.toml"
-        args = [str(SKINLEARN), "rig", "emulate", "--command-port", "0", "--no-multicast",
+        args = [str(SKINLEARN), "rig", "emulate", "--command-port", "0", "--unicast",
                 "--write-rig", str(toml)]  # fmt: skip
         fault = PLAN[i][1].fault
         if fault:
@@ -193,14 +194,22 @@ def _check_vent(f: dict[str, Any], vented: bool, signalled_kill: bool) -> list[s
                 problems.append("vent: /pwm tick -1 is not after the last tick's command")
             if not any(t >= t_vent for t, _ in events):
                 problems.append("vent: no /events record at or after the vent")
+            if "failed" in f["meta"].get("summary", {}).get("vent", ""):
+                problems.append("vent: logged as sent, but the summary says it failed")
     else:
         if vents:
             problems.append(
                 f"vent claimed although it could not be sent or acknowledged: /pwm tick -1 at "
                 f"{(vents[0][0] - last_tick_ns) * 1e-9:+.3f} s after the last tick"
             )
-        if not signalled_kill and not any("vent" in e["message"] for _, e in events[-3:]):
-            problems.append("vent: the file does not say that the vent could not be sent")
+        said = any("vent" in e["message"] for _, e in events[-3:]) or "failed" in f["meta"].get(
+            "summary", {}
+        ).get("vent", "")
+        if not signalled_kill and not said:
+            problems.append(
+                "vent: the file does not say that the vent could not be sent (neither /events "
+                "nor the summary's 'vent')"
+            )
     return problems
 
 

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from skinlearn.config import ConfigError
+from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.rig.base import DeviceLost
 from skinlearn.rig.emulate import EmulatedRig, EmulatorConfig, Fault, parse_fault
-from skinlearn.rig.frames import MocapFrame, SkinFrame
 from skinlearn.rig.natnet.client import NatNetClient, NatNetClientConfig
 from skinlearn.rig.serial.link import SkinLink, ValveLink
 
