@@ -86,7 +86,7 @@ class SessionConfig:
     mocap_timeout_s: float | None = bounded(0.5, 0.0, 60.0, "s", open_lo=True)
     first_skin_timeout_s: float | None = bounded(None, 0.0, 60.0, "s")
     late_threshold_s: float = bounded(0.002, 0.0, 10.0, "s")
-    flush_interval_s: float = bounded(0.5, 0.0, 60.0, "s")
+    flush_interval_s: float = bounded(0.25, 0.0, 60.0, "s")
     prewarm_lead_s: float = bounded(0.0, 0.0, 1.0, "s")
     spin_s: float = bounded(0.0, 0.0, 1.0, "s")
     notes: str = ""
@@ -479,7 +479,7 @@ class Session:
                 if rig.now_ns() >= deadline:
                     raise TickFault(
                         "skin_timeout",
-                        "skin board",
+                        rig.info.skin_device,
                         f"no skin frame within {cfg.first_skin_timeout_s:g} s of starting",
                         -1,
                     )
@@ -592,7 +592,7 @@ class Session:
         if self.rig.info.skin_channels and silent > self.skin_timeout_ns:
             raise TickFault(
                 "skin_timeout",
-                "skin board",
+                self.rig.info.skin_device,
                 f"no skin frame for {silent * 1e-6:.1f} ms "
                 f"(> {self.skin_timeout_ns * 1e-6:.1f} ms) at tick {k}",
                 k,
@@ -604,7 +604,7 @@ class Session:
         ):
             raise TickFault(
                 "mocap_timeout",
-                "mocap",
+                self.rig.info.mocap_device,
                 f"no mocap frame for {self.health.mocap_silence_ns(now) * 1e-6:.0f} ms "
                 f"(> {self.mocap_timeout_ns * 1e-6:.0f} ms) at tick {k}",
                 k,

@@ -58,6 +58,7 @@ class RigInfo:
             of the tip about it by a positive angle is positive curvature (compartment A).
         skin_rate_hz / mocap_rate_hz: nominal rates of the two streams.
         max_duty: the highest PWM duty the rig accepts; commands are clamped to it.
+        skin_device / mocap_device: how errors name the two streams (a port, an address).
     """
 
     kind: str
@@ -70,6 +71,8 @@ class RigInfo:
     mocap_rate_hz: float
     max_duty: float
     description: str = ""
+    skin_device: str = "skin board"
+    mocap_device: str = "mocap"
 
 
 def clamp_duty(duty: Sequence[float], max_duty: float, n: int) -> tuple[float, ...]:

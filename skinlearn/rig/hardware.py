@@ -36,6 +36,8 @@ class HardwareRig(Rig):
             mocap_rate_hz=0.0,  # known after the handshake
             max_duty=cfg.max_duty,
             description=f"skin {cfg.skin.port}, valves {cfg.valves.port}, NatNet {m.server}",
+            skin_device=cfg.skin.port,
+            mocap_device=f"{m.server}:{m.command_port}",
         )
         self.skin: SkinLink | None = None
         self.valves: ValveLink | None = None
