@@ -230,7 +230,10 @@ def test_valve_link_over_loop_tracks_acks_and_keeps_alive() -> None:
     ser = serial.serial_for_url("loop://", timeout=0.05)
     link = ValveLink(ser, keepalive_s=0.02, ack_timeout_s=0.3)
     try:
-        assert link.set_duty([0.25, 1.7]) is None  # the P line loops back and is ignored
+        # returns what went out; the P line loops back and is ignored
+        assert link.set_duty([0.25, 0.7]) == (0.25, 0.7)
+        with pytest.raises(ValueError, match=r"in \[0, 1\], got \[0.25, 1.7\]"):
+            link.set_duty([0.25, 1.7])  # the link never clamps: the rig does, once
         ser.write(encode(DutyAck(1, (250, 1000))))
         wait_until(lambda: link.applied == (0.25, 1.0))
         wait_until(lambda: link.stats.sent >= 4, timeout_s=2.0)  # keep-alive resends
@@ -301,12 +304,15 @@ def test_valve_link_with_the_board_model(pty_board: Callable[..., PtyBoard]) -> 
     board = pty_board(model)
     link = ValveLink(board.path, max_duty=1.0)
     board.start()
-    # Before identify the host clamps to 1.0 only; the board clamps to its own 0.8.
+    # Before identify the host allows up to 1.0; the board clamps to its own 0.8.
     assert link.set_duty([1.0, 0.2], wait=True, timeout_s=2.0) == (0.8, 0.2)
     assert link.identify() == ValveIdentity(1, "0.1.0", 2, 800)
     assert link.max_duty == 0.8
-    assert link.set_duty([0.5, 1.5], wait=True) == (0.5, 0.8)
-    assert link.set_duty([math.nan, 0.3], wait=True) == (0.0, 0.3)  # NaN vents
+    with pytest.raises(ValueError, match="in \\[0, 0.8\\]"):
+        link.set_duty([0.5, 1.5], wait=True)  # beyond the board's ceiling: refused, not sent
+    with pytest.raises(ValueError):
+        link.set_duty([math.nan, 0.3], wait=True)
+    assert link.set_duty([0.0, 0.3], wait=True) == (0.0, 0.3)
     assert model.duty == (0.0, 0.3)
 
     # Idle for well over the 200 ms watchdog: the keep-alive holds the valves open.
@@ -339,7 +345,7 @@ def test_combined_board_on_one_port(pty_board: Callable[..., PtyBoard]) -> None:
         board.start()
         assert skin.identify(timeout_s=2.0).channels == 2
         assert valves.identify().compartments == 2
-        assert valves.set_duty([0.95, 0.1], wait=True) == (0.9, 0.1)
+        assert valves.set_duty([0.9, 0.1], wait=True) == (0.9, 0.1)
         assert collect(skin, 10)[-1].adc == (1, 2)
         valves.close()
         skin.close()

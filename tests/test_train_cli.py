@@ -88,7 +88,7 @@ def test_train_and_evaluate_print_one_json_result(tmp_path: Path) -> None:
     assert [b["name"] for b in result["baselines"]] == ["static polynomial", "lagged ridge (NARX)"]
 
     png = tmp_path / "e.png"
-    proc = skinlearn("evaluate", out, small(), "--json", "--plot", png)
+    proc = skinlearn("evaluate", out, small(), "--json", "--plot-out", png)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert len(lines) == 1
