@@ -20,6 +20,7 @@ from skinlearn.control.estimator import (
     OnnxEstimator,
     feature_sources,
 )
+from skinlearn.record.contract import ContractError
 
 
 def test_onnx_steps_match_torch_eager_with_carried_state(tmp_path: Path) -> None:
@@ -84,7 +85,7 @@ def test_contract_violations_are_named(tmp_path: Path) -> None:
 def test_feature_sources() -> None:
     src = feature_sources(["pwm_a", "pwm_b", "skin_a", "skin_b"], ("A", "B"), ("B", "A"))
     assert src == [("pwm", 0), ("pwm", 1), ("skin", 1), ("skin", 0)]
-    with pytest.raises(EstimatorError, match="feature 'skin_c' is not one this rig provides"):
+    with pytest.raises(ContractError, match="feature 'skin_c' is not one this rig provides"):
         feature_sources(["skin_c"], ("A", "B"), ("A", "B"))
 
 

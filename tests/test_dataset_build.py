@@ -51,10 +51,12 @@ def write_session(
     warmup_end_s: float = 0.0,
     skin_channels: Sequence[str] = ("A", "B"),
     compartments: Sequence[str] = ("A", "B"),
+    skin_seq: Sequence[int] | None = None,
 ) -> Path:
     """A session file made by hand: ``ticks`` (scheduled ns, log ns), one ``pwm`` command per
     tick (sent by that tick), ``skin`` frames (log ns, ADC), ``curvature`` frames (log ns, rad,
-    valid, latency s) and ``events`` (log ns, kind). Tick k is scheduled at ticks[k][0]."""
+    valid, latency s) and ``events`` (log ns, kind). Tick k is scheduled at ticks[k][0]; its
+    ``skin_seq`` is that of the newest frame received by its log time unless given."""
     w = SessionWriter(
         path,
         channel_metadata={
@@ -72,8 +74,10 @@ def write_session(
     )
     out: list[tuple[int, int, str, bytes, int]] = []  # (log, order, topic, data, publish)
     for k, ((sched, log), duty) in enumerate(zip(ticks, pwm, strict=True)):
+        # as a recorder logs it: the newest skin frame (frame i has seq i) received by then
+        seq = sum(1 for t, _ in skin if t <= log) - 1 if skin_seq is None else skin_seq[k]
         out.append((log, 1, rec.PWM.name, rec.encode_pwm(k, duty), sched))
-        out.append((log, 2, rec.TICK.name, rec.encode_tick(k, sched, log - sched, -1, -1), sched))
+        out.append((log, 2, rec.TICK.name, rec.encode_tick(k, sched, log - sched, seq, -1), sched))
     for i, (log, adc) in enumerate(skin):
         frame = SkinFrame(seq=i, device_time_us=log // 1000, adc=tuple(adc), host_time_ns=log)
         out.append((log, 0, rec.SKIN.name, rec.encode_skin(frame), log))
@@ -161,6 +165,20 @@ def test_alignment_of_a_known_session(tmp_path: Path) -> None:
     assert r.sessions[0].invalid_mocap == 12 and r.sessions[0].invalid_skin == 0
     assert r.manifest.features == FEATURES_BI  # compartment B was commanded
     assert r.manifest.rate_hz == 100.0
+
+
+def test_skin_is_the_frame_the_tick_logged(tmp_path: Path) -> None:
+    """The contract: a tick's skin is the frame it read (/tick's skin_seq), even where that
+    frame's receive time is after the tick's log time (it arrived between the tick's clock
+    reading and its serial read) — not the newest frame by time."""
+    ticks = ticks_at(N_TICKS, late={3: 2 * MS})
+    logged = [sum(1 for t, _ in SKIN if t <= log) - 1 for _, log in ticks]
+    logged[2] = 3  # tick 2 (20 ms) read frame 3 (received at 31 ms, read early)
+    r = build([basic(tmp_path / "s.mcap", skin_seq=logged)], tmp_path / "ds", drop_warmup=False)
+    t = r.table
+    assert (t["skin_a"].iloc[2], t["skin_b"].iloc[2]) == (131, 231)  # channels are B,A
+    assert t["skin_a"].tolist()[:4] == [100, 110, 131, 131]
+    assert t["valid"].iloc[2]  # a frame from the tick's future is not stale
 
 
 def test_gap_threshold_is_configurable(tmp_path: Path) -> None:
@@ -505,24 +523,35 @@ def test_truncated_file_builds_from_complete_chunks(
     assert r.manifest.settings["sessions"]["cut"]["complete"] is False
 
 
-def test_damaged_chunk_stops_reading_there(recordings: list[Path], tmp_path: Path) -> None:
+def test_damaged_chunk_costs_only_that_chunk(recordings: list[Path], tmp_path: Path) -> None:
     src = recordings[0]
-    full = build([src], tmp_path / "full", drop_warmup=False).table
+    full = build([src], tmp_path / "full", drop_warmup=False)
     chunks = _chunks(src)
-    start, length = chunks[len(chunks) // 2]
+    m = len(chunks) // 2
+    start, length = chunks[m]
     data = bytearray(src.read_bytes())
     data[start + length - 20 : start + length - 10] = bytes(10)  # inside the compressed data
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
     r = build([bad], tmp_path / "bad", drop_warmup=False)
-    assert "damaged chunk record" in r.sessions[0].problem
-    assert any("bad.mcap: not finished (a damaged chunk" in w for w in r.warnings)
-    # the chunks before it are kept (one tick each), nothing of it or after it; tick 0 ran
-    # before the first skin frame arrived, so it is dropped
-    assert r.sessions[0].ticks_read == len(chunks) // 2
-    assert r.sessions[0].no_skin_dropped == 1
-    assert len(r.table) == len(chunks) // 2 - 1
-    np.testing.assert_array_equal(r.table["pwm_a"], full["pwm_a"].iloc[: len(r.table)])
+    # one warning names the file and the skipped bytes; the file is still complete
+    assert any(
+        f"bad.mcap: chunk at bytes {start}–{start + length} skipped" in w for w in r.warnings
+    )
+    assert r.sessions[0].complete and "skipped" in r.sessions[0].problem
+    # one tick per chunk (from chunk 1: chunk 0 holds the set-up): exactly one tick is lost,
+    # and the next one, whose duty in force (the lost tick's command) is unknown, is invalid
+    lost_tick = m - 1
+    assert r.sessions[0].ticks_read == full.sessions[0].ticks_read - 1
+    assert r.sessions[0].invalid_lost == 1
+    t, f = r.table, full.table
+    kept = f.drop(index=lost_tick).reset_index(drop=True)
+    for col in ("t_s", "pwm_a", "pwm_b", "skin_a", "skin_b"):
+        np.testing.assert_array_equal(t[col].to_numpy(), kept[col].to_numpy())
+    assert not t["valid"].iloc[lost_tick]  # the tick after the lost one
+    same = np.ones(len(t), dtype=bool)
+    same[lost_tick] = False
+    np.testing.assert_array_equal(t["valid"].to_numpy()[same], kept["valid"].to_numpy()[same])
 
 
 def test_truncated_before_any_tick_is_an_error(recordings: list[Path], tmp_path: Path) -> None:

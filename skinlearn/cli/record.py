@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-import itertools
+import json
 import math
 from datetime import datetime
 from pathlib import Path
@@ -199,65 +199,59 @@ def record_cmd(
 def inspect_cmd(
     file: Annotated[Path, typer.Argument(help="A session MCAP file, complete or truncated.")],
     repair: Annotated[
-        bool, typer.Option("--repair", help="Write a valid copy of a truncated file.")
+        bool,
+        typer.Option("--repair", help="Write a valid copy of a truncated or damaged file."),
     ] = False,
     out: Annotated[
         Path | None, typer.Option(help="Where --repair writes (default: FILE.repaired.mcap).")
     ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the result as JSON instead of tables.")
+    ] = False,
 ) -> None:
-    """Summarise a session file: duration, channels, rates, gaps, tracking loss, metadata."""
-    from skinlearn.record.inspect import read_session
+    """Summarise a session file: duration, channels, rates, gaps, tracking loss, damage."""
+    from skinlearn.record.inspect import read_session, report
     from skinlearn.record.inspect import repair as repair_file
 
     src = read_session(file)
-    state = "complete" if src.complete else f"TRUNCATED ({src.error}); recovered what it holds"
-    console.print(f"[bold]{escape(str(file))}[/]: {escape(state)}")
-    stats = src.channel_stats()
-    t = Table(title="channels")
-    for col in ("topic", "schema", "messages", "rate [Hz]", "span [s]", "sequence gaps"):
-        t.add_column(col, justify="left" if col in ("topic", "schema") else "right")
-    for s in stats.values():
-        span = (s.last_ns - s.first_ns) * 1e-9
-        t.add_row(
-            s.topic, s.schema, str(s.count), f"{s.rate_hz:.2f}", f"{span:.2f}", str(s.sequence_gaps)
-        )
-    console.print(t)
-    curv = src.decoded("/curvature")
-    lost = sum(1 for _, _, c in curv if not c["valid"])
-    skin = src.decoded("/skin")
-    seq_lost = sum(
-        (b["seq"] - a["seq"] - 1) % 65536 for (_, _, a), (_, _, b) in itertools.pairwise(skin)
-    )
-    ticks = stats.get("/tick")
-    duration = (ticks.last_ns - ticks.first_ns) * 1e-9 if ticks else 0.0
-    st = Table(title="session")
-    st.add_column("quantity")
-    st.add_column("value", justify="right")
-    st.add_row("duration (ticks)", f"{duration:.2f} s")
-    st.add_row("skin frames lost (sequence)", str(seq_lost))
-    frac = lost / len(curv) if curv else math.nan
-    st.add_row("mocap frames with tracking lost", f"{lost} ({frac:.2%})")
-    events = [
-        f"{e['kind']}{' (' + e['message'] + ')' if e['message'] else ''}"
-        for _, _, e in src.decoded("/events")
-    ]
-    st.add_row("events", escape(", ".join(events)) or "none")
-    meta = src.session_metadata()
-    keys = ("software", "git_commit", "start_time_utc", "rate_hz", "notes", "seed", "twin_seed")
-    for key in keys:
-        if key in meta:
-            st.add_row(key, escape(str(meta[key])))
-    summary = src.summary()
-    if summary:
-        st.add_row(
-            "recorded summary",
-            escape(f"{summary.get('ticks')} ticks, ended {summary.get('ended')}"),
-        )
-    st.add_row("attachments", escape(", ".join(a.name for a in src.attachments)) or "none")
-    console.print(st)
+    r = report(src)
     if repair:
         target = out or file.with_suffix(".repaired.mcap")
         repair_file(file, target)
+        r["repaired"] = {"file": str(target), "messages": src.message_count}
+    if as_json:
+        print(json.dumps(r))
+        return
+    state = "complete" if src.complete else f"TRUNCATED ({src.ending}); recovered what it holds"
+    if src.damage:
+        state += f", DAMAGED: {len(src.damage)} damaged record(s), {r['messages']['lost']} "
+        state += "messages lost"
+    console.print(f"[bold]{escape(str(file))}[/]: {escape(state)}")
+    for d in r["damage"]:
+        console.print(f"  damage: {escape(d['text'])}")
+    t = Table(title="channels")
+    for col in ("topic", "schema", "messages", "rate [Hz]", "span [s]", "sequence gaps"):
+        t.add_column(col, justify="left" if col in ("topic", "schema") else "right")
+    for topic, s in r["topics"].items():
+        figures = (s["messages"], f"{s['rate_hz']:.2f}", f"{s['span_s']:.2f}", s["sequence_gaps"])
+        t.add_row(topic, s["schema"], *map(str, figures))
+    console.print(t)
+    st = Table(title="session")
+    st.add_column("quantity")
+    st.add_column("value", justify="right")
+    st.add_row("duration (ticks)", f"{r['duration_s']:.2f} s")
+    st.add_row("skin frames lost (sequence)", str(r["skin_frames_lost"]))
+    lost, n = r["mocap_tracking_lost"], r["mocap_frames"]
+    st.add_row("mocap frames with tracking lost", f"{lost} ({lost / n if n else math.nan:.2%})")
+    st.add_row("events", escape(", ".join(r["events"])) or "none")
+    for key, value in r["metadata"].items():
+        st.add_row(key, escape(str(value)))
+    if r["summary"]:
+        ticks, ended = r["summary"].get("ticks"), r["summary"].get("ended")
+        st.add_row("recorded summary", escape(f"{ticks} ticks, ended {ended}"))
+    st.add_row("attachments", escape(", ".join(r["attachments"])) or "none")
+    console.print(st)
+    if repair:
         console.print(
-            f"wrote {escape(str(target))} ({len(src.messages)} messages, finished and indexed)"
+            f"wrote {escape(str(target))} ({src.message_count} messages, finished and indexed)"
         )

@@ -29,6 +29,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from skinlearn.config import ConfigError
+from skinlearn.record.contract import feature_sources as feature_sources  # the contract's
 
 
 class EstimatorError(ConfigError):
@@ -182,28 +183,3 @@ class OnnxEstimator:
             if self.strict:
                 raise NonFiniteEstimate(f"{self.path}: estimate {value} at step {self.steps}")
         return value
-
-
-def feature_sources(
-    features: Sequence[str], compartments: Sequence[str], skin_channels: Sequence[str]
-) -> list[tuple[str, int]]:
-    """Where each feature comes from: ``("pwm", i)`` — the duty in force of compartment i —
-    or ``("skin", j)`` — ADC channel j of the newest skin frame.
-
-    Names are ``pwm_<compartment>`` and ``skin_<skin>`` (case-insensitive), as in the dataset
-    table (``skinlearn.data.schema``)."""
-    comp = [c.lower() for c in compartments]
-    skins = [c.lower() for c in skin_channels]
-    out: list[tuple[str, int]] = []
-    for f in features:
-        kind, _, name = f.lower().partition("_")
-        if kind == "pwm" and name in comp:
-            out.append(("pwm", comp.index(name)))
-        elif kind == "skin" and name in skins:
-            out.append(("skin", skins.index(name)))
-        else:
-            raise EstimatorError(
-                f"feature {f!r} is not one this rig provides (compartments "
-                f"{', '.join(compartments)}; skin channels {', '.join(skin_channels)})"
-            )
-    return out

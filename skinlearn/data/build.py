@@ -2,33 +2,36 @@
 
 Three stages, each a pure function, joined by :func:`build_dataset`:
 
-1. **Decode** (:func:`read_streams`). The file is read once into memory and walked record by
-   record in file order. Chunks are decompressed (zstd, lz4 or none) and CRC-checked; inside
-   them only messages on the build's channels (:data:`BUILD_TOPICS`) are kept, recognised by
-   channel id without being decoded. Each topic's JSON payloads are then decoded in bulk:
-   all-integer topics (``/tick``, ``/skin``) by one numpy parse once their layout is checked
-   (:func:`parse_int_objects`), the others by one ``json.loads`` over a joined array. A
-   file cut short by a crash yields every complete chunk and says where it stopped
-   (``SessionStreams.problem``); an empty file, a file that is not MCAP and a file without
-   ticks, skin or motion capture raise :class:`BuildError`.
+1. **Decode** (:func:`read_streams`). The file is read once into memory and walked by the
+   session-file reader (:mod:`skinlearn.record.reader`: chunks decompressed and CRC-checked;
+   a damaged record skipped and reading resumed at the next valid one; a truncated file
+   yields every complete chunk). Only messages on the build's channels
+   (:data:`BUILD_TOPICS`) are kept, recognised by channel id without being decoded. Each
+   topic's JSON payloads are then decoded in bulk: all-integer topics (``/tick``, ``/skin``)
+   by one numpy parse once their layout is checked (:func:`parse_int_objects`), the others
+   by one ``json.loads`` over a joined array. What was skipped or cut short is reported
+   (``SessionStreams.problem``, a warning each); an empty file, a file that is not MCAP and
+   a file without ticks, skin or motion capture raise :class:`BuildError`.
 2. **Align** (:func:`align_session`), vectorised with ``numpy.searchsorted`` — one row per
    control tick (``/tick``):
 
    - ``t_s``: the tick's *scheduled* time since the session's first tick, s;
-   - ``pwm_a, pwm_b``: the duty in force when the tick's sensors were read, i.e. the newest
-     ``/pwm`` command of an earlier tick (tick k−1's; 0 before any);
-   - ``skin_a, skin_b``: the newest ``/skin`` frame with ``log_time`` ≤ the tick's
-     ``log_time`` (the moment the tick ran), ADC counts, mapped by the ``/skin`` channel's
-     ``channels`` metadata; NaN for a skin the rig does not have;
+   - ``pwm_a, pwm_b``, ``skin_a, skin_b``: the train/deploy contract
+     (:mod:`skinlearn.record.contract`, the same rule the controller feeds its model by): the
+     duty in force when the tick's sensors were read — tick k−1's ``/pwm`` command (0 before
+     any) — and the skin frame the tick read — the one ``/tick``'s ``skin_seq`` names — in ADC
+     counts, mapped by the ``/skin`` channel's ``channels`` metadata; NaN for a skin the rig
+     does not have. Where that command or frame was lost with a damaged record, the newest
+     earlier one stands in and the row is invalid;
    - ``curvature_rad``: ``/curvature`` linearly interpolated to the tick's ``log_time`` from
      the bracketing *valid* frames, each placed at its pose time ``log_time − latency_s``.
      Where there is no bracket, or the brackets are more than ``max_gap_s`` apart (a tracking
      loss or a stalled stream), the row is invalid and its curvature NaN;
-   - ``valid``: false where the curvature is missing as above, or the newest skin frame is
-     more than ``max_skin_age_s`` old.
+   - ``valid``: false where the curvature is missing as above, the tick's skin frame is more
+     than ``max_skin_age_s`` older than the tick, or an input was lost as above.
 
    Ticks before the warm-up ends (the ``warmup_end`` event, else the session metadata's
-   ``warmup_end_s``) are dropped, and so are leading ticks before the first skin frame.
+   ``warmup_end_s``) are dropped, and so are ticks that had read no skin frame yet.
 3. **Split** (:func:`split_blocks`, :func:`assign_splits`): within each session contiguous
    train → α → β blocks; the α and β totals are exactly round(f·N) over the N ticks of all
    non-test sessions (half up, exact decimal arithmetic), shared out per session by largest
@@ -43,25 +46,18 @@ import gc
 import hashlib
 import json
 import math
-import struct
 import time
 import warnings
-import zlib
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from decimal import Decimal
 from fractions import Fraction
-from io import BytesIO
 from pathlib import Path
 from typing import Any, Literal
 
-import lz4.frame  # mcap's own dependencies for chunk compression
 import numpy as np
 import pandas as pd
-import zstandard
-from mcap.data_stream import ReadDataStream
-from mcap.records import Channel, Metadata
 
 from skinlearn.data.schema import (
     FEATURES_BI,
@@ -73,17 +69,9 @@ from skinlearn.data.schema import (
     SourceFile,
 )
 from skinlearn.data.table import write_dataset
+from skinlearn.record import contract
 from skinlearn.record import schema as rec
-
-MAGIC = b"\x89MCAP0\r\n"
-_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
-_OP_METADATA, _OP_DATA_END, _OP_FOOTER = 0x0C, 0x0F, 0x02
-_OP_NAMES = {
-    0x01: "header", 0x02: "footer", 0x03: "schema", 0x04: "channel", 0x05: "message",
-    0x06: "chunk", 0x07: "message index", 0x08: "chunk index", 0x09: "attachment",
-    0x0A: "attachment index", 0x0B: "statistics", 0x0C: "metadata", 0x0D: "metadata index",
-    0x0E: "summary offset", 0x0F: "data end",
-}  # fmt: skip
+from skinlearn.record.reader import Damage, McapRead, SessionFileError, scan_mcap
 
 #: The topics a build reads; every other channel is skipped by id without being decoded.
 BUILD_TOPICS = (rec.TICK.name, rec.PWM.name, rec.SKIN.name, rec.CURVATURE.name, rec.EVENTS.name)
@@ -147,8 +135,8 @@ class BuildSettings:
             "max_skin_age_s": self.max_skin_age_s,
             "drop_warmup": self.drop_warmup,
             "time": "t_s = /tick scheduled_ns - first tick's, s",
-            "pwm": "newest /pwm command of an earlier tick (tick k-1), 0 before any",
-            "skin": "newest /skin frame with log_time <= the tick's log_time",
+            "pwm": "tick k-1's /pwm command (skinlearn.record.contract), 0 before any",
+            "skin": "the /skin frame /tick's skin_seq names (the newest the tick read)",
             "curvature": "linear interpolation of valid /curvature frames at log_time - "
             "latency_s to the tick's log_time; invalid across gaps > max_gap_s",
         }
@@ -159,16 +147,20 @@ class SessionStreams:
     """The decoded streams of one session file (all times int64 ns on the host clock).
 
     Attributes:
-        tick, tick_log_ns, tick_scheduled_ns: ``/tick`` number, when it ran, when it was due.
+        tick, tick_log_ns, tick_scheduled_ns, tick_skin_seq: ``/tick`` number, when it ran,
+            when it was due, and the sequence number of the newest skin frame it read (−1:
+            none yet).
         pwm_tick, pwm_duty: ``/pwm`` commands: the tick that sent them, duty [0, 1] per
             compartment (columns in ``compartments`` order).
-        skin_log_ns, skin_adc: ``/skin`` receive times and raw ADC counts (columns in
-            ``skin_channels`` order).
+        skin_log_ns, skin_seq, skin_adc: ``/skin`` receive times, sequence numbers (u16) and
+            raw ADC counts (columns in ``skin_channels`` order).
         curv_log_ns, curv_rad, curv_valid, curv_latency_s: ``/curvature`` receive times, the
             degree of curvature (rad; NaN where null), the tracking-valid flag, and the mocap
             latency (s; 0 where the source gave none).
         events: ``/events`` as (log_time ns, kind, message).
-        complete: the file was finished; otherwise ``problem`` says where reading stopped.
+        complete: the file was finished; otherwise ``ending`` says where reading stopped.
+        damage: the damaged records the reader skipped (:class:`~skinlearn.record.reader.
+            Damage`); ``problem``: both, one line each joined by "; " ("" for a sound file).
         messages: every message record in the part that was read; ``decoded``: those on the
             build's topics.
     """
@@ -178,6 +170,8 @@ class SessionStreams:
     sha256: str
     complete: bool
     problem: str
+    ending: str
+    damage: list[Damage]
     metadata: dict[str, dict[str, str]]
     channel_metadata: dict[str, dict[str, str]]
     rate_hz: float
@@ -187,9 +181,11 @@ class SessionStreams:
     tick: np.ndarray
     tick_log_ns: np.ndarray
     tick_scheduled_ns: np.ndarray
+    tick_skin_seq: np.ndarray
     pwm_tick: np.ndarray
     pwm_duty: np.ndarray
     skin_log_ns: np.ndarray
+    skin_seq: np.ndarray
     skin_adc: np.ndarray
     curv_log_ns: np.ndarray
     curv_rad: np.ndarray
@@ -217,6 +213,7 @@ class SessionReport:
     rows: int
     invalid_mocap: int
     invalid_skin: int
+    invalid_lost: int
     messages: int
     decoded: int
     duration_s: float
@@ -224,7 +221,7 @@ class SessionReport:
 
     @property
     def invalid(self) -> int:
-        return self.invalid_mocap + self.invalid_skin
+        return self.invalid_mocap + self.invalid_skin + self.invalid_lost
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -237,6 +234,7 @@ class SessionReport:
             "rows": self.rows,
             "invalid_mocap": self.invalid_mocap,
             "invalid_skin": self.invalid_skin,
+            "invalid_lost": self.invalid_lost,
             "duration_s": round(self.duration_s, 6),
             "splits": dict(self.splits),
         }
@@ -264,128 +262,6 @@ class BuildResult:
 
 # --------------------------------------------------------------------------------------------
 # Decode
-
-
-@dataclass
-class _Raw:
-    """Undecoded messages of the wanted topics, in file order."""
-
-    log_ns: dict[str, list[int]]
-    data: dict[str, list[bytes]]
-    channel_metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    complete: bool = False
-    problem: str = ""
-    messages: int = 0
-    chunks: int = 0
-
-
-def _decompress(compression: str, payload: memoryview, size: int) -> bytes:
-    if compression == "zstd":
-        return zstandard.decompress(payload, max_output_size=size)
-    if compression == "lz4":
-        return bytes(lz4.frame.decompress(payload))
-    if compression == "":
-        return bytes(payload)
-    raise BuildError(f"unsupported chunk compression {compression!r}")
-
-
-def scan_mcap(data: bytes, where: str, topics: Iterable[str] = BUILD_TOPICS) -> _Raw:
-    """Walk the records of an MCAP file held in ``data`` and keep the messages of ``topics``.
-
-    Stops at the data-end record or at the first incomplete or damaged record, which is named
-    in ``problem`` (``complete`` is then false). Raises :class:`BuildError` for an empty file
-    and for one that is not MCAP.
-    """
-    if len(data) == 0:
-        raise BuildError(f"{where}: empty file (the recorder may have been killed at once)")
-    if data[:8] != MAGIC:
-        raise BuildError(f"{where}: not an MCAP file (it starts with {bytes(data[:8])!r})")
-    wanted_topics = frozenset(topics)
-    raw = _Raw(log_ns={t: [] for t in wanted_topics}, data={t: [] for t in wanted_topics})
-    sinks: dict[int, tuple[list[int], list[bytes]]] = {}  # channel id -> (log times, payloads)
-    unpack = struct.unpack_from
-    view = memoryview(data)
-
-    def channel(body: memoryview) -> None:
-        ch = Channel.read(ReadDataStream(BytesIO(body)))
-        if ch.topic in wanted_topics:
-            sinks[ch.id] = (raw.log_ns[ch.topic], raw.data[ch.topic])
-            raw.channel_metadata[ch.topic] = dict(ch.metadata)
-
-    def chunk_records(buf: bytes) -> None:
-        stop = len(buf)
-        buf += bytes(16)  # padding: the header of the last record can be read as "<BQH"
-        p, messages, get = 0, 0, sinks.get
-        while p < stop:
-            op, length, channel_id = unpack("<BQH", buf, p)
-            body = p + 9
-            p = body + length
-            if op == _OP_MESSAGE:
-                messages += 1
-                sink = get(channel_id)
-                if sink is not None:
-                    sink[0].append(unpack("<Q", buf, body + 6)[0])
-                    sink[1].append(buf[body + 22 : p])
-            elif op == _OP_CHANNEL:
-                channel(memoryview(buf)[body:p])
-        if p != stop:
-            raise ValueError("a record runs past the end of its chunk")
-        raw.messages += messages
-
-    n = len(data)
-    pos = 8
-    while True:
-        if pos + 9 > n:
-            raw.problem = "the file ends without a data-end record" + (
-                "" if pos == n else " (inside a record header)"
-            )
-            break
-        op, length = unpack("<BQ", data, pos)
-        body, end = pos + 9, pos + 9 + length
-        if end > n:
-            kind = _OP_NAMES.get(op, f"opcode 0x{op:02x}")
-            raw.problem = f"the last {kind} record is cut short ({n - body} of {length} bytes)"
-            break
-        try:
-            if op == _OP_CHUNK:
-                _, _, size, crc, clen = unpack("<QQQII", data, body)
-                compression = bytes(view[body + 32 : body + 32 + clen]).decode()
-                (dlen,) = unpack("<Q", data, body + 32 + clen)
-                start = body + 40 + clen
-                buf = _decompress(compression, view[start : start + dlen], size)
-                if len(buf) != size or (crc and zlib.crc32(buf) != crc):
-                    raise ValueError("CRC or size mismatch")
-                kept = {t: len(v) for t, v in raw.log_ns.items()}
-                try:
-                    chunk_records(buf)
-                except Exception:  # keep nothing of a damaged chunk
-                    for t, k in kept.items():
-                        del raw.log_ns[t][k:], raw.data[t][k:]
-                    raise
-                raw.chunks += 1
-            elif op == _OP_MESSAGE:  # a file written without chunks
-                raw.messages += 1
-                sink = sinks.get(unpack("<H", data, body)[0])
-                if sink is not None:
-                    sink[0].append(unpack("<Q", data, body + 6)[0])
-                    sink[1].append(data[body + 22 : end])
-            elif op == _OP_CHANNEL:
-                channel(view[body:end])
-            elif op == _OP_METADATA:
-                md = Metadata.read(ReadDataStream(BytesIO(view[body:end])))
-                raw.metadata[md.name] = dict(md.metadata)
-            elif op in (_OP_DATA_END, _OP_FOOTER):
-                raw.complete = True
-                break
-        except BuildError:
-            raise
-        except Exception as e:  # struct, zstd, lz4, UTF-8 errors of a damaged record
-            kind = _OP_NAMES.get(op, f"opcode 0x{op:02x}")
-            raw.problem = f"a damaged {kind} record at byte {pos} ({type(e).__name__}: {e})"
-            break
-        pos = end
-    return raw
 
 
 def _bulk_json(topic: str, items: list[bytes], where: str) -> list[Any]:
@@ -457,10 +333,16 @@ def parse_int_objects(
     return table, layout
 
 
-def _decode_fields(topic: str, raw: _Raw, names: Sequence[str], where: str) -> list[Any]:
+def _payloads(raw: McapRead, topic: str) -> tuple[np.ndarray, list[bytes]]:
+    """The log times (int64 ns) and undecoded payloads of the messages on ``topic``."""
+    s = raw.topic(topic)
+    return (s.log_ns, s.data) if s is not None else (np.zeros(0, np.int64), [])
+
+
+def _decode_fields(topic: str, raw: McapRead, names: Sequence[str], where: str) -> list[Any]:
     """The named fields of every message on ``topic``: numpy columns from
     :func:`parse_int_objects` where it applies, else lists from one bulk ``json.loads``."""
-    items = raw.data[topic]
+    items = _payloads(raw, topic)[1]
     parsed = parse_int_objects(items)
     if parsed is None:
         return _fields(topic, _bulk_json(topic, items, where), names, where)
@@ -525,7 +407,10 @@ def read_streams(path: str | Path) -> SessionStreams:
     except IsADirectoryError as e:
         raise BuildError(f"{where}: is a directory, not a session file") from e
     with _gc_paused():
-        raw = scan_mcap(data, where)
+        try:
+            raw = scan_mcap(data, where, BUILD_TOPICS)
+        except SessionFileError as e:
+            raise BuildError(str(e)) from e
         return decode_streams(raw, path, hashlib.sha256(data).hexdigest())
 
 
@@ -542,14 +427,17 @@ def _gc_paused() -> Iterator[None]:
             gc.enable()
 
 
-def decode_streams(raw: _Raw, path: Path, sha256: str) -> SessionStreams:
-    """Turn the raw messages of :func:`scan_mcap` into arrays, checking what a build needs."""
+def decode_streams(raw: McapRead, path: Path, sha256: str) -> SessionStreams:
+    """Turn the undecoded messages of the build's topics into arrays, checking what a build
+    needs."""
     where = str(path)
-    stopped = f" (reading stopped: {raw.problem})" if raw.problem else ""
-    if not raw.channel_metadata and not any(raw.log_ns.values()):
+    problem = "; ".join(raw.problems)
+    stopped = f" (reading stopped: {raw.ending})" if raw.ending else ""
+    if not raw.streams:
         raise BuildError(f"{where}: no skinlearn channels could be read{stopped}")
     notes: list[str] = []
-    counts = {t: len(v) for t, v in raw.log_ns.items()}
+    counts = {t: len(_payloads(raw, t)[0]) for t in BUILD_TOPICS}
+    channel_metadata = raw.channel_metadata()
     for topic, what in (
         (rec.TICK.name, "no ticks (/tick)"),
         (rec.SKIN.name, "no skin frames (/skin)"),
@@ -558,21 +446,24 @@ def decode_streams(raw: _Raw, path: Path, sha256: str) -> SessionStreams:
         if counts.get(topic, 0) == 0:
             raise BuildError(f"{where}: {what}{stopped}")
 
-    tick, sched = _decode_fields(rec.TICK.name, raw, ("tick", "scheduled_ns"), where)
+    tick, sched, tick_skin_seq = _decode_fields(
+        rec.TICK.name, raw, ("tick", "scheduled_ns", "skin_seq"), where
+    )
     pwm_tick, duty = _decode_fields(rec.PWM.name, raw, ("tick", "duty"), where)
-    (adc,) = _decode_fields(rec.SKIN.name, raw, ("adc",), where)
+    skin_seq, adc = _decode_fields(rec.SKIN.name, raw, ("seq", "adc"), where)
     q, valid, latency = _decode_fields(
         rec.CURVATURE.name, raw, ("curvature_rad", "valid", "latency_s"), where
     )
-    events = _bulk_json(rec.EVENTS.name, raw.data[rec.EVENTS.name], where)
+    event_ns, event_data = _payloads(raw, rec.EVENTS.name)
+    events = _bulk_json(rec.EVENTS.name, event_data, where)
 
     session_md = raw.metadata.get("session", {})
     rig = _json_or(session_md.get("rig"), {})
     rig = rig if isinstance(rig, dict) else {}
-    skin_channels = _names(raw.channel_metadata.get(rec.SKIN.name, {}).get("channels")) or tuple(
+    skin_channels = _names(channel_metadata.get(rec.SKIN.name, {}).get("channels")) or tuple(
         rig.get("skin_channels", ())
     )
-    compartments = _names(raw.channel_metadata.get(rec.PWM.name, {}).get("compartments")) or tuple(
+    compartments = _names(channel_metadata.get(rec.PWM.name, {}).get("compartments")) or tuple(
         rig.get("compartments", ())
     )
     skin_adc = _matrix(rec.SKIN.name, adc, "ADC lists", where)
@@ -615,27 +506,31 @@ def decode_streams(raw: _Raw, path: Path, sha256: str) -> SessionStreams:
         session=path.stem,
         sha256=sha256,
         complete=raw.complete,
-        problem=raw.problem,
+        problem=problem,
+        ending=raw.ending,
+        damage=raw.damage,
         metadata=raw.metadata,
-        channel_metadata=raw.channel_metadata,
+        channel_metadata=channel_metadata,
         rate_hz=rate,
         warmup_end_s=warmup if math.isfinite(warmup) else 0.0,
         skin_channels=skin_channels,
         compartments=compartments,
         tick=tick_arr,
-        tick_log_ns=np.asarray(raw.log_ns[rec.TICK.name], dtype=np.int64),
+        tick_log_ns=np.asarray(_payloads(raw, rec.TICK.name)[0], dtype=np.int64),
         tick_scheduled_ns=sched_arr,
+        tick_skin_seq=_int_array(tick_skin_seq),
         pwm_tick=_int_array(pwm_tick),
         pwm_duty=pwm_duty,
-        skin_log_ns=np.asarray(raw.log_ns[rec.SKIN.name], dtype=np.int64),
+        skin_log_ns=np.asarray(_payloads(raw, rec.SKIN.name)[0], dtype=np.int64),
+        skin_seq=_int_array(skin_seq),
         skin_adc=skin_adc,
-        curv_log_ns=np.asarray(raw.log_ns[rec.CURVATURE.name], dtype=np.int64),
+        curv_log_ns=np.asarray(_payloads(raw, rec.CURVATURE.name)[0], dtype=np.int64),
         curv_rad=np.asarray(q, dtype=np.float64),  # null (None) becomes NaN
         curv_valid=np.asarray(valid, dtype=bool),
         curv_latency_s=np.nan_to_num(lat, nan=0.0),
         events=[
             (t, str(e.get("kind", "")), str(e.get("message", "")))
-            for t, e in zip(raw.log_ns[rec.EVENTS.name], events, strict=True)
+            for t, e in zip(event_ns.tolist(), events, strict=True)
             if isinstance(e, dict)
         ],
         messages=raw.messages,
@@ -701,6 +596,7 @@ class AlignedSession:
     no_skin_dropped: int
     invalid_mocap: int
     invalid_skin: int
+    invalid_lost: int = 0
 
 
 def warmup_end_ns(s: SessionStreams) -> int | None:
@@ -719,25 +615,24 @@ def warmup_end_ns(s: SessionStreams) -> int | None:
 
 def align_session(s: SessionStreams, cfg: BuildSettings) -> AlignedSession:
     """One row per tick of ``s`` after the warm-up, aligned as the module docstring says."""
-    tick, log_ns, sched_ns = _sorted_by(s.tick, s.tick_log_ns, s.tick_scheduled_ns)
+    tick, log_ns, sched_ns, skin_seq = _sorted_by(
+        s.tick, s.tick_log_ns, s.tick_scheduled_ns, s.tick_skin_seq
+    )
     if len(tick) > 1 and np.any(np.diff(tick) == 0):
         raise BuildError(f"{s.path}: the same tick number appears twice in /tick")
     t_s = (sched_ns - sched_ns[0]) * 1e-9
 
-    # PWM in force at tick k: the newest command sent by a tick before k.
-    pwm_tick, pwm_duty = _sorted_by(s.pwm_tick, s.pwm_duty)
-    j = np.searchsorted(pwm_tick, tick, side="left") - 1
-    if len(pwm_tick):
-        duty = np.where((j >= 0)[:, None], pwm_duty[np.maximum(j, 0)], 0.0)
-    else:
-        duty = np.zeros((len(tick), len(s.compartments)))
-
-    # Skin: the newest frame received at or before the tick ran.
-    skin_ns, skin_adc = _sorted_by(s.skin_log_ns, s.skin_adc)
-    k = np.searchsorted(skin_ns, log_ns, side="right") - 1
+    # The contract (skinlearn.record.contract): tick k−1's command, the frame tick k read.
+    duty, duty_known = contract.duty_in_force(tick, s.pwm_tick, s.pwm_duty)
+    k = contract.skin_frame_of_tick(skin_seq, log_ns, s.skin_seq, s.skin_log_ns)
+    # inputs lost with a damaged record: the newest earlier command or frame, and invalid
+    skin_lost = (skin_seq >= 0) & (k < 0)
+    if skin_lost.any():
+        k[skin_lost] = _newest_before(s.skin_log_ns, log_ns[skin_lost])
+    lost = skin_lost | ~duty_known
     has_skin = k >= 0
-    skin = skin_adc[np.maximum(k, 0)]
-    stale = has_skin & (log_ns - skin_ns[np.maximum(k, 0)] > round(cfg.max_skin_age_s * 1e9))
+    skin_ns = s.skin_log_ns[np.maximum(k, 0)]
+    stale = has_skin & (log_ns - skin_ns > round(cfg.max_skin_age_s * 1e9))
 
     # Curvature: valid frames at their pose time, interpolated to when the tick ran.
     ok = s.curv_valid & np.isfinite(s.curv_rad)
@@ -752,20 +647,19 @@ def align_session(s: SessionStreams, cfg: BuildSettings) -> AlignedSession:
     warmup_dropped = int((~keep).sum())
     no_skin = keep & ~has_skin
     keep &= has_skin
-    valid = covered & ~stale
+    valid = covered & ~stale & ~lost
 
     cols: dict[str, Any] = {"t_s": t_s[keep]}
-    for name, src, names in (
-        ("pwm", duty, s.compartments),
-        ("skin", skin, s.skin_channels),
-    ):
-        for letter in ("a", "b"):
-            c = names.index(letter.upper()) if letter.upper() in names else -1
-            cols[f"{name}_{letter}"] = (
-                src[keep, c].astype(np.float32)
-                if c >= 0
-                else np.full(int(keep.sum()), np.nan, np.float32)
-            )
+    present = [("pwm", c) for c in s.compartments] + [("skin", c) for c in s.skin_channels]
+    names = [f"{kind}_{c.lower()}" for kind, c in present if c in ("A", "B")]
+    sources = contract.feature_sources(names, s.compartments, s.skin_channels)
+    x = contract.feature_matrix(duty[keep], s.skin_adc[k[keep]], sources)
+    for column in ("pwm_a", "pwm_b", "skin_a", "skin_b"):
+        cols[column] = (
+            x[:, names.index(column)].astype(np.float32)
+            if column in names
+            else np.full(int(keep.sum()), np.nan, np.float32)
+        )
     v = valid[keep]
     cols["curvature_rad"] = np.where(v, q[keep], np.nan)
     cols["valid"] = v
@@ -775,8 +669,16 @@ def align_session(s: SessionStreams, cfg: BuildSettings) -> AlignedSession:
         warmup_dropped=warmup_dropped,
         no_skin_dropped=int(no_skin.sum()),
         invalid_mocap=int((keep & ~covered).sum()),
-        invalid_skin=int((keep & covered & stale).sum()),
+        invalid_skin=int((keep & covered & stale & ~lost).sum()),
+        invalid_lost=int((keep & covered & lost).sum()),
     )
+
+
+def _newest_before(frame_ns: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
+    """Index of the newest frame received at or before each time (−1: none)."""
+    order = np.argsort(frame_ns, kind="stable")
+    j = np.searchsorted(frame_ns[order], t_ns, side="right") - 1
+    return np.where(j >= 0, order[np.maximum(j, 0)], -1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1026,9 +928,12 @@ def build_dataset(
         if s.sha256 in by_hash:
             raise BuildError(f"the same recording twice: {by_hash[s.sha256]} and {p}")
         by_hash[s.sha256] = p
+        t0 = int(s.tick_log_ns.min()) if len(s.tick_log_ns) else 0
+        for d in s.damage:
+            _warn(f"{p}: {d.describe(t0)}; read on from the next record", warn_list, on_warning)
         if not s.complete:
             _warn(
-                f"{p}: not finished ({s.problem}); using its {s.chunks} complete chunks "
+                f"{p}: not finished ({s.ending}); using its {s.chunks} complete chunks "
                 f"({len(s.tick)} ticks)",
                 warn_list,
                 on_warning,
@@ -1059,15 +964,23 @@ def build_dataset(
             rows=rows,
             invalid_mocap=a.invalid_mocap,
             invalid_skin=a.invalid_skin,
+            invalid_lost=a.invalid_lost,
             messages=s.messages,
             decoded=s.decoded,
             duration_s=rows / s.rate_hz,
         )
         reports.append(report)
+        if a.invalid_lost:
+            _warn(
+                f"{s.path}: {a.invalid_lost} ticks whose skin frame or previous command was lost "
+                "with a damaged record are invalid",
+                warn_list,
+                on_warning,
+            )
         if rows == 0:
             _warn(f"{s.path}: no ticks after the warm-up; session left out", warn_list, on_warning)
             continue
-        bad = a.invalid_mocap + a.invalid_skin
+        bad = a.invalid_mocap + a.invalid_skin + a.invalid_lost
         if bad > 0.2 * rows:
             _warn(
                 f"{s.path}: {bad} of {rows} ticks ({100 * bad / rows:.0f} %) have no ground truth",

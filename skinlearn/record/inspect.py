@@ -1,155 +1,45 @@
-"""Read a session file back — complete or cut short by a crash — and summarise or repair it.
+"""Read a session file back — finished, cut short by a crash, or damaged — summarise or repair it.
 
-A file that was finished has a summary section and a footer; one whose recorder was killed
-has neither, and its last chunk may be incomplete. :func:`read_session` reads with mcap's
-stream reader in file order (what its non-seeking reader does underneath), keeps every
-message of every complete chunk, and stops at the first damaged record (the seeking reader
-refuses a file without a footer).
-:func:`repair` writes what was recovered into a new, valid file.
+Reading is :mod:`skinlearn.record.reader`'s (one policy for damage: a damaged record costs
+that record, a truncated file yields every complete record). :func:`report` is what
+``skinlearn inspect`` prints (and ``--json`` emits); :func:`repair` writes what was read into
+a new, finished and indexed file.
 """
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import json
-from collections import defaultdict
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.exceptions import McapError
-from mcap.records import Attachment, Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from skinlearn.record.reader import McapRead, SessionFileError, read_mcap
 from skinlearn.record.schema import PROFILE
 
-
-class SessionFileError(ValueError):
-    """A file is not a readable session (not MCAP, empty, no skinlearn channels)."""
-
-
-@dataclass
-class ChannelStats:
-    topic: str
-    schema: str
-    count: int = 0
-    first_ns: int = 0
-    last_ns: int = 0
-    sequence_gaps: int = 0
-
-    @property
-    def rate_hz(self) -> float:
-        span = (self.last_ns - self.first_ns) * 1e-9
-        return (self.count - 1) / span if span > 0 and self.count > 1 else 0.0
+SessionFile = McapRead  # what reading a session file gives
+__all__ = ["SessionFile", "SessionFileError", "read_session", "repair", "report"]
 
 
-@dataclass
-class SessionFile:
-    """What was read from a session file."""
-
-    path: Path
-    complete: bool
-    error: str
-    schemas: dict[int, Schema] = field(default_factory=dict)
-    channels: dict[int, Channel] = field(default_factory=dict)
-    messages: list[Message] = field(default_factory=list)
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    attachments: list[Attachment] = field(default_factory=list)
-
-    def channel_stats(self) -> dict[str, ChannelStats]:
-        stats: dict[str, ChannelStats] = {}
-        last_seq: dict[int, int] = {}
-        for m in self.messages:
-            ch = self.channels[m.channel_id]
-            s = stats.get(ch.topic)
-            if s is None:
-                schema = self.schemas.get(ch.schema_id)
-                s = stats[ch.topic] = ChannelStats(
-                    ch.topic, schema.name if schema else "", first_ns=m.log_time
-                )
-            s.count += 1
-            s.last_ns = max(s.last_ns, m.log_time)
-            s.first_ns = min(s.first_ns, m.log_time)
-            prev = last_seq.get(m.channel_id)
-            if prev is not None and m.sequence != prev + 1:
-                s.sequence_gaps += 1
-            last_seq[m.channel_id] = m.sequence
-        return stats
-
-    def decoded(self, topic: str) -> list[tuple[int, int, dict[str, Any]]]:
-        """(log_time, publish_time, decoded JSON) of every message on ``topic``, in file order."""
-        ids = {cid for cid, ch in self.channels.items() if ch.topic == topic}
-        return [
-            (m.log_time, m.publish_time, json.loads(m.data))
-            for m in self.messages
-            if m.channel_id in ids
-        ]
-
-    def session_metadata(self) -> dict[str, Any]:
-        """The 'session' metadata record with JSON values decoded."""
-        return {k: _maybe_json(v) for k, v in self.metadata.get("session", {}).items()}
-
-    def summary(self) -> dict[str, Any]:
-        return {k: _maybe_json(v) for k, v in self.metadata.get("summary", {}).items()}
+def read_session(path: str | Path) -> McapRead:
+    """Read every intact record of ``path``; raise :class:`SessionFileError` if it holds no
+    channel at all (or is missing, empty, not MCAP)."""
+    src = read_mcap(path)
+    if not src.channels:
+        why = "; ".join(src.problems) or "empty"
+        raise SessionFileError(f"{path}: no channels could be read ({why})")
+    return src
 
 
-def _maybe_json(v: str) -> Any:
-    try:
-        return json.loads(v)
-    except json.JSONDecodeError:
-        return v
+def repair(path: str | Path, out: str | Path) -> McapRead:
+    """Write everything readable of ``path`` into a new, finished file ``out``.
 
-
-def read_session(path: str | Path) -> SessionFile:
-    """Read every complete record of ``path``; ``complete`` tells whether the file was finished."""
-    path = Path(path)
-    try:
-        size = path.stat().st_size
-    except FileNotFoundError as e:
-        raise SessionFileError(f"{path}: no such file") from e
-    if size == 0:
-        raise SessionFileError(f"{path}: empty file (the recorder may have been killed at once)")
-    with path.open("rb") as f:
-        magic = f.read(8)
-        if magic != b"\x89MCAP0\r\n":
-            raise SessionFileError(f"{path}: not an MCAP file")
-        f.seek(0)
-        result = SessionFile(path=path, complete=False, error="")
-        try:
-            for record in StreamReader(f).records:  # in file order, chunks expanded
-                _collect(result, record)
-            result.complete = True
-        except (McapError, EOFError, ValueError, OSError) as e:
-            result.error = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
-        except Exception as e:  # a damaged record can surface as struct or zstd errors
-            result.error = f"{type(e).__name__}: {e}"
-    if not result.channels:
-        raise SessionFileError(f"{path}: no channels could be read ({result.error or 'empty'})")
-    return result
-
-
-def _collect(result: SessionFile, record: object) -> None:
-    from mcap.records import Footer
-
-    if isinstance(record, Schema):
-        result.schemas[record.id] = record
-    elif isinstance(record, Channel):
-        result.channels[record.id] = record
-    elif isinstance(record, Message):
-        result.messages.append(record)
-    elif isinstance(record, Metadata):
-        result.metadata[record.name] = dict(record.metadata)
-    elif isinstance(record, Attachment):
-        result.attachments.append(record)
-    elif isinstance(record, Footer):
-        pass
-
-
-def repair(path: str | Path, out: str | Path) -> SessionFile:
-    """Write everything recoverable from ``path`` into a new, finished file ``out``."""
+    Messages are written in log-time order (each channel's own order kept); a file that was
+    not complete or had damage gets a ``repair`` metadata record saying what was lost."""
     src = read_session(path)
-    out = Path(out)
-    with out.open("wb") as f:
+    with Path(out).open("wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
         w.start(profile=PROFILE, library="skinlearn/repair")
         schema_ids = {
@@ -161,14 +51,30 @@ def repair(path: str | Path, out: str | Path) -> SessionFile:
             )
             for cid, c in src.channels.items()
         }
-        for m in src.messages:
-            w.add_message(channel_ids[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
-        for name, data in src.metadata.items():
-            w.add_metadata(name, data)
-        if "summary" not in src.metadata:
+        columns = [
+            zip(
+                s.log_ns.tolist(),
+                s.publish_ns.tolist(),
+                s.sequence.tolist(),
+                s.data,
+                itertools.repeat(channel_ids[cid]),
+            )
+            for cid, s in src.streams.items()
+        ]
+        for log, pub, seq, data, cid in heapq.merge(*columns, key=lambda m: m[0]):
+            w.add_message(cid, log, data, pub, seq)
+        for name, values in src.metadata.items():
+            w.add_metadata(name, values)
+        if not src.complete or src.damage:
             w.add_metadata(
                 "repair",
-                {"source": str(path), "error": src.error, "messages": str(len(src.messages))},
+                {
+                    "source": str(path),
+                    "complete": json.dumps(src.complete),
+                    "ending": src.ending,
+                    "damage": json.dumps([d.as_dict() for d in src.damage]),
+                    "messages": str(src.message_count),
+                },
             )
         for a in src.attachments:
             w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
@@ -176,8 +82,54 @@ def repair(path: str | Path, out: str | Path) -> SessionFile:
     return src
 
 
-def topic_counts(src: SessionFile) -> dict[str, int]:
-    counts: dict[str, int] = defaultdict(int)
-    for m in src.messages:
-        counts[src.channels[m.channel_id].topic] += 1
-    return dict(counts)
+def report(src: McapRead) -> dict[str, Any]:
+    """What ``skinlearn inspect`` says about a session file, as plain JSON-able values.
+
+    ``messages``: kept, what the file's summary says were written (null without one) and
+    lost (known: in damaged records; null where unknowable, e.g. the cut-short tail)."""
+    stats = src.channel_stats()
+    t0 = min((s.first_ns for s in stats.values()), default=0)
+    skin = [m for _, _, m in src.decoded("/skin")]
+    curv = [m for _, _, m in src.decoded("/curvature")]
+    ticks = stats.get("/tick")
+    known_lost = [d.messages for d in src.damage]
+    if src.expected_messages is not None:
+        lost: int | None = src.expected_messages - src.message_count
+    else:
+        lost = None if None in known_lost or src.ending else sum(n or 0 for n in known_lost)
+    meta = src.session_metadata()
+    keys = ("software", "git_commit", "start_time_utc", "rate_hz", "notes", "seed", "twin_seed")
+    return {
+        "file": str(src.path),
+        "complete": src.complete,
+        "ending": src.ending,
+        "damage": [{**d.as_dict(), "text": d.describe(t0)} for d in src.damage],
+        "messages": {
+            "kept": src.message_count,
+            "written": src.expected_messages,
+            "lost": lost,
+        },
+        "topics": {
+            s.topic: {
+                "schema": s.schema,
+                "messages": s.count,
+                "rate_hz": round(s.rate_hz, 4),
+                "span_s": round((s.last_ns - s.first_ns) * 1e-9, 6),
+                "sequence_gaps": s.sequence_gaps,
+            }
+            for s in stats.values()
+        },
+        "duration_s": round((ticks.last_ns - ticks.first_ns) * 1e-9, 6) if ticks else 0.0,
+        "skin_frames_lost": sum(
+            (b["seq"] - a["seq"] - 1) % 65536 for a, b in itertools.pairwise(skin)
+        ),
+        "mocap_tracking_lost": sum(1 for c in curv if not c["valid"]),
+        "mocap_frames": len(curv),
+        "events": [
+            f"{e['kind']}{' (' + e['message'] + ')' if e['message'] else ''}"
+            for _, _, e in src.decoded("/events")
+        ],
+        "metadata": {k: meta[k] for k in keys if k in meta},
+        "summary": src.summary(),
+        "attachments": [a.name for a in src.attachments],
+    }
