@@ -14,11 +14,11 @@ from test_control_fixtures import FakeRig, ScriptedEstimator, make_bundle
 from skinlearn.calibrate.pwm_map import Calibration
 from skinlearn.control.bundle import load_bundle
 from skinlearn.control.config import NOMINAL_THETA, ControllerConfig
-from skinlearn.control.estimator import EstimatorError
 from skinlearn.control.runner import ControlLoop, run_session
 from skinlearn.control.schema import CONTROL
 from skinlearn.control.trajectory import PRESETS, tabulate
 from skinlearn.control.twin import TruthEstimator, twin_calibration
+from skinlearn.record.contract import ContractError
 from skinlearn.record.inspect import read_session
 from skinlearn.rig.base import RigError
 from skinlearn.rig.sim import SimRig
@@ -355,7 +355,7 @@ def test_a_rig_that_cannot_connect_leaves_no_file(tmp_path: Path) -> None:
 def test_a_bundle_the_rig_cannot_feed_is_refused_after_connect_and_vents(tmp_path: Path) -> None:
     rig = FakeRig()
     est = ScriptedEstimator(lambda k: 0.0, features=("pwm_a", "skin_c"))
-    with pytest.raises(EstimatorError, match="skin_c"):
+    with pytest.raises(ContractError, match="skin_c"):
         run_session(rig, est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
                     duration_s=1.0, rate_hz=85.0, out=tmp_path / "run.mcap")  # fmt: skip
     assert rig.closed and not (tmp_path / "run.mcap").exists()

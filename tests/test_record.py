@@ -231,7 +231,7 @@ def test_kill_9_leaves_a_recoverable_file(tmp_path: Path, realtime_rig: Path) ->
     repair(out, fixed)
     with fixed.open("rb") as f:
         summary = make_reader(f).get_summary()
-    assert summary is not None and summary.statistics.message_count == len(src.messages)
+    assert summary is not None and summary.statistics.message_count == src.message_count
     # the CLI says what happened
     res = subprocess.run(
         [sys.executable, "-m", "skinlearn", "inspect", str(out)], capture_output=True, text=True

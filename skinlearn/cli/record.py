@@ -197,7 +197,9 @@ def record_cmd(
 
 
 def inspect_cmd(
-    file: Annotated[Path, typer.Argument(help="A session MCAP file, complete or truncated.")],
+    file: Annotated[
+        Path, typer.Argument(help="A session MCAP file: complete, truncated or damaged.")
+    ],
     repair: Annotated[
         bool,
         typer.Option("--repair", help="Write a valid copy of a truncated or damaged file."),
@@ -217,15 +219,16 @@ def inspect_cmd(
     r = report(src)
     if repair:
         target = out or file.with_suffix(".repaired.mcap")
-        repair_file(file, target)
+        repair_file(file, target, src)
         r["repaired"] = {"file": str(target), "messages": src.message_count}
     if as_json:
         print(json.dumps(r))
         return
     state = "complete" if src.complete else f"TRUNCATED ({src.ending}); recovered what it holds"
     if src.damage:
-        state += f", DAMAGED: {len(src.damage)} damaged record(s), {r['messages']['lost']} "
-        state += "messages lost"
+        n_lost = r["messages"]["lost"]
+        state += f", DAMAGED: {len(src.damage)} damaged record(s), "
+        state += f"{'unknown' if n_lost is None else n_lost} messages lost"
     console.print(f"[bold]{escape(str(file))}[/]: {escape(state)}")
     for d in r["damage"]:
         console.print(f"  damage: {escape(d['text'])}")

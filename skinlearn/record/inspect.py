@@ -33,12 +33,13 @@ def read_session(path: str | Path) -> McapRead:
     return src
 
 
-def repair(path: str | Path, out: str | Path) -> McapRead:
-    """Write everything readable of ``path`` into a new, finished file ``out``.
+def repair(path: str | Path, out: str | Path, src: McapRead | None = None) -> McapRead:
+    """Write everything readable of ``path`` (already read: ``src``) into a new, finished
+    file ``out``.
 
     Messages are written in log-time order (each channel's own order kept); a file that was
     not complete or had damage gets a ``repair`` metadata record saying what was lost."""
-    src = read_session(path)
+    src = src or read_session(path)
     with Path(out).open("wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
         w.start(profile=PROFILE, library="skinlearn/repair")

@@ -30,6 +30,7 @@ file stopped.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import json
 import re
 import struct
@@ -48,6 +49,7 @@ from mcap.records import (
     Attachment,
     AttachmentIndex,
     Channel,
+    Chunk,
     ChunkIndex,
     Header,
     MessageIndex,
@@ -76,6 +78,7 @@ _CANDIDATE = re.compile(rb"(?=[\x01\x03-\x07\x09\x0c\x0f][\x00-\xff]{4}\x00\x00\
 
 
 _RECORD_CLASSES = {
+    HEADER: Header,
     SCHEMA: Schema,
     CHANNEL: Channel,
     MESSAGE_INDEX: MessageIndex,
@@ -171,17 +174,7 @@ class Damage:
         return f"{text}; {lost}"
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "start": self.start,
-            "end": self.end,
-            "record": self.record,
-            "reason": self.reason,
-            "messages": self.messages,
-            "topics": dict(self.topics),
-            "log_start_ns": self.log_start_ns,
-            "log_end_ns": self.log_end_ns,
-            "kept": self.kept,
-        }
+        return dataclasses.asdict(self)
 
 
 @dataclass
@@ -411,6 +404,7 @@ class _Walk:
             self.summary(summary_start, fpos)
         except _Bad as e:
             self.known.clear()
+            self.chunk_index.clear()
             self.out.damage.append(
                 Damage(summary_start, fpos, "summary", f"{e}: read without the index", messages=0)
             )
@@ -526,35 +520,52 @@ class _Walk:
             )
         )
 
-    def body(self, op: int, body: memoryview) -> None:
-        out = self.out
+    def parse(self, op: int, body: memoryview) -> Any:
+        """Parse (and check) one record body: a chunk gives its decompressed records."""
         if op == CHUNK:
-            self.chunk(self.unpack_chunk(body))
-            out.chunks += 1
-        elif op == MESSAGE_INDEX:
-            if self.lost is not None:
-                self.describe_lost(_parse(MessageIndex, body))
-            return  # a message index keeps the lost chunk in view
-        elif op == MESSAGE:  # a file written without chunks
+            chunk = _parse(Chunk, body)
+            try:
+                buf = _decompress(chunk.compression, chunk.data, chunk.uncompressed_size)
+            except _Bad:
+                raise
+            except Exception as e:  # zstd and lz4 errors
+                raise _Bad(f"decompression failed ({type(e).__name__}: {e})") from e
+            if len(buf) != chunk.uncompressed_size:
+                raise _Bad(f"it decompresses to {len(buf)} bytes, not {chunk.uncompressed_size}")
+            if chunk.uncompressed_crc and zlib.crc32(buf) != chunk.uncompressed_crc:
+                raise _Bad("its CRC does not match")
+            return buf
+        if op == MESSAGE:  # a file written without chunks
             if len(body) < 22:
                 raise _Bad("a message record shorter than its fields")
-            self.message(bytes(body))
+            return bytes(body)
+        crc = struct.unpack_from("<I", body, len(body) - 4)[0] if len(body) >= 4 else 0
+        if op == ATTACHMENT and crc and zlib.crc32(body[:-4]) != crc:
+            raise _Bad("its CRC does not match")
+        return _parse(_RECORD_CLASSES[op], body) if op in _RECORD_CLASSES else None
+
+    def body(self, op: int, body: memoryview) -> None:
+        """Parse one record and keep what it holds."""
+        record, out = self.parse(op, body), self.out
+        if op == MESSAGE_INDEX:
+            if self.lost is not None:
+                self.describe_lost(record)
+            return  # a message index keeps the lost chunk in view
+        if op == CHUNK:
+            self.chunk(record)
+            out.chunks += 1
+        elif op == MESSAGE:
+            self.message(record)
         elif op == CHANNEL:
-            self.channel(_parse(Channel, body))
+            self.channel(record)
         elif op == SCHEMA:
-            s = _parse(Schema, body)
-            out.schemas[s.id] = s
+            out.schemas[record.id] = record
         elif op == METADATA:
-            md = _parse(Metadata, body)
-            out.metadata[md.name] = dict(md.metadata)
+            out.metadata[record.name] = dict(record.metadata)
         elif op == ATTACHMENT:
-            if (crc := struct.unpack_from("<I", body, len(body) - 4)[0]) and zlib.crc32(
-                body[:-4]
-            ) != crc:
-                raise _Bad("its CRC does not match")
-            out.attachments.append(_parse(Attachment, body))
+            out.attachments.append(record)
         elif op == HEADER:
-            out.profile = _parse(Header, body).profile
+            out.profile = record.profile
         self.lost = None
 
     def describe_lost(self, index: MessageIndex) -> None:
@@ -578,28 +589,6 @@ class _Walk:
         self.out.channels[ch.id] = ch
         if self.topics is None or ch.topic in self.topics:
             self.out.streams[ch.id] = ChannelMessages(ch)
-
-    def unpack_chunk(self, body: memoryview) -> bytes:
-        """A chunk record's decompressed, CRC- and size-checked records."""
-        try:
-            _, _, size, crc, clen = struct.unpack_from("<QQQII", body, 0)
-            compression = bytes(body[32 : 32 + clen]).decode()
-            (dlen,) = struct.unpack_from("<Q", body, 32 + clen)
-        except (struct.error, UnicodeDecodeError) as e:
-            raise _Bad(f"its header does not parse ({e})") from e
-        if 40 + clen + dlen != len(body):
-            raise _Bad(f"its fields hold {40 + clen + dlen} bytes, its length {len(body)}")
-        try:
-            buf = _decompress(compression, body[40 + clen :], size)
-        except _Bad:
-            raise
-        except Exception as e:  # zstd and lz4 errors
-            raise _Bad(f"decompression failed ({type(e).__name__}: {e})") from e
-        if len(buf) != size:
-            raise _Bad(f"it decompresses to {len(buf)} bytes, not {size}")
-        if crc and zlib.crc32(buf) != crc:
-            raise _Bad("its CRC does not match")
-        return buf
 
     def chunk(self, buf: bytes) -> None:
         """Keep the messages of a chunk's records; keep nothing of a chunk that does not parse."""
@@ -657,23 +646,16 @@ class _Walk:
         return indexed
 
     def readable(self, q: int, limit: int) -> bool:
+        """A record at ``q`` parses (a chunk: and checks) and a record header follows it."""
         op, length = struct.unpack_from("<BQ", self.data, q)
         end = q + 9 + length
         if end > limit or op == HEADER:
             return False
-        body = self.view[q + 9 : end]
         try:
-            if op == CHUNK:
-                self.unpack_chunk(body)
-                return True  # CRC-checked
-            if op == MESSAGE:
-                if length < 22:
-                    return False
-            elif op != DATA_END:
-                _parse(_RECORD_CLASSES[op], body)
+            self.parse(op, self.view[q + 9 : end])
         except _Bad:
             return False
-        if end == limit or op == DATA_END:
+        if op in (CHUNK, DATA_END) or end == limit:
             return True
         if end + 9 > limit:
             return False
