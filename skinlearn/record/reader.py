@@ -546,11 +546,11 @@ class _Walk:
 
     def body(self, op: int, body: memoryview) -> None:
         """Parse one record and keep what it holds."""
-        record, out = self.parse(op, body), self.out
-        if op == MESSAGE_INDEX:
+        if op == MESSAGE_INDEX:  # only read after a lost chunk, which it describes
             if self.lost is not None:
-                self.describe_lost(record)
-            return  # a message index keeps the lost chunk in view
+                self.describe_lost(self.parse(op, body))
+            return  # and it keeps the lost chunk in view
+        record, out = self.parse(op, body), self.out
         if op == CHUNK:
             self.chunk(record)
             out.chunks += 1
