@@ -45,6 +45,7 @@ import lz4.frame  # mcap's own dependencies for chunk compression
 import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode as Op
 from mcap.records import (
     Attachment,
     AttachmentIndex,
@@ -60,31 +61,28 @@ from mcap.records import (
 )
 
 MAGIC = b"\x89MCAP0\r\n"
-HEADER, FOOTER, SCHEMA, CHANNEL, MESSAGE, CHUNK, MESSAGE_INDEX = 1, 2, 3, 4, 5, 6, 7
-CHUNK_INDEX, ATTACHMENT, ATTACHMENT_INDEX, STATISTICS, METADATA = 8, 9, 10, 11, 12
-METADATA_INDEX, SUMMARY_OFFSET, DATA_END = 13, 14, 15
-RECORD_NAMES = {
-    1: "header", 2: "footer", 3: "schema", 4: "channel", 5: "message", 6: "chunk",
-    7: "message index", 8: "chunk index", 9: "attachment", 10: "attachment index",
-    11: "statistics", 12: "metadata", 13: "metadata index", 14: "summary offset", 15: "data end",
-}  # fmt: skip
+
+
+def record_name(op: int) -> str:
+    """An opcode's record name ("chunk", "message index"; "bytes" for no record's)."""
+    try:
+        return Op(op).name.lower().replace("_", " ")
+    except ValueError:
+        return "bytes"
+
+
 #: Records that may appear in the data section (between the magic and the data-end record).
-DATA_RECORDS = frozenset(
-    {HEADER, SCHEMA, CHANNEL, MESSAGE, CHUNK, MESSAGE_INDEX, ATTACHMENT, METADATA, DATA_END}
-)
+DATA_RECORDS = frozenset({Op.HEADER, Op.SCHEMA, Op.CHANNEL, Op.MESSAGE, Op.CHUNK,
+                          Op.MESSAGE_INDEX, Op.ATTACHMENT, Op.METADATA, Op.DATA_END})  # fmt: skip
 _FOOTER_SIZE = 9 + 20  # opcode, length, summary_start, summary_offset_start, summary_crc
 # a record header (opcode of the data section, u64 length < 4 GiB) anywhere: resync candidates
 _CANDIDATE = re.compile(rb"(?=[\x01\x03-\x07\x09\x0c\x0f][\x00-\xff]{4}\x00\x00\x00\x00)", re.S)
 
 
-_RECORD_CLASSES = {
-    HEADER: Header,
-    SCHEMA: Schema,
-    CHANNEL: Channel,
-    MESSAGE_INDEX: MessageIndex,
-    ATTACHMENT: Attachment,
-    METADATA: Metadata,
-}
+_RECORD_CLASSES: dict[int, Any] = {
+    Op.HEADER: Header, Op.SCHEMA: Schema, Op.CHANNEL: Channel, Op.MESSAGE_INDEX: MessageIndex,
+    Op.ATTACHMENT: Attachment, Op.METADATA: Metadata,
+}  # fmt: skip
 
 
 class SessionFileError(ValueError):
@@ -380,7 +378,7 @@ class _Walk:
         else the end of the file. Loads an intact summary's channels and indexes."""
         data, n = self.data, len(self.data)
         fpos = n - 8 - _FOOTER_SIZE
-        if fpos < 8 or data[n - 8 :] != MAGIC or data[fpos] != FOOTER:
+        if fpos < 8 or data[n - 8 :] != MAGIC or data[fpos] != Op.FOOTER:
             return n
         if struct.unpack_from("<Q", data, fpos + 1)[0] != 20:
             return n
@@ -421,19 +419,19 @@ class _Walk:
             body = view[pos + 9 : pos + 9 + length]
             if pos + 9 + length > end:
                 raise _Bad("a summary record runs past the footer")
-            if op == SCHEMA:
+            if op == Op.SCHEMA:
                 s = _parse(Schema, body)
                 out.schemas[s.id] = s
-            elif op == CHANNEL:
+            elif op == Op.CHANNEL:
                 self.channel(_parse(Channel, body))
-            elif op == CHUNK_INDEX:
+            elif op == Op.CHUNK_INDEX:
                 ci = _parse(ChunkIndex, body)
                 self.known[ci.chunk_start_offset] = ci.chunk_length
                 self.chunk_index[ci.chunk_start_offset] = ci
-            elif op in (METADATA_INDEX, ATTACHMENT_INDEX):
-                idx = _parse(MetadataIndex if op == METADATA_INDEX else AttachmentIndex, body)
+            elif op in (Op.METADATA_INDEX, Op.ATTACHMENT_INDEX):
+                idx = _parse(MetadataIndex if op == Op.METADATA_INDEX else AttachmentIndex, body)
                 self.known[idx.offset] = idx.length
-            elif op == STATISTICS:
+            elif op == Op.STATISTICS:
                 out.expected_messages = _parse(Statistics, body).message_count
             pos += 9 + length
         self.known_at = sorted(self.known)
@@ -450,7 +448,7 @@ class _Walk:
             except _Bad as e:  # resume after it: where its index says it ends, else scan on
                 nxt = self.resync(pos + self.known.get(pos, 1), limit)
                 op = self.data[pos]
-                what = RECORD_NAMES.get(op, "bytes") if op in DATA_RECORDS else "bytes"
+                what = record_name(op) if op in DATA_RECORDS else "bytes"
                 if nxt is None and not finished:  # nothing readable after it: the file ends
                     self.out.ending = self.cut_short(pos, limit, what, e)
                     break
@@ -462,7 +460,7 @@ class _Walk:
                     break
                 pos = nxt
                 continue
-            if op == DATA_END:
+            if op == Op.DATA_END:
                 break
             pos = end
         else:
@@ -506,7 +504,7 @@ class _Walk:
         ci = self.chunk_index.get(pos)
         header = struct.unpack_from("<QQQ", self.data, pos + 9) if pos + 33 <= limit else None
         if (
-            op != CHUNK
+            op != Op.CHUNK
             or ci is None
             or pos + indexed > limit
             or header != (ci.message_start_time, ci.message_end_time, ci.uncompressed_size)
@@ -522,7 +520,7 @@ class _Walk:
 
     def parse(self, op: int, body: memoryview) -> Any:
         """Parse (and check) one record body: a chunk gives its decompressed records."""
-        if op == CHUNK:
+        if op == Op.CHUNK:
             chunk = _parse(Chunk, body)
             try:
                 buf = _decompress(chunk.compression, chunk.data, chunk.uncompressed_size)
@@ -535,36 +533,36 @@ class _Walk:
             if chunk.uncompressed_crc and zlib.crc32(buf) != chunk.uncompressed_crc:
                 raise _Bad("its CRC does not match")
             return buf
-        if op == MESSAGE:  # a file written without chunks
+        if op == Op.MESSAGE:  # a file written without chunks
             if len(body) < 22:
                 raise _Bad("a message record shorter than its fields")
             return bytes(body)
         crc = struct.unpack_from("<I", body, len(body) - 4)[0] if len(body) >= 4 else 0
-        if op == ATTACHMENT and crc and zlib.crc32(body[:-4]) != crc:
+        if op == Op.ATTACHMENT and crc and zlib.crc32(body[:-4]) != crc:
             raise _Bad("its CRC does not match")
         return _parse(_RECORD_CLASSES[op], body) if op in _RECORD_CLASSES else None
 
     def body(self, op: int, body: memoryview) -> None:
         """Parse one record and keep what it holds."""
-        if op == MESSAGE_INDEX:  # only read after a lost chunk, which it describes
+        if op == Op.MESSAGE_INDEX:  # only read after a lost chunk, which it describes
             if self.lost is not None:
                 self.describe_lost(self.parse(op, body))
             return  # and it keeps the lost chunk in view
         record, out = self.parse(op, body), self.out
-        if op == CHUNK:
+        if op == Op.CHUNK:
             self.chunk(record)
             out.chunks += 1
-        elif op == MESSAGE:
+        elif op == Op.MESSAGE:
             self.message(record)
-        elif op == CHANNEL:
+        elif op == Op.CHANNEL:
             self.channel(record)
-        elif op == SCHEMA:
+        elif op == Op.SCHEMA:
             out.schemas[record.id] = record
-        elif op == METADATA:
+        elif op == Op.METADATA:
             out.metadata[record.name] = dict(record.metadata)
-        elif op == ATTACHMENT:
+        elif op == Op.ATTACHMENT:
             out.attachments.append(record)
-        elif op == HEADER:
+        elif op == Op.HEADER:
             out.profile = record.profile
         self.lost = None
 
@@ -598,21 +596,22 @@ class _Walk:
         stop = len(buf)
         buf += bytes(16)  # padding: the last record's header can be read as "<BQH"
         unpack, p, messages, get = struct.unpack_from, 0, 0, sinks.get
+        message = int(Op.MESSAGE)  # a plain int: the loop runs once per message
         try:
             while p < stop:
                 op, length, channel_id = unpack("<BQH", buf, p)
                 body = p + 9
                 p = body + length
-                if op == MESSAGE:
+                if op == message:
                     messages += 1
                     sink = get(channel_id)
                     if sink is not None:
                         sink[0](buf[body : body + 22])
                         sink[1](buf[body + 22 : p])
-                elif op == CHANNEL:
+                elif op == Op.CHANNEL:
                     self.channel(_parse(Channel, memoryview(buf)[body:p]))
                     sinks.update((c, (s.heads.append, s.data.append)) for c, s in streams.items())
-                elif op == SCHEMA:
+                elif op == Op.SCHEMA:
                     schema = _parse(Schema, memoryview(buf)[body:p])
                     self.out.schemas[schema.id] = schema
             if p != stop:
@@ -649,13 +648,13 @@ class _Walk:
         """A record at ``q`` parses (a chunk: and checks) and a record header follows it."""
         op, length = struct.unpack_from("<BQ", self.data, q)
         end = q + 9 + length
-        if end > limit or op == HEADER:
+        if end > limit or op == Op.HEADER:
             return False
         try:
             self.parse(op, self.view[q + 9 : end])
         except _Bad:
             return False
-        if op in (CHUNK, DATA_END) or end == limit:
+        if op in (Op.CHUNK, Op.DATA_END) or end == limit:
             return True
         if end + 9 > limit:
             return False
