@@ -308,7 +308,7 @@ def test_valve_link_with_the_board_model(pty_board: Callable[..., PtyBoard]) -> 
     assert link.set_duty([1.0, 0.2], wait=True, timeout_s=2.0) == (0.8, 0.2)
     assert link.identify() == ValveIdentity(1, "0.1.0", 2, 800)
     assert link.max_duty == 0.8
-    with pytest.raises(ValueError, match="in \\[0, 0.8\\]"):
+    with pytest.raises(ValueError, match=r"in \[0, 0.8\]"):
         link.set_duty([0.5, 1.5], wait=True)  # beyond the board's ceiling: refused, not sent
     with pytest.raises(ValueError):
         link.set_duty([math.nan, 0.3], wait=True)

@@ -48,7 +48,7 @@ from skinlearn.control.estimator import Estimator, prewarm
 from skinlearn.control.filters import FilteredDerivative
 from skinlearn.control.safety import Watchdog, log
 from skinlearn.control.trajectory import Trajectory, tabulate
-from skinlearn.record.contract import feature_sources, features
+from skinlearn.record.contract import Source, feature_sources, features
 from skinlearn.record.patterns import warmup_steps
 from skinlearn.record.session import (
     Message,
@@ -144,7 +144,7 @@ class ControlPolicy(Policy):
         self.duration_s = n / rate_hz
         self.warmup_end_s = self.n_warm / rate_hz
         self.safety = Watchdog(cfg.curvature_limit_rad)
-        self.sources: list[tuple[str, int]] = []
+        self.sources: list[Source] = []
         self._last_ref = Reference(0.0, 0.0, 0.0)
         self._last_q = (0.0, 0.0)
         self.ticks_done = 0
@@ -193,7 +193,7 @@ class ControlPolicy(Policy):
             self.m_valid.append(valid)
             self._mocap_q_valid = q if valid else None
         assert tick.skin is not None  # the session waits for the first frame
-        q_hat = self.estimator.step(features(self.sources, tick.duty_in_force, tick.skin.adc))
+        q_hat = self.estimator.step(features(tick.duty_in_force, tick.skin.adc, self.sources))
         k = j - self.n_warm
         if k < 0 or not self.differentiate_error:
             qd_hat = self.filter.update(q_hat)
