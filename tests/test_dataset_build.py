@@ -539,12 +539,15 @@ def test_damaged_chunk_costs_only_that_chunk(recordings: list[Path], tmp_path: P
         f"bad.mcap: chunk at bytes {start}–{start + length} skipped" in w for w in r.warnings
     )
     assert r.sessions[0].complete and "skipped" in r.sessions[0].problem
-    # one tick per chunk (from chunk 1: chunk 0 holds the set-up): exactly one tick is lost,
-    # and the next one, whose duty in force (the lost tick's command) is unknown, is invalid
-    lost_tick = m - 1
+    # one tick per chunk (after the set-up's chunks): exactly one tick is lost, and the next
+    # one, whose duty in force (the lost tick's command) is unknown, is invalid
     assert r.sessions[0].ticks_read == full.sessions[0].ticks_read - 1
     assert r.sessions[0].invalid_lost == 1
     t, f = r.table, full.table
+    missing = sorted(set(f["t_s"]) - set(t["t_s"]))
+    assert len(missing) == 1
+    lost_tick = int(np.flatnonzero(f["t_s"].to_numpy() == missing[0])[0])
+    assert 0 < lost_tick < len(f) - 1
     kept = f.drop(index=lost_tick).reset_index(drop=True)
     for col in ("t_s", "pwm_a", "pwm_b", "skin_a", "skin_b"):
         np.testing.assert_array_equal(t[col].to_numpy(), kept[col].to_numpy())

@@ -728,7 +728,8 @@ def test_huge_counts_anywhere_are_refused_quickly(packet: bytes, version: NatNet
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    assert worst_s < 0.05, f"slowest decode {worst_s * 1e3:.1f} ms"
+    # far from the seconds a loop over 2^31 items would take (timing goals live in bench/)
+    assert worst_s < 1.0, f"slowest decode {worst_s * 1e3:.1f} ms"
     assert peak < 4 << 20, f"{peak} bytes allocated at the peak"
 
 
@@ -751,11 +752,12 @@ def test_every_message_round_trips() -> None:
 
 
 def test_parser_is_fast_enough_for_120_hz() -> None:
-    """Decoding the real frame takes well under a millisecond (a 120 Hz frame lasts 8.3 ms)."""
+    """Decoding the real frame costs far less than a 120 Hz frame period (8.3 ms). This
+    thread's CPU time, with a wide margin: the figure itself is a benchmark's business."""
     packet = fixture("mocapframe_packet_v3.bin")
     n = 2000
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     for _ in range(n):
         decode_packet(packet, V3)
-    per_frame_s = (time.perf_counter() - t0) / n
-    assert per_frame_s < 2e-4
+    per_frame_s = (time.thread_time() - t0) / n
+    assert per_frame_s < 1e-3

@@ -74,7 +74,7 @@ def test_train_and_evaluate_print_one_json_result(tmp_path: Path) -> None:
     """``--json``: one machine-readable object on stdout and nothing else (progress and
     notes on stderr), through the installed command."""
     out = tmp_path / "m"
-    proc = skinlearn("train", "--data", small(), "--hidden", "4", "--out", out, "--json", *FAST)
+    proc = skinlearn("train", small(), "--hidden", "4", "--out", out, "--json", *FAST)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert len(lines) == 1

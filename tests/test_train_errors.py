@@ -93,7 +93,7 @@ def test_cli_refuses_a_nan_feature_column(tmp_path: Path) -> None:
     table, manifest = read_dataset(small("bi"))
     table["pwm_b"] = float("nan")
     data = rewrite(tmp_path, "nan-pwm-b", table, manifest)
-    proc = skinlearn("train", "--data", data, "--no-baselines", "--out", tmp_path / "m",
+    proc = skinlearn("train", data, "--no-baselines", "--out", tmp_path / "m",
                      "--max-epochs", "1", "--hidden", "4")  # fmt: skip
     line = error_line(proc)
     assert "ticks.parquet" in line and "column pwm_b is nan at row 1" in line
@@ -109,7 +109,7 @@ def test_cli_refuses_an_infinite_skin_value(tmp_path: Path) -> None:
     folder.mkdir()
     table.to_parquet(folder / "ticks.parquet", index=False)  # past write_dataset's check
     (folder / "manifest.json").write_text(manifest.to_json())
-    proc = skinlearn("train", "--data", folder, "--out", tmp_path / "m", "--max-epochs", "1",
+    proc = skinlearn("train", folder, "--out", tmp_path / "m", "--max-epochs", "1",
                      "--hidden", "4")  # fmt: skip
     line = error_line(proc)
     assert f"column skin_a is inf at row {row + 1}" in line
@@ -120,7 +120,7 @@ def test_cli_refuses_an_infinite_skin_value(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("value", ["nan", "inf"])
 def test_cli_refuses_a_non_finite_learning_rate(tmp_path: Path, value: str) -> None:
-    proc = skinlearn("train", "--data", small(), "--lr", value, "--out", tmp_path / "m")
+    proc = skinlearn("train", small(), "--lr", value, "--out", tmp_path / "m")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert f"lr must be a finite number, got {value}" in proc.stderr
     assert not (tmp_path / "m").exists()
