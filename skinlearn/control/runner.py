@@ -224,33 +224,44 @@ class ControlPolicy(Policy):
 
     def after(self, tick: Tick, sent: tuple[float, ...]) -> Callable[[], list[Message]]:
         q_true = self._record(tick, sent)
-        j, k = tick.k, tick.k - self.n_warm
-        st, ref = self.state, self._ref
+        # The tick's values, as they are now; the message is built and encoded on the log's
+        # thread (the state and the reference are immutable).
+        values = (tick.k, tick.k - self.n_warm, tick.now_ns, tick.scheduled_ns, tick.late_ns,
+                  tick.command_ns, self.state, self._ref, self._q_hat, self._qd_hat,
+                  self._mocap_q_valid, q_true, self._tau, self._saturated, sent)  # fmt: skip
+        return lambda: self._message(*values)
+
+    def _message(
+        self, j: int, k: int, now: int, scheduled: int, late_ns: int, command_ns: int,
+        st: AdaptiveState, ref: Reference, q_hat: float, qd_hat: float, q_mocap: float | None,
+        q_true: float, tau: float, saturated: bool, sent: tuple[float, ...],
+    ) -> list[Message]:  # fmt: skip
+        """The tick's ``/control`` message (on the log's thread)."""
+        tracking = k >= 0
         msg = cschema.ControlMsg(
             tick=j,
-            phase="track" if k >= 0 else "warmup",
+            phase="track" if tracking else "warmup",
             t_s=k * self.dt_s,
-            q_ref_rad=ref.q if k >= 0 else 0.0,
+            q_ref_rad=ref.q if tracking else 0.0,
             qd_ref_rad_s=ref.qd,
             qdd_ref_rad_s2=ref.qdd,
-            q_hat_rad=self._q_hat,
-            qd_hat_rad_s=self._qd_hat,
-            q_mocap_rad=self._mocap_q_valid,
+            q_hat_rad=q_hat,
+            qd_hat_rad_s=qd_hat,
+            q_mocap_rad=q_mocap,
             q_true_rad=q_true,
-            q_err_rad=st.q_err if k >= 0 else None,
-            s_rad_s=st.s if k >= 0 else None,
-            tau_nm=self._tau,
-            tau_model_nm=st.tau_model if k >= 0 else None,
-            saturated=self._saturated,
+            q_err_rad=st.q_err if tracking else None,
+            s_rad_s=st.s if tracking else None,
+            tau_nm=tau,
+            tau_model_nm=st.tau_model if tracking else None,
+            saturated=saturated,
             duty=list(sent),
             theta=list(st.theta),
-            adapting=st.adapting if k >= 0 else False,
-            projected=st.projected if k >= 0 else False,
-            late_us=tick.late_ns * 1e-3,
-            command_us=tick.command_ns * 1e-3,
+            adapting=st.adapting if tracking else False,
+            projected=st.projected if tracking else False,
+            late_us=late_ns * 1e-3,
+            command_us=command_ns * 1e-3,
         )
-        now, scheduled = tick.now_ns, tick.scheduled_ns
-        return lambda: [(cschema.CONTROL.name, now, cschema.CONTROL.encode(msg), scheduled)]
+        return [(cschema.CONTROL.name, now, cschema.CONTROL.encode(msg), scheduled)]
 
     def _record(self, tick: Tick, duty: tuple[float, ...]) -> float:
         truth = tick.truth
