@@ -38,7 +38,7 @@ import threading
 import time
 from array import array
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -274,7 +274,7 @@ class SessionLog:
     def __init__(self, writer: SessionWriter, threaded: bool, idle_wait_s: float = 0.05) -> None:
         self.writer = writer
         self.error: BaseException | None = None
-        self._queue: deque[tuple[Callable[[Any], list[Message]], Any]] = deque()
+        self._queue: deque[tuple[Callable[[Any], Iterable[Message]], Any]] = deque()
         self._wake = threading.Event()
         self._stop = False
         self._idle = idle_wait_s
@@ -283,7 +283,7 @@ class SessionLog:
             self._thread = threading.Thread(target=self._run, name="skinlearn-log", daemon=True)
             self._thread.start()
 
-    def put(self, expand: Callable[[Any], list[Message]], payload: Any) -> None:
+    def put(self, expand: Callable[[Any], Iterable[Message]], payload: Any) -> None:
         if self.error is not None:
             return
         if self._thread is None:
@@ -296,16 +296,23 @@ class SessionLog:
             self._queue.append((expand, payload))
             self._wake.set()
 
-    def _write(self, messages: list[Message]) -> None:
+    def _write(self, messages: Iterable[Message]) -> None:
         for topic, t, data, pub in messages:
             self.writer.write(topic, t, data, pub)
 
     def _drain(self) -> None:
-        q = self._queue
+        """Write what is queued, then flush if it is time. The thread drains right after a
+        tick has sent its command, so a flush (compressing and indexing a chunk: milliseconds
+        of work that hold the GIL) lands there, never at an idle wake-up that could overlap the
+        next tick."""
+        q, write = self._queue, self.writer.write
+        if not q:
+            return
         while q:
             expand, payload = q.popleft()
-            self._write(expand(payload))
-            time.sleep(0)  # hand the GIL over: the tick and the rig's reader threads come first
+            for topic, t, data, pub in expand(payload):
+                write(topic, t, data, pub)
+                time.sleep(0)  # hand the GIL over: the tick and the rig's readers come first
         self.writer.maybe_flush()
 
     def _run(self) -> None:
@@ -330,35 +337,34 @@ class SessionLog:
                 self.error = e
 
 
-def _messages(p: tuple[Any, ...]) -> list[Message]:
-    """A tick's messages: its raw frames, each mocap frame's poses and curvature, the duty it
-    sent (/pwm), the tick itself (/tick), the twin's truth, its events, the policy's extras."""
+def _messages(p: tuple[Any, ...]) -> Iterator[Message]:
+    """A tick's messages, one at a time: its raw frames, each mocap frame's poses and
+    curvature, the duty it sent (/pwm), the tick itself (/tick), the twin's truth, its events,
+    the policy's extras. A generator, so that the log's thread encodes one message, writes it
+    and yields the GIL before the next: a real-time tick never waits for a whole batch."""
     k, scheduled, now, late, skins, mocaps, bodies, sent, skin_seq, frame, truth, events, extra = p
-    out: list[Message] = [
-        (schema.SKIN.name, f.host_time_ns, schema.encode_skin(f), f.device_time_us * 1000)
-        for f in skins
-    ]
+    for f in skins:
+        yield (schema.SKIN.name, f.host_time_ns, schema.encode_skin(f), f.device_time_us * 1000)
     for m, q, valid in mocaps:
         t = m.host_time_ns
         publish = m.timestamp_ns if m.timestamp_ns is not None else t
-        out.append((schema.MOCAP.name, t, schema.encode_mocap(m), publish))
+        yield (schema.MOCAP.name, t, schema.encode_mocap(m), publish)
         for b in m.bodies:
             if b.name in bodies and all(map(math.isfinite, (*b.position_m, *b.orientation))):
                 pose = schema.encode_pose(t, b.position_m, b.orientation, "mocap")
-                out.append((f"/mocap/{b.name}", t, pose, publish))
+                yield (f"/mocap/{b.name}", t, pose, publish)
         curv = schema.encode_curvature(m.frame_number, q, valid, m.latency_s)
-        out.append((schema.CURVATURE.name, t, curv, publish))
+        yield (schema.CURVATURE.name, t, curv, publish)
     for kind, message in events:
-        out.append((schema.EVENTS.name, now, schema.encode_event(kind, message), None))
+        yield (schema.EVENTS.name, now, schema.encode_event(kind, message), None)
     if sent is not None:
-        out.append((schema.PWM.name, now, schema.encode_pwm(k, sent), scheduled))
-        tick = schema.encode_tick(k, scheduled, late, skin_seq, frame)
-        out.append((schema.TICK.name, now, tick, scheduled))
+        yield (schema.PWM.name, now, schema.encode_pwm(k, sent), scheduled)
+        yield (schema.TICK.name, now, schema.encode_tick(k, scheduled, late, skin_seq, frame),
+               scheduled)  # fmt: skip
         if truth is not None:
-            out.append((schema.TRUTH.name, now, schema.encode_truth(truth), scheduled))
+            yield (schema.TRUTH.name, now, schema.encode_truth(truth), scheduled)
     if extra is not None:
-        out.extend(extra())
-    return out
+        yield from extra()
 
 
 def _messages_of(messages: list[Message]) -> list[Message]:
