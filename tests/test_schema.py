@@ -89,4 +89,13 @@ def test_the_fast_integer_encoders_write_what_the_generic_one_does() -> None:
     assert schema.encode_tick(4, 100, 3, 7, -1) == schema.TICK.encode(
         schema.TickMsg(4, 100, 3, 7, -1)
     )
-    assert schema.PWM.template is None  # floats take the checked path
+    pose = schema.PoseInFrameMsg(
+        schema.TimeMsg(1, 500_000_000),
+        'a "frame"',
+        schema.PoseMsg(schema.Vector3Msg(1.0, 2.5, 3e-5), schema.QuaternionMsg(0.0, 0.0, 0.0, 1.0)),
+    )
+    fast = schema.encode_pose(1_500_000_000, (1, 2.5, 3e-5), (0, 0, 0, 1), 'a "frame"')
+    assert fast == schema.pose_topic("x").encode(pose)
+    with pytest.raises(ValueError, match="Out of range float"):
+        schema.encode_pose(0, (math.nan, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), "m")
+    assert schema.CURVATURE.template is None  # nullable floats take the checked path

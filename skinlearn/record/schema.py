@@ -201,20 +201,23 @@ def _plain(t: Any) -> Callable[[Any], Any] | None:
     return None
 
 
-def _template(message: type) -> bytes | None:
-    """For a message of integers and lists of integers only: its JSON as a %-format (the
-    fastest encoder CPython has, for the topics written most often)."""
-    hints = typing.get_type_hints(message)
-    parts = []
-    for f in dataclasses.fields(message):
-        t = hints[f.name]
-        if t is int:
-            parts.append(f'"{f.name}":%d')
-        elif typing.get_origin(t) is list and typing.get_args(t) == (int,):
-            parts.append(f'"{f.name}":[%s]')
-        else:
-            return None
-    return ("{" + ",".join(parts) + "}").encode()
+def _template(t: Any) -> str | None:
+    """For a message of integers, finite floats, strings, lists of integers and nested such
+    messages: its JSON as a %-format over its leaf values in field order (the fastest encoder
+    CPython has, for the topics written most often). None for anything else (nullable
+    floats): those take :meth:`Topic.encode`."""
+    if dataclasses.is_dataclass(t):
+        hints = typing.get_type_hints(t)
+        parts = []
+        for f in dataclasses.fields(t):
+            sub = _template(hints[f.name])
+            if sub is None:
+                return None
+            parts.append(f'"{f.name}":{sub}')
+        return "{" + ",".join(parts) + "}"
+    if typing.get_origin(t) is list and typing.get_args(t) == (int,):
+        return "[%s]"  # the integers pre-joined
+    return {int: "%d", float: "%r", str: "%s"}.get(t)  # a string pre-dumped as JSON
 
 
 @dataclass(frozen=True)
@@ -245,7 +248,8 @@ class Topic:
 
     @cached_property
     def template(self) -> bytes | None:
-        return _template(self.message)
+        fmt = _template(self.message)
+        return fmt.encode() if fmt is not None else None
 
     def encode(self, msg: Any) -> bytes:
         """``msg`` (an instance of :attr:`message`) as compact JSON."""
@@ -253,10 +257,15 @@ class Topic:
             raise TypeError(f"{self.name} encodes {self.message.__name__}, not {type(msg)}")
         return json.dumps(self._to_plain(msg), separators=(",", ":"), allow_nan=False).encode()
 
-    def encode_ints(self, *values: int | bytes) -> bytes:
-        """The fast path of an all-integer message: its fields' values in order (a list of
-        integers pre-joined as b"1,2,3"). Same bytes as :meth:`encode`."""
-        assert self.template is not None, f"{self.name} is not all integers"
+    def encode_fast(self, *values: int | float | bytes) -> bytes:
+        """The fast path of a message whose fields are all integers, finite floats, strings and
+        lists of integers: its leaf values in field order (a list of integers pre-joined as
+        b"1,2,3", a string pre-dumped as JSON). Same bytes as :meth:`encode`; a non-finite
+        float is refused, as there."""
+        assert self.template is not None, f"{self.name} has nullable fields"
+        for v in values:
+            if type(v) is float and not math.isfinite(v):
+                raise ValueError(f"{self.name}: Out of range float values are not JSON compliant")
         return self.template % values
 
 
@@ -290,11 +299,11 @@ def pose_topic(body: str) -> Topic:
 
 # -- from skinlearn's records to messages --------------------------------------------------------
 def encode_skin(f: SkinFrame) -> bytes:
-    return SKIN.encode_ints(f.seq, f.device_time_us, b",".join(b"%d" % a for a in f.adc))
+    return SKIN.encode_fast(f.seq, f.device_time_us, b",".join(b"%d" % a for a in f.adc))
 
 
 def encode_pwm(tick: int, duty: tuple[float, ...]) -> bytes:
-    return PWM.encode(PwmMsg(tick, list(duty)))
+    return PWM.encode(PwmMsg(tick, list(duty)))  # list[float]: the checked path
 
 
 def encode_mocap(f: MocapFrame) -> bytes:
@@ -308,11 +317,13 @@ def encode_mocap(f: MocapFrame) -> bytes:
 def encode_pose(
     t_ns: int, position: tuple[float, ...], orientation: tuple[float, ...], frame_id: str
 ) -> bytes:
-    x, y, z = position
-    qx, qy, qz, qw = orientation
-    pose = PoseMsg(Vector3Msg(x, y, z), QuaternionMsg(qx, qy, qz, qw))
-    msg = PoseInFrameMsg(TimeMsg(t_ns // 1_000_000_000, t_ns % 1_000_000_000), frame_id, pose)
-    return _POSE.encode(msg)
+    return _POSE.encode_fast(
+        t_ns // 1_000_000_000,
+        t_ns % 1_000_000_000,
+        json.dumps(frame_id).encode(),
+        *(float(x) for x in position),
+        *(float(x) for x in orientation),
+    )
 
 
 _POSE = pose_topic("")
@@ -328,7 +339,7 @@ def encode_curvature(
 def encode_tick(
     tick: int, scheduled_ns: int, late_ns: int, skin_seq: int, mocap_frame: int
 ) -> bytes:
-    return TICK.encode_ints(tick, scheduled_ns, late_ns, skin_seq, mocap_frame)
+    return TICK.encode_fast(tick, scheduled_ns, late_ns, skin_seq, mocap_frame)
 
 
 def encode_event(kind: str, message: str = "", device: str = "") -> bytes:
