@@ -387,27 +387,43 @@ STOP_SIGNALS = tuple(
 )
 
 
-@contextlib.contextmanager
-def _stop_signals() -> Iterator[Callable[[], None]]:
-    """SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` in the session's thread. The
-    yielded function shields what follows from a second signal (the clean-up must finish);
-    the previous handlers come back at the end. Off the main thread nothing changes."""
-    if threading.current_thread() is not threading.main_thread():
-        yield lambda: None
-        return
-    shielded = False
+class StopSignals:
+    """SIGINT, SIGTERM and SIGHUP as :class:`Interrupted` in the session's thread.
 
-    def handler(signum: int, frame: object) -> None:
-        if not shielded:
+    A signal that lands while ``held`` (from a tick's command to the end of its bookkeeping:
+    what was sent must reach the log) is raised when the tick is done; once ``shielded`` (the
+    clean-up, which must finish) it is ignored."""
+
+    def __init__(self) -> None:
+        self.held = False
+        self.shielded = False
+        self.pending: int | None = None
+
+    def handler(self, signum: int, frame: object) -> None:
+        if self.shielded:
+            return
+        if self.held:
+            self.pending = signum
+            return
+        raise Interrupted(signum)
+
+    def raise_pending(self) -> None:
+        if self.pending is not None and not self.shielded:
+            signum, self.pending = self.pending, None
             raise Interrupted(signum)
 
-    def shield() -> None:
-        nonlocal shielded
-        shielded = True
 
-    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+@contextlib.contextmanager
+def _stop_signals() -> Iterator[StopSignals]:
+    """Install :class:`StopSignals` for the block (main thread only: elsewhere nothing
+    changes); the previous handlers come back at the end."""
+    signals = StopSignals()
+    if threading.current_thread() is not threading.main_thread():
+        yield signals
+        return
+    previous = {s: signal.signal(s, signals.handler) for s in STOP_SIGNALS}
     try:
-        yield shield
+        yield signals
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
@@ -458,6 +474,7 @@ class Session:
         self.stats = SessionStats(
             planned_ticks=round(planned * cfg.rate_hz), planned_s=planned, path=""
         )
+        self.signals = StopSignals()  # run_session installs them as handlers
         self.health = StreamHealth()
         self.tick_state = Tick(duty_in_force=(0.0,) * len(info.compartments))
         self.t0_ns = 0
@@ -534,6 +551,19 @@ class Session:
         if duty is None:
             self.log_pending()
             return False
+        sig = self.signals
+        sig.held = True  # from the command to the end of the tick: what is sent gets logged
+        try:
+            self._send_and_log(k, scheduled, now, duty, c0, cpu0)
+        finally:
+            sig.held = False
+        sig.raise_pending()
+        return True
+
+    def _send_and_log(
+        self, k: int, scheduled: int, now: int, duty: Sequence[float], c0: int, cpu0: int
+    ) -> None:
+        rig, tk, policy, log = self.rig, self.tick_state, self.policy, self.log
         sent = rig.set_pwm(duty)
         c1 = time.perf_counter_ns()
         tk.command_ns = c1 - c0
@@ -558,7 +588,6 @@ class Session:
         self.command.append(c1 - c0)
         self.compute.append(time.perf_counter_ns() - c0)
         self.cpu.append(time.thread_time_ns() - cpu0)
-        return True
 
     # -- parts of a tick -----------------------------------------------------------------------
     def _wait(self, t_ns: int, deadline_ns: int) -> None:
@@ -725,7 +754,8 @@ def run_session(
         raise
     st = session.stats
     failure: RigError | None = None
-    with frozen_heap(), _stop_signals() as shield:
+    with frozen_heap(), _stop_signals() as signals:
+        session.signals = signals
         try:
             session.start()
             last = 0.0
@@ -746,7 +776,7 @@ def run_session(
             st.fault_kind = e.kind if isinstance(e, TickFault) else "device"
             st.fault_tick = e.tick if isinstance(e, TickFault) else st.ticks
         finally:
-            shield()
+            signals.shielded = True  # the clean-up must finish
             if st.ended == "running":  # an unexpected exception is on its way out
                 st.ended = "error"
             session.log_pending()  # the frames the last tick took: nothing recorded is lost
