@@ -12,6 +12,7 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from skinlearn.calibrate import CalibrationError
 from skinlearn.config import ConfigError, Range, field_range, json_safe
@@ -220,3 +221,17 @@ def with_twin_seed(cfg: RigConfig, seed: int | None) -> RigConfig:
     if seed is None or cfg.kind != "sim":
         return cfg
     return dataclasses.replace(cfg, twin=dataclasses.replace(cfg.twin, seed=seed))
+
+
+def session_progress(out: Console) -> Progress:
+    """The live bar of a session on ``out``: its phase, the bar, the figures so far, elapsed
+    and remaining time (``add_task(..., phase=..., figures=...)``)."""
+    return Progress(
+        TextColumn("[bold]{task.fields[phase]}"),
+        BarColumn(),
+        TextColumn("{task.fields[figures]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=out,
+        transient=True,
+    )

@@ -10,7 +10,6 @@ from typing import Annotated
 
 import typer
 from rich.markup import escape
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from skinlearn.cli.common import (
@@ -27,6 +26,7 @@ from skinlearn.cli.common import (
     field_number,
     print_json,
     rig_config_from_options,
+    session_progress,
     with_twin_seed,
 )
 from skinlearn.config import dumps_toml
@@ -198,16 +198,8 @@ def record_cmd(
             f"from {the_rig.info.description or the_rig.info.kind} → {out}"
         )
     )
-    with Progress(
-        TextColumn("[bold]recording"),
-        BarColumn(),
-        TextColumn("{task.fields[figures]}"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        transient=True,
-    ) as progress:
-        task = progress.add_task("rec", total=schedule.duration_s, figures="")
+    with session_progress(console) as progress:
+        task = progress.add_task("rec", total=schedule.duration_s, phase="recording", figures="")
 
         def show(st: SessionStats) -> None:
             progress.update(

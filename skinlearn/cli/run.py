@@ -13,7 +13,6 @@ from typing import Annotated
 
 import typer
 from rich.markup import escape
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from skinlearn.cli.common import (
@@ -30,6 +29,7 @@ from skinlearn.cli.common import (
     output_console,
     print_json,
     rig_config_from_options,
+    session_progress,
     with_twin_seed,
 )
 from skinlearn.config import Range, dumps_toml
@@ -213,15 +213,7 @@ def run_cmd(
         f"running {traj.name} at {b.rate_hz:g} Hz on "
         f"{the_rig.info.description or the_rig.info.kind} → {out}"
     )
-    with Progress(
-        TextColumn("[bold]{task.fields[phase]}"),
-        BarColumn(),
-        TextColumn("{task.fields[figures]}"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        transient=True,
-    ) as progress:
+    with session_progress(console) as progress:
         task = progress.add_task("run", total=None, phase="starting", figures="")
 
         def show(loop: ControlPolicy) -> None:
