@@ -61,8 +61,9 @@ from skinlearn.record.session import (
 )
 from skinlearn.rig.base import Rig
 
-DEFAULT_RATE_HZ = SessionConfig.rate_hz
 FIRST_SKIN_TIMEOUT_S = 0.5
+
+NO_REFERENCE = Reference(math.nan, 0.0, 0.0)  # warm-up ticks track nothing
 
 # Columns of the per-tick history table (float64).
 Q_REF, Q_HAT, QD_HAT, Q_TRUE, TAU, SAT, DUTY_A, DUTY_B, TH0, TH1, TH2 = range(11)
@@ -148,7 +149,6 @@ class ControlPolicy(Policy):
         self._last_ref = Reference(0.0, 0.0, 0.0)
         self._last_q = (0.0, 0.0)
         self.ticks_done = 0
-        self.vent_tick = -1
         # This tick's values, from command() to after().
         self._q_hat = self._qd_hat = self._tau = math.nan
         self._saturated = False
@@ -203,7 +203,7 @@ class ControlPolicy(Policy):
                 self.filter.shift(-float(self.ref_q[0]))
             qd_hat = float(self.ref_qd[k]) + self.filter.update(q_hat - float(self.ref_q[k]))
         self._q_hat, self._qd_hat, self._tau, self._saturated = q_hat, qd_hat, math.nan, False
-        self._ref = Reference(math.nan, 0.0, 0.0)
+        self._ref = NO_REFERENCE  # until a tracking tick sets one
         try:
             self.safety.check(j, q_hat, qd_hat, self._mocap_q_valid)
             if k < 0:
@@ -215,7 +215,6 @@ class ControlPolicy(Policy):
             self._tau = tau
             self.safety.check_torque(j, tau)
         except Exception:
-            self.vent_tick = j
             self._record(tick, (0.0, 0.0))
             raise
         duty, self._saturated = self.duty_for_torque(tau)
@@ -399,7 +398,7 @@ def run_trajectory(
     from skinlearn.record.session import SessionFault
 
     cfg = cfg or ControllerConfig()
-    rate = rate_hz or cfg.rate_hz or float(getattr(estimator, "rate_hz", DEFAULT_RATE_HZ))
+    rate = rate_hz or cfg.rate_hz or float(getattr(estimator, "rate_hz", SessionConfig.rate_hz))
     if duration_s is None:
         duration_s = trajectory.default_duration_s or 60.0
     reference = tabulate(trajectory, rate, duration_s, cfg.curvature_limit_rad)

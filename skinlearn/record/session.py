@@ -162,7 +162,7 @@ class Tick:
         k: the tick's index; ``t_s`` = k / rate, its scheduled time since tick 0.
         scheduled_ns / now_ns / late_ns: when it was due, when it ran, and the difference.
         skins: the skin frames that arrived since the last tick (oldest first); ``skin`` the
-            newest frame so far (None before the first), ``skin_adc`` its counts.
+            newest frame so far (None before the first).
         mocaps: the mocap frames since the last tick with their curvature and validity;
             ``curvature_rad`` / ``curvature_valid`` the newest (NaN before the first valid).
         duty_in_force: the duty sent at the previous tick — in force during this one.
@@ -185,10 +185,6 @@ class Tick:
     duty_in_force: tuple[float, ...] = ()
     truth: dict[str, Any] | None = None
     events: list[tuple[str, str]] = field(default_factory=list)
-
-    @property
-    def skin_adc(self) -> tuple[int, ...]:
-        return self.skin.adc if self.skin is not None else ()
 
 
 class TickFault(RigError):
