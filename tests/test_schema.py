@@ -6,6 +6,7 @@ import json
 import math
 from typing import Any
 
+import numpy as np
 import pytest
 
 from skinlearn.control.schema import CONTROL, ControlMsg
@@ -78,24 +79,26 @@ def test_non_finite_values_are_null_where_nullable_and_refused_elsewhere() -> No
     assert mocap["timestamp_s"] is None and mocap["bodies"][0]["position_m"][1] is None
     assert mocap["bodies"][0]["mean_error_m"] is None
     assert json.loads(SAMPLES[schema.CURVATURE.name])["latency_s"] is None
-    with pytest.raises(ValueError, match="Out of range float"):
+    with pytest.raises(ValueError, match="/pwm: a non-finite number"):
         schema.encode_pwm(0, (math.nan, 0.0))  # a duty is never NaN: the rig clamps first
-
-
-def test_the_fast_integer_encoders_write_what_the_generic_one_does() -> None:
-    assert schema.encode_skin(SkinFrame(7, 123, (500, 612), 0)) == schema.SKIN.encode(
-        schema.SkinMsg(7, 123, [500, 612])
-    )
-    assert schema.encode_tick(4, 100, 3, 7, -1) == schema.TICK.encode(
-        schema.TickMsg(4, 100, 3, 7, -1)
-    )
-    pose = schema.PoseInFrameMsg(
-        schema.TimeMsg(1, 500_000_000),
-        'a "frame"',
-        schema.PoseMsg(schema.Vector3Msg(1.0, 2.5, 3e-5), schema.QuaternionMsg(0.0, 0.0, 0.0, 1.0)),
-    )
-    fast = schema.encode_pose(1_500_000_000, (1, 2.5, 3e-5), (0, 0, 0, 1), 'a "frame"')
-    assert fast == schema.pose_topic("x").encode(pose)
-    with pytest.raises(ValueError, match="Out of range float"):
+    with pytest.raises(ValueError, match="non-finite"):
         schema.encode_pose(0, (math.nan, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), "m")
-    assert schema.CURVATURE.template is None  # nullable floats take the checked path
+    with pytest.raises(ValueError, match="/twin/truth: a non-finite"):
+        schema.encode_truth(
+            {"curvature_rad": 0.1, "rate_rad_s": 0.0, "pressure_kpa": [math.inf], "torque_nm": 0}
+        )
+
+
+def test_messages_decode_to_the_values_encoded() -> None:
+    """Against the standard library's JSON reader: exact values, numpy scalars as numbers,
+    strings escaped."""
+    skin = json.loads(schema.encode_skin(SkinFrame(7, 123, (np.int64(500), 1023), 0)))
+    assert skin == {"seq": 7, "device_time_us": 123, "adc": [500, 1023]}
+    pose = json.loads(schema.encode_pose(1_500_000_000, (1, 2.5, 3e-5), (0, 0, 0, 1), 'a "f"'))
+    assert pose["timestamp"] == {"sec": 1, "nsec": 500_000_000}
+    assert pose["frame_id"] == 'a "f"' and pose["pose"]["position"] == {"x": 1, "y": 2.5, "z": 3e-5}
+    third = 1 / 3
+    assert json.loads(schema.encode_pwm(2, (third, np.float64(0.5)))) == {
+        "tick": 2,
+        "duty": [third, 0.5],
+    }

@@ -23,6 +23,9 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
 
+import msgspec
+import numpy as np
+
 from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.rig.base import RigInfo
 
@@ -155,11 +158,6 @@ class PoseInFrameMsg:
 
 
 # -- topics: schema and encoder from the message's fields --------------------------------------
-def _finite(x: float | None) -> float | None:
-    """JSON has no NaN or infinity: store a missing value as null."""
-    return x if x is not None and math.isfinite(x) else None
-
-
 def _is_nullable_float(t: Any) -> bool:
     return isinstance(t, types.UnionType) and set(typing.get_args(t)) == {float, type(None)}
 
@@ -180,44 +178,21 @@ def _json_schema(t: Any) -> dict[str, Any]:
     return {"type": names[t]}
 
 
-def _plain(t: Any) -> Callable[[Any], Any] | None:
-    """A function from a field's value to what JSON stores (null for a non-finite
-    ``float | None``), or None where the value is stored as it is (a plain ``float`` must be
-    finite: ``json.dumps(allow_nan=False)`` refuses anything else)."""
+def _finite_check(t: Any) -> Callable[[Any], bool] | None:
+    """A function that is True when every plain ``float`` in a value of type ``t`` is finite
+    (a ``float | None`` may be anything: it is stored as null), or None where ``t`` holds no
+    plain float."""
     if dataclasses.is_dataclass(t):
         hints = typing.get_type_hints(t)
-        parts = [(f.name, _plain(hints[f.name])) for f in dataclasses.fields(t)]
-        if all(fn is None for _, fn in parts):
-            names = [name for name, _ in parts]
-            return lambda v: {name: getattr(v, name) for name in names}
-        return lambda v: {
-            name: getattr(v, name) if fn is None else fn(getattr(v, name)) for name, fn in parts
-        }
-    if _is_nullable_float(t):
-        return _finite
+        parts = [(f.name, _finite_check(hints[f.name])) for f in dataclasses.fields(t)]
+        checks = [(name, fn) for name, fn in parts if fn is not None]
+        if not checks:
+            return None
+        return lambda v: all(fn(getattr(v, name)) for name, fn in checks)
     if typing.get_origin(t) is list:
-        item = _plain(typing.get_args(t)[0])
-        return None if item is None else (lambda v: [item(x) for x in v])
-    return None
-
-
-def _template(t: Any) -> str | None:
-    """For a message of integers, finite floats, strings, lists of integers and nested such
-    messages: its JSON as a %-format over its leaf values in field order (the fastest encoder
-    CPython has, for the topics written most often). None for anything else (nullable
-    floats): those take :meth:`Topic.encode`."""
-    if dataclasses.is_dataclass(t):
-        hints = typing.get_type_hints(t)
-        parts = []
-        for f in dataclasses.fields(t):
-            sub = _template(hints[f.name])
-            if sub is None:
-                return None
-            parts.append(f'"{f.name}":{sub}')
-        return "{" + ",".join(parts) + "}"
-    if typing.get_origin(t) is list and typing.get_args(t) == (int,):
-        return "[%s]"  # the integers pre-joined
-    return {int: "%d", float: "%r", str: "%s"}.get(t)  # a string pre-dumped as JSON
+        item = _finite_check(typing.get_args(t)[0])
+        return None if item is None else (lambda v: all(map(item, v)))
+    return math.isfinite if t is float else None
 
 
 @dataclass(frozen=True)
@@ -241,33 +216,28 @@ class Topic:
         return {**out, **_json_schema(self.message)}
 
     @cached_property
-    def _to_plain(self) -> Callable[[Any], Any]:
-        fn = _plain(self.message)
-        assert fn is not None
-        return fn
-
-    @cached_property
-    def template(self) -> bytes | None:
-        fmt = _template(self.message)
-        return fmt.encode() if fmt is not None else None
+    def _check(self) -> Callable[[Any], bool] | None:
+        return _finite_check(self.message)
 
     def encode(self, msg: Any) -> bytes:
-        """``msg`` (an instance of :attr:`message`) as compact JSON."""
+        """``msg`` (an instance of :attr:`message`) as compact JSON (msgspec writes a
+        non-finite float as null: right for a ``float | None``; a plain ``float`` that is
+        not finite is refused with ValueError)."""
         if type(msg) is not self.message:
             raise TypeError(f"{self.name} encodes {self.message.__name__}, not {type(msg)}")
-        return json.dumps(self._to_plain(msg), separators=(",", ":"), allow_nan=False).encode()
+        check = self._check
+        if check is not None and not check(msg):
+            raise ValueError(f"{self.name}: a non-finite number in a field that must be finite")
+        return _JSON.encode(msg)
 
-    def encode_fast(self, *values: int | float | bytes) -> bytes:
-        """The fast path of a message whose fields are all integers, finite floats, strings and
-        lists of integers: its leaf values in field order (a list of integers pre-joined as
-        b"1,2,3", a string pre-dumped as JSON). Same bytes as :meth:`encode`; a non-finite
-        float is refused, as there."""
-        assert self.template is not None, f"{self.name} has nullable fields"
-        for v in values:
-            if type(v) is float and not math.isfinite(v):
-                raise ValueError(f"{self.name}: Out of range float values are not JSON compliant")
-        return self.template % values
 
+def _numpy_scalar(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot store a {type(obj).__name__} in a session file")
+
+
+_JSON = msgspec.json.Encoder(enc_hook=_numpy_scalar)
 
 SKIN = Topic("/skin", "skinlearn.SkinFrame", SkinMsg)
 PWM = Topic("/pwm", "skinlearn.PwmCommand", PwmMsg)
@@ -297,13 +267,16 @@ def pose_topic(body: str) -> Topic:
     return Topic(f"/mocap/{body}", "foxglove.PoseInFrame", PoseInFrameMsg)
 
 
+_POSE = pose_topic("")
+
+
 # -- from skinlearn's records to messages --------------------------------------------------------
 def encode_skin(f: SkinFrame) -> bytes:
-    return SKIN.encode_fast(f.seq, f.device_time_us, b",".join(b"%d" % a for a in f.adc))
+    return SKIN.encode(SkinMsg(f.seq, f.device_time_us, list(f.adc)))
 
 
 def encode_pwm(tick: int, duty: tuple[float, ...]) -> bytes:
-    return PWM.encode(PwmMsg(tick, list(duty)))  # list[float]: the checked path
+    return PWM.encode(PwmMsg(tick, list(duty)))
 
 
 def encode_mocap(f: MocapFrame) -> bytes:
@@ -317,16 +290,9 @@ def encode_mocap(f: MocapFrame) -> bytes:
 def encode_pose(
     t_ns: int, position: tuple[float, ...], orientation: tuple[float, ...], frame_id: str
 ) -> bytes:
-    return _POSE.encode_fast(
-        t_ns // 1_000_000_000,
-        t_ns % 1_000_000_000,
-        json.dumps(frame_id).encode(),
-        *(float(x) for x in position),
-        *(float(x) for x in orientation),
-    )
-
-
-_POSE = pose_topic("")
+    (x, y, z), (qx, qy, qz, qw) = position, orientation
+    pose = PoseMsg(Vector3Msg(x, y, z), QuaternionMsg(qx, qy, qz, qw))
+    return _POSE.encode(PoseInFrameMsg(TimeMsg(*divmod(t_ns, 1_000_000_000)), frame_id, pose))
 
 
 def encode_curvature(
@@ -339,7 +305,7 @@ def encode_curvature(
 def encode_tick(
     tick: int, scheduled_ns: int, late_ns: int, skin_seq: int, mocap_frame: int
 ) -> bytes:
-    return TICK.encode_fast(tick, scheduled_ns, late_ns, skin_seq, mocap_frame)
+    return TICK.encode(TickMsg(tick, scheduled_ns, late_ns, skin_seq, mocap_frame))
 
 
 def encode_event(kind: str, message: str = "", device: str = "") -> bytes:

@@ -258,6 +258,11 @@ class SessionFault(RigError):
 
 
 # -- the session log ---------------------------------------------------------------------------
+_HOLD_GIL_NS = 50_000
+"""The log's thread encodes and writes for at most this long (ns) before it yields the GIL: a
+tick that wakes meanwhile waits at most about this, and a handful of messages share a yield."""
+
+
 class SessionLog:
     """Messages of the ticks into the session file, inline or through a writer thread.
 
@@ -301,14 +306,17 @@ class SessionLog:
         tick has sent its command, so a flush (compressing and indexing a chunk: milliseconds
         of work that hold the GIL) lands there, never at an idle wake-up that could overlap the
         next tick."""
-        q, write = self._queue, self.writer.write
+        q, write, clock = self._queue, self.writer.write, time.perf_counter_ns
         if not q:
             return
+        held_since = clock()
         while q:
             expand, payload = q.popleft()
             for topic, t, data, pub in expand(payload):
                 write(topic, t, data, pub)
-                time.sleep(0)  # hand the GIL over: the tick and the rig's readers come first
+                if clock() - held_since > _HOLD_GIL_NS:
+                    time.sleep(0)  # hand the GIL over: the tick and the rig's readers first
+                    held_since = clock()
         self.writer.maybe_flush()
 
     def _run(self) -> None:
@@ -336,8 +344,8 @@ class SessionLog:
 def _messages(p: tuple[Any, ...]) -> Iterator[Message]:
     """A tick's messages, one at a time: its raw frames, each mocap frame's poses and
     curvature, the duty it sent (/pwm), the tick itself (/tick), the twin's truth, its events,
-    the policy's extras. A generator, so that the log's thread encodes one message, writes it
-    and yields the GIL before the next: a real-time tick never waits for a whole batch."""
+    the policy's extras. A generator, so that the log's thread can yield the GIL between any
+    two messages (:data:`_HOLD_GIL_NS`): a real-time tick never waits for a whole batch."""
     k, scheduled, now, late, skins, mocaps, bodies, sent, skin_seq, frame, truth, events, extra = p
     for f in skins:
         yield (schema.SKIN.name, f.host_time_ns, schema.encode_skin(f), f.device_time_us * 1000)
