@@ -5,13 +5,16 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from skinlearn.calibrate.experiment import CalibrationConfig, StepExperiment
 from skinlearn.calibrate.fit import FitReport, Level, fit_compartment, fit_session
 from skinlearn.record.inspect import read_session
 from skinlearn.record.session import SessionConfig, SessionStats, record
 from skinlearn.rig.base import Rig
+
+if TYPE_CHECKING:
+    from skinlearn.record.live import LiveServer
 
 
 def _interim_map(
@@ -51,15 +54,23 @@ def calibrate(
     rate_hz: float = SessionConfig.rate_hz,
     session_metadata: dict[str, Any] | None = None,
     on_progress: Callable[[SessionStats], None] | None = None,
+    live: LiveServer | None = None,
 ) -> tuple[FitReport | None, SessionStats]:
     """Record the step experiment on ``rig`` into ``out_mcap`` and fit it (no report when a
-    signal interrupted the experiment: ``stats.ended`` says so)."""
+    signal interrupted the experiment: ``stats.ended`` says so); ``live`` serves it as it
+    happens (:mod:`skinlearn.record.live`)."""
     dispatch = _PerCompartment(cfg)
     experiment = StepExperiment(cfg, dispatch)
     dispatch.experiment = experiment
     meta = {"calibration_config": _as_dict(cfg), **(session_metadata or {})}
     stats = record(
-        rig, experiment, out_mcap, SessionConfig(rate_hz=rate_hz), meta, on_progress=on_progress
+        rig,
+        experiment,
+        out_mcap,
+        SessionConfig(rate_hz=rate_hz),
+        meta,
+        on_progress=on_progress,
+        live=live,
     )
     if stats.ended != "completed":  # a signal stopped it: nothing complete to fit
         return None, stats

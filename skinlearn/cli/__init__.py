@@ -10,7 +10,7 @@ from rich.markup import escape
 
 from skinlearn import __version__
 from skinlearn.cli import calibrate, dataset, deploy, doctor, mocap, record, rig, run, sim, train
-from skinlearn.cli.common import KNOWN_ERRORS, console_err
+from skinlearn.cli.common import KNOWN_ERRORS, console_err, live_argv
 
 app = typer.Typer(
     name="skinlearn",
@@ -55,7 +55,8 @@ def main() -> None:
     """Entry point: run the app and exit with its code. Known library errors become one line
     and exit code 1, usage errors one line and 2, Ctrl-C 130."""
     try:
-        code = app(standalone_mode=False)  # returns a typer.Exit's code (130 for Ctrl-C)
+        # returns a typer.Exit's code (130 for Ctrl-C)
+        code = app(args=live_argv(sys.argv[1:]), standalone_mode=False)
     except KNOWN_ERRORS as e:
         console_err.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False)
         sys.exit(1)

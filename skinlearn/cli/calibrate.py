@@ -16,6 +16,7 @@ from rich.markup import escape
 from skinlearn.calibrate.experiment import CalibrationConfig
 from skinlearn.cli.common import (
     JsonOpt,
+    LiveOpt,
     NatNetOpt,
     OverwriteOpt,
     RigOpt,
@@ -26,6 +27,8 @@ from skinlearn.cli.common import (
     deprecated,
     field_number,
     hidden_alias,
+    live_rig,
+    live_server,
     output_console,
     print_json,
     rig_config_from_options,
@@ -73,6 +76,7 @@ def calibrate_cmd(
         Path | None, typer.Option(help="PNG path (default: --calibration's, as .png).")
     ] = None,
     overwrite: OverwriteOpt = False,
+    live: LiveOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Step through PWM levels, fit torque → PWM cubics, and identify K and D."""
@@ -123,16 +127,17 @@ def calibrate_cmd(
             rig_cfg = with_twin_seed(
                 rig_config_from_options(rig, skin_port, valve_port, natnet_server), seed
             )
+            rig_cfg = live_rig(rig_cfg, live)
             the_rig = open_rig(rig_cfg)
             meta: dict[str, object] = {"rig_spec": rig}
             if rig_cfg.kind == "sim":  # --seed, else the rig TOML's twin.seed
                 meta["twin_seed"] = rig_cfg.twin.seed
-            with console.status("calibrating") as status:
+            with live_server(live, console) as server, console.status("calibrating") as status:
 
                 def show(st: SessionStats) -> None:
                     status.update(f"calibrating: {st.elapsed_s:.0f} s, {st.ticks} ticks")
 
-                fitted, stats = calibrate(the_rig, cfg, mcap, rate, meta, show)
+                fitted, stats = calibrate(the_rig, cfg, mcap, rate, meta, show, live=server)
             console.print(f"recorded {escape(str(mcap))}")
             if fitted is None:
                 console.print(f"interrupted by {stats.signal}: vent {escape(stats.vent)}; no fit")

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -18,6 +19,7 @@ from skinlearn.calibrate import CalibrationError
 from skinlearn.config import ConfigError, Range, field_range, json_safe
 from skinlearn.data.schema import DatasetError
 from skinlearn.record.inspect import SessionFileError
+from skinlearn.record.live import DEFAULT_ADDRESS, LiveServer, looks_like_address, parse_address
 from skinlearn.record.patterns import PatternConfig
 from skinlearn.rig.base import RigError
 from skinlearn.rig.config import RigConfig
@@ -235,3 +237,59 @@ def session_progress(out: Console) -> Progress:
         console=out,
         transient=True,
     )
+
+
+# -- the live view: --live [HOST:PORT] ----------------------------------------------------------
+LiveOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--live",
+        metavar="[HOST:PORT]",
+        show_default=False,
+        help="Serve the session as it happens over the Foxglove WebSocket protocol (--live "
+        f"alone: {DEFAULT_ADDRESS}, loopback; name another address to serve beyond this "
+        "machine; port 0: any free one). The twin then runs in real time. Foxglove layout: "
+        "docs/foxglove/skinlearn-layout.json (docs/live.md).",
+    ),
+]
+
+
+def live_argv(args: list[str]) -> list[str]:
+    """The command line with ``--live`` alone (no ``HOST:PORT`` after it) spelled
+    ``--live=<default address>``: the option takes an optional value, which typer cannot."""
+    out = list(args)
+    for i, a in enumerate(args):
+        if a == "--live" and not (i + 1 < len(args) and looks_like_address(args[i + 1])):
+            out[i] = f"--live={DEFAULT_ADDRESS}"
+    return out
+
+
+def live_rig(cfg: RigConfig, live: str | None) -> RigConfig:
+    """A twin watched live runs in real time (a hardware rig always does)."""
+    if live is None or cfg.kind != "sim":
+        return cfg
+    return dataclasses.replace(cfg, realtime=True)
+
+
+@contextlib.contextmanager
+def live_server(
+    address: str | None, out: Console, recorded: bool = True
+) -> Iterator[LiveServer | None]:
+    """The live view's server for ``--live ADDRESS`` (None: no server), with where to connect
+    printed on ``out`` before and what it sent after (``recorded``: into a session file)."""
+    if address is None:
+        yield None
+        return
+    host, port = parse_address(address)
+    live = LiveServer(host, port)
+    out.print(f"live view on {live.url}", soft_wrap=True)
+    try:
+        yield live
+    finally:
+        live.close()  # sends what is still queued
+        st = live.stats
+        out.print(
+            f"live view: {st.sent} messages and {st.scenes} scene updates sent, "
+            f"{st.dropped} dropped" + (" (the session file has them all)" if recorded else ""),
+            soft_wrap=True,
+        )

@@ -14,6 +14,7 @@ from rich.table import Table
 
 from skinlearn.cli.common import (
     JsonOpt,
+    LiveOpt,
     NatNetOpt,
     OverwriteOpt,
     RigOpt,
@@ -24,6 +25,8 @@ from skinlearn.cli.common import (
     console,
     console_err,
     field_number,
+    live_rig,
+    live_server,
     print_json,
     rig_config_from_options,
     session_progress,
@@ -162,6 +165,7 @@ def record_cmd(
     switch_max: Annotated[
         float, field_number(P, "rate_max_hz", "bi: highest switching rate, Hz.")
     ] = P.rate_max_hz,
+    live: LiveOpt = None,
 ) -> None:
     """Record a random-actuation session (the paper's training data) into one MCAP file."""
     pattern_seed = 0 if seed is None else seed
@@ -182,6 +186,7 @@ def record_cmd(
     rig_cfg = with_twin_seed(
         rig_config_from_options(rig, skin_port, valve_port, natnet_server), seed
     )
+    rig_cfg = live_rig(rig_cfg, live)
     if out is None:
         stem = Path(pattern).stem if pattern.endswith(".csv") else pattern
         out = Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-{stem}-s{pattern_seed}.mcap"
@@ -198,7 +203,7 @@ def record_cmd(
             f"from {the_rig.info.description or the_rig.info.kind} → {out}"
         )
     )
-    with session_progress(console) as progress:
+    with live_server(live, console) as server, session_progress(console) as progress:
         task = progress.add_task("rec", total=schedule.duration_s, phase="recording", figures="")
 
         def show(st: SessionStats) -> None:
@@ -210,7 +215,9 @@ def record_cmd(
             )
 
         try:
-            stats = record(the_rig, schedule, out, cfg, meta, attachments, on_progress=show)
+            stats = record(
+                the_rig, schedule, out, cfg, meta, attachments, on_progress=show, live=server
+            )
         except SessionFault as e:
             progress.stop()
             console.print(stats_table(e.stats, f"session {out.name} (fault)"))

@@ -17,6 +17,7 @@ from rich.table import Table
 
 from skinlearn.cli.common import (
     JsonOpt,
+    LiveOpt,
     NatNetOpt,
     OverwriteOpt,
     RigOpt,
@@ -25,6 +26,8 @@ from skinlearn.cli.common import (
     ValvePortOpt,
     check_out,
     deprecated,
+    live_rig,
+    live_server,
     number,
     output_console,
     print_json,
@@ -166,6 +169,7 @@ def run_cmd(
             "0: normal scheduling).",
         ),
     ] = 0,
+    live: LiveOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Track a degree-of-curvature trajectory: skins → ONNX estimate → adaptive control → PWM."""
@@ -188,6 +192,7 @@ def run_cmd(
     rig_cfg = with_twin_seed(
         rig_config_from_options(rig, skin_port, valve_port, natnet_server), seed
     )
+    rig_cfg = live_rig(rig_cfg, live)
     the_rig = open_rig(rig_cfg)
     if out is None:
         stem = (
@@ -213,7 +218,7 @@ def run_cmd(
         f"running {traj.name} at {b.rate_hz:g} Hz on "
         f"{the_rig.info.description or the_rig.info.kind} → {out}"
     )
-    with session_progress(console) as progress:
+    with live_server(live, console) as server, session_progress(console) as progress:
         task = progress.add_task("run", total=None, phase="starting", figures="")
 
         def show(loop: ControlPolicy) -> None:
@@ -248,6 +253,7 @@ def run_cmd(
                 metadata=meta,
                 on_progress=show,
                 rt_priority=rt_priority,
+                live=server,
             )
         except SessionFault as e:
             progress.stop()

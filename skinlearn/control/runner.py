@@ -35,7 +35,7 @@ import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -60,6 +60,9 @@ from skinlearn.record.session import (
     run_session,
 )
 from skinlearn.rig.base import Rig
+
+if TYPE_CHECKING:
+    from skinlearn.record.live import LiveServer
 
 FIRST_SKIN_TIMEOUT_S = 0.5
 
@@ -379,6 +382,7 @@ def run_trajectory(
     on_progress: Callable[[ControlPolicy], None] | None = None,
     progress_interval_s: float = 0.25,
     rt_priority: int = 0,
+    live: LiveServer | None = None,
 ) -> RunResult:
     """Track ``trajectory`` on ``rig`` and return the session's figures.
 
@@ -390,6 +394,7 @@ def run_trajectory(
         figures: path prefix of the PNGs (None: no figures).
         rt_priority: > 0 runs the ticks under SCHED_FIFO at this priority (Linux, where
             permitted); the log's writer thread keeps the normal policy.
+        live: serve the session as it happens (:mod:`skinlearn.record.live`).
 
     A signal ends the session cleanly (``session.ended = "interrupted"``). A fault (a safety
     check, a device, the log) vents, finishes the file and raises
@@ -419,7 +424,7 @@ def run_trajectory(
     previous = set_realtime_priority(rt_priority)
     try:
         result.session = run_session(rig, policy, out, session_cfg, meta, attachments, show,
-                                     progress_interval_s, on_end)  # fmt: skip
+                                     progress_interval_s, on_end, live)  # fmt: skip
     except SessionFault as e:
         result.session = e.stats
         e.result = result

@@ -42,7 +42,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -56,6 +56,9 @@ from skinlearn.record.patterns import PAPER_RATE_HZ
 from skinlearn.record.writer import SessionWriter
 from skinlearn.rig.base import DeviceLost, Rig, RigError
 from skinlearn.rig.health import StreamHealth
+
+if TYPE_CHECKING:
+    from skinlearn.record.live import LiveServer
 
 Message = tuple[str, int, bytes, int | None]
 """(topic, log_time_ns, data, publish_time_ns)."""
@@ -694,8 +697,12 @@ def run_session(
     on_progress: Callable[[Session], None] | None = None,
     progress_interval_s: float = 0.25,
     on_end: Callable[[Session], dict[str, Any]] | None = None,
+    live: LiveServer | None = None,
 ) -> SessionStats:
     """Run ``policy`` on ``rig`` and log the session to the MCAP file ``out`` (None: no file).
+
+    ``live`` serves every message the file gets, after the file got it, on the file's
+    channels (:mod:`skinlearn.record.live`; a slow viewer drops live messages, never records).
 
     ``on_end`` runs after the vent, before the summary is written: what it returns is merged
     into the summary metadata (the controller's figures). Returns the session's figures; a
@@ -736,6 +743,9 @@ def run_session(
             for name, (media_type, data) in (attachments or {}).items():
                 writer.attachment(name, media_type, data)
             writer.flush()
+            if live is not None:
+                live.advertise(writer.topics, info, schema.channel_metadata(info))
+                writer.tap = live.put
             session.log = SessionLog(writer, threaded=rig.realtime)
             session.stats.path = str(out)
     except BaseException as e:
@@ -826,10 +836,11 @@ def record(
     attachments: dict[str, tuple[str, bytes]] | None = None,
     on_progress: Callable[[SessionStats], None] | None = None,
     progress_interval_s: float = 0.25,
+    live: LiveServer | None = None,
 ) -> SessionStats:
     """Record an open-loop ``actuation`` (a Schedule, the step experiment) into ``out``."""
     show = (lambda s: on_progress(s.stats)) if on_progress is not None else None
     return run_session(
         rig, ActuationPolicy(actuation), out, cfg, session_metadata, attachments, show,
-        progress_interval_s,
+        progress_interval_s, live=live,
     )  # fmt: skip

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
@@ -23,7 +24,8 @@ class SessionWriter:
     """Writes messages by topic name; call :meth:`close` (or use ``with``) to finish the file.
 
     Registers the recording topics, a pose topic per body in ``pose_bodies``, and
-    ``extra_topics`` (e.g. the controller's)."""
+    ``extra_topics`` (e.g. the controller's); :attr:`topics` lists them. ``tap``, when set,
+    gets every message after it was written (the live view, :mod:`skinlearn.record.live`)."""
 
     def __init__(
         self,
@@ -45,6 +47,8 @@ class SessionWriter:
         self.flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
         self.messages = 0
+        self.topics: list[Topic] = []
+        self.tap: Callable[[str, int, bytes, int | None], None] | None = None
         metadata = channel_metadata or {}
         for topic in (*TOPICS, *(pose_topic(b) for b in pose_bodies), *extra_topics):
             self._register(topic, metadata.get(topic.name, {}))
@@ -58,6 +62,7 @@ class SessionWriter:
             topic=topic.name, message_encoding="json", schema_id=schema_id, metadata=metadata
         )
         self._sequence[topic.name] = 0
+        self.topics.append(topic)
 
     def write(
         self, topic: str, log_time_ns: int, data: bytes, publish_time_ns: int | None = None
@@ -72,6 +77,8 @@ class SessionWriter:
             sequence=seq,
         )
         self.messages += 1
+        if self.tap is not None:
+            self.tap(topic, log_time_ns, data, publish_time_ns)
 
     def flush(self) -> None:
         """Close the open chunk and hand everything to the OS now."""
