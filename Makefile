@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet -e '.[dev,live]'
 	touch $(STAMP)
 
 lint: install
@@ -22,7 +22,8 @@ lint: install
 	$(BIN)/ruff format --check skinlearn tests bench
 	$(BIN)/mypy
 
-# Independent MCAP readers (npm @mcap/core) that the tests open our files with.
+# Independent MCAP readers (npm @mcap/core) that the tests open our files with, and the
+# Foxglove WebSocket client (npm @foxglove/ws-protocol) that watches a --live session.
 JS_STAMP := tests/js/node_modules/.installed
 js-deps: $(JS_STAMP)
 $(JS_STAMP): tests/js/package.json tests/js/package-lock.json
@@ -58,7 +59,8 @@ firmware:
 	$(MAKE) -C firmware/valve_board
 	$(MAKE) -C firmware/valve_board COMBINED=1
 
-# docs/cli.md from the Typer app (tests/test_docs.py fails when it is out of date).
+# docs/cli.md from the Typer app, and the Foxglove layout (tests fail when they are out of date).
 .PHONY: docs
 docs: install
 	COLUMNS=100 TERM=dumb NO_COLOR=1 $(BIN)/typer --app app skinlearn.cli utils docs --name skinlearn --output docs/cli.md
+	$(BIN)/python -m skinlearn.cli.layout > docs/foxglove/skinlearn-layout.json

@@ -274,6 +274,13 @@ class LiveStats:
     scenes: int = 0
 
 
+class _Counts:
+    """The live path's counters, each written by one thread only (no lock on the hot path)."""
+
+    def __init__(self) -> None:
+        self.queued = self.taken = self.sent = self.scenes = 0
+
+
 class LiveServer:
     """A Foxglove WebSocket server for one command's sessions; use it as a context manager.
 
@@ -310,9 +317,8 @@ class LiveServer:
         self.host, self.port = host, int(self.server.port)
         shown = f"[{host}]" if ":" in host else host
         self.url = f"ws://{shown}:{self.port}"
-        self.stats = LiveStats()
+        self._counts = _Counts()
         self._queue: deque[tuple[str, int, bytes]] = deque(maxlen=queue_size)
-        self._taken = 0
         self._channels: dict[str, Any] = {}
         self._scene_channel: Any = None
         self._shape: ShapeView | None = None
@@ -362,7 +368,15 @@ class LiveServer:
         """Hand a message to the live view: one append; the oldest waiting message makes room
         when the queue is full (counted in :attr:`stats` ``.dropped``)."""
         self._queue.append((topic, log_time_ns, data))
-        self.stats.queued += 1
+        self._counts.queued += 1
+
+    @property
+    def stats(self) -> LiveStats:
+        """The figures so far (what the full queue dropped: handed over, neither taken nor
+        waiting)."""
+        c = self._counts
+        waiting = len(self._queue)
+        return LiveStats(c.queued, c.sent, max(0, c.queued - c.taken - waiting), c.scenes)
 
     @property
     def topics(self) -> list[str]:
@@ -377,13 +391,13 @@ class LiveServer:
             self._drain()
 
     def _drain(self) -> None:
-        q, st = self._queue, self.stats
+        q, st = self._queue, self._counts
         while True:
             try:
                 topic, t, data = q.popleft()
             except IndexError:
                 break
-            self._taken += 1
+            st.taken += 1
             with self._lock:
                 channel, shape = self._channels.get(topic), self._shape
             if channel is not None:
@@ -393,7 +407,6 @@ class LiveServer:
                 shape.feed(topic, data)
             self._last_t_ns = t
             time.sleep(0)  # hand the GIL over: the session's threads come first
-        st.dropped = st.queued - self._taken - len(q)
         self._maybe_scene()
 
     def _maybe_scene(self) -> None:
@@ -407,7 +420,7 @@ class LiveServer:
         arcs = shape.arcs()
         if arcs:
             channel.log(scene_update(arcs, self._last_t_ns), log_time=self._last_t_ns)
-            self.stats.scenes += 1
+            self._counts.scenes += 1
 
     def close(self) -> None:
         """Send what is still queued, then stop the server."""

@@ -1,7 +1,8 @@
 // An independent live-view client: @foxglove/ws-protocol's FoxgloveClient over the `ws` package.
-// Connects to URL (retrying until the server is up), subscribes to every channel it advertises,
+// Connects to URL (waiting until the server is up), subscribes to every channel it advertises,
 // decodes every message by its channel's advertised schema (JSON
-// Schema with ajv, protobuf with protobufjs from the advertised FileDescriptorSet) for SECONDS,
+// Schema with ajv, protobuf with protobufjs from the advertised FileDescriptorSet) for SECONDS
+// or until the session's closing event (/events stop, interrupted or fault) and half a second,
 // and prints what it saw as one JSON object: the channels, and per topic the message count, the
 // first and last log time (ns), how many failed to decode or validate, and the last message.
 //
@@ -13,6 +14,7 @@ import wsProtocol from "@foxglove/ws-protocol";
 import Ajv from "ajv";
 import protobuf from "protobufjs";
 import descriptor from "protobufjs/ext/descriptor/index.js";
+import net from "node:net";
 import WebSocket from "ws";
 
 const { FoxgloveClient } = wsProtocol;
@@ -42,13 +44,18 @@ function decoderFor(channel) {
 // the package's client parses that wire format and offers its older name too.
 const SUBPROTOCOLS = ["foxglove.sdk.v1", FoxgloveClient.SUPPORTED_SUBPROTOCOL];
 
-function connect(deadline) {
+// Wait until the command listens (it is starting), for a minute at most; then open the
+// WebSocket and attach the client at once, before any message can arrive unheard.
+function listening(deadline) {
+  const { hostname, port } = new URL(url);
   return new Promise((resolve, reject) => {
     const attempt = () => {
-      const ws = new WebSocket(url, SUBPROTOCOLS);
-      ws.once("open", () => resolve(ws));
-      ws.once("error", (err) => {
-        // retry only while nothing listens yet (the command is starting), for a minute at most
+      const sock = net.connect({ host: hostname, port: Number(port) });
+      sock.once("connect", () => {
+        sock.destroy();
+        resolve();
+      });
+      sock.once("error", (err) => {
         if (err.code === "ECONNREFUSED" && Date.now() < deadline) setTimeout(attempt, 100);
         else reject(err);
       });
@@ -57,12 +64,19 @@ function connect(deadline) {
   });
 }
 
-const ws = await connect(Date.now() + 60_000);
+await listening(Date.now() + 60_000);
+const ws = new WebSocket(url, SUBPROTOCOLS);
 const client = new FoxgloveClient({ ws });
 const channels = {};
 const byId = new Map();
 const seen = {};
 let stalled = false;
+let serverInfo = null;
+const errors = [];
+client.on("serverInfo", (info) => {
+  serverInfo = { name: info.name, capabilities: info.capabilities };
+});
+client.on("error", (e) => errors.push(String(e)));
 
 client.on("advertise", (list) => {
   for (const ch of list) {
@@ -103,11 +117,18 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
     s.bad += 1;
     s.error = String(e);
   }
+  if (sub.topic === "/events" && ["stop", "interrupted", "fault"].includes(s.last?.kind)) {
+    setTimeout(finish, 500); // the session has ended: what follows is its last few messages
+  }
 });
 
-setTimeout(() => {
-  console.log(JSON.stringify({ url, mode, stalled, channels, seen }));
+let finishing = false;
+function finish() {
+  if (finishing) return;
+  finishing = true;
+  console.log(JSON.stringify({ url, mode, stalled, serverInfo, errors, channels, seen }));
   if (stalled) ws.terminate(); // a frozen viewer does not say goodbye
   else ws.close();
   setTimeout(() => process.exit(0), 200);
-}, seconds * 1000);
+}
+setTimeout(finish, seconds * 1000);
