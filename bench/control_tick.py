@@ -11,7 +11,10 @@ In one run:
    everything in the tick except the wait: estimator, filter, law, safety, torque map,
    command, bookkeeping and queuing the log (MCAP written by the log's thread): back to back,
    and paced in real time at 85 Hz
-   (with the pre-warm; thread CPU time beside the wall time shows what preemption adds);
+   (with the pre-warm; thread CPU time beside the wall time shows what preemption adds), and
+   the same with the live view on (``--live``: a ``LiveServer`` on 127.0.0.1 with one client,
+   npm ``@foxglove/ws-protocol`` from ``tests/js``, subscribed to every channel), with the
+   ratio of the two p99s (issue 17's goal: within 10 %);
 3. **85 Hz against ``skinlearn rig emulate``** — the hardware rig (serial boards on ptys,
    NatNet on 127.0.0.1) for ``--seconds``: ticks against planned, late ticks (> 2 ms after
    their deadline: missed deadlines), lateness p99, tick compute p99; plus two baselines of
@@ -36,6 +39,7 @@ import dataclasses
 import json
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -53,6 +57,7 @@ from skinlearn.control.estimator import OnnxEstimator
 from skinlearn.control.runner import ControlPolicy, run_trajectory, session_config
 from skinlearn.control.schema import CONTROL
 from skinlearn.control.trajectory import PRESETS, tabulate
+from skinlearn.record.live import LiveServer
 from skinlearn.record.session import Session, SessionConfig, SessionFault, run_session
 from skinlearn.rig.hardware import HardwareRig
 from skinlearn.rig.open import load_rig_config
@@ -61,6 +66,7 @@ from skinlearn.rig.sim import SimRig
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from stand_ins import twin_calibration
 
+JS = Path(__file__).resolve().parents[1] / "tests" / "js"
 GAP_S = 1 / 85.0
 LATE_THRESHOLD_NS = round(SessionConfig.late_threshold_s * 1e9)
 
@@ -166,6 +172,7 @@ def tick_compute(
     realtime: bool,
     rt_priority: int,
     spin_s: float,
+    live: bool = False,
 ) -> dict[str, float]:
     cfg = ControllerConfig(warmup=False, spin_s=spin_s)
     rig = SimRig(realtime=realtime)
@@ -179,14 +186,28 @@ def tick_compute(
         timing["cpu"] = np.frombuffer(session.cpu, dtype=np.int64) * 1e-3
         return {}
 
+    server = LiveServer(port=0) if live else None
+    client = None
+    if server is not None:  # one viewer, subscribed to everything, reading all the while
+        client = subprocess.Popen(
+            ["node", str(JS / "live_client.mjs"), server.url, str(seconds + 30), "read"],
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        )  # fmt: skip
+        time.sleep(1.0)  # connected before tick 0
     if rt_priority > 0:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
     try:
-        st = run_session(rig, policy, folder / f"tick-{realtime}.mcap",
-                         session_config(cfg, 85.0, rig.info.skin_rate_hz), on_end=keep)  # fmt: skip
+        st = run_session(rig, policy, folder / f"tick-{realtime}-{live}.mcap",
+                         session_config(cfg, 85.0, rig.info.skin_rate_hz), on_end=keep,
+                         live=server)  # fmt: skip
     finally:
         if rt_priority > 0:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        received = 0
+        if server is not None and client is not None:
+            out, _ = client.communicate(timeout=seconds + 60)  # it ends at the stop event
+            server.close()
+            received = sum(s["count"] for s in json.loads(out)["seen"].values())
     comp, cpu = timing["compute"], timing["cpu"]
     return {
         "ticks": float(st.ticks),
@@ -196,7 +217,18 @@ def tick_compute(
         "cpu_p50": pct(cpu, 50),
         "cpu_p99": pct(cpu, 99),
         "late": float(st.late_ticks),
+        "received": float(received),
     }
+
+
+def has_live_client() -> bool:
+    import importlib.util
+
+    return (
+        importlib.util.find_spec("foxglove") is not None
+        and shutil.which("node") is not None
+        and (JS / "node_modules" / "@foxglove" / "ws-protocol").exists()
+    )
 
 
 def late_ticks(mcap: Path, period_ns: int) -> tuple[np.ndarray, int]:
@@ -258,11 +290,22 @@ def main() -> None:
         print("\n2. control-tick compute (everything but the wait), µs")
         print(f"{'mode':30s} {'ticks':>6s} {'p50':>7s} {'p99':>7s} {'max':>8s} "
               f"{'cpu p50':>8s} {'cpu p99':>8s}")  # fmt: skip
-        modes = [("twin, back to back", False, 120.0), ("twin, real time 85 Hz", True, 20.0)]
-        for label, realtime, secs in [] if args.only_emulator else modes:
-            r = tick_compute(est, folder, secs, realtime, args.rt_priority, args.spin)
+        modes = [("twin, back to back", False, 120.0, False),
+                 ("twin, real time 85 Hz", True, 20.0, False)]  # fmt: skip
+        if has_live_client():
+            modes.append(("  the same, --live, 1 client", True, 20.0, True))
+        else:
+            print("(no live run: needs foxglove-sdk, node and tests/js/node_modules)")
+        p99: dict[bool, float] = {}
+        for label, realtime, secs, live in [] if args.only_emulator else modes:
+            r = tick_compute(est, folder, secs, realtime, args.rt_priority, args.spin, live)
+            if realtime:
+                p99[live] = r["p99"]
+            got = f"  (the client got {r['received']:.0f} messages)" if live else ""
             print(f"{label:30s} {r['ticks']:6.0f} {r['p50']:7.1f} {r['p99']:7.1f} "
-                  f"{r['max']:8.1f} {r['cpu_p50']:8.1f} {r['cpu_p99']:8.1f}")  # fmt: skip
+                  f"{r['max']:8.1f} {r['cpu_p50']:8.1f} {r['cpu_p99']:8.1f}{got}")  # fmt: skip
+        if len(p99) == 2:
+            print(f"tick p99 with --live / without: {p99[True] / p99[False]:.3f} (goal ≤ 1.10)")
 
         if args.skip_emulator:
             return
