@@ -128,7 +128,9 @@ def test_the_mocap_arc_ends_at_the_measured_tip() -> None:
 
 # -- the queue and the address ------------------------------------------------------------------
 def test_a_full_queue_drops_the_oldest_and_counts_them() -> None:
-    with LiveServer(port=0, queue_size=100, poll_s=3600.0) as live:  # the thread never drains
+    with LiveServer(port=0, queue_size=100) as live:
+        drain = live._drain
+        live._drain = lambda: None  # type: ignore[method-assign]  # a live thread that is stuck
         t0 = time.perf_counter()
         for i in range(1000):
             live.put("/tick", i, b"{}")
@@ -137,7 +139,8 @@ def test_a_full_queue_drops_the_oldest_and_counts_them() -> None:
         assert (st.queued, st.dropped, st.sent) == (1000, 900, 0)
         assert [t for _, t, _ in live._queue] == list(range(900, 1000))  # the newest kept
         assert per_put_us < 50  # an append, not a send
-    assert live.stats.dropped == 900
+        live._drain = drain  # type: ignore[method-assign]
+    assert live.stats.dropped == 900 and not live._queue  # close() took what was kept
 
 
 def test_the_address() -> None:

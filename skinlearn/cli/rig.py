@@ -15,11 +15,13 @@ from skinlearn.cli.common import (
     CLIENT_PORT,
     SERVER_PORT,
     WATCH_S,
+    LiveOpt,
     OverwriteOpt,
     check_out,
     console,
     deprecated,
     field_number,
+    live_server,
     number,
 )
 from skinlearn.cli.mocap import parse_version
@@ -65,6 +67,7 @@ def emulate_cmd(
             "skin-vanish, valve-vanish, freeze, slow-board[=HZ] (docs/protocol.md §9).",
         ),
     ] = None,
+    live_at: LiveOpt = None,
 ) -> None:
     """Run the twin in real time behind two pseudo-terminal boards and a NatNet server."""
     from dataclasses import replace
@@ -89,7 +92,12 @@ def emulate_cmd(
         multicast=multicast,
         faults=faults,
     )
-    with EmulatedRig(cfg) as em:
+    with live_server(live_at, console, recorded=False) as server, EmulatedRig(cfg) as em:
+        if server is not None:  # what the boards and Motive send, as a session file has it
+            from skinlearn.record.live import DeviceFeed
+            from skinlearn.rig.open import open_rig
+
+            em.tap = DeviceFeed(server, open_rig(em.rig_config()).info)
         em.write_rig_toml(write_rig)
         info = Table(title="emulated rig", show_header=False)
         info.add_row("skin board", em.skin_pty.path)

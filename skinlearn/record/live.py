@@ -32,7 +32,7 @@ from typing import Any
 
 from skinlearn.config import ConfigError
 from skinlearn.frames import Quat, Vec3
-from skinlearn.kinematics import quat_conj, quat_from_axis_angle, rotate
+from skinlearn.kinematics import curvature_from_poses, quat_conj, quat_from_axis_angle, rotate
 from skinlearn.record import schema
 from skinlearn.rig.base import RigError, RigInfo
 
@@ -249,6 +249,7 @@ def scene_update(arcs: dict[str, list[Vec3]], t_ns: int) -> Any:
     stamp = Timestamp(t_ns // 1_000_000_000, t_ns % 1_000_000_000)
     entities = []
     for name, points in arcs.items():
+        time.sleep(0)  # one arc at a time: the session's threads get the GIL in between
         r, g, b = ARCS[name]
         line = LinePrimitive(
             type=LinePrimitiveLineType.LineStrip,
@@ -296,7 +297,7 @@ class LiveServer:
         queue_size: int = QUEUE_SIZE,
         backlog: int = BACKLOG,
         scene_rate_hz: float = SCENE_RATE_HZ,
-        poll_s: float = 0.01,
+        poll_s: float = 0.1,
     ) -> None:
         try:
             import foxglove
@@ -327,6 +328,7 @@ class LiveServer:
         self._last_t_ns = 0
         self._poll_s = poll_s
         self._stop = threading.Event()
+        self._wake = threading.Event()
         self._lock = threading.Lock()  # between advertise (the session) and the live thread
         self._thread = threading.Thread(target=self._run, name="skinlearn-live", daemon=True)
         self._thread.start()
@@ -367,8 +369,11 @@ class LiveServer:
     ) -> None:
         """Hand a message to the live view: one append; the oldest waiting message makes room
         when the queue is full (counted in :attr:`stats` ``.dropped``)."""
-        self._queue.append((topic, log_time_ns, data))
+        q = self._queue
+        q.append((topic, log_time_ns, data))
         self._counts.queued += 1
+        if len(q) == 1:  # it was empty: wake the live thread (right after the tick's log)
+            self._wake.set()
 
     @property
     def stats(self) -> LiveStats:
@@ -386,9 +391,13 @@ class LiveServer:
 
     # -- the live thread -------------------------------------------------------------------------
     def _run(self) -> None:
+        """Wake when the session hands over messages — right after a tick's log, so that this
+        thread's work lands between ticks, as the log's own does — or every ``poll_s``."""
         while not self._stop.is_set():
-            self._stop.wait(self._poll_s)
-            self._drain()
+            self._wake.wait(self._poll_s)
+            self._wake.clear()
+            if not self._stop.is_set():
+                self._drain()
 
     def _drain(self) -> None:
         q, st = self._queue, self._counts
@@ -425,6 +434,7 @@ class LiveServer:
     def close(self) -> None:
         """Send what is still queued, then stop the server."""
         self._stop.set()
+        self._wake.set()
         self._thread.join(timeout=5.0)
         with contextlib.suppress(Exception):
             self._drain()
@@ -436,3 +446,45 @@ class LiveServer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class DeviceFeed:
+    """What an emulated rig's devices send, as the session file's messages, into ``live``
+    (``rig emulate --live``; set as ``EmulatedRig.tap``). Skin frames, mocap frames with their
+    poses and curvature (encoded as the session engine encodes them), the valve board's duty on
+    each change (``/pwm``, numbered from 0) and the twin's truth at each mocap frame. No
+    ``/tick``: the emulator has no ticks."""
+
+    TOPICS = (schema.SKIN, schema.PWM, schema.MOCAP, schema.CURVATURE, schema.TRUTH)
+
+    def __init__(self, live: LiveServer, info: RigInfo) -> None:
+        from skinlearn.record.session import _messages  # the engine's one encoding of a frame
+
+        self._expand = _messages
+        self.live, self.info = live, info
+        self.bodies = (info.base_body, info.tip_body)
+        self._curvature = math.nan
+        self._duties = 0
+        topics = (*self.TOPICS, *(schema.pose_topic(b) for b in self.bodies))
+        live.advertise(topics, info, schema.channel_metadata(info))
+
+    def __call__(self, kind: str, t_ns: int, what: Any) -> None:
+        put = self.live.put
+        if kind == "skin":
+            put(schema.SKIN.name, what.host_time_ns, schema.encode_skin(what))
+        elif kind == "mocap":
+            base, tip = what.body(self.bodies[0]), what.body(self.bodies[1])
+            valid = base is not None and tip is not None and base.valid and tip.valid
+            if valid and base is not None and tip is not None:
+                self._curvature = curvature_from_poses(
+                    base.orientation, tip.orientation, self.info.normal_in_base
+                )
+            payload: tuple[Any, ...] = (-1, 0, t_ns, 0, [], [(what, self._curvature, valid)],
+                                        self.bodies, None, -1, -1, None, [], None)  # fmt: skip
+            for topic, t, data, _ in self._expand(payload):
+                put(topic, t, data)
+        elif kind == "duty":
+            put(schema.PWM.name, t_ns, schema.encode_pwm(self._duties, what))
+            self._duties += 1
+        elif kind == "truth":
+            put(schema.TRUTH.name, t_ns, schema.encode_truth(what))

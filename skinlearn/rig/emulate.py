@@ -27,9 +27,10 @@ import os
 import threading
 import time
 import tty
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
 from skinlearn.config import ConfigError, dumps_toml
 from skinlearn.rig.config import MocapLinkConfig, RigConfig, SkinPortConfig, ValvePortConfig
@@ -45,6 +46,7 @@ from skinlearn.rig.natnet.packets import (
 )
 from skinlearn.rig.natnet.server import NatNetServer, NatNetServerConfig
 from skinlearn.rig.serial.boards import CombinedBoardModel, SkinBoardModel, ValveBoardModel
+from skinlearn.rig.sim import twin_truth
 from skinlearn.sim.config import TwinConfig
 from skinlearn.sim.twin import Twin
 
@@ -249,6 +251,12 @@ class EmulatedRig:
         self._mocap_on = True
         self._error: BaseException | None = None
         self._t0_ns = 0
+        self.tap: Callable[[str, int, Any], None] | None = None
+        """Told what the devices sent, on the emulator's thread, as (kind, time, what):
+        ("skin", SkinFrame), ("mocap", MocapFrame), ("duty", the duties the valve board
+        applies, on a change) and ("truth", the twin's state, at each mocap frame); the time is
+        the twin's (ns since the emulator started). The live view sets it."""
+        self._tapped_duty: tuple[float, ...] = ()
 
     # -- life cycle ---------------------------------------------------------------------------
     def start(self) -> EmulatedRig:
@@ -374,6 +382,10 @@ class EmulatedRig:
             self.valve_pty.write(valve.tick(now_us))
         self.stats.watchdog_trips = self.valve_board.trips
         duty = self.valve_board.duty
+        tap = self.tap
+        if tap is not None and tuple(duty) != self._tapped_duty:
+            self._tapped_duty = tuple(duty)
+            tap("duty", t_ns, self._tapped_duty)
         self.twin.set_duty(duty[0], duty[1])
         self.twin.advance(t_ns)
         twin, board = self.twin, self.skin_board
@@ -398,6 +410,8 @@ class EmulatedRig:
                     continue
             if line:
                 lines.append(line)
+                if tap is not None:
+                    tap("skin", t_ns, sample)
         if lines:
             self.skin_pty.write(b"".join(lines))
             self.stats.skin_frames_sent += len(lines)
@@ -418,3 +432,6 @@ class EmulatedRig:
             ]
             self.server.send_frame(f.frame_number, bodies, latency_s=f.latency_s)
             self.stats.mocap_frames_sent += 1
+            if tap is not None and nan_id is None:  # a NaN frame carries no pose to show
+                tap("mocap", t_ns, f)
+                tap("truth", t_ns, twin_truth(twin))

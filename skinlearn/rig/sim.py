@@ -16,6 +16,17 @@ from skinlearn.sim.config import TwinConfig
 from skinlearn.sim.twin import Twin
 
 
+def twin_truth(twin: Twin) -> dict[str, float | list[float]]:
+    """The twin's true state (what ``/twin/truth`` logs)."""
+    st = twin.state
+    return {
+        "curvature_rad": st.q_rad,
+        "rate_rad_s": st.qd_rad_s,
+        "pressure_kpa": list(st.pressure_kpa),
+        "torque_nm": st.torque_nm,
+    }
+
+
 class SimRig(Rig):
     """The digital twin as a rig. ``twin`` stays reachable for ground truth in sim-only tools.
 
@@ -77,13 +88,7 @@ class SimRig(Rig):
         return duty
 
     def ground_truth(self) -> dict[str, float | list[float]]:
-        st = self.twin.state
-        return {
-            "curvature_rad": st.q_rad,
-            "rate_rad_s": st.qd_rad_s,
-            "pressure_kpa": list(st.pressure_kpa),
-            "torque_nm": st.torque_nm,
-        }
+        return twin_truth(self.twin)
 
     def read_skin(self) -> list[SkinFrame]:
         out, now, queue = [], self._now_ns, self.twin.skin_out

@@ -14,7 +14,6 @@ import wsProtocol from "@foxglove/ws-protocol";
 import Ajv from "ajv";
 import protobuf from "protobufjs";
 import descriptor from "protobufjs/ext/descriptor/index.js";
-import net from "node:net";
 import WebSocket from "ws";
 
 const { FoxgloveClient } = wsProtocol;
@@ -44,83 +43,80 @@ function decoderFor(channel) {
 // the package's client parses that wire format and offers its older name too.
 const SUBPROTOCOLS = ["foxglove.sdk.v1", FoxgloveClient.SUPPORTED_SUBPROTOCOL];
 
-// Wait until the command listens (it is starting), for a minute at most; then open the
-// WebSocket and attach the client at once, before any message can arrive unheard.
-function listening(deadline) {
-  const { hostname, port } = new URL(url);
-  return new Promise((resolve, reject) => {
-    const attempt = () => {
-      const sock = net.connect({ host: hostname, port: Number(port) });
-      sock.once("connect", () => {
-        sock.destroy();
-        resolve();
-      });
-      sock.once("error", (err) => {
-        if (err.code === "ECONNREFUSED" && Date.now() < deadline) setTimeout(attempt, 100);
-        else reject(err);
-      });
-    };
-    attempt();
+// Connect, retrying while nothing listens yet (the command is starting), for a minute at most.
+// Each attempt's client is attached at once, before any message can arrive unheard.
+const deadline = Date.now() + 60_000;
+let ws;
+let client;
+function connect(attach) {
+  ws = new WebSocket(url, SUBPROTOCOLS);
+  client = new FoxgloveClient({ ws });
+  ws.once("error", (err) => {
+    if (err.code === "ECONNREFUSED" && Date.now() < deadline) setTimeout(() => connect(attach), 100);
+    else {
+      console.error(String(err));
+      process.exit(1);
+    }
   });
+  attach(client);
 }
-
-await listening(Date.now() + 60_000);
-const ws = new WebSocket(url, SUBPROTOCOLS);
-const client = new FoxgloveClient({ ws });
 const channels = {};
 const byId = new Map();
 const seen = {};
 let stalled = false;
 let serverInfo = null;
 const errors = [];
-client.on("serverInfo", (info) => {
-  serverInfo = { name: info.name, capabilities: info.capabilities };
-});
-client.on("error", (e) => errors.push(String(e)));
+function attach(client) {
+  client.on("serverInfo", (info) => {
+    serverInfo = { name: info.name, capabilities: info.capabilities };
+  });
+  client.on("error", (e) => errors.push(String(e)));
 
-client.on("advertise", (list) => {
-  for (const ch of list) {
-    channels[ch.topic] = {
-      id: ch.id,
-      encoding: ch.encoding,
-      schemaName: ch.schemaName,
-      schemaEncoding: ch.schemaEncoding,
-    };
-    let decode;
-    let error = null;
-    try {
-      decode = decoderFor(ch);
-    } catch (e) {
-      error = String(e);
+  client.on("advertise", (list) => {
+    for (const ch of list) {
+      channels[ch.topic] = {
+        id: ch.id,
+        encoding: ch.encoding,
+        schemaName: ch.schemaName,
+        schemaEncoding: ch.schemaEncoding,
+      };
+      let decode;
+      let error = null;
+      try {
+        decode = decoderFor(ch);
+      } catch (e) {
+        error = String(e);
+      }
+      const subId = client.subscribe(ch.id);
+      byId.set(subId, { topic: ch.topic, decode });
+      seen[ch.topic] = { count: 0, first_ns: null, last_ns: null, bad: 0, error, last: null };
     }
-    const subId = client.subscribe(ch.id);
-    byId.set(subId, { topic: ch.topic, decode });
-    seen[ch.topic] = { count: 0, first_ns: null, last_ns: null, bad: 0, error, last: null };
-  }
-});
+  });
 
-client.on("message", ({ subscriptionId, timestamp, data }) => {
-  const sub = byId.get(subscriptionId);
-  if (sub === undefined) return;
-  const s = seen[sub.topic];
-  if (mode === "stall" && !stalled) {
-    stalled = true;
-    setTimeout(() => ws._socket.pause(), 500); // the kernel's buffers fill, then the server's
-  }
-  s.count += 1;
-  const t = Number(timestamp);
-  if (s.first_ns === null) s.first_ns = t;
-  s.last_ns = t;
-  try {
-    s.last = sub.decode(new Uint8Array(data.buffer, data.byteOffset, data.byteLength));
-  } catch (e) {
-    s.bad += 1;
-    s.error = String(e);
-  }
-  if (sub.topic === "/events" && ["stop", "interrupted", "fault"].includes(s.last?.kind)) {
-    setTimeout(finish, 500); // the session has ended: what follows is its last few messages
-  }
-});
+  client.on("message", ({ subscriptionId, timestamp, data }) => {
+    const sub = byId.get(subscriptionId);
+    if (sub === undefined) return;
+    const s = seen[sub.topic];
+    if (mode === "stall" && !stalled) {
+      stalled = true;
+      setTimeout(() => ws._socket.pause(), 500); // the kernel's buffers fill, then the server's
+    }
+    s.count += 1;
+    const t = Number(timestamp);
+    if (s.first_ns === null) s.first_ns = t;
+    s.last_ns = t;
+    try {
+      s.last = sub.decode(new Uint8Array(data.buffer, data.byteOffset, data.byteLength));
+    } catch (e) {
+      s.bad += 1;
+      s.error = String(e);
+    }
+    if (sub.topic === "/events" && ["stop", "interrupted", "fault"].includes(s.last?.kind)) {
+      setTimeout(finish, 500); // the session has ended: what follows is its last few messages
+    }
+  });
+}
+connect(attach);
 
 let finishing = false;
 function finish() {
