@@ -296,3 +296,16 @@ def test_run_live_serves_the_controller_and_every_layout_topic(tmp_path: Path) -
     assert len(theta) == 3 and all(math.isfinite(x) for x in theta)
     ids = {e["id"] for e in seen[SCENE_TOPIC]["last"]["entities"]}
     assert ids == {"mocap", "estimate", "reference", "truth"}
+
+
+def test_rig_emulate_live_serves_what_the_devices_send(tmp_path: Path) -> None:
+    _need_node()
+    r = _served(["rig", "emulate", "--duration", "6", "--command-port", "0", "--unicast",
+                 "--write-rig", str(tmp_path / "emu.toml")], tmp_path, 3.0)  # fmt: skip
+    assert r["returncode"] == 0, r["stdout"] + r["stderr"]
+    seen = r["seen"]
+    assert all(s["bad"] == 0 for s in seen.values()), seen
+    assert _rate(seen["/skin"]) == pytest.approx(250.0, rel=0.05)
+    assert _rate(seen["/mocap"]) == pytest.approx(120.0, rel=0.05)
+    assert {e["id"] for e in seen[SCENE_TOPIC]["last"]["entities"]} == {"mocap", "truth"}
+    assert "/tick" not in r["channels"]  # the emulator has no ticks
