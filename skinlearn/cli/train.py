@@ -8,7 +8,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import fields, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, cast
 
 import typer
 from rich.console import Console
@@ -25,9 +25,11 @@ from skinlearn.cli.common import (
     hidden_alias,
     print_json,
 )
+from skinlearn.train import TrainError
 from skinlearn.train.config import TrainConfig
 
 if TYPE_CHECKING:  # the loop imports torch: only when a command trains
+    from skinlearn.train.backends import BackendName
     from skinlearn.train.evaluate import Evaluation
     from skinlearn.train.loop import Status
     from skinlearn.train.sweep import FitReport
@@ -171,11 +173,26 @@ def train_cmd(
     jobs: Annotated[
         int,
         typer.Option(
-            help="Hidden sizes trained at once, each in its own process (0: one per CPU). "
-            "The results do not depend on it.",
+            help="Hidden sizes trained at once, each in its own process (0: one per CPU); "
+            "with --backend ray and no --address, the CPUs of the local Ray. The results do "
+            "not depend on it.",
             min=0,
         ),
     ] = 0,
+    backend: Annotated[
+        str,
+        typer.Option(
+            help="Where the candidates train: local (a pool of processes here) or ray (Ray "
+            "tasks; pip install 'skinlearn[cluster]'). The results do not depend on it."
+        ),
+    ] = "local",
+    address: Annotated[
+        str | None,
+        typer.Option(
+            help="With --backend ray: the Ray cluster to join (HOST:PORT of `ray start "
+            "--head`, or auto). Without it a local Ray bound to 127.0.0.1 is started."
+        ),
+    ] = None,
     baselines: Annotated[bool, typer.Option(help="Fit and report the two baselines.")] = True,
     as_json: JsonOpt = False,
 ) -> None:
@@ -196,6 +213,10 @@ def train_cmd(
     names = {f.name for f in fields(TrainConfig)}
     assert set(given) <= names
     sizes = parse_hidden(hidden)
+    if backend not in ("local", "ray"):
+        raise typer.BadParameter("expected local or ray", param_hint="--backend")
+    if address is not None and backend != "ray":
+        raise typer.BadParameter("needs --backend ray", param_hint="--address")
     try:
         start = TrainConfig.paper() if paper else D
         cfg = replace(start, hidden=sizes[0], **{k: v for k, v in given.items() if v is not None})
@@ -212,11 +233,27 @@ def train_cmd(
             progress=lambda h, st: show(f"H={h}", st),
             baselines=baselines,
             jobs=jobs,
+            backend=cast("BackendName", backend),
+            address=address,
         )
     if as_json:
         print_json(fit_summary(report))
     else:
         print_fit(report, data)
+    if report.failed:
+        first = report.failed[0]
+        raise TrainError(
+            f"{len(report.failed)} of {len(report.failed) + len(report.candidates)} candidates "
+            f"failed (H={first.hidden} on {ran_on(first.where)}: {first.error}); "
+            f"{report.out} holds the best of the others"
+        )
+
+
+def ran_on(where: dict[str, Any]) -> str:
+    """Where a candidate trained, for a table cell: the host, and the Ray node's id."""
+    host = where.get("host", "?")
+    node = where.get("node_id")
+    return f"{host} node {node[:8]}" if node else host
 
 
 _SCORES = ("alpha_rmse_deg", "beta_rmse_deg", "test_rmse_deg", "train_rmse_deg")
@@ -225,14 +262,18 @@ _SCORES = ("alpha_rmse_deg", "beta_rmse_deg", "test_rmse_deg", "train_rmse_deg")
 def fit_summary(report: FitReport) -> dict[str, Any]:
     """``train --json``: the model folder, every candidate, the baselines, the choice."""
     keep = (*_SCORES, "iterations", "epochs", "best_iteration", "stopped", "train_wall_s",
-            "samples_per_s")  # fmt: skip
+            "samples_per_s", "ran_on")  # fmt: skip
     return {
         "model": str(report.out),
         "dataset": report.chosen.metrics["dataset"],
         "chosen_hidden": report.chosen.config.hidden,
+        "backend": report.backend,
         "candidates": [
             {"hidden": r.config.hidden, **{k: r.metrics[k] for k in keep}}
             for r in report.candidates
+        ],
+        "failed": [
+            {"hidden": f.hidden, "error": f.error, "ran_on": f.where} for f in report.failed
         ],
         "baselines": [{"name": b.name, **b.to_dict()} for b in report.baselines],
         "wall_s": report.wall_s,
@@ -242,8 +283,8 @@ def fit_summary(report: FitReport) -> dict[str, Any]:
 def print_fit(report: FitReport, data: Path) -> None:
     """``train``'s table: every candidate and baseline, the stop, the comparison."""
     table = Table(title=f"curvature estimators on {data} (RMSE in degrees)")
-    for col in ("model", "setting", "α", "β", "test", "iterations", "train s"):
-        table.add_column(col, justify="left" if col in ("model", "setting") else "right")
+    for col in ("model", "setting", "α", "β", "test", "iterations", "train s", "ran on"):
+        table.add_column(col, justify="left" if col in ("model", "setting", "ran on") else "right")
     chosen = report.chosen
     for r in report.candidates:
         m = r.metrics
@@ -256,7 +297,10 @@ def print_fit(report: FitReport, data: Path) -> None:
             _fmt(m["test_rmse_deg"]),
             str(m["iterations"]),
             f"{m['train_wall_s']:.1f}",
+            ran_on(m["ran_on"]),
         )
+    for f in report.failed:
+        table.add_row("LSTM", f"H={f.hidden} failed", "—", "—", "—", "—", "—", ran_on(f.where))
     for b in report.baselines:
         table.add_row(
             b.name,
@@ -266,6 +310,7 @@ def print_fit(report: FitReport, data: Path) -> None:
             _fmt(b.test_rmse_deg),
             "—",
             f"{b.fit_s:.1f}",
+            "here",
         )
     console.print(table)
     m = chosen.metrics

@@ -1,31 +1,39 @@
 """``skinlearn train``'s model selection: one model per hidden size, the baselines, the choice.
 
-:func:`fit` trains a candidate per hidden size (:func:`skinlearn.train.loop.train`), one after
-the other or in a pool of worker processes, keeps the smallest β RMSE, fits the two baselines
-on the same blocks and saves the chosen model in ``models/NAME/``. A candidate's result does
-not depend on how many train at once: each is seeded alone and runs the same kernels with the
-same thread count (tested bit for bit).
+:func:`fit` trains a candidate per hidden size (:func:`skinlearn.train.loop.train`) on one of
+the backends of :mod:`skinlearn.train.backends` (this process, a pool of local processes, or
+Ray), keeps the smallest β RMSE, fits the two baselines on the same blocks and saves the chosen
+model in ``models/NAME/``. A candidate's result does not depend on the backend or on how many
+train at once: each is seeded alone and runs the same kernels with the same thread count
+(tested bit for bit). A candidate that fails is reported (:attr:`FitReport.failed`, and
+``failed_candidates`` in metrics.json) and the choice is made among the others; only when
+every candidate fails is the first one's error raised.
 """
 
 from __future__ import annotations
 
-import math
-import multiprocessing
-import os
 import time
-from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Hashable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from queue import Empty
 from typing import Any
 
 from skinlearn.train import TrainError, artifacts
+from skinlearn.train.backends import BackendName, Task, describe, run
 from skinlearn.train.baselines import BaselineResult, run_baselines
 from skinlearn.train.config import TrainConfig
-from skinlearn.train.loop import Status, TrainResult, train
+from skinlearn.train.loop import Status, TrainResult
 
 Progress = Callable[[int, Status], None]  # (hidden size, status)
+
+
+@dataclass(frozen=True)
+class Failure:
+    """A candidate that did not train: its hidden size, the error's line, where it ran."""
+
+    hidden: int
+    error: str
+    where: dict[str, Any]
 
 
 @dataclass
@@ -37,6 +45,8 @@ class FitReport:
     chosen: TrainResult
     baselines: list[BaselineResult]
     wall_s: float
+    failed: list[Failure] = field(default_factory=list)
+    backend: str = "local"
 
 
 def fit(
@@ -47,6 +57,8 @@ def fit(
     progress: Progress | None = None,
     baselines: bool = True,
     jobs: int = 1,
+    backend: BackendName = "local",
+    address: str | None = None,
 ) -> FitReport:
     """Train one model per hidden size (default: ``cfg.hidden`` alone), pick the smallest β
     RMSE, run the baselines, save the chosen model in ``out`` (and each candidate in
@@ -55,20 +67,36 @@ def fit(
 
     ``jobs``: how many candidates train at once, each in its own process with ``cfg.threads``
     torch threads; 1 (the default) trains them one after the other in this process, 0 takes
-    one per CPU this process may use (the CLI's default).
+    one per CPU this process may use (the CLI's default). ``backend="ray"`` runs each
+    candidate as a Ray task: on a Ray started here with ``jobs`` CPUs, or on the cluster at
+    ``address`` (:mod:`skinlearn.train.backends`). Each candidate's metrics.json says where it
+    ran (``ran_on``).
     """
     hidden = (cfg.hidden,) if hidden is None else tuple(hidden)
     if not hidden:
         raise TrainError("no hidden sizes given")
-    if jobs < 0:
-        raise TrainError(f"jobs must be >= 0 (0: one per CPU), got {jobs}")
-    jobs = min(len(hidden), jobs or usable_cpus())
     t0 = time.perf_counter()
-    configs = [replace(cfg, hidden=h) for h in hidden]
-    if jobs == 1:
-        results = [_train_here(c, data, progress) for c in configs]
-    else:
-        results = _train_parallel(configs, data, progress, jobs)
+    tasks = [Task(key=h, cfg=replace(cfg, hidden=h)) for h in hidden]
+
+    def report(key: Hashable, status: Status) -> None:
+        assert progress is not None and isinstance(key, int)
+        progress(key, status)
+
+    outcomes = run(tasks, data, progress and report, backend=backend, jobs=jobs, address=address)
+    if not any(o.ok for o in outcomes):
+        error = outcomes[0].error
+        assert error is not None
+        raise error
+    results: list[TrainResult] = []
+    for o in outcomes:
+        if o.result is not None:
+            o.result.metrics["ran_on"] = o.where
+            results.append(o.result)
+    failed = [
+        Failure(o.task.cfg.hidden, describe(o.error), o.where)
+        for o in outcomes
+        if o.error is not None
+    ]
     chosen = min(results, key=lambda r: (r.metrics["beta_rmse_deg"], r.config.hidden))
     base = run_baselines(chosen.blocks, chosen.metrics["rate_hz"]) if baselines else []
     wall = time.perf_counter() - t0
@@ -78,123 +106,15 @@ def fit(
         r.metrics["candidates"] = {
             str(c.config.hidden): c.metrics["beta_rmse_deg"] for c in results
         }
+        r.metrics["failed_candidates"] = {
+            str(f.hidden): {"error": f.error, "ran_on": f.where} for f in failed
+        }
         r.metrics["baselines"] = {b.name: b.to_dict() for b in base}
         r.baselines = base
         r.metrics["fit_wall_s"] = wall
-    if len(results) > 1:
+    if len(tasks) > 1:
         for r in results:
             artifacts.save(out / "candidates" / f"h{r.config.hidden}", r)
     artifacts.save(out, chosen)
-    return FitReport(out=out, candidates=results, chosen=chosen, baselines=base, wall_s=wall)
-
-
-def usable_cpus() -> int:
-    """CPUs this process may run on (its affinity mask where the OS has one)."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
-
-
-def done_status(r: TrainResult) -> Status:
-    """The last status of a finished candidate (``done`` set)."""
-    m = r.metrics
-    last = r.history[-1] if r.history else None
-    return Status(
-        iteration=m["iterations"],
-        epoch=m["epochs"],
-        alpha_rmse_deg=last.alpha_rmse_deg if last is not None else math.nan,
-        best_rmse_deg=min((v.alpha_rmse_deg for v in r.history), default=math.nan),
-        patience_left=last.patience_left if last is not None else 0,
-        iterations_per_epoch=m["iterations_per_epoch"],
-        max_iterations=m["iterations"],
-        done=True,
-    )
-
-
-def _train_here(cfg: TrainConfig, data: str | Path, progress: Progress | None) -> TrainResult:
-    """One candidate in this process."""
-    if progress is None:
-        return train(cfg, data)
-    result = train(cfg, data, lambda s: progress(cfg.hidden, s))
-    progress(cfg.hidden, done_status(result))
-    return result
-
-
-# -- the worker processes ---------------------------------------------------------------------
-# Workers send their candidates' progress through one queue, handed over when each process
-# starts (a multiprocessing queue cannot be passed with a task).
-
-_worker_queue: Any = None
-
-
-def _worker_init(queue: Any) -> None:
-    global _worker_queue
-    _worker_queue = queue
-
-
-def _train_in_worker(cfg: TrainConfig, data: str | Path, report: bool) -> TrainResult:
-    """One candidate in a worker process; its progress goes to the queue four times a
-    second."""
-    last = 0.0
-
-    def send(s: Status) -> None:
-        nonlocal last
-        now = time.monotonic()
-        if now - last >= 0.25:
-            last = now
-            _worker_queue.put((cfg.hidden, replace(s)))
-
-    return train(cfg, data, send if report else None)
-
-
-def _train_parallel(
-    configs: list[TrainConfig], data: str | Path, progress: Progress | None, jobs: int
-) -> list[TrainResult]:
-    """Train ``configs`` in ``jobs`` spawned processes; results in the order of ``configs``.
-
-    The first error (a worker's, or the progress callback's) cancels the candidates not yet
-    started, stops the workers still training and is raised at once. Spawned workers
-    re-import the caller's main module: scripts that call this need the usual
-    ``if __name__ == "__main__":`` guard."""
-    ctx = multiprocessing.get_context("spawn")  # not fork: torch's thread pools do not survive it
-    queue = ctx.Queue()
-    finished: set[int] = set()  # hidden sizes whose last status has been shown
-    before = {p.pid for p in multiprocessing.active_children()}
-    pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init, initargs=(queue,))
-
-    def drain() -> None:
-        while progress is not None:
-            try:
-                hidden, status = queue.get_nowait()
-            except Empty:
-                return
-            if hidden not in finished:  # a report that arrives after the result is dropped
-                progress(hidden, status)
-
-    try:
-        futures: list[Future[TrainResult]] = [
-            pool.submit(_train_in_worker, c, data, progress is not None) for c in configs
-        ]
-        pending = set(futures)
-        while pending:
-            done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
-            drain()
-            for f in done:
-                r = f.result()  # a worker's error is raised here
-                finished.add(r.config.hidden)
-                if progress is not None:
-                    progress(r.config.hidden, done_status(r))
-        drain()
-    except BaseException:
-        # a running candidate would otherwise train on for minutes, and the interpreter
-        # waits for it at exit; the executor has no public way to stop a running call, so
-        # the processes started since the pool was made (its workers) are terminated
-        for child in multiprocessing.active_children():
-            if child.pid not in before:
-                child.terminate()
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    finally:
-        queue.close()
-    pool.shutdown()
-    return [f.result() for f in futures]
+    return FitReport(out=out, candidates=results, chosen=chosen, baselines=base, wall_s=wall,
+                     failed=failed, backend=backend)  # fmt: skip

@@ -1,0 +1,408 @@
+"""Where a sweep's trainings run: this process, a pool of local processes, or Ray tasks.
+
+:func:`run` takes a list of :class:`Task` (a key, a :class:`TrainConfig`) and a dataset folder,
+trains each with :func:`skinlearn.train.loop.train` and returns one :class:`Outcome` per task,
+in the order given: the result or the error, and where it ran. A task that fails does not
+stop the others (its error is in its outcome); an error of the caller's (the progress
+callback, Ctrl-C) stops them all at once.
+
+Backends:
+
+- ``local`` (default): ``jobs`` spawned processes on this machine (1: one after the other in
+  this process, 0: one per CPU this process may use).
+- ``ray``: every task is a Ray task asking for ``cfg.threads`` CPUs. Without an ``address``
+  a Ray instance with ``jobs`` CPUs (0: one per CPU) is started in this process, bound to
+  127.0.0.1 only, without dashboard or usage statistics, and stopped at the end; with one
+  (``HOST:PORT`` of a head started with ``ray start --head``, or ``auto``) the tasks run on
+  that cluster. The dataset's files are put in Ray's object store once; each task unpacks
+  them into a temporary folder of its node and trains from there, so nodes need no shared
+  file system (skinlearn, with the same versions, must be installed on each; docs/cluster.md).
+
+A result does not depend on the backend: every task is seeded alone and runs the same kernels
+with the same thread count (tested bit for bit, on a local Ray and on two nodes).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import pickle
+import socket
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Hashable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, replace
+from pathlib import Path
+from queue import Empty
+from typing import Any, Literal
+
+from skinlearn.data.schema import MANIFEST_FILE, TABLE_FILE
+from skinlearn.train import TrainError
+from skinlearn.train.config import TrainConfig
+from skinlearn.train.loop import Status, TrainResult, train
+
+BackendName = Literal["local", "ray"]
+BACKENDS: tuple[BackendName, ...] = ("local", "ray")
+Progress = Callable[[Hashable, Status], None]  # (task key, status)
+REPORT_EVERY_S = 0.25  # a worker sends its task's progress at most this often
+
+# Ray keeps a node on loopback only when its address is 127.0.0.1 and Ray runs as a single
+# node; otherwise it swaps 127.0.0.1 for the machine's own address (by design). This variable
+# turns the single-node mode on; it must be set before ray is first imported.
+_RAY_SINGLE_NODE = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+@dataclass(frozen=True)
+class Task:
+    """One training of a sweep: ``key`` names it in progress and outcomes (hashable)."""
+
+    key: Hashable
+    cfg: TrainConfig
+
+
+@dataclass
+class Outcome:
+    """What became of one task: its result or its error, and where it ran (``where``:
+    backend, host, pid, and on Ray the node's id and address; empty where unknown, e.g. a
+    Ray worker that died)."""
+
+    task: Task
+    result: TrainResult | None
+    error: BaseException | None
+    where: dict[str, Any]
+
+    @property
+    def ok(self) -> bool:
+        return self.result is not None
+
+
+def run(
+    tasks: Sequence[Task],
+    data: str | Path,
+    progress: Progress | None = None,
+    backend: BackendName = "local",
+    jobs: int = 1,
+    address: str | None = None,
+) -> list[Outcome]:
+    """Train every task on the dataset folder ``data``; one outcome per task, in order.
+    ``progress(key, status)`` follows training; its last call for a task that finished has
+    ``status.done``."""
+    if backend not in BACKENDS:
+        raise TrainError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if jobs < 0:
+        raise TrainError(f"jobs must be >= 0 (0: one per CPU), got {jobs}")
+    if address is not None and backend != "ray":
+        raise TrainError(f"an address ({address}) is for the ray backend only")
+    if not tasks:
+        return []
+    if backend == "ray":
+        return _run_ray(list(tasks), Path(data), progress, jobs, address)
+    jobs = min(len(tasks), jobs or usable_cpus())
+    if jobs == 1:
+        return [_run_here(t, data, progress) for t in tasks]
+    return _run_pool(list(tasks), data, progress, jobs)
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def done_status(r: TrainResult) -> Status:
+    """The last status of a finished training (``done`` set)."""
+    m = r.metrics
+    last = r.history[-1] if r.history else None
+    return Status(
+        iteration=m["iterations"],
+        epoch=m["epochs"],
+        alpha_rmse_deg=last.alpha_rmse_deg if last is not None else math.nan,
+        best_rmse_deg=min((v.alpha_rmse_deg for v in r.history), default=math.nan),
+        patience_left=last.patience_left if last is not None else 0,
+        iterations_per_epoch=m["iterations_per_epoch"],
+        max_iterations=m["iterations"],
+        done=True,
+    )
+
+
+def describe(error: BaseException) -> str:
+    """One line for a failed task: the first line of the error's message (its type if it
+    has none)."""
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    return lines[0][:300] if lines else type(error).__name__
+
+
+def _here(backend: BackendName, **node: Any) -> dict[str, Any]:
+    return {"backend": backend, "host": socket.gethostname(), "pid": os.getpid(), **node}
+
+
+def _portable(error: Exception) -> Exception:
+    """``error`` if it survives pickling (to cross a process boundary), else a TrainError
+    with its type and message."""
+    try:
+        pickle.loads(pickle.dumps(error))
+        return error
+    except Exception:
+        return TrainError(f"{type(error).__name__}: {error}")
+
+
+def _train_catching(
+    task: Task, data: str | Path, report: Callable[[Status], None] | None
+) -> tuple[TrainResult | None, Exception | None]:
+    """Train one task; an error of the task's own is returned, not raised."""
+    try:
+        return train(task.cfg, data, report), None
+    except Exception as e:
+        return None, _portable(e)
+
+
+def _throttled(send: Callable[[Status], None]) -> Callable[[Status], None]:
+    """``send`` a copy of the status at most every :data:`REPORT_EVERY_S` seconds."""
+    last = 0.0
+
+    def report(s: Status) -> None:
+        nonlocal last
+        now = time.monotonic()
+        if now - last >= REPORT_EVERY_S:
+            last = now
+            send(replace(s))
+
+    return report
+
+
+# -- this process -----------------------------------------------------------------------------
+
+
+def _run_here(task: Task, data: str | Path, progress: Progress | None) -> Outcome:
+    report = None if progress is None else (lambda s: progress(task.key, s))
+    result, error = _train_catching(task, data, report)
+    if progress is not None and result is not None:
+        progress(task.key, done_status(result))
+    return Outcome(task, result, error, _here("local"))
+
+
+# -- local worker processes -------------------------------------------------------------------
+# Workers send their tasks' progress through one queue, handed over when each process starts
+# (a multiprocessing queue cannot be passed with a task).
+
+_worker_queue: Any = None
+
+
+def _worker_init(queue: Any) -> None:
+    global _worker_queue
+    _worker_queue = queue
+
+
+def _pool_task(
+    task: Task, data: str | Path, report: bool
+) -> tuple[TrainResult | None, Exception | None, dict[str, Any]]:
+    send = _throttled(lambda s: _worker_queue.put((task.key, s))) if report else None
+    result, error = _train_catching(task, data, send)
+    return result, error, _here("local")
+
+
+def _run_pool(
+    tasks: list[Task], data: str | Path, progress: Progress | None, jobs: int
+) -> list[Outcome]:
+    """The tasks in ``jobs`` spawned processes. Spawned workers re-import the caller's main
+    module: scripts that call this need the usual ``if __name__ == "__main__":`` guard."""
+    ctx = multiprocessing.get_context("spawn")  # not fork: torch's thread pools do not survive it
+    queue = ctx.Queue()
+    finished: set[Hashable] = set()  # keys whose last status has been shown
+    before = {p.pid for p in multiprocessing.active_children()}
+    pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init, initargs=(queue,))
+    outcomes: dict[int, Outcome] = {}
+
+    def drain() -> None:
+        while progress is not None:
+            try:
+                key, status = queue.get_nowait()
+            except Empty:
+                return
+            if key not in finished:  # a report that arrives after the result is dropped
+                progress(key, status)
+
+    try:
+        futures: dict[Future[Any], int] = {
+            pool.submit(_pool_task, t, data, progress is not None): i for i, t in enumerate(tasks)
+        }
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=REPORT_EVERY_S, return_when=FIRST_COMPLETED)
+            drain()
+            for f in done:
+                task = tasks[futures[f]]
+                try:
+                    result, error, where = f.result()
+                except Exception as e:  # the worker process died, or its result did not pickle
+                    result, error, where = None, e, {"backend": "local"}
+                outcomes[futures[f]] = Outcome(task, result, error, where)
+                finished.add(task.key)
+                if progress is not None and result is not None:
+                    progress(task.key, done_status(result))
+        drain()
+    except BaseException:
+        # a running task would otherwise train on for minutes, and the interpreter waits for
+        # it at exit; the executor has no public way to stop a running call, so the
+        # processes started since the pool was made (its workers) are terminated
+        for child in multiprocessing.active_children():
+            if child.pid not in before:
+                child.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    finally:
+        queue.close()
+    pool.shutdown()
+    return [outcomes[i] for i in range(len(tasks))]
+
+
+# -- Ray --------------------------------------------------------------------------------------
+
+
+def _import_ray(local: bool) -> Any:
+    """The ``ray`` module, imported so that a Ray started here stays on 127.0.0.1."""
+    if local and "ray" not in sys.modules:
+        os.environ.setdefault(_RAY_SINGLE_NODE, "0")
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    try:
+        import ray
+    except ImportError as e:
+        raise TrainError(
+            "--backend ray needs the ray package: pip install 'skinlearn[cluster]'"
+        ) from e
+    if local and not ray.is_initialized() and os.environ.get(_RAY_SINGLE_NODE) != "0":
+        raise TrainError(
+            f"ray was imported before a local Ray could be kept on 127.0.0.1: set "
+            f"{_RAY_SINGLE_NODE}=0 before importing it, or give the address of a running Ray"
+        )
+    return ray
+
+
+def _dataset_files(data: Path) -> dict[str, bytes]:
+    """The dataset files training reads, to ship through the object store."""
+    files = {}
+    for name in (MANIFEST_FILE, TABLE_FILE):
+        path = data / name
+        try:
+            files[name] = path.read_bytes()
+        except OSError as e:
+            raise TrainError(f"{path}: cannot read ({e.strerror or e})") from e
+    return files
+
+
+class _ProgressSink:
+    """A Ray actor that collects the tasks' progress until the driver drains it."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[Hashable, Status]] = []
+
+    def put(self, key: Hashable, status: Status) -> None:
+        self.items.append((key, status))
+
+    def drain(self) -> list[tuple[Hashable, Status]]:
+        items, self.items = self.items, []
+        return items
+
+
+def _ray_task(
+    task: Task, name: str, files: dict[str, bytes], sink: Any
+) -> tuple[TrainResult | None, Exception | None, dict[str, Any]]:
+    """One task on a Ray worker: the dataset unpacked into a temporary folder named like the
+    original, trained there; the temporary path is put back to the original's in the result
+    and in error messages by the driver (:func:`_run_ray`)."""
+    import ray
+
+    ctx = ray.get_runtime_context()
+    where = _here("ray", node_id=ctx.get_node_id(), node_ip=ray.util.get_node_ip_address())
+    send = _throttled(lambda s: sink.put.remote(task.key, s)) if sink is not None else None
+    with tempfile.TemporaryDirectory(prefix="skinlearn-data-") as tmp:
+        folder = Path(tmp) / name
+        folder.mkdir()
+        for file, content in files.items():
+            (folder / file).write_bytes(content)
+        result, error = _train_catching(task, folder, send)
+    where["dataset_copy"] = str(folder)
+    return result, error, where
+
+
+def _restore_path(error: Exception, copy: str, original: str) -> Exception:
+    """``error`` with the dataset copy's path in its message replaced by the original's."""
+    text = str(error)
+    if copy not in text:
+        return error
+    try:
+        return type(error)(text.replace(copy, original))
+    except Exception:
+        return TrainError(text.replace(copy, original))
+
+
+def _run_ray(
+    tasks: list[Task], data: Path, progress: Progress | None, jobs: int, address: str | None
+) -> list[Outcome]:
+    local = address is None
+    ray = _import_ray(local)
+    started = False
+    if not ray.is_initialized():
+        common = {"include_dashboard": False, "log_to_driver": False, "logging_level": "warning"}
+        if local:
+            threads = max(t.cfg.threads for t in tasks)
+            cpus = min(len(tasks), jobs or usable_cpus()) * threads
+            ray.init(num_cpus=cpus, **common)
+        else:
+            try:
+                ray.init(address=address, **common)
+            except (ConnectionError, ValueError, RuntimeError) as e:
+                raise TrainError(f"--address {address}: cannot join the Ray cluster ({e})") from e
+        started = True
+    original = str(data.resolve())
+    files = _dataset_files(data)
+    outcomes: dict[int, Outcome] = {}
+    refs: dict[Any, int] = {}
+    try:
+        files_ref = ray.put(files)  # once: each node fetches it once
+        sink = ray.remote(num_cpus=0)(_ProgressSink).remote() if progress is not None else None
+        remote = ray.remote(_ray_task)
+        name = data.resolve().name
+        for i, t in enumerate(tasks):
+            refs[remote.options(num_cpus=t.cfg.threads).remote(t, name, files_ref, sink)] = i
+        finished: set[Hashable] = set()
+
+        def drain() -> None:
+            if sink is None or progress is None:
+                return
+            for key, status in ray.get(sink.drain.remote()):
+                if key not in finished:
+                    progress(key, status)
+
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=len(pending), timeout=REPORT_EVERY_S)
+            drain()
+            for ref in done:
+                i = refs[ref]
+                try:
+                    result, error, where = ray.get(ref)
+                except Exception as e:  # the worker or its node died (Ray's own errors)
+                    result, error, where = None, TrainError(describe(e)), {"backend": "ray"}
+                copy = where.pop("dataset_copy", None)
+                if result is not None:
+                    result.metrics["dataset"] = original
+                elif error is not None and copy is not None:
+                    error = _restore_path(error, copy, str(data))
+                outcomes[i] = Outcome(tasks[i], result, error, where)
+                finished.add(tasks[i].key)
+                if progress is not None and result is not None:
+                    progress(tasks[i].key, done_status(result))
+    except BaseException:
+        for ref, i in refs.items():
+            if i not in outcomes:
+                ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
+    return [outcomes[i] for i in range(len(tasks))]
