@@ -3,9 +3,9 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
-PYTEST_ARGS ?= -m 'not slow'
+PYTEST_ARGS ?= -m 'not slow and not cluster'
 
-.PHONY: install test lint demo bench acceptance clean js-deps firmware
+.PHONY: install test test-cluster lint demo bench acceptance clean js-deps firmware
 
 install: $(STAMP)
 
@@ -33,18 +33,28 @@ $(JS_STAMP): tests/js/package.json tests/js/package-lock.json
 test: lint js-deps
 	$(BIN)/pytest -n 2 $(PYTEST_ARGS)
 
+# The Ray backend (the skinlearn[cluster] extra): a local Ray per test, one test at a time.
+CLUSTER_STAMP := $(VENV)/.installed-cluster
+$(CLUSTER_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet -e '.[dev,cluster]'
+	touch $(CLUSTER_STAMP)
+
+test-cluster: $(CLUSTER_STAMP)
+	$(BIN)/pytest -n 0 -m 'cluster and not slow'
+
 demo: install
 	$(BIN)/skinlearn demo --out data/demo $(if $(QUICK),--quick,)
 
 # Paper-scale acceptance checks (minutes): training figures of issue 6 and the like.
-acceptance: install js-deps
+acceptance: install js-deps $(CLUSTER_STAMP)
 	$(BIN)/pytest -m slow -s
 
 # Every benchmark prints its figure beside a baseline measured in the same run.
-bench: install
+bench: install $(CLUSTER_STAMP)
 	$(BIN)/python bench/twin_speed.py
 	$(BIN)/python bench/dataset_build.py
 	$(BIN)/python bench/train_speed.py
+	$(BIN)/python bench/sweep_backend.py
 	$(BIN)/python bench/control_tick.py
 	$(BIN)/python bench/record_realtime.py
 
