@@ -103,14 +103,22 @@ class LoopbackCluster:
         self.nodes: list[subprocess.Popen[bytes]] = []
         common = [f"--num-cpus={cpus}", "--block", "--disable-usage-stats"]
         self._start(
-            "head", ["--head", "--node-ip-address=127.0.0.2", f"--port={self.port}",
-                     "--include-dashboard=false", f"--temp-dir={self.temp}", *common],
-        )  # fmt: skip
+            "head",
+            [
+                "--head",
+                "--node-ip-address=127.0.0.2",
+                f"--port={self.port}",
+                "--include-dashboard=false",
+                f"--temp-dir={self.temp}",
+                *common,
+            ],
+        )
         self._wait_for_nodes(1)
         for i in range(workers):
             ip = f"127.0.0.{3 + i}"
-            self._start(f"worker{i}", [f"--address={self.address}", f"--node-ip-address={ip}",
-                                       *common])  # fmt: skip
+            self._start(
+                f"worker{i}", [f"--address={self.address}", f"--node-ip-address={ip}", *common]
+            )
             self._wait_for_nodes(2 + i)
 
     def _start(self, name: str, args: list[str]) -> None:
@@ -122,7 +130,7 @@ class LoopbackCluster:
                 stderr=subprocess.STDOUT,
                 env=self.env,
                 start_new_session=True,
-            )  # fmt: skip
+            )
         )
 
     def _wait_for_nodes(self, n: int, timeout_s: float = 90.0) -> None:
@@ -131,8 +139,11 @@ class LoopbackCluster:
             dead = [p for p in self.nodes if p.poll() is not None]
             if dead:
                 raise RuntimeError(f"a ray start exited: see {self.temp}/*.log")
-            logs = [(self.temp / f).read_text(errors="replace") for f in os.listdir(self.temp)
-                    if f.endswith(".log")]  # fmt: skip
+            logs = [
+                (self.temp / f).read_text(errors="replace")
+                for f in os.listdir(self.temp)
+                if f.endswith(".log")
+            ]
             if sum("Ray runtime started" in t for t in logs) >= n:
                 return
             time.sleep(0.5)

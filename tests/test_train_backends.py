@@ -81,7 +81,7 @@ def test_the_cli_shows_the_failure_saves_the_rest_and_exits_1(
             str(out),
             "--no-baselines",
             *FAST,
-        ],  # fmt: skip
+        ],
     )
     assert result.exit_code == 1
     assert isinstance(result.exception, TrainError)
