@@ -283,14 +283,16 @@ def _import_ray(local: bool) -> Any:
 
 
 def _dataset_files(data: Path) -> dict[str, bytes]:
-    """The dataset files training reads, to ship through the object store."""
+    """The dataset files training reads, to ship through the object store (one that is
+    missing is left out: the dataset reader on the worker says so, with the original path)."""
     files = {}
     for name in (MANIFEST_FILE, TABLE_FILE):
         path = data / name
-        try:
-            files[name] = path.read_bytes()
-        except OSError as e:
-            raise TrainError(f"{path}: cannot read ({e.strerror or e})") from e
+        if path.is_file():
+            try:
+                files[name] = path.read_bytes()
+            except OSError as e:
+                raise TrainError(f"{path}: cannot read ({e.strerror or e})") from e
     return files
 
 
