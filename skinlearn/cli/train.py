@@ -183,7 +183,7 @@ def train_cmd(
         str,
         typer.Option(
             help="Where the candidates train: local (a pool of processes here) or ray (Ray "
-            "tasks; pip install 'skinlearn[cluster]'). The results do not depend on it."
+            "tasks, with the cluster extra; docs/cluster.md). The results do not depend on it."
         ),
     ] = "local",
     address: Annotated[
