@@ -4,10 +4,12 @@ Ray itself)."""
 
 import json
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from ray_cluster import free_port
 from twin_data import small
 from typer.testing import CliRunner
 
@@ -112,3 +114,13 @@ def test_backend_options_are_checked() -> None:
     assert result.exit_code == 2 and "needs --backend ray" in result.output
     with pytest.raises(TrainError, match="for the ray backend only"):
         run([Task(4, CFG)], small(), address="127.0.0.2:6379")
+
+
+def test_an_address_where_no_head_listens_is_refused_at_once(tmp_path: Path) -> None:
+    port = free_port("127.0.0.2")  # nothing listens there once the probe socket is closed
+    t0 = time.monotonic()
+    with pytest.raises(TrainError, match=f"--address 127.0.0.2:{port}: no Ray head answers"):
+        run([Task(4, CFG)], small(), backend="ray", address=f"127.0.0.2:{port}")
+    assert time.monotonic() - t0 < 10
+    with pytest.raises(TrainError, match="expected HOST:PORT"):
+        run([Task(4, CFG)], small(), backend="ray", address="127.0.0.2")

@@ -282,6 +282,22 @@ def _import_ray(local: bool) -> Any:
     return ray
 
 
+def _check_head(address: str, timeout_s: float = 10.0) -> None:
+    """Refuse at once an ``address`` where nothing listens (Ray itself retries for minutes)."""
+    if address == "auto":
+        return
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise TrainError(f"--address {address}: expected HOST:PORT (or auto)")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise TrainError(
+            f"--address {address}: no Ray head answers there ({e.strerror or e}); start one "
+            "with `ray start --head` (docs/cluster.md)"
+        ) from e
+
+
 def _dataset_files(data: Path) -> dict[str, bytes]:
     """The dataset files training reads, to ship through the object store (one that is
     missing is left out: the dataset reader on the worker says so, with the original path)."""
@@ -346,6 +362,8 @@ def _run_ray(
     tasks: list[Task], data: Path, progress: Progress | None, jobs: int, address: str | None
 ) -> list[Outcome]:
     local = address is None
+    if address is not None:
+        _check_head(address)
     ray = _import_ray(local)
     started = False
     if not ray.is_initialized():
