@@ -239,10 +239,10 @@ def test_rig_with_only_skin_a(tmp_path: Path) -> None:
     pwm = [(0.1 * (k + 1), 0.0) for k in range(N_TICKS)]
     path = basic(tmp_path / "s.mcap", skin=skin, skin_channels=("A",), pwm=pwm)
     r = build([path], tmp_path / "ds")
-    assert r.table["skin_b"].isna().all()
+    assert "skin_b" not in r.table and r.manifest.sensors == ("skin_a",)
     assert r.table["skin_a"].iloc[3] == 131
     assert r.manifest.features == FEATURES_UNI
-    with pytest.raises(BuildError, match="need skin B"):
+    with pytest.raises(BuildError, match="need skin_b, which the recording lacks"):
         build([path], tmp_path / "bi", features="bi")
 
 

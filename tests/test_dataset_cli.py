@@ -74,7 +74,7 @@ def test_build_then_info_with_plot(sessions: list[Path], tmp_path: Path) -> None
     assert re.search(r"run0\s*│\s*510\s*│\s*170\s*│\s*340\s*│", result.output)
     assert "train 238 α 51 β 51" in result.output  # 340 → 238 / 51 / 51
     assert re.search(r"test\s*│\s*340\s*│", result.output)
-    assert "features pwm_a, skin_a at 85 Hz" in result.output
+    assert "features pwm_a [duty], skin_a [ADC counts] at 85 Hz" in result.output
     table, manifest = read_dataset(out)
     assert manifest.counts == {"train": 238, "alpha": 51, "beta": 51, "test": 340}
     assert manifest.name == "uni"
@@ -87,7 +87,7 @@ def test_build_then_info_with_plot(sessions: list[Path], tmp_path: Path) -> None
     invalid = int((~table["valid"]).sum())
     assert f"invalid {invalid} ({100 * invalid / 680:.2f} %)" in result.output
     lo, hi = table["skin_a"].min(), table["skin_a"].max()
-    assert re.search(rf"skin_a\s*│\s*{lo:.4g}\s*│\s*{hi:.4g}\s*│\s*ADC counts", result.output)
+    assert re.search(rf"skin_a\s*│\s*sensor\s*│\s*{lo:.4g}\s*│\s*{hi:.4g}\s*│\s*ADC counts", result.output)
 
 
 def test_build_refuses_to_overwrite_and_reports_one_line(

@@ -49,7 +49,7 @@ def check_values(folder: Path, src: pd.DataFrame) -> None:
     np.testing.assert_allclose(table["pwm_a"], src["PWM1"] / 100, rtol=1e-6)
     np.testing.assert_array_equal(table["skin_a"], src["Strain1"].astype(np.float32))
     np.testing.assert_allclose(table["curvature_rad"], np.radians(src["Angle"]), rtol=1e-12)
-    assert table["pwm_b"].isna().all() and table["skin_b"].isna().all()
+    assert "pwm_b" not in table and "skin_b" not in table  # only what was mapped
     assert manifest.features == FEATURES_UNI and manifest.rate_hz == RATE
     # split like a build: 200 → 140 / 30 / 30, contiguous
     assert table["split"].tolist() == ["train"] * 140 + ["alpha"] * 30 + ["beta"] * 30
@@ -145,14 +145,14 @@ def test_mistyped_and_missing_fields_are_named(tmp_path: Path) -> None:
     message = str(e.value)
     assert "no field 'Strian1' for skin_a (did you mean 'Strain1'?)" in message
     assert "fields: Time, PWM1, Strain1, Angle" in message
-    with pytest.raises(ImportTableError, match="nothing mapped to skin_a"):
-        parse_map(["pwm_a=PWM1", "curvature_deg=Angle"])
-    with pytest.raises(ImportTableError, match="nothing mapped to curvature_rad or curvature_deg"):
-        parse_map(["pwm_a=PWM1", "skin_a=Strain1"])
-    with pytest.raises(
-        ImportTableError, match=r"unknown column 'skin_c' \(did you mean 'skin_[ab]'\?\)"
-    ):
-        parse_map(["pwm_a=PWM1,skin_a=S,curvature_rad=Q,skin_c=X"])
+    with pytest.raises(ImportTableError, match=r"nothing mapped to a sensor \(--sensor"):
+        settings(mapping=parse_map(["pwm_a=PWM1", "curvature_deg=Angle"]))
+    with pytest.raises(ImportTableError, match=r"nothing mapped to a target \(--target"):
+        settings(mapping=parse_map(["pwm_a=PWM1", "skin_a=Strain1"]))
+    # any skin name is a sensor channel now (issue 14: a seven-sensor recording)
+    assert parse_map(["pwm_a=PWM1,skin_a=S,curvature_rad=Q,skin_c=X"])["skin_c"] == "X"
+    with pytest.raises(ImportTableError, match=r"unknown column 'skn_c' \(did you mean 'skin_a'"):
+        parse_map(["pwm_a=PWM1,skin_a=S,curvature_rad=Q,skn_c=X"])
     with pytest.raises(ImportTableError, match="expected COLUMN=FIELD"):
         parse_map(["pwm_a:PWM1"])
     with pytest.raises(ImportTableError, match="not both"):
@@ -172,7 +172,7 @@ def test_bad_values_are_named(tmp_path: Path) -> None:
     src = lab_table(10)
     src.loc[2, "PWM1"] = np.nan
     src.to_csv(tmp_path / "gap.csv", index=False)
-    with pytest.raises(ImportTableError, match=r"'PWM1' \(pwm_a\) has 1 missing values"):
+    with pytest.raises(ImportTableError, match=r"'PWM1' \(pwm_a\) is NaN at row 3"):
         import_tables([tmp_path / "gap.csv"], tmp_path / "ds", settings())
     lab_table(10).to_csv(tmp_path / "pct.csv", index=False)
     with pytest.raises(ImportTableError, match=r"within \[0, 1\]; pass --pwm-scale 100"):

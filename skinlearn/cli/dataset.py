@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.markup import escape
@@ -41,10 +41,20 @@ Test = Annotated[
     typer.Option("--test", help="Hold out a whole session as the test set (id, file or path)."),
 ]
 Split = Annotated[
-    str, typer.Option("--split", help="Train/alpha/beta shares in percent, e.g. 70/15/15.")
+    str,
+    typer.Option(
+        "--split",
+        help="Train/alpha/beta shares in percent, e.g. 70/15/15; or train/alpha/beta/test of "
+        "the whole recording in time order, e.g. 70/7.5/7.5/15 (the last 15 % test).",
+    ),
 ]
 Features = Annotated[
-    str, typer.Option("--features", help="Model inputs: auto, uni (pwm_a, skin_a) or bi (all).")
+    str,
+    typer.Option(
+        "--features",
+        help="Model inputs: auto, uni (pwm_a, skin_a), bi (pwm_a, pwm_b, skin_a, skin_b), all "
+        "(every input and sensor channel), or a comma-separated list of channels.",
+    ),
 ]
 Name = Annotated[str, typer.Option("--name", help="Dataset name (default: the folder name).")]
 Overwrite = Annotated[bool, typer.Option("--overwrite", help="Replace an existing dataset.")]
@@ -53,6 +63,7 @@ IMPORT_RATE_HZ = Range(0.0, 10000.0, "Hz", open_lo=True)
 PWM_SCALE = Range(0.0, 1e6, open_lo=True)
 DROP_S = Range(0.0, 3600.0, "s")
 
+MAX_GAP_DEFAULT_S = 0.1  # = BuildSettings.max_gap_s (checked by tests/test_dataset_cli.py)
 SPLIT_NAMES = {"train": "train", "alpha": "α", "beta": "β", "test": "test"}
 
 
@@ -118,7 +129,7 @@ def build_cmd(
     split: Split = "70/15/15",
     max_gap_s: Annotated[
         float, number(GAP_S, "Longest mocap gap (s) interpolated across; longer is invalid.")
-    ] = 0.1,
+    ] = MAX_GAP_DEFAULT_S,
     max_skin_age_s: Annotated[
         float, number(GAP_S, "A tick whose newest skin frame is older (s) is invalid.")
     ] = 0.1,
@@ -128,15 +139,17 @@ def build_cmd(
     overwrite: Overwrite = False,
 ) -> None:
     """Decode sessions, align every stream on the tick timeline, split, and write the dataset."""
-    from skinlearn.data.build import BuildSettings, build_dataset, parse_split
+    from skinlearn.data.build import BuildSettings, build_dataset, parse_split_arg
 
+    fractions, test_last = parse_split_arg(split)
     settings = BuildSettings(
         max_gap_s=max_gap_s,
         max_skin_age_s=max_skin_age_s,
-        fractions=parse_split(split),
+        fractions=fractions,
+        test_last=test_last,
         test=tuple(test or ()),
         drop_warmup=not keep_warmup,
-        features=features,  # type: ignore[arg-type]  # checked by BuildSettings
+        features=features,
         name=name,
         overwrite=overwrite,
     )
@@ -165,8 +178,12 @@ def build_cmd(
         f"decoded {result.decoded:,} messages on the build's topics ({result.messages:,} in the "
         f"files) in {result.decode_s:.2f} s: {rate:,.0f} msg/s; whole build {result.total_s:.2f} s"
     )
+    units = m.units()
     console.print(
-        escape(f"features {', '.join(m.features)} at {m.rate_hz:g} Hz; wrote {result.folder}")
+        escape(
+            f"features {', '.join(f'{f} [{units[f]}]' for f in m.features)} at "
+            f"{m.rate_hz:g} Hz; wrote {result.folder}"
+        )
     )
 
 
@@ -198,8 +215,11 @@ def info_cmd(
         highlight=False,
     )
     console.print(
-        f"invalid {info.invalid:,} ({100 * info.invalid_fraction:.2f} %); "
-        f"features {', '.join(m.features)}",
+        escape(
+            f"invalid {info.invalid:,} ({100 * info.invalid_fraction:.2f} %); features "
+            + ", ".join(f"{f} [{m.channel(f).unit}]" for f in m.features)
+            + f"; target {m.target}"
+        ),
         highlight=False,
     )
     console.print(f"manifest sha256 {info.manifest_sha256}", highlight=False)
@@ -223,14 +243,18 @@ def info_cmd(
             _split_summary(s.splits),
         )
     console.print(sessions)
-    ranges = Table(title="ranges")
-    for col in ("column", "min", "max", "unit", "missing"):
-        ranges.add_column(col, justify="left" if col in ("column", "unit") else "right")
+    ranges = Table(title="channels")
+    for col in ("channel", "kind", "min", "max", "unit", "source", "missing"):
+        ranges.add_column(col, justify="right" if col in ("min", "max", "missing") else "left")
     for r in info.ranges:
-        if r.missing == info.rows and r.column != "curvature":
-            ranges.add_row(r.column, "–", "–", r.unit, "absent")
+        c = m.channel(r.column)
+        if r.missing == info.rows and c.kind != "target":
+            ranges.add_row(r.column, c.kind, "–", "–", r.unit, escape(c.source), "absent")
             continue
-        ranges.add_row(r.column, f"{r.low:.4g}", f"{r.high:.4g}", r.unit, f"{r.missing:,}")
+        ranges.add_row(
+            r.column, c.kind, f"{r.low:.4g}", f"{r.high:.4g}", r.unit, escape(c.source),
+            f"{r.missing:,}",
+        )  # fmt: skip
     console.print(ranges)
     png: Path | None = None
     if plot or plot_out is not None:
@@ -249,22 +273,56 @@ def info_cmd(
         )
 
 
+def _channel_option(kind: str, example: str) -> Any:
+    return typer.Option(
+        f"--{kind}",
+        help=f"NAME:UNIT=FIELD (repeat), e.g. {example}; FIELD may be a pattern (Angle*).",
+    )
+
+
 @app.command("import")
 def import_cmd(
     files: Annotated[list[Path], typer.Argument(help="CSV, Parquet or MATLAB .mat tables.")],
+    rate: Annotated[
+        float, number(IMPORT_RATE_HZ, "Sampling rate of the rows (or to resample to), Hz.", "--rate")
+    ],
+    out: Out,
     map_: Annotated[
-        list[str],
+        list[str] | None,
         typer.Option(
             "--map",
             help="COLUMN=FIELD (repeat, or comma-separate), e.g. pwm_a=PWM1 skin_a=Strain1 "
-            "curvature_deg=Angle. Columns: pwm_a pwm_b skin_a skin_b curvature_rad "
-            "curvature_deg t_s session valid.",
+            "curvature_deg=Angle t_s=Time. Columns: pwm_X (duty), skin_X (ADC counts), "
+            "curvature_rad, curvature_deg, t_s, session, valid.",
         ),
-    ],
-    rate: Annotated[float, number(IMPORT_RATE_HZ, "Sampling rate of the rows, Hz.", "--rate")],
-    out: Out,
-    test: Test = None,
-    split: Split = "70/15/15",
+    ] = None,
+    inputs: Annotated[list[str] | None, _channel_option("input", "bicep:mL=BicepVolume")] = None,
+    sensors: Annotated[list[str] | None, _channel_option("sensor", "bicep:V=BicepOptical")] = None,
+    targets: Annotated[
+        list[str] | None, _channel_option("target", "curvature_rad:deg=Angle")
+    ] = None,
+    test: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--test",
+            help="Hold out a whole session as the test set (session id, file, or the "
+            "session column's value).",
+        ),
+    ] = None,
+    split: Annotated[
+        str,
+        typer.Option(
+            "--split",
+            help="Train/alpha/beta shares in percent, e.g. 70/15/15; or train/alpha/beta/test "
+            "of the whole recording in time order, e.g. 70/7.5/7.5/15 (the last 15 % test).",
+        ),
+    ] = "70/15/15",
+    resample: Annotated[
+        bool, typer.Option("--resample", help="Interpolate irregular timestamps onto --rate.")
+    ] = False,
+    max_gap_s: Annotated[
+        float, number(GAP_S, "With --resample: longest gap (s) interpolated across.")
+    ] = MAX_GAP_DEFAULT_S,
     pwm_scale: Annotated[
         float,
         number(PWM_SCALE, "Full-scale PWM value in the source (100 for %, 255 for 8 bit)."),
@@ -277,27 +335,44 @@ def import_cmd(
     overwrite: Overwrite = False,
 ) -> None:
     """Bring recordings a lab already has into the dataset format, split like a build."""
-    from skinlearn.data.build import parse_split, split_counts
-    from skinlearn.data.importer import ImportSettings, import_tables, parse_map
+    from skinlearn.data.build import parse_split_arg, split_counts
+    from skinlearn.data.importer import ImportSettings, import_tables, parse_channel, parse_map
 
+    fractions, test_last = parse_split_arg(split)
+    channels = tuple(
+        parse_channel(kind, item)  # type: ignore[arg-type]  # one of the three kinds
+        for kind, items in (("input", inputs), ("sensor", sensors), ("target", targets))
+        for item in items or ()
+    )
     settings = ImportSettings(
-        mapping=parse_map(map_),
+        mapping=parse_map(map_ or ()),
         rate_hz=rate,
-        fractions=parse_split(split),
+        channels=channels,
+        fractions=fractions,
+        test_last=test_last,
         test=tuple(test or ()),
         pwm_scale=pwm_scale,
         drop_first_s=drop_first_s,
-        features=features,  # type: ignore[arg-type]  # checked by choose_features
+        resample=resample,
+        max_gap_s=max_gap_s,
+        features=features,
         name=name,
         overwrite=overwrite,
     )
     result = import_tables(files, out, settings)
     for w in result.warnings:
         _warn(w)
+    for sid, note in result.resampled.items():
+        console.print(escape(f"{sid}: {note}"), highlight=False)
     counts, invalid = split_counts(result.table)
     console.print(_counts_table(counts, invalid, rate))
     m = result.manifest
+    units = m.units()
     console.print(
-        f"imported {len(m.sources)} session(s); features {', '.join(m.features)} at "
-        f"{m.rate_hz:g} Hz; wrote {result.folder}"
+        escape(
+            f"imported {len(m.sources)} session(s); features "
+            f"{', '.join(f'{f} [{units[f]}]' for f in m.features)}, target {m.target} [rad] at "
+            f"{m.rate_hz:g} Hz; wrote {result.folder}"
+        ),
+        highlight=False,
     )

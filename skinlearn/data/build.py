@@ -16,12 +16,12 @@ Three stages, each a pure function, joined by :func:`build_dataset`:
    control tick (``/tick``):
 
    - ``t_s``: the tick's *scheduled* time since the session's first tick, s;
-   - ``pwm_a, pwm_b``, ``skin_a, skin_b``: the train/deploy contract
+   - ``pwm_<c>`` per compartment c, ``skin_<s>`` per skin channel s (any number; the
+     manifest's ``channels`` name them with their units): the train/deploy contract
      (:mod:`skinlearn.record.contract`, the same rule the controller feeds its model by): the
      duty in force when the tick's sensors were read — tick k−1's ``/pwm`` command (0 before
      any) — and the skin frame the tick read — the one ``/tick``'s ``skin_seq`` names — in ADC
-     counts, mapped by the ``/skin`` channel's ``channels`` metadata; NaN for a skin the rig
-     does not have. Where that command or frame was lost with a damaged record, the newest
+     counts, mapped by the ``/skin`` channel's ``channels`` metadata. Where that command or frame was lost with a damaged record, the newest
      earlier one stands in and the row is invalid;
    - ``curvature_rad``: ``/curvature`` linearly interpolated to the tick's ``log_time`` from
      the bracketing *valid* frames, each placed at its pose time ``log_time − latency_s``.
@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import gc
 import hashlib
+import itertools
 import json
 import math
 import time
@@ -54,16 +55,21 @@ from dataclasses import dataclass, field
 from decimal import Decimal
 from fractions import Fraction
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from skinlearn.data.schema import (
+    ADC,
+    DUTY,
     FEATURES_BI,
     FEATURES_UNI,
     MANIFEST_FILE,
+    RAD,
     SPLITS,
+    TARGET,
+    Channel,
     DatasetError,
     Manifest,
     SourceFile,
@@ -77,7 +83,9 @@ from skinlearn.record.reader import Damage, McapRead, SessionFileError, scan_mca
 BUILD_TOPICS = (rec.TICK.name, rec.PWM.name, rec.SKIN.name, rec.CURVATURE.name, rec.EVENTS.name)
 
 SplitFractions = tuple[float, float, float]
-FeatureChoice = Literal["auto", "uni", "bi"]
+#: ``auto``, ``uni``, ``bi``, ``all`` or a comma-separated list of channel names.
+FeatureChoice = str
+FEATURE_PRESETS = ("auto", "uni", "bi", "all")
 
 
 class BuildError(DatasetError):
@@ -104,8 +112,12 @@ class BuildSettings:
         test: sessions held out whole as ``split="test"``, by session id (file stem), file
             name or path.
         drop_warmup: drop the ticks of the warm-up cycles.
-        features: the model inputs written to the manifest: ``uni`` (pwm_a, skin_a), ``bi``
-            (all four), or ``auto`` (``bi`` if compartment B is ever commanded, else ``uni``).
+        test_last: a chronological hold-out: the last share of the whole recording (the
+            non-test sessions in order) is ``split="test"``, and ``fractions`` are shares of
+            the whole too, summing to 1 − ``test_last`` (see :func:`chronological_labels`).
+        features: the model inputs written to the manifest (:func:`choose_features`):
+            ``auto`` (the paper's ``uni`` or ``bi`` for a two-skin rig; otherwise the
+            commanded compartments and every skin), ``uni``, ``bi``, ``all`` or a list.
         name: the dataset's name in the manifest (default: the output folder's name).
         overwrite: replace an existing dataset in the output folder.
     """
@@ -114,6 +126,7 @@ class BuildSettings:
     max_skin_age_s: float = 0.1
     fractions: SplitFractions = (0.70, 0.15, 0.15)
     test: tuple[str, ...] = ()
+    test_last: float = 0.0
     drop_warmup: bool = True
     features: FeatureChoice = "auto"
     name: str = ""
@@ -124,9 +137,8 @@ class BuildSettings:
             raise BuildError(f"max_gap_s must be > 0 s, got {self.max_gap_s}")
         if not self.max_skin_age_s > 0:
             raise BuildError(f"max_skin_age_s must be > 0 s, got {self.max_skin_age_s}")
-        check_fractions(self.fractions)
-        if self.features not in ("auto", "uni", "bi"):
-            raise BuildError(f"features must be auto, uni or bi, got {self.features!r}")
+        check_fractions(self.fractions, self.test_last)
+        check_feature_choice(self.features)
 
     def alignment(self) -> dict[str, Any]:
         """The alignment rules and thresholds, as stored in the manifest."""
@@ -650,16 +662,11 @@ def align_session(s: SessionStreams, cfg: BuildSettings) -> AlignedSession:
     valid = covered & ~stale & ~lost
 
     cols: dict[str, Any] = {"t_s": t_s[keep]}
-    present = [("pwm", c) for c in s.compartments] + [("skin", c) for c in s.skin_channels]
-    names = [f"{kind}_{c.lower()}" for kind, c in present if c in ("A", "B")]
+    names = [c.name for c in recording_channels(s.compartments, s.skin_channels)[:-1]]
     sources = contract.feature_sources(names, s.compartments, s.skin_channels)
     x = contract.feature_matrix(duty[keep], s.skin_adc[k[keep]], sources)
-    for column in ("pwm_a", "pwm_b", "skin_a", "skin_b"):
-        cols[column] = (
-            x[:, names.index(column)].astype(np.float32)
-            if column in names
-            else np.full(int(keep.sum()), np.nan, np.float32)
-        )
+    for i, column in enumerate(names):
+        cols[column] = x[:, i].astype(np.float32)
     v = valid[keep]
     cols["curvature_rad"] = np.where(v, q[keep], np.nan)
     cols["valid"] = v
@@ -690,29 +697,76 @@ def _exact(x: float) -> Fraction:
     return Fraction(Decimal(repr(x)))
 
 
-def check_fractions(fractions: Sequence[float]) -> SplitFractions:
-    """Check (train, α, β) shares: three numbers ≥ 0 summing to 1, training > 0."""
+def check_fractions(fractions: Sequence[float], test_last: float = 0.0) -> SplitFractions:
+    """Check (train, α, β) shares: three numbers ≥ 0, training > 0, summing to 1 — or, with a
+    chronological hold-out of ``test_last`` (a share of the whole), to 1 − ``test_last``."""
     if len(fractions) != 3:
         raise BuildError(f"split needs three shares (train, alpha, beta), got {list(fractions)}")
     f = tuple(float(x) for x in fractions)
     if any(not math.isfinite(x) or x < 0 for x in f) or f[0] <= 0:
         raise BuildError(f"split shares must be >= 0 with training > 0, got {list(f)}")
-    total = sum((_exact(x) for x in f), Fraction(0))
+    if not (math.isfinite(test_last) and 0 <= test_last < 1):
+        raise BuildError(f"the test share must be in [0, 1), got {test_last}")
+    total = sum((_exact(x) for x in f), Fraction(0)) + _exact(test_last)
     if abs(total - 1) > Fraction(1, 10**9):
-        raise BuildError(f"split shares must sum to 1 (100 %), got {list(f)}")
+        shares = [*f, test_last] if test_last else list(f)
+        raise BuildError(f"split shares must sum to 1 (100 %), got {shares}")
     return f[0], f[1], f[2]
 
 
 def parse_split(text: str) -> SplitFractions:
     """``70/15/15`` (percent) or ``0.7/0.15/0.15`` → (0.7, 0.15, 0.15)."""
+    fractions, test_last = parse_split_arg(text)
+    if test_last:
+        raise BuildError(f"split {text!r}: expected TRAIN/ALPHA/BETA, e.g. 70/15/15")
+    return fractions
+
+
+def parse_split_arg(text: str) -> tuple[SplitFractions, float]:
+    """``--split``: ``70/15/15`` (train/α/β of the non-test sessions, each session split in
+    proportion) or ``70/7.5/7.5/15`` (train/α/β/test of the whole recording, cut in time
+    order over the sessions in order: the last 15 % is the test set); percent summing to 100
+    or decimals summing to 1. Returns the (train, α, β) shares and the test share (0 for
+    three parts)."""
     parts = text.replace(",", "/").replace(":", "/").split("/")
     try:
         values = [Decimal(p.strip()) for p in parts]
     except ArithmeticError as e:
-        raise BuildError(f"split {text!r}: expected TRAIN/ALPHA/BETA, e.g. 70/15/15") from e
-    if len(values) == 3 and sum(values) == 100:
+        raise BuildError(
+            f"split {text!r}: expected TRAIN/ALPHA/BETA, e.g. 70/15/15, or "
+            "TRAIN/ALPHA/BETA/TEST, e.g. 70/7.5/7.5/15"
+        ) from e
+    if len(values) not in (3, 4):
+        raise BuildError(
+            f"split {text!r}: three shares (train/alpha/beta) or four (train/alpha/beta/test)"
+        )
+    if sum(values) == 100:
         values = [v / 100 for v in values]
-    return check_fractions([float(v) for v in values])
+    test_last = float(values[3]) if len(values) == 4 else 0.0
+    if len(values) == 4 and not test_last > 0:
+        raise BuildError(f"split {text!r}: the fourth share (test) must be > 0")
+    return check_fractions([float(v) for v in values[:3]], test_last), test_last
+
+
+def chronological_labels(
+    lengths: Sequence[int], fractions: Sequence[float], test_last: float
+) -> list[np.ndarray]:
+    """Split labels of sessions of ``lengths`` rows as one timeline in their order: the first
+    round(f_train·N) rows train, then α, β, and the last round(f_test·N) test, each total
+    rounded half up, exactly, over the N rows in all (training takes what rounding leaves)."""
+    f = check_fractions(fractions, test_last)
+    n = sum(lengths)
+    test = _round_half_up(_exact(test_last) * n)
+    alpha = _round_half_up(_exact(f[1]) * n)
+    beta = _round_half_up(_exact(f[2]) * n)
+    train = n - test - alpha - beta
+    if train <= 0:
+        raise BuildError(f"no training rows left of {n} with split {[*f, test_last]}")
+    timeline = np.repeat(
+        np.array(["train", "alpha", "beta", "test"], dtype=object), [train, alpha, beta, test]
+    )
+    edges = np.cumsum([0, *lengths])
+    return [timeline[a:b] for a, b in itertools.pairwise(edges)]
 
 
 def _round_half_up(x: Fraction) -> int:
@@ -773,25 +827,41 @@ def split_labels(train: int, alpha: int, beta: int) -> np.ndarray:
 
 
 def assign_splits(
-    tables: Sequence[pd.DataFrame], is_test: Sequence[bool], fractions: Sequence[float]
+    tables: Sequence[pd.DataFrame],
+    is_test: Sequence[bool],
+    fractions: Sequence[float],
+    test_last: float = 0.0,
 ) -> list[np.ndarray]:
-    """Split labels for each session's table (test sessions all ``"test"``)."""
+    """Split labels for each session's table (test sessions all ``"test"``): per session
+    (:func:`split_blocks`), or with ``test_last`` > 0 in time order over the other sessions
+    (:func:`chronological_labels`)."""
     lengths = [len(t) for t, test in zip(tables, is_test, strict=True) if not test]
-    blocks = iter(split_blocks(lengths, fractions))
+    if test_last:
+        labels = iter(chronological_labels(lengths, fractions, test_last))
+    else:
+        labels = (split_labels(*b) for b in split_blocks(lengths, fractions))
     return [
-        np.full(len(t), "test", dtype=object) if test else split_labels(*next(blocks))
+        np.full(len(t), "test", dtype=object) if test else next(labels)
         for t, test in zip(tables, is_test, strict=True)
     ]
 
 
-def match_test(sessions: Sequence[tuple[str, Path | None]], test: Iterable[str]) -> list[bool]:
-    """Which sessions ``test`` names (by session id, file name or path); unknown names fail."""
+def match_test(
+    sessions: Sequence[tuple[str, Path | None]],
+    test: Iterable[str],
+    values: Sequence[str | None] | None = None,
+) -> list[bool]:
+    """Which sessions ``test`` names (by session id, file name or path, or — for an import
+    with a session column — that column's value, ``values[i]``); unknown names fail."""
     flags = [False] * len(sessions)
+    values = values if values is not None else [None] * len(sessions)
     for name in test:
         hits = [
             i
-            for i, (sid, path) in enumerate(sessions)
-            if name == sid or (path is not None and (name == path.name or _same_path(name, path)))
+            for i, ((sid, path), value) in enumerate(zip(sessions, values, strict=True))
+            if name in (sid, value)
+            or (path is not None and (name == path.name or name == path.stem))
+            or (path is not None and _same_path(name, path))
         ]
         if not hits:
             known = ", ".join(sid for sid, _ in sessions)
@@ -808,17 +878,77 @@ def _same_path(name: str, path: Path) -> bool:
         return False
 
 
-def choose_features(table: pd.DataFrame, choice: FeatureChoice, where: str) -> tuple[str, ...]:
-    """The manifest's feature names (see :class:`BuildSettings`)."""
-    has_b_skin = bool(table["skin_b"].notna().any())
-    uses_b = bool((table["pwm_b"].fillna(0.0) > 0).any())
-    if choice == "uni" or (choice == "auto" and not uses_b):
-        return FEATURES_UNI
-    if not has_b_skin:
-        if choice == "bi":
-            raise BuildError(f"{where}: bi-directional features need skin B, which is absent")
-        return ("pwm_a", "pwm_b", "skin_a")
-    return FEATURES_BI
+def recording_channels(
+    compartments: Sequence[str], skin_channels: Sequence[str]
+) -> tuple[Channel, ...]:
+    """A recording's columns: ``pwm_<c>`` (duty) per compartment, ``skin_<s>`` (ADC counts)
+    per skin channel, in the rig's order, then the target ``curvature_rad``."""
+    return (
+        *(Channel(f"pwm_{c.lower()}", "input", DUTY, f"compartment {c}") for c in compartments),
+        *(Channel(f"skin_{c.lower()}", "sensor", ADC, f"skin {c}") for c in skin_channels),
+        Channel(TARGET, "target", RAD, "/curvature"),
+    )
+
+
+def check_feature_choice(choice: str) -> str:
+    """A preset (:data:`FEATURE_PRESETS`) or a comma-separated list of names."""
+    if choice in FEATURE_PRESETS or (choice.strip() and "," in choice) or choice.isidentifier():
+        return choice
+    raise BuildError(
+        f"features must be {', '.join(FEATURE_PRESETS)} or a comma-separated list of "
+        f"channels, got {choice!r}"
+    )
+
+
+def choose_features(
+    table: pd.DataFrame,
+    choice: FeatureChoice,
+    where: str,
+    inputs: Sequence[str] = ("pwm_a", "pwm_b"),
+    sensors: Sequence[str] = ("skin_a", "skin_b"),
+) -> tuple[str, ...]:
+    """The manifest's feature names, model-input order: inputs, then sensors.
+
+    - ``all``: every input and sensor channel;
+    - ``auto``: for the two-compartment, two-skin layout (``pwm_a``, ``pwm_b``, ``skin_a``,
+      ``skin_b``) the paper's rule — ``uni`` if compartment B is never commanded, else
+      ``bi`` (``pwm_a, pwm_b, skin_a`` without skin B); for any other layout every input that
+      varies (a constant one carries nothing) and every sensor;
+    - ``uni`` (pwm_a, skin_a), ``bi`` (all four): the paper's two models;
+    - ``a,b,c``: those channels, in that order.
+    """
+    present = [*inputs, *sensors]
+    if choice in ("uni", "bi"):
+        want = FEATURES_UNI if choice == "uni" else FEATURES_BI
+        lacking = [f for f in want if f not in present]
+        if lacking:
+            raise BuildError(
+                f"{where}: {choice} features need {', '.join(lacking)}, which the recording "
+                f"lacks (channels {', '.join(present)}; use --features all or a list)"
+            )
+        return want
+    if choice == "all":
+        return tuple(present)
+    if choice == "auto":
+        if set(inputs) <= {"pwm_a", "pwm_b"} and set(sensors) <= {"skin_a", "skin_b"}:
+            if "pwm_a" in inputs and "skin_a" in sensors:
+                uses_b = "pwm_b" in inputs and bool((table["pwm_b"].fillna(0.0) > 0).any())
+                if not uses_b:
+                    return FEATURES_UNI
+                if "skin_b" not in sensors:
+                    return ("pwm_a", "pwm_b", "skin_a")
+                return FEATURES_BI
+        varies = [c for c in inputs if table[c].nunique(dropna=True) > 1]
+        return (*varies, *sensors)
+    names = tuple(n.strip() for n in choice.split(",") if n.strip())
+    unknown = [n for n in names if n not in present]
+    if unknown or len(set(names)) != len(names) or not names:
+        raise BuildError(
+            f"{where}: --features {choice}: "
+            + (f"no channel {', '.join(unknown)}" if unknown else "each channel once")
+            + f" (input and sensor channels: {', '.join(present) or 'none'})"
+        )
+    return names
 
 
 def split_counts(table: pd.DataFrame) -> tuple[dict[str, int], dict[str, int]]:
@@ -882,9 +1012,10 @@ def finish_table(
     sessions: Sequence[str],
     is_test: Sequence[bool],
     fractions: Sequence[float],
+    test_last: float = 0.0,
 ) -> pd.DataFrame:
     """Join per-session tables, adding the ``session`` and ``split`` columns."""
-    labels = assign_splits(tables, is_test, fractions)
+    labels = assign_splits(tables, is_test, fractions, test_last)
     parts = []
     for t, sid, lab in zip(tables, sessions, labels, strict=True):
         t = t.copy()
@@ -994,18 +1125,22 @@ def build_dataset(
         raise BuildError("no ticks left to build a dataset from")
     if all(kept_test):
         _warn("every session is held out for test: no training data", warn_list, on_warning)
-    table = finish_table(tables, kept_ids, kept_test, cfg.fractions)
+    table = finish_table(tables, kept_ids, kept_test, cfg.fractions, cfg.test_last)
     for r in reports:
         sub = table.loc[table["session"] == r.session]
         r.splits = {k: int(v) for k, v in sub["split"].value_counts().items()}
     t2 = time.perf_counter()
 
     counts, invalid_by_split = split_counts(table)
-    features = choose_features(table, cfg.features, str(out))
+    channels = recording_channels(streams[0].compartments, streams[0].skin_channels)
+    inputs = [c.name for c in channels if c.kind == "input"]
+    sensors = [c.name for c in channels if c.kind == "sensor"]
+    features = choose_features(table, cfg.features, str(out), inputs, sensors)
     manifest = Manifest(
         name=cfg.name or out.name,
         rate_hz=streams[0].rate_hz,
         features=features,
+        channels=channels,
         counts=counts,
         invalid=int((~table["valid"]).sum()),
         sources=tuple(
@@ -1017,6 +1152,7 @@ def build_dataset(
             **cfg.alignment(),
             "builder": "skinlearn.data.build",
             "fractions": list(cfg.fractions),
+            "test_last": cfg.test_last,
             "test_sessions": [sid for sid, t in zip(kept_ids, kept_test, strict=True) if t],
             "invalid_by_split": invalid_by_split,
             "skin_channels": list(streams[0].skin_channels),

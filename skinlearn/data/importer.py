@@ -1,32 +1,49 @@
 """Import recordings a lab already has — CSV, Parquet or MATLAB ``.mat`` tables — as datasets.
 
-A mapping names, for each dataset column, the source field that holds it
-(``pwm_a=PWM1 skin_a=Strain1 curvature_deg=Angle``). Every source row is one control tick at
-``rate_hz``. Columns:
+Each dataset channel is mapped to a source field, with its unit:
 
-- required: ``pwm_a`` (duty in [0, 1], or divide by ``pwm_scale``), ``skin_a`` (raw ADC
-  counts), and one of ``curvature_rad`` / ``curvature_deg``;
-- optional: ``pwm_b``, ``skin_b`` (NaN when absent), ``t_s`` (time in s: checked to increase
-  at ``rate_hz``; otherwise row i is at i / rate_hz), ``session`` (rows with the same value
-  form one session; otherwise each file is one session), ``valid`` (non-zero or true where
-  the ground truth is good; a NaN curvature is always invalid).
+- ``--input NAME:UNIT=FIELD`` — an actuation input (a duty, a pressure in kPa, a pumped
+  volume in mL …; none for a sensor-only recording). Unit ``duty`` is a PWM duty: divided by
+  ``pwm_scale`` and checked to lie in [0, 1];
+- ``--sensor NAME:UNIT=FIELD`` — a sensor channel (any number: V, ADC counts, Ω …);
+- ``--target NAME:UNIT=FIELD`` — a ground truth, an angle in ``rad`` or ``deg`` (stored in
+  rad); the first is the one a model is trained on;
+- ``--map`` for the recording's own names: ``pwm_X`` (input, duty), ``skin_X`` (sensor, ADC
+  counts), ``curvature_rad`` / ``curvature_deg`` (the target ``curvature_rad``), and the
+  optional ``t_s`` (time, s), ``session`` (rows with the same value form one session; otherwise
+  each file is one session) and ``valid`` (non-zero or true where the ground truth is good; a
+  NaN target is always invalid).
 
 Source fields: CSV and Parquet columns by header; in a ``.mat`` file (MATLAB v7 or older,
 read with ``scipy.io.loadmat``) a vector variable ``NAME``, a field of a struct ``S.FIELD``
 (or ``FIELD`` alone when the file holds one struct; struct arrays from ``table2struct`` work
-too), or a column of a matrix ``M(:,K)`` (1-based, as in MATLAB).
+too), or a column of a matrix ``M(:,K)`` (1-based, as in MATLAB). A field may be a pattern
+(``Angle*``, ``Time?``: shell-style, matching exactly one field of each file), so that files
+naming the same quantity differently (``Time`` and ``Time2``) import in one command.
 
-The PWM and skin inputs must be finite numbers everywhere, and no mapped field may hold an
-infinity; the first bad value is named. ``--features bi`` needs all four inputs mapped; a
-mapped B column that is not a model input (``--features uni``, or ``auto`` with compartment B
-never driven) is kept in the table with a warning. The
-imported table is split exactly like a built one (:func:`skinlearn.data.build.split_blocks`).
+Time: without ``t_s`` row i is at i / rate_hz. With it, the times must increase; they must
+also step at ``rate_hz`` (median within 2 %), unless ``resample`` is set: then every channel
+is linearly interpolated onto the grid t₀ + k / rate_hz (a rate more than twice the
+timestamps' median rate is refused: it would invent samples). A grid time inside a gap
+between samples longer than ``max_gap_s`` is never interpolated across: its inputs and
+sensors hold the last sample before the gap (what a deployed estimator would read during a
+dropout), its target is NaN and the row invalid. The target is interpolated between valid
+samples only.
+
+Checks: inputs and sensors must be finite numbers everywhere and no mapped field may hold an
+infinity (the first bad value is named by field and row); a target mapped as rad must stay
+within ±2π (larger values are degrees), a field whose name says ``deg`` cannot be mapped as
+rad nor one that says ``rad`` as deg, and a target in deg spanning less than ±2π° gets a
+warning (radians?). The imported table is split like a built one (``--split``, ``--test``
+by session id, file name or the session column's value; see
+:func:`skinlearn.data.build.parse_split_arg` for the chronological hold-out).
 """
 
 from __future__ import annotations
 
 import csv
 import difflib
+import fnmatch
 import hashlib
 import math
 import re
@@ -39,25 +56,43 @@ import numpy as np
 import pandas as pd
 
 from skinlearn.data.build import (
+    BuildSettings,
     FeatureChoice,
     SplitFractions,
+    check_feature_choice,
     check_fractions,
     choose_features,
     finish_table,
+    interpolate_valid,
     match_test,
     split_counts,
 )
-from skinlearn.data.schema import FEATURES_BI, MANIFEST_FILE, DatasetError, Manifest, SourceFile
+from skinlearn.data.schema import (
+    ADC,
+    DUTY,
+    FEATURES_BI,
+    MANIFEST_FILE,
+    RAD,
+    TARGET,
+    Channel,
+    ChannelKind,
+    DatasetError,
+    Manifest,
+    SourceFile,
+    check_channel_name,
+)
 from skinlearn.data.table import write_dataset
 
-#: Dataset columns a mapping may fill.
-MAPPABLE = (
-    "pwm_a", "pwm_b", "skin_a", "skin_b", "curvature_rad", "curvature_deg", "t_s", "session",
-    "valid",
-)  # fmt: skip
-REQUIRED = ("pwm_a", "skin_a")
+#: ``--map`` columns besides ``pwm_X`` and ``skin_X``.
+META_MAP = ("t_s", "session", "valid")
+CURVATURE_MAP = ("curvature_rad", "curvature_deg")
+TARGET_UNITS = ("rad", "deg")
 SUFFIXES = {".csv": "csv", ".tsv": "csv", ".txt": "csv", ".parquet": "parquet", ".pq": "parquet"}
 SUFFIXES[".mat"] = "mat"
+#: The longest interval between samples interpolated across when resampling (s): the build's.
+MAX_GAP_S = BuildSettings.max_gap_s
+_SAYS_DEG = re.compile(r"(?<![a-z])(deg|degree|degrees)(?![a-z])|deg$|^deg")
+_SAYS_RAD = re.compile(r"(?<![a-z])(rad|rads|radian|radians)(?![a-z])")
 
 
 class ImportTableError(DatasetError):
@@ -65,56 +100,43 @@ class ImportTableError(DatasetError):
 
 
 @dataclass(frozen=True)
-class ImportSettings:
-    """How to import tables.
+class ChannelMap:
+    """A dataset channel and the source field (or field pattern) it is read from.
 
-    Attributes:
-        mapping: dataset column → source field (see the module docstring).
-        rate_hz: the rows' sampling rate, Hz.
-        fractions: (train, α, β) shares of the non-test ticks.
-        test: sessions held out whole as ``split="test"`` (session id, file name or path).
-        pwm_scale: the source's full-scale PWM value (1 for a duty, 100 for %, 255 for 8-bit).
-        drop_first_s: seconds dropped at the start of each session (e.g. a warm-up), s.
-        features: ``auto``, ``uni`` or ``bi`` (as for a build).
-        name: the dataset's name (default: the output folder's name).
-        overwrite: replace an existing dataset in the output folder.
-    """
+    ``unit`` is the source's unit: for a target ``rad`` or ``deg`` (stored in rad)."""
 
-    mapping: dict[str, str]
-    rate_hz: float
-    fractions: SplitFractions = (0.70, 0.15, 0.15)
-    test: tuple[str, ...] = ()
-    pwm_scale: float = 1.0
-    drop_first_s: float = 0.0
-    features: FeatureChoice = "auto"
-    name: str = ""
-    overwrite: bool = False
+    name: str
+    kind: ChannelKind
+    field: str
+    unit: str
 
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
-            raise ImportTableError(f"--rate must be > 0 Hz, got {self.rate_hz}")
-        if not (math.isfinite(self.pwm_scale) and self.pwm_scale > 0):
-            raise ImportTableError(f"--pwm-scale must be > 0, got {self.pwm_scale}")
-        if not self.drop_first_s >= 0:
-            raise ImportTableError(f"--drop-first-s must be >= 0, got {self.drop_first_s}")
-        check_fractions(self.fractions)
-        check_mapping(self.mapping)
-        if self.features not in ("auto", "uni", "bi"):
-            raise ImportTableError(f"features must be auto, uni or bi, got {self.features!r}")
-        unmapped = [c for c in FEATURES_BI if c not in self.mapping]
-        if self.features == "bi" and unmapped:
-            raise ImportTableError(
-                f"--features bi needs {' and '.join(unmapped)}: nothing is mapped to "
-                f"{'them' if len(unmapped) > 1 else 'it'} (--map {unmapped[0]}=FIELD)"
-            )
+    @property
+    def stored_unit(self) -> str:
+        return RAD if self.kind == "target" else self.unit
 
 
-@dataclass
-class ImportResult:
-    folder: Path
-    table: pd.DataFrame
-    manifest: Manifest
-    warnings: list[str] = field(default_factory=list)
+def parse_channel(kind: ChannelKind, item: str) -> ChannelMap:
+    """``--input/--sensor/--target NAME:UNIT=FIELD`` → a :class:`ChannelMap`."""
+    option = f"--{kind}"
+    left, sep, source = item.partition("=")
+    name, colon, unit = left.partition(":")
+    name, unit, source = name.strip(), unit.strip(), source.strip()
+    if not sep or not name or not source:
+        raise ImportTableError(f"{option} {item!r}: expected NAME:UNIT=FIELD, e.g. bicep:V=Fibre1")
+    if not colon or not unit:
+        raise ImportTableError(
+            f"{option} {item!r}: give the unit, e.g. {name}:"
+            f"{'deg' if kind == 'target' else 'V'}={source}"
+        )
+    try:
+        check_channel_name(name)
+    except DatasetError as e:
+        raise ImportTableError(f"{option} {item!r}: {e}") from e
+    if kind == "target" and unit not in TARGET_UNITS:
+        raise ImportTableError(
+            f"{option} {item!r}: a target is an angle in rad or deg, not {unit!r}"
+        )
+    return ChannelMap(name, kind, source, unit)
 
 
 def parse_map(items: Iterable[str]) -> dict[str, str]:
@@ -136,27 +158,130 @@ def parse_map(items: Iterable[str]) -> dict[str, str]:
     return mapping
 
 
+def _map_kind(column: str) -> tuple[ChannelKind, str] | None:
+    """What a ``--map`` column is: (kind, unit), or None for t_s/session/valid."""
+    if column in META_MAP:
+        return None
+    if column in CURVATURE_MAP:
+        return "target", column.rsplit("_", 1)[1]
+    for prefix, kind, unit in (("pwm_", "input", DUTY), ("skin_", "sensor", ADC)):
+        if column.startswith(prefix) and len(column) > len(prefix):
+            check_channel_name(column)
+            return kind, unit  # type: ignore[return-value]
+    raise KeyError(column)
+
+
 def check_mapping(mapping: dict[str, str]) -> None:
-    """Mapped columns must be known; the required ones and one curvature unit present."""
+    """``--map`` columns must be ``pwm_X``, ``skin_X``, one curvature unit, t_s, session or
+    valid."""
     for column in mapping:
-        if column not in MAPPABLE:
-            hint = _did_you_mean(column, MAPPABLE)
+        try:
+            _map_kind(column)
+        except (KeyError, DatasetError):
+            known = ("pwm_a", "skin_a", *CURVATURE_MAP, *META_MAP)
             raise ImportTableError(
-                f"--map: unknown column {column!r}{hint} (columns: {', '.join(MAPPABLE)})"
-            )
-    missing = [c for c in REQUIRED if c not in mapping]
-    curvature = [c for c in ("curvature_rad", "curvature_deg") if c in mapping]
-    if not curvature:
-        missing.append("curvature_rad or curvature_deg")
-    if missing:
-        raise ImportTableError(f"--map: nothing mapped to {' and '.join(missing)}")
-    if len(curvature) == 2:
+                f"--map: unknown column {column!r}{_did_you_mean(column, known)} (columns: "
+                "pwm_X and skin_X for any letter or name X, curvature_rad, curvature_deg, "
+                f"{', '.join(META_MAP)}; other channels: --input, --sensor, --target)"
+            ) from None
+    if all(c in mapping for c in CURVATURE_MAP):
         raise ImportTableError("--map: map curvature_rad or curvature_deg, not both")
 
 
 def _did_you_mean(name: str, choices: Iterable[str]) -> str:
     close = difflib.get_close_matches(name, list(choices), n=1, cutoff=0.6)
     return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+@dataclass(frozen=True)
+class ImportSettings:
+    """How to import tables.
+
+    Attributes:
+        mapping: ``--map``: a recording's column name (or t_s, session, valid) → source field.
+        rate_hz: the rows' sampling rate, or the rate to resample to, Hz.
+        channels: ``--input``/``--sensor``/``--target`` channels (:class:`ChannelMap`).
+        fractions: (train, α, β) shares of the non-test ticks (or of the whole, with
+            ``test_last``).
+        test_last: the last share of the whole recording held out as test (0: none).
+        test: sessions held out whole as ``split="test"`` (session id, file name or path, or
+            the session column's value).
+        pwm_scale: the source's full-scale PWM value (1 for a duty, 100 for %, 255 for 8-bit).
+        drop_first_s: seconds dropped at the start of each session (e.g. a warm-up), s.
+        resample: interpolate irregular timestamps onto the ``rate_hz`` grid.
+        max_gap_s: the longest interval between samples interpolated across, s.
+        features: ``auto``, ``uni``, ``bi``, ``all`` or a list (as for a build).
+        name: the dataset's name (default: the output folder's name).
+        overwrite: replace an existing dataset in the output folder.
+    """
+
+    mapping: dict[str, str] = field(default_factory=dict)
+    rate_hz: float = 0.0
+    channels: tuple[ChannelMap, ...] = ()
+    fractions: SplitFractions = (0.70, 0.15, 0.15)
+    test_last: float = 0.0
+    test: tuple[str, ...] = ()
+    pwm_scale: float = 1.0
+    drop_first_s: float = 0.0
+    resample: bool = False
+    max_gap_s: float = MAX_GAP_S
+    features: FeatureChoice = "auto"
+    name: str = ""
+    overwrite: bool = False
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ImportTableError(f"--rate must be > 0 Hz, got {self.rate_hz}")
+        if not (math.isfinite(self.pwm_scale) and self.pwm_scale > 0):
+            raise ImportTableError(f"--pwm-scale must be > 0, got {self.pwm_scale}")
+        if not self.drop_first_s >= 0:
+            raise ImportTableError(f"--drop-first-s must be >= 0, got {self.drop_first_s}")
+        if not (math.isfinite(self.max_gap_s) and self.max_gap_s > 0):
+            raise ImportTableError(f"--max-gap-s must be > 0 s, got {self.max_gap_s}")
+        check_fractions(self.fractions, self.test_last)
+        check_mapping(self.mapping)
+        check_feature_choice(self.features)
+        maps = self.channel_maps()
+        names = [c.name for c in maps]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ImportTableError(f"channel {', '.join(twice)} is mapped twice")
+        missing = [
+            what
+            for kind, what in (("sensor", "a sensor (--sensor or --map skin_X=FIELD)"),
+                               ("target", "a target (--target or --map curvature_deg=FIELD)"))
+            if not any(c.kind == kind for c in maps)
+        ]  # fmt: skip
+        if missing:
+            raise ImportTableError(f"nothing mapped to {' and '.join(missing)}")
+        if self.resample and "t_s" not in self.mapping:
+            raise ImportTableError("--resample needs the time column (--map t_s=FIELD)")
+        unmapped = [c for c in FEATURES_BI if c not in names]
+        if self.features == "bi" and unmapped:
+            raise ImportTableError(
+                f"--features bi needs {' and '.join(unmapped)}: nothing is mapped to "
+                f"{'them' if len(unmapped) > 1 else 'it'} (--map {unmapped[0]}=FIELD)"
+            )
+
+    def channel_maps(self) -> tuple[ChannelMap, ...]:
+        """Every channel, ``--map``'s first (inputs, sensors, targets in the order given)."""
+        legacy = []
+        for column, source in self.mapping.items():
+            kind = _map_kind(column)
+            if kind is not None:
+                name = TARGET if kind[0] == "target" else column
+                legacy.append(ChannelMap(name, kind[0], source, kind[1]))
+        both = [*legacy, *self.channels]
+        return tuple(c for kind in ("input", "sensor", "target") for c in both if c.kind == kind)
+
+
+@dataclass
+class ImportResult:
+    folder: Path
+    table: pd.DataFrame
+    manifest: Manifest
+    warnings: list[str] = field(default_factory=list)
+    resampled: dict[str, str] = field(default_factory=dict)  # session → what was done
 
 
 # --------------------------------------------------------------------------------------------
@@ -169,7 +294,22 @@ class _Source:
     def __init__(self, path: Path, kind: str, fields: dict[str, Any], hint: str = "") -> None:
         self.path, self.kind, self.fields, self.hint = path, kind, fields, hint
 
+    def resolve(self, name: str, column: str) -> str:
+        """The field a pattern (``Time*``) names in this file: exactly one must match."""
+        if not any(ch in name for ch in "*?[") or name in self.fields:
+            return name
+        names = [n for n in self.fields if not n.startswith("__")]
+        hits = fnmatch.filter(names, name)
+        if len(hits) != 1:
+            raise ImportTableError(
+                f"{self.path}: pattern {name!r} for {column} matches "
+                f"{', '.join(hits) if hits else 'no field'}: it must match exactly one "
+                f"(fields: {', '.join(names) or 'none'})"
+            )
+        return hits[0]
+
     def get(self, name: str, column: str) -> np.ndarray:
+        name = self.resolve(name, column)
         if name in self.fields:
             return np.asarray(self.fields[name]).reshape(-1)
         m = re.fullmatch(r"\s*(\w+)\s*\(\s*:\s*,\s*(\d+)\s*\)\s*", name)
@@ -282,6 +422,7 @@ def _read_mat(path: Path) -> _Source:
 
 
 def _numeric(src: _Source, field_name: str, column: str, allow_nan: bool) -> np.ndarray:
+    field_name = src.resolve(field_name, column)
     raw = src.get(field_name, column)
     if raw.dtype.kind in "biuf":
         values = raw.astype(np.float64)
@@ -306,36 +447,123 @@ def _numeric(src: _Source, field_name: str, column: str, allow_nan: bool) -> np.
     if not allow_nan and np.isnan(values).any():
         i = int(np.argmax(np.isnan(values)))
         raise ImportTableError(
-            f"{src.path}: field {field_name!r} ({column}) has {int(np.isnan(values).sum())} "
-            f"missing values (first at row {i + 1}); inputs must be present at every tick"
+            f"{src.path}: field {field_name!r} ({column}) is NaN at row {i + 1} "
+            f"({int(np.isnan(values).sum())} missing values): inputs and sensors must be "
+            "present at every sample"
         )
     return values
 
 
-def source_table(
-    src: _Source, cfg: ImportSettings, warn: list[str]
-) -> list[tuple[str, pd.DataFrame]]:
-    """The sessions of one source as (session id, rows without session and split)."""
+def check_target_unit(src: _Source, cm: ChannelMap, values: np.ndarray, warn: list[str]) -> None:
+    """A target mapped as rad within ±2π, field names that say a unit agree with the mapping,
+    and a warning for a target in deg that never leaves ±2π° (radians?)."""
+    field_name = src.resolve(cm.field, cm.name).lower()
+    finite = values[np.isfinite(values)]
+    peak = float(np.max(np.abs(finite))) if len(finite) else 0.0
+    fix = f"{cm.name}:{'deg' if cm.unit == 'rad' else 'rad'}={cm.field}"
+    if cm.unit == "rad" and _SAYS_DEG.search(field_name):
+        raise ImportTableError(
+            f"{src.path}: field {cm.field!r} ({cm.name}) is mapped as rad but its name says "
+            f"degrees; map it as {fix}"
+        )
+    if cm.unit == "deg" and _SAYS_RAD.search(field_name):
+        raise ImportTableError(
+            f"{src.path}: field {cm.field!r} ({cm.name}) is mapped as deg but its name says "
+            f"radians; map it as {fix}"
+        )
+    if cm.unit == "rad" and peak > 2 * math.pi:
+        i = int(np.nanargmax(np.abs(values)))
+        raise ImportTableError(
+            f"{src.path}: field {cm.field!r} ({cm.name}, mapped as rad) reaches "
+            f"{values[i]:g} at row {i + 1}: beyond ±2π rad, so not radians (degrees? map it "
+            f"as {fix})"
+        )
+    if cm.unit == "deg" and 0 < peak <= 2 * math.pi:
+        warn.append(
+            f"{src.path}: field {cm.field!r} ({cm.name}, mapped as deg) stays within "
+            f"±{peak:.3g}°: if it is in radians, map it as {fix}"
+        )
+
+
+@dataclass
+class _Part:
+    """One session of one source: its rows (``t_s``, channels, ``valid``)."""
+
+    sid: str
+    value: str | None  # the session column's value
+    rows: pd.DataFrame
+    note: str = ""
+
+
+def resample(
+    t_s: np.ndarray,
+    columns: dict[str, np.ndarray],
+    targets: Sequence[str],
+    valid: np.ndarray,
+    rate_hz: float,
+    max_gap_s: float,
+) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+    """Interpolate samples at increasing times ``t_s`` onto t₀ + k / ``rate_hz``.
+
+    Inputs and sensors: linear interpolation between the bracketing samples when they are at
+    most ``max_gap_s`` apart, else the last sample before the gap (held, the row invalid).
+    Targets: linear interpolation between bracketing *valid* samples at most ``max_gap_s``
+    apart (:func:`skinlearn.data.build.interpolate_valid`), NaN (invalid) elsewhere. Returns
+    the grid times (from 0), the columns and the valid mask."""
+    t_ns = np.round((t_s - t_s[0]) * 1e9).astype(np.int64)
+    n = int(math.floor(float(t_ns[-1]) * 1e-9 * rate_hz + 1e-9)) + 1
+    grid_ns = np.round(np.arange(n) * (1e9 / rate_hz)).astype(np.int64)
+    gap_ns = round(max_gap_s * 1e9)
+    last = np.searchsorted(t_ns, grid_ns, side="right") - 1  # the sample at or before
+    out: dict[str, np.ndarray] = {}
+    ok = valid.copy()
+    covered = np.ones(n, dtype=bool)
+    for name, v in columns.items():
+        if name in targets:
+            keep = ok & np.isfinite(v)
+            out[name], hit = interpolate_valid(grid_ns, t_ns[keep], v[keep], gap_ns)
+            covered &= hit
+        else:
+            y, hit = interpolate_valid(grid_ns, t_ns, v, gap_ns)
+            out[name] = np.where(hit, y, v[last])
+            covered &= hit
+    return grid_ns * 1e-9, out, covered
+
+
+def source_parts(src: _Source, cfg: ImportSettings, warn: list[str]) -> list[_Part]:
+    """The sessions of one source (see the module docstring)."""
     m = cfg.mapping
+    maps = cfg.channel_maps()
+    raw = {cm.name: _numeric(src, cm.field, cm.name, cm.kind == "target") for cm in maps}
     cols: dict[str, np.ndarray] = {}
-    for column in ("pwm_a", "pwm_b", "skin_a", "skin_b"):
-        if column in m:
-            cols[column] = _numeric(src, m[column], column, allow_nan=False)
-    if "curvature_deg" in m:
-        cols["curvature_rad"] = np.radians(_numeric(src, m["curvature_deg"], "curvature_deg", True))
-    else:
-        cols["curvature_rad"] = _numeric(src, m["curvature_rad"], "curvature_rad", True)
-    if "t_s" in m:
-        cols["t_s"] = _numeric(src, m["t_s"], "t_s", allow_nan=False)
-    valid = np.isfinite(cols["curvature_rad"])
+    for cm in maps:
+        values = raw[cm.name]
+        if cm.kind == "target":
+            check_target_unit(src, cm, values, warn)
+            values = np.radians(values) if cm.unit == "deg" else values
+        elif cm.unit == DUTY:
+            values = values / cfg.pwm_scale
+            lo, hi = float(values.min()), float(values.max())
+            if lo < 0 or hi > 1 + 1e-9:
+                hint = f"; pass --pwm-scale {_guess_scale(hi)}" if hi > 1 else ""
+                raise ImportTableError(
+                    f"{src.path}: {cm.name} ({cm.field}) ranges {lo:g} … {hi:g} after dividing "
+                    f"by --pwm-scale {cfg.pwm_scale:g}: a duty must be within [0, 1]{hint}"
+                )
+        cols[cm.name] = values
+    targets = [cm.name for cm in maps if cm.kind == "target"]
+    valid = np.all([np.isfinite(cols[t]) for t in targets], axis=0)
     if "valid" in m:
         flag = src.get(m["valid"], "valid")
         if flag.dtype.kind == "b":
             valid &= flag
         else:
             valid &= np.nan_to_num(_numeric(src, m["valid"], "valid", True), nan=0.0) != 0
+    t_all = _numeric(src, m["t_s"], "t_s", allow_nan=False) if "t_s" in m else None
     session = src.get(m["session"], "session").astype(str) if "session" in m else None
     n = {k: len(v) for k, v in cols.items()}
+    if t_all is not None:
+        n["t_s"] = len(t_all)
     if session is not None:
         n["session"] = len(session)
     if len(set(n.values())) > 1:
@@ -343,69 +571,86 @@ def source_table(
     rows = len(valid)
     if rows == 0:
         raise ImportTableError(f"{src.path}: no rows")
-    for column in ("pwm_a", "pwm_b"):
-        if column in cols:
-            cols[column] = cols[column] / cfg.pwm_scale
-            lo, hi = float(cols[column].min()), float(cols[column].max())
-            if lo < 0 or hi > 1 + 1e-9:
-                hint = f"; pass --pwm-scale {_guess_scale(hi)}" if hi > 1 else ""
-                raise ImportTableError(
-                    f"{src.path}: {column} ({m[column]}) ranges {lo:g} … {hi:g} after dividing by "
-                    f"--pwm-scale {cfg.pwm_scale:g}: a duty must be within [0, 1]{hint}"
-                )
-    df = pd.DataFrame(
-        {
-            "pwm_a": cols["pwm_a"],
-            "pwm_b": cols.get("pwm_b", np.full(rows, np.nan)),
-            "skin_a": cols["skin_a"],
-            "skin_b": cols.get("skin_b", np.full(rows, np.nan)),
-            "curvature_rad": np.where(valid, cols["curvature_rad"], np.nan),
-            "valid": valid,
-        }
-    )
-    if "t_s" in cols:
-        df.insert(0, "t_s", cols["t_s"])
-    groups: list[tuple[str, np.ndarray]]
+    groups: list[tuple[str, str | None, np.ndarray]]
     if session is None:
-        groups = [(src.path.stem, np.arange(rows))]
+        groups = [(src.path.stem, None, np.arange(rows))]
     else:
         _, first = np.unique(session, return_index=True)
         groups = [
-            (f"{src.path.stem}-{session[i]}", np.flatnonzero(session == session[i]))
+            (f"{src.path.stem}-{session[i]}", str(session[i]), np.flatnonzero(session == session[i]))
             for i in sorted(first)
         ]
     out = []
-    period = 1.0 / cfg.rate_hz
-    for sid, idx in groups:
-        part = df.iloc[idx].reset_index(drop=True)
-        if "t_s" in part:
-            t = part["t_s"].to_numpy(np.float64)
-            dt = np.diff(t)
-            if (dt <= 0).any():
-                i = int(np.argmax(dt <= 0))
-                raise ImportTableError(
-                    f"{src.path}: session {sid}: time ({m['t_s']}) does not increase at row "
-                    f"{idx[i + 1] + 1}"
-                )
-            if len(dt) and not math.isclose(float(np.median(dt)), period, rel_tol=0.02):
-                raise ImportTableError(
-                    f"{src.path}: session {sid}: time ({m['t_s']}) steps by "
-                    f"{float(np.median(dt)):.6g} s, i.e. {1 / float(np.median(dt)):.4g} Hz, "
-                    f"not --rate {cfg.rate_hz:g} Hz"
-                )
-            gaps = int((dt > 1.5 * period).sum())
-            if gaps:
-                warn.append(f"{src.path}: session {sid}: {gaps} gaps in the time column")
-            part["t_s"] = t - t[0]
+    for sid, value, idx in groups:
+        part = {k: v[idx] for k, v in cols.items()}
+        ok = valid[idx]
+        note = ""
+        if t_all is not None:
+            t, part, ok, note = _timed(src, sid, t_all[idx], idx, part, targets, ok, cfg, warn)
         else:
-            part.insert(0, "t_s", np.arange(len(part)) * period)
+            t = np.arange(len(idx)) / cfg.rate_hz
+        df = pd.DataFrame({"t_s": t, **part})
+        for name in targets:
+            df[name] = np.where(ok, df[name], np.nan)
+        df["valid"] = ok
         if cfg.drop_first_s > 0:
-            part = part.loc[part["t_s"] >= cfg.drop_first_s - 1e-9].reset_index(drop=True)
-        if len(part):
-            out.append((sid, part))
+            df = df.loc[df["t_s"] >= cfg.drop_first_s - 1e-9].reset_index(drop=True)
+        if len(df):
+            out.append(_Part(sid, value, df, note))
         else:
             warn.append(f"{src.path}: session {sid}: no rows after --drop-first-s")
     return out
+
+
+def _timed(
+    src: _Source,
+    sid: str,
+    t: np.ndarray,
+    idx: np.ndarray,
+    part: dict[str, np.ndarray],
+    targets: list[str],
+    ok: np.ndarray,
+    cfg: ImportSettings,
+    warn: list[str],
+) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray, str]:
+    """Check a session's time column; resample it onto the ``--rate`` grid if asked."""
+    field_name = src.resolve(cfg.mapping["t_s"], "t_s")
+    period = 1.0 / cfg.rate_hz
+    dt = np.diff(t)
+    if (dt <= 0).any():
+        i = int(np.argmax(dt <= 0))
+        raise ImportTableError(
+            f"{src.path}: session {sid}: time ({field_name}) does not increase at row "
+            f"{idx[i + 1] + 1} ({t[i]:.6g} s, then {t[i + 1]:.6g} s)"
+        )
+    median = float(np.median(dt)) if len(dt) else period
+    steps = f"steps by {median:.6g} s, i.e. {1 / median:.4g} Hz" if len(dt) else "has one row"
+    spread = f"median; steps {float(dt.min()):.3g}–{float(dt.max()):.3g} s" if len(dt) else ""
+    if cfg.resample:
+        if len(dt) and cfg.rate_hz > 2.0 / median:
+            raise ImportTableError(
+                f"{src.path}: session {sid}: time ({field_name}) {steps} ({spread}): --rate "
+                f"{cfg.rate_hz:g} Hz is more than twice that, resampling would invent samples"
+            )
+        grid, part, covered = resample(t, part, targets, ok, cfg.rate_hz, cfg.max_gap_s)
+        gaps = int((~covered).sum())
+        note = (
+            f"{len(t):,} samples ({steps}, {spread}) resampled to {len(grid):,} ticks at "
+            f"{cfg.rate_hz:g} Hz; {gaps:,} inside gaps > {cfg.max_gap_s:g} s (invalid)"
+        )
+        return grid, part, covered, note
+    if len(dt) and not math.isclose(median, period, rel_tol=0.02):
+        raise ImportTableError(
+            f"{src.path}: session {sid}: time ({field_name}) {steps}, not --rate "
+            f"{cfg.rate_hz:g} Hz ({spread}; pass --resample to interpolate onto the --rate grid)"
+        )
+    gaps = int((dt > 1.5 * period).sum())
+    if gaps:
+        warn.append(
+            f"{src.path}: session {sid}: {gaps} gaps in the time column (--resample marks "
+            f"ticks in gaps > --max-gap-s invalid)"
+        )
+    return t - t[0], part, ok, ""
 
 
 def _guess_scale(hi: float) -> str:
@@ -426,52 +671,82 @@ def import_tables(
     if not paths:
         raise ImportTableError("no files given")
     warn: list[str] = []
-    sessions: list[tuple[str, pd.DataFrame, Path]] = []
-    sources: list[tuple[Path, str]] = []
+    sessions: list[tuple[_Part, Path]] = []
+    digests: dict[Path, str] = {}
+    fields: dict[str, dict[str, str]] = {}
+    maps = cfg.channel_maps()
     for p in map(Path, paths):
         src = read_source(p)
-        sources.append((p, hashlib.sha256(p.read_bytes()).hexdigest()))
-        for sid, part in source_table(src, cfg, warn):
-            if any(sid == s for s, _, _ in sessions):
-                raise ImportTableError(f"two sessions named {sid!r} (rename one of the files)")
-            sessions.append((sid, part, p))
+        digests[p] = hashlib.sha256(p.read_bytes()).hexdigest()
+        fields[str(p)] = {cm.name: src.resolve(cm.field, cm.name) for cm in maps}
+        for part in source_parts(src, cfg, warn):
+            if any(part.sid == s.sid for s, _ in sessions):
+                raise ImportTableError(f"two sessions named {part.sid!r} (rename one of the files)")
+            sessions.append((part, p))
     if not sessions:
         raise ImportTableError("no rows left to import")
-    is_test = match_test([(sid, p) for sid, _, p in sessions], cfg.test)
+    is_test = match_test([(s.sid, p) for s, p in sessions], cfg.test, [s.value for s, _ in sessions])
     table = finish_table(
-        [t for _, t, _ in sessions], [s for s, _, _ in sessions], is_test, cfg.fractions
-    )
+        [s.rows for s, _ in sessions], [s.sid for s, _ in sessions], is_test, cfg.fractions,
+        cfg.test_last,
+    )  # fmt: skip
     counts, invalid_by_split = split_counts(table)
-    digests = dict(sources)
-    features = choose_features(table, cfg.features, str(out))
-    unused = [c for c in ("pwm_b", "skin_b") if c in cfg.mapping and c not in features]
+    channels = tuple(
+        Channel(cm.name, cm.kind, cm.stored_unit, f"{cm.field} [{cm.unit}]") for cm in maps
+    )
+    inputs = [c.name for c in channels if c.kind == "input"]
+    sensors = [c.name for c in channels if c.kind == "sensor"]
+    features = choose_features(table, cfg.features, str(out), inputs, sensors)
+    unused = [cm for cm in maps if cm.kind != "target" and cm.name not in features]
     if unused:
-        why = "--features uni" if cfg.features == "uni" else "compartment B is never driven"
+        if cfg.features == "auto":
+            b_idle = any(c.name == "pwm_b" for c in unused)
+            why = "compartment B is never driven" if b_idle else "constant throughout"
+        else:
+            why = f"--features {cfg.features}"
         warn.append(
-            f"{', '.join(f'{c} ({cfg.mapping[c]})' for c in unused)}: mapped and kept in the "
+            f"{', '.join(f'{c.name} ({c.field})' for c in unused)}: mapped and kept in the "
             f"table, but not a model input ({why}; features {', '.join(features)})"
         )
+    resampled = {s.sid: s.note for s, _ in sessions if s.note}
     manifest = Manifest(
         name=cfg.name or out.name,
         rate_hz=cfg.rate_hz,
         features=features,
+        target=next(c.name for c in channels if c.kind == "target"),
+        channels=channels,
         counts=counts,
         invalid=int((~table["valid"]).sum()),
         sources=tuple(
-            SourceFile(path=str(p), sha256=digests[p], session=sid, ticks=len(t))
-            for sid, t, p in sessions
+            SourceFile(path=str(p), sha256=digests[p], session=s.sid, ticks=len(s.rows))
+            for s, p in sessions
         ),
         settings={
             "builder": "skinlearn.data.importer",
             "map": dict(cfg.mapping),
+            "channels": [
+                {"name": cm.name, "kind": cm.kind, "field": cm.field, "unit": cm.unit}
+                for cm in maps
+            ],
+            "fields": fields,
             "pwm_scale": cfg.pwm_scale,
             "drop_first_s": cfg.drop_first_s,
             "fractions": list(cfg.fractions),
-            "test_sessions": [sid for (sid, _, _), t in zip(sessions, is_test, strict=True) if t],
+            "test_last": cfg.test_last,
+            "test_sessions": [s.sid for (s, _), t in zip(sessions, is_test, strict=True) if t],
             "invalid_by_split": invalid_by_split,
-            "time": "t_s from the mapped time column" if "t_s" in cfg.mapping else "row / rate_hz",
+            "time": (
+                f"resampled to {cfg.rate_hz:g} Hz (linear; gaps > {cfg.max_gap_s:g} s invalid)"
+                if cfg.resample
+                else "t_s from the mapped time column"
+                if "t_s" in cfg.mapping
+                else "row / rate_hz"
+            ),
+            "resampled": resampled,
             "warnings": warn,
         },
     )
     write_dataset(out, table, manifest)
-    return ImportResult(folder=out, table=table, manifest=manifest, warnings=warn)
+    return ImportResult(
+        folder=out, table=table, manifest=manifest, warnings=warn, resampled=resampled
+    )

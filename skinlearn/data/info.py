@@ -1,9 +1,10 @@
 """Summarise a dataset folder, and plot a session the way the paper's figures show one.
 
 :func:`dataset_info` gives counts per split and per session, durations (s, rows / rate),
-value ranges (PWM duty, raw skin ADC counts, curvature in degrees) and the fraction of
-invalid rows. :func:`plot_session` draws three panels over time — raw strain, actuation and
-the degree of curvature — with the split blocks shaded and invalid ticks marked.
+the range of every channel in its unit (the manifest's ``channels``: a duty, ADC counts, V,
+mL …; targets in degrees) and the fraction of invalid rows. :func:`plot_session` draws panels
+over time — the sensors, the actuation inputs (none for a sensor-only recording) and the
+targets in degrees — with the split blocks shaded and invalid ticks marked.
 """
 
 from __future__ import annotations
@@ -121,11 +122,10 @@ def summarise(table: pd.DataFrame, manifest: Manifest, folder: Path) -> DatasetI
             )
         )
     info.ranges = [
-        _range(table["pwm_a"].to_numpy(float), "pwm_a", "duty"),
-        _range(table["pwm_b"].to_numpy(float), "pwm_b", "duty"),
-        _range(table["skin_a"].to_numpy(float), "skin_a", "ADC counts"),
-        _range(table["skin_b"].to_numpy(float), "skin_b", "ADC counts"),
-        _range(np.degrees(table["curvature_rad"].to_numpy(float)), "curvature", "deg"),
+        _range(np.degrees(table[c.name].to_numpy(float)), c.name, "deg")
+        if c.kind == "target"
+        else _range(table[c.name].to_numpy(float), c.name, c.unit)
+        for c in manifest.channels
     ]
     return info
 
@@ -142,11 +142,12 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 def plot_session(
     folder: str | Path, out: str | Path, session: str | None = None, title: str = ""
 ) -> Path:
-    """Write a three-panel PNG of one session of the dataset in ``folder`` (default: the first).
+    """Write a PNG of one session of the dataset in ``folder`` (default: the first).
 
-    Panels, sharing the time axis (s): raw strain (skin A and B, ADC counts), actuation (PWM
-    duty of A and B, %), degree of curvature (deg). The train / α / β / test blocks are shaded
-    and invalid ticks are marked in red under the curvature.
+    Panels, sharing the time axis (s): the sensor channels (raw, in their unit), the
+    actuation inputs (a duty in %, else their unit; no panel for a sensor-only recording),
+    and the targets (deg). The train / α / β / test blocks are shaded and invalid ticks are
+    marked in red under the target.
     """
     import matplotlib
 
@@ -166,34 +167,40 @@ def plot_session(
     valid = sub["valid"].to_numpy(bool)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True, constrained_layout=True)
+    by_kind = {k: [c for c in manifest.channels if c.kind == k] for k in ("sensor", "input")}
+    panels = [k for k in ("sensor", "input") if by_kind[k]]
+    fig, axes = plt.subplots(
+        len(panels) + 1, 1, figsize=(11, 2.5 * (len(panels) + 1)), sharex=True,
+        constrained_layout=True, squeeze=False,
+    )  # fmt: skip
+    axes = axes[:, 0]
     for ax in axes:
         for s in SPLITS:
             for a, b in _runs(split == s):
                 if s != "train":
                     ax.axvspan(t[a], t[b - 1], color=_SPLIT_COLOURS[s], lw=0, zorder=0)
-    ax = axes[0]
-    for col, colour in (("skin_a", "C0"), ("skin_b", "C1")):
-        v = sub[col].to_numpy(float)
-        if np.isfinite(v).any():
-            ax.plot(t, v, lw=0.7, color=colour, label=f"skin {col[-1].upper()}")
-    ax.set_ylabel("raw strain [ADC counts]")
-    ax.legend(loc="upper right", fontsize=8)
-    ax = axes[1]
-    for col, colour in (("pwm_a", "C0"), ("pwm_b", "C1")):
-        v = sub[col].to_numpy(float)
-        if np.isfinite(v).any():
-            ax.step(t, 100 * v, where="post", lw=0.7, color=colour, label=f"PWM {col[-1].upper()}")
-    ax.set_ylabel("actuation [% duty]")
-    ax.legend(loc="upper right", fontsize=8)
-    ax = axes[2]
-    q = np.degrees(sub["curvature_rad"].to_numpy(float))
-    ax.plot(t, q, lw=0.8, color="k", label="motion capture")
+    for ax, kind in zip(axes, panels, strict=False):
+        units = sorted({c.unit for c in by_kind[kind]})
+        for i, c in enumerate(by_kind[kind]):
+            v = sub[c.name].to_numpy(float)
+            scale = 100.0 if c.unit == "duty" else 1.0
+            label = c.name if len(units) == 1 else f"{c.name} [{c.unit}]"
+            draw = ax.step if kind == "input" else ax.plot
+            kw = {"where": "post"} if kind == "input" else {}
+            draw(t, scale * v, lw=0.7, color=f"C{i % 10}", label=label, **kw)
+        unit = ("% duty" if units == ["duty"] else units[0]) if len(units) == 1 else "mixed"
+        ax.set_ylabel(f"{'sensors' if kind == 'sensor' else 'inputs'} [{unit}]")
+        ax.legend(loc="upper right", fontsize=8, ncol=max(1, len(by_kind[kind]) // 4))
+    ax = axes[-1]
+    q = np.degrees(sub[manifest.target].to_numpy(float))
+    ax.plot(t, q, lw=0.8, color="k", label=manifest.target.removesuffix("_rad"))
+    for i, name in enumerate(n for n in manifest.targets if n != manifest.target):
+        ax.plot(t, np.degrees(sub[name].to_numpy(float)), lw=0.8, color=f"C{i}", label=name)
     if (~valid).any():
         low = np.nanmin(q) if np.isfinite(q).any() else 0.0
         ax.plot(t[~valid], np.full(int((~valid).sum()), low), "|", color="red", ms=6,
                 label=f"invalid ({int((~valid).sum())} ticks)")  # fmt: skip
-    ax.set_ylabel("curvature [deg]")
+    ax.set_ylabel("target [deg]")
     ax.set_xlabel("time [s]")
     handles, labels = ax.get_legend_handles_labels()
     present = [s for s in SPLITS if (split == s).any()]

@@ -8,8 +8,6 @@ import numpy as np
 import pandas as pd
 
 from skinlearn.data.schema import (
-    COLUMNS,
-    FEATURES_BI,
     MANIFEST_FILE,
     SPLITS,
     TABLE_FILE,
@@ -17,25 +15,30 @@ from skinlearn.data.schema import (
     Manifest,
 )
 
-DTYPES = {
-    "session": "string",
-    "t_s": "float64",
-    "pwm_a": "float32",
-    "pwm_b": "float32",
-    "skin_a": "float32",
-    "skin_b": "float32",
-    "curvature_rad": "float64",
-    "valid": "bool",
-    "split": "string",
-}
+META_DTYPES = {"session": "string", "t_s": "float64", "valid": "bool", "split": "string"}
+
+
+def columns(manifest: Manifest) -> list[str]:
+    """The table's columns in order: session, t_s, the channels, valid, split."""
+    return ["session", "t_s", *(c.name for c in manifest.channels), "valid", "split"]
+
+
+def dtypes(manifest: Manifest) -> dict[str, str]:
+    """Column → dtype: inputs and sensors float32, targets float64."""
+    out = dict(META_DTYPES)
+    for c in manifest.channels:
+        out[c.name] = "float64" if c.kind == "target" else "float32"
+    return out
 
 
 def write_dataset(folder: str | Path, table: pd.DataFrame, manifest: Manifest) -> Path:
     """Write ``ticks.parquet`` and ``manifest.json`` into ``folder`` (created if needed)."""
     folder = Path(folder)
-    check_table(table, str(folder / TABLE_FILE))
+    check_table(table, manifest, str(folder / TABLE_FILE))
     folder.mkdir(parents=True, exist_ok=True)
-    table.loc[:, list(COLUMNS)].astype(DTYPES).to_parquet(folder / TABLE_FILE, index=False)
+    table.loc[:, columns(manifest)].astype(dtypes(manifest)).to_parquet(
+        folder / TABLE_FILE, index=False
+    )
     (folder / MANIFEST_FILE).write_text(manifest.to_json() + "\n")
     return folder
 
@@ -52,14 +55,16 @@ def read_dataset(folder: str | Path) -> tuple[pd.DataFrame, Manifest]:
         table = pd.read_parquet(table_path)
     except Exception as e:  # pyarrow raises several types for a damaged file
         raise DatasetError(f"{table_path}: not a readable Parquet file ({e})") from e
-    check_table(table, str(table_path))
-    table = table.astype(DTYPES)
+    check_table(table, manifest, str(table_path))
+    table = table.astype(dtypes(manifest))
     check_features(table, manifest.features, str(table_path))
     return table, manifest
 
 
-def check_table(table: pd.DataFrame, where: str) -> None:
-    missing = [c for c in COLUMNS if c not in table.columns]
+def check_table(table: pd.DataFrame, manifest: Manifest, where: str) -> None:
+    """The manifest's columns are there, splits known, valid rows have every target, and no
+    channel holds an infinity."""
+    missing = [c for c in columns(manifest) if c not in table.columns]
     if missing:
         raise DatasetError(f"{where}: missing column(s) {', '.join(missing)}")
     bad = set(table["split"].dropna().unique()) - set(SPLITS)
@@ -68,21 +73,21 @@ def check_table(table: pd.DataFrame, where: str) -> None:
     if table["split"].isna().any():
         raise DatasetError(f"{where}: rows without a split")
     valid = table["valid"].to_numpy(bool)
-    if np.isnan(table["curvature_rad"].to_numpy(float)[valid]).any():
-        raise DatasetError(f"{where}: valid rows with NaN curvature")
-    for column in ("t_s", *FEATURES_BI, "curvature_rad"):
+    for target in manifest.targets:
+        nan = np.isnan(table[target].to_numpy(float)) & valid
+        if nan.any():
+            _refuse(table, target, nan, where, "a valid row needs every target")
+    for column in ("t_s", *(c.name for c in manifest.channels)):
         values = table[column].to_numpy(np.float64)
         if np.isinf(values).any():
             _refuse(table, column, np.isinf(values), where)
 
 
 def check_features(table: pd.DataFrame, features: tuple[str, ...], where: str) -> None:
-    """A model's inputs must be input columns and hold a finite number at every row."""
-    unknown = [f for f in features if f not in FEATURES_BI]
+    """A model's inputs must be columns of the table and hold a finite number at every row."""
+    unknown = [f for f in features if f not in table.columns]
     if unknown:
-        raise DatasetError(
-            f"{where}: features {unknown} are not input columns (expected some of {FEATURES_BI})"
-        )
+        raise DatasetError(f"{where}: features {unknown} are not columns of the table")
     for column in features:
         bad = ~np.isfinite(table[column].to_numpy(np.float64))
         if bad.any():
