@@ -296,6 +296,13 @@ def evaluate_cmd(
             help="auto (the test split if any, else all), all, train, alpha, beta or test."
         ),
     ] = "auto",
+    context: Annotated[
+        str,
+        typer.Option(
+            help="session (run each held-out block from its session's start, the earlier "
+            "rows unscored, as deployed) or none (from the initial state at the block's start)."
+        ),
+    ] = "session",
     plot: Annotated[bool, typer.Option(help="Write a prediction PNG.")] = False,
     plot_out: Annotated[
         Path | None,
@@ -319,14 +326,19 @@ def evaluate_cmd(
     if plot or plot_out is not None:
         png = plot_out or model / f"prediction-{data.name}.png"
         check_out(png, overwrite, "'--plot-out'")
-    ev = evaluate(model, data, split)
+    if context not in ("session", "none"):
+        raise typer.BadParameter("expected session or none", param_hint="--context")
+    ev = evaluate(model, data, split, context)
     if png is not None:
         features = tuple(json.loads((model / "config.json").read_text())["features"])
+        saved = json.loads((model / "metrics.json").read_text())
         plot_prediction(
             ev.blocks[0],
             ev.predictions[0],
             features,
             png,
+            units=saved.get("units"),
+            inputs=saved.get("inputs"),
             title=f"{model.name} on {data.name}: session {ev.blocks[0].session}",
         )
     if as_json:
@@ -341,6 +353,8 @@ def evaluate_cmd(
                 "full_sequence_rmse_deg": ev.full_sequence_rmse_deg,
                 "max_difference_deg": ev.max_difference_deg,
                 "sessions": ev.sessions,
+                "context": ev.context,
+                "context_rows": ev.context_rows,
                 "plot": None if png is None else str(png),
             }
         )
@@ -361,3 +375,4 @@ def print_evaluation(ev: Evaluation) -> None:
     for s, v in ev.sessions.items():
         table.add_row(f"  session {s}", f"{v:.4f}°")
     console.print(table)
+    console.print(escape(f"state: {ev.context}"), highlight=False)

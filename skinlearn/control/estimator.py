@@ -3,10 +3,13 @@
 The model (``model.onnx`` of a bundle) is a single-step stateful LSTM (sources §10):
 
 - inputs ``x`` float32 [1, F] — raw features in the order of the metadata key ``features``
-  (``pwm_a,skin_a`` or ``pwm_a,pwm_b,skin_a,skin_b``: PWM duty in [0, 1] and raw ADC counts;
-  normalisation is inside the graph), ``h`` and ``c`` float32 [1, 1, H];
+  (any number: a recording's ``pwm_<compartment>`` duties in [0, 1] and ``skin_<skin>`` raw ADC
+  counts, e.g. ``pwm_a,skin_a,skin_b,skin_c,skin_d``, or an imported dataset's channels; each
+  one's unit in the metadata key ``units``; normalisation is inside the graph), ``h`` and
+  ``c`` float32 [1, 1, H];
 - outputs ``y`` float32 [1, 1] — the curvature in rad — and ``h_out``, ``c_out``;
-- metadata ``features``, ``rate_hz``, ``hidden_size``; optionally ``initial_h`` and
+- metadata ``features``, ``rate_hz``, ``hidden_size``; optionally ``units`` (JSON: feature →
+  unit), ``initial_h`` and
   ``initial_c`` (JSON lists: the state a session starts from; zero if absent).
 
 onnxruntime is stateless, so :class:`OnnxEstimator` carries ``h`` and ``c`` from step to step.
@@ -78,7 +81,8 @@ class OnnxEstimator:
     """The bundle's ONNX model as a stateful one-step estimator.
 
     Attributes:
-        features: feature names in input order; rate_hz: the rate it was trained at;
+        features: feature names in input order; units: each one's unit (from the metadata,
+        "?" where absent); rate_hz: the rate it was trained at;
         hidden_size: H; metadata: every metadata_props entry; last_finite: whether the last
         output was finite.
     """
@@ -103,6 +107,13 @@ class OnnxEstimator:
             if key not in meta:
                 raise EstimatorError(f"{path}: metadata_props lack {key!r} (found: {sorted(meta)})")
         self.features = tuple(f.strip() for f in meta["features"].split(",") if f.strip())
+        try:
+            units = json.loads(meta.get("units", "{}"))
+        except json.JSONDecodeError as e:
+            raise EstimatorError(f"{path}: bad units metadata ({e})") from e
+        self.units = {f: str(units.get(f, "?")) for f in self.features} if isinstance(
+            units, dict
+        ) else {}
         try:
             self.rate_hz = float(meta["rate_hz"])
             self.hidden_size = int(meta["hidden_size"])

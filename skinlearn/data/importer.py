@@ -595,6 +595,13 @@ def source_parts(src: _Source, cfg: ImportSettings, warn: list[str]) -> list[_Pa
         df["valid"] = ok
         if cfg.drop_first_s > 0:
             df = df.loc[df["t_s"] >= cfg.drop_first_s - 1e-9].reset_index(drop=True)
+        bad = int((~df["valid"]).sum())
+        if bad > 0.2 * len(df):
+            hint = " (a longer --max-gap-s interpolates across more)" if cfg.resample else ""
+            warn.append(
+                f"{src.path}: session {sid}: {bad:,} of {len(df):,} rows "
+                f"({100 * bad / len(df):.0f} %) have no ground truth{hint}"
+            )
         if len(df):
             out.append(_Part(sid, value, df, note))
         else:

@@ -39,7 +39,7 @@ from skinlearn.config import ConfigError, dumps_toml, json_safe
 from skinlearn.control.bundle import CALIBRATION_FILE, CONTROLLER_FILE, MODEL_FILE
 from skinlearn.control.config import ControllerConfig
 from skinlearn.control.estimator import OnnxEstimator
-from skinlearn.data.schema import MANIFEST_FILE, manifest_hash
+from skinlearn.data.schema import MANIFEST_FILE, TARGET, default_unit, manifest_hash
 from skinlearn.data.table import read_dataset
 from skinlearn.train.artifacts import load_metrics, load_model
 from skinlearn.train.model import CurvatureLSTM
@@ -158,11 +158,19 @@ def parity_session(
     raise DeployError(f"{dataset}: no test or β session for the parity check")
 
 
+def feature_units(features: tuple[str, ...], metrics: dict[str, Any]) -> dict[str, str]:
+    """Each feature's unit: the dataset's (``metrics.json`` ``units``), else by name (models
+    trained before named channels: ``pwm_*`` duty, ``skin_*`` ADC counts)."""
+    saved = metrics.get("units") if isinstance(metrics.get("units"), dict) else {}
+    return {f: str(saved.get(f) or default_unit(f)) for f in features}
+
+
 def synthetic_inputs(model: CurvatureLSTM, features: tuple[str, ...], steps: int) -> np.ndarray:
     """``steps`` rows of slowly varying inputs around the training inputs' mean and standard
     deviation (the model's normalisation): per input an AR(1) process
     :math:`a_t = 0.98\\,a_{t-1} + \\sqrt{1 - 0.98^2}\\,e_t` with unit variance, scaled,
-    shifted and clipped to the input's physical range (duty [0, 1], ADC counts [0, 1023])."""
+    shifted and, for a recording's channels, clipped to their physical range (``pwm_*`` duty
+    [0, 1], ``skin_*`` ADC counts [0, 1023])."""
     rng = np.random.default_rng(0)
     phi = 0.98
     e = rng.standard_normal((steps, len(features)))
@@ -171,8 +179,10 @@ def synthetic_inputs(model: CurvatureLSTM, features: tuple[str, ...], steps: int
     for t in range(1, steps):
         a[t] = phi * a[t - 1] + math.sqrt(1 - phi**2) * e[t]
     x = model.in_mean.numpy() + model.in_std.numpy() * a
-    high = np.array([1.0 if f.startswith("pwm") else 1023.0 for f in features])
-    return np.clip(x, 0.0, high).astype(np.float32)
+    for i, f in enumerate(features):  # a duty and ADC counts have physical bounds
+        if f.startswith(("pwm_", "skin_")):
+            x[:, i] = np.clip(x[:, i], 0.0, 1.0 if f.startswith("pwm_") else 1023.0)
+    return x.astype(np.float32)
 
 
 def check_parity(model: CurvatureLSTM, onnx_path: Path, inputs: np.ndarray) -> float:
@@ -218,13 +228,8 @@ def deploy(
     test_rmse = metrics.get("test_rmse_deg")
     meta = {
         "features": ",".join(features),
-        "units": json.dumps(
-            {
-                **{f: "duty [0, 1]" for f in features if f.startswith("pwm")},
-                **{f: "ADC counts [0, 1023]" for f in features if f.startswith("skin")},
-                "y": "rad",
-            }
-        ),
+        "units": json.dumps({**feature_units(features, metrics), "y": "rad"}),
+        "target": str(metrics.get("target", TARGET)),
         "rate_hz": repr(rate),
         "hidden_size": str(model.hidden),
         "initial_h": json.dumps([float(v) for v in h0[0]]),

@@ -115,6 +115,8 @@ class SkinConfig:
 
     Attributes (defaults and why):
         bend_sign: +1 for skin A, −1 for skin B.
+        chamber: the compartment (``A`` or ``B``) whose inflation strains it; "" (default):
+            A for ``bend_sign`` > 0, else B — the chamber the skin lies over.
         offset_m: 0.010 — skin surface above the inextensible layer; ε = 0.08 at 1 rad.
         prestrain: 0.015 — strips are mounted slightly stretched.
         inflation_strain: 0.010 at full supply pressure.
@@ -131,6 +133,7 @@ class SkinConfig:
     """
 
     bend_sign: float = 1.0
+    chamber: str = ""
     offset_m: float = 0.010
     prestrain: float = 0.015
     inflation_strain: float = 0.010
@@ -155,6 +158,22 @@ class SkinConfig:
             raise ValueError("hysteresis_widths and hysteresis_weights need the same length")
         if self.relax_tau_s <= 0 or self.creep_tau_s <= 0:
             raise ValueError("relax_tau_s and creep_tau_s must be > 0")
+        if self.chamber not in ("", "A", "B"):
+            raise ValueError(f"chamber must be A or B (or empty), got {self.chamber!r}")
+
+    @property
+    def over_chamber(self) -> str:
+        """The compartment whose pressure inflates this skin."""
+        return self.chamber or ("A" if self.bend_sign > 0 else "B")
+
+
+#: The skin board reads at most this many channels (the firmware's limit).
+MAX_SKINS = 8
+
+
+def skin_names(extra: int) -> tuple[str, ...]:
+    """The twin's skin names: A, B, then C, D, … for ``extra`` more."""
+    return tuple(chr(ord("A") + i) for i in range(2 + extra))
 
 
 @dataclass(frozen=True)
@@ -169,7 +188,8 @@ class SkinBoardConfig:
         clock_ppm: 30 — the board's crystal error; device time runs fast by this much.
         device_clock_start_us: the board's µs clock at twin time 0; -1 draws it from the seed
             anywhere in the u32 range (so runs cross the 71.6-min wrap now and then).
-        channels: the skin each ADC channel reads.
+        channels: the skin each ADC channel reads (1–8 of the twin's skins: A, B, and C, D …
+            for ``TwinConfig.extra_skins``).
     """
 
     rate_hz: float = 250.0
@@ -183,8 +203,10 @@ class SkinBoardConfig:
     def __post_init__(self) -> None:
         if self.rate_hz <= 0:
             raise ValueError("rate_hz must be > 0")
-        if any(c not in ("A", "B") for c in self.channels):
-            raise ValueError("channels name skins 'A' or 'B'")
+        if not 1 <= len(self.channels) <= MAX_SKINS or len(set(self.channels)) != len(
+            self.channels
+        ):
+            raise ValueError(f"channels name 1 to {MAX_SKINS} different skins")
 
 
 @dataclass(frozen=True)
@@ -237,6 +259,9 @@ class TwinConfig:
 
     ``initial_cycles`` is how many full-scale strain cycles the skins have been through when
     the twin starts (0: a skin fresh from storage, showing its first-cycle effect).
+    ``extra_skins`` are skins C, D, … beside A and B (several over one chamber, or cut from
+    other batches: each with its own parameters and noise); the skin board reads those its
+    ``channels`` name.
     """
 
     seed: int = 0
@@ -247,6 +272,24 @@ class TwinConfig:
     skin_b: SkinConfig = field(default_factory=_skin_b)
     skin_board: SkinBoardConfig = field(default_factory=SkinBoardConfig)
     mocap: MocapConfig = field(default_factory=MocapConfig)
+    extra_skins: tuple[SkinConfig, ...] = ()
+
+    def __post_init__(self) -> None:
+        names = skin_names(len(self.extra_skins))
+        if len(names) > MAX_SKINS:
+            raise ValueError(f"at most {MAX_SKINS} skins (A, B and {MAX_SKINS - 2} extra)")
+        unknown = [c for c in self.skin_board.channels if c not in names]
+        if unknown:
+            raise ValueError(
+                f"skin_board.channels name {', '.join(unknown)}, but the twin's skins are "
+                f"{', '.join(names)} (add extra_skins for more)"
+            )
+
+    @property
+    def skins(self) -> dict[str, SkinConfig]:
+        """Every skin by name: A, B, then the extra ones."""
+        extra = dict(zip(skin_names(len(self.extra_skins))[2:], self.extra_skins, strict=True))
+        return {"A": self.skin_a, "B": self.skin_b, **extra}
 
     @property
     def nominal_period_ns(self) -> int:

@@ -1,4 +1,5 @@
-"""The digital twin of the rig: segment, pneumatics, two skins, skin board and motion capture.
+"""The digital twin of the rig: segment, pneumatics, skins (A, B and any extra), skin board and
+motion capture.
 
 :class:`Twin` advances in its own time (integer nanoseconds from 0) in fixed physics steps and
 emits what the devices would send, stamped with the time the host would receive it:
@@ -48,18 +49,19 @@ class Twin:
     def __init__(self, cfg: TwinConfig | None = None) -> None:
         self.cfg = cfg = cfg or TwinConfig()
         seg = cfg.segment
-        self._noise = noise = streams(cfg.seed, NOISE_STREAMS)
+        extra = tuple(f"skin_{n.lower()}" for n in list(cfg.skins)[2:])
+        self._noise = noise = streams(cfg.seed, NOISE_STREAMS + extra)  # A, B's unchanged
         self.dt_ns = round(seg.step_s * 1e9)
         self.dt_s = self.dt_ns * 1e-9
         self.m_l2 = seg.mass_kg * seg.length_m**2
         self.pneumatics = Pneumatics(cfg.pneumatics, self.dt_s)
         supply = cfg.pneumatics.supply_kpa
         self.skins = {
-            "A": Skin(cfg.skin_a, seg.length_m, supply, cfg.initial_cycles, noise["skin_a"]),
-            "B": Skin(cfg.skin_b, seg.length_m, supply, cfg.initial_cycles, noise["skin_b"]),
+            name: Skin(c, seg.length_m, supply, cfg.initial_cycles, noise[f"skin_{name.lower()}"])
+            for name, c in cfg.skins.items()
         }
         board = cfg.skin_board
-        self._chamber = {"A": 0, "B": 1}
+        self._chamber = {name: "AB".index(c.over_chamber) for name, c in cfg.skins.items()}
         start_us = board.device_clock_start_us
         self._device_start_us = noise["board"].integers(U32) if start_us < 0 else start_us % U32
         self._skin_seq = noise["board"].integers(1 << 16)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -30,6 +31,7 @@ import numpy as np
 import torch
 
 from skinlearn.config import json_safe
+from skinlearn.data.schema import default_unit
 from skinlearn.train import TrainError
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.data import Block, Normalisation
@@ -107,6 +109,8 @@ def save(folder: str | Path, result: TrainResult) -> Path:
         f"H = {model.hidden}",
         extra=base.predictions[split][0] if base is not None else None,
         extra_label=base.name if base is not None else None,
+        units=result.metrics.get("units"),
+        inputs=result.metrics.get("inputs"),
     )
     return folder
 
@@ -207,9 +211,13 @@ def plot_prediction(
     title: str = "",
     extra: np.ndarray | None = None,
     extra_label: str | None = None,
+    units: dict[str, str] | None = None,
+    inputs: Sequence[str] | None = None,
 ) -> Path:
-    """(a) raw strain, (b) actuation, (c) prediction vs motion-capture truth, against time
-    (the block's unscored context is left out)."""
+    """(a) sensor signals, (b) actuation inputs (``inputs``; default the ``pwm_*`` features),
+    (c) prediction vs ground truth, against time, each signal labelled with its unit
+    (``units``, default by name: :func:`skinlearn.data.schema.default_unit`); the block's
+    unscored context is left out."""
     k = block.n_context
     block = replace(
         block, t_s=block.t_s[k:], x=block.x[k:], y_rad=block.y_rad[k:], valid=block.valid[k:]
@@ -219,13 +227,16 @@ def plot_prediction(
     plt = _pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True, constrained_layout=True)
     t = block.t_s
+    is_input = set(inputs) if inputs is not None else {f for f in features if f.startswith("pwm")}
+    unit = {f: (units or {}).get(f) or default_unit(f) for f in features}
     for i, name in enumerate(features):
-        ax = axes[0] if name.startswith("skin") else axes[1]
-        ax.plot(t, block.x[:, i], lw=0.8, label=name)
-    axes[0].set_ylabel("raw strain (ADC counts)")
-    axes[0].set_title("(a) raw strain signals", fontsize=9, loc="left")
-    axes[1].set_ylabel("PWM duty")
-    axes[1].set_title("(b) actuation signals", fontsize=9, loc="left")
+        ax = axes[1] if name in is_input else axes[0]
+        ax.plot(t, block.x[:, i], lw=0.8, label=f"{name} [{unit[name]}]")
+    for ax, kind, label in ((axes[0], False, "(a) sensor signals"),
+                            (axes[1], True, "(b) actuation inputs")):  # fmt: skip
+        shown = sorted({unit[f] for f in features if (f in is_input) == kind})
+        ax.set_ylabel(", ".join(shown) or "—")
+        ax.set_title(label if shown else f"{label}: none", fontsize=9, loc="left")
     truth = np.degrees(block.y_rad)
     axes[2].plot(t, truth, color="k", lw=1.0, label="motion capture")
     if extra is not None:
@@ -237,7 +248,8 @@ def plot_prediction(
     axes[2].set_xlabel("time (s)")
     axes[2].set_title("(c) prediction from the learned model", fontsize=9, loc="left")
     for ax in axes:
-        ax.legend(loc="upper right", fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper right", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.savefig(path, dpi=110)

@@ -76,9 +76,14 @@ def load(folder: str | Path) -> tuple[pd.DataFrame, Manifest]:
 
 
 def blocks(
-    table: pd.DataFrame, features: tuple[str, ...], split: str | None, context: bool = False
+    table: pd.DataFrame,
+    features: tuple[str, ...],
+    split: str | None,
+    context: bool = False,
+    target: str = TARGET,
 ) -> list[Block]:
-    """Every block of ``split`` (None: every session whole, whatever its splits).
+    """Every block of ``split`` (None: every session whole, whatever its splits), with the
+    inputs ``features`` and the ground truth ``target`` (a manifest's ``target``).
 
     With ``context``, each block also carries its session's earlier rows as unscored context,
     so that it is run from the session's start, as a deployed estimator would have been:
@@ -94,7 +99,7 @@ def blocks(
     session_starts = np.flatnonzero(np.r_[True, session[1:] != session[:-1]])
     first = session_starts[np.searchsorted(session_starts, starts, side="right") - 1]
     x = table.loc[:, list(features)].to_numpy(np.float32)
-    y = table[TARGET].to_numpy(np.float64)
+    y = table[target].to_numpy(np.float64)
     valid = table["valid"].to_numpy(bool)
     t = table["t_s"].to_numpy(np.float64)
     splits = table["split"].to_numpy(object)

@@ -1,6 +1,14 @@
 """``skinlearn evaluate``: score a saved model on a dataset step by step with carried state (as
 deployed, :func:`skinlearn.train.score.predict_steps`) and check that it agrees with the
 full-sequence result (:func:`skinlearn.train.score.predict`).
+
+Context: a held-out block that does not start its session (the last 15 % of a recording, the
+α and β blocks after a session's training rows) is by default run from its session's first
+row, the earlier rows unscored (``context="session"``): the estimator's state is warmed as a
+deployed estimator's would be, which starts at the session's first tick from the model's
+initial state (``skinlearn run`` does). ``context="none"`` scores each block from the initial
+state at its own first row instead (cold, in mid-motion). :attr:`Evaluation.context` says which
+was done, and how many rows warmed the state.
 """
 
 from __future__ import annotations
@@ -12,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from skinlearn.data.schema import TARGET
 from skinlearn.train import TrainError
 from skinlearn.train.artifacts import load_model
 from skinlearn.train.data import Block, blocks, load
@@ -35,29 +44,69 @@ class Evaluation:
     full_sequence_rmse_deg: float
     max_difference_deg: float  # step-by-step vs full-sequence, over every row
     sessions: dict[str, float] = field(default_factory=dict)  # step-by-step RMSE per session
+    context: str = ""  # how each block's state was started (see the module docstring)
+    context_rows: int = 0  # unscored rows run before the scored blocks, in all
     blocks: list[Block] = field(default_factory=list, repr=False)
     predictions: list[np.ndarray] = field(default_factory=list, repr=False)
 
 
+CONTEXTS = ("session", "none")
+
+
 def score_blocks(
-    table: pd.DataFrame, features: tuple[str, ...], split: str
+    table: pd.DataFrame,
+    features: tuple[str, ...],
+    split: str,
+    target: str = TARGET,
+    context: str = "session",
 ) -> tuple[str, list[Block]]:
     """The blocks ``evaluate`` scores: ``split`` ("auto": the test split if the dataset has
-    one, else every session whole; "all": every session whole)."""
+    one, else every session whole; "all": every session whole), each with its session's
+    earlier rows as unscored context unless ``context`` is "none"."""
+    if context not in CONTEXTS:
+        raise TrainError(f"context must be one of {', '.join(CONTEXTS)}, got {context!r}")
     if split == "auto":
         split = "test" if (table["split"] == "test").any() else "all"
-    chosen = blocks(table, features, None if split == "all" else split, context=True)
+    chosen = blocks(
+        table, features, None if split == "all" else split, context == "session", target
+    )
     return split, chosen
 
 
-def evaluate(model_dir: str | Path, data_dir: str | Path, split: str = "auto") -> Evaluation:
+def describe_context(chosen: list[Block], context: str) -> str:
+    """One line: how the scored blocks' state was started."""
+    warmed = [b for b in chosen if b.n_context]
+    cold = [b for b in chosen if not b.session_start]
+    if warmed:
+        rows = sum(b.n_context for b in warmed)
+        return (
+            f"{len(warmed)} of {len(chosen)} block(s) warmed on the {rows:,} earlier rows of "
+            "their session (run from its first row, unscored), the rest whole sessions: each "
+            "from the model's initial state at its session's first row, as `run` starts"
+        )
+    if cold:
+        return (
+            f"{len(cold)} of {len(chosen)} block(s) started cold in mid-session (--context "
+            "none): from the model's initial state at the block's first row"
+        )
+    return (
+        "every block is a whole session: from the model's initial state at its first row, "
+        "as `run` starts"
+    )
+
+
+def evaluate(
+    model_dir: str | Path, data_dir: str | Path, split: str = "auto", context: str = "session"
+) -> Evaluation:
     """Score a saved model on a dataset, step by step with carried state (as deployed), and
     check it agrees with the full-sequence result."""
     with torch_settings(threads=1):
-        return _evaluate(model_dir, data_dir, split)
+        return _evaluate(model_dir, data_dir, split, context)
 
 
-def _evaluate(model_dir: str | Path, data_dir: str | Path, split: str) -> Evaluation:
+def _evaluate(
+    model_dir: str | Path, data_dir: str | Path, split: str, context: str
+) -> Evaluation:
     model, saved = load_model(model_dir)
     table, manifest = load(data_dir)
     features = tuple(saved["features"])
@@ -66,7 +115,7 @@ def _evaluate(model_dir: str | Path, data_dir: str | Path, split: str) -> Evalua
             f"{model_dir} takes features {', '.join(features)} but {data_dir} has "
             f"{', '.join(manifest.features)}"
         )
-    split, chosen = score_blocks(table, features, split)
+    split, chosen = score_blocks(table, features, split, manifest.target, context)
     if not chosen or sum(int(b.valid.sum()) for b in chosen) == 0:
         raise TrainError(f"{data_dir}: no valid rows in split {split!r} to score")
     steps = predict_steps(model, chosen)
@@ -95,6 +144,8 @@ def _evaluate(model_dir: str | Path, data_dir: str | Path, split: str) -> Evalua
         full_sequence_rmse_deg=rmse_deg(chosen, full),
         max_difference_deg=diff_deg,
         sessions=sessions,
+        context=describe_context(chosen, context),
+        context_rows=sum(b.n_context for b in chosen),
         blocks=chosen,
         predictions=steps,
     )

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from skinlearn.data.schema import manifest_hash
+from skinlearn.data.schema import TARGET, manifest_hash
 from skinlearn.train import TrainError
 from skinlearn.train.baselines import BaselineResult
 from skinlearn.train.config import TrainConfig
@@ -131,10 +131,12 @@ def seed_everything(seed: int) -> np.random.Generator:
 SCORED = ("train", "alpha", "beta", "test")
 
 
-def split_blocks(table: Any, features: tuple[str, ...], where: str) -> dict[str, list[Block]]:
+def split_blocks(
+    table: Any, features: tuple[str, ...], where: str, target: str = TARGET
+) -> dict[str, list[Block]]:
     """The train, α, β and test blocks; errors name what is missing. α, β and test blocks
     carry their session's earlier rows as unscored context (see ``data.blocks``)."""
-    out = {s: blocks(table, features, s, context=s != "train") for s in SCORED}
+    out = {s: blocks(table, features, s, context=s != "train", target=target) for s in SCORED}
     if not any(out[s] for s in ("train", "alpha", "beta")):
         raise TrainError(
             f"{where}: has no train/alpha/beta splits (only {sorted(set(table['split']))}); "
@@ -219,7 +221,7 @@ def _train(
     # ---- data -------------------------------------------------------------------------
     table, manifest = load(data)
     features = tuple(manifest.features)
-    split = split_blocks(table, features, str(data))
+    split = split_blocks(table, features, str(data), manifest.target)
     norm = fit_normalisation(split["train"], features)
     alpha = pad(whole(split["alpha"]), norm)
     if cfg.mode == "matlab":
@@ -284,6 +286,9 @@ def _train(
         "rate_hz": manifest.rate_hz,
         "manifest_sha256": manifest_hash(data),
         "features": list(features),
+        "units": manifest.units(features),
+        "inputs": [f for f in features if f in manifest.inputs],
+        "target": manifest.target,
         "rows": {s: int(sum(len(b) - b.n_context for b in bs)) for s, bs in split.items()},
     }
     return TrainResult(
