@@ -1059,9 +1059,11 @@ def build_dataset(
         if s.sha256 in by_hash:
             raise BuildError(f"the same recording twice: {by_hash[s.sha256]} and {p}")
         by_hash[s.sha256] = p
-        t0 = int(s.tick_log_ns.min()) if len(s.tick_log_ns) else 0
+        first_ns = int(s.tick_log_ns.min()) if len(s.tick_log_ns) else 0
         for d in s.damage:
-            _warn(f"{p}: {d.describe(t0)}; read on from the next record", warn_list, on_warning)
+            _warn(
+                f"{p}: {d.describe(first_ns)}; read on from the next record", warn_list, on_warning
+            )
         if not s.complete:
             _warn(
                 f"{p}: not finished ({s.ending}); using its {s.chunks} complete chunks "
