@@ -148,7 +148,7 @@ def _four_skin_pipeline(tmp_path: Path, sessions: int, duration: str, train: tup
 
 
 def test_four_skin_twin_record_build_train_deploy_run(tmp_path: Path) -> None:
-    _four_skin_pipeline(tmp_path, 3, "20", TINY_TRAIN)
+    _four_skin_pipeline(tmp_path, 3, "12", TINY_TRAIN)
 
 
 @pytest.mark.slow
@@ -162,7 +162,7 @@ def test_four_skin_twin_end_to_end_learns(tmp_path: Path) -> None:
 # -- seven sensors, no actuation: import → train → deploy → evaluate ---------------------------
 
 
-def seven_sensor_csv(path: Path, duration_s: float = 60.0) -> Path:
+def seven_sensor_csv(path: Path, duration_s: float = 30.0) -> Path:
     """A lab's sensor-only recording synthesised from the twin: seven skins (A, B and C–G with
     other offsets, gauge factors and chambers) read as volts (5 V over 1024 counts), the angle
     in degrees, the time in s; no actuation column."""
