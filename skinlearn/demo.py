@@ -131,7 +131,7 @@ def run_demo(
         built = build_dataset(
             paths,
             out / "data" / kind,
-            BuildSettings(test=(paths[-1].stem,), features=kind, overwrite=True),  # type: ignore[arg-type]
+            BuildSettings(test=(paths[-1].stem,), features=kind, overwrite=True),
             on_warning=lambda w: None,
         )
         plot_session(out / "data" / kind, out / f"dataset-{kind}.png", None)

@@ -99,13 +99,17 @@ def test_twin_extra_skins_read_their_own_strain() -> None:
 
 
 def test_twin_refuses_a_board_channel_it_has_no_skin_for() -> None:
-    with pytest.raises(ValueError, match="skin_board.channels name C, but the twin's skins are A, B"):
+    with pytest.raises(
+        ValueError, match=r"skin_board\.channels name C, but the twin's skins are A, B"
+    ):
         TwinConfig(skin_board=SkinBoardConfig(channels=("A", "C")))
     with pytest.raises(ValueError, match="1 to 8 different skins"):
         SkinBoardConfig(channels=("A", "A"))
 
 
-def _four_skin_pipeline(tmp_path: Path, sessions: int, duration: str, train: tuple[str, ...]) -> Path:
+def _four_skin_pipeline(
+    tmp_path: Path, sessions: int, duration: str, train: tuple[str, ...]
+) -> Path:
     rig = tmp_path / "twin4.toml"
     rig.write_text(TWIN4_TOML)
     paths = []
@@ -139,10 +143,12 @@ def _four_skin_pipeline(tmp_path: Path, sessions: int, duration: str, train: tup
     assert meta["features"] == "pwm_a,skin_a,skin_b,skin_c,skin_d"
     assert json.loads(meta["units"])["skin_d"] == "ADC counts"
     # the default twin has no skin C: the runner refuses by name, before any tick
-    line = error_line(skinlearn("run", tmp_path / "b", "--duration", "2", "--out", tmp_path / "x.mcap"))
+    line = error_line(
+        skinlearn("run", tmp_path / "b", "--duration", "2", "--out", tmp_path / "x.mcap")
+    )
     assert "feature 'skin_c' is not one this rig provides" in line
-    proc = skinlearn("run", tmp_path / "b", "--rig", rig, "--trajectory", "uni-high",
-                     "--duration", "4", "--out", tmp_path / "run.mcap", "--no-plot", "--json")  # fmt: skip
+    run = ["--trajectory", "uni-high", "--duration", "4", "--no-plot", "--json"]
+    proc = skinlearn("run", tmp_path / "b", "--rig", rig, *run, "--out", tmp_path / "run.mcap")
     assert proc.returncode == 0, proc.stderr
     return tmp_path
 
@@ -215,7 +221,9 @@ def test_seven_sensors_without_actuation_import_train_deploy_evaluate(tmp_path: 
     meta = {p.key: p.value for p in model.metadata_props}
     assert json.loads(meta["units"]) == {**{f"s{i}": "V" for i in range(1, 8)}, "y": "rad"}
     for context in ("session", "none"):
-        proc = skinlearn("evaluate", tmp_path / "m", tmp_path / "ds", "--context", context, "--json")
+        proc = skinlearn(
+            "evaluate", tmp_path / "m", tmp_path / "ds", "--context", context, "--json"
+        )
         assert proc.returncode == 0, proc.stderr
         ev = json.loads(proc.stdout)
         assert ev["split"] == "test" and math.isfinite(ev["rmse_deg"])
@@ -315,7 +323,7 @@ def test_units_are_checked(tmp_path: Path) -> None:
     assert any("if it is in radians, map it as curvature_rad:rad=Angle" in w for w in r.warnings)
     with pytest.raises(ImportTableError, match="a target is an angle in rad or deg"):
         parse_channel("target", "q:V=Angle")
-    with pytest.raises(ImportTableError, match="give the unit, e.g. fibre1:V=V1"):
+    with pytest.raises(ImportTableError, match=r"give the unit, e\.g\. fibre1:V=V1"):
         parse_channel("sensor", "fibre1=V1")
 
 
@@ -354,10 +362,17 @@ def test_version_1_datasets_read_unchanged(tmp_path: Path) -> None:
         "curvature_rad": np.linspace(0, 1, n), "valid": np.ones(n, bool), "split": ["train"] * n,
     }).to_parquet(folder / TABLE_FILE)  # fmt: skip
     (folder / MANIFEST_FILE).write_text(
-        json.dumps({"name": "v1", "rate_hz": 85.0, "features": ["pwm_a", "skin_a"],
-                    "target": "curvature_rad", "version": 1})  # fmt: skip
+        json.dumps(
+            {
+                "name": "v1",
+                "rate_hz": 85.0,
+                "features": ["pwm_a", "skin_a"],
+                "target": "curvature_rad",
+                "version": 1,
+            }
+        )
     )
-    table, manifest = read_dataset(folder)
+    _, manifest = read_dataset(folder)
     assert manifest.version == 1 and manifest.channels == LEGACY_CHANNELS
     assert manifest.units(manifest.features) == {"pwm_a": "duty", "skin_a": "ADC counts"}
     assert Manifest.from_json(manifest.to_json()) == manifest

@@ -87,7 +87,9 @@ def test_build_then_info_with_plot(sessions: list[Path], tmp_path: Path) -> None
     invalid = int((~table["valid"]).sum())
     assert f"invalid {invalid} ({100 * invalid / 680:.2f} %)" in result.output
     lo, hi = table["skin_a"].min(), table["skin_a"].max()
-    assert re.search(rf"skin_a\s*│\s*sensor\s*│\s*{lo:.4g}\s*│\s*{hi:.4g}\s*│\s*ADC counts", result.output)
+    assert re.search(
+        rf"skin_a\s*│\s*sensor\s*│\s*{lo:.4g}\s*│\s*{hi:.4g}\s*│\s*ADC counts", result.output
+    )
 
 
 def test_build_refuses_to_overwrite_and_reports_one_line(

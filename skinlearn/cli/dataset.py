@@ -284,7 +284,8 @@ def _channel_option(kind: str, example: str) -> Any:
 def import_cmd(
     files: Annotated[list[Path], typer.Argument(help="CSV, Parquet or MATLAB .mat tables.")],
     rate: Annotated[
-        float, number(IMPORT_RATE_HZ, "Sampling rate of the rows (or to resample to), Hz.", "--rate")
+        float,
+        number(IMPORT_RATE_HZ, "Sampling rate of the rows (or to resample to), Hz.", "--rate"),
     ],
     out: Out,
     map_: Annotated[

@@ -111,9 +111,9 @@ class OnnxEstimator:
             units = json.loads(meta.get("units", "{}"))
         except json.JSONDecodeError as e:
             raise EstimatorError(f"{path}: bad units metadata ({e})") from e
-        self.units = {f: str(units.get(f, "?")) for f in self.features} if isinstance(
-            units, dict
-        ) else {}
+        self.units = (
+            {f: str(units.get(f, "?")) for f in self.features} if isinstance(units, dict) else {}
+        )
         try:
             self.rate_hz = float(meta["rate_hz"])
             self.hidden_size = int(meta["hidden_size"])

@@ -21,8 +21,9 @@ Three stages, each a pure function, joined by :func:`build_dataset`:
      (:mod:`skinlearn.record.contract`, the same rule the controller feeds its model by): the
      duty in force when the tick's sensors were read — tick k−1's ``/pwm`` command (0 before
      any) — and the skin frame the tick read — the one ``/tick``'s ``skin_seq`` names — in ADC
-     counts, mapped by the ``/skin`` channel's ``channels`` metadata. Where that command or frame was lost with a damaged record, the newest
-     earlier one stands in and the row is invalid;
+     counts, mapped by the ``/skin`` channel's ``channels`` metadata. Where that command or
+     frame was lost with a damaged record, the newest earlier one stands in and the row is
+     invalid;
    - ``curvature_rad``: ``/curvature`` linearly interpolated to the tick's ``log_time`` from
      the bracketing *valid* frames, each placed at its pose time ``log_time − latency_s``.
      Where there is no bracket, or the brackets are more than ``max_gap_s`` apart (a tracking
@@ -930,14 +931,14 @@ def choose_features(
     if choice == "all":
         return tuple(present)
     if choice == "auto":
-        if set(inputs) <= {"pwm_a", "pwm_b"} and set(sensors) <= {"skin_a", "skin_b"}:
-            if "pwm_a" in inputs and "skin_a" in sensors:
-                uses_b = "pwm_b" in inputs and bool((table["pwm_b"].fillna(0.0) > 0).any())
-                if not uses_b:
-                    return FEATURES_UNI
-                if "skin_b" not in sensors:
-                    return ("pwm_a", "pwm_b", "skin_a")
-                return FEATURES_BI
+        paper = set(inputs) <= {"pwm_a", "pwm_b"} and set(sensors) <= {"skin_a", "skin_b"}
+        if paper and "pwm_a" in inputs and "skin_a" in sensors:  # the paper's two-skin rule
+            uses_b = "pwm_b" in inputs and bool((table["pwm_b"].fillna(0.0) > 0).any())
+            if not uses_b:
+                return FEATURES_UNI
+            if "skin_b" not in sensors:
+                return ("pwm_a", "pwm_b", "skin_a")
+            return FEATURES_BI
         varies = [c for c in inputs if table[c].nunique(dropna=True) > 1]
         return (*varies, *sensors)
     names = tuple(n.strip() for n in choice.split(",") if n.strip())

@@ -511,7 +511,7 @@ def resample(
     apart (:func:`skinlearn.data.build.interpolate_valid`), NaN (invalid) elsewhere. Returns
     the grid times (from 0), the columns and the valid mask."""
     t_ns = np.round((t_s - t_s[0]) * 1e9).astype(np.int64)
-    n = int(math.floor(float(t_ns[-1]) * 1e-9 * rate_hz + 1e-9)) + 1
+    n = math.floor(float(t_ns[-1]) * 1e-9 * rate_hz + 1e-9) + 1
     grid_ns = np.round(np.arange(n) * (1e9 / rate_hz)).astype(np.int64)
     gap_ns = round(max_gap_s * 1e9)
     last = np.searchsorted(t_ns, grid_ns, side="right") - 1  # the sample at or before
@@ -577,7 +577,11 @@ def source_parts(src: _Source, cfg: ImportSettings, warn: list[str]) -> list[_Pa
     else:
         _, first = np.unique(session, return_index=True)
         groups = [
-            (f"{src.path.stem}-{session[i]}", str(session[i]), np.flatnonzero(session == session[i]))
+            (
+                f"{src.path.stem}-{session[i]}",
+                str(session[i]),
+                np.flatnonzero(session == session[i]),
+            )
             for i in sorted(first)
         ]
     out = []
@@ -692,7 +696,9 @@ def import_tables(
             sessions.append((part, p))
     if not sessions:
         raise ImportTableError("no rows left to import")
-    is_test = match_test([(s.sid, p) for s, p in sessions], cfg.test, [s.value for s, _ in sessions])
+    is_test = match_test(
+        [(s.sid, p) for s, p in sessions], cfg.test, [s.value for s, _ in sessions]
+    )
     table = finish_table(
         [s.rows for s, _ in sessions], [s.sid for s, _ in sessions], is_test, cfg.fractions,
         cfg.test_last,

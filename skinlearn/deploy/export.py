@@ -161,8 +161,9 @@ def parity_session(
 def feature_units(features: tuple[str, ...], metrics: dict[str, Any]) -> dict[str, str]:
     """Each feature's unit: the dataset's (``metrics.json`` ``units``), else by name (models
     trained before named channels: ``pwm_*`` duty, ``skin_*`` ADC counts)."""
-    saved = metrics.get("units") if isinstance(metrics.get("units"), dict) else {}
-    return {f: str(saved.get(f) or default_unit(f)) for f in features}
+    saved = metrics.get("units")
+    known: dict[str, Any] = saved if isinstance(saved, dict) else {}
+    return {f: str(known.get(f) or default_unit(f)) for f in features}
 
 
 def synthetic_inputs(model: CurvatureLSTM, features: tuple[str, ...], steps: int) -> np.ndarray:

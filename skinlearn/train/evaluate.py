@@ -79,10 +79,12 @@ def describe_context(chosen: list[Block], context: str) -> str:
     cold = [b for b in chosen if not b.session_start]
     if warmed:
         rows = sum(b.n_context for b in warmed)
+        rest = len(chosen) - len(warmed)
         return (
             f"{len(warmed)} of {len(chosen)} block(s) warmed on the {rows:,} earlier rows of "
-            "their session (run from its first row, unscored), the rest whole sessions: each "
-            "from the model's initial state at its session's first row, as `run` starts"
+            "their session (run from its first row, unscored)"
+            + (f", {rest} whole session(s)" if rest else "")
+            + ": from the model's initial state at the session's first row, as `run` starts"
         )
     if cold:
         return (
@@ -104,9 +106,7 @@ def evaluate(
         return _evaluate(model_dir, data_dir, split, context)
 
 
-def _evaluate(
-    model_dir: str | Path, data_dir: str | Path, split: str, context: str
-) -> Evaluation:
+def _evaluate(model_dir: str | Path, data_dir: str | Path, split: str, context: str) -> Evaluation:
     model, saved = load_model(model_dir)
     table, manifest = load(data_dir)
     features = tuple(saved["features"])
