@@ -407,3 +407,10 @@ def test_juneduke_mat_files_import_straight(tmp_path: Path) -> None:
     _, m = read_dataset(tmp_path / "cross")
     assert m.counts["test"] == 4522 and m.settings["test_sessions"] == ["DataSet2"]
     assert scipy.io.whosmat(files[0])  # a MATLAB v5 file, read by scipy directly
+
+
+def test_one_default_gap_for_build_and_import() -> None:
+    from skinlearn.cli.dataset import MAX_GAP_DEFAULT_S
+    from skinlearn.data.importer import MAX_GAP_S
+
+    assert MAX_GAP_DEFAULT_S == MAX_GAP_S == BuildSettings().max_gap_s

@@ -63,7 +63,7 @@ IMPORT_RATE_HZ = Range(0.0, 10000.0, "Hz", open_lo=True)
 PWM_SCALE = Range(0.0, 1e6, open_lo=True)
 DROP_S = Range(0.0, 3600.0, "s")
 
-MAX_GAP_DEFAULT_S = 0.1  # = BuildSettings.max_gap_s (checked by tests/test_dataset_cli.py)
+MAX_GAP_DEFAULT_S = 0.1  # = BuildSettings.max_gap_s (checked by tests/test_channels.py)
 SPLIT_NAMES = {"train": "train", "alpha": "α", "beta": "β", "test": "test"}
 
 
