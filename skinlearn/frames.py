@@ -53,13 +53,47 @@ class RigidBody:
 
 @dataclass(frozen=True, slots=True)
 class Marker:
-    """A labeled marker: model id in the high 16 bits of the NatNet id, marker id in the low."""
+    """A labeled (or point-cloud-tracked) marker.
+
+    Attributes:
+        id: model id in the high 16 bits, marker id in the low 16 bits (for an unlabeled
+            marker, its point-cloud id with model 0).
+        position_m: position in the world frame, metres.
+        size_m: marker diameter, metres.
+        params: flags (0x01 occluded, 0x02 point-cloud solved, 0x04 model solved, 0x08 has
+            model, 0x10 unlabeled, 0x20 active); 0 before NatNet 2.6.
+        residual: the marker's residual as Motive reports it (metres); 0 before NatNet 3.0.
+    """
 
     id: int
     position_m: Vec3
     size_m: float
-    params: int
+    params: int = 0
     residual: float = 0.0
+
+    @property
+    def model_id(self) -> int:
+        return (self.id >> 16) & 0xFFFF
+
+    @property
+    def marker_id(self) -> int:
+        return self.id & 0xFFFF
+
+    @property
+    def occluded(self) -> bool:
+        return bool(self.params & 0x01)
+
+    @property
+    def point_cloud_solved(self) -> bool:
+        return bool(self.params & 0x02)
+
+    @property
+    def model_solved(self) -> bool:
+        return bool(self.params & 0x04)
+
+    @property
+    def unlabeled(self) -> bool:
+        return bool(self.params & 0x10)
 
 
 @dataclass(frozen=True, slots=True)

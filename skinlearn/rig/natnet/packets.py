@@ -48,77 +48,17 @@ timestamps in ticks of the server's clock (frequency in SERVERINFO, ticks per se
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import operator
 import socket
 import struct
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 from enum import IntEnum
-from typing import NamedTuple, TypeAlias
+from typing import Any, NamedTuple, TypeAlias
 
 from skinlearn.frames import Marker, MocapFrame, Quat, RigidBody, Vec3
-
-__all__ = [
-    "DEFAULT_COMMAND_PORT",
-    "DEFAULT_DATA_PORT",
-    "DEFAULT_MULTICAST_GROUP",
-    "AssetData",
-    "AssetDescription",
-    "CameraDescription",
-    "ChannelData",
-    "Connect",
-    "Description",
-    "DescriptionType",
-    "DeviceDescription",
-    "EchoRequest",
-    "EchoResponse",
-    "Empty",
-    "ForcePlateDescription",
-    "FrameOfData",
-    "LabeledMarker",
-    "MarkerDescription",
-    "MarkerSetData",
-    "MarkerSetDescription",
-    "Message",
-    "MessageId",
-    "MessageString",
-    "ModelDef",
-    "NatNetDecodeError",
-    "NatNetVersion",
-    "Request",
-    "Response",
-    "RigidBodyData",
-    "RigidBodyDescription",
-    "RigidBodyMarker",
-    "RigidBodyMarkerDescription",
-    "ServerInfo",
-    "SkeletonData",
-    "SkeletonDescription",
-    "UnknownDescription",
-    "UnknownMessageError",
-    "build_connect",
-    "build_echo_request",
-    "build_echo_response",
-    "build_empty",
-    "build_frame",
-    "build_message_string",
-    "build_modeldef",
-    "build_packet",
-    "build_request",
-    "build_response",
-    "build_server_info",
-    "decode_packet",
-    "encode_packet",
-    "parse_connect",
-    "parse_echo_request",
-    "parse_echo_response",
-    "parse_frame",
-    "parse_modeldef",
-    "parse_request",
-    "parse_server_info",
-    "split_packet",
-    "to_mocap_frame",
-]
 
 DEFAULT_COMMAND_PORT = 1510
 DEFAULT_DATA_PORT = 1511
@@ -184,56 +124,16 @@ class NatNetVersion(NamedTuple):
 
 
 _V0 = NatNetVersion(0)
-_V2_0 = NatNetVersion(2, 0)
-_V2_1 = NatNetVersion(2, 1)
-_V2_3 = NatNetVersion(2, 3)
-_V2_6 = NatNetVersion(2, 6)
-_V2_7 = NatNetVersion(2, 7)
-_V2_9 = NatNetVersion(2, 9)
-_V2_11 = NatNetVersion(2, 11)
-_V3_0 = NatNetVersion(3, 0)
-_V4_0 = NatNetVersion(4, 0)
-_V4_1 = NatNetVersion(4, 1)
-_V4_2 = NatNetVersion(4, 2)
-
-# --- precompiled layouts -----------------------------------------------------------------------
 _HEADER = struct.Struct("<HH")
 _I32 = struct.Struct("<i")
-_U32 = struct.Struct("<I")
-_U16 = struct.Struct("<H")
 _F32 = struct.Struct("<f")
-_F64 = struct.Struct("<d")
 _U64 = struct.Struct("<Q")
-_VEC3 = struct.Struct("<3f")
-_QUAT = struct.Struct("<4f")
 _VERSIONS = struct.Struct("<4B4B")
-_RB_POSE = struct.Struct("<i7f")  # id, x y z, qx qy qz qw
-_RB_V3 = struct.Struct("<i7ffH")  # ... + mean error, params  (38 bytes)
-_F_H = struct.Struct("<fH")  # (mean error | size), params
-_II = struct.Struct("<ii")
-_FF = struct.Struct("<ff")
-_LM_V3 = struct.Struct("<i3ffHf")  # id, xyz, size, params, residual (26 bytes)
-_LM_V26 = struct.Struct("<i3ffH")
-_LM_V23 = struct.Struct("<i3ff")
 _SERVERINFO_V3 = struct.Struct("<QHB4s")  # clock Hz, data port, multicast flag, group address
-_TIMECODE = struct.Struct("<II")
-_TICKS = struct.Struct("<QQQ")
 _ECHO_RESPONSE = struct.Struct("<QQ")
-_FP_CAL = struct.Struct("<144f")
-_FP_CORNERS = struct.Struct("<12f")
 
 TRACKING_VALID = 0x01  # rigid-body params bit 0
-
-# labeled-marker params bits
-MARKER_OCCLUDED = 0x01
-MARKER_PC_SOLVED = 0x02
-MARKER_MODEL_SOLVED = 0x04
-MARKER_HAS_MODEL = 0x08
-MARKER_UNLABELED = 0x10
-MARKER_ACTIVE = 0x20
-
-# frame params bits
-FRAME_RECORDING = 0x01
+FRAME_RECORDING = 0x01  # frame params bits
 FRAME_MODELS_CHANGED = 0x02
 
 
@@ -565,49 +465,8 @@ class SkeletonData:
     rigid_bodies: tuple[RigidBodyData, ...] = ()
 
 
-@dataclass(frozen=True, slots=True)
-class LabeledMarker:
-    """A labeled (or point-cloud-tracked) marker.
-
-    Attributes:
-        id: model id in the high 16 bits, marker id in the low 16 bits (for an unlabeled
-            marker, its point-cloud id with model 0).
-        position_m: position in the world frame, metres.
-        size_m: marker diameter, metres.
-        params: flags (0x01 occluded, 0x02 point-cloud solved, 0x04 model solved, 0x08 has
-            model, 0x10 unlabeled, 0x20 active); 0 before NatNet 2.6.
-        residual: the marker's residual as Motive reports it (metres); 0 before NatNet 3.0.
-    """
-
-    id: int
-    position_m: Vec3
-    size_m: float
-    params: int = 0
-    residual: float = 0.0
-
-    @property
-    def model_id(self) -> int:
-        return (self.id >> 16) & 0xFFFF
-
-    @property
-    def marker_id(self) -> int:
-        return self.id & 0xFFFF
-
-    @property
-    def occluded(self) -> bool:
-        return bool(self.params & MARKER_OCCLUDED)
-
-    @property
-    def point_cloud_solved(self) -> bool:
-        return bool(self.params & MARKER_PC_SOLVED)
-
-    @property
-    def model_solved(self) -> bool:
-        return bool(self.params & MARKER_MODEL_SOLVED)
-
-    @property
-    def unlabeled(self) -> bool:
-        return bool(self.params & MARKER_UNLABELED)
+LabeledMarker = Marker
+"""A labeled marker of a frame (:class:`skinlearn.frames.Marker`: the host keeps it as sent)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -707,7 +566,13 @@ Message: TypeAlias = (
 )
 
 
-# --- reading -----------------------------------------------------------------------------------
+# --- layouts -----------------------------------------------------------------------------------
+#
+# Each record's wire layout is written down once, as a table of fields, and the same table is
+# read by the decoder and the encoder. A field names the record's attribute, how it is coded (a
+# struct format, a NUL-terminated string, a counted list, a record), and the NatNet versions
+# that carry it: ``since`` ≤ version < ``until``. A field the version does not carry keeps its
+# dataclass default.
 
 
 class _Reader:
@@ -728,12 +593,10 @@ class _Reader:
         if self.pos + n > self.end:
             raise self.fail(f"truncated {what}: needs {n} bytes, {self.end - self.pos} left")
 
-    def unpack(self, st: struct.Struct, what: str) -> tuple:
-        pos = self.pos
-        if pos + st.size > self.end:
-            raise self.fail(f"truncated {what}: needs {st.size} bytes, {self.end - pos} left")
-        self.pos = pos + st.size
-        return st.unpack_from(self.buf, pos)
+    def unpack(self, st: struct.Struct, what: str) -> tuple[Any, ...]:
+        self.need(st.size, what)
+        self.pos += st.size
+        return st.unpack_from(self.buf, self.pos - st.size)
 
     def i32(self, what: str) -> int:
         return int(self.unpack(_I32, what)[0])
@@ -751,13 +614,10 @@ class _Reader:
             )
         return n
 
-    def array(self, st: struct.Struct, n: int, what: str) -> list[tuple]:
-        size = st.size * n
-        pos = self.pos
-        if pos + size > self.end:
-            raise self.fail(f"truncated {what}: needs {size} bytes, {self.end - pos} left")
-        self.pos = pos + size
-        return list(st.iter_unpack(self.mv[pos : pos + size]))
+    def array(self, st: struct.Struct, n: int, what: str) -> list[tuple[Any, ...]]:
+        self.need(st.size * n, what)
+        self.pos += st.size * n
+        return list(st.iter_unpack(self.mv[self.pos - st.size * n : self.pos]))
 
     def cstr(self, what: str) -> str:
         i = self.buf.find(b"\x00", self.pos, self.end)
@@ -769,9 +629,439 @@ class _Reader:
 
     def take(self, n: int, what: str) -> bytes:
         self.need(n, what)
-        out = self.buf[self.pos : self.pos + n]
         self.pos += n
+        return self.buf[self.pos - n : self.pos]
+
+
+Version: TypeAlias = tuple[int, ...]
+_Row: TypeAlias = Callable[[tuple[Any, ...]], Any]
+
+
+class _Fixed:
+    """A struct: one value (``"<i"``), a flat tuple (``"<3f"``) or, with ``nest``, a tuple of
+    ``nest``-tuples (``"<12f"``, nest 3: four corners)."""
+
+    def __init__(self, fmt: str, nest: int = 0) -> None:
+        self.st = struct.Struct(fmt)
+        self.n = len(self.st.unpack(bytes(self.st.size)))
+        self.nest = nest or (0 if self.n == 1 else 1)
+
+    def min_bytes(self, v: Version) -> int:
+        return self.st.size
+
+    def value(self, vals: tuple[Any, ...]) -> Any:
+        if self.nest == 0:
+            return vals[0]
+        if self.nest == 1:
+            return vals
+        return tuple(vals[i : i + self.nest] for i in range(0, len(vals), self.nest))
+
+    def getter(self, i: int) -> _Row:
+        """This field's value out of a run of fields where it starts at item ``i``."""
+        if self.nest == 0:
+            return operator.itemgetter(i)
+        if self.nest == 1:
+            return operator.itemgetter(slice(i, i + self.n))
+        return lambda vals: self.value(vals[i : i + self.n])
+
+    def row(self, v: Version) -> tuple[struct.Struct, _Row] | None:
+        return self.st, self.getter(0)
+
+    def read(self, r: _Reader, v: Version, what: str) -> Any:
+        return self.value(r.unpack(self.st, what))
+
+    def write(self, x: Any, v: Version) -> bytes:
+        if self.nest == 0:
+            return self.st.pack(x)
+        return self.st.pack(*(x if self.nest == 1 else (c for t in x for c in t)))
+
+
+class _CStr:
+    """A NUL-terminated UTF-8 string."""
+
+    def min_bytes(self, v: Version) -> int:
+        return 1
+
+    def row(self, v: Version) -> None:
+        return None
+
+    def read(self, r: _Reader, v: Version, what: str) -> str:
+        return r.cstr(what)
+
+    def write(self, x: str, v: Version) -> bytes:
+        return _cstr(x)
+
+
+_Codec: TypeAlias = "_Fixed | _CStr | _List | _Columns | _Record"
+
+
+def _items(r: _Reader, v: Version, codec: _Codec, n: int, what: str) -> tuple[Any, ...]:
+    """``n`` items of ``codec``: in one ``iter_unpack`` where the item has a fixed size."""
+    if n == 0:
+        return ()
+    row = codec.row(v)
+    if row is None:
+        return tuple(codec.read(r, v, what) for _ in range(n))
+    st, make = row
+    return tuple(map(make, r.array(st, n, what)))
+
+
+class _List:
+    """An i32 count, then the items. A frame section (``section``) also has, from NatNet 4.1,
+    an i32 byte size after the count, which must agree with what the items take."""
+
+    def __init__(self, item: _Codec, what: str, section: bool = False) -> None:
+        self.item, self.what, self.section = item, what, section
+
+    def min_bytes(self, v: Version) -> int:
+        return 8 if self.section and v >= (4, 1) else 4
+
+    def row(self, v: Version) -> None:
+        return None
+
+    def read(self, r: _Reader, v: Version, what: str = "") -> tuple[Any, ...]:
+        item_min = self.item.min_bytes(v)
+        if not (self.section and v >= (4, 1)):
+            return _items(r, v, self.item, r.count(item_min, self.what), self.what)
+        n = r.i32(f"{self.what} count")
+        size = r.i32(f"{self.what} section size")
+        if n < 0 or size < 0:
+            raise r.fail(f"negative {self.what} count {n} or section size {size}")
+        if size > r.end - r.pos:
+            raise r.fail(f"{self.what} section size {size} exceeds the {r.end - r.pos} bytes left")
+        if n * item_min > size:
+            raise r.fail(f"{self.what} count {n} does not fit the section's {size} bytes")
+        end = r.pos + size
+        out = _items(r, v, self.item, n, self.what)
+        if r.pos != end:
+            raise r.fail(f"{self.what} section size disagrees with its contents (ends at {end})")
         return out
+
+    def write(self, items: Sequence[Any], v: Version) -> bytes:
+        body = b"".join(self.item.write(x, v) for x in items)
+        size = _I32.pack(len(body)) if self.section and v >= (4, 1) else b""
+        return _I32.pack(len(items)) + size + body
+
+
+class _F(NamedTuple):
+    """A field of a record: its attribute, its coding, the versions that carry it."""
+
+    name: str
+    codec: _Codec
+    since: Version = (0,)
+    until: Version = (256,)
+
+
+def _f(name: str, codec: str | _Codec, since: Version = (0,), until: Version = (256,)) -> _F:
+    return _F(name, _Fixed(codec) if isinstance(codec, str) else codec, since, until)
+
+
+class _Columns:
+    """An i32 count, then one array per field (all the first fields, then all the second...),
+    zipped into ``cls`` records: how NatNet lays out the markers of a rigid body."""
+
+    def __init__(self, cls: type, what: str, *fields: _F) -> None:
+        self.cls, self.what, self.fields = cls, what, fields
+
+    def min_bytes(self, v: Version) -> int:
+        return 4
+
+    def row(self, v: Version) -> None:
+        return None
+
+    def read(self, r: _Reader, v: Version, what: str = "") -> tuple[Any, ...]:
+        fields = [f for f in self.fields if f.since <= v < f.until]
+        n = r.count(sum(f.codec.min_bytes(v) for f in fields), self.what)
+        columns = [_items(r, v, f.codec, n, f"{self.what} {f.name}") for f in fields]
+        names = [f.name for f in fields]
+        return tuple(
+            self.cls(**dict(zip(names, row, strict=True))) for row in zip(*columns, strict=True)
+        )
+
+    def write(self, items: Sequence[Any], v: Version) -> bytes:
+        fields = [f for f in self.fields if f.since <= v < f.until]
+        columns = (f.codec.write(getattr(x, f.name), v) for f in fields for x in items)
+        return _I32.pack(len(items)) + b"".join(columns)
+
+
+class _Record:
+    """Fields one after the other, into ``cls``. Runs of fixed-size fields are read with one
+    struct (compiled per version), and a record of fixed-size fields only is read in bulk."""
+
+    def __init__(self, cls: type, what: str, *fields: _F) -> None:
+        self.cls, self.what, self.fields = cls, what, fields
+        self._plans: dict[Version, list[tuple[struct.Struct | None, Any]]] = {}
+        self._rows: dict[Version, tuple[struct.Struct, _Row] | None] = {}
+        self._min_bytes: dict[Version, int] = {}
+
+    def _plan(self, v: Version) -> list[tuple[struct.Struct | None, Any]]:
+        """Steps: (struct, [(name, getter)]) for a run of fixed-size fields,
+        (None, field) for any other field."""
+        if v in self._plans:
+            return self._plans[v]
+        plan: list[tuple[struct.Struct | None, Any]] = []
+        run: list[tuple[str, _Row]] = []
+        items = 0
+        fmt = "<"
+        for f in self.fields:
+            if not f.since <= v < f.until:
+                continue
+            if isinstance(f.codec, _Fixed):
+                run.append((f.name, f.codec.getter(items)))
+                items += f.codec.n
+                fmt += f.codec.st.format.lstrip("<")
+                continue
+            if run:
+                plan.append((struct.Struct(fmt), run))
+            run, fmt, items = [], "<", 0
+            plan.append((None, f))
+        if run:
+            plan.append((struct.Struct(fmt), run))
+        if len(plan) == 1 and plan[0][0] is not None:  # read in bulk, built positionally
+            names = [name for name, _ in plan[0][1]]
+            assert names == [f.name for f in dataclasses.fields(self.cls)][: len(names)]
+        self._plans[v] = plan
+        return plan
+
+    def min_bytes(self, v: Version) -> int:
+        if v not in self._min_bytes:
+            active = (f for f in self.fields if f.since <= v < f.until)
+            self._min_bytes[v] = sum(f.codec.min_bytes(v) for f in active)
+        return self._min_bytes[v]
+
+    def row(self, v: Version) -> tuple[struct.Struct, _Row] | None:
+        if v not in self._rows:
+            plan, cls = self._plan(v), self.cls
+            st, run = plan[0] if len(plan) == 1 else (None, [])
+            getters = [get for _, get in run]
+            self._rows[v] = (
+                None if st is None else (st, lambda vals: cls(*[g(vals) for g in getters]))
+            )
+        return self._rows[v]
+
+    def read(self, r: _Reader, v: Version, what: str = "") -> Any:
+        kw: dict[str, Any] = {}
+        for st, step in self._plan(v):
+            if st is None:
+                kw[step.name] = step.codec.read(r, v, f"{self.what} {step.name}")
+            else:
+                vals = r.unpack(st, self.what)
+                for name, get in step:
+                    kw[name] = get(vals)
+        return self.cls(**kw)
+
+    def write(self, x: Any, v: Version) -> bytes:
+        out = []
+        for f in self.fields:
+            if f.since <= v < f.until:
+                value = getattr(x, f.name)
+                try:
+                    out.append(f.codec.write(value, v))
+                except struct.error as e:
+                    raise ValueError(
+                        f"the {self.what}'s {f.name} cannot be written for NatNet "
+                        f"{'.'.join(map(str, v))}: {e} (got {value!r:.80})"
+                    ) from None
+        return b"".join(out)
+
+
+_CSTR = _CStr()
+_VEC3 = _Fixed("<3f")
+
+_RIGID_BODY = _Record(
+    RigidBodyData,
+    "rigid body",
+    _f("id", "<i"),
+    _f("position_m", "<3f"),
+    _f("orientation", "<4f"),
+    _f(
+        "markers",
+        _Columns(
+            RigidBodyMarker,
+            "rigid body marker",
+            _f("position_m", _VEC3),
+            _f("id", "<i"),
+            _f("size_m", "<f"),
+        ),
+        until=(3, 0),
+    ),
+    _f("mean_error_m", "<f"),
+    _f("params", "<H", since=(2, 6)),  # before 2.6: none, the body counts as tracked
+)
+_LABELED_MARKER = _Record(
+    LabeledMarker,
+    "labeled marker",
+    _f("id", "<i"),
+    _f("position_m", "<3f"),
+    _f("size_m", "<f"),
+    _f("params", "<H", since=(2, 6)),
+    _f("residual", "<f", since=(3, 0)),
+)
+
+
+def _channel_data(what: str) -> _List:
+    """Force plates and devices: per device its id, then per channel the frame's samples."""
+    channels = _List(_List(_Fixed("<f"), f"{what} sample"), f"{what} channel")
+    return _List(_Record(ChannelData, what, _f("id", "<i"), _f("channels", channels)), what, True)
+
+
+_FRAME = _Record(
+    FrameOfData,
+    "frame",
+    _f("frame_number", "<I"),
+    _f(
+        "marker_sets",
+        _List(
+            _Record(
+                MarkerSetData,
+                "marker set",
+                _f("name", _CSTR),
+                _f("positions_m", _List(_VEC3, "marker set marker")),
+            ),
+            "marker set",
+            section=True,
+        ),
+    ),
+    _f("other_markers", _List(_VEC3, "other marker", section=True)),
+    _f("rigid_bodies", _List(_RIGID_BODY, "rigid body", section=True)),
+    _f(
+        "skeletons",
+        _List(
+            _Record(
+                SkeletonData,
+                "skeleton",
+                _f("id", "<i"),
+                _f("rigid_bodies", _List(_RIGID_BODY, "skeleton bone")),
+            ),
+            "skeleton",
+            section=True,
+        ),
+        since=(2, 1),
+    ),
+    _f(
+        "assets",
+        _List(
+            _Record(
+                AssetData,
+                "asset",
+                _f("id", "<i"),
+                _f("rigid_bodies", _List(_RIGID_BODY, "asset rigid body")),
+                _f("markers", _List(_LABELED_MARKER, "asset marker")),
+            ),
+            "asset",
+            section=True,
+        ),
+        since=(4, 1),
+    ),
+    _f("labeled_markers", _List(_LABELED_MARKER, "labeled marker", section=True), since=(2, 3)),
+    _f("force_plates", _channel_data("force plate"), since=(2, 9)),
+    _f("devices", _channel_data("device"), since=(2, 11)),
+    _f("latency", "<f", until=(3, 0)),
+    _f("timecode", "<I"),
+    _f("timecode_subframe", "<I"),
+    _f("timestamp_s", "<f", since=(2, 6), until=(2, 7)),
+    _f("timestamp_s", "<d", since=(2, 7)),
+    _f("mid_exposure_ticks", "<Q", since=(3, 0)),
+    _f("camera_data_received_ticks", "<Q", since=(3, 0)),
+    _f("transmit_ticks", "<Q", since=(3, 0)),
+    _f("precision_timestamp_s", "<I", since=(4, 1)),
+    _f("precision_timestamp_frac", "<I", since=(4, 1)),
+    _f("params", "<H", since=(2, 6)),
+)  # then an i32 end-of-data tag (0)
+
+_RB_DESCRIPTION = _Record(
+    RigidBodyDescription,
+    "rigid body",
+    _f("name", _CSTR),
+    _f("id", "<i"),
+    _f("parent_id", "<i"),
+    _f("offset_m", "<3f"),
+    _f(
+        "markers",
+        _Columns(
+            RigidBodyMarkerDescription,
+            "rigid body marker",
+            _f("offset_m", _VEC3),
+            _f("active_label", "<i"),
+            _f("name", _CSTR, since=(4, 0)),
+        ),
+        since=(3, 0),
+    ),
+)
+_DESCRIPTIONS: dict[int, _Record] = {
+    DescriptionType.MARKER_SET: _Record(
+        MarkerSetDescription,
+        "marker set",
+        _f("name", _CSTR),
+        _f("marker_names", _List(_CSTR, "marker name")),
+    ),
+    DescriptionType.RIGID_BODY: _RB_DESCRIPTION,
+    DescriptionType.SKELETON: _Record(
+        SkeletonDescription,
+        "skeleton",
+        _f("name", _CSTR),
+        _f("id", "<i"),
+        _f("rigid_bodies", _List(_RB_DESCRIPTION, "skeleton bone")),
+    ),
+    DescriptionType.FORCE_PLATE: _Record(
+        ForcePlateDescription,
+        "force plate",
+        _f("id", "<i"),
+        _f("serial", _CSTR),
+        _f("width", "<f"),
+        _f("length", "<f"),
+        _f("origin", "<3f"),
+        _f("calibration", "<144f"),  # 12×12, row by row
+        _f("corners", _Fixed("<12f", nest=3)),
+        _f("plate_type", "<i"),
+        _f("channel_data_type", "<i"),
+        _f("channel_names", _List(_CSTR, "force plate channel")),
+    ),
+    DescriptionType.DEVICE: _Record(
+        DeviceDescription,
+        "device",
+        _f("id", "<i"),
+        _f("name", _CSTR),
+        _f("serial", _CSTR),
+        _f("device_type", "<i"),
+        _f("channel_data_type", "<i"),
+        _f("channel_names", _List(_CSTR, "device channel")),
+    ),
+    DescriptionType.CAMERA: _Record(
+        CameraDescription,
+        "camera",
+        _f("name", _CSTR),
+        _f("position_m", "<3f"),
+        _f("orientation", "<4f"),
+    ),
+    DescriptionType.ASSET: _Record(
+        AssetDescription,
+        "asset",
+        _f("name", _CSTR),
+        _f("asset_type", "<i"),
+        _f("id", "<i"),
+        _f("rigid_bodies", _List(_RB_DESCRIPTION, "asset rigid body")),
+        _f(
+            "markers",
+            _List(
+                _Record(
+                    MarkerDescription,
+                    "asset marker",
+                    _f("name", _CSTR),
+                    _f("id", "<i"),
+                    _f("position_m", "<3f"),
+                    _f("size_m", "<f"),
+                    _f("params", "<H"),
+                ),
+                "asset marker",
+            ),
+        ),
+    ),
+}
+_DESCRIPTION_TYPES = {layout.cls: dtype for dtype, layout in _DESCRIPTIONS.items()}
+
+
+# --- reading -----------------------------------------------------------------------------------
 
 
 def split_packet(data: bytes | bytearray | memoryview) -> tuple[int, bytes]:
@@ -808,21 +1098,8 @@ def decode_packet(
         return parse_frame(payload, _need_version(version, mid))
     if mid is MessageId.MODELDEF:
         return parse_modeldef(payload, _need_version(version, mid))
-    if mid is MessageId.SERVERINFO:
-        return parse_server_info(payload)
-    if mid in (MessageId.CONNECT, MessageId.DISCOVERY):
-        return parse_connect(payload, discovery=mid is MessageId.DISCOVERY)
-    if mid is MessageId.REQUEST:
-        return parse_request(payload)
-    if mid is MessageId.RESPONSE:
-        return Response(payload)
-    if mid is MessageId.MESSAGESTRING:
-        return MessageString(payload.split(b"\x00", 1)[0].decode("utf-8", "replace"))
-    if mid is MessageId.ECHOREQUEST:
-        return parse_echo_request(payload)
-    if mid is MessageId.ECHORESPONSE:
-        return parse_echo_response(payload)
-    return Empty(mid)
+    parse = _PARSERS.get(mid)
+    return Empty(mid) if parse is None else parse(payload)
 
 
 def _need_version(version: NatNetVersion | None, mid: MessageId) -> NatNetVersion:
@@ -832,11 +1109,12 @@ def _need_version(version: NatNetVersion | None, mid: MessageId) -> NatNetVersio
 
 
 def _check_version(version: NatNetVersion) -> None:
-    if version < _V2_0:
+    if version < (2, 0):
         raise NatNetDecodeError(f"NatNet {version} is not supported (2.0 or newer only)")
 
 
-def _fixed_name(raw: bytes) -> str:
+def _text(raw: bytes) -> str:
+    """A string field up to its first NUL."""
     return raw.split(b"\x00", 1)[0].decode("utf-8", "replace")
 
 
@@ -844,22 +1122,17 @@ def parse_connect(payload: bytes, discovery: bool = False) -> Connect:
     """CONNECT/DISCOVERY payload: 256-byte name, app version, NatNet version, then optionally
     (NatNet 4) a subscribed-only flag and a requested bitstream version. Shorter payloads
     (old clients send "Ping" or nothing) give what they carry."""
-    name = _fixed_name(payload[:NAME_FIELD_BYTES])
+    name = _text(payload[:NAME_FIELD_BYTES])
     if len(payload) < NAME_FIELD_BYTES + 8:
         return Connect(app_name=name, discovery=discovery)
     v = _VERSIONS.unpack_from(payload, NAME_FIELD_BYTES)
-    subscribed: bool | None = None
-    requested: NatNetVersion | None = None
-    opt = NAME_FIELD_BYTES + 8
-    if len(payload) >= opt + 5:
-        subscribed = bool(payload[opt])
-        requested = NatNetVersion(*payload[opt + 1 : opt + 5])
+    opt = payload[NAME_FIELD_BYTES + 8 : NAME_FIELD_BYTES + 13]
     return Connect(
         app_name=name,
         app_version=NatNetVersion(*v[:4]),
         natnet_version=NatNetVersion(*v[4:]),
-        subscribed_only=subscribed,
-        requested_version=requested,
+        subscribed_only=bool(opt[0]) if len(opt) == 5 else None,
+        requested_version=NatNetVersion(*opt[1:]) if len(opt) == 5 else None,
         discovery=discovery,
     )
 
@@ -871,354 +1144,96 @@ def parse_server_info(payload: bytes) -> ServerInfo:
         raise NatNetDecodeError(
             f"truncated SERVERINFO: needs {NAME_FIELD_BYTES + 8} bytes, got {len(payload)}"
         )
-    name = _fixed_name(payload[:NAME_FIELD_BYTES])
+    name = _text(payload[:NAME_FIELD_BYTES])
     v = _VERSIONS.unpack_from(payload, NAME_FIELD_BYTES)
     app_version, natnet_version = NatNetVersion(*v[:4]), NatNetVersion(*v[4:])
     extra = NAME_FIELD_BYTES + 8
     if len(payload) < extra + _SERVERINFO_V3.size:
-        if natnet_version >= _V3_0 and len(payload) > extra:
+        if natnet_version >= (3, 0) and len(payload) > extra:
             raise NatNetDecodeError(
                 f"truncated SERVERINFO for NatNet {natnet_version}: {len(payload)} bytes"
             )
         return ServerInfo(name, app_version, natnet_version)
     clock_hz, port, flag, group = _SERVERINFO_V3.unpack_from(payload, extra)
     return ServerInfo(
-        name,
-        app_version,
-        natnet_version,
-        clock_hz=int(clock_hz),
-        data_port=int(port),
-        multicast=bool(flag),
-        multicast_group=socket.inet_ntoa(group),
+        name, app_version, natnet_version, clock_hz, port, bool(flag), socket.inet_ntoa(group)
     )
 
 
 def parse_request(payload: bytes) -> Request:
     """REQUEST payload: a command string up to its NUL."""
-    return Request(payload.split(b"\x00", 1)[0].decode("utf-8", "replace"))
+    return Request(_text(payload))
 
 
 def parse_echo_request(payload: bytes) -> EchoRequest:
     if len(payload) < 8:
         raise NatNetDecodeError(f"ECHOREQUEST carries 8 bytes, got {len(payload)}")
-    return EchoRequest(int(_U64.unpack_from(payload)[0]))
+    return EchoRequest(_U64.unpack_from(payload)[0])
 
 
 def parse_echo_response(payload: bytes) -> EchoResponse:
     if len(payload) < 16:
         raise NatNetDecodeError(f"ECHORESPONSE carries 16 bytes, got {len(payload)}")
-    client, server = _ECHO_RESPONSE.unpack_from(payload)
-    return EchoResponse(int(client), int(server))
+    return EchoResponse(*_ECHO_RESPONSE.unpack_from(payload))
 
 
-# --- FRAMEOFDATA parsing -----------------------------------------------------------------------
+_PARSERS: dict[MessageId, Callable[[bytes], Message]] = {
+    MessageId.SERVERINFO: parse_server_info,
+    MessageId.CONNECT: parse_connect,
+    MessageId.DISCOVERY: lambda payload: parse_connect(payload, discovery=True),
+    MessageId.REQUEST: parse_request,
+    MessageId.RESPONSE: Response,
+    MessageId.MESSAGESTRING: lambda payload: MessageString(_text(payload)),
+    MessageId.ECHOREQUEST: parse_echo_request,
+    MessageId.ECHORESPONSE: parse_echo_response,
+}
 
 
 def parse_frame(payload: bytes, version: NatNetVersion) -> FrameOfData:
     """Decode a FRAMEOFDATA payload laid out for NatNet ``version``."""
     _check_version(version)
     r = _Reader(bytes(payload))
-    sized = version >= _V4_1
-    frame_number = int(r.unpack(_U32, "frame number")[0])
-
-    # marker sets: name, count, xyz each
-    n, end = _section(r, 5, "marker set", sized)
-    marker_sets = []
-    for _ in range(n):
-        name = r.cstr("marker set name")
-        m = r.count(12, "marker set marker")
-        marker_sets.append(MarkerSetData(name, tuple(r.array(_VEC3, m, "marker positions"))))
-    _section_end(r, end, "marker set")
-
-    # legacy "other" (unlabeled) markers
-    n, end = _section(r, 12, "other marker", sized)
-    other = tuple(r.array(_VEC3, n, "other markers"))
-    _section_end(r, end, "other marker")
-
-    n, end = _section(r, _rb_min_bytes(version), "rigid body", sized)
-    bodies = _rigid_bodies(r, n, version)
-    _section_end(r, end, "rigid body")
-
-    skeletons: list[SkeletonData] = []
-    if version >= _V2_1:
-        n, end = _section(r, 8, "skeleton", sized)
-        for _ in range(n):
-            sk_id = r.i32("skeleton id")
-            nb = r.count(_rb_min_bytes(version), "skeleton bone")
-            skeletons.append(SkeletonData(sk_id, _rigid_bodies(r, nb, version)))
-        _section_end(r, end, "skeleton")
-
-    assets: list[AssetData] = []
-    if version >= _V4_1:
-        n, end = _section(r, 8, "asset", sized)
-        for _ in range(n):
-            a_id = r.i32("asset id")
-            nb = r.count(_RB_V3.size, "asset rigid body")
-            a_bodies = tuple(
-                RigidBodyData(i, (x, y, z), (qx, qy, qz, qw), err, params)
-                for i, x, y, z, qx, qy, qz, qw, err, params in r.array(_RB_V3, nb, "asset body")
-            )
-            nm = r.count(_LM_V3.size, "asset marker")
-            a_markers = tuple(
-                LabeledMarker(i, (x, y, z), size, params, res)
-                for i, x, y, z, size, params, res in r.array(_LM_V3, nm, "asset markers")
-            )
-            assets.append(AssetData(a_id, a_bodies, a_markers))
-        _section_end(r, end, "asset")
-
-    labeled: tuple[LabeledMarker, ...] = ()
-    if version >= _V2_3:
-        st = _LM_V3 if version >= _V3_0 else _LM_V26 if version >= _V2_6 else _LM_V23
-        n, end = _section(r, st.size, "labeled marker", sized)
-        rows = r.array(st, n, "labeled markers")
-        if st is _LM_V3:
-            labeled = tuple(
-                LabeledMarker(i, (x, y, z), size, params, res)
-                for i, x, y, z, size, params, res in rows
-            )
-        elif st is _LM_V26:
-            labeled = tuple(
-                LabeledMarker(i, (x, y, z), size, params) for i, x, y, z, size, params in rows
-            )
-        else:
-            labeled = tuple(LabeledMarker(i, (x, y, z), size) for i, x, y, z, size in rows)
-        _section_end(r, end, "labeled marker")
-
-    force_plates: tuple[ChannelData, ...] = ()
-    if version >= _V2_9:
-        force_plates = _channel_section(r, "force plate", sized)
-    devices: tuple[ChannelData, ...] = ()
-    if version >= _V2_11:
-        devices = _channel_section(r, "device", sized)
-
-    latency = 0.0
-    if version < _V3_0:
-        latency = float(r.unpack(_F32, "latency")[0])
-    timecode, subframe = r.unpack(_TIMECODE, "timecode")
-    timestamp: float | None = None  # no timestamp field before 2.6
-    if version >= _V2_6:
-        timestamp = float(r.unpack(_timestamp_layout(version), "timestamp")[0])
-    mid = rx = tx = 0
-    if version >= _V3_0:
-        mid, rx, tx = r.unpack(_TICKS, "high-resolution timestamps")
-    ptp_s = ptp_frac = 0
-    if version >= _V4_1:
-        ptp_s, ptp_frac = r.unpack(_TIMECODE, "precision timestamp")
-    params = 0
-    if version >= _V2_6:
-        params = int(r.unpack(_U16, "frame params")[0])
+    frame: FrameOfData = _FRAME.read(r, version)
     r.need(4, "end-of-data tag")
     r.pos += 4
     if r.pos != r.end:
         raise r.fail(
             f"{r.end - r.pos} bytes after the end-of-data tag: not a NatNet {version} frame"
         )
-    return FrameOfData(
-        frame_number=frame_number,
-        marker_sets=tuple(marker_sets),
-        other_markers=other,
-        rigid_bodies=bodies,
-        skeletons=tuple(skeletons),
-        assets=tuple(assets),
-        labeled_markers=labeled,
-        force_plates=force_plates,
-        devices=devices,
-        latency=latency,
-        timecode=int(timecode),
-        timecode_subframe=int(subframe),
-        timestamp_s=timestamp,
-        mid_exposure_ticks=int(mid),
-        camera_data_received_ticks=int(rx),
-        transmit_ticks=int(tx),
-        precision_timestamp_s=int(ptp_s),
-        precision_timestamp_frac=int(ptp_frac),
-        params=params,
-    )
-
-
-def _timestamp_layout(version: NatNetVersion) -> struct.Struct:
-    """The frame timestamp's layout (2.6+): f32 in 2.6, f64 from 2.7."""
-    return _F64 if version >= _V2_7 else _F32
-
-
-def _section(r: _Reader, item_min_bytes: int, what: str, sized: bool) -> tuple[int, int | None]:
-    """A section's count and (NatNet 4.1+) the offset where its byte size says it ends."""
-    if not sized:
-        return r.count(item_min_bytes, what), None
-    n = r.i32(f"{what} count")
-    size = r.i32(f"{what} section size")
-    if n < 0 or size < 0:
-        raise r.fail(f"negative {what} count {n} or section size {size}")
-    if size > r.end - r.pos:
-        raise r.fail(f"{what} section size {size} exceeds the {r.end - r.pos} bytes left")
-    if n * item_min_bytes > size:
-        raise r.fail(f"{what} count {n} does not fit the section's {size} bytes")
-    return n, r.pos + size
-
-
-def _section_end(r: _Reader, end: int | None, what: str) -> None:
-    if end is not None and r.pos != end:
-        raise r.fail(f"{what} section size disagrees with its contents (ends at {end})")
-
-
-def _rb_min_bytes(version: NatNetVersion) -> int:
-    if version >= _V3_0:
-        return _RB_V3.size
-    # pose + marker count + mean error (+ params from 2.6)
-    return _RB_POSE.size + 4 + 4 + (2 if version >= _V2_6 else 0)
-
-
-def _rigid_bodies(r: _Reader, n: int, version: NatNetVersion) -> tuple[RigidBodyData, ...]:
-    if version >= _V3_0:
-        return tuple(
-            RigidBodyData(i, (x, y, z), (qx, qy, qz, qw), err, params)
-            for i, x, y, z, qx, qy, qz, qw, err, params in r.array(_RB_V3, n, "rigid bodies")
-        )
-    out = []
-    for _ in range(n):
-        i, x, y, z, qx, qy, qz, qw = r.unpack(_RB_POSE, "rigid body pose")
-        m = r.count(20, "rigid body marker")  # xyz + id + size per marker
-        positions = r.array(_VEC3, m, "rigid body marker positions")
-        ids = r.array(_I32, m, "rigid body marker ids")
-        sizes = r.array(_F32, m, "rigid body marker sizes")
-        markers = tuple(
-            RigidBodyMarker(p, mid[0], s[0])
-            for p, mid, s in zip(positions, ids, sizes, strict=True)
-        )
-        if version >= _V2_6:
-            err, params = r.unpack(_F_H, "rigid body error and params")
-        else:
-            err, params = r.unpack(_F32, "rigid body error")[0], TRACKING_VALID
-        out.append(RigidBodyData(i, (x, y, z), (qx, qy, qz, qw), err, int(params), markers))
-    return tuple(out)
-
-
-def _channel_section(r: _Reader, what: str, sized: bool) -> tuple[ChannelData, ...]:
-    n, end = _section(r, 8, what, sized)
-    out = []
-    for _ in range(n):
-        dev_id = r.i32(f"{what} id")
-        nch = r.count(4, f"{what} channel")
-        channels = []
-        for _ in range(nch):
-            nf = r.count(4, f"{what} sample")
-            channels.append(tuple(v[0] for v in r.array(_F32, nf, f"{what} samples")))
-        out.append(ChannelData(dev_id, tuple(channels)))
-    _section_end(r, end, what)
-    return tuple(out)
-
-
-# --- MODELDEF parsing --------------------------------------------------------------------------
+    if version < (2, 6):  # no timestamp field before 2.6
+        frame = replace(frame, timestamp_s=None)
+    return frame
 
 
 def parse_modeldef(payload: bytes, version: NatNetVersion) -> ModelDef:
     """Decode a MODELDEF payload (the data descriptions) laid out for NatNet ``version``."""
     _check_version(version)
     r = _Reader(bytes(payload))
-    sized = version >= _V4_1
+    sized = version >= (4, 1)
     n = r.count(8 if sized else 5, "data description")
     out: list[Description] = []
     for _ in range(n):
         dtype = r.i32("description type")
-        if sized:
-            size = r.i32("description size")
-            if size < 0 or size > r.end - r.pos:
-                raise r.fail(f"description size {size} exceeds the {r.end - r.pos} bytes left")
-            start, end = r.pos, r.pos + size
-            if dtype not in _DESCRIPTION_TYPES:
-                out.append(UnknownDescription(dtype, r.take(size, "description")))
-                continue
-            sub = _Reader(r.buf, start, end)
-            out.append(_description(sub, dtype, version))
-            if sub.pos != end and version <= _V4_1:
-                raise sub.fail(f"description of type {dtype} is shorter than its size {size}")
-            r.pos = end
-        else:
-            if dtype not in _DESCRIPTION_TYPES:
+        layout = _DESCRIPTIONS.get(dtype)
+        if not sized:
+            if layout is None:
                 raise r.fail(f"unknown data description type {dtype}")
-            out.append(_description(r, dtype, version))
+            out.append(layout.read(r, version))
+            continue
+        size = r.i32("description size")
+        if size < 0 or size > r.end - r.pos:
+            raise r.fail(f"description size {size} exceeds the {r.end - r.pos} bytes left")
+        if layout is None:
+            out.append(UnknownDescription(dtype, r.take(size, "description")))
+            continue
+        sub = _Reader(r.buf, r.pos, r.pos + size)
+        out.append(layout.read(sub, version))
+        if sub.pos != sub.end and version <= (4, 1):
+            raise sub.fail(f"description of type {dtype} is shorter than its size {size}")
+        r.pos = sub.end
     if r.pos != r.end:
         raise r.fail(f"{r.end - r.pos} bytes after the last data description")
     return ModelDef(tuple(out))
-
-
-_DESCRIPTION_TYPES = frozenset(int(t) for t in DescriptionType)
-
-
-def _description(r: _Reader, dtype: int, version: NatNetVersion) -> Description:
-    if dtype == DescriptionType.MARKER_SET:
-        name = r.cstr("marker set name")
-        m = r.count(1, "marker name")
-        return MarkerSetDescription(name, tuple(r.cstr("marker name") for _ in range(m)))
-    if dtype == DescriptionType.RIGID_BODY:
-        return _rigid_body_description(r, version)
-    if dtype == DescriptionType.SKELETON:
-        name = r.cstr("skeleton name")
-        sk_id = r.i32("skeleton id")
-        nb = r.count(21, "skeleton bone")
-        bones = tuple(_rigid_body_description(r, version) for _ in range(nb))
-        return SkeletonDescription(name, sk_id, bones)
-    if dtype == DescriptionType.FORCE_PLATE:
-        fp_id = r.i32("force plate id")
-        serial = r.cstr("force plate serial")
-        width, length = r.unpack(_FF, "force plate size")
-        origin = r.unpack(_VEC3, "force plate origin")
-        cal = r.unpack(_FP_CAL, "force plate calibration")
-        c = r.unpack(_FP_CORNERS, "force plate corners")
-        plate_type, data_type = r.unpack(_II, "force plate types")
-        nch = r.count(1, "force plate channel")
-        names = tuple(r.cstr("channel name") for _ in range(nch))
-        corners = (c[0:3], c[3:6], c[6:9], c[9:12])
-        return ForcePlateDescription(
-            fp_id, serial, width, length, origin, cal, corners, plate_type, data_type, names
-        )
-    if dtype == DescriptionType.DEVICE:
-        dev_id = r.i32("device id")
-        name = r.cstr("device name")
-        serial = r.cstr("device serial")
-        dev_type, data_type = r.unpack(_II, "device types")
-        nch = r.count(1, "device channel")
-        names = tuple(r.cstr("channel name") for _ in range(nch))
-        return DeviceDescription(dev_id, name, serial, dev_type, data_type, names)
-    if dtype == DescriptionType.CAMERA:
-        name = r.cstr("camera name")
-        pos = r.unpack(_VEC3, "camera position")
-        quat = r.unpack(_QUAT, "camera orientation")
-        return CameraDescription(name, pos, quat)
-    # DescriptionType.ASSET
-    name = r.cstr("asset name")
-    asset_type, asset_id = r.unpack(_II, "asset type and id")
-    nb = r.count(21, "asset rigid body")
-    bodies = tuple(_rigid_body_description(r, version) for _ in range(nb))
-    nm = r.count(23, "asset marker")
-    markers = []
-    for _ in range(nm):
-        m_name = r.cstr("marker name")
-        m_id = r.i32("marker id")
-        m_pos = r.unpack(_VEC3, "marker position")
-        m_size, m_params = r.unpack(_F_H, "marker size and params")
-        markers.append(MarkerDescription(m_name, m_id, m_pos, m_size, m_params))
-    return AssetDescription(name, asset_type, asset_id, bodies, tuple(markers))
-
-
-def _rigid_body_description(r: _Reader, version: NatNetVersion) -> RigidBodyDescription:
-    name = r.cstr("rigid body name")
-    rb_id, parent = r.unpack(_II, "rigid body id and parent")
-    offset = r.unpack(_VEC3, "rigid body offset")
-    markers: tuple[RigidBodyMarkerDescription, ...] = ()
-    if version >= _V3_0:
-        m = r.count(16, "rigid body marker")
-        positions = r.array(_VEC3, m, "rigid body marker offsets")
-        labels = r.array(_I32, m, "rigid body marker labels")
-        if version >= _V4_0:
-            names = [r.cstr("rigid body marker name") for _ in range(m)]
-        else:
-            names = [""] * m
-        markers = tuple(
-            RigidBodyMarkerDescription(p, lab[0], nm)
-            for p, lab, nm in zip(positions, labels, names, strict=True)
-        )
-    return RigidBodyDescription(name, rb_id, parent, offset, markers)
 
 
 # --- building ----------------------------------------------------------------------------------
@@ -1245,32 +1260,23 @@ def _cstr(text: str) -> bytes:
     return raw + b"\x00"
 
 
-def _version_bytes(v: NatNetVersion) -> bytes:
-    return bytes(NatNetVersion(*v))
+def _hello(name: str, app_version: NatNetVersion, natnet_version: NatNetVersion) -> bytes:
+    """The start of CONNECT and SERVERINFO: the name field and the two versions."""
+    return _name_field(name) + bytes(NatNetVersion(*app_version) + NatNetVersion(*natnet_version))
 
 
 def build_connect(msg: Connect) -> bytes:
     """CONNECT (or DISCOVERY) packet."""
-    payload = (
-        _name_field(msg.app_name)
-        + _version_bytes(msg.app_version)
-        + _version_bytes(msg.natnet_version)
-    )
+    payload = _hello(msg.app_name, msg.app_version, msg.natnet_version)
     if msg.requested_version is not None or msg.subscribed_only is not None:
-        payload += bytes([bool(msg.subscribed_only)]) + _version_bytes(
-            msg.requested_version or NatNetVersion(0)
-        )
-    mid = MessageId.DISCOVERY if msg.discovery else MessageId.CONNECT
-    return build_packet(mid, payload)
+        payload += bytes([bool(msg.subscribed_only)])
+        payload += bytes(NatNetVersion(*(msg.requested_version or (0,))))
+    return build_packet(MessageId.DISCOVERY if msg.discovery else MessageId.CONNECT, payload)
 
 
 def build_server_info(info: ServerInfo) -> bytes:
     """SERVERINFO packet; the 3.0+ fields are written when ``clock_hz`` is set."""
-    payload = (
-        _name_field(info.app_name)
-        + _version_bytes(info.app_version)
-        + _version_bytes(info.natnet_version)
-    )
+    payload = _hello(info.app_name, info.app_version, info.natnet_version)
     if info.clock_hz is not None:
         payload += _SERVERINFO_V3.pack(
             info.clock_hz,
@@ -1290,10 +1296,6 @@ def build_response(response: Response) -> bytes:
     return build_packet(MessageId.RESPONSE, response.payload)
 
 
-def build_message_string(text: str) -> bytes:
-    return build_packet(MessageId.MESSAGESTRING, _cstr(text))
-
-
 def build_echo_request(client_time: int) -> bytes:
     return build_packet(MessageId.ECHOREQUEST, _U64.pack(client_time))
 
@@ -1307,36 +1309,6 @@ def build_empty(message_id: MessageId) -> bytes:
     return build_packet(message_id)
 
 
-def _sized(count: int, body: bytes, sized: bool) -> bytes:
-    if sized:
-        return _I32.pack(count) + _I32.pack(len(body)) + body
-    return _I32.pack(count) + body
-
-
-def _pack_rigid_body(b: RigidBodyData, version: NatNetVersion) -> bytes:
-    pose = (b.id, *b.position_m, *b.orientation)
-    if version >= _V3_0:
-        return _RB_V3.pack(*pose, b.mean_error_m, b.params)
-    parts = [_RB_POSE.pack(*pose), _I32.pack(len(b.markers))]
-    parts += [_VEC3.pack(*m.position_m) for m in b.markers]
-    parts += [_I32.pack(m.id) for m in b.markers]
-    parts += [_F32.pack(m.size_m) for m in b.markers]
-    if version >= _V2_6:
-        parts.append(_F_H.pack(b.mean_error_m, b.params))
-    else:
-        parts.append(_F32.pack(b.mean_error_m))
-    return b"".join(parts)
-
-
-def _pack_channels(items: tuple[ChannelData, ...], sized: bool) -> bytes:
-    parts = []
-    for d in items:
-        parts.append(_II.pack(d.id, len(d.channels)))
-        for ch in d.channels:
-            parts.append(_I32.pack(len(ch)) + struct.pack(f"<{len(ch)}f", *ch))
-    return _sized(len(items), b"".join(parts), sized)
-
-
 def build_frame(frame: FrameOfData, version: NatNetVersion) -> bytes:
     """FRAMEOFDATA packet laid out for NatNet ``version``.
 
@@ -1345,145 +1317,8 @@ def build_frame(frame: FrameOfData, version: NatNetVersion) -> bytes:
     version can carry. Raises ValueError for a 2.6+ frame whose ``timestamp_s`` is None.
     """
     _check_version(version)
-    sized = version >= _V4_1
-    out = [_U32.pack(frame.frame_number)]
-    ms = b"".join(
-        _cstr(s.name)
-        + _I32.pack(len(s.positions_m))
-        + b"".join(_VEC3.pack(*p) for p in s.positions_m)
-        for s in frame.marker_sets
-    )
-    out.append(_sized(len(frame.marker_sets), ms, sized))
-    om = b"".join(_VEC3.pack(*p) for p in frame.other_markers)
-    out.append(_sized(len(frame.other_markers), om, sized))
-    rb = b"".join(_pack_rigid_body(b, version) for b in frame.rigid_bodies)
-    out.append(_sized(len(frame.rigid_bodies), rb, sized))
-    if version >= _V2_1:
-        sk = b"".join(
-            _II.pack(s.id, len(s.rigid_bodies))
-            + b"".join(_pack_rigid_body(b, version) for b in s.rigid_bodies)
-            for s in frame.skeletons
-        )
-        out.append(_sized(len(frame.skeletons), sk, sized))
-    if version >= _V4_1:
-        parts = []
-        for a in frame.assets:
-            parts.append(_II.pack(a.id, len(a.rigid_bodies)))
-            parts += [
-                _RB_V3.pack(b.id, *b.position_m, *b.orientation, b.mean_error_m, b.params)
-                for b in a.rigid_bodies
-            ]
-            parts.append(_I32.pack(len(a.markers)))
-            parts += [
-                _LM_V3.pack(m.id, *m.position_m, m.size_m, m.params, m.residual) for m in a.markers
-            ]
-        out.append(_sized(len(frame.assets), b"".join(parts), sized))
-    if version >= _V2_3:
-        if version >= _V3_0:
-            lm = b"".join(
-                _LM_V3.pack(m.id, *m.position_m, m.size_m, m.params, m.residual)
-                for m in frame.labeled_markers
-            )
-        elif version >= _V2_6:
-            lm = b"".join(
-                _LM_V26.pack(m.id, *m.position_m, m.size_m, m.params) for m in frame.labeled_markers
-            )
-        else:
-            lm = b"".join(
-                _LM_V23.pack(m.id, *m.position_m, m.size_m) for m in frame.labeled_markers
-            )
-        out.append(_sized(len(frame.labeled_markers), lm, sized))
-    if version >= _V2_9:
-        out.append(_pack_channels(frame.force_plates, sized))
-    if version >= _V2_11:
-        out.append(_pack_channels(frame.devices, sized))
-    if version < _V3_0:
-        out.append(_F32.pack(frame.latency))
-    out.append(_TIMECODE.pack(frame.timecode, frame.timecode_subframe))
-    if version >= _V2_6:
-        if frame.timestamp_s is None:
-            raise ValueError(f"a NatNet {version} frame carries a timestamp: timestamp_s is None")
-        out.append(_timestamp_layout(version).pack(frame.timestamp_s))
-    if version >= _V3_0:
-        out.append(
-            _TICKS.pack(
-                frame.mid_exposure_ticks, frame.camera_data_received_ticks, frame.transmit_ticks
-            )
-        )
-    if version >= _V4_1:
-        out.append(_TIMECODE.pack(frame.precision_timestamp_s, frame.precision_timestamp_frac))
-    if version >= _V2_6:
-        out.append(_U16.pack(frame.params))
-    out.append(_I32.pack(0))  # end-of-data tag
-    return build_packet(MessageId.FRAMEOFDATA, b"".join(out))
-
-
-def _pack_rb_description(d: RigidBodyDescription, version: NatNetVersion) -> bytes:
-    out = [_cstr(d.name), _II.pack(d.id, d.parent_id), _VEC3.pack(*d.offset_m)]
-    if version >= _V3_0:
-        out.append(_I32.pack(len(d.markers)))
-        out += [_VEC3.pack(*m.offset_m) for m in d.markers]
-        out += [_I32.pack(m.active_label) for m in d.markers]
-        if version >= _V4_0:
-            out += [_cstr(m.name) for m in d.markers]
-    return b"".join(out)
-
-
-def _pack_description(d: Description, version: NatNetVersion) -> tuple[int, bytes]:
-    if isinstance(d, MarkerSetDescription):
-        body = _cstr(d.name) + _I32.pack(len(d.marker_names))
-        return DescriptionType.MARKER_SET, body + b"".join(_cstr(n) for n in d.marker_names)
-    if isinstance(d, RigidBodyDescription):
-        return DescriptionType.RIGID_BODY, _pack_rb_description(d, version)
-    if isinstance(d, SkeletonDescription):
-        body = _cstr(d.name) + _II.pack(d.id, len(d.rigid_bodies))
-        body += b"".join(_pack_rb_description(b, version) for b in d.rigid_bodies)
-        return DescriptionType.SKELETON, body
-    if isinstance(d, ForcePlateDescription):
-        if len(d.calibration) != 144:
-            raise ValueError("a force plate calibration matrix has 12×12 values")
-        body = b"".join(
-            [
-                _I32.pack(d.id),
-                _cstr(d.serial),
-                _FF.pack(d.width, d.length),
-                _VEC3.pack(*d.origin),
-                _FP_CAL.pack(*d.calibration),
-                _FP_CORNERS.pack(*(v for c in d.corners for v in c)),
-                _II.pack(d.plate_type, d.channel_data_type),
-                _I32.pack(len(d.channel_names)),
-                *(_cstr(n) for n in d.channel_names),
-            ]
-        )
-        return DescriptionType.FORCE_PLATE, body
-    if isinstance(d, DeviceDescription):
-        body = b"".join(
-            [
-                _I32.pack(d.id),
-                _cstr(d.name),
-                _cstr(d.serial),
-                _II.pack(d.device_type, d.channel_data_type),
-                _I32.pack(len(d.channel_names)),
-                *(_cstr(n) for n in d.channel_names),
-            ]
-        )
-        return DescriptionType.DEVICE, body
-    if isinstance(d, CameraDescription):
-        body = _cstr(d.name) + _VEC3.pack(*d.position_m) + _QUAT.pack(*d.orientation)
-        return DescriptionType.CAMERA, body
-    if isinstance(d, AssetDescription):
-        body = _cstr(d.name) + _II.pack(d.asset_type, d.id) + _I32.pack(len(d.rigid_bodies))
-        body += b"".join(_pack_rb_description(b, version) for b in d.rigid_bodies)
-        body += _I32.pack(len(d.markers))
-        body += b"".join(
-            _cstr(m.name)
-            + _I32.pack(m.id)
-            + _VEC3.pack(*m.position_m)
-            + _F_H.pack(m.size_m, m.params)
-            for m in d.markers
-        )
-        return DescriptionType.ASSET, body
-    return d.type, d.data
+    payload = _FRAME.write(frame, version) + _I32.pack(0)  # end-of-data tag
+    return build_packet(MessageId.FRAMEOFDATA, payload)
 
 
 def build_modeldef(model: ModelDef, version: NatNetVersion) -> bytes:
@@ -1492,39 +1327,41 @@ def build_modeldef(model: ModelDef, version: NatNetVersion) -> bytes:
     Unknown descriptions can only be written for 4.1+ (where a size lets readers skip them).
     """
     _check_version(version)
-    sized = version >= _V4_1
+    sized = version >= (4, 1)
     out = [_I32.pack(len(model.descriptions))]
     for d in model.descriptions:
-        dtype, body = _pack_description(d, version)
-        if isinstance(d, UnknownDescription) and not sized:
-            raise ValueError(f"an unknown description cannot be written for NatNet {version}")
-        out.append(_I32.pack(dtype))
-        if sized:
-            out.append(_I32.pack(len(body)))
-        out.append(body)
+        if isinstance(d, UnknownDescription):
+            if not sized:
+                raise ValueError(f"an unknown description cannot be written for NatNet {version}")
+            dtype, body = d.type, d.data
+        else:
+            dtype = _DESCRIPTION_TYPES[type(d)]
+            body = _DESCRIPTIONS[dtype].write(d, version)
+        out.append(_I32.pack(dtype) + (_I32.pack(len(body)) if sized else b"") + body)
     return build_packet(MessageId.MODELDEF, b"".join(out))
 
 
 def encode_packet(msg: Message, version: NatNetVersion | None = None) -> bytes:
     """Encode any message; ``version`` is needed for FrameOfData and ModelDef."""
-    if isinstance(msg, FrameOfData):
-        return build_frame(msg, _need_version(version, MessageId.FRAMEOFDATA))
-    if isinstance(msg, ModelDef):
-        return build_modeldef(msg, _need_version(version, MessageId.MODELDEF))
-    if isinstance(msg, Connect):
-        return build_connect(msg)
-    if isinstance(msg, ServerInfo):
-        return build_server_info(msg)
-    if isinstance(msg, Request):
-        return build_request(msg.command)
-    if isinstance(msg, Response):
-        return build_response(msg)
-    if isinstance(msg, MessageString):
-        return build_message_string(msg.text)
-    if isinstance(msg, EchoRequest):
-        return build_echo_request(msg.client_time)
-    if isinstance(msg, EchoResponse):
-        return build_echo_response(msg.client_time, msg.server_ticks)
+    match msg:
+        case FrameOfData():
+            return build_frame(msg, _need_version(version, MessageId.FRAMEOFDATA))
+        case ModelDef():
+            return build_modeldef(msg, _need_version(version, MessageId.MODELDEF))
+        case Connect():
+            return build_connect(msg)
+        case ServerInfo():
+            return build_server_info(msg)
+        case Request():
+            return build_request(msg.command)
+        case Response():
+            return build_response(msg)
+        case MessageString():
+            return build_packet(MessageId.MESSAGESTRING, _cstr(msg.text))
+        case EchoRequest():
+            return build_echo_request(msg.client_time)
+        case EchoResponse():
+            return build_echo_response(msg.client_time, msg.server_ticks)
     return build_empty(msg.message_id)
 
 
@@ -1565,14 +1402,12 @@ def to_mocap_frame(
             id=b.id,
             position_m=b.position_m,
             orientation=b.orientation,
-            valid=b.tracking_valid and _all_finite(*b.position_m, *b.orientation, b.mean_error_m),
+            valid=b.tracking_valid
+            and all(map(math.isfinite, (*b.position_m, *b.orientation, b.mean_error_m))),
             mean_error_m=b.mean_error_m,
             name=names.get(b.id, ""),
         )
         for b in frame.rigid_bodies
-    )
-    markers = tuple(
-        Marker(m.id, m.position_m, m.size_m, m.params, m.residual) for m in frame.labeled_markers
     )
     ts = frame.timestamp_s
     return MocapFrame(
@@ -1581,9 +1416,5 @@ def to_mocap_frame(
         latency_s=frame.latency_s(clock_hz),
         bodies=bodies,
         host_time_ns=host_time_ns,
-        markers=markers,
+        markers=frame.labeled_markers,
     )
-
-
-def _all_finite(*values: float) -> bool:
-    return all(map(math.isfinite, values))
