@@ -27,7 +27,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
-from types import TracebackType
+from typing import Self
 
 from skinlearn.frames import MocapFrame, SkinFrame
 
@@ -86,7 +86,20 @@ def clamp_duty(duty: Sequence[float], max_duty: float, n: int) -> tuple[float, .
     return tuple(out)
 
 
-class Rig(ABC):
+class Closing:
+    """``with x:`` closes ``x`` at the end of the block, whatever ended it."""
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Rig(Closing, ABC):
     """The soft-robot rig: set PWM, read skin and mocap frames, over the rig's clock.
 
     ``realtime`` is True where the rig's clock is the wall clock (the emulator, the hardware,
@@ -153,14 +166,6 @@ class Rig(ABC):
         Raises :class:`RigError` where the vent could not be sent or was not confirmed."""
         return self.set_pwm([0.0] * len(self.info.compartments))
 
-    def __enter__(self) -> Rig:
+    def __enter__(self) -> Self:
         self.connect()
         return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from skinlearn.config import bounded, check_ranges
+from skinlearn.rig.natnet.client import NatNetClientConfig
 from skinlearn.rig.natnet.packets import (
     DEFAULT_COMMAND_PORT,
     DEFAULT_DATA_PORT,
@@ -72,6 +73,18 @@ class MocapLinkConfig:
 
     def __post_init__(self) -> None:
         check_ranges(self)
+
+    def client(self, silence_timeout_s: float | None = None) -> NatNetClientConfig:
+        """The NatNet client settings of this stream (silent for ``timeout_s`` unless told)."""
+        return NatNetClientConfig(
+            server_address=self.server,
+            local_address=None if self.local == "0.0.0.0" else self.local,
+            multicast=self.multicast,
+            multicast_group=self.multicast_group,
+            command_port=self.command_port,
+            data_port=self.data_port,
+            silence_timeout_s=self.timeout_s if silence_timeout_s is None else silence_timeout_s,
+        )
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ from skinlearn.kinematics import curvature_from_poses
 from skinlearn.rig.base import RigError
 from skinlearn.rig.config import RigConfig
 from skinlearn.rig.hardware import IDENTIFY_TIMEOUT_S
-from skinlearn.rig.natnet.client import NatNetClient, NatNetClientConfig
+from skinlearn.rig.natnet.client import NatNetClient
 from skinlearn.rig.serial import link as serial_link
 from skinlearn.rig.serial.link import BoardPort, SkinLink, ValveLink
 from skinlearn.rig.serial.protocol import (
@@ -382,17 +382,7 @@ class Doctor:
     def _mocap(self) -> None:
         m = self.cfg.mocap
         try:
-            client = NatNetClient(
-                NatNetClientConfig(
-                    server_address=m.server,
-                    local_address=None if m.local == "0.0.0.0" else m.local,
-                    multicast=m.multicast,
-                    multicast_group=m.multicast_group,
-                    command_port=m.command_port,
-                    data_port=m.data_port,
-                    silence_timeout_s=max(m.timeout_s, 1.5 * self.listen_s),
-                )
-            ).connect()
+            client = NatNetClient(m.client(max(m.timeout_s, 1.5 * self.listen_s))).connect()
         except RigError as e:
             self.add(
                 "NatNet",

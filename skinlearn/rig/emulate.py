@@ -29,9 +29,10 @@ import time
 import tty
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal, get_args
+from typing import Literal, Self, get_args
 
 from skinlearn.config import ConfigError, dumps_toml
+from skinlearn.rig.base import Closing
 from skinlearn.rig.config import MocapLinkConfig, RigConfig, SkinPortConfig, ValvePortConfig
 from skinlearn.rig.natnet.packets import (
     DEFAULT_COMMAND_PORT,
@@ -202,7 +203,7 @@ class EmulatorStats:
     skin_lines_dropped: int = 0
 
 
-class EmulatedRig:
+class EmulatedRig(Closing):
     """Runs the twin in real time behind two pseudo-terminals and a NatNet server."""
 
     def __init__(self, cfg: EmulatorConfig | None = None) -> None:
@@ -277,11 +278,9 @@ class EmulatedRig:
         self.skin_pty.close()
         self.valve_pty.close()
 
-    def __enter__(self) -> EmulatedRig:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __enter__(self) -> Self:
+        self.start()
+        return self
 
     def check(self) -> None:
         """Re-raise an error of the emulator's thread."""

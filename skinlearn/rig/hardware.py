@@ -13,7 +13,7 @@ import time
 from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.rig.base import DeviceLost, Rig, RigError, RigInfo
 from skinlearn.rig.config import RigConfig
-from skinlearn.rig.natnet.client import NatNetClient, NatNetClientConfig
+from skinlearn.rig.natnet.client import NatNetClient
 from skinlearn.rig.serial.link import BoardPort, SkinLink, ValveLink
 
 IDENTIFY_TIMEOUT_S = 3.0  # opening an Arduino's port resets it; it answers after ~2 s
@@ -75,17 +75,7 @@ class HardwareRig(Rig):
             if not ident.streaming:
                 self.skin.start()
             m = cfg.mocap
-            self.mocap = NatNetClient(
-                NatNetClientConfig(
-                    server_address=m.server,
-                    local_address=None if m.local == "0.0.0.0" else m.local,
-                    multicast=m.multicast,
-                    multicast_group=m.multicast_group,
-                    command_port=m.command_port,
-                    data_port=m.data_port,
-                    silence_timeout_s=m.timeout_s,
-                )
-            ).connect()
+            self.mocap = NatNetClient(m.client()).connect()
             names = set(self.mocap.body_names.values())
             missing = [b for b in (m.base_body, m.tip_body) if b not in names]
             if missing:

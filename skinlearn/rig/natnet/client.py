@@ -36,10 +36,10 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, replace
-from types import TracebackType
+from typing import Self
 
 from skinlearn.frames import MocapFrame, unwrap_u32
-from skinlearn.rig.base import DeviceLost, RigError
+from skinlearn.rig.base import Closing, DeviceLost, RigError
 from skinlearn.rig.natnet.packets import (
     DEFAULT_COMMAND_PORT,
     DEFAULT_DATA_PORT,
@@ -143,7 +143,7 @@ class ClientStats:
     keepalives: int = 0
 
 
-class NatNetClient:
+class NatNetClient(Closing):
     """Receives a NatNet stream. Use as a context manager, or ``connect()``/``close()``.
 
     >>> with NatNetClient(NatNetClientConfig(server_address="10.0.0.5")) as c:  # doctest: +SKIP
@@ -292,16 +292,9 @@ class NatNetClient:
         self._cmd = self._data = self._wake_r = self._wake_w = None
         self._socks = []
 
-    def __enter__(self) -> NatNetClient:
-        return self.connect()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
+    def __enter__(self) -> Self:
+        self.connect()
+        return self
 
     # --- reading -------------------------------------------------------------------------------
 

@@ -27,10 +27,9 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from types import TracebackType
-from typing import BinaryIO
+from typing import BinaryIO, Self
 
-from skinlearn.rig.base import RigError
+from skinlearn.rig.base import Closing, RigError
 from skinlearn.rig.natnet.packets import (
     DEFAULT_COMMAND_PORT,
     DEFAULT_DATA_PORT,
@@ -125,7 +124,7 @@ class ServerStats:
     unicast_clients: int = 0
 
 
-class NatNetServer:
+class NatNetServer(Closing):
     """A NatNet server on UDP sockets. Use as a context manager, or ``start()``/``close()``.
 
     ``model`` is what REQUEST_MODELDEF answers (empty by default); ``request_handler`` may
@@ -201,16 +200,9 @@ class NatNetServer:
                 s.close()
         self._cmd = self._mcast = self._wake_r = self._wake_w = None
 
-    def __enter__(self) -> NatNetServer:
-        return self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
+    def __enter__(self) -> Self:
+        self.start()
+        return self
 
     # --- state ---------------------------------------------------------------------------------
 

@@ -28,13 +28,11 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from types import TracebackType
-from typing import Self
 
 import serial
 
 from skinlearn.frames import SkinFrame, unwrap_u32
-from skinlearn.rig.base import DeviceLost, RigError
+from skinlearn.rig.base import Closing, DeviceLost, RigError
 from skinlearn.rig.serial.protocol import (
     BAUD,
     PROTOCOL_VERSION,
@@ -63,7 +61,7 @@ Listener = Callable[[Message, int], None]
 """Called from the reader thread with each message and its receipt time (host ns)."""
 
 
-class BoardPort:
+class BoardPort(Closing):
     """One serial port, owned by a reader thread.
 
     Args:
@@ -232,17 +230,6 @@ class BoardPort:
         with self.cond:
             self.cond.notify_all()
 
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
-
 
 def _own_port(port: str | BoardPort | serial.SerialBase, baudrate: int) -> tuple[BoardPort, bool]:
     if isinstance(port, BoardPort):
@@ -345,7 +332,7 @@ class SkinLinkStats:
         return self.decoder.errors
 
 
-class SkinLink:
+class SkinLink(Closing):
     """The skin board's stream as :class:`~skinlearn.frames.SkinFrame` s.
 
     Args:
@@ -459,17 +446,6 @@ class SkinLink:
         if self._owns_port:
             self.port.close()
 
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
-
 
 # --- valves ----------------------------------------------------------------------------------
 
@@ -495,7 +471,7 @@ class ValveLinkStats:
     decoder: DecoderStats
 
 
-class ValveLink:
+class ValveLink(Closing):
     """PWM duties for the valve board, with acknowledgements and a keep-alive.
 
     Args:
@@ -710,14 +686,3 @@ class ValveLink:
         self.port.remove_listener(self._on_message)
         if self._owns_port:
             self.port.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()

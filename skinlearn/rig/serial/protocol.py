@@ -21,10 +21,11 @@ Nothing here does I/O; the links (:mod:`skinlearn.rig.serial.link`) and the boar
 from __future__ import annotations
 
 import binascii
+import dataclasses
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal, get_args
 
 PROTOCOL_VERSION = 1
 """Bumped on any incompatible change of the grammar; both boards report it in ``V``."""
@@ -74,25 +75,95 @@ def max_rate_hz(channels: int) -> int:
 
 
 # --- messages --------------------------------------------------------------------------------
-
-
-def _check(name: str, value: int, lo: int, hi: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
-
-
-def _check_values(name: str, values: tuple[int, ...], hi: int) -> None:
-    if not 1 <= len(values) <= MAX_CHANNELS:
-        raise ValueError(f"{name} needs 1 to {MAX_CHANNELS} values, got {len(values)}")
-    for v in values:
-        _check(name, v, 0, hi)
-
-
-_VERSION = re.compile(r"[0-9]{1,3}\.[0-9]{1,3}\.[0-9]{1,3}")
+#
+# Each message is a dataclass whose fields say how they are written (``_wire``): the same table
+# checks a message's values, encodes it and decodes it.
 
 
 @dataclass(frozen=True, slots=True)
-class SkinData:
+class _Hex:
+    """``digits`` upper-case hex digits holding an integer in [lo, hi] (hi None: all the digits
+    hold); ``many``: the rest of the line, 1 to :data:`MAX_CHANNELS` such values."""
+
+    digits: int
+    lo: int = 0
+    hi: int | None = None
+    many: bool = False
+
+    def check(self, name: str, value: Any) -> None:
+        hi = 16**self.digits - 1 if self.hi is None else self.hi
+        if self.many and not 1 <= len(value) <= MAX_CHANNELS:
+            raise ValueError(f"{name} needs 1 to {MAX_CHANNELS} values, got {len(value)}")
+        for v in value if self.many else (value,):
+            if isinstance(v, bool) or not isinstance(v, int) or not self.lo <= v <= hi:
+                raise ValueError(f"{name} must be an integer in [{self.lo}, {hi}], got {v!r}")
+
+    def encode(self, value: Any) -> list[str]:
+        return [f"{v:0{self.digits}X}" for v in (value if self.many else (value,))]
+
+    def decode(self, text: str) -> int:
+        if len(text) != self.digits or not set(text) <= _HEX_DIGITS:
+            raise ValueError(f"expected {self.digits} upper-case hex digits, got {text!r}")
+        return int(text, 16)
+
+
+@dataclass(frozen=True, slots=True)
+class _Text:
+    """A text field matching ``pattern`` (``rule`` says what it must be)."""
+
+    pattern: re.Pattern[str]
+    rule: str
+
+    def check(self, name: str, value: Any) -> None:
+        if not (isinstance(value, str) and self.pattern.fullmatch(value)):
+            raise ValueError(f"{name} must be {self.rule}, got {value!r}")
+
+    def encode(self, value: Any) -> list[str]:
+        return [value]
+
+    def decode(self, text: str) -> str:
+        return text
+
+
+@dataclass(frozen=True, slots=True)
+class _Flag:
+    """``1`` or ``0`` for True or False."""
+
+    def check(self, name: str, value: Any) -> None:
+        pass
+
+    def encode(self, value: Any) -> list[str]:
+        return ["1" if value else "0"]
+
+    def decode(self, text: str) -> bool:
+        if text not in ("0", "1"):
+            raise ValueError(f"a flag must be 0 or 1, got {text!r}")
+        return text == "1"
+
+
+_HEX_DIGITS = frozenset("0123456789ABCDEF")
+_VERSION = _Text(re.compile(r"[0-9]{1,3}\.[0-9]{1,3}\.[0-9]{1,3}"), "a version like 1.2.3")
+
+
+def _wire(how: _Hex | _Text | _Flag) -> Any:
+    """A message field written as ``how``."""
+    return field(metadata={"wire": how})
+
+
+class _Message:
+    """What every message shares: its fields are checked on creation (ValueError)."""
+
+    __slots__ = ()
+    TYPE: ClassVar[str]
+    KIND: ClassVar[str] = ""  # the board kind after a ``V``
+
+    def __post_init__(self) -> None:
+        for name, how in _WIRE[type(self)]:
+            how.check(name, getattr(self, name))
+
+
+@dataclass(frozen=True, slots=True)
+class SkinData(_Message):
     """``S``: one skin frame.
 
     Attributes:
@@ -103,18 +174,13 @@ class SkinData:
     """
 
     TYPE: ClassVar[str] = "S"
-    seq: int
-    device_time_us: int
-    adc: tuple[int, ...]
-
-    def __post_init__(self) -> None:
-        _check("seq", self.seq, 0, 0xFFFF)
-        _check("device_time_us", self.device_time_us, 0, 0xFFFFFFFF)
-        _check_values("adc", self.adc, ADC_MAX)
+    seq: int = _wire(_Hex(4))
+    device_time_us: int = _wire(_Hex(8))
+    adc: tuple[int, ...] = _wire(_Hex(3, hi=ADC_MAX, many=True))
 
 
 @dataclass(frozen=True, slots=True)
-class SkinIdentity:
+class SkinIdentity(_Message):
     """``V,SKIN``: what the skin board is and how it is set; its answer to every command.
 
     Attributes:
@@ -127,22 +193,15 @@ class SkinIdentity:
 
     TYPE: ClassVar[str] = "V"
     KIND: ClassVar[str] = "SKIN"
-    protocol: int
-    firmware: str
-    channels: int
-    rate_hz: int
-    streaming: bool
-
-    def __post_init__(self) -> None:
-        _check("protocol", self.protocol, 0, 0xFF)
-        if not _VERSION.fullmatch(self.firmware):
-            raise ValueError(f"firmware must look like 1.2.3, got {self.firmware!r}")
-        _check("channels", self.channels, 1, MAX_CHANNELS)
-        _check("rate_hz", self.rate_hz, 1, 0xFFFF)
+    protocol: int = _wire(_Hex(2))
+    firmware: str = _wire(_VERSION)
+    channels: int = _wire(_Hex(2, 1, MAX_CHANNELS))
+    rate_hz: int = _wire(_Hex(4, 1))
+    streaming: bool = _wire(_Flag())
 
 
 @dataclass(frozen=True, slots=True)
-class ValveIdentity:
+class ValveIdentity(_Message):
     """``V,VALVE``: what the valve board is; sent at boot (all compartments vented) and on ``I``.
 
     Attributes:
@@ -154,48 +213,34 @@ class ValveIdentity:
 
     TYPE: ClassVar[str] = "V"
     KIND: ClassVar[str] = "VALVE"
-    protocol: int
-    firmware: str
-    compartments: int
-    max_duty_permille: int
-
-    def __post_init__(self) -> None:
-        _check("protocol", self.protocol, 0, 0xFF)
-        if not _VERSION.fullmatch(self.firmware):
-            raise ValueError(f"firmware must look like 1.2.3, got {self.firmware!r}")
-        _check("compartments", self.compartments, 1, MAX_CHANNELS)
-        _check("max_duty_permille", self.max_duty_permille, 0, DUTY_FULL_SCALE)
+    protocol: int = _wire(_Hex(2))
+    firmware: str = _wire(_VERSION)
+    compartments: int = _wire(_Hex(2, 1, MAX_CHANNELS))
+    max_duty_permille: int = _wire(_Hex(3, hi=DUTY_FULL_SCALE))
 
 
 @dataclass(frozen=True, slots=True)
-class DutyAck:
+class DutyAck(_Message):
     """``A``: the duties the valve board applied for command ``tag`` (after clamping), ‰."""
 
     TYPE: ClassVar[str] = "A"
-    tag: int
-    duty_permille: tuple[int, ...]
-
-    def __post_init__(self) -> None:
-        _check("tag", self.tag, 0, 0xFFFF)
-        _check_values("duty_permille", self.duty_permille, DUTY_FULL_SCALE)
+    tag: int = _wire(_Hex(4))
+    duty_permille: tuple[int, ...] = _wire(_Hex(3, hi=DUTY_FULL_SCALE, many=True))
 
 
 @dataclass(frozen=True, slots=True)
-class WatchdogTrip:
+class WatchdogTrip(_Message):
     """``T``: the valve board vented every compartment because no ``P`` came for 200 ms.
 
     ``count`` is the number of trips since boot (u16, wraps).
     """
 
     TYPE: ClassVar[str] = "T"
-    count: int
-
-    def __post_init__(self) -> None:
-        _check("count", self.count, 0, 0xFFFF)
+    count: int = _wire(_Hex(4))
 
 
 @dataclass(frozen=True, slots=True)
-class Nak:
+class Nak(_Message):
     """``N``: a board refused a line whose checksum was valid.
 
     Attributes:
@@ -204,50 +249,41 @@ class Nak:
     """
 
     TYPE: ClassVar[str] = "N"
-    msg_type: str
-    reason: str
-
-    def __post_init__(self) -> None:
-        if not (len(self.msg_type) == 1 and ("A" <= self.msg_type <= "Z" or self.msg_type == "?")):
-            raise ValueError(f"msg_type must be one letter A-Z or '?', got {self.msg_type!r}")
-        if self.reason not in REASONS:
-            raise ValueError(f"reason must be one of {REASONS}, got {self.reason!r}")
+    msg_type: str = _wire(_Text(re.compile(r"[A-Z?]"), "one letter A-Z or '?'"))
+    reason: str = _wire(_Text(re.compile("|".join(REASONS)), f"one of {REASONS}"))
 
 
 @dataclass(frozen=True, slots=True)
-class Identify:
+class Identify(_Message):
     """``I``: ask a board for its identity (a combined board sends both ``V`` lines)."""
 
     TYPE: ClassVar[str] = "I"
 
 
 @dataclass(frozen=True, slots=True)
-class SetRate:
+class SetRate(_Message):
     """``R``: set the skin frame rate, in Hz (the board refuses 0 or above its budget)."""
 
     TYPE: ClassVar[str] = "R"
-    rate_hz: int
-
-    def __post_init__(self) -> None:
-        _check("rate_hz", self.rate_hz, 0, 0xFFFF)
+    rate_hz: int = _wire(_Hex(4))
 
 
 @dataclass(frozen=True, slots=True)
-class StartStream:
+class StartStream(_Message):
     """``G``: start streaming skin frames (the board streams from boot)."""
 
     TYPE: ClassVar[str] = "G"
 
 
 @dataclass(frozen=True, slots=True)
-class StopStream:
+class StopStream(_Message):
     """``H``: stop streaming skin frames."""
 
     TYPE: ClassVar[str] = "H"
 
 
 @dataclass(frozen=True, slots=True)
-class SetDuty:
+class SetDuty(_Message):
     """``P``: set the PWM duty of every compartment, in per mille, in compartment order.
 
     ``tag`` (u16) is chosen by the host and echoed in the :class:`DutyAck`. Every valid ``P``
@@ -255,12 +291,8 @@ class SetDuty:
     """
 
     TYPE: ClassVar[str] = "P"
-    tag: int
-    duty_permille: tuple[int, ...]
-
-    def __post_init__(self) -> None:
-        _check("tag", self.tag, 0, 0xFFFF)
-        _check_values("duty_permille", self.duty_permille, DUTY_FULL_SCALE)
+    tag: int = _wire(_Hex(4))
+    duty_permille: tuple[int, ...] = _wire(_Hex(3, hi=DUTY_FULL_SCALE, many=True))
 
 
 Message = (
@@ -278,49 +310,20 @@ Message = (
 )
 """Every message of the protocol, in either direction."""
 
-MESSAGE_TYPES = frozenset("SVATNIRGHP")
+_How = _Hex | _Text | _Flag
+_WIRE: dict[type, tuple[tuple[str, _How], ...]] = {
+    cls: tuple((f.name, f.metadata["wire"]) for f in dataclasses.fields(cls))
+    for cls in get_args(Message)
+}
+_MANY = {cls: int(any(isinstance(h, _Hex) and h.many for _, h in w)) for cls, w in _WIRE.items()}
+_CLASSES: dict[str, tuple[type[Message], ...]] = {}
+for _cls in get_args(Message):
+    _CLASSES[_cls.TYPE] = (*_CLASSES.get(_cls.TYPE, ()), _cls)
+MESSAGE_TYPES = frozenset(_CLASSES)
 """The type letters the protocol defines."""
 
 
 # --- encoding ----------------------------------------------------------------------------------
-
-
-def _hex(value: int, digits: int) -> str:
-    return f"{value:0{digits}X}"
-
-
-def _fields(msg: Message) -> list[str]:
-    match msg:
-        case SkinData():
-            return [_hex(msg.seq, 4), _hex(msg.device_time_us, 8)] + [_hex(v, 3) for v in msg.adc]
-        case SkinIdentity():
-            return [
-                msg.KIND,
-                _hex(msg.protocol, 2),
-                msg.firmware,
-                _hex(msg.channels, 2),
-                _hex(msg.rate_hz, 4),
-                "1" if msg.streaming else "0",
-            ]
-        case ValveIdentity():
-            return [
-                msg.KIND,
-                _hex(msg.protocol, 2),
-                msg.firmware,
-                _hex(msg.compartments, 2),
-                _hex(msg.max_duty_permille, 3),
-            ]
-        case DutyAck() | SetDuty():
-            return [_hex(msg.tag, 4)] + [_hex(v, 3) for v in msg.duty_permille]
-        case WatchdogTrip():
-            return [_hex(msg.count, 4)]
-        case Nak():
-            return [msg.msg_type, msg.reason]
-        case SetRate():
-            return [_hex(msg.rate_hz, 4)]
-        case Identify() | StartStream() | StopStream():
-            return []
-    raise TypeError(f"not a protocol message: {msg!r}")
 
 
 def encode(msg: Message) -> bytes:
@@ -329,8 +332,11 @@ def encode(msg: Message) -> bytes:
     >>> encode(SkinData(seq=1, device_time_us=1000, adc=(512, 1023)))
     b'$S,0001,000003E8,200,3FF*14C9\\n'
     """
-    body = ",".join([msg.TYPE, *_fields(msg)]).encode("ascii")
-    return b"$" + body + b"*" + _hex(crc16(body), 4).encode("ascii") + b"\n"
+    fields = [msg.TYPE, msg.KIND] if msg.KIND else [msg.TYPE]
+    for name, how in _WIRE[type(msg)]:
+        fields += how.encode(getattr(msg, name))
+    body = ",".join(fields).encode("ascii")
+    return b"$" + body + b"*" + f"{crc16(body):04X}".encode("ascii") + b"\n"
 
 
 # --- decoding ----------------------------------------------------------------------------------
@@ -357,64 +363,27 @@ class MalformedLine(ProtocolError):
         self.known_type = msg_type in MESSAGE_TYPES
 
 
-_HEX_DIGITS = frozenset("0123456789ABCDEF")
-
-
-def _int(text: str, digits: int) -> int:
-    if len(text) != digits or not set(text) <= _HEX_DIGITS:
-        raise ValueError(f"expected {digits} upper-case hex digits, got {text!r}")
-    return int(text, 16)
-
-
-def _values(fields: list[str], digits: int) -> tuple[int, ...]:
-    return tuple(_int(f, digits) for f in fields)
-
-
-def _count(fields: list[str], n: int) -> None:
-    if len(fields) != n:
-        raise ValueError(f"expected {n} fields, got {len(fields)}")
-
-
 def _parse(msg_type: str, f: list[str]) -> Message:
-    match msg_type:
-        case "S":
-            if len(f) < 3:
-                raise ValueError("a skin frame needs seq, time and at least one ADC value")
-            return SkinData(_int(f[0], 4), _int(f[1], 8), _values(f[2:], 3))
-        case "V":
-            if f and f[0] == SkinIdentity.KIND:
-                _count(f, 6)
-                if f[5] not in ("0", "1"):
-                    raise ValueError(f"streaming flag must be 0 or 1, got {f[5]!r}")
-                return SkinIdentity(_int(f[1], 2), f[2], _int(f[3], 2), _int(f[4], 4), f[5] == "1")
-            if f and f[0] == ValveIdentity.KIND:
-                _count(f, 5)
-                return ValveIdentity(_int(f[1], 2), f[2], _int(f[3], 2), _int(f[4], 3))
+    classes = _CLASSES.get(msg_type)
+    if classes is None:
+        raise ValueError(f"unknown message type {msg_type!r}")
+    cls = classes[0]
+    if cls.KIND:  # V: the board kind picks the message
+        kinds = {c.KIND: c for c in classes}
+        if not f or f[0] not in kinds:
             raise ValueError(f"unknown board kind {f[0] if f else ''!r}")
-        case "A" | "P":
-            if len(f) < 2:
-                raise ValueError("needs a tag and at least one duty")
-            cls = DutyAck if msg_type == "A" else SetDuty
-            return cls(_int(f[0], 4), _values(f[1:], 3))
-        case "T":
-            _count(f, 1)
-            return WatchdogTrip(_int(f[0], 4))
-        case "N":
-            _count(f, 2)
-            return Nak(f[0], f[1])
-        case "R":
-            _count(f, 1)
-            return SetRate(_int(f[0], 4))
-        case "I":
-            _count(f, 0)
-            return Identify()
-        case "G":
-            _count(f, 0)
-            return StartStream()
-        case "H":
-            _count(f, 0)
-            return StopStream()
-    raise ValueError(f"unknown message type {msg_type!r}")
+        cls, f = kinds[f[0]], f[1:]
+    wire = _WIRE[cls]
+    fixed = len(wire) - _MANY[cls]  # fields before the list that ends the line, if any
+    if _MANY[cls] and len(f) <= fixed:
+        names = ", ".join(name for name, _ in wire[:fixed])
+        raise ValueError(f"{msg_type} needs {names} and at least one {wire[-1][0]} value")
+    if not _MANY[cls] and len(f) != fixed:
+        raise ValueError(f"expected {fixed} fields, got {len(f)}")
+    values: list[Any] = [how.decode(text) for (_, how), text in zip(wire, f[:fixed], strict=False)]
+    if _MANY[cls]:
+        values.append(tuple(map(wire[-1][1].decode, f[fixed:])))
+    return cls(*values)
 
 
 def type_letter(body: bytes) -> str:
@@ -455,7 +424,7 @@ def split_line(line: bytes) -> bytes:
         raise ChecksumError(f"no $...*HHHH framing in {line!r}")
     body, trailer = line[1:-5], line[-4:]
     try:
-        sent = _int(trailer.decode("ascii"), 4)
+        sent = _Hex(4).decode(trailer.decode("ascii"))
     except (ValueError, UnicodeDecodeError):
         raise ChecksumError(f"bad checksum field {trailer!r}") from None
     if crc16(body) != sent:
