@@ -9,10 +9,8 @@ ones that depend on it.
 from __future__ import annotations
 
 import contextlib
-import logging
 import math
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Literal
 
@@ -24,7 +22,6 @@ from skinlearn.rig.base import RigError
 from skinlearn.rig.config import RigConfig
 from skinlearn.rig.hardware import IDENTIFY_TIMEOUT_S
 from skinlearn.rig.natnet.client import NatNetClient
-from skinlearn.rig.serial import link as serial_link
 from skinlearn.rig.serial.link import BoardPort, SkinLink, ValveLink
 from skinlearn.rig.serial.protocol import (
     PROTOCOL_VERSION,
@@ -100,38 +97,6 @@ def _probe(
     finally:
         port.remove_listener(listen)
     return dict(seen)
-
-
-class _ExpectedTrip(logging.Filter):
-    """Turns the valve link's watchdog-trip warning for ``port`` into a debug record: during
-    the watchdog check the trip is what the check waits for, not a fault."""
-
-    def __init__(self, port: str) -> None:
-        super().__init__()
-        self.port = port
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        if (
-            record.levelno == logging.WARNING
-            and "watchdog vented" in str(record.msg)
-            and record.args
-            and isinstance(record.args, tuple)
-            and record.args[0] == self.port
-        ):
-            record.levelno, record.levelname = logging.DEBUG, "DEBUG"
-            record.msg = f"{record.msg} (expected: doctor's watchdog check)"
-            return serial_link.log.isEnabledFor(logging.DEBUG)
-        return True
-
-
-@contextlib.contextmanager
-def _expected_watchdog_trip(port: str) -> Iterator[None]:
-    f = _ExpectedTrip(port)
-    serial_link.log.addFilter(f)
-    try:
-        yield
-    finally:
-        serial_link.log.removeFilter(f)
 
 
 class Doctor:
@@ -358,16 +323,16 @@ class Doctor:
             f"compartments, clamps at {ident.max_duty_permille / 10:.0f} %",
         )
         # The watchdog: one vent command, then silence; the board must trip on its own. The
-        # trip is what this check waits for, so the link's warning about it is not shown.
-        with _expected_watchdog_trip(valves.name):
-            before = valves.stats.watchdog_trips
-            valves.set_duty([0.0] * len(self.cfg.valves.compartments), wait=True, timeout_s=1.0)
-            sent = time.monotonic()
-            deadline = sent + 0.6
-            while valves.stats.watchdog_trips == before and time.monotonic() < deadline:
-                time.sleep(0.005)
-            after_ms = 1e3 * (time.monotonic() - sent)
-            tripped = valves.stats.watchdog_trips > before
+        # trip is what this check waits for, so the link does not warn about it.
+        valves.expect_trips = True
+        before = valves.stats.watchdog_trips
+        valves.set_duty([0.0] * len(self.cfg.valves.compartments), wait=True, timeout_s=1.0)
+        sent = time.monotonic()
+        while valves.stats.watchdog_trips == before and time.monotonic() < sent + 0.6:
+            time.sleep(0.005)
+        after_ms = 1e3 * (time.monotonic() - sent)
+        tripped = valves.stats.watchdog_trips > before
+        valves.expect_trips = False
         self.add(
             "valve watchdog",
             OK if tripped else FAIL,

@@ -55,16 +55,19 @@ class UdpDatagram:
     truncated: bool = False
 
 
-# --- link types (tcpdump.org/linktypes) ------------------------------------------------------
-_LINK_NULL = 0
+# Link types (tcpdump.org/linktypes) → (offset of the ethertype, None: the IP version nibble
+# decides; offset of the IP header). Ethernet's ethertype follows its VLAN tags, if any.
 _LINK_ETHERNET = 1
-_LINK_RAW = 101
-_LINK_LOOP = 108
-_LINK_LINUX_SLL = 113
-_LINK_IPV4 = 228
-_LINK_IPV6 = 229
-_LINK_LINUX_SLL2 = 276
-
+_LINKS: dict[int, tuple[int | None, int]] = {
+    0: (None, 4),  # BSD loopback/null
+    1: (12, 14),  # Ethernet
+    101: (None, 0),  # raw IP
+    108: (None, 4),  # OpenBSD loopback
+    113: (14, 16),  # Linux cooked capture v1
+    228: (None, 0),  # raw IPv4
+    229: (None, 0),  # raw IPv6
+    276: (0, 20),  # Linux cooked capture v2
+}
 _ETH_IPV4 = 0x0800
 _ETH_IPV6 = 0x86DD
 _ETH_VLAN = (0x8100, 0x88A8, 0x9100)
@@ -210,13 +213,15 @@ def _pcapng_packets(f: BinaryIO, head: bytes) -> Iterator[tuple[int, int, bytes,
 
         if block_type == _PCAPNG_IDB:
             interfaces.append(_parse_idb(body, endian))
-        elif block_type == _PCAPNG_EPB:
+        elif block_type in (_PCAPNG_EPB, _PCAPNG_PB):
+            name = "enhanced packet block" if block_type == _PCAPNG_EPB else "packet block"
             if len(body) < 20:
-                raise PcapError("short enhanced packet block")
-            if_id, ts_hi, ts_lo, cap_len, orig_len = struct.unpack_from(endian + "5I", body)
+                raise PcapError(f"short {name}")
+            layout = "5I" if block_type == _PCAPNG_EPB else "H2xIIII"  # PB: u16 id, u16 drops
+            if_id, ts_hi, ts_lo, cap_len, orig_len = struct.unpack_from(endian + layout, body)
             iface = _interface(interfaces, if_id)
             if 20 + cap_len > len(body):
-                raise PcapError("enhanced packet block shorter than its captured length")
+                raise PcapError(f"{name} shorter than its captured length")
             data = body[20 : 20 + cap_len]
             yield iface.link_type, iface.to_ns((ts_hi << 32) | ts_lo), data, orig_len
         elif block_type == _PCAPNG_SPB:
@@ -226,21 +231,6 @@ def _pcapng_packets(f: BinaryIO, head: bytes) -> Iterator[tuple[int, int, bytes,
             iface = _interface(interfaces, 0)
             data = body[4 : 4 + min(orig_len, len(body) - 4)]
             yield iface.link_type, 0, data, orig_len
-        elif block_type == _PCAPNG_PB:
-            if len(body) < 20:
-                raise PcapError("short packet block")
-            if_id, _drops, ts_hi, ts_lo, cap_len, orig_len = struct.unpack_from(
-                endian + "HHIIII", body
-            )
-            iface = _interface(interfaces, if_id)
-            if 20 + cap_len > len(body):
-                raise PcapError("packet block shorter than its captured length")
-            yield (
-                iface.link_type,
-                iface.to_ns((ts_hi << 32) | ts_lo),
-                body[20 : 20 + cap_len],
-                (orig_len),
-            )
         # any other block (name resolution, statistics, custom, ...) is skipped
 
 
@@ -310,37 +300,18 @@ def _udp_from_link(
     link_type: int, time_ns: int, data: bytes, orig_len: int, reasm: _Reassembler
 ) -> UdpDatagram | None:
     lost = max(0, orig_len - len(data))  # bytes the snap length cut off the end
-    if link_type == _LINK_ETHERNET:
-        if len(data) < 14:
-            return None
-        ethertype = struct.unpack_from(">H", data, 12)[0]
-        pos = 14
-        while ethertype in _ETH_VLAN:
-            if len(data) < pos + 4:
-                return None
-            ethertype = struct.unpack_from(">H", data, pos + 2)[0]
-            pos += 4
-        ip = data[pos:]
-    elif link_type in (_LINK_NULL, _LINK_LOOP):
-        if len(data) < 4:
-            return None
-        ip = data[4:]
-        ethertype = 0  # decided by the IP version nibble below
-    elif link_type in (_LINK_RAW, _LINK_IPV4, _LINK_IPV6):
-        ip = data
-        ethertype = 0
-    elif link_type == _LINK_LINUX_SLL:
-        if len(data) < 16:
-            return None
-        ethertype = struct.unpack_from(">H", data, 14)[0]
-        ip = data[16:]
-    elif link_type == _LINK_LINUX_SLL2:
-        if len(data) < 20:
-            return None
-        ethertype = struct.unpack_from(">H", data, 0)[0]
-        ip = data[20:]
-    else:
+    if link_type not in _LINKS:
         return None
+    type_at, pos = _LINKS[link_type]
+    if len(data) < pos:
+        return None
+    ethertype = 0 if type_at is None else struct.unpack_from(">H", data, type_at)[0]
+    while link_type == _LINK_ETHERNET and ethertype in _ETH_VLAN:
+        if len(data) < pos + 4:
+            return None
+        ethertype = struct.unpack_from(">H", data, pos + 2)[0]
+        pos += 4
+    ip = data[pos:]
     if not ip:
         return None
     version = ip[0] >> 4

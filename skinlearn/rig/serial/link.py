@@ -522,6 +522,7 @@ class ValveLink(Closing):
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._keepalive: threading.Thread | None = None
+        self.expect_trips = False  # a watchdog trip is logged as a warning unless expected
         self.port.add_listener(self._on_message)
 
     def _on_message(self, msg: Message, host_time_ns: int) -> None:
@@ -535,7 +536,8 @@ class ValveLink(Closing):
             case WatchdogTrip():
                 self._trips += 1
                 self._applied = (0.0,) * self.compartments
-                log.warning("%s: valve board watchdog vented (trip %d)", self.name, msg.count)
+                level = logging.DEBUG if self.expect_trips else logging.WARNING
+                log.log(level, "%s: valve board watchdog vented (trip %d)", self.name, msg.count)
             case ValveIdentity():
                 self.identity = msg
                 self._identities += 1
