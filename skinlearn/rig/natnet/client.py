@@ -339,13 +339,6 @@ class NatNetClient(Closing):
         reply = self._transact(build_request(command), (Response, Empty), f"REQUEST {command!r}")
         return reply if isinstance(reply, Response) else None
 
-    def refresh_model(self) -> ModelDef:
-        """Request MODELDEF again (e.g. after a rigid body was added in Motive)."""
-        model = self._transact(build_empty(MessageId.REQUEST_MODELDEF), (ModelDef,), "MODELDEF")
-        assert isinstance(model, ModelDef)
-        self._set_model(model)
-        return model
-
     def echo(self) -> tuple[float, int]:
         """ECHOREQUEST round trip: (round-trip time in seconds, server clock in ticks)."""
         t0 = time.monotonic_ns()

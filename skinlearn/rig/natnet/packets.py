@@ -905,54 +905,34 @@ def _channel_data(what: str) -> _List:
     return _List(_Record(ChannelData, what, _f("id", "<i"), _f("channels", channels)), what, True)
 
 
+_MARKER_SET_DATA = _Record(
+    MarkerSetData,
+    "marker set",
+    _f("name", _CSTR),
+    _f("positions_m", _List(_VEC3, "marker set marker")),
+)
+_SKELETON = _Record(
+    SkeletonData,
+    "skeleton",
+    _f("id", "<i"),
+    _f("rigid_bodies", _List(_RIGID_BODY, "skeleton bone")),
+)
+_ASSET = _Record(
+    AssetData,
+    "asset",
+    _f("id", "<i"),
+    _f("rigid_bodies", _List(_RIGID_BODY, "asset rigid body")),
+    _f("markers", _List(_LABELED_MARKER, "asset marker")),
+)
 _FRAME = _Record(
     FrameOfData,
     "frame",
     _f("frame_number", "<I"),
-    _f(
-        "marker_sets",
-        _List(
-            _Record(
-                MarkerSetData,
-                "marker set",
-                _f("name", _CSTR),
-                _f("positions_m", _List(_VEC3, "marker set marker")),
-            ),
-            "marker set",
-            section=True,
-        ),
-    ),
+    _f("marker_sets", _List(_MARKER_SET_DATA, "marker set", section=True)),
     _f("other_markers", _List(_VEC3, "other marker", section=True)),
     _f("rigid_bodies", _List(_RIGID_BODY, "rigid body", section=True)),
-    _f(
-        "skeletons",
-        _List(
-            _Record(
-                SkeletonData,
-                "skeleton",
-                _f("id", "<i"),
-                _f("rigid_bodies", _List(_RIGID_BODY, "skeleton bone")),
-            ),
-            "skeleton",
-            section=True,
-        ),
-        since=(2, 1),
-    ),
-    _f(
-        "assets",
-        _List(
-            _Record(
-                AssetData,
-                "asset",
-                _f("id", "<i"),
-                _f("rigid_bodies", _List(_RIGID_BODY, "asset rigid body")),
-                _f("markers", _List(_LABELED_MARKER, "asset marker")),
-            ),
-            "asset",
-            section=True,
-        ),
-        since=(4, 1),
-    ),
+    _f("skeletons", _List(_SKELETON, "skeleton", section=True), since=(2, 1)),
+    _f("assets", _List(_ASSET, "asset", section=True), since=(4, 1)),
     _f("labeled_markers", _List(_LABELED_MARKER, "labeled marker", section=True), since=(2, 3)),
     _f("force_plates", _channel_data("force plate"), since=(2, 9)),
     _f("devices", _channel_data("device"), since=(2, 11)),

@@ -56,17 +56,6 @@ from skinlearn.rig.natnet.packets import (
 )
 from skinlearn.rig.natnet.pcap import read_udp
 
-__all__ = [
-    "CapturedSession",
-    "NatNetServer",
-    "NatNetServerConfig",
-    "ServerStats",
-    "load_session",
-    "replay_session",
-    "server_config_for",
-    "session_server",
-]
-
 RequestHandler = Callable[[str], Response | None]
 
 _KNOWN_IDS = frozenset(int(m) for m in MessageId)
