@@ -46,7 +46,7 @@ from skinlearn.rig.natnet.packets import (
 from skinlearn.rig.natnet.server import NatNetServer, NatNetServerConfig
 from skinlearn.rig.serial.boards import CombinedBoardModel, SkinBoardModel, ValveBoardModel
 from skinlearn.sim.config import TwinConfig
-from skinlearn.sim.twin import Twin
+from skinlearn.sim.twin import make_twin
 
 FaultKind = Literal[
     "mocap-stop", "mocap-nan", "skin-drop", "skin-vanish", "valve-vanish", "freeze", "slow-board"
@@ -207,7 +207,7 @@ class EmulatedRig:
 
     def __init__(self, cfg: EmulatorConfig | None = None) -> None:
         self.cfg = cfg = cfg or EmulatorConfig()
-        self.twin = Twin(cfg.twin)
+        self.twin = make_twin(cfg.twin)
         board = cfg.twin.skin_board
         self.skin_board = SkinBoardModel(channels=len(board.channels), rate_hz=round(board.rate_hz))
         self.valve_board = ValveBoardModel(max_duty_permille=cfg.max_duty_permille)

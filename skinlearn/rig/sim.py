@@ -13,7 +13,7 @@ import time
 from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.rig.base import Rig, RigInfo
 from skinlearn.sim.config import TwinConfig
-from skinlearn.sim.twin import Twin
+from skinlearn.sim.twin import make_twin
 
 
 class SimRig(Rig):
@@ -26,7 +26,7 @@ class SimRig(Rig):
     def __init__(
         self, cfg: TwinConfig | None = None, max_duty: float = 1.0, realtime: bool = False
     ) -> None:
-        self.twin = Twin(cfg)
+        self.twin = make_twin(cfg)
         self.realtime = realtime
         self._wall0_ns = time.monotonic_ns()
         c = self.twin.cfg

@@ -1,7 +1,8 @@
 """Every parameter of the digital twin, with its default and where the default comes from.
 
-One :class:`TwinConfig` (seedable, loadable from TOML with ``[segment]``, ``[pneumatics]``,
-``[skin_a]``, ``[skin_b]``, ``[skin_board]``, ``[mocap]`` tables) describes the whole twin.
+One :class:`TwinConfig` (seedable, loadable from TOML with ``[plant]``, ``[segment]``,
+``[pneumatics]``, ``[skin_a]``, ``[skin_b]``, ``[skin_board]``, ``[mocap]`` tables) describes
+the whole twin.
 ``skinlearn sim config`` prints the defaults as TOML. References: ``docs/twin.md`` and
 ``docs/sources.md`` (§1 the paper, §3 the PCC model, §4 the skins, §5 the pneumatics, §6–7 the
 motion capture). SI units throughout; angles in radians, pressures in kPa (gauge).
@@ -9,7 +10,11 @@ motion capture). SI units throughout; angles in radians, pressures in kPa (gauge
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from typing import Literal
+
+from skinlearn.config import bounded, check_ranges
 
 PSI_TO_KPA = 6.894757
 
@@ -226,6 +231,80 @@ class MocapConfig:
             raise ValueError("rate_hz must be > 0")
 
 
+def _check_finite(name: str, values: tuple[float, ...], limit: float) -> None:
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ValueError(f"{name} must hold finite numbers, got {values!r}")
+        if abs(v) > limit:
+            raise ValueError(f"{name} values must lie within ±{limit:g}, got {values!r}")
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Which plant the twin simulates: the PCC segment (``kind = "pcc"``, the default) or a
+    slender elastic rod on MuJoCo (``kind = "rod"``, :mod:`skinlearn.sim.rod`; needs the
+    ``rod`` extra). The rod takes its magnitudes from ``[segment]`` so that both plants agree
+    where PCC holds: :math:`EI = K L` (the same tip angle :math:`\\tau/K` under a uniform
+    moment), :math:`\\rho A = m/L`, Kelvin–Voigt retardation :math:`\\tau_d = D/K` (the same
+    slow time constant), Coulomb friction :math:`F` on :math:`\\dot q` (the same dead band),
+    the same step. Everything below applies to the rod only.
+
+    Gravity comes from the robot's mounting in ``[mocap]`` (Motive is y-up, so gravity is
+    world −y): ``mount_tilt_rad`` ≈ 0 is lying on the table (today: the plane normal is
+    vertical, gravity only presses the rod on its ball transfers), ``mount_yaw_rad = -π/2`` with
+    ``mount_tilt_rad = π/2`` is hanging (the base tangent points down), anything between is a
+    tilt. The friction scales with the share of the weight the table carries,
+    :math:`|\\cos|` of the plane's inclination.
+
+    Attributes:
+        kind: "pcc" or "rod".
+        elements: 20 — hinges per segment (the issue's minimum; self-weight deflection 0.1 %
+            and first frequency 0.4 % from Euler–Bernoulli at 20, tested).
+        chamber_profile: (0.5, 1.0, 1.2, 1.0, 0.5) — the chamber's width from base to tip
+            (linear in between; the moment at each section grows with it). Assumed, not
+            measured: a moulded chamber narrows toward its end caps. Normalised so that its
+            mean is 1 (steady tip angle unchanged).
+        skin_a_span / skin_b_span: (0.08, 0.92) — each skin's footprint as fractions of L from
+            the base: the strips run between the end rings (~10 mm each, assumed); each skin
+            reads the mean curvature under it.
+        gravity_m_s2: 9.81 (0: weightless).
+        thickness_m: 0.02 — the body's contact thickness, for the obstacle (the paper's
+            segment is ~20 mm across its chambers).
+        obstacle: False — a round post normal to the plane that the rod can touch.
+        obstacle_position_m: (0.09, 0.05) — its centre in the base frame (x along the base
+            tangent, y toward compartment A): inside the tip's path past ~50° toward A.
+        obstacle_radius_m: 0.01; obstacle_friction: 0.5 (μ of silicone on a post).
+        tip_load_n: (0, 0) — a constant force on the tip in the base frame (N).
+    """
+
+    kind: Literal["pcc", "rod"] = "pcc"
+    elements: int = bounded(20, 20, 400)
+    chamber_profile: tuple[float, ...] = (0.5, 1.0, 1.2, 1.0, 0.5)
+    skin_a_span: tuple[float, float] = (0.08, 0.92)
+    skin_b_span: tuple[float, float] = (0.08, 0.92)
+    gravity_m_s2: float = bounded(9.81, 0.0, 100.0, "m/s²")
+    thickness_m: float = bounded(0.02, 0.0, 0.2, "m", open_lo=True)
+    obstacle: bool = False
+    obstacle_position_m: tuple[float, float] = (0.09, 0.05)
+    obstacle_radius_m: float = bounded(0.01, 0.0, 0.5, "m", open_lo=True)
+    obstacle_friction: float = bounded(0.5, 0.0, 10.0)
+    tip_load_n: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
+        p = self.chamber_profile
+        _check_finite("chamber_profile", p, 1e3)
+        if not 1 <= len(p) <= 64 or min(p) < 0 or sum(p) <= 0:
+            raise ValueError("chamber_profile needs 1–64 widths >= 0, not all zero")
+        for name in ("skin_a_span", "skin_b_span"):
+            a, b = getattr(self, name)
+            _check_finite(name, (a, b), 1.0)
+            if not 0 <= a < b <= 1:
+                raise ValueError(f"{name} must be fractions 0 <= start < end <= 1, got {(a, b)}")
+        _check_finite("obstacle_position_m", self.obstacle_position_m, 10.0)
+        _check_finite("tip_load_n", self.tip_load_n, 100.0)
+
+
 def _skin_b() -> SkinConfig:
     # Skin B is cut from another batch: a little less sensitive, higher base resistance.
     return SkinConfig(bend_sign=-1.0, gauge_factor=9.0, r0_ohm=11_000.0, prestrain=0.012)
@@ -241,6 +320,7 @@ class TwinConfig:
 
     seed: int = 0
     initial_cycles: float = 0.0
+    plant: PlantConfig = field(default_factory=PlantConfig)
     segment: SegmentConfig = field(default_factory=SegmentConfig)
     pneumatics: PneumaticsConfig = field(default_factory=PneumaticsConfig)
     skin_a: SkinConfig = field(default_factory=SkinConfig)

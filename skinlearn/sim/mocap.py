@@ -86,11 +86,18 @@ class SimMocap:
         dq = quat_from_rotvec((so * n(), so * n(), so * n()))
         return p, quat_mul(dq, orientation)
 
-    def true_poses(self, q_rad: float) -> tuple[tuple[Vec3, Quat], tuple[Vec3, Quat]]:
-        """Noise-free world poses (position, orientation) of the base and tip bodies."""
+    def true_poses(
+        self, q_rad: float, tip_xy: tuple[float, float] | None = None
+    ) -> tuple[tuple[Vec3, Quat], tuple[Vec3, Quat]]:
+        """Noise-free world poses (position, orientation) of the base and tip bodies; the tip
+        at ``tip_xy`` in the base frame (m), or on the arc of bend ``q_rad`` when None."""
         base_p = self.cfg.mount_position_m
         base_q = quat_mul(self.mount, self._body_offset)
-        tip_local = pcc_tip_position(q_rad, self.length_m)
+        tip_local = (
+            pcc_tip_position(q_rad, self.length_m)
+            if tip_xy is None
+            else (tip_xy[0], tip_xy[1], 0.0)
+        )
         tip_offset = rotate(self.mount, tip_local)
         tip_p = (base_p[0] + tip_offset[0], base_p[1] + tip_offset[1], base_p[2] + tip_offset[2])
         bend = quat_from_axis_angle((0.0, 0.0, 1.0), q_rad)
@@ -98,16 +105,22 @@ class SimMocap:
         return (base_p, base_q), (tip_p, tip_q)
 
     def frame(
-        self, t_exposure_s: float, q_rad: float, host_time_ns: int, latency_s: float
+        self,
+        t_exposure_s: float,
+        q_rad: float,
+        host_time_ns: int,
+        latency_s: float,
+        tip_xy: tuple[float, float] | None = None,
     ) -> MocapFrame:
-        """The frame of mid-exposure time ``t_exposure_s`` with the segment bent to ``q_rad``.
+        """The frame of mid-exposure time ``t_exposure_s`` with the segment bent to ``q_rad``
+        (its tip at ``tip_xy`` in the base frame when given, else on the arc).
 
         The frame's ``timestamp_s`` is the mocap system's own clock, which started
         ``clock_offset_s`` before the twin.
         """
         cfg = self.cfg
         bodies = []
-        poses = self.true_poses(q_rad)
+        poses = self.true_poses(q_rad, tip_xy)
         for tracker, (p, q), body_id, name in zip(
             self._trackers,
             poses,

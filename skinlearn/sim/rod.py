@@ -48,6 +48,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from skinlearn.kinematics import quat_conj, rotate
+from skinlearn.sim.config import TwinConfig
+from skinlearn.sim.twin import Twin
+
 try:
     import mujoco
 except ImportError:  # pragma: no cover - exercised only without the extra
@@ -426,3 +430,93 @@ class Rod:
     def settle(self, seconds: float) -> None:
         """Run ``seconds`` of simulated time with the inputs held."""
         self.step(max(1, round(seconds / self.model.opt.timestep)))
+
+
+class RodTwin(Twin):
+    """The digital twin with the MuJoCo rod as its plant (``[plant] kind = "rod"``).
+
+    Everything but the plant is the PCC twin's: pneumatics, skins, skin board, motion capture,
+    noise streams and timing. Per physics step the pneumatic torque becomes the chamber
+    moment :math:`\\tau` (distributed by the width profile); skins read :math:`L\\,\\bar\\kappa`
+    under their footprints (:math:`\\bar\\kappa` the mean curvature, so a uniform bend reads
+    :math:`q` as on the PCC segment), the tip rigid body sits where the rod's tip is, rotated
+    by the tip angle :math:`q`. Samples between steps see these interpolated linearly.
+    """
+
+    def __init__(self, cfg: TwinConfig | None = None) -> None:
+        super().__init__(cfg)
+        cfg = self.cfg
+        p, seg = cfg.plant, cfg.segment
+        length = seg.length_m
+        gravity = rotate(quat_conj(self.mocap.mount), (0.0, -p.gravity_m_s2, 0.0))
+        self.rod = Rod(
+            [
+                RodSegment(
+                    length_m=length,
+                    mass_kg=seg.mass_kg,
+                    bending_stiffness_nm2=seg.stiffness_nm_per_rad * length,
+                    retardation_s=seg.damping_nms_per_rad / seg.stiffness_nm_per_rad,
+                    elements=p.elements,
+                    chamber_profile=p.chamber_profile,
+                    friction_nm=seg.friction_nm,
+                )
+            ],
+            self.dt_s,
+            gravity_m_s2=gravity,
+            thickness_m=p.thickness_m,
+            obstacle=(
+                Obstacle(*p.obstacle_position_m, p.obstacle_radius_m, p.obstacle_friction)
+                if p.obstacle
+                else None
+            ),
+            tip_load_n=p.tip_load_n,
+            skins=[(a * length, b * length) for a, b in (p.skin_a_span, p.skin_b_span)],
+        )
+        # The ball transfers carry the weight's share normal to the plane.
+        self.rod.set_friction_scale(abs(gravity[2]) / p.gravity_m_s2 if p.gravity_m_s2 else 1.0)
+        self._sensed = self._read()
+
+    def _read(self) -> tuple[float, float, float, float, float]:
+        """(q, bend under skin A, bend under skin B, tip x, tip y) now (rad, m)."""
+        d, length = self.rod.data, self.cfg.segment.length_m
+        ten, tip = d.ten_length, d.site_xpos[self.rod._tip_site]
+        return (
+            float(ten[0]),
+            length * float(ten[2]),
+            length * float(ten[3]),
+            float(tip[0]),
+            float(tip[1]),
+        )
+
+    def advance(self, until_ns: int) -> None:
+        """Step the rod up to ``until_ns`` (to the last whole step), emitting device output for
+        every sample time passed."""
+        dt_ns, rod, ctrl = self.dt_ns, self.rod, self.rod.data.ctrl
+        next_skin, next_mocap = self._next_skin_ns(), self._next_mocap_ns()
+        while self.t_ns + dt_ns <= until_ns:
+            before, t_prev = self._sensed, self.t_ns
+            torque = self.pneumatics.step()
+            if self._torque_override is not None:
+                torque = self._torque_override
+            self.torque_nm = ctrl[0] = torque
+            rod.step()
+            self._sensed = after = self._read()
+            self.t_ns = t_now = t_prev + dt_ns
+            while next_skin <= t_now:
+                a = (next_skin - t_prev) / dt_ns
+                self._emit_skin(
+                    next_skin,
+                    (
+                        before[1] + (after[1] - before[1]) * a,
+                        before[2] + (after[2] - before[2]) * a,
+                    ),
+                )
+                self._skin_k += 1
+                next_skin = self._next_skin_ns()
+            while next_mocap <= t_now:
+                a = (next_mocap - t_prev) / dt_ns
+                q, x, y = (before[i] + (after[i] - before[i]) * a for i in (0, 3, 4))
+                self._emit_mocap(next_mocap, q, (x, y))
+                self._mocap_k += 1
+                next_mocap = self._next_mocap_ns()
+        self.q, self.qd = self._sensed[0], rod.tip_rate

@@ -41,6 +41,17 @@ class TwinState:
     duty: tuple[float, float]
 
 
+def make_twin(cfg: TwinConfig | None = None) -> Twin:
+    """The twin of ``cfg``'s plant: the PCC segment (``[plant] kind = "pcc"``, the default) or
+    the MuJoCo rod (``"rod"``, :class:`skinlearn.sim.rod.RodTwin`)."""
+    cfg = cfg or TwinConfig()
+    if cfg.plant.kind == "rod":
+        from skinlearn.sim.rod import RodTwin
+
+        return RodTwin(cfg)
+    return Twin(cfg)
+
+
 class Twin:
     """The simulated rig. Drive it with :meth:`set_duty` / :meth:`set_torque` and
     :meth:`advance`; collect device output from :attr:`skin_out` and :attr:`mocap_out`."""
@@ -104,8 +115,7 @@ class Twin:
         """Change the skin board's sample rate from the next sample on (the host's ``R``)."""
         if rate_hz <= 0:
             raise ValueError("rate_hz must be > 0")
-        next_skin = self._skin_epoch_ns + round(self._skin_k * self._skin_period_ns)
-        self._skin_epoch_ns, self._skin_k = next_skin, 0
+        self._skin_epoch_ns, self._skin_k = self._next_skin_ns(), 0
         self._skin_period_ns = 1e9 / rate_hz
 
     # -- state ----------------------------------------------------------------------------
@@ -127,8 +137,7 @@ class Twin:
         seg = self.cfg.segment
         dt_ns, dt_s, m_l2 = self.dt_ns, self.dt_s, self.m_l2
         k, d, f = seg.stiffness_nm_per_rad, seg.damping_nms_per_rad, seg.friction_nm
-        next_skin = self._skin_epoch_ns + round(self._skin_k * self._skin_period_ns)
-        next_mocap = round(self._mocap_k * self._mocap_period_ns)
+        next_skin, next_mocap = self._next_skin_ns(), self._next_mocap_ns()
         step = segment.step
         while self.t_ns + dt_ns <= until_ns:
             q_prev, t_prev = self.q, self.t_ns
@@ -139,25 +148,34 @@ class Twin:
             self.q, self.qd = step(self.q, self.qd, torque, dt_s, m_l2, k, d, f)
             self.t_ns = t_now = t_prev + dt_ns
             while next_skin <= t_now:
-                self._emit_skin(
-                    next_skin, q_prev + (self.q - q_prev) * (next_skin - t_prev) / dt_ns
-                )
+                q = q_prev + (self.q - q_prev) * (next_skin - t_prev) / dt_ns
+                self._emit_skin(next_skin, (q, q))
                 self._skin_k += 1
-                next_skin = self._skin_epoch_ns + round(self._skin_k * self._skin_period_ns)
+                next_skin = self._next_skin_ns()
             while next_mocap <= t_now:
                 self._emit_mocap(
                     next_mocap, q_prev + (self.q - q_prev) * (next_mocap - t_prev) / dt_ns
                 )
                 self._mocap_k += 1
-                next_mocap = round(self._mocap_k * self._mocap_period_ns)
+                next_mocap = self._next_mocap_ns()
 
-    def _emit_skin(self, t_ns: int, q: float) -> None:
+    def _next_skin_ns(self) -> int:
+        """Twin time of the skin board's next sample."""
+        return self._skin_epoch_ns + round(self._skin_k * self._skin_period_ns)
+
+    def _next_mocap_ns(self) -> int:
+        """Twin time of the next mocap frame's mid-exposure."""
+        return round(self._mocap_k * self._mocap_period_ns)
+
+    def _emit_skin(self, t_ns: int, bend: tuple[float, float]) -> None:
+        """A skin frame at ``t_ns``; ``bend`` is the bending angle (rad) under skins A and B
+        (both q on the PCC segment; L × the mean curvature under each footprint on the rod)."""
         board = self.cfg.skin_board
         t_s = t_ns * 1e-9
         pressure = self.pneumatics.pressure_kpa
         resistance = {
-            name: skin.sample(t_s, q, pressure[self._chamber[name]])
-            for name, skin in self.skins.items()
+            name: skin.sample(t_s, bend[i], pressure[self._chamber[name]])
+            for i, (name, skin) in enumerate(self.skins.items())
         }
         adc_noise = self._noise["adc"].normal
         adc = tuple(
@@ -175,11 +193,13 @@ class Twin:
         self.skin_out.append(SkinFrame(self._skin_seq, device_us, adc, host))
         self._skin_seq = (self._skin_seq + 1) & 0xFFFF
 
-    def _emit_mocap(self, t_ns: int, q: float) -> None:
+    def _emit_mocap(self, t_ns: int, q: float, tip_xy: tuple[float, float] | None = None) -> None:
+        """A mocap frame at ``t_ns`` with the tip at angle ``q`` and, off the arc, at
+        ``tip_xy`` in the base frame (m)."""
         cfg = self.cfg.mocap
         jitter = abs(self._noise["latency"].normal()) * 0.0002
         latency_s = cfg.latency_s + jitter
         host = t_ns + round((latency_s + cfg.network_s) * 1e9)
         host = max(host, self._last_mocap_host_ns)
         self._last_mocap_host_ns = host
-        self.mocap_out.append(self.mocap.frame(t_ns * 1e-9, q, host, latency_s))
+        self.mocap_out.append(self.mocap.frame(t_ns * 1e-9, q, host, latency_s, tip_xy))
