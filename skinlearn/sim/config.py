@@ -275,6 +275,9 @@ class PlantConfig:
             tangent, y toward compartment A): inside the tip's path past ~50° toward A.
         obstacle_radius_m: 0.01; obstacle_friction: 0.5 (μ of silicone on a post).
         tip_load_n: (0, 0) — a constant force on the tip in the base frame (N).
+        step_s: 0.002 — the rod's MuJoCo step, which the pneumatics and sensors then share
+            (implicit damping: stable below 2τ_d = 0.4 s; the slow time constant comes out
+            Δt/2 = 0.5 % long; twice the PCC step because the rod's step costs ~4× the PCC's).
     """
 
     kind: Literal["pcc", "rod"] = "pcc"
@@ -289,6 +292,7 @@ class PlantConfig:
     obstacle_radius_m: float = bounded(0.01, 0.0, 0.5, "m", open_lo=True)
     obstacle_friction: float = bounded(0.5, 0.0, 10.0)
     tip_load_n: tuple[float, float] = (0.0, 0.0)
+    step_s: float = bounded(0.002, 0.0, 0.05, "s", open_lo=True)
 
     def __post_init__(self) -> None:
         check_ranges(self)

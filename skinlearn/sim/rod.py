@@ -50,6 +50,7 @@ import numpy as np
 
 from skinlearn.kinematics import quat_conj, rotate
 from skinlearn.sim.config import TwinConfig
+from skinlearn.sim.pneumatics import Pneumatics
 from skinlearn.sim.twin import Twin
 
 try:
@@ -166,6 +167,14 @@ class Rod:
         if not segments:
             raise ValueError("a rod needs at least one segment")
         self.segments = tuple(segments)
+        if integrator != "RK4":
+            for k, seg in enumerate(self.segments):
+                if 0 < seg.retardation_s <= 0.5 * step_s:
+                    raise ValueError(
+                        f"segment {k}: step_s {step_s:g} s must be below twice its damping's "
+                        f"retardation time {seg.retardation_s:g} s (implicit damping, explicit "
+                        "stiffness: unstable beyond)"
+                    )
         self.length_m = sum(s.length_m for s in segments)
         # Hinge positions, element lengths, per-hinge stiffness/damping/segment index.
         s_j, ds_j, seg_j = [], [], []
@@ -204,6 +213,23 @@ class Rod:
         self._hinge_bodies = [self.model.body(f"e{j}").id for j in range(len(self.hinge_s))]
         self._tip_force = np.zeros(2)
         self.friction_nm = np.zeros(self._n_seg)
+        # What the sensors read, linear in the hinge angles: q_k per segment, then the mean
+        # curvature under each skin (element j holds θ_j over [s_j − Δs/2, s_j + Δs/2]).
+        lo, hi = self.hinge_s - 0.5 * self.element_s, self.hinge_s + 0.5 * self.element_s
+        rows = [(self._segment_of == k).astype(float) for k in range(self._n_seg)]
+        for a, b in self.skin_spans:
+            overlap = np.clip(np.minimum(hi, b) - np.maximum(lo, a), 0.0, None)
+            rows.append(overlap / (self.element_s * (b - a)))
+        self.sense_matrix = np.array(rows).reshape(len(rows), len(self.hinge_s))
+        if obstacle is None:  # nothing to touch: no collision pass, no constraint solver
+            self.model.opt.disableflags |= (
+                mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+            )
+        # Views into MjData, kept: each attribute access builds a new array.
+        d = self.data
+        self._ten, self._ctrl, self._bias = d.ten_length, d.ctrl, d.qfrc_bias
+        self._contact = d.qfrc_constraint if obstacle is not None else None
+        self.tip_xpos = d.site_xpos[self._tip_site]
         self.set_tip_force(*tip_load_n)
         mujoco.mj_forward(self.model, self.data)
 
@@ -283,8 +309,7 @@ class Rod:
             indent = indent[:-2]
             lines.append(f"{indent}</body>")
         lines += ["  </worldbody>", "  <tendon>"]
-        # Tendons: per segment its bend q_k (friction) and chamber (the actuator's gear);
-        # per skin its mean curvature.
+        # Tendons: per segment its bend q_k (the friction's gear) and chamber (the chamber's).
         for k, seg in enumerate(self.segments):
             idx = np.flatnonzero(self._segment_of == k)
             lines.append(f'    <fixed name="bend{k}">')
@@ -294,15 +319,6 @@ class Rod:
             lines += [
                 f'      <joint joint="h{j}" coef="{_fmt(w)}"/>'
                 for j, w in zip(idx, seg.weights(), strict=True)
-            ]
-            lines.append("    </fixed>")
-        for i, (a, b) in enumerate(self.skin_spans):
-            lo, hi = self.hinge_s - 0.5 * self.element_s, self.hinge_s + 0.5 * self.element_s
-            overlap = np.clip(np.minimum(hi, b) - np.maximum(lo, a), 0.0, None)
-            coef = overlap / (self.element_s * (b - a))
-            lines.append(f'    <fixed name="skin{i}">')
-            lines += [
-                f'      <joint joint="h{j}" coef="{_fmt(c)}"/>' for j, c in enumerate(coef) if c > 0
             ]
             lines.append("    </fixed>")
         lines += ["  </tendon>", "  <actuator>"]
@@ -368,18 +384,20 @@ class Rod:
         """
         m, d = self.model, self.data
         mujoco.mj_step1(m, d)
+        ten, ctrl, bias, contact = self._ten, self._ctrl, self._bias, self._contact
         n = self._n_seg
-        tip_x, tip_y = d.site_xpos[self._tip_site, :2]
         fx, fy = self._tip_force
         for k, (a, b) in enumerate(self._bounds):
-            f = self._stiffness[k] * d.ten_length[2 * k] - d.ctrl[k]
-            f += (d.qfrc_bias[a:b].sum() - d.qfrc_constraint[a:b].sum()) / (b - a)
+            f = self._stiffness[k] * ten[2 * k] - ctrl[k] + bias[a:b].sum() / (b - a)
+            if contact is not None:
+                f -= contact[a:b].sum() / (b - a)
             if fx or fy:
+                tip_x, tip_y = self.tip_xpos[:2]
                 hx, hy = d.xpos[self._hinge_bodies[a:b], :2].mean(axis=0)
                 f -= (tip_x - hx) * fy - (tip_y - hy) * fx
             limit = self._friction[k]
             f = limit if f > limit else -limit if f < -limit else f
-            self.friction_nm[k] = d.ctrl[n + k] = f
+            self.friction_nm[k] = ctrl[n + k] = f
         mujoco.mj_step2(m, d)
 
     @property
@@ -399,7 +417,7 @@ class Rod:
 
     def segment_angles(self) -> np.ndarray:
         """:math:`q_k` of each segment (rad): its tip's angle relative to its base."""
-        return self.data.ten_length[0 : 2 * self._n_seg : 2].copy()
+        return self.sense_matrix[: self._n_seg] @ self.data.qpos
 
     def curvature(self) -> np.ndarray:
         """:math:`\\kappa(s_j) = \theta_j/\\Delta s_j` at the hinges (1/m)."""
@@ -407,16 +425,17 @@ class Rod:
 
     def skin_curvatures(self) -> np.ndarray:
         """Mean curvature under each skin's footprint (1/m)."""
-        first = 2 * self._n_seg
-        return self.data.ten_length[first : first + len(self.skin_spans)].copy()
+        return self.sense_matrix[self._n_seg :] @ self.data.qpos
 
     def tip_position(self) -> tuple[float, float]:
         """Tip position in the base frame (m)."""
+        mujoco.mj_kinematics(self.model, self.data)  # MjData's poses are a step old
         p = self.data.site_xpos[self._tip_site]
         return float(p[0]), float(p[1])
 
     def shape(self) -> np.ndarray:
         """Centre-line points (base, hinges, tip) in the base frame, shape (N + 2, 2) (m)."""
+        mujoco.mj_kinematics(self.model, self.data)
         hinges = self.data.xpos[self._hinge_bodies, :2]
         tip = self.data.site_xpos[self._tip_site, :2]
         return np.vstack([[0.0, 0.0], hinges, tip])
@@ -447,6 +466,9 @@ class RodTwin(Twin):
         super().__init__(cfg)
         cfg = self.cfg
         p, seg = cfg.plant, cfg.segment
+        self.dt_ns = round(p.step_s * 1e9)
+        self.dt_s = self.dt_ns * 1e-9
+        self.pneumatics = Pneumatics(cfg.pneumatics, self.dt_s)
         length = seg.length_m
         gravity = rotate(quat_conj(self.mocap.mount), (0.0, -p.gravity_m_s2, 0.0))
         self.rod = Rod(
@@ -474,19 +496,16 @@ class RodTwin(Twin):
         )
         # The ball transfers carry the weight's share normal to the plane.
         self.rod.set_friction_scale(abs(gravity[2]) / p.gravity_m_s2 if p.gravity_m_s2 else 1.0)
+        rows = self.rod.sense_matrix
+        self._sense = np.vstack([rows[0], length * rows[1], length * rows[2]])
         self._sensed = self._read()
 
     def _read(self) -> tuple[float, float, float, float, float]:
         """(q, bend under skin A, bend under skin B, tip x, tip y) now (rad, m)."""
-        d, length = self.rod.data, self.cfg.segment.length_m
-        ten, tip = d.ten_length, d.site_xpos[self.rod._tip_site]
-        return (
-            float(ten[0]),
-            length * float(ten[2]),
-            length * float(ten[3]),
-            float(tip[0]),
-            float(tip[1]),
-        )
+        rod = self.rod
+        mujoco.mj_kinematics(rod.model, rod.data)  # the step left the poses a step old
+        q, bend_a, bend_b = (self._sense @ rod.data.qpos).tolist()
+        return q, bend_a, bend_b, float(rod.tip_xpos[0]), float(rod.tip_xpos[1])
 
     def advance(self, until_ns: int) -> None:
         """Step the rod up to ``until_ns`` (to the last whole step), emitting device output for
