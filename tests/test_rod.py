@@ -6,19 +6,17 @@ import dataclasses
 import math
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
+from installed_cli import error_line, skinlearn
 
-pytest.importorskip("mujoco")
-import mujoco  # noqa: E402
-
-from skinlearn.config import ConfigError, from_dict  # noqa: E402
-from skinlearn.kinematics import curvature_from_poses  # noqa: E402
-from skinlearn.record.inspect import read_session  # noqa: E402
-from skinlearn.sim.config import MocapConfig, PlantConfig, TwinConfig  # noqa: E402
-from skinlearn.sim.rod import Obstacle, Rod, RodSegment, RodTwin  # noqa: E402
-from skinlearn.sim.twin import make_twin  # noqa: E402
-from installed_cli import error_line, skinlearn  # noqa: E402
+from skinlearn.config import ConfigError, from_dict
+from skinlearn.kinematics import curvature_from_poses
+from skinlearn.record.inspect import read_session
+from skinlearn.sim.config import MocapConfig, PlantConfig, TwinConfig
+from skinlearn.sim.rod import Obstacle, Rod, RodSegment, RodTwin
+from skinlearn.sim.twin import make_twin
 
 # Today's twin: L, m, K, D → EI = K L, ρA = m/L, τ_d = D/K.
 L, M_KG, K, D = 0.124, 0.130, 1.05, 0.21
@@ -75,7 +73,7 @@ def test_chamber_moment_follows_its_width_profile_and_keeps_the_tip_angle() -> N
 def test_horizontal_cantilever_sags_q_l4_over_8ei() -> None:
     rod = Rod([segment()], 0.001, gravity_m_s2=(0.0, -G, 0.0))
     rod.settle(3.0)
-    x, y = rod.tip_position()
+    _, y = rod.tip_position()
     expected = RHO_A * G * L**4 / (8 * EI)
     assert expected / L < 0.02  # small deflection
     assert -y == pytest.approx(expected, rel=0.02)
@@ -177,7 +175,7 @@ def test_segments_chain_each_with_its_own_chamber() -> None:
 
 
 def test_an_unstable_step_is_refused_with_the_numbers() -> None:
-    with pytest.raises(ValueError, match="retardation time 0.0002 s"):
+    with pytest.raises(ValueError, match=r"retardation time 0\.0002 s"):
         Rod([segment(retardation_s=0.0002)], 0.001)
 
 
