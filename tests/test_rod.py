@@ -262,6 +262,9 @@ def test_plant_config_refuses_bad_values_naming_them() -> None:
     ]:
         with pytest.raises(ConfigError, match=needle):
             from_dict(TwinConfig, {"plant": data})
+    unstable = {"plant": {"kind": "rod", "step_s": 0.01}, "segment": {"damping_nms_per_rad": 0.001}}
+    with pytest.raises(ConfigError, match=r"plant\.step_s 0\.01 s must be below"):
+        from_dict(TwinConfig, unstable)
     assert dataclasses.replace(TwinConfig()).plant.kind == "pcc"
 
 

@@ -332,6 +332,14 @@ class TwinConfig:
     skin_board: SkinBoardConfig = field(default_factory=SkinBoardConfig)
     mocap: MocapConfig = field(default_factory=MocapConfig)
 
+    def __post_init__(self) -> None:
+        retardation = self.segment.damping_nms_per_rad / self.segment.stiffness_nm_per_rad
+        if self.plant.kind == "rod" and self.plant.step_s >= 2 * retardation:
+            raise ValueError(
+                f"plant.step_s {self.plant.step_s:g} s must be below 2 × segment D/K = "
+                f"{2 * retardation:g} s (the rod's implicit damping is unstable beyond)"
+            )
+
     @property
     def nominal_period_ns(self) -> int:
         return round(self.segment.step_s * 1e9)

@@ -48,6 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from skinlearn.config import ConfigError
 from skinlearn.kinematics import quat_conj, rotate
 from skinlearn.sim.config import TwinConfig
 from skinlearn.sim.pneumatics import Pneumatics
@@ -66,8 +67,8 @@ _TIP_MASS_KG = 1e-6  # the massless frame the tip load acts on
 def require_mujoco() -> None:
     """Raise a one-line error when the ``rod`` extra is missing."""
     if mujoco is None:
-        raise RuntimeError(
-            "the rod plant needs MuJoCo: pip install 'skinlearn[rod]' (the mujoco-core package)"
+        raise ConfigError(
+            "[plant] kind = \"rod\" needs MuJoCo: pip install 'skinlearn[rod]' (mujoco-core)"
         )
 
 
