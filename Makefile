@@ -33,8 +33,13 @@ $(JS_STAMP): tests/js/package.json tests/js/package-lock.json
 test: lint js-deps
 	$(BIN)/pytest -n 2 $(PYTEST_ARGS)
 
+# PLANT=rod: the same chain on the MuJoCo rod plant into data/demo-rod, beside data/demo's run
+# when there is one.
+PLANT ?= pcc
+DEMO_OUT := data/demo$(if $(filter rod,$(PLANT)),-rod,)
 demo: install
-	$(BIN)/skinlearn demo --out data/demo $(if $(QUICK),--quick,)
+	$(BIN)/skinlearn demo --out $(DEMO_OUT) --plant $(PLANT) $(if $(QUICK),--quick,) \
+	  $(if $(and $(filter rod,$(PLANT)),$(wildcard data/demo/report.json)),--beside data/demo/report.json,)
 
 # Paper-scale acceptance checks (minutes): training figures of issue 6 and the like.
 acceptance: install js-deps

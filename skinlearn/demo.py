@@ -5,6 +5,9 @@ test session of each → build both datasets → train with β selection over hi
 calibrate-pwm → deploy → run the paper's four trajectories → ``report.md`` with the figures.
 Every number in the report is read from what this run produced. ``quick`` shrinks every step
 (fewer, shorter sessions; one hidden size; short runs) for a smoke test of about a minute.
+``plant = "rod"`` runs the same chain on the MuJoCo rod plant (``make demo PLANT=rod``) and adds
+the rod's shape against the PCC arc of the same tip angle; ``beside`` names an earlier run's
+``report.json`` (the PCC twin's) whose figures the report puts beside this run's.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from typing import Any
 from skinlearn.calibrate.experiment import CalibrationConfig
 from skinlearn.calibrate.report import plot as plot_calibration
 from skinlearn.calibrate.run import calibrate
+from skinlearn.config import ConfigError
 from skinlearn.control.bundle import load_bundle
 from skinlearn.control.runner import run_trajectory
 from skinlearn.control.trajectory import parse_trajectory
@@ -29,7 +33,8 @@ from skinlearn.deploy.export import deploy
 from skinlearn.record.patterns import PAPER_RATE_HZ, PatternConfig, generate
 from skinlearn.record.session import SessionConfig, record
 from skinlearn.rig.sim import SimRig
-from skinlearn.sim.config import TwinConfig
+from skinlearn.sim.config import PlantConfig, TwinConfig
+from skinlearn.sim.plot import plot_rod_shapes
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.loop import Status
 from skinlearn.train.sweep import fit
@@ -101,11 +106,19 @@ def run_demo(
     quick: bool = False,
     say: Callable[[str], None] = print,
     progress: Callable[[str, Status], None] | None = None,
+    plant: str = "pcc",
+    beside: Path | None = None,
 ) -> Path:
     """Run the pipeline into ``out`` and return the report's path. ``say`` hears each step;
     ``progress(label, status)`` follows the training of each model ("uni H=30", …)."""
     out = Path(out)
     plan = DemoPlan.quick() if quick else DemoPlan.full()
+    plant_cfg = PlantConfig(kind=plant)  # type: ignore[arg-type]
+    earlier = _read_beside(beside)
+
+    def twin(seed: int) -> SimRig:
+        return SimRig(TwinConfig(seed=seed, plant=plant_cfg))
+
     t0 = time.monotonic()
     walls: dict[str, float] = {}
     data: dict[str, dict[str, Any]] = {}
@@ -119,7 +132,7 @@ def run_demo(
             say(f"record {name}")
             pattern = PatternConfig(kind=kind, duration_s=plan.duration_s[kind], seed=seed)  # type: ignore[arg-type]
             record(
-                SimRig(TwinConfig(seed=seed)),
+                twin(seed),
                 generate(pattern),
                 path,
                 SessionConfig(rate_hz=plan.rate_hz[kind]),
@@ -152,7 +165,7 @@ def run_demo(
     t = time.monotonic()
     say("calibrate-pwm")
     cal_report, cal_stats = calibrate(
-        SimRig(TwinConfig(seed=900)), CalibrationConfig(), out / "raw" / "calibration.mcap"
+        twin(900), CalibrationConfig(), out / "raw" / "calibration.mcap"
     )
     if cal_report is None:
         raise RuntimeError(f"the calibration session ended {cal_stats.ended}")
@@ -170,7 +183,7 @@ def run_demo(
             name = f"{kind}-{level}"
             say(f"run {name}")
             res = run_trajectory(
-                SimRig(TwinConfig(seed=500)),
+                twin(500),
                 bundle.estimator,
                 bundle.calibration,
                 parse_trajectory(name),
@@ -181,8 +194,49 @@ def run_demo(
             )
             runs[name] = res
         walls[f"deploy + run {kind}"] = time.monotonic() - t
+    if plant == "rod":
+        say("rod shapes")
+        plot_rod_shapes(rod_snapshots(TwinConfig(plant=plant_cfg)), out / "rod-shape.png")
     walls["total"] = time.monotonic() - t0
-    return write_report(out, plan, quick, data, cal_report, runs, walls)
+    return write_report(out, plan, quick, data, cal_report, runs, walls, plant, earlier)
+
+
+def rod_snapshots(
+    cfg: TwinConfig, instants_s: tuple[float, ...] = (0.1, 0.3, 1.5, 3.15, 3.3, 5.0)
+) -> list[tuple[float, Any]]:
+    """The rod's centre line at ``instants_s`` of a step sequence (full A for 3 s, then full B):
+    rising, settled, reversing, settled the other way. Each entry: (t, points (N + 2, 2))."""
+    from skinlearn.sim.rod import RodTwin
+
+    switch_ns = 3_000_000_000
+    rod = RodTwin(cfg)
+    rod.set_duty(1.0, 0.0)
+    shots = []
+    for t in instants_s:
+        t_ns = round(t * 1e9)
+        if t_ns > switch_ns >= rod.t_ns:
+            rod.advance(switch_ns)
+            rod.set_duty(0.0, 1.0)
+        rod.advance(t_ns)
+        shots.append((t, rod.rod.shape()))
+    return shots
+
+
+def _read_beside(path: Path | None) -> dict[str, Any]:
+    """An earlier run's report.json (empty without one)."""
+    if path is None:
+        return {}
+    try:
+        return {**json.loads(Path(path).read_text()), "path": str(path)}
+    except FileNotFoundError as e:
+        raise FileNotFoundError(f"--beside {path}: no such file (run `make demo` first)") from e
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"--beside {path}: not a demo report.json ({e})") from e
+
+
+# The rod's uniform-bend mode has the twin segment's K and D (EI = K L, τ_d = D/K).
+K_EQ = TwinConfig().segment.stiffness_nm_per_rad
+D_EQ = TwinConfig().segment.damping_nms_per_rad
 
 
 def _f(x: float, digits: int = 2) -> str:
@@ -197,12 +251,22 @@ def write_report(
     cal_report: Any,
     runs: dict[str, Any],
     walls: dict[str, float],
+    plant: str = "pcc",
+    earlier: dict[str, Any] | None = None,
 ) -> Path:
-    lines = ["# skinlearn on the digital twin: the paper's results beside ours", ""]
+    earlier = earlier or {}
+    on = "the MuJoCo rod plant" if plant == "rod" else "the digital twin"
+    lines = [f"# skinlearn on {on}: the paper's results beside ours", ""]
     lines += [
         f"{'Quick smoke run (QUICK=1): smaller than the paper. ' if quick else ''}"
-        f"Produced by `make demo` in {walls['total'] / 60:.1f} min; every number below "
-        "was measured in this run.",
+        f"Produced by `make demo{' PLANT=rod' if plant == 'rod' else ''}` in "
+        f"{walls['total'] / 60:.1f} min; every number below was measured in this run"
+        + (
+            f", except the column 'earlier run', read from {earlier['path']} "
+            f"(plant: {earlier.get('plant', 'pcc')})."
+            if earlier
+            else "."
+        ),
         "",
     ]
     lines += [
@@ -235,8 +299,9 @@ def write_report(
         "",
         "## Estimation (held-out test session)",
         "",
-        "| | paper | ours: LSTM | H chosen | static polynomial | lagged ridge |",
-        "|---|---|---|---|---|---|",
+        "| | paper | ours: LSTM | H chosen | static polynomial | lagged ridge |"
+        + (" earlier run |" if earlier else ""),
+        "|---|---|---|---|---|---|" + ("---|" if earlier else ""),
     ]
     for kind in ("uni", "bi"):
         r = data[kind]["report"]
@@ -247,6 +312,11 @@ def write_report(
             f"{_f(m['test_rmse_deg'], 3)}° | {r.chosen.config.hidden} | "
             f"{_f(base.get('static polynomial', math.nan), 3)}° | "
             f"{_f(base.get('lagged ridge (NARX)', math.nan), 3)}° |"
+            + (
+                f" {_f(earlier.get('estimation_deg', {}).get(kind, math.nan), 3)}° |"
+                if earlier
+                else ""
+            )
         )
     lines += [
         "",
@@ -275,35 +345,65 @@ def write_report(
         + ", ".join(
             f"{n} {100 * m.residual_max_fraction:.2f} %" for n, m in cal.compartments.items()
         )
-        + " of range.",
+        + " of range."
+        + (
+            f" The rod's equivalent stiffness EI/L = {K_EQ:.3f} Nm/rad and damping "
+            f"τ_d·EI/L = {D_EQ:.3f} Nms/rad (its uniform-bend mode)."
+            if plant == "rod"
+            else ""
+        ),
         "",
         "![PWM vs torque](calibration.png)",
         "",
         "## Tracking (closed loop, estimate only)",
         "",
-        "| trajectory | tracking RMSE paper | ours | estimation RMSE paper | ours |",
-        "|---|---|---|---|---|",
+        "| trajectory | tracking RMSE paper | ours |"
+        + (" earlier run |" if earlier else "")
+        + " estimation RMSE paper | ours |"
+        + (" earlier run |" if earlier else ""),
+        "|---|---|---|---|---|" + ("---|---|" if earlier else ""),
     ]
     for name, (pt, pe) in PAPER["runs"].items():
-        r = runs[name]
+        r, e = runs[name], earlier.get("runs", {}).get(name, {})
+        then_t = f" {_f(e.get('tracking_deg', math.nan))}° |" if earlier else ""
+        then_e = f" {_f(e.get('estimation_deg', math.nan))}° |" if earlier else ""
         lines.append(
-            f"| {name} | {pt}° | {_f(r.rmse_tracking_mocap_deg)}° | {pe}° | "
-            f"{_f(r.rmse_estimation_mocap_deg)}° |"
+            f"| {name} | {pt}° | {_f(r.rmse_tracking_mocap_deg)}° |{then_t} {pe}° | "
+            f"{_f(r.rmse_estimation_mocap_deg)}° |{then_e}"
         )
     lines += (
         [""]
         + [f"![{n}](runs/{n}-tracking.png) ![{n} error](runs/{n}-error.png)" for n in runs]
         + ["", "Adapted parameters Θ̂ = [m·L², K, D] over each run:", ""]
         + [f"![{n} parameters](runs/{n}-params.png)" for n in runs]
-        + ["", "## Wall time", "", "| step | s |", "|---|---|"]
     )
+    if plant == "rod":
+        lines += [
+            "",
+            "## The rod's shape",
+            "",
+            "The rod (solid) against the constant-curvature arc of the same tip angle (dashed) "
+            "while it fills A, settles, reverses to B: the chamber's width profile bends the "
+            "middle more than the ends.",
+            "",
+            "![rod shape](rod-shape.png)",
+        ]
+    lines += ["", "## Wall time", "", "| step | s |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in walls.items()]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     (out / "report.json").write_text(
         json.dumps(
             {
+                "plant": plant,
                 "walls_s": walls,
+                "estimation_deg": {
+                    k: data[k]["report"].chosen.metrics["test_rmse_deg"] for k in ("uni", "bi")
+                },
+                "calibration": {
+                    "stiffness_nm_per_rad": cal_report.calibration.stiffness_nm_per_rad.value,
+                    "damping_nms_per_rad": cal_report.calibration.damping_nms_per_rad.value,
+                },
                 "runs": {
                     n: {
                         "tracking_deg": r.rmse_tracking_mocap_deg,

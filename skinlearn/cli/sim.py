@@ -14,7 +14,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from skinlearn.cli.common import OverwriteOpt, check_out, console, field_number, number
-from skinlearn.config import Range, dumps_toml, load_toml
+from skinlearn.config import ConfigError, Range, dumps_toml, load_toml
 from skinlearn.record.patterns import PatternConfig, generate
 from skinlearn.record.session import SessionConfig
 from skinlearn.sim.config import TwinConfig
@@ -135,6 +135,13 @@ def demo_cmd(
     quick: Annotated[
         bool, typer.Option(help="A small smoke run of the same chain (about a minute).")
     ] = False,
+    plant: Annotated[
+        str, typer.Option(help="The twin's plant: pcc (constant curvature) or rod (MuJoCo).")
+    ] = "pcc",
+    beside: Annotated[
+        Path | None,
+        typer.Option(help="An earlier run's report.json to put beside this run's figures."),
+    ] = None,
 ) -> None:
     """The whole pipeline on the twin (record → dataset → train → calibrate → deploy → run)
     and a report with the paper's numbers beside ours."""
@@ -143,7 +150,14 @@ def demo_cmd(
 
     t0 = time.perf_counter()
     with training_progress() as show:
+        if plant not in ("pcc", "rod"):
+            raise ConfigError(f"--plant: expected 'pcc' or 'rod', got {plant!r}")
         report = run_demo(
-            out, quick=quick, say=lambda m: console.print(f"[bold]›[/] {escape(m)}"), progress=show
+            out,
+            quick=quick,
+            say=lambda m: console.print(f"[bold]›[/] {escape(m)}"),
+            progress=show,
+            plant=plant,
+            beside=beside,
         )
     console.print(escape(f"wrote {report} ({(time.perf_counter() - t0) / 60:.1f} min)"))

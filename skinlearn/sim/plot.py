@@ -80,3 +80,43 @@ def plot_session(trace: SessionTrace, out: str | Path, title: str = "") -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_rod_shapes(snapshots: list[tuple[float, np.ndarray]], out: str | Path) -> Path:
+    """The rod's centre line at a few instants (solid) beside the constant-curvature arc of the
+    same tip angle and length (dashed), in the base frame (mm); the legend gives each one's
+    largest distance between points of the same arc length.
+
+    ``snapshots``: (time s, points (n, 2) m from base to tip). The arc of bend q over length L
+    is :math:`p(s) = \\frac{L}{q}(\\sin(qs/L),\\ 1 - \\cos(qs/L))`."""
+    fig, ax = plt.subplots(figsize=(6.5, 5.5))
+    colors = plt.get_cmap("viridis")(np.linspace(0, 0.9, len(snapshots)))
+
+    def arc(q: float, s: np.ndarray, length: float) -> np.ndarray:
+        if abs(q) < 1e-9:
+            return np.column_stack([s, np.zeros_like(s)])
+        return np.column_stack([np.sin(q * s / length), 1 - np.cos(q * s / length)]) * (length / q)
+
+    for (t, pts), color in zip(snapshots, colors, strict=True):
+        seg = np.diff(pts, axis=0)
+        s_pts = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
+        length = float(s_pts[-1])
+        q = float(np.arctan2(seg[-1, 1], seg[-1, 0]))  # the tip's tangent: its angle to the base
+        gaps = np.hypot(*(pts - arc(q, s_pts, length)).T)
+        k = int(np.argmax(gaps))
+        curve = arc(q, np.linspace(0.0, length, 100), length)
+        ax.plot(1e3 * pts[:, 0], 1e3 * pts[:, 1], "-", color=color, lw=2,
+                label=f"t = {t:.2f} s, q = {np.degrees(q):.1f}°, "
+                f"largest gap {1e3 * gaps[k]:.1f} mm")  # fmt: skip
+        ax.plot(1e3 * curve[:, 0], 1e3 * curve[:, 1], "--", color=color, lw=1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x along the base tangent [mm]")
+    ax.set_ylabel("y toward compartment A [mm]")
+    ax.set_title("rod (solid) vs PCC arc of the same tip angle (dashed)")
+    ax.legend(fontsize=8, loc="lower left")
+    ax.grid(alpha=0.3)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return out
