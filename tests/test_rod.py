@@ -12,9 +12,11 @@ import pytest
 from installed_cli import error_line, skinlearn
 
 from skinlearn.config import ConfigError, from_dict
+from skinlearn.demo import rod_snapshots
 from skinlearn.kinematics import curvature_from_poses
 from skinlearn.record.inspect import read_session
 from skinlearn.sim.config import MocapConfig, PlantConfig, TwinConfig
+from skinlearn.sim.plot import plot_rod_shapes
 from skinlearn.sim.rod import Obstacle, Rod, RodSegment, RodTwin
 from skinlearn.sim.twin import make_twin
 
@@ -296,3 +298,22 @@ def test_record_refuses_a_bad_rod_config_in_one_line(tmp_path: Path) -> None:
     rig = write_rod_rig(tmp_path, "chamber_profile = [0.0, 0.0]\n")
     line = error_line(skinlearn("record", "--rig", rig, "--duration", "1", cwd=tmp_path))
     assert "chamber_profile" in line and "rod.toml" in line
+
+
+def test_the_rod_is_not_an_arc_and_the_figure_shows_it(tmp_path: Path) -> None:
+    shots = rod_snapshots(TwinConfig(plant=PlantConfig(kind="rod")), (1.5,))
+    ((_, pts),) = shots
+    seg = np.diff(pts, axis=0)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
+    q = math.atan2(seg[-1, 1], seg[-1, 0])
+    assert math.degrees(q) == pytest.approx(62.4, abs=1.0)
+    arc = np.column_stack([np.sin(q * s / L), 1 - np.cos(q * s / L)]) * (L / q)
+    gap = np.hypot(*(pts - arc).T).max()
+    assert 0.001 < gap < 0.01  # 1–10 mm off the arc of the same tip angle
+    png = plot_rod_shapes(shots, tmp_path / "shape.png")
+    assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_demo_refuses_an_unknown_plant_in_one_line(tmp_path: Path) -> None:
+    line = error_line(skinlearn("demo", "--plant", "beam", "--out", tmp_path / "d", cwd=tmp_path))
+    assert "--plant" in line and "beam" in line
