@@ -23,6 +23,7 @@ from skinlearn.cli.common import (
     number,
 )
 from skinlearn.cli.mocap import parse_version
+from skinlearn.cli.sim import load_twin_config
 from skinlearn.config import dumps_toml
 from skinlearn.record.patterns import PatternConfig
 from skinlearn.rig.config import RigConfig
@@ -65,12 +66,14 @@ def emulate_cmd(
             "skin-vanish, valve-vanish, freeze, slow-board[=HZ] (docs/protocol.md §9).",
         ),
     ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(help='Twin config TOML (as `sim config` prints; e.g. [plant] kind = "rod").'),
+    ] = None,
 ) -> None:
     """Run the twin in real time behind two pseudo-terminal boards and a NatNet server."""
-    from dataclasses import replace
 
     from skinlearn.rig.emulate import EmulatedRig, parse_fault
-    from skinlearn.sim.config import TwinConfig
 
     if deprecated(True if no_multicast_alias else None, "--no-multicast", "--unicast"):
         multicast = False
@@ -81,7 +84,7 @@ def emulate_cmd(
     faults = tuple(parse_fault(f) for f in specs)
 
     cfg = EmulatorConfig(
-        twin=replace(TwinConfig(), seed=seed),
+        twin=load_twin_config(config, seed),
         combined=combined,
         natnet_version=natnet_version,
         command_port=command_port,
