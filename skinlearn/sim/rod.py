@@ -25,13 +25,14 @@ state :math:`q = \tau L / EI` equals the PCC segment's :math:`\tau/K` with :math
 
 Forces on the chain, besides the hinges: gravity in the base frame (its in-plane part bends
 the rod; the normal part presses it on the table), Coulomb friction :math:`F` on each
-segment's :math:`\dot q` (the ball transfers under the tip; MuJoCo's friction loss on a fixed
-tendon :math:`q = \sum_j \theta_j`), an optional round obstacle normal to the plane (MuJoCo
+segment's :math:`\dot q` (the ball transfers under the tip; a set-valued force through a motor
+on the fixed tendon :math:`q = \sum_j \theta_j`, see :meth:`Rod._friction_step`), an optional
+round obstacle normal to the plane (MuJoCo
 contact with Coulomb friction :math:`\mu`) and an optional constant tip force. Several segments
 chain into one rod, each with its own stiffness, damping, chamber and profile.
 
 Integration: MuJoCo's ``implicitfast`` integrator (damping implicit, stiffness explicit) at the
-twin's step. With :math:`c_j = \tau_d k_j` every mode is overdamped and the step is stable for
+plant's step. With :math:`c_j = \tau_d k_j` every mode is overdamped and the step is stable for
 :math:`\Delta t < 2\tau_d`; the slow time constant :math:`\tau_d` comes out :math:`\Delta t/2`
 long, as for the PCC segment. Tests of conservative behaviour use ``RK4`` and a short step.
 
