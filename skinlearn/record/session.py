@@ -42,7 +42,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -56,6 +56,9 @@ from skinlearn.record.patterns import PAPER_RATE_HZ
 from skinlearn.record.writer import SessionWriter
 from skinlearn.rig.base import DeviceLost, Rig, RigError
 from skinlearn.rig.health import StreamHealth
+
+if TYPE_CHECKING:
+    from skinlearn.record.live import LiveServer
 
 Message = tuple[str, int, bytes, int | None]
 """(topic, log_time_ns, data, publish_time_ns)."""
@@ -258,6 +261,11 @@ class SessionFault(RigError):
 
 
 # -- the session log ---------------------------------------------------------------------------
+_HOLD_GIL_NS = 50_000
+"""The log's thread encodes and writes for at most this long (ns) before it yields the GIL: a
+tick that wakes meanwhile waits at most about this, and a handful of messages share a yield."""
+
+
 class SessionLog:
     """Messages of the ticks into the session file, inline or through a writer thread.
 
@@ -301,14 +309,17 @@ class SessionLog:
         tick has sent its command, so a flush (compressing and indexing a chunk: milliseconds
         of work that hold the GIL) lands there, never at an idle wake-up that could overlap the
         next tick."""
-        q, write = self._queue, self.writer.write
+        q, write, clock = self._queue, self.writer.write, time.perf_counter_ns
         if not q:
             return
+        held_since = clock()
         while q:
             expand, payload = q.popleft()
             for topic, t, data, pub in expand(payload):
                 write(topic, t, data, pub)
-                time.sleep(0)  # hand the GIL over: the tick and the rig's readers come first
+                if clock() - held_since > _HOLD_GIL_NS:
+                    time.sleep(0)  # hand the GIL over: the tick and the rig's readers first
+                    held_since = clock()
         self.writer.maybe_flush()
 
     def _run(self) -> None:
@@ -336,8 +347,8 @@ class SessionLog:
 def _messages(p: tuple[Any, ...]) -> Iterator[Message]:
     """A tick's messages, one at a time: its raw frames, each mocap frame's poses and
     curvature, the duty it sent (/pwm), the tick itself (/tick), the twin's truth, its events,
-    the policy's extras. A generator, so that the log's thread encodes one message, writes it
-    and yields the GIL before the next: a real-time tick never waits for a whole batch."""
+    the policy's extras. A generator, so that the log's thread can yield the GIL between any
+    two messages (:data:`_HOLD_GIL_NS`): a real-time tick never waits for a whole batch."""
     k, scheduled, now, late, skins, mocaps, bodies, sent, skin_seq, frame, truth, events, extra = p
     for f in skins:
         yield (schema.SKIN.name, f.host_time_ns, schema.encode_skin(f), f.device_time_us * 1000)
@@ -694,8 +705,12 @@ def run_session(
     on_progress: Callable[[Session], None] | None = None,
     progress_interval_s: float = 0.25,
     on_end: Callable[[Session], dict[str, Any]] | None = None,
+    live: LiveServer | None = None,
 ) -> SessionStats:
     """Run ``policy`` on ``rig`` and log the session to the MCAP file ``out`` (None: no file).
+
+    ``live`` serves every message the file gets, after the file got it, on the file's
+    channels (:mod:`skinlearn.record.live`; a slow viewer drops live messages, never records).
 
     ``on_end`` runs after the vent, before the summary is written: what it returns is merged
     into the summary metadata (the controller's figures). Returns the session's figures; a
@@ -736,6 +751,9 @@ def run_session(
             for name, (media_type, data) in (attachments or {}).items():
                 writer.attachment(name, media_type, data)
             writer.flush()
+            if live is not None:
+                live.advertise(writer.topics, info, schema.channel_metadata(info))
+                writer.tap = live.put
             session.log = SessionLog(writer, threaded=rig.realtime)
             session.stats.path = str(out)
     except BaseException as e:
@@ -826,10 +844,11 @@ def record(
     attachments: dict[str, tuple[str, bytes]] | None = None,
     on_progress: Callable[[SessionStats], None] | None = None,
     progress_interval_s: float = 0.25,
+    live: LiveServer | None = None,
 ) -> SessionStats:
     """Record an open-loop ``actuation`` (a Schedule, the step experiment) into ``out``."""
     show = (lambda s: on_progress(s.stats)) if on_progress is not None else None
     return run_session(
         rig, ActuationPolicy(actuation), out, cfg, session_metadata, attachments, show,
-        progress_interval_s,
+        progress_interval_s, live=live,
     )  # fmt: skip
