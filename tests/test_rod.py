@@ -15,7 +15,7 @@ from skinlearn.config import ConfigError, from_dict
 from skinlearn.demo import rod_snapshots
 from skinlearn.kinematics import curvature_from_poses
 from skinlearn.record.inspect import read_session
-from skinlearn.sim.config import MocapConfig, PlantConfig, TwinConfig
+from skinlearn.sim.config import MocapConfig, PlantConfig, SkinBoardConfig, SkinConfig, TwinConfig
 from skinlearn.sim.plot import plot_rod_shapes
 from skinlearn.sim.rod import Obstacle, Rod, RodSegment, RodTwin
 from skinlearn.sim.twin import make_twin
@@ -317,3 +317,17 @@ def test_the_rod_is_not_an_arc_and_the_figure_shows_it(tmp_path: Path) -> None:
 def test_demo_refuses_an_unknown_plant_in_one_line(tmp_path: Path) -> None:
     line = error_line(skinlearn("demo", "--plant", "beam", "--out", tmp_path / "d", cwd=tmp_path))
     assert "--plant" in line and "beam" in line
+
+
+def test_rod_twin_feeds_extra_skins_the_tip_angle() -> None:
+    cfg = TwinConfig(
+        plant=PlantConfig(kind="rod"),
+        extra_skins=(SkinConfig(),),
+        skin_board=SkinBoardConfig(channels=("A", "B", "C")),
+    )
+    twin = make_twin(cfg)
+    twin.set_duty(0.8, 0.0)
+    twin.advance(2_000_000_000)
+    frame = twin.skin_out[-1]
+    assert len(frame.adc) == 3
+    assert frame.adc[2] > frame.adc[1]  # C sits over A (its default), stretched by q > 0

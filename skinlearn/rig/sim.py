@@ -13,7 +13,7 @@ import time
 from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.rig.base import Rig, RigInfo
 from skinlearn.sim.config import TwinConfig
-from skinlearn.sim.twin import make_twin
+from skinlearn.sim.twin import Twin, make_twin
 
 
 def twin_truth(twin: Twin) -> dict[str, float | list[float]]:

@@ -368,20 +368,18 @@ class TwinConfig:
                 f"skin_board.channels name {', '.join(unknown)}, but the twin's skins are "
                 f"{', '.join(names)} (add extra_skins for more)"
             )
-
-    @property
-    def skins(self) -> dict[str, SkinConfig]:
-        """Every skin by name: A, B, then the extra ones."""
-        extra = dict(zip(skin_names(len(self.extra_skins))[2:], self.extra_skins, strict=True))
-        return {"A": self.skin_a, "B": self.skin_b, **extra}
-
-    def __post_init__(self) -> None:
         retardation = self.segment.damping_nms_per_rad / self.segment.stiffness_nm_per_rad
         if self.plant.kind == "rod" and self.plant.step_s >= 2 * retardation:
             raise ValueError(
                 f"plant.step_s {self.plant.step_s:g} s must be below 2 × segment D/K = "
                 f"{2 * retardation:g} s (the rod's implicit damping is unstable beyond)"
             )
+
+    @property
+    def skins(self) -> dict[str, SkinConfig]:
+        """Every skin by name: A, B, then the extra ones."""
+        extra = dict(zip(skin_names(len(self.extra_skins))[2:], self.extra_skins, strict=True))
+        return {"A": self.skin_a, "B": self.skin_b, **extra}
 
     @property
     def nominal_period_ns(self) -> int:

@@ -514,6 +514,7 @@ class RodTwin(Twin):
         every sample time passed."""
         dt_ns, rod, ctrl = self.dt_ns, self.rod, self.rod.data.ctrl
         next_skin, next_mocap = self._next_skin_ns(), self._next_mocap_ns()
+        n_extra = len(self.skins) - 2  # extra skins (issue 14) read the whole length: q
         while self.t_ns + dt_ns <= until_ns:
             before, t_prev = self._sensed, self.t_ns
             torque = self.pneumatics.step()
@@ -525,13 +526,10 @@ class RodTwin(Twin):
             self.t_ns = t_now = t_prev + dt_ns
             while next_skin <= t_now:
                 a = (next_skin - t_prev) / dt_ns
-                self._emit_skin(
-                    next_skin,
-                    (
-                        before[1] + (after[1] - before[1]) * a,
-                        before[2] + (after[2] - before[2]) * a,
-                    ),
-                )
+                q = before[0] + (after[0] - before[0]) * a
+                bend_a = before[1] + (after[1] - before[1]) * a
+                bend_b = before[2] + (after[2] - before[2]) * a
+                self._emit_skin(next_skin, (bend_a, bend_b) + (q,) * n_extra)
                 self._skin_k += 1
                 next_skin = self._next_skin_ns()
             while next_mocap <= t_now:

@@ -140,6 +140,7 @@ class Twin:
         dt_ns, dt_s, m_l2 = self.dt_ns, self.dt_s, self.m_l2
         k, d, f = seg.stiffness_nm_per_rad, seg.damping_nms_per_rad, seg.friction_nm
         next_skin, next_mocap = self._next_skin_ns(), self._next_mocap_ns()
+        n_skins = len(self.skins)
         step = segment.step
         while self.t_ns + dt_ns <= until_ns:
             q_prev, t_prev = self.q, self.t_ns
@@ -151,7 +152,7 @@ class Twin:
             self.t_ns = t_now = t_prev + dt_ns
             while next_skin <= t_now:
                 q = q_prev + (self.q - q_prev) * (next_skin - t_prev) / dt_ns
-                self._emit_skin(next_skin, (q, q))
+                self._emit_skin(next_skin, (q,) * n_skins)
                 self._skin_k += 1
                 next_skin = self._next_skin_ns()
             while next_mocap <= t_now:
@@ -169,9 +170,10 @@ class Twin:
         """Twin time of the next mocap frame's mid-exposure."""
         return round(self._mocap_k * self._mocap_period_ns)
 
-    def _emit_skin(self, t_ns: int, bend: tuple[float, float]) -> None:
-        """A skin frame at ``t_ns``; ``bend`` is the bending angle (rad) under skins A and B
-        (both q on the PCC segment; L × the mean curvature under each footprint on the rod)."""
+    def _emit_skin(self, t_ns: int, bend: tuple[float, ...]) -> None:
+        """A skin frame at ``t_ns``; ``bend`` is the bending angle (rad) under each skin, in
+        :attr:`skins` order (q for all on the PCC segment; on the rod L × the mean curvature
+        under A's and B's footprints, q under the extra skins)."""
         board = self.cfg.skin_board
         t_s = t_ns * 1e-9
         pressure = self.pneumatics.pressure_kpa
