@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev,live]'
+	$(BIN)/pip install --quiet -e '.[dev,live,rod]'
 	touch $(STAMP)
 
 lint: install
@@ -43,8 +43,13 @@ $(CLUSTER_STAMP): $(STAMP)
 test-cluster: $(CLUSTER_STAMP)
 	$(BIN)/pytest -n 0 -m 'cluster and not slow'
 
+# PLANT=rod: the same chain on the MuJoCo rod plant into data/demo-rod, beside data/demo's run
+# when there is one.
+PLANT ?= pcc
+DEMO_OUT := data/demo$(if $(filter rod,$(PLANT)),-rod,)
 demo: install
-	$(BIN)/skinlearn demo --out data/demo $(if $(QUICK),--quick,)
+	$(BIN)/skinlearn demo --out $(DEMO_OUT) --plant $(PLANT) $(if $(QUICK),--quick,) \
+	  $(if $(and $(filter rod,$(PLANT)),$(wildcard data/demo/report.json)),--beside data/demo/report.json,)
 
 # Paper-scale acceptance checks (minutes): training figures of issue 6 and the like.
 acceptance: install js-deps $(CLUSTER_STAMP)
