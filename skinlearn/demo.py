@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -31,7 +32,7 @@ from skinlearn.data.build import BuildSettings, build_dataset
 from skinlearn.data.info import plot_session
 from skinlearn.deploy.export import deploy
 from skinlearn.record.patterns import PAPER_RATE_HZ, PatternConfig, generate
-from skinlearn.record.session import SessionConfig, record
+from skinlearn.record.session import Interrupted, SessionConfig, SessionStats, record
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import PlantConfig, TwinConfig
 from skinlearn.sim.plot import plot_rod_shapes
@@ -101,6 +102,13 @@ def _labelled(progress: Callable[[str, Status], None], kind: str) -> Callable[[i
     return lambda h, status: progress(f"{kind} H={h}", status)
 
 
+def stopped_by_signal(stats: SessionStats) -> None:
+    """A signal that ended one of the demo's sessions ends the demo: the session vented and
+    finished its file; the demo raises :class:`Interrupted` (exit 128 + the signal)."""
+    if stats.ended == "interrupted" and stats.signal:
+        raise Interrupted(signal.Signals[stats.signal])
+
+
 def run_demo(
     out: str | Path,
     quick: bool = False,
@@ -131,12 +139,8 @@ def run_demo(
             path = out / "raw" / f"{name}.mcap"
             say(f"record {name}")
             pattern = PatternConfig(kind=kind, duration_s=plan.duration_s[kind], seed=seed)  # type: ignore[arg-type]
-            record(
-                twin(seed),
-                generate(pattern),
-                path,
-                SessionConfig(rate_hz=plan.rate_hz[kind]),
-            )
+            session = SessionConfig(rate_hz=plan.rate_hz[kind])
+            stopped_by_signal(record(twin(seed), generate(pattern), path, session))
             paths.append(path)
         walls[f"record {kind}"] = time.monotonic() - t
         t = time.monotonic()
@@ -167,6 +171,7 @@ def run_demo(
     cal_report, cal_stats = calibrate(
         twin(900), CalibrationConfig(), out / "raw" / "calibration.mcap"
     )
+    stopped_by_signal(cal_stats)
     if cal_report is None:
         raise RuntimeError(f"the calibration session ended {cal_stats.ended}")
     cal_path = cal_report.calibration.save(out / "calibration.json")
@@ -192,6 +197,7 @@ def run_demo(
                 out=out / "runs" / f"{name}.mcap",
                 figures=out / "runs" / name,
             )
+            stopped_by_signal(res.session)
             runs[name] = res
         walls[f"deploy + run {kind}"] = time.monotonic() - t
     if plant == "rod":

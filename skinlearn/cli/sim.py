@@ -13,10 +13,10 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from skinlearn.cli.common import OverwriteOpt, check_out, console, field_number, number
+from skinlearn.cli.common import OverwriteOpt, check_out, console, console_err, field_number, number
 from skinlearn.config import ConfigError, Range, dumps_toml, load_toml
 from skinlearn.record.patterns import PatternConfig, generate
-from skinlearn.record.session import SessionConfig
+from skinlearn.record.session import Interrupted, SessionConfig
 from skinlearn.sim.config import TwinConfig
 
 # The twin's quick look keeps the whole trace in memory for its plot (skin at 250 Hz): at most an
@@ -152,12 +152,16 @@ def demo_cmd(
     with training_progress() as show:
         if plant not in ("pcc", "rod"):
             raise ConfigError(f"--plant: expected 'pcc' or 'rod', got {plant!r}")
-        report = run_demo(
-            out,
-            quick=quick,
-            say=lambda m: console.print(f"[bold]›[/] {escape(m)}"),
-            progress=show,
-            plant=plant,
-            beside=beside,
-        )
+        try:
+            report = run_demo(
+                out,
+                quick=quick,
+                say=lambda m: console.print(f"[bold]›[/] {escape(m)}"),
+                progress=show,
+                plant=plant,
+                beside=beside,
+            )
+        except Interrupted as e:  # one of its sessions vented and finished its file
+            console_err.print(f"demo stopped by {e} (the session's file is finished)")
+            raise typer.Exit(128 + e.signum) from e
     console.print(escape(f"wrote {report} ({(time.perf_counter() - t0) / 60:.1f} min)"))
