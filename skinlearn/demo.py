@@ -92,8 +92,8 @@ class DemoPlan:
         )
 
 
-def _labelled(progress: Callable[[str, Status], None], kind: str) -> Callable[[int, Status], None]:
-    return lambda h, status: progress(f"{kind} H={h}", status)
+def _labelled(progress: Callable[[str, Status], None], kind: str) -> Callable[[str, Status], None]:
+    return lambda run, status: progress(f"{kind} {run}", status)
 
 
 def run_demo(

@@ -102,6 +102,13 @@ def train_cmd(
         Path | None, typer.Option(help="Model folder (default models/<dataset name>).")
     ] = None,
     seed: Annotated[int | None, typer.Option(help=f"Random seed. {_default('seed')}")] = None,
+    ensemble: Annotated[
+        int | None,
+        typer.Option(
+            help="Members of a seed ensemble per hidden size (seeds SEED … SEED+K−1), "
+            f"averaged; its spread gives σ̂. {_default('ensemble')}"
+        ),
+    ] = None,
     max_epochs: Annotated[
         int | None, typer.Option(help=f"Limit on passes over the data. {_default('max_epochs')}")
     ] = None,
@@ -171,8 +178,8 @@ def train_cmd(
     jobs: Annotated[
         int,
         typer.Option(
-            help="Hidden sizes trained at once, each in its own process (0: one per CPU). "
-            "The results do not depend on it.",
+            help="Models (hidden sizes, ensemble members) trained at once, each in its own "
+            "process (0: one per CPU). The results do not depend on it.",
             min=0,
         ),
     ] = 0,
@@ -187,7 +194,7 @@ def train_cmd(
         raise typer.BadParameter("give the dataset folder", param_hint="'DATA'")
 
     given: dict[str, Any] = {
-        "seed": seed, "max_epochs": max_epochs, "mode": mode, "dropout": dropout,
+        "seed": seed, "ensemble": ensemble, "max_epochs": max_epochs, "mode": mode, "dropout": dropout,
         "learn_init": learn_init, "ema": ema, "window": window, "batch": batch,
         "burn_in": burn_in, "val_every": val_every, "val_unit": val_unit, "patience": patience,
         "min_delta": min_delta, "lr": lr, "lr_drop": lr_drop, "lr_drops": lr_drops,
@@ -209,7 +216,7 @@ def train_cmd(
             out,
             cfg,
             sizes,
-            progress=lambda h, st: show(f"H={h}", st),
+            progress=show,
             baselines=baselines,
             jobs=jobs,
         )
@@ -225,13 +232,13 @@ _SCORES = ("alpha_rmse_deg", "beta_rmse_deg", "test_rmse_deg", "train_rmse_deg")
 def fit_summary(report: FitReport) -> dict[str, Any]:
     """``train --json``: the model folder, every candidate, the baselines, the choice."""
     keep = (*_SCORES, "iterations", "epochs", "best_iteration", "stopped", "train_wall_s",
-            "samples_per_s")  # fmt: skip
+            "samples_per_s", "ensemble", "members", "sigma_scale", "sigma_coverage_2")  # fmt: skip
     return {
         "model": str(report.out),
         "dataset": report.chosen.metrics["dataset"],
         "chosen_hidden": report.chosen.config.hidden,
         "candidates": [
-            {"hidden": r.config.hidden, **{k: r.metrics[k] for k in keep}}
+            {"hidden": r.config.hidden, **{k: r.metrics[k] for k in keep if k in r.metrics}}
             for r in report.candidates
         ],
         "baselines": [{"name": b.name, **b.to_dict()} for b in report.baselines],
@@ -245,11 +252,22 @@ def print_fit(report: FitReport, data: Path) -> None:
     for col in ("model", "setting", "α", "β", "test", "iterations", "train s"):
         table.add_column(col, justify="left" if col in ("model", "setting") else "right")
     chosen = report.chosen
+    k = chosen.config.ensemble
     for r in report.candidates:
         m = r.metrics
         mark = " ← chosen (smallest β)" if r is chosen and len(report.candidates) > 1 else ""
+        for member in m.get("members", []):
+            table.add_row(
+                "  member",
+                f"H={r.config.hidden} seed {member['seed']}",
+                _fmt(member["alpha_rmse_deg"]),
+                _fmt(member["beta_rmse_deg"]),
+                _fmt(member["test_rmse_deg"]),
+                str(member["iterations"]),
+                "",
+            )
         table.add_row(
-            "LSTM",
+            "LSTM" if k == 1 else f"LSTM × {k} (mean)",
             f"H={r.config.hidden}{mark}",
             _fmt(m["alpha_rmse_deg"]),
             _fmt(m["beta_rmse_deg"]),
@@ -269,11 +287,19 @@ def print_fit(report: FitReport, data: Path) -> None:
         )
     console.print(table)
     m = chosen.metrics
-    console.print(
-        f"H={chosen.config.hidden}: stopped ({m['stopped']}) after {m['iterations']} iterations, "
-        f"{m['epochs']} epochs; best at iteration {m['best_iteration']}; "
-        f"{m['samples_per_s'] / 1e3:.0f}k samples/s"
-    )
+    if k == 1:
+        console.print(
+            f"H={chosen.config.hidden}: stopped ({m['stopped']}) after {m['iterations']} "
+            f"iterations, {m['epochs']} epochs; best at iteration {m['best_iteration']}; "
+            f"{m['samples_per_s'] / 1e3:.0f}k samples/s"
+        )
+    else:
+        cover = ", ".join(f"{s} {100 * v:.0f} %" for s, v in m["sigma_coverage_2"].items())
+        console.print(
+            f"H={chosen.config.hidden}, {k} members: {m['iterations']} iterations in all; "
+            f"σ̂ = {m['sigma_scale']:.2f} × the members' spread (95 % of α within ±2σ̂); "
+            f"errors within ±2σ̂: {cover}"
+        )
     split = "test" if m["test_rmse_deg"] is not None else "beta"
     scored = [b.test_rmse_deg if split == "test" else b.beta_rmse_deg for b in report.baselines]
     if scored and all(s is not None for s in scored):
@@ -341,6 +367,9 @@ def evaluate_cmd(
                 "full_sequence_rmse_deg": ev.full_sequence_rmse_deg,
                 "max_difference_deg": ev.max_difference_deg,
                 "sessions": ev.sessions,
+                "members": ev.members,
+                "sigma_coverage_2": ev.sigma_coverage_2,
+                "sigma_median_deg": ev.sigma_median_deg,
                 "plot": None if png is None else str(png),
             }
         )
@@ -358,6 +387,9 @@ def print_evaluation(ev: Evaluation) -> None:
     table.add_row("RMSE, full sequence", f"{ev.full_sequence_rmse_deg:.4f}°")
     table.add_row("largest step/full difference", f"{ev.max_difference_deg:.1e}°")
     table.add_row("rows scored (valid / all)", f"{ev.valid_rows} / {ev.rows}")
+    if ev.sigma_coverage_2 is not None and ev.sigma_median_deg is not None:
+        table.add_row(f"ensemble of {ev.members}: median σ̂", f"{ev.sigma_median_deg:.4f}°")
+        table.add_row("  rows with |error| ≤ 2σ̂", f"{100 * ev.sigma_coverage_2:.1f} %")
     for s, v in ev.sessions.items():
         table.add_row(f"  session {s}", f"{v:.4f}°")
     console.print(table)

@@ -3,10 +3,12 @@
 ================== ===================================================================
 file                contents
 ================== ===================================================================
-weights.pt          the best-α state_dict (LSTM, head, normalisation buffers); loads with
+weights.pt          the best-α state_dict (LSTM, head, normalisation buffers; an ensemble's:
+                    every member's under ``members.K.``, and ``sigma_scale``); loads with
                     ``torch.load(..., weights_only=True)``
 last.pt             the state_dict at the last iteration (kept apart from the best)
-config.json         the TrainConfig, the model's shape and its input features
+config.json         the TrainConfig, the model's shape (``members``: K, 1 for one model)
+                    and its input features
 normalisation.json  the train-split input and target statistics (also in weights.pt)
 metrics.json        α, β, train and test RMSE (degrees), baselines, iterations, wall time,
                     the dataset (absolute and relative to the model folder) and its
@@ -33,7 +35,7 @@ from skinlearn.config import json_safe
 from skinlearn.train import TrainError
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.data import Block, Normalisation
-from skinlearn.train.model import CurvatureLSTM
+from skinlearn.train.model import CurvatureEnsemble, CurvatureLSTM, Estimator
 
 if TYPE_CHECKING:
     from skinlearn.train.loop import TrainResult
@@ -83,16 +85,26 @@ def save(folder: str | Path, result: TrainResult) -> Path:
     config = {
         "version": FORMAT_VERSION,
         "features": list(result.features),
-        "model": {"n_inputs": model.n_inputs, "hidden": model.hidden, "dropout": model.dropout.p},
+        "model": model_shape(model),
         "train": asdict(result.config),
     }
     (folder / CONFIG).write_text(json.dumps(config, indent=2) + "\n")
     (folder / NORMALISATION).write_text(result.normalisation.to_json() + "\n")
     (folder / METRICS).write_text(json.dumps(json_safe(metrics), indent=2) + "\n")
-    history = {
+    runs = result.members or [result]
+    history: dict[str, Any] = {
         "validations": [asdict(v) for v in result.history],
         "loss": result.losses,
     }
+    if result.members:  # every member's, in seed order (the top level repeats the first's)
+        history["members"] = [
+            {
+                "seed": r.config.seed,
+                "validations": [asdict(v) for v in r.history],
+                "loss": r.losses,
+            }
+            for r in runs
+        ]
     (folder / HISTORY).write_text(json.dumps(json_safe(history)) + "\n")
     plot_loss(result, folder / LOSS_PNG)
     split = "test" if result.blocks.get("test") else "beta"
@@ -104,14 +116,39 @@ def save(folder: str | Path, result: TrainResult) -> Path:
         result.features,
         folder / PREDICTION_PNG,
         title=f"{result.metrics['dataset_name']}: {split} session {block.session}, "
-        f"H = {model.hidden}",
+        f"H = {result.config.hidden}"
+        + (f", ensemble of {len(result.members)}" if result.members else ""),
         extra=base.predictions[split][0] if base is not None else None,
         extra_label=base.name if base is not None else None,
     )
     return folder
 
 
-def load_model(folder: str | Path) -> tuple[CurvatureLSTM, dict[str, Any]]:
+def model_shape(model: Estimator) -> dict[str, Any]:
+    """config.json's ``model``: what :func:`build_model` needs to rebuild ``model``."""
+    one = model.members[0] if isinstance(model, CurvatureEnsemble) else model
+    assert isinstance(one, CurvatureLSTM)
+    return {
+        "n_inputs": one.n_inputs,
+        "hidden": one.hidden,
+        "dropout": one.dropout.p,
+        "members": model.size if isinstance(model, CurvatureEnsemble) else 1,
+    }
+
+
+def build_model(shape: dict[str, Any]) -> Estimator:
+    """An untrained model of config.json's ``model`` shape (``members`` absent: one model)."""
+    members = int(shape.get("members", 1))
+    if not 1 <= members <= 32:
+        raise ValueError(f"members {members} not in [1, 32]")
+    one = [
+        CurvatureLSTM(int(shape["n_inputs"]), int(shape["hidden"]), float(shape["dropout"]))
+        for _ in range(members)
+    ]
+    return one[0] if members == 1 else CurvatureEnsemble(one)
+
+
+def load_model(folder: str | Path) -> tuple[Estimator, dict[str, Any]]:
     """The best-α model of ``folder`` (in eval mode) and its config.json."""
     folder = Path(folder)
     for name in (WEIGHTS, CONFIG):
@@ -119,8 +156,7 @@ def load_model(folder: str | Path) -> tuple[CurvatureLSTM, dict[str, Any]]:
             raise TrainError(f"{folder / name}: missing (is {folder} a model saved by skinlearn?)")
     try:
         config = json.loads((folder / CONFIG).read_text())
-        shape = config["model"]
-        model = CurvatureLSTM(int(shape["n_inputs"]), int(shape["hidden"]), float(shape["dropout"]))
+        model = build_model(config["model"])
         if len(config["features"]) != model.n_inputs:
             raise KeyError("features")
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
@@ -169,30 +205,39 @@ def _pyplot() -> Any:
 
 
 def plot_loss(result: TrainResult, path: Path) -> Path:
-    """Training loss per iteration (and its running mean) above α RMSE per validation."""
+    """Training loss per iteration (and its running mean) above α RMSE per validation; an
+    ensemble's members each in their own colour."""
     plt = _pyplot()
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
-    loss = np.asarray(result.losses)
-    it = np.arange(1, len(loss) + 1)
-    if len(loss):
-        k = max(1, len(loss) // 200)
-        smooth = np.convolve(loss, np.ones(k) / k, mode="valid")
-        ax1.semilogy(it, loss, lw=0.4, alpha=0.35, color="C0", label="per iteration")
-        ax1.semilogy(it[k - 1 :], smooth, lw=1.2, color="C0", label=f"mean of {k}")
+    runs = result.members or [result]
+    for i, r in enumerate(runs):
+        colour, tag = f"C{i % 10}", f"seed {r.config.seed}: " if result.members else ""
+        loss = np.asarray(r.losses)
+        it = np.arange(1, len(loss) + 1)
+        if len(loss):
+            k = max(1, len(loss) // 200)
+            smooth = np.convolve(loss, np.ones(k) / k, mode="valid")
+            if not result.members:
+                ax1.semilogy(it, loss, lw=0.4, alpha=0.35, color=colour, label="per iteration")
+            ax1.semilogy(it[k - 1 :], smooth, lw=1.2, color=colour, label=f"{tag}mean of {k}")
+        v_it = [v.iteration for v in r.history]
+        v_rmse = [v.alpha_rmse_deg for v in r.history]
+        ax2.plot(v_it, v_rmse, "o-", ms=3, color=colour if result.members else "C1",
+                 label=f"{tag}α RMSE")  # fmt: skip
+        best = r.metrics["best_iteration"]
+        ax2.axvline(best, color=colour if result.members else "C2", ls="--", lw=1,
+                    label=f"{tag}best (iteration {best})")  # fmt: skip
     ax1.set_ylabel("train half-MSE (normalised)")
-    ax1.legend(loc="upper right")
-    v_it = [v.iteration for v in result.history]
-    v_rmse = [v.alpha_rmse_deg for v in result.history]
-    ax2.plot(v_it, v_rmse, "o-", ms=3, color="C1", label="α RMSE")
-    best = result.metrics["best_iteration"]
-    ax2.axvline(best, color="C2", ls="--", lw=1, label=f"best (iteration {best})")
+    ax1.legend(loc="upper right", fontsize=7)
     ax2.set_ylabel("α RMSE (°)")
     ax2.set_xlabel("iteration")
-    ax2.legend(loc="upper right")
+    ax2.legend(loc="upper right", fontsize=7)
     cfg = result.config
+    what = f"{len(runs)} members" if result.members else f"{result.metrics['iterations']} its"
     ax1.set_title(
         f"H = {cfg.hidden}, {cfg.mode}, validation every {cfg.val_every} {cfg.val_unit}(s), "
-        f"patience {cfg.patience}: stopped after {result.metrics['iterations']} iterations"
+        f"patience {cfg.patience}: {what}",
+        fontsize=9,
     )
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -29,6 +29,8 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any, Literal
 
+from skinlearn.config import bounded, check_ranges
+
 Mode = Literal["tbptt", "matlab"]
 ValUnit = Literal["epoch", "iteration"]
 Init = Literal["matlab", "torch"]
@@ -97,6 +99,10 @@ class TrainConfig:
         max_epochs: hard limit on passes over the training data.
 
         seed: seeds torch (weights) and numpy (piece order); same seed, same result.
+        ensemble: K, the members of a seed ensemble: K models of each hidden size trained
+            from seeds ``seed … seed + K − 1``, their outputs averaged; the hidden size is
+            chosen on the ensemble's β RMSE, and the members' spread gives σ̂ (calibrated on
+            α, :class:`skinlearn.train.model.CurvatureEnsemble`). 1: a single model.
         threads: torch intra-op threads. 1 is fastest here: an H = 30 LSTM step is too small
             to split, and on a loaded 2-core machine a second OpenMP thread that waits for a
             busy core makes training up to 100× slower (docs/training.md).
@@ -126,9 +132,11 @@ class TrainConfig:
     max_epochs: int = 3000
 
     seed: int = 0
+    ensemble: int = bounded(1, 1, 32)
     threads: int = 1
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, float) and not math.isfinite(value):

@@ -1,6 +1,7 @@
 """``skinlearn evaluate``: score a saved model on a dataset step by step with carried state (as
 deployed, :func:`skinlearn.train.score.predict_steps`) and check that it agrees with the
-full-sequence result (:func:`skinlearn.train.score.predict`).
+full-sequence result (:func:`skinlearn.train.score.predict`). For an ensemble, also the share
+of scored rows whose error lies within ±2σ̂ (σ̂ step by step, as deployed).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import pandas as pd
 from skinlearn.train import TrainError
 from skinlearn.train.artifacts import load_model
 from skinlearn.train.data import Block, blocks, load
-from skinlearn.train.score import predict, predict_steps, rmse_deg, torch_settings
+from skinlearn.train.score import coverage, predict, predict_steps, rmse_deg, torch_settings
 
 # step-by-step and full-sequence predictions must agree to this (degrees); float32 rounding
 # differences between the two code paths are ~1e-5°
@@ -35,6 +36,9 @@ class Evaluation:
     full_sequence_rmse_deg: float
     max_difference_deg: float  # step-by-step vs full-sequence, over every row
     sessions: dict[str, float] = field(default_factory=dict)  # step-by-step RMSE per session
+    members: int = 1  # ensemble members (1: a single model)
+    sigma_coverage_2: float | None = None  # share of valid rows with |error| <= 2σ̂
+    sigma_median_deg: float | None = None  # median σ̂ over the valid rows
     blocks: list[Block] = field(default_factory=list, repr=False)
     predictions: list[np.ndarray] = field(default_factory=list, repr=False)
 
@@ -69,7 +73,7 @@ def _evaluate(model_dir: str | Path, data_dir: str | Path, split: str) -> Evalua
     split, chosen = score_blocks(table, features, split)
     if not chosen or sum(int(b.valid.sum()) for b in chosen) == 0:
         raise TrainError(f"{data_dir}: no valid rows in split {split!r} to score")
-    steps = predict_steps(model, chosen)
+    steps, sigmas = predict_steps(model, chosen)
     full = predict(model, chosen)
     diff = max(float(np.max(np.abs(s - f))) for s, f in zip(steps, full, strict=True))
     diff_deg = math.degrees(diff)
@@ -85,6 +89,11 @@ def _evaluate(model_dir: str | Path, data_dir: str | Path, split: str) -> Evalua
         s: rmse_deg([chosen[i] for i in idx], [steps[i] for i in idx])
         for s, idx in per_session.items()
     }
+    cover = median = None
+    if sigmas is not None:
+        cover = coverage(chosen, steps, sigmas)
+        valid_sigma = np.concatenate([s[b.valid] for b, s in zip(chosen, sigmas, strict=True)])
+        median = math.degrees(float(np.median(valid_sigma)))
     return Evaluation(
         model=str(model_dir),
         data=str(data_dir),
@@ -95,6 +104,9 @@ def _evaluate(model_dir: str | Path, data_dir: str | Path, split: str) -> Evalua
         full_sequence_rmse_deg=rmse_deg(chosen, full),
         max_difference_deg=diff_deg,
         sessions=sessions,
+        members=getattr(model, "size", 1),
+        sigma_coverage_2=cover,
+        sigma_median_deg=median,
         blocks=chosen,
         predictions=steps,
     )

@@ -11,7 +11,7 @@ import copy
 import math
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -34,8 +34,14 @@ from skinlearn.train.data import (
     pad,
     whole,
 )
-from skinlearn.train.model import CurvatureLSTM, State
-from skinlearn.train.score import predict, rmse_deg, torch_settings
+from skinlearn.train.model import (
+    CurvatureEnsemble,
+    CurvatureLSTM,
+    Estimator,
+    State,
+    calibrate_sigma,
+)
+from skinlearn.train.score import coverage, predict, predict_spread, rmse_deg, torch_settings
 
 
 @dataclass
@@ -112,7 +118,7 @@ class TrainResult:
     config: TrainConfig
     features: tuple[str, ...]
     normalisation: Normalisation
-    model: CurvatureLSTM  # best α weights
+    model: Estimator  # best α weights (an ensemble's: every member's)
     last_state: dict[str, torch.Tensor]  # weights at the last iteration
     history: list[Validation]
     losses: list[float]  # training half-MSE per iteration
@@ -120,6 +126,8 @@ class TrainResult:
     predictions: dict[str, list[np.ndarray]] = field(default_factory=dict)
     blocks: dict[str, list[Block]] = field(default_factory=dict)
     baselines: list[BaselineResult] = field(default_factory=list)  # set by fit()
+    members: list[TrainResult] = field(default_factory=list)  # an ensemble's members
+    sigmas: dict[str, list[np.ndarray]] = field(default_factory=dict)  # an ensemble's σ̂, rad
 
 
 def seed_everything(seed: int) -> np.random.Generator:
@@ -297,6 +305,76 @@ def _train(
         metrics=metrics,
         predictions=preds,
         blocks=split,
+    )
+
+
+def ensemble(members: list[TrainResult]) -> TrainResult:
+    """K trained members (one hidden size, seeds ``seed … seed + K − 1``, one dataset) as one
+    :class:`CurvatureEnsemble`: σ̂'s scale fitted on α (95 % of the α errors within ±2σ̂),
+    then α, β, train and test scored on the mean and the ±2σ̂ coverage of each split."""
+    first = members[0]
+    if any(m.config.hidden != first.config.hidden for m in members):
+        raise TrainError("ensemble members must share their hidden size")
+    with torch.no_grad():
+        model = CurvatureEnsemble([m.model for m in members]).eval()
+        last = CurvatureEnsemble([copy.deepcopy(m.model) for m in members])
+        for lm, m in zip(last.members, members, strict=True):
+            lm.load_state_dict(m.last_state)
+        split = first.blocks
+        mean, raw = predict_spread(model, split["alpha"])
+        err = [torch.from_numpy((p - b.y_rad)[b.valid]) for b, p in zip(split["alpha"], mean)]
+        spread = [torch.from_numpy(r[b.valid]) for b, r in zip(split["alpha"], raw)]
+        scale = calibrate_sigma(torch.cat(err), torch.cat(spread))
+        model.sigma_scale.fill_(scale)
+        last.sigma_scale.fill_(scale)
+        preds, sigmas = {}, {}
+        for s, bs in split.items():
+            preds[s], sigmas[s] = predict_spread(model, bs)
+    rmse = {s: rmse_deg(split[s], preds[s]) for s in split}
+    cover = {s: coverage(split[s], preds[s], sigmas[s]) for s in split if split[s]}
+    m0 = first.metrics
+    metrics: dict[str, Any] = {
+        **m0,
+        "alpha_rmse_deg": rmse["alpha"],
+        "beta_rmse_deg": rmse["beta"],
+        "test_rmse_deg": rmse["test"] if split["test"] else None,
+        "train_rmse_deg": rmse["train"],
+        # the members trained one after the other: their sums
+        "iterations": sum(m.metrics["iterations"] for m in members),
+        "epochs": sum(m.metrics["epochs"] for m in members),
+        "train_wall_s": sum(m.metrics["train_wall_s"] for m in members),
+        "train_cpu_s": sum(m.metrics["train_cpu_s"] for m in members),
+        "samples_per_s": float(np.mean([m.metrics["samples_per_s"] for m in members])),
+        "stopped": ",".join(sorted({m.metrics["stopped"] for m in members})),
+        "best_iteration": None,
+        "best_epoch": None,
+        "ensemble": len(members),
+        "sigma_scale": scale,
+        "sigma_coverage_2": cover,
+        "members": [
+            {
+                "seed": m.config.seed,
+                **{
+                    k: m.metrics[k]
+                    for k in (*(f"{s}_rmse_deg" for s in SCORED), "iterations", "stopped")
+                },
+            }
+            for m in members
+        ],
+    }
+    return TrainResult(
+        config=replace(first.config, ensemble=len(members)),
+        features=first.features,
+        normalisation=first.normalisation,
+        model=model,
+        last_state=copy.deepcopy(last.state_dict()),
+        history=first.history,
+        losses=first.losses,
+        metrics=metrics,
+        predictions=preds,
+        blocks=split,
+        members=members,
+        sigmas=sigmas,
     )
 
 

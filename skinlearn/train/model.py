@@ -88,3 +88,108 @@ class CurvatureLSTM(nn.Module):
         h = torch.sigmoid(o) * torch.tanh(c)
         y = self.head(h).squeeze(-1)
         return self.out_mean + self.out_std * y, (h, c)
+
+
+class CurvatureEnsemble(nn.Module):
+    """K :class:`CurvatureLSTM` members of one shape and one normalisation (trained from K
+    seeds), run side by side: the estimate is their mean and σ̂ their calibrated spread,
+
+    .. math::
+
+        \\hat q_t = \\frac1K \\sum_k \\hat q^{(k)}_t, \\qquad
+        \\hat\\sigma_t = s \\, \\sqrt{\\frac{1}{K-1} \\sum_k (\\hat q^{(k)}_t - \\hat q_t)^2}
+
+    in rad, with the scale ``s`` (``sigma_scale``) fitted on α so that 95 % of the α errors
+    lie within ±2σ̂ (:func:`calibrate_sigma`; 1 until then). The state is the members' (h, c)
+    side by side, each (…, B, K·H): member k owns units k·H … (k+1)·H − 1, so a caller carries
+    one pair of tensors as it does for a single model.
+    """
+
+    sigma_scale: torch.Tensor
+
+    def __init__(self, members: list[CurvatureLSTM]) -> None:
+        super().__init__()
+        if len(members) < 2:
+            raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
+        first = members[0]
+        for m in members[1:]:
+            if (m.n_inputs, m.hidden) != (first.n_inputs, first.hidden):
+                raise ValueError("ensemble members must share n_inputs and hidden")
+            for name in ("in_mean", "in_std", "out_mean", "out_std"):
+                if not torch.equal(getattr(m, name), getattr(first, name)):
+                    raise ValueError(f"ensemble members must share their normalisation ({name})")
+        self.members = nn.ModuleList(members)
+        self.n_inputs, self.member_hidden, self.size = first.n_inputs, first.hidden, len(members)
+        self.hidden = self.size * self.member_hidden  # the width of the carried state
+        self.register_buffer("sigma_scale", torch.ones(()))
+
+    def _member_states(self, state: State, dim: int) -> list[State]:
+        h, c = state
+        hs = h.split(self.member_hidden, dim=dim)
+        cs = c.split(self.member_hidden, dim=dim)
+        return list(zip(hs, cs, strict=True))
+
+    def initial_state(self, batch: int = 1) -> State:
+        """The members' initial states side by side, each (B, K·H)."""
+        states = [m.initial_state(batch) for m in self.members]
+        return torch.cat([s[0] for s in states], -1), torch.cat([s[1] for s in states], -1)
+
+    def forward_members(
+        self, x: torch.Tensor, state: State | None = None
+    ) -> tuple[torch.Tensor, State]:
+        """Raw inputs (B, T, F) → every member's curvature (B, T, K) in rad and the final
+        state (each (1, B, K·H))."""
+        parts = self._member_states(state, -1) if state is not None else [None] * self.size
+        ys, hs, cs = [], [], []
+        for m, s in zip(self.members, parts, strict=True):
+            y, (h, c) = m(x, s)
+            ys.append(y)
+            hs.append(h)
+            cs.append(c)
+        return torch.stack(ys, -1), (torch.cat(hs, -1), torch.cat(cs, -1))
+
+    def spread(self, ys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Members' outputs (…, K) → (mean, σ̂) in rad."""
+        return ys.mean(-1), self.sigma_scale * ys.std(-1, correction=1)
+
+    def forward(self, x: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, State]:
+        """Raw inputs (B, T, F) → the mean curvature (B, T) in rad and the final state."""
+        ys, state = self.forward_members(x, state)
+        return ys.mean(-1), state
+
+    @torch.no_grad()
+    def step_spread(
+        self, x: torch.Tensor, state: State
+    ) -> tuple[torch.Tensor, torch.Tensor, State]:
+        """One tick: raw inputs (B, F), state each (B, K·H) → mean (B,), σ̂ (B,) in rad and
+        the new state. Inference only."""
+        ys, hs, cs = [], [], []
+        for m, s in zip(self.members, self._member_states(state, -1), strict=True):
+            y, (h, c) = m.step(x, s)
+            ys.append(y)
+            hs.append(h)
+            cs.append(c)
+        mean, sigma = self.spread(torch.stack(ys, -1))
+        return mean, sigma, (torch.cat(hs, -1), torch.cat(cs, -1))
+
+    @torch.no_grad()
+    def step(self, x: torch.Tensor, state: State) -> tuple[torch.Tensor, State]:
+        """One tick as :meth:`CurvatureLSTM.step`: the mean curvature (B,) and the new state."""
+        mean, _, state = self.step_spread(x, state)
+        return mean, state
+
+
+Estimator = CurvatureLSTM | CurvatureEnsemble
+
+#: the share of α errors :func:`calibrate_sigma` puts within ±2σ̂
+SIGMA_COVERAGE = 0.95
+
+
+def calibrate_sigma(err_rad: torch.Tensor, raw_spread_rad: torch.Tensor) -> float:
+    """The scale s for which a share ``SIGMA_COVERAGE`` of the errors lies within ±2·s·spread:
+    the ``SIGMA_COVERAGE`` quantile of |e| / (2·spread) over rows with a positive spread."""
+    ok = raw_spread_rad > 0
+    if not bool(ok.any()):
+        raise ValueError("the ensemble's members agree exactly on every row: no spread")
+    ratio = err_rad[ok].abs() / (2 * raw_spread_rad[ok])
+    return float(torch.quantile(ratio.double(), SIGMA_COVERAGE))

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from skinlearn.train.data import Block, stack_inputs
-from skinlearn.train.model import CurvatureLSTM
+from skinlearn.train.model import CurvatureEnsemble, Estimator
 
 
 @contextmanager
@@ -41,8 +41,9 @@ def rmse_deg(blocks_: list[Block], preds: list[np.ndarray]) -> float:
 
 
 @torch.no_grad()
-def predict(model: CurvatureLSTM, blocks_: list[Block]) -> list[np.ndarray]:
-    """Full-sequence predictions (rad) per block, all blocks in one padded batch."""
+def predict(model: Estimator, blocks_: list[Block]) -> list[np.ndarray]:
+    """Full-sequence predictions (rad) per block, all blocks in one padded batch (an
+    ensemble's: the members' mean)."""
     if not blocks_:
         return []
     was_training = model.training
@@ -53,16 +54,51 @@ def predict(model: CurvatureLSTM, blocks_: list[Block]) -> list[np.ndarray]:
 
 
 @torch.no_grad()
-def predict_steps(model: CurvatureLSTM, blocks_: list[Block]) -> list[np.ndarray]:
-    """Step-by-step predictions (rad) per block: batch 1, state carried tick to tick."""
+def predict_spread(
+    model: CurvatureEnsemble, blocks_: list[Block]
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Full-sequence mean and σ̂ (rad) per block of an ensemble, in one padded batch."""
+    if not blocks_:
+        return [], []
     model.eval()
-    out = []
+    ys, _ = model.forward_members(stack_inputs(blocks_))
+    mean, sigma = model.spread(ys)
+    return (
+        [mean[i, : len(b)].double().numpy() for i, b in enumerate(blocks_)],
+        [sigma[i, : len(b)].double().numpy() for i, b in enumerate(blocks_)],
+    )
+
+
+@torch.no_grad()
+def predict_steps(
+    model: Estimator, blocks_: list[Block]
+) -> tuple[list[np.ndarray], list[np.ndarray] | None]:
+    """Step-by-step predictions (rad) per block: batch 1, state carried tick to tick; and an
+    ensemble's σ̂ per tick (rad; None for a single model)."""
+    model.eval()
+    out, sigmas = [], []
+    spread = isinstance(model, CurvatureEnsemble)
     for b in blocks_:
         state = model.initial_state(1)
         x = torch.from_numpy(b.x)
-        y = np.empty(len(b))
+        y, s = np.empty(len(b)), np.empty(len(b))
         for t in range(len(b)):
-            q, state = model.step(x[t : t + 1], state)
+            if isinstance(model, CurvatureEnsemble):
+                q, sig, state = model.step_spread(x[t : t + 1], state)
+                s[t] = float(sig[0])
+            else:
+                q, state = model.step(x[t : t + 1], state)
             y[t] = float(q[0])
         out.append(y)
-    return out
+        sigmas.append(s)
+    return out, sigmas if spread else None
+
+
+def coverage(blocks_: list[Block], preds: list[np.ndarray], sigmas: list[np.ndarray]) -> float:
+    """The share of valid rows whose error lies within ±2σ̂ (NaN if no row is valid)."""
+    inside = [
+        np.abs(p[b.valid] - b.y_rad[b.valid]) <= 2 * s[b.valid]
+        for b, p, s in zip(blocks_, preds, sigmas, strict=True)
+    ]
+    n = sum(len(i) for i in inside)
+    return float(sum(int(i.sum()) for i in inside)) / n if n else math.nan

@@ -1,10 +1,12 @@
 """``skinlearn train``'s model selection: one model per hidden size, the baselines, the choice.
 
-:func:`fit` trains a candidate per hidden size (:func:`skinlearn.train.loop.train`), one after
-the other or in a pool of worker processes, keeps the smallest β RMSE, fits the two baselines
-on the same blocks and saves the chosen model in ``models/NAME/``. A candidate's result does
-not depend on how many train at once: each is seeded alone and runs the same kernels with the
-same thread count (tested bit for bit).
+:func:`fit` trains a candidate per hidden size (:func:`skinlearn.train.loop.train`) — with
+``ensemble`` K > 1, K members per hidden size from K seeds, combined by
+:func:`skinlearn.train.loop.ensemble` — one after the other or in a pool of worker processes,
+keeps the smallest β RMSE (an ensemble's: of its mean), fits the two baselines on the same
+blocks and saves the chosen model in ``models/NAME/``. A run's result does not depend on how
+many train at once: each is seeded alone and runs the same kernels with the same thread count
+(tested bit for bit).
 """
 
 from __future__ import annotations
@@ -23,9 +25,15 @@ from typing import Any
 from skinlearn.train import TrainError, artifacts
 from skinlearn.train.baselines import BaselineResult, run_baselines
 from skinlearn.train.config import TrainConfig
-from skinlearn.train.loop import Status, TrainResult, train
+from skinlearn.train.loop import Status, TrainResult, ensemble, train
 
-Progress = Callable[[int, Status], None]  # (hidden size, status)
+Progress = Callable[[str, Status], None]  # (run label, status)
+
+
+def label(cfg: TrainConfig) -> str:
+    """A training run's label in progress displays: ``H=30``, or ``H=30 s2`` for the
+    ensemble member trained from seed 2."""
+    return f"H={cfg.hidden}" if cfg.ensemble == 1 else f"H={cfg.hidden} s{cfg.seed}"
 
 
 @dataclass
@@ -48,27 +56,33 @@ def fit(
     baselines: bool = True,
     jobs: int = 1,
 ) -> FitReport:
-    """Train one model per hidden size (default: ``cfg.hidden`` alone), pick the smallest β
-    RMSE, run the baselines, save the chosen model in ``out`` (and each candidate in
-    ``out/candidates/hH`` when there are several). ``progress(hidden, status)`` follows
-    training; its last call for a candidate has ``status.done``.
+    """Train one model (``cfg.ensemble`` > 1: one ensemble) per hidden size (default:
+    ``cfg.hidden`` alone), pick the smallest β RMSE, run the baselines, save the chosen model
+    in ``out`` (and each candidate in ``out/candidates/hH`` when there are several).
+    ``progress(label, status)`` follows training (:func:`label`); its last call for a run has
+    ``status.done``.
 
-    ``jobs``: how many candidates train at once, each in its own process with ``cfg.threads``
-    torch threads; 1 (the default) trains them one after the other in this process, 0 takes
-    one per CPU this process may use (the CLI's default).
+    ``jobs``: how many runs (members) train at once, each in its own process with
+    ``cfg.threads`` torch threads; 1 (the default) trains them one after the other in this
+    process, 0 takes one per CPU this process may use (the CLI's default).
     """
     hidden = (cfg.hidden,) if hidden is None else tuple(hidden)
     if not hidden:
         raise TrainError("no hidden sizes given")
     if jobs < 0:
         raise TrainError(f"jobs must be >= 0 (0: one per CPU), got {jobs}")
-    jobs = min(len(hidden), jobs or usable_cpus())
+    k = cfg.ensemble
+    configs = [replace(cfg, hidden=h, seed=cfg.seed + i) for h in hidden for i in range(k)]
+    jobs = min(len(configs), jobs or usable_cpus())
     t0 = time.perf_counter()
-    configs = [replace(cfg, hidden=h) for h in hidden]
     if jobs == 1:
-        results = [_train_here(c, data, progress) for c in configs]
+        runs = [_train_here(c, data, progress) for c in configs]
     else:
-        results = _train_parallel(configs, data, progress, jobs)
+        runs = _train_parallel(configs, data, progress, jobs)
+    if k == 1:
+        results = runs
+    else:
+        results = [ensemble(runs[i : i + k]) for i in range(0, len(runs), k)]
     chosen = min(results, key=lambda r: (r.metrics["beta_rmse_deg"], r.config.hidden))
     base = run_baselines(chosen.blocks, chosen.metrics["rate_hz"]) if baselines else []
     wall = time.perf_counter() - t0
@@ -115,8 +129,8 @@ def _train_here(cfg: TrainConfig, data: str | Path, progress: Progress | None) -
     """One candidate in this process."""
     if progress is None:
         return train(cfg, data)
-    result = train(cfg, data, lambda s: progress(cfg.hidden, s))
-    progress(cfg.hidden, done_status(result))
+    result = train(cfg, data, lambda s: progress(label(cfg), s))
+    progress(label(cfg), done_status(result))
     return result
 
 
@@ -142,7 +156,7 @@ def _train_in_worker(cfg: TrainConfig, data: str | Path, report: bool) -> TrainR
         now = time.monotonic()
         if now - last >= 0.25:
             last = now
-            _worker_queue.put((cfg.hidden, replace(s)))
+            _worker_queue.put((label(cfg), replace(s)))
 
     return train(cfg, data, send if report else None)
 
@@ -158,18 +172,18 @@ def _train_parallel(
     ``if __name__ == "__main__":`` guard."""
     ctx = multiprocessing.get_context("spawn")  # not fork: torch's thread pools do not survive it
     queue = ctx.Queue()
-    finished: set[int] = set()  # hidden sizes whose last status has been shown
+    finished: set[str] = set()  # runs whose last status has been shown
     before = {p.pid for p in multiprocessing.active_children()}
     pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init, initargs=(queue,))
 
     def drain() -> None:
         while progress is not None:
             try:
-                hidden, status = queue.get_nowait()
+                name, status = queue.get_nowait()
             except Empty:
                 return
-            if hidden not in finished:  # a report that arrives after the result is dropped
-                progress(hidden, status)
+            if name not in finished:  # a report that arrives after the result is dropped
+                progress(name, status)
 
     try:
         futures: list[Future[TrainResult]] = [
@@ -181,9 +195,9 @@ def _train_parallel(
             drain()
             for f in done:
                 r = f.result()  # a worker's error is raised here
-                finished.add(r.config.hidden)
+                finished.add(label(r.config))
                 if progress is not None:
-                    progress(r.config.hidden, done_status(r))
+                    progress(label(r.config), done_status(r))
         drain()
     except BaseException:
         # a running candidate would otherwise train on for minutes, and the interpreter
