@@ -5,9 +5,12 @@ The model (``model.onnx`` of a bundle) is a single-step stateful LSTM (sources �
 - inputs ``x`` float32 [1, F] — raw features in the order of the metadata key ``features``
   (``pwm_a,skin_a`` or ``pwm_a,pwm_b,skin_a,skin_b``: PWM duty in [0, 1] and raw ADC counts;
   normalisation is inside the graph), ``h`` and ``c`` float32 [1, 1, H];
-- outputs ``y`` float32 [1, 1] — the curvature in rad — and ``h_out``, ``c_out``;
-- metadata ``features``, ``rate_hz``, ``hidden_size``; optionally ``initial_h`` and
-  ``initial_c`` (JSON lists: the state a session starts from; zero if absent).
+- outputs ``y`` float32 [1, 1] — the curvature in rad — and ``h_out``, ``c_out``; a seed
+  ensemble's model also ``sigma`` float32 [1, 1] — σ̂, the members' calibrated spread in rad
+  (kept in :attr:`OnnxEstimator.sigma`; None for a single model);
+- metadata ``features``, ``rate_hz``, ``hidden_size`` (the state's width); optionally
+  ``members`` (K), ``initial_h`` and ``initial_c`` (JSON lists: the state a session starts
+  from; zero if absent).
 
 onnxruntime is stateless, so :class:`OnnxEstimator` carries ``h`` and ``c`` from step to step.
 The session runs on one thread, sequentially, without spinning, and is warmed up before use
@@ -79,8 +82,9 @@ class OnnxEstimator:
 
     Attributes:
         features: feature names in input order; rate_hz: the rate it was trained at;
-        hidden_size: H; metadata: every metadata_props entry; last_finite: whether the last
-        output was finite.
+        hidden_size: the state's width (H, or K·H for an ensemble); metadata: every
+        metadata_props entry; last_finite: whether the last output was finite; sigma: the
+        last step's σ̂ in rad (None: the model has no ``sigma`` output).
     """
 
     def __init__(self, path: str | Path, warmup_steps: int = 200, strict: bool = False) -> None:
@@ -115,7 +119,9 @@ class OnnxEstimator:
         self._c0 = self._initial(meta, "initial_c", h)
         self._h = self._h0.copy()
         self._c = self._c0.copy()
-        self._outputs = ["y", "h_out", "c_out"]
+        self.has_sigma = "sigma" in {o.name for o in self._session.get_outputs()}
+        self._outputs = ["y", "h_out", "c_out", *(["sigma"] if self.has_sigma else [])]
+        self.sigma: float | None = math.nan if self.has_sigma else None
         self.strict = False  # the warm-up only exercises the session; its outputs are unused
         self.last_finite = True
         self.steps = 0
@@ -168,10 +174,15 @@ class OnnxEstimator:
         self._h = self._h0.copy()
         self._c = self._c0.copy()
         self.last_finite = True
+        if self.has_sigma:
+            self.sigma = math.nan
 
     def step(self, x: Sequence[float]) -> float:
         self._x[0, :] = x
-        y, h, c = self._session.run(self._outputs, {"x": self._x, "h": self._h, "c": self._c})
+        out = self._session.run(self._outputs, {"x": self._x, "h": self._h, "c": self._c})
+        y, h, c = out[0], out[1], out[2]
+        if self.has_sigma:
+            self.sigma = float(out[3].reshape(-1)[0])
         value = float(y.reshape(-1)[0])
         self.steps += 1
         if math.isfinite(value):

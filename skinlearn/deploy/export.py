@@ -4,7 +4,9 @@ The ONNX model is one tick of the estimator with its state outside (onnxruntime 
 
 - inputs ``x`` float32 [1, F] (raw features: PWM duty, ADC counts, in the order of the
   metadata key ``features``), ``h`` and ``c`` float32 [1, 1, H];
-- outputs ``y`` float32 [1, 1] (curvature, rad), ``h_out`` and ``c_out``.
+- outputs ``y`` float32 [1, 1] (curvature, rad), ``h_out`` and ``c_out``; an ensemble's model
+  (``members`` K > 1 in the metadata) also ``sigma`` float32 [1, 1] (σ̂, rad), and its state
+  is the members' side by side ([1, 1, K·H], ``hidden_size`` K·H).
 
 The input and output normalisation are inside the graph, exported in eval mode (dropout is
 the identity), so one ``nn.LSTM`` becomes one ONNX LSTM node. metadata_props carry the
@@ -42,7 +44,7 @@ from skinlearn.control.estimator import OnnxEstimator
 from skinlearn.data.schema import MANIFEST_FILE, manifest_hash
 from skinlearn.data.table import read_dataset
 from skinlearn.train.artifacts import load_metrics, load_model
-from skinlearn.train.model import CurvatureLSTM
+from skinlearn.train.model import CurvatureEnsemble, CurvatureLSTM, Estimator
 
 PARITY_TOLERANCE_RAD = 1e-5
 SYNTHETIC_STEPS = 2000  # parity steps when the model's dataset is not found
@@ -70,6 +72,55 @@ class OneStep(nn.Module):
         return y, h_out, c_out
 
 
+class EnsembleStep(nn.Module):
+    """One tick of :class:`CurvatureEnsemble` as ONE LSTM of K·H units: (x [1, F],
+    h [1, 1, K·H], c [1, 1, K·H]) → (y [1, 1] the members' mean, h_out, c_out, sigma [1, 1]).
+
+    The members' weights are laid side by side: for each gate g (torch order i, f, g, o),
+    rows g·K·H + k·H … of the input weights and biases are member k's rows g·H …, and the
+    recurrent weights are block-diagonal (member k's H × H block at column k·H), so unit
+    k·H + j of the fused cell evolves exactly as unit j of member k; the head maps K·H → K
+    with block-diagonal rows. One ONNX LSTM node runs faster than K small ones (measured in
+    bench/control_tick.py), and the zeros add nothing: parity with the members is checked
+    tick by tick like any model's."""
+
+    def __init__(self, model: CurvatureEnsemble) -> None:
+        super().__init__()
+        k_, h_, f_ = model.size, model.member_hidden, model.n_inputs
+        self.model = model
+        self.lstm = nn.LSTM(f_, k_ * h_, batch_first=True)
+        self.head = nn.Linear(k_ * h_, k_)
+        with torch.no_grad():
+            for p in (*self.lstm.parameters(), *self.head.parameters()):
+                p.zero_()
+            fused_ih, fused_hh, fused_bih, fused_bhh = self.lstm.all_weights[0]
+            for k, m in enumerate(model.members):
+                w_ih, w_hh, b_ih, b_hh = m.lstm.all_weights[0]
+                cols = slice(k * h_, (k + 1) * h_)
+                for g in range(4):
+                    rows, own = (
+                        slice((g * k_ + k) * h_, (g * k_ + k + 1) * h_),
+                        slice(g * h_, (g + 1) * h_),
+                    )
+                    fused_ih[rows] = w_ih[own]
+                    fused_hh[rows, cols] = w_hh[own]
+                    fused_bih[rows] = b_ih[own]
+                    fused_bhh[rows] = b_hh[own]
+                self.head.weight[k, cols] = m.head.weight[0]
+                self.head.bias[k] = m.head.bias[0]
+
+    def forward(
+        self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        e = self.model
+        first = e.members[0]
+        z = ((x - first.in_mean) / first.in_std)[:, None, :]
+        out, (h_out, c_out) = self.lstm(z, (h, c))
+        q = first.out_mean + first.out_std * self.head(out[:, 0, :])  # [1, K], rad
+        mean, sigma = e.spread(q)
+        return mean[:, None], h_out, c_out, sigma[:, None]
+
+
 @dataclass
 class DeployReport:
     bundle: Path
@@ -77,18 +128,21 @@ class DeployReport:
     parity_steps: int
     parity_inputs: str  # what the parity check ran on
     test_rmse_deg: float | None  # None: the model's dataset had no test split
-    hidden: int
+    hidden: int  # the state's width (an ensemble's: K·H)
     features: tuple[str, ...]
     rate_hz: float
+    members: int = 1
 
 
-def export_onnx(model: CurvatureLSTM, path: Path, metadata: dict[str, str]) -> onnx.ModelProto:
+def export_onnx(model: Estimator, path: Path, metadata: dict[str, str]) -> onnx.ModelProto:
     """Write the one-step model to ``path`` with ``metadata`` in metadata_props; check it."""
     model = model.eval()
-    step = OneStep(model).eval()
+    ensemble = isinstance(model, CurvatureEnsemble)
+    step = (EnsembleStep(model) if ensemble else OneStep(model)).eval()
     h0, c0 = model.initial_state(1)
     x = torch.zeros(1, model.n_inputs)
     args = (x, h0[None].contiguous(), c0[None].contiguous())
+    outputs = ["y", "h_out", "c_out", *(["sigma"] if ensemble else [])]
     with torch.no_grad(), warnings.catch_warnings():
         # the exporter warns about tracing nn.LSTM's shape checks and batch sizes; the graph
         # is for batch 1 with the state as inputs, which is what those warnings ask for
@@ -98,7 +152,7 @@ def export_onnx(model: CurvatureLSTM, path: Path, metadata: dict[str, str]) -> o
             args,
             str(path),
             input_names=["x", "h", "c"],
-            output_names=["y", "h_out", "c_out"],
+            output_names=outputs,
             opset_version=17,
             dynamo=False,
         )
@@ -128,7 +182,7 @@ def find_dataset(model_dir: Path, metrics: dict[str, Any]) -> tuple[Path | None,
 
 
 def parity_session(
-    model_dir: Path, metrics: dict[str, Any], model: CurvatureLSTM, features: tuple[str, ...]
+    model_dir: Path, metrics: dict[str, Any], model: Estimator, features: tuple[str, ...]
 ) -> tuple[str, np.ndarray]:
     """Raw inputs (T, F) for the parity check and what they are: a whole held-out (test,
     else β) session of the model's dataset; when the dataset is not found,
@@ -158,7 +212,7 @@ def parity_session(
     raise DeployError(f"{dataset}: no test or β session for the parity check")
 
 
-def synthetic_inputs(model: CurvatureLSTM, features: tuple[str, ...], steps: int) -> np.ndarray:
+def synthetic_inputs(model: Estimator, features: tuple[str, ...], steps: int) -> np.ndarray:
     """``steps`` rows of slowly varying inputs around the training inputs' mean and standard
     deviation (the model's normalisation): per input an AR(1) process
     :math:`a_t = 0.98\\,a_{t-1} + \\sqrt{1 - 0.98^2}\\,e_t` with unit variance, scaled,
@@ -175,17 +229,24 @@ def synthetic_inputs(model: CurvatureLSTM, features: tuple[str, ...], steps: int
     return np.clip(x, 0.0, high).astype(np.float32)
 
 
-def check_parity(model: CurvatureLSTM, onnx_path: Path, inputs: np.ndarray) -> float:
-    """Max |torch step − onnxruntime step| in rad over every tick of ``inputs``; inf as soon
-    as either output is not finite (NaN never matches, not even NaN)."""
+def check_parity(model: Estimator, onnx_path: Path, inputs: np.ndarray) -> float:
+    """Max |torch step − onnxruntime step| in rad over every tick of ``inputs`` (an ensemble's
+    estimate and σ̂ both); inf as soon as an output is not finite (NaN never matches, not even
+    NaN)."""
     est = OnnxEstimator(onnx_path, warmup_steps=0)
     est.reset()
     h, c = model.initial_state(1)
     worst = 0.0
     with torch.no_grad():
         for row in inputs:
-            y_t, (h, c) = model.step(torch.from_numpy(row)[None], (h, c))
-            diff = abs(float(y_t[0]) - est.step(row.tolist()))
+            x = torch.from_numpy(row)[None]
+            y_onnx = est.step(row.tolist())
+            if isinstance(model, CurvatureEnsemble):
+                y_t, s_t, (h, c) = model.step_spread(x, (h, c))
+                diff = max(abs(float(y_t[0]) - y_onnx), abs(float(s_t[0]) - est.sigma))
+            else:
+                y_t, (h, c) = model.step(x, (h, c))
+                diff = abs(float(y_t[0]) - y_onnx)
             if not math.isfinite(diff):
                 return math.inf
             worst = max(worst, diff)
@@ -227,6 +288,7 @@ def deploy(
         ),
         "rate_hz": repr(rate),
         "hidden_size": str(model.hidden),
+        "members": str(getattr(model, "size", 1)),
         "initial_h": json.dumps([float(v) for v in h0[0]]),
         "initial_c": json.dumps([float(v) for v in c0[0]]),
         "dataset": str(metrics.get("dataset_name", "")),
@@ -272,6 +334,7 @@ def deploy(
         model.hidden,
         features,
         rate,
+        getattr(model, "size", 1),
     )
 
 

@@ -123,6 +123,16 @@ class CurvatureEnsemble(nn.Module):
         self.hidden = self.size * self.member_hidden  # the width of the carried state
         self.register_buffer("sigma_scale", torch.ones(()))
 
+    @property
+    def in_mean(self) -> torch.Tensor:
+        """The members' shared input means (raw units)."""
+        return self.members[0].in_mean
+
+    @property
+    def in_std(self) -> torch.Tensor:
+        """The members' shared input standard deviations (raw units)."""
+        return self.members[0].in_std
+
     def _member_states(self, state: State, dim: int) -> list[State]:
         h, c = state
         hs = h.split(self.member_hidden, dim=dim)
