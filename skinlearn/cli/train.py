@@ -127,6 +127,14 @@ def train_cmd(
     dropout: Annotated[
         float | None, typer.Option(help=f"Input dropout (paper 0.1). {_default('dropout')}")
     ] = None,
+    linear_path: Annotated[
+        bool | None,
+        typer.Option(
+            "--linear-path/--no-linear-path",
+            help=f"Add a linear map of the inputs to the LSTM's output. {_default('linear_path')}",
+            show_default=False,
+        ),
+    ] = None,
     learn_init: Annotated[
         bool | None,
         typer.Option(
@@ -194,9 +202,10 @@ def train_cmd(
         raise typer.BadParameter("give the dataset folder", param_hint="'DATA'")
 
     given: dict[str, Any] = {
-        "seed": seed, "ensemble": ensemble, "max_epochs": max_epochs, "mode": mode, "dropout": dropout,
-        "learn_init": learn_init, "ema": ema, "window": window, "batch": batch,
-        "burn_in": burn_in, "val_every": val_every, "val_unit": val_unit, "patience": patience,
+        "seed": seed, "ensemble": ensemble, "max_epochs": max_epochs, "mode": mode,
+        "dropout": dropout, "linear_path": linear_path, "learn_init": learn_init, "ema": ema,
+        "window": window, "batch": batch, "burn_in": burn_in, "val_every": val_every,
+        "val_unit": val_unit, "patience": patience,
         "min_delta": min_delta, "lr": lr, "lr_drop": lr_drop, "lr_drops": lr_drops,
         "threads": threads,
     }  # fmt: skip

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from skinlearn.config import ConfigError, dumps_toml, load_toml
+from skinlearn.config import ConfigError, bounded, check_ranges, dumps_toml, load_toml
 
 Triple = tuple[float, float, float]
 
@@ -77,6 +77,12 @@ class ControllerConfig:
         curvature_limit_rad: 1.2217 (70°) — beyond what the presets ask (≤ 42.5°) and near the
             most the segment bends at full supply (~60°); an estimate or a valid motion-capture
             curvature beyond it is a fault, and a reference beyond it is refused.
+        sigma_limit_rad: 0.0873 (5°) — vent when the estimator's σ̂ (a seed ensemble's
+            calibrated spread, :mod:`skinlearn.control.safety`) exceeds it; estimators
+            without σ̂ are not checked. σ̂ is calibrated so that 95 % of the α errors lie
+            within ±2σ̂; 5° is several times the σ̂ the twin's and the real recordings'
+            ensembles give in normal use (docs/training.md) and 2σ̂ = 10° is a third of the
+            presets' ±30° amplitude, beyond which the estimate is no basis for tracking.
         watchdog_ticks: 2 — vent no later than this many ticks after the first missing skin
             frame was due: the timeout is (watchdog_ticks − 1) tick periods plus one frame
             period of the skin board (15.8 ms at 85 Hz and 250 Hz), so one late frame does not
@@ -120,6 +126,7 @@ class ControllerConfig:
     qdot_of: Literal["error", "estimate"] = "error"
     max_duty: float = 1.0
     curvature_limit_rad: float = math.radians(70.0)
+    sigma_limit_rad: float = bounded(math.radians(5.0), 0.0, math.pi, "rad", open_lo=True)
     watchdog_ticks: int = 2
     prewarm_lead_s: float = 0.0005
     spin_s: float = 0.0
@@ -128,6 +135,7 @@ class ControllerConfig:
     warmup_interval_s: float = 5.0
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if f.type == "Triple" and (not isinstance(value, tuple) or len(value) != 3):

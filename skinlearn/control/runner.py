@@ -66,7 +66,7 @@ FIRST_SKIN_TIMEOUT_S = 0.5
 NO_REFERENCE = Reference(math.nan, 0.0, 0.0)  # warm-up ticks track nothing
 
 # Columns of the per-tick history table (float64).
-Q_REF, Q_HAT, QD_HAT, Q_TRUE, TAU, SAT, DUTY_A, DUTY_B, TH0, TH1, TH2 = range(11)
+Q_REF, Q_HAT, QD_HAT, Q_TRUE, TAU, SAT, DUTY_A, DUTY_B, TH0, TH1, TH2, SIGMA = range(12)
 
 
 @dataclass
@@ -88,6 +88,8 @@ class RunResult:
     theta_min: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     theta_max: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     saturated_fraction: float = 0.0
+    sigma_median_deg: float = math.nan  # the estimator's σ̂ over the ticks run (NaN: none)
+    sigma_max_deg: float = math.nan
     figures: list[str] = field(default_factory=list)
 
     def control_figures(self) -> dict[str, Any]:
@@ -110,7 +112,7 @@ class ControlPolicy(Policy):
         reference: ``(t, q, q̇, q̈)`` tabulated at the tick times (``trajectory.tabulate``).
         rate_hz: the tick rate.
 
-    The history of every tick is in ``hist`` (float columns ``Q_REF`` … ``TH2``); ``h_*`` are
+    The history of every tick is in ``hist`` (float columns ``Q_REF`` … ``SIGMA``); ``h_*`` are
     views of its columns; motion capture by capture time in ``m_t_ns``, ``m_q``, ``m_valid``.
     """
 
@@ -144,23 +146,25 @@ class ControlPolicy(Policy):
         self.n_ticks = n = self.n_warm + self.n_track
         self.duration_s = n / rate_hz
         self.warmup_end_s = self.n_warm / rate_hz
-        self.safety = Watchdog(cfg.curvature_limit_rad)
+        self.safety = Watchdog(cfg.curvature_limit_rad, cfg.sigma_limit_rad)
         self.sources: list[Source] = []
         self._last_ref = Reference(0.0, 0.0, 0.0)
         self._last_q = (0.0, 0.0)
         self.ticks_done = 0
         # This tick's values, from command() to after().
         self._q_hat = self._qd_hat = self._tau = math.nan
+        self._sigma: float | None = None
         self._saturated = False
         self._ref = Reference(0.0, 0.0, 0.0)
         self._mocap_q_valid: float | None = None
         # History: one row per tick, written once per tick.
         self.h_t_ns = np.zeros(n, dtype=np.int64)
-        self.hist = np.full((n, 11), np.nan)
+        self.hist = np.full((n, 12), np.nan)
         h = self.hist
         self.h_q_ref, self.h_q_hat, self.h_qd_hat = h[:, Q_REF], h[:, Q_HAT], h[:, QD_HAT]
         self.h_q_true, self.h_tau, self.h_sat = h[:, Q_TRUE], h[:, TAU], h[:, SAT]
         self.h_duty, self.h_theta = h[:, DUTY_A : DUTY_B + 1], h[:, TH0 : TH2 + 1]
+        self.h_sigma = h[:, SIGMA]  # σ̂ (rad), NaN without one
         # Motion capture, by capture time (receipt minus the system's latency).
         self.m_t_ns: list[int] = []
         self.m_q: list[float] = []
@@ -194,6 +198,7 @@ class ControlPolicy(Policy):
             self._mocap_q_valid = q if valid else None
         assert tick.skin is not None  # the session waits for the first frame
         q_hat = self.estimator.step(features(tick.duty_in_force, tick.skin.adc, self.sources))
+        sigma = self._sigma = getattr(self.estimator, "sigma", None)
         k = j - self.n_warm
         if k < 0 or not self.differentiate_error:
             qd_hat = self.filter.update(q_hat)
@@ -205,7 +210,7 @@ class ControlPolicy(Policy):
         self._q_hat, self._qd_hat, self._tau, self._saturated = q_hat, qd_hat, math.nan, False
         self._ref = NO_REFERENCE  # until a tracking tick sets one
         try:
-            self.safety.check(j, q_hat, qd_hat, self._mocap_q_valid)
+            self.safety.check(j, q_hat, qd_hat, self._mocap_q_valid, sigma)
             if k < 0:
                 i = bisect.bisect_right(self._warm_times, j * self.dt_s) - 1
                 return self._warm_duty[i] if i >= 0 else (0.0, 0.0)
@@ -227,13 +232,15 @@ class ControlPolicy(Policy):
         # thread (the state and the reference are immutable).
         values = (tick.k, tick.k - self.n_warm, tick.now_ns, tick.scheduled_ns, tick.late_ns,
                   tick.command_ns, self.state, self._ref, self._q_hat, self._qd_hat,
-                  self._mocap_q_valid, q_true, self._tau, self._saturated, sent)  # fmt: skip
+                  self._mocap_q_valid, q_true, self._tau, self._saturated, sent,
+                  self._sigma)  # fmt: skip
         return lambda: self._message(*values)
 
     def _message(
         self, j: int, k: int, now: int, scheduled: int, late_ns: int, command_ns: int,
         st: AdaptiveState, ref: Reference, q_hat: float, qd_hat: float, q_mocap: float | None,
         q_true: float, tau: float, saturated: bool, sent: tuple[float, ...],
+        sigma: float | None,
     ) -> list[Message]:  # fmt: skip
         """The tick's ``/control`` message (on the log's thread)."""
         tracking = k >= 0
@@ -259,6 +266,7 @@ class ControlPolicy(Policy):
             projected=st.projected if tracking else False,
             late_us=late_ns * 1e-3,
             command_us=command_ns * 1e-3,
+            sigma_hat_rad=sigma,
         )
         return [(cschema.CONTROL.name, now, cschema.CONTROL.encode(msg), scheduled)]
 
@@ -269,8 +277,9 @@ class ControlPolicy(Policy):
         j = tick.k
         q_ref = self._ref.q if j >= self.n_warm else math.nan
         self.h_t_ns[j] = tick.scheduled_ns
+        sigma = math.nan if self._sigma is None else self._sigma
         self.hist[j] = (q_ref, self._q_hat, self._qd_hat, q_true, self._tau, self._saturated,
-                        duty[0], duty[1], *self.state.theta)  # fmt: skip
+                        duty[0], duty[1], *self.state.theta, sigma)  # fmt: skip
         self.ticks_done = j + 1
         return q_true
 
@@ -332,6 +341,11 @@ def summarise(policy: ControlPolicy, result: RunResult) -> np.ndarray:
         result.theta_max = tuple(float(x) for x in theta.max(axis=0))  # type: ignore[assignment]
     if track.stop > track.start:
         result.saturated_fraction = float(np.nanmean(policy.h_sat[track]))
+    sigma = policy.h_sigma[:n]
+    sigma = sigma[np.isfinite(sigma)]
+    if len(sigma):
+        result.sigma_median_deg = float(np.degrees(np.median(sigma)))
+        result.sigma_max_deg = float(np.degrees(sigma.max()))
     return q_mocap
 
 

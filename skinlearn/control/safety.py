@@ -8,7 +8,11 @@ when:
 - **non-finite estimate** — the estimator returned NaN or ±inf (or its rate, or the torque,
   is not finite);
 - **curvature limit** — the estimate, or a valid motion-capture curvature, lies beyond
-  ``±curvature_limit_rad``.
+  ``±curvature_limit_rad``;
+- **uncertain estimate** — the estimator's σ̂ (a seed ensemble's calibrated spread, rad)
+  exceeds ``sigma_limit_rad``: the members disagree, as they do when an input leaves the
+  range they were trained on (a saturated or detached skin), so the estimate is not to be
+  tracked on. A non-finite σ̂ is a non-finite estimate. Estimators without σ̂ skip this check.
 
 The skin watchdog (no skin frame for ``(watchdog_ticks − 1)·T_tick + T_frame``) is the
 engine's stream check, set by :func:`skinlearn.control.runner.session_config`; the PWM clamp
@@ -28,17 +32,37 @@ log = logging.getLogger("skinlearn.control")
 class Watchdog:
     """The per-tick checks of the controller's values."""
 
-    def __init__(self, curvature_limit_rad: float) -> None:
+    def __init__(self, curvature_limit_rad: float, sigma_limit_rad: float = math.inf) -> None:
         self.limit = curvature_limit_rad
+        self.sigma_limit = sigma_limit_rad
 
-    def check(self, tick: int, q_hat: float, qd_hat: float, q_mocap: float | None) -> None:
+    def check(
+        self,
+        tick: int,
+        q_hat: float,
+        qd_hat: float,
+        q_mocap: float | None,
+        sigma: float | None = None,
+    ) -> None:
         """Raise on the first fault found at this tick. ``q_mocap`` is the newest valid
-        motion-capture curvature (None without one)."""
-        if not (math.isfinite(q_hat) and math.isfinite(qd_hat)):
+        motion-capture curvature (None without one); ``sigma`` the estimate's σ̂ in rad (None:
+        the estimator gives none)."""
+        finite_sigma = sigma is None or math.isfinite(sigma)
+        if not (math.isfinite(q_hat) and math.isfinite(qd_hat) and finite_sigma):
             raise TickFault(
                 "non_finite",
                 "estimator",
-                f"estimate not finite at tick {tick} (q̂ = {q_hat}, q̂̇ = {qd_hat})",
+                f"estimate not finite at tick {tick} (q̂ = {q_hat}, q̂̇ = {qd_hat}"
+                + (f", σ̂ = {sigma})" if sigma is not None else ")"),
+                tick,
+            )
+        if sigma is not None and sigma > self.sigma_limit:
+            raise TickFault(
+                "uncertain",
+                "estimator",
+                f"estimate uncertain at tick {tick}: σ̂ = {math.degrees(sigma):.2f}° beyond "
+                f"the limit {math.degrees(self.sigma_limit):.2f}° (controller.toml "
+                "sigma_limit_rad)",
                 tick,
             )
         if abs(q_hat) > self.limit:

@@ -23,7 +23,8 @@ class ControlMsg:
     tau_model = Y theta; saturated: tau beyond the calibrated range; duty: the PWM sent (A, B);
     theta: [m L^2, K, D] used at this tick; adapting/projected: whether theta changed / was
     clipped; late_us: how late the tick started; command_us: compute time from the tick's
-    start to the PWM command."""
+    start to the PWM command; sigma_hat_rad: the estimator's uncertainty σ̂ at this tick (a
+    seed ensemble's calibrated spread; null for a single model)."""
 
     tick: int
     phase: str
@@ -46,6 +47,7 @@ class ControlMsg:
     projected: bool
     late_us: float
     command_us: float
+    sigma_hat_rad: float | None = None
 
 
 CONTROL = Topic("/control", "skinlearn.ControlTick", ControlMsg)

@@ -68,7 +68,7 @@ class OneStep(nn.Module):
         m = self.model
         z = (x - m.in_mean) / m.in_std
         out, (h_out, c_out) = m.lstm(z[:, None, :], (h, c))
-        y = m.out_mean + m.out_std * m.head(out[:, 0, :])
+        y = m.out_mean + m.out_std * m.readout(out[:, 0, :], z)[:, None]
         return y, h_out, c_out
 
 
@@ -90,11 +90,13 @@ class EnsembleStep(nn.Module):
         self.model = model
         self.lstm = nn.LSTM(f_, k_ * h_, batch_first=True)
         self.head = nn.Linear(k_ * h_, k_)
+        first = model.lstms[0]
+        self.linear = nn.Linear(f_, k_, bias=False) if first.linear is not None else None
         with torch.no_grad():
             for p in (*self.lstm.parameters(), *self.head.parameters()):
                 p.zero_()
             fused_ih, fused_hh, fused_bih, fused_bhh = self.lstm.all_weights[0]
-            for k, m in enumerate(model.members):
+            for k, m in enumerate(model.lstms):
                 w_ih, w_hh, b_ih, b_hh = m.lstm.all_weights[0]
                 cols = slice(k * h_, (k + 1) * h_)
                 for g in range(4):
@@ -108,15 +110,20 @@ class EnsembleStep(nn.Module):
                     fused_bhh[rows] = b_hh[own]
                 self.head.weight[k, cols] = m.head.weight[0]
                 self.head.bias[k] = m.head.bias[0]
+                if self.linear is not None and m.linear is not None:
+                    self.linear.weight[k] = m.linear.weight[0]
 
     def forward(
         self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         e = self.model
-        first = e.members[0]
-        z = ((x - first.in_mean) / first.in_std)[:, None, :]
-        out, (h_out, c_out) = self.lstm(z, (h, c))
-        q = first.out_mean + first.out_std * self.head(out[:, 0, :])  # [1, K], rad
+        first = e.lstms[0]
+        z = (x - first.in_mean) / first.in_std
+        out, (h_out, c_out) = self.lstm(z[:, None, :], (h, c))
+        y = self.head(out[:, 0, :])
+        if self.linear is not None:
+            y = y + self.linear(z)
+        q = first.out_mean + first.out_std * y  # [1, K], rad
         mean, sigma = e.spread(q)
         return mean[:, None], h_out, c_out, sigma[:, None]
 
@@ -138,7 +145,7 @@ def export_onnx(model: Estimator, path: Path, metadata: dict[str, str]) -> onnx.
     """Write the one-step model to ``path`` with ``metadata`` in metadata_props; check it."""
     model = model.eval()
     ensemble = isinstance(model, CurvatureEnsemble)
-    step = (EnsembleStep(model) if ensemble else OneStep(model)).eval()
+    step = (EnsembleStep(model) if isinstance(model, CurvatureEnsemble) else OneStep(model)).eval()
     h0, c0 = model.initial_state(1)
     x = torch.zeros(1, model.n_inputs)
     args = (x, h0[None].contiguous(), c0[None].contiguous())
@@ -243,7 +250,8 @@ def check_parity(model: Estimator, onnx_path: Path, inputs: np.ndarray) -> float
             y_onnx = est.step(row.tolist())
             if isinstance(model, CurvatureEnsemble):
                 y_t, s_t, (h, c) = model.step_spread(x, (h, c))
-                diff = max(abs(float(y_t[0]) - y_onnx), abs(float(s_t[0]) - est.sigma))
+                s_onnx = math.nan if est.sigma is None else est.sigma  # no output: no match
+                diff = max(abs(float(y_t[0]) - y_onnx), abs(float(s_t[0]) - s_onnx))
             else:
                 y_t, (h, c) = model.step(x, (h, c))
                 diff = abs(float(y_t[0]) - y_onnx)

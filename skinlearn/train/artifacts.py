@@ -126,12 +126,12 @@ def save(folder: str | Path, result: TrainResult) -> Path:
 
 def model_shape(model: Estimator) -> dict[str, Any]:
     """config.json's ``model``: what :func:`build_model` needs to rebuild ``model``."""
-    one = model.members[0] if isinstance(model, CurvatureEnsemble) else model
-    assert isinstance(one, CurvatureLSTM)
+    one = model.lstms[0] if isinstance(model, CurvatureEnsemble) else model
     return {
         "n_inputs": one.n_inputs,
         "hidden": one.hidden,
         "dropout": one.dropout.p,
+        "linear_path": one.linear is not None,
         "members": model.size if isinstance(model, CurvatureEnsemble) else 1,
     }
 
@@ -141,8 +141,9 @@ def build_model(shape: dict[str, Any]) -> Estimator:
     members = int(shape.get("members", 1))
     if not 1 <= members <= 32:
         raise ValueError(f"members {members} not in [1, 32]")
+    linear = bool(shape.get("linear_path", False))
     one = [
-        CurvatureLSTM(int(shape["n_inputs"]), int(shape["hidden"]), float(shape["dropout"]))
+        CurvatureLSTM(int(shape["n_inputs"]), int(shape["hidden"]), float(shape["dropout"]), linear)
         for _ in range(members)
     ]
     return one[0] if members == 1 else CurvatureEnsemble(one)

@@ -49,6 +49,8 @@ class TrainConfig:
         init: "matlab" — MATLAB's default initialisers (Glorot input weights, orthogonal
             recurrent weights, forget-gate bias 1, zero other biases) — or "torch" (uniform
             ±1/√H), which trains far more slowly here.
+        linear_path: add a linear map of the normalised inputs to the LSTM's output
+            (:class:`skinlearn.train.model.CurvatureLSTM`); off: the paper's network.
         learn_init: learn the state (h, c) a session starts from instead of starting from
             zero (MATLAB). From zero, the first outputs of every session are off by up to 20°
             for ~0.2 s; a deployed estimator starts from the learned state (it is part of the
@@ -111,6 +113,7 @@ class TrainConfig:
     hidden: int = 30
     dropout: float = 0.0
     init: Init = "matlab"
+    linear_path: bool = False
     learn_init: bool = True
 
     lr: float = 2e-3

@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -174,6 +174,8 @@ def init_like_matlab(model: CurvatureLSTM) -> None:
         b_ih[h : 2 * h] = 1.0  # gate order i, f, g, o
         torch.nn.init.xavier_uniform_(model.head.weight)
         model.head.bias.zero_()
+        if model.linear is not None:  # the linear path starts off
+            model.linear.weight.zero_()
 
 
 def make_optimizer(model: CurvatureLSTM, cfg: TrainConfig, lr: float) -> torch.optim.Adam:
@@ -240,7 +242,7 @@ def _train(
 
     # ---- model ------------------------------------------------------------------------
     rng = seed_everything(cfg.seed)
-    model = CurvatureLSTM(len(features), cfg.hidden, cfg.dropout)
+    model = CurvatureLSTM(len(features), cfg.hidden, cfg.dropout, cfg.linear_path)
     if cfg.init == "matlab":
         init_like_matlab(model)
     model.set_normalisation(norm)
@@ -315,15 +317,18 @@ def ensemble(members: list[TrainResult]) -> TrainResult:
     first = members[0]
     if any(m.config.hidden != first.config.hidden for m in members):
         raise TrainError("ensemble members must share their hidden size")
+    models = [m.model for m in members]
+    assert all(isinstance(m, CurvatureLSTM) for m in models)
     with torch.no_grad():
-        model = CurvatureEnsemble([m.model for m in members]).eval()
-        last = CurvatureEnsemble([copy.deepcopy(m.model) for m in members])
+        model = CurvatureEnsemble(cast(list[CurvatureLSTM], models)).eval()
+        last = CurvatureEnsemble([copy.deepcopy(m) for m in cast(list[CurvatureLSTM], models)])
         for lm, m in zip(last.members, members, strict=True):
             lm.load_state_dict(m.last_state)
         split = first.blocks
         mean, raw = predict_spread(model, split["alpha"])
-        err = [torch.from_numpy((p - b.y_rad)[b.valid]) for b, p in zip(split["alpha"], mean)]
-        spread = [torch.from_numpy(r[b.valid]) for b, r in zip(split["alpha"], raw)]
+        alpha = split["alpha"]
+        err = [torch.from_numpy((p - b.y_rad)[b.valid]) for b, p in zip(alpha, mean, strict=True)]
+        spread = [torch.from_numpy(r[b.valid]) for b, r in zip(alpha, raw, strict=True)]
         scale = calibrate_sigma(torch.cat(err), torch.cat(spread))
         model.sigma_scale.fill_(scale)
         last.sigma_scale.fill_(scale)

@@ -12,7 +12,11 @@ model maps raw inputs (PWM duty, ADC counts) to radians on its own. The LSTM is 
     c_t = \\sigma(f) \\odot c_{t-1} + \\sigma(i) \\odot \\tanh(g), \\qquad
     h_t = \\sigma(o) \\odot \\tanh(c_t),
 
-    \\hat q_t = \\bar q + s_q (w^\\top h_t + b).
+    \\hat q_t = \\bar q + s_q (w^\\top h_t + b + [v^\\top z_t]).
+
+The bracketed term is the optional *linear path* (``linear_path``): a linear map of the
+normalised inputs added to the head, so that the static, near-linear part of the sensor →
+curvature relation extrapolates linearly and the LSTM only carries the history on top of it.
 
 :meth:`CurvatureLSTM.step` writes these equations out for one tick with the state carried by
 the caller — the way the deployed estimator runs — and must agree with the batched
@@ -20,6 +24,8 @@ full-sequence :meth:`CurvatureLSTM.forward` (tested).
 """
 
 from __future__ import annotations
+
+from typing import cast
 
 import torch
 from torch import nn
@@ -37,7 +43,9 @@ class CurvatureLSTM(nn.Module):
     out_mean: torch.Tensor
     out_std: torch.Tensor
 
-    def __init__(self, n_inputs: int, hidden: int, dropout: float = 0.1) -> None:
+    def __init__(
+        self, n_inputs: int, hidden: int, dropout: float = 0.1, linear_path: bool = False
+    ) -> None:
         super().__init__()
         self.n_inputs, self.hidden = n_inputs, hidden
         self.register_buffer("in_mean", torch.zeros(n_inputs))
@@ -47,6 +55,7 @@ class CurvatureLSTM(nn.Module):
         self.dropout = nn.Dropout(dropout)
         self.lstm = nn.LSTM(n_inputs, hidden, batch_first=True)
         self.head = nn.Linear(hidden, 1)
+        self.linear = nn.Linear(n_inputs, 1, bias=False) if linear_path else None
         # the state a sequence starts from: zero (MATLAB) unless training learns it
         self.h0 = nn.Parameter(torch.zeros(hidden), requires_grad=False)
         self.c0 = nn.Parameter(torch.zeros(hidden), requires_grad=False)
@@ -64,7 +73,14 @@ class CurvatureLSTM(nn.Module):
             h0, c0 = self.initial_state(x.shape[0])
             state = (h0[None], c0[None])
         out, (h, c) = self.lstm(z, state)
-        return self.head(out).squeeze(-1), (h, c)
+        return self.readout(out, z), (h, c)
+
+    def readout(self, h: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Normalised output from the hidden state (…, H) and the normalised inputs (…, F)."""
+        y = self.head(h)
+        if self.linear is not None:
+            y = y + self.linear(z)
+        return y.squeeze(-1)
 
     def forward(self, x: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, State]:
         """Raw inputs (B, T, F) → curvature (B, T) in rad and the final (h, c)."""
@@ -86,7 +102,7 @@ class CurvatureLSTM(nn.Module):
         i, f, g, o = gates.chunk(4, dim=-1)
         c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
         h = torch.sigmoid(o) * torch.tanh(c)
-        y = self.head(h).squeeze(-1)
+        y = self.readout(h, z)
         return self.out_mean + self.out_std * y, (h, c)
 
 
@@ -113,8 +129,12 @@ class CurvatureEnsemble(nn.Module):
             raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
         first = members[0]
         for m in members[1:]:
-            if (m.n_inputs, m.hidden) != (first.n_inputs, first.hidden):
-                raise ValueError("ensemble members must share n_inputs and hidden")
+            if (m.n_inputs, m.hidden, m.linear is None) != (
+                first.n_inputs,
+                first.hidden,
+                first.linear is None,
+            ):
+                raise ValueError("ensemble members must share n_inputs, hidden and linear_path")
             for name in ("in_mean", "in_std", "out_mean", "out_std"):
                 if not torch.equal(getattr(m, name), getattr(first, name)):
                     raise ValueError(f"ensemble members must share their normalisation ({name})")
@@ -124,14 +144,19 @@ class CurvatureEnsemble(nn.Module):
         self.register_buffer("sigma_scale", torch.ones(()))
 
     @property
+    def lstms(self) -> list[CurvatureLSTM]:
+        """The members, typed."""
+        return cast(list[CurvatureLSTM], list(self.members))
+
+    @property
     def in_mean(self) -> torch.Tensor:
         """The members' shared input means (raw units)."""
-        return self.members[0].in_mean
+        return self.lstms[0].in_mean
 
     @property
     def in_std(self) -> torch.Tensor:
         """The members' shared input standard deviations (raw units)."""
-        return self.members[0].in_std
+        return self.lstms[0].in_std
 
     def _member_states(self, state: State, dim: int) -> list[State]:
         h, c = state
@@ -141,7 +166,7 @@ class CurvatureEnsemble(nn.Module):
 
     def initial_state(self, batch: int = 1) -> State:
         """The members' initial states side by side, each (B, K·H)."""
-        states = [m.initial_state(batch) for m in self.members]
+        states = [m.initial_state(batch) for m in self.lstms]
         return torch.cat([s[0] for s in states], -1), torch.cat([s[1] for s in states], -1)
 
     def forward_members(
@@ -151,7 +176,7 @@ class CurvatureEnsemble(nn.Module):
         state (each (1, B, K·H))."""
         parts = self._member_states(state, -1) if state is not None else [None] * self.size
         ys, hs, cs = [], [], []
-        for m, s in zip(self.members, parts, strict=True):
+        for m, s in zip(self.lstms, parts, strict=True):
             y, (h, c) = m(x, s)
             ys.append(y)
             hs.append(h)
@@ -174,7 +199,7 @@ class CurvatureEnsemble(nn.Module):
         """One tick: raw inputs (B, F), state each (B, K·H) → mean (B,), σ̂ (B,) in rad and
         the new state. Inference only."""
         ys, hs, cs = [], [], []
-        for m, s in zip(self.members, self._member_states(state, -1), strict=True):
+        for m, s in zip(self.lstms, self._member_states(state, -1), strict=True):
             y, (h, c) = m.step(x, s)
             ys.append(y)
             hs.append(h)

@@ -79,10 +79,7 @@ def fit(
         runs = [_train_here(c, data, progress) for c in configs]
     else:
         runs = _train_parallel(configs, data, progress, jobs)
-    if k == 1:
-        results = runs
-    else:
-        results = [ensemble(runs[i : i + k]) for i in range(0, len(runs), k)]
+    results = runs if k == 1 else [ensemble(runs[i : i + k]) for i in range(0, len(runs), k)]
     chosen = min(results, key=lambda r: (r.metrics["beta_rmse_deg"], r.config.hidden))
     base = run_baselines(chosen.blocks, chosen.metrics["rate_hz"]) if baselines else []
     wall = time.perf_counter() - t0
