@@ -7,6 +7,11 @@ In one run:
    sources §10 session settings) and by torch eager (``torch.no_grad``, one thread), interleaved
    in blocks; p50/p99 back to back, and — what a control loop sees — each call after an
    11.8 ms sleep;
+
+   and a **seed ensemble** (``--members`` K, H = 30 each) exported by ``skinlearn deploy``'s
+   own exporter (one ONNX LSTM step of K·H units with the ``sigma`` output) beside the single
+   model exported the same way, interleaved in blocks in the same run: p50/p99 and their
+   ratio (issue 14's goal: the ensemble's p50 ≤ 50 µs back to back);
 2. **tick compute** — a control tick (``Session.tick`` with ``ControlPolicy``) on the twin,
    everything in the tick except the wait: estimator, filter, law, safety, torque map,
    command, bookkeeping and queuing the log (MCAP written by the log's thread): back to back,
@@ -27,6 +32,7 @@ machine the emulated skin stream itself (measured with a bare read loop, no cont
 silent for 20–30 ms about once a minute, which the default 2-tick watchdog treats as a stop.
 
     python bench/control_tick.py [--bundle BUNDLE] [--seconds 60] [--rt-priority 0]
+                                 [--members 5] [--only-step]
 """
 
 from __future__ import annotations
@@ -159,6 +165,38 @@ def estimator_latency(folder: Path, n: int, n_gap: int) -> list[tuple[str, str, 
     return rows
 
 
+def ensemble_latency(folder: Path, n: int, members: int) -> list[tuple[str, float, float]]:
+    """p50/p99 (µs) of one onnxruntime step of a single model and of a ``members`` ensemble
+    (H = 30 each), both exported by ``skinlearn.deploy.export.export_onnx``, interleaved in
+    blocks of 500 calls so that both see the same machine load."""
+    from skinlearn.deploy.export import export_onnx
+    from skinlearn.train.model import CurvatureEnsemble, CurvatureLSTM
+
+    rows = []
+    for f in (2, 4):
+        torch.manual_seed(0)
+        parts = [CurvatureLSTM(f, 30, dropout=0.0) for _ in range(members)]
+        names = ["pwm_a", "skin_a"] if f == 2 else ["pwm_a", "pwm_b", "skin_a", "skin_b"]
+        meta = {"features": ",".join(names), "rate_hz": "85.0"}
+        models = {"single": parts[0], f"ensemble of {members}": CurvatureEnsemble(parts)}
+        ests = {}
+        for name, m in models.items():
+            path = folder / f"{name.replace(' ', '_')}{f}.onnx"
+            export_onnx(m.eval(), path, {**meta, "hidden_size": str(m.hidden)})
+            ests[name] = OnnxEstimator(path)
+        x = [0.4] * (f // 2) + [500.0] * (f // 2)
+        times: dict[str, list[float]] = {name: [] for name in ests}
+        pc = time.perf_counter_ns
+        for _ in range(n // 500):
+            for name, est in ests.items():
+                for _ in range(500):
+                    t0 = pc()
+                    est.step(x)
+                    times[name].append((pc() - t0) * 1e-3)
+        rows += [(f"{name}, F={f}", pct(t, 50), pct(t, 99)) for name, t in times.items()]
+    return rows
+
+
 def tick_compute(
     estimator: OnnxEstimator,
     folder: Path,
@@ -225,6 +263,8 @@ def main() -> None:
     parser.add_argument(
         "--spin", type=float, default=0.0, help="ControllerConfig.spin_s for every run, s"
     )
+    parser.add_argument("--members", type=int, default=5, help="the ensemble's size (1b)")
+    parser.add_argument("--only-step", action="store_true", help="sections 1 and 1b only")
     parser.add_argument("--skip-emulator", action="store_true")
     parser.add_argument("--only-emulator", action="store_true")
     parser.add_argument("--keep", type=Path, help="copy the emulator session's MCAP here")
@@ -244,6 +284,15 @@ def main() -> None:
             print(f"{'engine':24s} {'timing':22s} {'p50':>8s} {'p99':>8s}")
             for name, how, p50, p99 in estimator_latency(folder, args.steps, 300):
                 print(f"{name:24s} {how:22s} {p50:8.1f} {p99:8.1f}")
+            print(f"\n1b. deployed step, single model vs ensemble of {args.members}, µs "
+                  "(H = 30 each, back to back, interleaved)")  # fmt: skip
+            print(f"{'model':24s} {'p50':>8s} {'p99':>8s} {'p50 / single':>13s}")
+            rows = ensemble_latency(folder, args.steps, args.members)
+            for i, (name, p50, p99) in enumerate(rows):
+                single = rows[i - i % 2][1]
+                print(f"{name:24s} {p50:8.1f} {p99:8.1f} {p50 / single:13.2f}")
+            if args.only_step:
+                return
         else:
             export(Step(2, 30).eval(), 2, 30, folder / "lstm2.onnx")
 
