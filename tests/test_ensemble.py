@@ -40,11 +40,15 @@ TRAIN_ARGS = ("--hidden", "8,12", "--ensemble", str(K), "--max-epochs", "40", "-
               "--window", "64", "--batch", "6", "--jobs", "1", "--no-baselines")  # fmt: skip
 
 
-def _members(k: int = K, hidden: int = 6, n_inputs: int = 2) -> list[CurvatureLSTM]:
+def _members(
+    k: int = K, hidden: int = 6, n_inputs: int = 2, linear_path: bool = False
+) -> list[CurvatureLSTM]:
     out = []
     for seed in range(k):
         torch.manual_seed(seed)
-        m = CurvatureLSTM(n_inputs, hidden, dropout=0.0).eval()
+        m = CurvatureLSTM(n_inputs, hidden, dropout=0.0, linear_path=linear_path).eval()
+        if m.linear is not None:
+            torch.nn.init.normal_(m.linear.weight)
         m.in_mean.copy_(torch.tensor([0.5, 500.0]))
         m.in_std.copy_(torch.tensor([0.3, 100.0]))
         m.out_mean.fill_(0.1)
@@ -72,6 +76,39 @@ def test_mean_and_spread_are_the_members_mean_and_sample_std() -> None:
         q, s, state = ens.step_spread(x[:, t], state)
         assert torch.allclose(q.double(), want[:, t], atol=1e-5)
         assert torch.allclose(s.double(), want_sigma[:, t], atol=1e-5)
+
+
+def test_linear_path_adds_a_linear_map_of_the_normalised_inputs() -> None:
+    (m,) = _members(1, linear_path=True)
+    assert m.linear is not None
+    with torch.no_grad():
+        m.head.weight.zero_()
+        m.head.bias.fill_(0.25)
+    x = torch.rand(1, 20, 2) * torch.tensor([1.0, 1000.0])
+    with torch.no_grad():
+        z = (x - m.in_mean) / m.in_std
+        want = 0.1 + 0.4 * (0.25 + z @ m.linear.weight[0])  # q̄ + s_q (b + vᵀz)
+        assert torch.allclose(m(x)[0], want, atol=1e-6)
+    q, _ = m.step(x[:, 3], m.initial_state(1))
+    assert float(q[0]) == pytest.approx(float(want[0, 3]), abs=1e-6)
+
+
+@pytest.mark.parametrize("linear_path", [False, True])
+@pytest.mark.parametrize("k", [1, 4])
+def test_onnx_step_matches_torch_for_single_models_and_ensembles(
+    k: int, linear_path: bool, tmp_path: Path
+) -> None:
+    from skinlearn.deploy.export import export_onnx, synthetic_inputs
+
+    parts = _members(k, linear_path=linear_path)
+    model = parts[0] if k == 1 else CurvatureEnsemble(parts)
+    if isinstance(model, CurvatureEnsemble):
+        model.sigma_scale.fill_(2.5)
+    meta = {"features": "pwm_a,skin_a", "rate_hz": "85.0", "hidden_size": str(model.hidden)}
+    export_onnx(model, tmp_path / "m.onnx", meta)
+    x = synthetic_inputs(model, ("pwm_a", "skin_a"), 500)
+    assert check_parity(model, tmp_path / "m.onnx", x) <= 1e-5
+    assert OnnxEstimator(tmp_path / "m.onnx").has_sigma == (k > 1)
 
 
 def test_members_must_share_shape_and_normalisation() -> None:
