@@ -173,6 +173,14 @@ def train_cmd(
         typer.Option(help=f"Relative α gain that resets patience. {_default('min_delta')}"),
     ] = None,
     lr: Annotated[float | None, typer.Option(help=f"Adam learning rate. {_default('lr')}")] = None,
+    weight_decay: Annotated[
+        float | None,
+        typer.Option(help=f"L2 regularisation (coupled, weights only). {_default('weight_decay')}"),
+    ] = None,
+    grad_clip: Annotated[
+        float | None,
+        typer.Option(help=f"Clip the gradient norm to this, 0 off. {_default('grad_clip')}"),
+    ] = None,
     lr_drop: Annotated[
         float | None,
         typer.Option(help=f"Factor on the rate when patience runs out. {_default('lr_drop')}"),
@@ -206,7 +214,8 @@ def train_cmd(
         "dropout": dropout, "linear_path": linear_path, "learn_init": learn_init, "ema": ema,
         "window": window, "batch": batch, "burn_in": burn_in, "val_every": val_every,
         "val_unit": val_unit, "patience": patience,
-        "min_delta": min_delta, "lr": lr, "lr_drop": lr_drop, "lr_drops": lr_drops,
+        "min_delta": min_delta, "lr": lr, "weight_decay": weight_decay, "grad_clip": grad_clip,
+        "lr_drop": lr_drop, "lr_drops": lr_drops,
         "threads": threads,
     }  # fmt: skip
     names = {f.name for f in fields(TrainConfig)}
