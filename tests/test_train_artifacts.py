@@ -97,10 +97,10 @@ def test_sweep_saves_candidates_and_picks_smallest_beta(tmp_path: Path) -> None:
 
 
 def test_parallel_sweep_gives_the_sequential_results(tmp_path: Path) -> None:
-    seen: dict[int, list[Status]] = {}
+    seen: dict[str, list[Status]] = {}
 
-    def progress(h: int, s: Status) -> None:
-        seen.setdefault(h, []).append(s)
+    def progress(label: str, s: Status) -> None:
+        seen.setdefault(label, []).append(s)
 
     one = fit(small(), tmp_path / "a", CFG, hidden=(4, 8), baselines=False)
     two = fit(small(), tmp_path / "b", CFG, hidden=(4, 8), baselines=False, jobs=2,
@@ -111,10 +111,26 @@ def test_parallel_sweep_gives_the_sequential_results(tmp_path: Path) -> None:
         assert r2.metrics["iterations"] == r1.metrics["iterations"]
         for k, v in r1.model.state_dict().items():
             assert torch.equal(v, r2.model.state_dict()[k]), k
-    assert sorted(seen) == [4, 8]
-    for h, statuses in seen.items():  # the last report of each candidate says it is done
+    assert sorted(seen) == ["H=4", "H=8"]
+    for label, statuses in seen.items():  # the last report of each candidate says it is done
         assert statuses[-1].done and not any(s.done for s in statuses[:-1])
+        h = int(label.removeprefix("H="))
         assert statuses[-1].iteration == two.candidates[(4, 8).index(h)].metrics["iterations"]
+
+
+def test_parallel_ensemble_gives_the_sequential_ensemble(tmp_path: Path) -> None:
+    """Members trained in two worker processes are the members trained here, bit for bit,
+    and each member's progress is reported under its own label."""
+    cfg = replace(CFG, ensemble=2, max_epochs=2)
+    seen: dict[str, list[Status]] = {}
+    one = fit(small(), tmp_path / "a", cfg, hidden=(4,), baselines=False)
+    two = fit(small(), tmp_path / "b", cfg, hidden=(4,), baselines=False, jobs=2,
+              progress=lambda label, s: seen.setdefault(label, []).append(s))  # fmt: skip
+    assert sorted(seen) == ["H=4 s0", "H=4 s1"]
+    assert all(st[-1].done for st in seen.values())
+    assert two.chosen.metrics["beta_rmse_deg"] == one.chosen.metrics["beta_rmse_deg"]
+    for k, v in one.chosen.model.state_dict().items():
+        assert torch.equal(v, two.chosen.model.state_dict()[k]), k
 
 
 def test_a_failing_candidate_in_a_worker_raises_its_error(tmp_path: Path) -> None:
