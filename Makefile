@@ -3,9 +3,9 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
-PYTEST_ARGS ?= -m 'not slow'
+PYTEST_ARGS ?= -m 'not slow and not cluster'
 
-.PHONY: install test lint demo bench acceptance clean js-deps firmware
+.PHONY: install test test-cluster lint demo bench acceptance clean js-deps firmware
 
 install: $(STAMP)
 
@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet -e '.[dev,live]'
 	touch $(STAMP)
 
 lint: install
@@ -22,7 +22,8 @@ lint: install
 	$(BIN)/ruff format --check skinlearn tests bench
 	$(BIN)/mypy
 
-# Independent MCAP readers (npm @mcap/core) that the tests open our files with.
+# Independent MCAP readers (npm @mcap/core) that the tests open our files with, and the
+# Foxglove WebSocket client (npm @foxglove/ws-protocol) that watches a --live session.
 JS_STAMP := tests/js/node_modules/.installed
 js-deps: $(JS_STAMP)
 $(JS_STAMP): tests/js/package.json tests/js/package-lock.json
@@ -33,18 +34,28 @@ $(JS_STAMP): tests/js/package.json tests/js/package-lock.json
 test: lint js-deps
 	$(BIN)/pytest -n 2 $(PYTEST_ARGS)
 
+# The Ray backend (the skinlearn[cluster] extra): a local Ray per test, one test at a time.
+CLUSTER_STAMP := $(VENV)/.installed-cluster
+$(CLUSTER_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet -e '.[dev,cluster]'
+	touch $(CLUSTER_STAMP)
+
+test-cluster: $(CLUSTER_STAMP)
+	$(BIN)/pytest -n 0 -m 'cluster and not slow'
+
 demo: install
 	$(BIN)/skinlearn demo --out data/demo $(if $(QUICK),--quick,)
 
 # Paper-scale acceptance checks (minutes): training figures of issue 6 and the like.
-acceptance: install js-deps
+acceptance: install js-deps $(CLUSTER_STAMP)
 	$(BIN)/pytest -m slow -s
 
 # Every benchmark prints its figure beside a baseline measured in the same run.
-bench: install
+bench: install $(CLUSTER_STAMP)
 	$(BIN)/python bench/twin_speed.py
 	$(BIN)/python bench/dataset_build.py
 	$(BIN)/python bench/train_speed.py
+	$(BIN)/python bench/sweep_backend.py
 	$(BIN)/python bench/control_tick.py
 	$(BIN)/python bench/record_realtime.py
 
@@ -58,7 +69,8 @@ firmware:
 	$(MAKE) -C firmware/valve_board
 	$(MAKE) -C firmware/valve_board COMBINED=1
 
-# docs/cli.md from the Typer app (tests/test_docs.py fails when it is out of date).
+# docs/cli.md from the Typer app, and the Foxglove layout (tests fail when they are out of date).
 .PHONY: docs
 docs: install
 	COLUMNS=100 TERM=dumb NO_COLOR=1 $(BIN)/typer --app app skinlearn.cli utils docs --name skinlearn --output docs/cli.md
+	$(BIN)/python -m skinlearn.cli.layout > docs/foxglove/skinlearn-layout.json
