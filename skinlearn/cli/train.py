@@ -104,6 +104,13 @@ def train_cmd(
         Path | None, typer.Option(help="Model folder (default models/<dataset name>).")
     ] = None,
     seed: Annotated[int | None, typer.Option(help=f"Random seed. {_default('seed')}")] = None,
+    ensemble: Annotated[
+        int | None,
+        typer.Option(
+            help="Members of a seed ensemble per hidden size (seeds SEED … SEED+K−1), "
+            f"averaged; its spread gives σ̂. {_default('ensemble')}"
+        ),
+    ] = None,
     max_epochs: Annotated[
         int | None, typer.Option(help=f"Limit on passes over the data. {_default('max_epochs')}")
     ] = None,
@@ -121,6 +128,14 @@ def train_cmd(
     ] = None,
     dropout: Annotated[
         float | None, typer.Option(help=f"Input dropout (paper 0.1). {_default('dropout')}")
+    ] = None,
+    linear_path: Annotated[
+        bool | None,
+        typer.Option(
+            "--linear-path/--no-linear-path",
+            help=f"Add a linear map of the inputs to the LSTM's output. {_default('linear_path')}",
+            show_default=False,
+        ),
     ] = None,
     learn_init: Annotated[
         bool | None,
@@ -160,6 +175,14 @@ def train_cmd(
         typer.Option(help=f"Relative α gain that resets patience. {_default('min_delta')}"),
     ] = None,
     lr: Annotated[float | None, typer.Option(help=f"Adam learning rate. {_default('lr')}")] = None,
+    weight_decay: Annotated[
+        float | None,
+        typer.Option(help=f"L2 regularisation (coupled, weights only). {_default('weight_decay')}"),
+    ] = None,
+    grad_clip: Annotated[
+        float | None,
+        typer.Option(help=f"Clip the gradient norm to this, 0 off. {_default('grad_clip')}"),
+    ] = None,
     lr_drop: Annotated[
         float | None,
         typer.Option(help=f"Factor on the rate when patience runs out. {_default('lr_drop')}"),
@@ -173,9 +196,9 @@ def train_cmd(
     jobs: Annotated[
         int,
         typer.Option(
-            help="Hidden sizes trained at once, each in its own process (0: one per CPU); "
-            "with --backend ray and no --address, the CPUs of the local Ray. The results do "
-            "not depend on it.",
+            help="Models (hidden sizes, ensemble members) trained at once, each in its own "
+            "process (0: one per CPU); with --backend ray and no --address, the CPUs of the "
+            "local Ray. The results do not depend on it.",
             min=0,
         ),
     ] = 0,
@@ -204,10 +227,12 @@ def train_cmd(
         raise typer.BadParameter("give the dataset folder", param_hint="'DATA'")
 
     given: dict[str, Any] = {
-        "seed": seed, "max_epochs": max_epochs, "mode": mode, "dropout": dropout,
-        "learn_init": learn_init, "ema": ema, "window": window, "batch": batch,
-        "burn_in": burn_in, "val_every": val_every, "val_unit": val_unit, "patience": patience,
-        "min_delta": min_delta, "lr": lr, "lr_drop": lr_drop, "lr_drops": lr_drops,
+        "seed": seed, "ensemble": ensemble, "max_epochs": max_epochs, "mode": mode,
+        "dropout": dropout, "linear_path": linear_path, "learn_init": learn_init, "ema": ema,
+        "window": window, "batch": batch, "burn_in": burn_in, "val_every": val_every,
+        "val_unit": val_unit, "patience": patience,
+        "min_delta": min_delta, "lr": lr, "weight_decay": weight_decay, "grad_clip": grad_clip,
+        "lr_drop": lr_drop, "lr_drops": lr_drops,
         "threads": threads,
     }  # fmt: skip
     names = {f.name for f in fields(TrainConfig)}
@@ -230,7 +255,7 @@ def train_cmd(
             out,
             cfg,
             sizes,
-            progress=lambda h, st: show(f"H={h}", st),
+            progress=show,
             baselines=baselines,
             jobs=jobs,
             backend=cast("BackendName", backend),
@@ -262,14 +287,15 @@ _SCORES = ("alpha_rmse_deg", "beta_rmse_deg", "test_rmse_deg", "train_rmse_deg")
 def fit_summary(report: FitReport) -> dict[str, Any]:
     """``train --json``: the model folder, every candidate, the baselines, the choice."""
     keep = (*_SCORES, "iterations", "epochs", "best_iteration", "stopped", "train_wall_s",
-            "samples_per_s", "ran_on")  # fmt: skip
+            "samples_per_s", "ran_on", "ensemble", "members", "sigma_scale",
+            "sigma_coverage_2")  # fmt: skip
     return {
         "model": str(report.out),
         "dataset": report.chosen.metrics["dataset"],
         "chosen_hidden": report.chosen.config.hidden,
         "backend": report.backend,
         "candidates": [
-            {"hidden": r.config.hidden, **{k: r.metrics[k] for k in keep}}
+            {"hidden": r.config.hidden, **{k: r.metrics[k] for k in keep if k in r.metrics}}
             for r in report.candidates
         ],
         "failed": [
@@ -286,11 +312,23 @@ def print_fit(report: FitReport, data: Path) -> None:
     for col in ("model", "setting", "α", "β", "test", "iterations", "train s", "ran on"):
         table.add_column(col, justify="left" if col in ("model", "setting", "ran on") else "right")
     chosen = report.chosen
+    k = chosen.config.ensemble
     for r in report.candidates:
         m = r.metrics
         mark = " ← chosen (smallest β)" if r is chosen and len(report.candidates) > 1 else ""
+        for member in m.get("members", []):
+            table.add_row(
+                "  member",
+                f"H={r.config.hidden} seed {member['seed']}",
+                _fmt(member["alpha_rmse_deg"]),
+                _fmt(member["beta_rmse_deg"]),
+                _fmt(member["test_rmse_deg"]),
+                str(member["iterations"]),
+                "",
+                "",
+            )
         table.add_row(
-            "LSTM",
+            "LSTM" if k == 1 else f"LSTM × {k} (mean)",
             f"H={r.config.hidden}{mark}",
             _fmt(m["alpha_rmse_deg"]),
             _fmt(m["beta_rmse_deg"]),
@@ -314,11 +352,19 @@ def print_fit(report: FitReport, data: Path) -> None:
         )
     console.print(table)
     m = chosen.metrics
-    console.print(
-        f"H={chosen.config.hidden}: stopped ({m['stopped']}) after {m['iterations']} iterations, "
-        f"{m['epochs']} epochs; best at iteration {m['best_iteration']}; "
-        f"{m['samples_per_s'] / 1e3:.0f}k samples/s"
-    )
+    if k == 1:
+        console.print(
+            f"H={chosen.config.hidden}: stopped ({m['stopped']}) after {m['iterations']} "
+            f"iterations, {m['epochs']} epochs; best at iteration {m['best_iteration']}; "
+            f"{m['samples_per_s'] / 1e3:.0f}k samples/s"
+        )
+    else:
+        cover = ", ".join(f"{s} {100 * v:.0f} %" for s, v in m["sigma_coverage_2"].items())
+        console.print(
+            f"H={chosen.config.hidden}, {k} members: {m['iterations']} iterations in all; "
+            f"σ̂ = {m['sigma_scale']:.2f} × the members' spread (95 % of α within ±2σ̂); "
+            f"errors within ±2σ̂: {cover}"
+        )
     split = "test" if m["test_rmse_deg"] is not None else "beta"
     scored = [b.test_rmse_deg if split == "test" else b.beta_rmse_deg for b in report.baselines]
     if scored and all(s is not None for s in scored):
@@ -400,6 +446,9 @@ def evaluate_cmd(
                 "sessions": ev.sessions,
                 "context": ev.context,
                 "context_rows": ev.context_rows,
+                "members": ev.members,
+                "sigma_coverage_2": ev.sigma_coverage_2,
+                "sigma_median_deg": ev.sigma_median_deg,
                 "plot": None if png is None else str(png),
             }
         )
@@ -417,6 +466,9 @@ def print_evaluation(ev: Evaluation) -> None:
     table.add_row("RMSE, full sequence", f"{ev.full_sequence_rmse_deg:.4f}°")
     table.add_row("largest step/full difference", f"{ev.max_difference_deg:.1e}°")
     table.add_row("rows scored (valid / all)", f"{ev.valid_rows} / {ev.rows}")
+    if ev.sigma_coverage_2 is not None and ev.sigma_median_deg is not None:
+        table.add_row(f"ensemble of {ev.members}: median σ̂", f"{ev.sigma_median_deg:.4f}°")
+        table.add_row("  rows with |error| ≤ 2σ̂", f"{100 * ev.sigma_coverage_2:.1f} %")
     for s, v in ev.sessions.items():
         table.add_row(f"  session {s}", f"{v:.4f}°")
     console.print(table)

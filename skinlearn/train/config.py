@@ -29,6 +29,8 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any, Literal
 
+from skinlearn.config import bounded, check_ranges
+
 Mode = Literal["tbptt", "matlab"]
 ValUnit = Literal["epoch", "iteration"]
 Init = Literal["matlab", "torch"]
@@ -47,6 +49,8 @@ class TrainConfig:
         init: "matlab" — MATLAB's default initialisers (Glorot input weights, orthogonal
             recurrent weights, forget-gate bias 1, zero other biases) — or "torch" (uniform
             ±1/√H), which trains far more slowly here.
+        linear_path: add a linear map of the normalised inputs to the LSTM's output
+            (:class:`skinlearn.train.model.CurvatureLSTM`); off: the paper's network.
         learn_init: learn the state (h, c) a session starts from instead of starting from
             zero (MATLAB). From zero, the first outputs of every session are off by up to 20°
             for ~0.2 s; a deployed estimator starts from the learned state (it is part of the
@@ -97,6 +101,10 @@ class TrainConfig:
         max_epochs: hard limit on passes over the training data.
 
         seed: seeds torch (weights) and numpy (piece order); same seed, same result.
+        ensemble: K, the members of a seed ensemble: K models of each hidden size trained
+            from seeds ``seed … seed + K − 1``, their outputs averaged; the hidden size is
+            chosen on the ensemble's β RMSE, and the members' spread gives σ̂ (calibrated on
+            α, :class:`skinlearn.train.model.CurvatureEnsemble`). 1: a single model.
         threads: torch intra-op threads. 1 is fastest here: an H = 30 LSTM step is too small
             to split, and on a loaded 2-core machine a second OpenMP thread that waits for a
             busy core makes training up to 100× slower (docs/training.md).
@@ -105,6 +113,7 @@ class TrainConfig:
     hidden: int = 30
     dropout: float = 0.0
     init: Init = "matlab"
+    linear_path: bool = False
     learn_init: bool = True
 
     lr: float = 2e-3
@@ -126,9 +135,11 @@ class TrainConfig:
     max_epochs: int = 3000
 
     seed: int = 0
+    ensemble: int = bounded(1, 1, 32)
     threads: int = 1
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, float) and not math.isfinite(value):

@@ -1,6 +1,8 @@
 """``skinlearn train``'s model selection: one model per hidden size, the baselines, the choice.
 
-:func:`fit` trains a candidate per hidden size (:func:`skinlearn.train.loop.train`) on one of
+:func:`fit` trains a candidate per hidden size (:func:`skinlearn.train.loop.train`) — with
+``ensemble`` K > 1, K members per hidden size from K seeds, combined by
+:func:`skinlearn.train.loop.ensemble` and chosen on the mean's β — on one of
 the backends of :mod:`skinlearn.train.backends` (this process, a pool of local processes, or
 Ray), keeps the smallest β RMSE, fits the two baselines on the same blocks and saves the chosen
 model in ``models/NAME/``. A candidate's result does not depend on the backend or on how many
@@ -22,9 +24,15 @@ from skinlearn.train import TrainError, artifacts
 from skinlearn.train.backends import BackendName, Task, describe, run
 from skinlearn.train.baselines import BaselineResult, run_baselines
 from skinlearn.train.config import TrainConfig
-from skinlearn.train.loop import Status, TrainResult
+from skinlearn.train.loop import Status, TrainResult, ensemble
 
-Progress = Callable[[int, Status], None]  # (hidden size, status)
+Progress = Callable[[str, Status], None]  # (run label, status)
+
+
+def label(cfg: TrainConfig) -> str:
+    """A training run's label in progress displays: ``H=30``, or ``H=30 s2`` for the
+    ensemble member trained from seed 2."""
+    return f"H={cfg.hidden}" if cfg.ensemble == 1 else f"H={cfg.hidden} s{cfg.seed}"
 
 
 @dataclass(frozen=True)
@@ -60,12 +68,13 @@ def fit(
     backend: BackendName = "local",
     address: str | None = None,
 ) -> FitReport:
-    """Train one model per hidden size (default: ``cfg.hidden`` alone), pick the smallest β
-    RMSE, run the baselines, save the chosen model in ``out`` (and each candidate in
-    ``out/candidates/hH`` when there are several). ``progress(hidden, status)`` follows
-    training; its last call for a candidate has ``status.done``.
+    """Train one model (``cfg.ensemble`` > 1: one ensemble of that many seeds) per hidden size
+    (default: ``cfg.hidden`` alone), pick the smallest β RMSE, run the baselines, save the
+    chosen model in ``out`` (and each candidate in ``out/candidates/hH`` when there are
+    several). ``progress(label, status)`` follows training (:func:`label`); its last call for
+    a run has ``status.done``. A hidden size with a failed member is a failed candidate.
 
-    ``jobs``: how many candidates train at once, each in its own process with ``cfg.threads``
+    ``jobs``: how many runs (members) train at once, each in its own process with ``cfg.threads``
     torch threads; 1 (the default) trains them one after the other in this process, 0 takes
     one per CPU this process may use (the CLI's default). ``backend="ray"`` runs each
     candidate as a Ray task: on a Ray started here with ``jobs`` CPUs, or on the cluster at
@@ -76,10 +85,12 @@ def fit(
     if not hidden:
         raise TrainError("no hidden sizes given")
     t0 = time.perf_counter()
-    tasks = [Task(key=h, cfg=replace(cfg, hidden=h)) for h in hidden]
+    k = cfg.ensemble
+    configs = [replace(cfg, hidden=h, seed=cfg.seed + i) for h in hidden for i in range(k)]
+    tasks = [Task(key=label(c), cfg=c) for c in configs]
 
     def report(key: Hashable, status: Status) -> None:
-        assert progress is not None and isinstance(key, int)
+        assert progress is not None and isinstance(key, str)
         progress(key, status)
 
     outcomes = run(tasks, data, progress and report, backend=backend, jobs=jobs, address=address)
@@ -88,15 +99,20 @@ def fit(
         assert error is not None
         raise error
     results: list[TrainResult] = []
-    for o in outcomes:
-        if o.result is not None:
+    failed: list[Failure] = []
+    for i in range(0, len(outcomes), k):  # one hidden size: its members, in seed order
+        group = outcomes[i : i + k]
+        bad = next((o for o in group if o.error is not None), None)
+        if bad is not None and bad.error is not None:  # a member missing: not that ensemble
+            failed.append(Failure(bad.task.cfg.hidden, describe(bad.error), bad.where))
+            continue
+        for o in group:
+            assert o.result is not None
             o.result.metrics["ran_on"] = o.where
-            results.append(o.result)
-    failed = [
-        Failure(o.task.cfg.hidden, describe(o.error), o.where)
-        for o in outcomes
-        if o.error is not None
-    ]
+        members = [o.result for o in group if o.result is not None]
+        results.append(members[0] if k == 1 else ensemble(members))
+    if not results:
+        raise TrainError(f"every hidden size lost a member: {failed[0].error}")
     chosen = min(results, key=lambda r: (r.metrics["beta_rmse_deg"], r.config.hidden))
     base = run_baselines(chosen.blocks, chosen.metrics["rate_hz"]) if baselines else []
     wall = time.perf_counter() - t0
@@ -112,7 +128,7 @@ def fit(
         r.metrics["baselines"] = {b.name: b.to_dict() for b in base}
         r.baselines = base
         r.metrics["fit_wall_s"] = wall
-    if len(tasks) > 1:
+    if len(hidden) > 1:
         for r in results:
             artifacts.save(out / "candidates" / f"h{r.config.hidden}", r)
     artifacts.save(out, chosen)
