@@ -54,13 +54,16 @@ def main() -> None:
 
     reports: dict[str, FitReport] = {}
     wall: dict[str, float] = {}
+    work: dict[str, float] = {}  # seconds of training inside the candidates
     with tempfile.TemporaryDirectory() as tmp:
         for backend in order:
             t0 = time.perf_counter()
             reports[backend] = fit(data, Path(tmp) / backend, cfg, hidden, baselines=False,
                                    jobs=jobs, backend=backend)  # type: ignore[arg-type]  # fmt: skip
             wall[backend] = time.perf_counter() - t0
-            train_s = sum(r.metrics["train_wall_s"] for r in reports[backend].candidates)
+            work[backend] = train_s = sum(
+                r.metrics["train_wall_s"] for r in reports[backend].candidates
+            )
             print(f"{backend:6}: {wall[backend]:7.1f} s wall, {train_s:7.1f} s of training "
                   f"in the candidates")  # fmt: skip
 
@@ -83,6 +86,11 @@ def main() -> None:
     print(f"identical candidates and choice: {same}")
     print(f"wall time ray / local: {wall['ray'] / wall['local']:.3f}; Ray's overhead "
           f"{overhead:+.1f} %  (goal ≤ 10 %)")  # fmt: skip
+    # a machine shared with other jobs can change speed between the two halves: the wall time
+    # per second of training inside the candidates compares the backends at the speed each saw
+    per = {b: wall[b] / work[b] for b in wall}
+    print(f"wall s per s of training: local {per['local']:.3f}, ray {per['ray']:.3f}; Ray's "
+          f"overhead at equal machine speed {100 * (per['ray'] / per['local'] - 1):+.1f} %")  # fmt: skip
 
 
 if __name__ == "__main__":
