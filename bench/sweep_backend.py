@@ -89,8 +89,9 @@ def main() -> None:
     # a machine shared with other jobs can change speed between the two halves: the wall time
     # per second of training inside the candidates compares the backends at the speed each saw
     per = {b: wall[b] / work[b] for b in wall}
+    equal = 100 * (per["ray"] / per["local"] - 1)
     print(f"wall s per s of training: local {per['local']:.3f}, ray {per['ray']:.3f}; Ray's "
-          f"overhead at equal machine speed {100 * (per['ray'] / per['local'] - 1):+.1f} %")  # fmt: skip
+          f"overhead at equal machine speed {equal:+.1f} %")  # fmt: skip
 
 
 if __name__ == "__main__":
