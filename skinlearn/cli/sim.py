@@ -16,7 +16,7 @@ from rich.table import Table
 from skinlearn.cli.common import OverwriteOpt, check_out, console, console_err, field_number, number
 from skinlearn.config import ConfigError, Range, dumps_toml, load_toml
 from skinlearn.record.patterns import PatternConfig, generate
-from skinlearn.record.session import Interrupted, SessionConfig
+from skinlearn.record.session import Interrupted, SessionConfig, stop_signals
 from skinlearn.sim.config import TwinConfig
 
 # The twin's quick look keeps the whole trace in memory for its plot (skin at 250 Hz): at most an
@@ -153,15 +153,16 @@ def demo_cmd(
         if plant not in ("pcc", "rod"):
             raise ConfigError(f"--plant: expected 'pcc' or 'rod', got {plant!r}")
         try:
-            report = run_demo(
-                out,
-                quick=quick,
-                say=lambda m: console.print(f"[bold]›[/] {escape(m)}"),
-                progress=show,
-                plant=plant,
-                beside=beside,
-            )
-        except Interrupted as e:  # one of its sessions vented and finished its file
-            console_err.print(f"demo stopped by {e} (the session's file is finished)")
+            with stop_signals():  # SIGTERM / SIGHUP between sessions stop it cleanly too
+                report = run_demo(
+                    out,
+                    quick=quick,
+                    say=lambda m: console.print(f"[bold]›[/] {escape(m)}"),
+                    progress=show,
+                    plant=plant,
+                    beside=beside,
+                )
+        except Interrupted as e:  # a session it was in vented and finished its file
+            console_err.print(f"demo stopped by {e}")
             raise typer.Exit(128 + e.signum) from e
     console.print(escape(f"wrote {report} ({(time.perf_counter() - t0) / 60:.1f} min)"))

@@ -309,15 +309,20 @@ def fit_summary(report: FitReport) -> dict[str, Any]:
 def print_fit(report: FitReport, data: Path) -> None:
     """``train``'s table: every candidate and baseline, the stop, the comparison."""
     table = Table(title=f"curvature estimators on {data} (RMSE in degrees)")
-    for col in ("model", "setting", "α", "β", "test", "iterations", "train s", "ran on"):
+    wheres = [r.metrics.get("ran_on", {}) for r in report.candidates]
+    wheres += [f.where for f in report.failed]
+    remote = any(w.get("node_id") for w in wheres)  # "ran on" says something only on Ray
+    columns = ("model", "setting", "α", "β", "test", "iterations", "train s", "ran on")
+    for col in columns if remote else columns[:-1]:
         table.add_column(col, justify="left" if col in ("model", "setting", "ran on") else "right")
+    add_row = table.add_row if remote else (lambda *cells: table.add_row(*cells[:7]))
     chosen = report.chosen
     k = chosen.config.ensemble
     for r in report.candidates:
         m = r.metrics
         mark = " ← chosen (smallest β)" if r is chosen and len(report.candidates) > 1 else ""
         for member in m.get("members", []):
-            table.add_row(
+            add_row(
                 "  member",
                 f"H={r.config.hidden} seed {member['seed']}",
                 _fmt(member["alpha_rmse_deg"]),
@@ -327,7 +332,7 @@ def print_fit(report: FitReport, data: Path) -> None:
                 "",
                 "",
             )
-        table.add_row(
+        add_row(
             "LSTM" if k == 1 else f"LSTM × {k} (mean)",
             f"H={r.config.hidden}{mark}",
             _fmt(m["alpha_rmse_deg"]),
@@ -338,9 +343,9 @@ def print_fit(report: FitReport, data: Path) -> None:
             ran_on(m["ran_on"]),
         )
     for f in report.failed:
-        table.add_row("LSTM", f"H={f.hidden} failed", "—", "—", "—", "—", "—", ran_on(f.where))
+        add_row("LSTM", f"H={f.hidden} failed", "—", "—", "—", "—", "—", ran_on(f.where))
     for b in report.baselines:
-        table.add_row(
+        add_row(
             b.name,
             b.setting,
             _fmt(b.alpha_rmse_deg),

@@ -421,7 +421,7 @@ class StopSignals:
 
 
 @contextlib.contextmanager
-def _stop_signals() -> Iterator[StopSignals]:
+def stop_signals() -> Iterator[StopSignals]:
     """Install :class:`StopSignals` for the block (main thread only: elsewhere nothing
     changes); the previous handlers come back at the end."""
     signals = StopSignals()
@@ -768,7 +768,7 @@ def run_session(
         raise
     st = session.stats
     failure: RigError | None = None
-    with frozen_heap(), _stop_signals() as signals:
+    with frozen_heap(), stop_signals() as signals:
         session.signals = signals
         try:
             session.start()
