@@ -12,6 +12,7 @@ for every process, so a late tick can be matched with a stall the idle process s
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -72,7 +73,9 @@ def watch(seconds: float, out: Path) -> None:
     clock = time.monotonic_ns
     stalls: list[tuple[int, int]] = []
     end = clock() + round(seconds * 1e9)
-    while (t := clock()) < end:
+    stop = [False]
+    signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__(0, True))  # the run ended early
+    while (t := clock()) < end and not stop[0]:
         time.sleep(WATCH_SLEEP_NS * 1e-9)
         woke = clock()
         if woke - (t + WATCH_SLEEP_NS) > WATCH_LATE_NS:
@@ -92,7 +95,8 @@ class StallWatch:
         )
 
     def result(self) -> tuple[np.ndarray, float | None]:
-        """Wait for the watcher; its stalls (due, woke) ns, and the steal time over it, ms."""
+        """Stop the watcher; its stalls (due, woke) ns, and the steal time over it, ms."""
+        self.proc.terminate()  # it saves what it saw and exits
         self.proc.wait(timeout=60)
         steal = steal_ms()
         stolen = None if steal is None or self.steal0 is None else steal - self.steal0
