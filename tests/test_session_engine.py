@@ -194,3 +194,26 @@ def test_non_finite_mocap_numbers_are_stored_as_null_and_the_session_goes_on(
     )
     curv = [m for _, _, m in src.decoded("/curvature")]
     assert sum(not c["valid"] for c in curv) == len(bad)
+
+
+def test_a_signal_while_the_file_is_being_created_still_finishes_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SIGTERM between opening the file and the first tick (here: while its header metadata
+    is written) waits for the header, then ends the session: a finished file, no ticks."""
+    from skinlearn.record.writer import SessionWriter
+
+    write_metadata = SessionWriter.metadata
+
+    def metadata_then_signal(self: SessionWriter, name: str, data: dict[str, object]) -> None:
+        write_metadata(self, name, data)
+        if name == "session":
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(SessionWriter, "metadata", metadata_then_signal)
+    out = tmp_path / "s.mcap"
+    st = record(SimRig(), generate(PatternConfig(duration_s=5.0, warmup=False)), out)
+    assert st.ended == "interrupted" and st.signal == "SIGTERM" and st.ticks == 0
+    src = read_session(out)
+    assert src.complete and src.summary()["ended"] == "interrupted"
+    assert src.summary()["vent"] == "acknowledged"

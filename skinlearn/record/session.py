@@ -721,107 +721,113 @@ def run_session(
     cfg = cfg or SessionConfig()
     wall0 = time.monotonic()
     commit = git_commit()
-    rig.connect()
-    writer: SessionWriter | None = None
-    try:
-        info = rig.info  # after connect: the hardware rig learns the mocap rate there
-        policy.start(rig, cfg)
-        session = Session(rig, policy, cfg)
-        if out is not None:
-            writer = SessionWriter(
-                out,
-                channel_metadata=schema.channel_metadata(info),
-                pose_bodies=(info.base_body, info.tip_body),
-                flush_interval_s=cfg.flush_interval_s,
-                extra_topics=policy.topics,
-            )
-            writer.metadata("session", {
-                "software": f"skinlearn {__version__}",
-                "git_commit": commit,
-                "start_time_utc": datetime.now(UTC).isoformat(),
-                "rate_hz": cfg.rate_hz,
-                "duration_s": policy.duration_s,
-                "warmup_end_s": policy.warmup_end_s,
-                "notes": cfg.notes,
-                "rig": dataclasses.asdict(info),
-                "session_config": dataclasses.asdict(cfg),
-                **policy.metadata(),
-                **(session_metadata or {}),
-            })  # fmt: skip
-            for name, (media_type, data) in (attachments or {}).items():
-                writer.attachment(name, media_type, data)
-            writer.flush()
-            if live is not None:
-                live.advertise(writer.topics, info, schema.channel_metadata(info))
-                writer.tap = live.put
-            session.log = SessionLog(writer, threaded=rig.realtime)
-            session.stats.path = str(out)
-    except BaseException as e:
-        with contextlib.suppress(RigError):
-            rig.close()  # vents
-        if writer is not None:  # nothing was recorded: leave no session-less file
-            writer.abandon()
-            if writer.path.is_file():  # never a device such as /dev/full
-                writer.path.unlink(missing_ok=True)
-        if isinstance(e, OSError):  # the file cannot be created or written: say which
-            raise RigError(str(out), f"cannot write the session file ({e.strerror or e})") from e
-        raise
-    st = session.stats
-    failure: RigError | None = None
-    with frozen_heap(), stop_signals() as signals:
-        session.signals = signals
+    with stop_signals() as signals:  # the whole session, its set-up too
+        rig.connect()
+        writer: SessionWriter | None = None
         try:
-            session.start()
-            last = 0.0
-            for k in range(st.planned_ticks):
-                if not session.tick(k):
-                    break
-                if on_progress is not None and time.monotonic() - last >= progress_interval_s:
-                    last = time.monotonic()
-                    on_progress(session)
-            st.ended = "completed"
-        except Interrupted as e:
-            st.ended, st.signal = "interrupted", signal.Signals(e.signum).name
-        except KeyboardInterrupt:
-            st.ended, st.signal = "interrupted", "SIGINT"
-        except RigError as e:
-            failure = e
-            st.ended, st.fault, st.fault_device = "fault", e.message, e.device
-            st.fault_kind = e.kind if isinstance(e, TickFault) else "device"
-            st.fault_tick = e.tick if isinstance(e, TickFault) else st.ticks
-        finally:
-            signals.shielded = True  # the clean-up must finish
-            if st.ended == "running":  # an unexpected exception is on its way out
-                st.ended = "error"
-            session.log_pending()  # the frames the last tick took: nothing recorded is lost
-            session.vent()
-            t_end = rig.now_ns()
+            info = rig.info  # after connect: the hardware rig learns the mocap rate there
+            policy.start(rig, cfg)
+            session = Session(rig, policy, cfg)
+            signals.held = True  # a signal now waits until the file has its header
+            if out is not None:
+                writer = SessionWriter(
+                    out,
+                    channel_metadata=schema.channel_metadata(info),
+                    pose_bodies=(info.base_body, info.tip_body),
+                    flush_interval_s=cfg.flush_interval_s,
+                    extra_topics=policy.topics,
+                )
+                writer.metadata("session", {
+                    "software": f"skinlearn {__version__}",
+                    "git_commit": commit,
+                    "start_time_utc": datetime.now(UTC).isoformat(),
+                    "rate_hz": cfg.rate_hz,
+                    "duration_s": policy.duration_s,
+                    "warmup_end_s": policy.warmup_end_s,
+                    "notes": cfg.notes,
+                    "rig": dataclasses.asdict(info),
+                    "session_config": dataclasses.asdict(cfg),
+                    **policy.metadata(),
+                    **(session_metadata or {}),
+                })  # fmt: skip
+                for name, (media_type, data) in (attachments or {}).items():
+                    writer.attachment(name, media_type, data)
+                writer.flush()
+                if live is not None:
+                    live.advertise(writer.topics, info, schema.channel_metadata(info))
+                    writer.tap = live.put
+                session.log = SessionLog(writer, threaded=rig.realtime)
+                session.stats.path = str(out)
+            signals.held = False
+        except BaseException as e:
             with contextlib.suppress(RigError):
-                rig.close()
-            log = session.log
-            if log is not None and st.ended == "fault" and st.fault_kind != "log_failed":
-                session.event(t_end, "fault", st.fault, st.fault_device)
-            kind = {"completed": "stop", "interrupted": "interrupted"}.get(st.ended)
-            if kind is not None:
-                message = st.ended + (f" by {st.signal}" if st.signal else "")
-                session.event(t_end, kind, message)
-            if log is not None:
-                log.close()  # writes what is still queued, on this thread
-                if log.error is not None and st.fault_kind != "log_failed":
-                    failure = failure or RigError(str(out), "")
-                    st.ended, st.fault_kind, st.fault_device = "fault", "log_failed", str(out)
-                    st.fault = f"writing the session file failed ({log.error})"
-            session.finish_stats()
-            extra = on_end(session) if on_end is not None else {}
-            st.wall_s = time.monotonic() - wall0
-            if writer is not None:
-                st.messages = writer.messages
-                _finish_file(writer, log, {**st.as_dict(), **extra})
-        if on_progress is not None:
-            on_progress(session)
-    if failure is not None:
-        raise SessionFault(st.fault_device, st.fault, st) from failure
-    return st
+                rig.close()  # vents
+            if writer is not None:  # nothing was recorded: leave no session-less file
+                writer.abandon()
+                if writer.path.is_file():  # never a device such as /dev/full
+                    writer.path.unlink(missing_ok=True)
+            if isinstance(e, OSError):  # the file cannot be created or written: say which
+                raise RigError(
+                    str(out), f"cannot write the session file ({e.strerror or e})"
+                ) from e
+            raise
+        st = session.stats
+        failure: RigError | None = None
+        with frozen_heap():
+            session.signals = signals
+            try:
+                signals.raise_pending()  # one that came during the set-up
+                session.start()
+                last = 0.0
+                for k in range(st.planned_ticks):
+                    if not session.tick(k):
+                        break
+                    if on_progress is not None and time.monotonic() - last >= progress_interval_s:
+                        last = time.monotonic()
+                        on_progress(session)
+                st.ended = "completed"
+            except Interrupted as e:
+                st.ended, st.signal = "interrupted", signal.Signals(e.signum).name
+            except KeyboardInterrupt:
+                st.ended, st.signal = "interrupted", "SIGINT"
+            except RigError as e:
+                failure = e
+                st.ended, st.fault, st.fault_device = "fault", e.message, e.device
+                st.fault_kind = e.kind if isinstance(e, TickFault) else "device"
+                st.fault_tick = e.tick if isinstance(e, TickFault) else st.ticks
+            finally:
+                signals.shielded = True  # the clean-up must finish
+                if st.ended == "running":  # an unexpected exception is on its way out
+                    st.ended = "error"
+                session.log_pending()  # the frames the last tick took: nothing recorded is lost
+                session.vent()
+                t_end = rig.now_ns()
+                with contextlib.suppress(RigError):
+                    rig.close()
+                log = session.log
+                if log is not None and st.ended == "fault" and st.fault_kind != "log_failed":
+                    session.event(t_end, "fault", st.fault, st.fault_device)
+                kind = {"completed": "stop", "interrupted": "interrupted"}.get(st.ended)
+                if kind is not None:
+                    message = st.ended + (f" by {st.signal}" if st.signal else "")
+                    session.event(t_end, kind, message)
+                if log is not None:
+                    log.close()  # writes what is still queued, on this thread
+                    if log.error is not None and st.fault_kind != "log_failed":
+                        failure = failure or RigError(str(out), "")
+                        st.ended, st.fault_kind, st.fault_device = "fault", "log_failed", str(out)
+                        st.fault = f"writing the session file failed ({log.error})"
+                session.finish_stats()
+                extra = on_end(session) if on_end is not None else {}
+                st.wall_s = time.monotonic() - wall0
+                if writer is not None:
+                    st.messages = writer.messages
+                    _finish_file(writer, log, {**st.as_dict(), **extra})
+            if on_progress is not None:
+                on_progress(session)
+        if failure is not None:
+            raise SessionFault(st.fault_device, st.fault, st) from failure
+        return st
 
 
 def _finish_file(writer: SessionWriter, log: SessionLog | None, summary: dict[str, Any]) -> None:
