@@ -18,7 +18,7 @@ import time
 
 from skinlearn.record.patterns import PatternConfig, generate
 from skinlearn.rig.sim import SimRig
-from skinlearn.sim import segment
+from skinlearn.sim.chain import Chain
 from skinlearn.sim.config import TwinConfig
 from skinlearn.sim.pneumatics import Pneumatics
 
@@ -45,22 +45,15 @@ def physics_only(seconds: float) -> float:
     schedule = generate(PatternConfig(kind="bi", duration_s=seconds, warmup=False))
     pneu = Pneumatics(cfg.pneumatics, seg.step_s)
     m_l2 = seg.mass_kg * seg.length_m**2
-    q = qd = 0.0
+    q, qd = [0.0], [0.0]
+    chain = Chain((seg.length_m,))
+    params = ([m_l2], [seg.stiffness_nm_per_rad], [seg.damping_nms_per_rad], [seg.friction_nm])
     n = round(seconds / seg.step_s)
     t0 = time.perf_counter()
     for i in range(n):
         pneu.set_duty(*schedule.at(i * seg.step_s))
         tau = pneu.step()
-        q, qd = segment.step(
-            q,
-            qd,
-            tau,
-            seg.step_s,
-            m_l2,
-            seg.stiffness_nm_per_rad,
-            seg.damping_nms_per_rad,
-            seg.friction_nm,
-        )
+        q, qd = chain.step(q, qd, [tau], seg.step_s, *params)
     return time.perf_counter() - t0
 
 

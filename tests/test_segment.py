@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from skinlearn.sim import segment
+from skinlearn.sim.chain import Chain
 from skinlearn.sim.config import SegmentConfig, TwinConfig
 from skinlearn.sim.twin import Twin
 
@@ -33,16 +34,17 @@ def _torque_step(tau: float, seconds: float, cfg: SegmentConfig) -> tuple[np.nda
     m_l2 = cfg.mass_kg * cfg.length_m**2
     n = int(seconds / cfg.step_s)
     qs = np.empty(n)
+    chain = Chain((cfg.length_m,))
     for i in range(n):
-        q, qd = segment.step(
-            q,
-            qd,
-            tau,
+        (q,), (qd,) = chain.step(
+            [q],
+            [qd],
+            [tau],
             cfg.step_s,
-            m_l2,
-            cfg.stiffness_nm_per_rad,
-            cfg.damping_nms_per_rad,
-            cfg.friction_nm,
+            [m_l2],
+            [cfg.stiffness_nm_per_rad],
+            [cfg.damping_nms_per_rad],
+            [cfg.friction_nm],
         )
         qs[i] = q
     return np.arange(1, n + 1) * cfg.step_s, qs

@@ -1,60 +1,105 @@
-r"""The PCC model of one planar segment in linear-in-parameters form (sources §3).
+r"""The controller's PCC model of n planar segments in linear-in-parameters form.
+
+The dynamics are :mod:`skinlearn.sim.chain` (sources §3 for one segment, §12 for n):
 
 .. math::
 
-    m L^2 f(q)\,\ddot q + \tfrac12 m L^2 f'(q)\,\dot q^2 + D\,\dot q + K\,q = \tau
+    M(q)\ddot q + C(q,\dot q)\dot q + D\dot q + Kq + G(q) = \tau
 
-with the shape function :math:`f` of :mod:`skinlearn.sim.segment` (mass lumped at the arc's
-centre of mass, series near 0) and no gravity (a horizontal table). With
-:math:`C(q, \dot q) = \tfrac12 m L^2 f'(q)\dot q` (so that :math:`\dot M - 2C = 0`) and the
-parameter vector :math:`\Theta = [m L^2,\ K,\ D]` the Slotine–Li regressor is
+with the equivalent parameters, three per segment,
+:math:`\Theta = [m_1L_1^2,\ K_1,\ D_1,\ \dots,\ m_nL_n^2,\ K_n,\ D_n]` and the regressor
+:math:`Y(q, \dot q, \dot q_r, \ddot q_r)` (n rows, 3n columns) such that
 
-.. math::
+.. math::  Y\Theta = M(q)\ddot q_r + (C(q,\dot q) + D)\,\dot q_r + K q + G(q).
 
-    Y(q, \dot q, \dot q_r, \ddot q_r) =
-        \left[f(q)\,\ddot q_r + \tfrac12 f'(q)\,\dot q\,\dot q_r,\ \ q,\ \ \dot q_r\right],
-    \qquad Y\Theta = M(q)\ddot q_r + (C(q,\dot q) + D)\,\dot q_r + K q .
-
-With :math:`\dot q_r = \dot q` and :math:`\ddot q_r = \ddot q` it gives the model's torque.
-Units: rad, rad/s, rad/s², Nm; :math:`\Theta` in kg·m², Nm/rad, Nms/rad (or the calibration's
-nominal torque units, see ``docs/control.md``). Plain floats: this runs once per control tick.
+For one segment on a table this is the paper's model:
+:math:`Y = [f(q)\ddot q_r + \tfrac12 f'(q)\dot q\dot q_r,\ q,\ \dot q_r]`,
+:math:`\Theta = [mL^2, K, D]`. With :math:`\dot q_r = \dot q` and :math:`\ddot q_r = \ddot q` it
+gives the model's torque. Units: rad, rad/s, rad/s², Nm; :math:`\Theta` in kg·m², Nm/rad,
+Nms/rad (or the calibration's nominal torque units, see ``docs/control.md``). Plain floats:
+this runs once per control tick.
 """
 
 from __future__ import annotations
 
-from skinlearn.sim.segment import inertia_shape, inertia_shape_derivative
+from collections.abc import Sequence
 
-Theta = tuple[float, float, float]
-"""Θ = (m·L² [kg·m²], K [Nm/rad], D [Nms/rad])."""
+from skinlearn.sim.chain import Chain
+
+Theta = tuple[float, ...]
+"""Θ = (m₁·L₁² [kg·m²], K₁ [Nm/rad], D₁ [Nms/rad], m₂·L₂², …): three per segment."""
+
+Regressor = tuple[tuple[float, ...], ...]
+"""Y: one row per segment, three columns per segment."""
 
 PARAMETER_NAMES = ("m_l2", "stiffness", "damping")
 
 
-def regressor(q: float, qd: float, qd_r: float, qdd_r: float) -> Theta:
-    """:math:`Y(q, \\dot q, \\dot q_r, \\ddot q_r)` for :math:`\\Theta = [mL^2, K, D]`."""
-    return (
-        inertia_shape(q) * qdd_r + 0.5 * inertia_shape_derivative(q) * qd * qd_r,
-        q,
-        qd_r,
-    )
+def parameter_names(n: int) -> list[str]:
+    """``m_l2``, ``stiffness``, ``damping`` for one segment; ``m_l2_1`` … for n."""
+    if n == 1:
+        return list(PARAMETER_NAMES)
+    return [f"{p}_{i + 1}" for i in range(n) for p in PARAMETER_NAMES]
 
 
-def dot(y: Theta, theta: Theta) -> float:
-    """:math:`Y\\Theta`."""
-    return y[0] * theta[0] + y[1] * theta[1] + y[2] * theta[2]
+def split(theta: Sequence[float]) -> tuple[list[float], list[float], list[float]]:
+    """(m·L², K, D), each per segment, from Θ."""
+    return list(theta[0::3]), list(theta[1::3]), list(theta[2::3])
 
 
-def inverse_dynamics(theta: Theta, q: float, qd: float, qdd: float) -> float:
-    """The torque (Nm) that gives acceleration ``qdd`` at state ``(q, qd)``: :math:`Y(q, \\dot q,
-    \\dot q, \\ddot q)\\,\\Theta`."""
-    return dot(regressor(q, qd, qd, qdd), theta)
+def regressor(
+    chain: Chain,
+    q: Sequence[float],
+    qd: Sequence[float],
+    qd_r: Sequence[float],
+    qdd_r: Sequence[float],
+) -> Regressor:
+    """:math:`Y(q, \\dot q, \\dot q_r, \\ddot q_r)` for Θ (n rows of 3n)."""
+    n = chain.n
+    w = chain.mass_regressor(chain.jacobians(q, qd), qd, qd_r, qdd_r)
+    rows = []
+    for k in range(n):
+        row = [0.0] * (3 * n)
+        for i in range(n):
+            row[3 * i] = w[k][i]
+        row[3 * k + 1] = q[k]
+        row[3 * k + 2] = qd_r[k]
+        rows.append(tuple(row))
+    return tuple(rows)
 
 
-def mass_matrix(theta: Theta, q: float) -> float:
-    """:math:`M(q) = mL^2 f(q)` (kg·m²)."""
-    return theta[0] * inertia_shape(q)
+def dot(y: Regressor, theta: Sequence[float]) -> tuple[float, ...]:
+    """:math:`Y\\Theta` (one torque per segment)."""
+    out = []
+    for row in y:
+        acc = 0.0
+        for a, b in zip(row, theta, strict=True):
+            acc += a * b
+        out.append(acc)
+    return tuple(out)
 
 
-def coriolis(theta: Theta, q: float, qd: float) -> float:
-    """:math:`C(q, \\dot q) = \\tfrac12 mL^2 f'(q)\\dot q` (Nms/rad)."""
-    return 0.5 * theta[0] * inertia_shape_derivative(q) * qd
+def inverse_dynamics(
+    chain: Chain, theta: Sequence[float], q: Sequence[float], qd: Sequence[float],
+    qdd: Sequence[float],
+) -> tuple[float, ...]:  # fmt: skip
+    """The torques (Nm) that give acceleration ``qdd`` at state ``(q, qd)``:
+    :math:`Y(q, \\dot q, \\dot q, \\ddot q)\\,\\Theta`."""
+    return dot(regressor(chain, q, qd, qd, qdd), theta)
+
+
+def mass_matrix(chain: Chain, theta: Sequence[float], q: Sequence[float]) -> list[list[float]]:
+    """:math:`M(q)` (kg·m²)."""
+    return chain.mass_matrix(split(theta)[0], chain.jacobians(q, [0.0] * chain.n))
+
+
+def coriolis(
+    chain: Chain, theta: Sequence[float], q: Sequence[float], qd: Sequence[float]
+) -> list[list[float]]:
+    """:math:`C(q, \\dot q)` (Nms/rad)."""
+    return chain.coriolis(split(theta)[0], chain.jacobians(q, qd), qd)
+
+
+def gravity(chain: Chain, theta: Sequence[float], q: Sequence[float]) -> list[float]:
+    """:math:`G(q)` (Nm)."""
+    return chain.gravity_torque(split(theta)[0], chain.jacobians(q, [0.0] * chain.n))

@@ -18,12 +18,12 @@ At the switch both agree to ~1e-12 relative.
 
 Integration: :math:`D/M \approx 4000\ \mathrm{s^{-1}}`, so the system is stiff (a fast mode of
 ~0.25 ms beside the slow one of :math:`D/K \approx 0.2` s). Explicit schemes need steps below
-~0.5 ms. :func:`step` is a linearly implicit (backward) Euler step: damping, stiffness and the
-Coriolis term are taken at the new velocity, which makes it unconditionally stable; the slow
-time constant comes out as :math:`D/K + \Delta t/2` (0.25 % long at the default 1 ms step).
-Coulomb friction is resolved inside the same implicit step as a set-valued force, so the
-segment sticks exactly when the net torque cannot overcome it (no chattering, no stiff
-regularisation).
+~0.5 ms. :meth:`skinlearn.sim.chain.Chain.step` (one segment or n) is a linearly implicit
+(backward) Euler step: damping, stiffness and the Coriolis term are taken at the new velocity,
+which makes it unconditionally stable; the slow time constant comes out as
+:math:`D/K + \Delta t/2` (0.25 % long at the default 1 ms step). Coulomb friction is resolved
+inside the same implicit step as a set-valued force, so the segment sticks exactly when the
+net torque cannot overcome it (no chattering, no stiff regularisation).
 """
 
 from __future__ import annotations
@@ -69,43 +69,3 @@ def inertia_shape_derivative_closed(q: float) -> float:
     c, s = math.cos(q), math.sin(q)
     return 2 * (-(q**3) * s - 8 * q * q * c - 4 * q * q + 24 * q * s + 24 * c - 24) / q**7
 
-
-def step(
-    q: float,
-    qd: float,
-    tau: float,
-    dt: float,
-    m_l2: float,
-    stiffness: float,
-    damping: float,
-    friction: float,
-) -> tuple[float, float]:
-    r"""Advance :math:`(q, \dot q)` by one linearly implicit Euler step of ``dt`` seconds.
-
-    With :math:`M_n = mL^2 f(q_n)` and :math:`C_n = \frac12 mL^2 f'(q_n)\dot q_n`, the step solves
-
-    .. math::
-
-        (M_n + \Delta t\,(D + C_n) + \Delta t^2 K)\,\dot q_{n+1}
-            = M_n \dot q_n + \Delta t\,(\tau - K q_n) - \Delta t\,\tau_f\,
-              \mathrm{sgn}(\dot q_{n+1}),
-        \qquad q_{n+1} = q_n + \Delta t\,\dot q_{n+1}
-
-    where the friction torque :math:`\tau_f \in [-F, F]` is whatever holds the segment still if
-    :math:`|M_n \dot q_n + \Delta t(\tau - K q_n)| \le \Delta t F` (sticking), else :math:`\pm F`.
-
-    Args:
-        q, qd: bending angle (rad) and its rate (rad/s).
-        tau: actuation torque (Nm).
-        dt: step (s).
-        m_l2: :math:`m L^2` (kg·m²).
-        stiffness, damping: :math:`K` (Nm/rad), :math:`D` (Nms/rad).
-        friction: Coulomb friction torque :math:`F` (Nm), ≥ 0.
-    """
-    m = m_l2 * inertia_shape(q)
-    c = 0.5 * m_l2 * inertia_shape_derivative(q) * qd
-    a = m + dt * (damping + c) + dt * dt * stiffness
-    b = m * qd + dt * (tau - stiffness * q)
-    limit = dt * friction
-    qd_next = 0.0 if abs(b) <= limit else (b - math.copysign(limit, b)) / a
-    return q + dt * qd_next, qd_next

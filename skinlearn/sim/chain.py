@@ -1,0 +1,430 @@
+r"""Planar dynamics of n constant-curvature segments in series, with gravity (docs/control.md,
+"n segments").
+
+Segment :math:`i` (1-based) is an inextensible arc of length :math:`L_i` bent by :math:`q_i`
+(rad, its degree of curvature); its mass :math:`m_i` is lumped at the arc's centre of mass, as
+for one segment (sources §3). In the robot's base frame (x along the base tangent, y toward
+positive bending) the tangent at the end of segment :math:`i` has angle
+:math:`\phi_i = q_1 + \dots + q_i` (:math:`\phi_0 = 0`), the end (ring :math:`i`) and the
+centre of mass are
+
+.. math::
+
+    P_i = P_{i-1} + L_i R(\phi_{i-1})\,t(q_i), \qquad
+    p_i = P_{i-1} + L_i R(\phi_{i-1})\,c(q_i), \qquad P_0 = 0,
+
+    t(q) = \left(\tfrac{\sin q}{q},\ \tfrac{1-\cos q}{q}\right), \qquad
+    c(q) = \left(\tfrac{1-\cos q}{q^2},\ \tfrac{q-\sin q}{q^2}\right)
+
+with :math:`R(\phi)` the rotation by :math:`\phi`. The Jacobian of :math:`p_i`, scaled by
+:math:`1/L_i` (:math:`\hat J_{ij} = \partial p_i/\partial q_j / L_i`), is
+
+.. math::
+
+    \hat J_{ij} = \tfrac{L_j}{L_i} R(\phi_{j-1})\,t'(q_j) + S\,(p_i - P_j)/L_i \ (j < i), \qquad
+    \hat J_{ii} = R(\phi_{i-1})\,c'(q_i), \qquad \hat J_{ij} = 0 \ (j > i)
+
+(:math:`S` the rotation by 90°: bending segment :math:`j` turns everything beyond
+:math:`P_j` about it and reshapes segment :math:`j`). With :math:`\Theta_{m,i} = m_i L_i^2`:
+
+.. math::
+
+    M = \sum_i \Theta_{m,i}\,\hat J_i^\top \hat J_i, \qquad
+    C = \sum_i \Theta_{m,i}\,\hat J_i^\top \dot{\hat J}_i, \qquad
+    G = -\sum_i \Theta_{m,i}\,\hat J_i^\top g / L_i
+
+(:math:`g` the gravitational acceleration in the base frame, m/s²; on a horizontal table its
+in-plane part is 0). For point masses this :math:`C` equals the Christoffel one, so
+:math:`\dot M - 2C` is skew-symmetric. The self terms are today's single-segment ones:
+:math:`\hat J_{ii}^\top\hat J_{ii} = |c'(q_i)|^2 = f(q_i)` and
+:math:`\hat J_{ii}^\top\dot{\hat J}_{ii} = \tfrac12 f'(q_i)\dot q_i`, evaluated with
+:func:`skinlearn.sim.segment.inertia_shape` so that one segment on a table is *exactly* the
+single-segment model (the coupling terms are then zero and skipped).
+
+The equation of motion, with :math:`K`, :math:`D` diagonal (per segment):
+
+.. math::  M(q)\ddot q + C(q,\dot q)\dot q + D\dot q + Kq + G(q) + \tau_f = \tau
+
+and the regressor of the equivalent parameters
+:math:`\Theta = [m_1L_1^2, K_1, D_1, \dots, m_nL_n^2, K_n, D_n]`:
+
+.. math::
+
+    Y_{k,\,m_i} = \hat J_{ik}\cdot\big(\hat a_i - g/L_i\big), \quad
+    \hat a_i = \sum_l \hat J_{il}\,\ddot q_{r,l} + \dot{\hat J}_{il}\,\dot q_{r,l}, \qquad
+    Y_{k,\,K_i} = \delta_{ki}\,q_i, \quad Y_{k,\,D_i} = \delta_{ki}\,\dot q_{r,i}
+
+so that :math:`Y\Theta = M\ddot q_r + (C + D)\dot q_r + Kq + G`. The lengths and :math:`g` are
+known (measured); the masses, stiffnesses and dampings are what adaptation estimates.
+
+Near :math:`q = 0` the closed forms of :math:`t, c` and their derivatives cancel; below
+``SERIES_SWITCH_RAD`` (as for :math:`f`) their Taylor series are used, generated here from the
+exact coefficients. Units: m, rad, s, kg, Nm. Plain floats: this runs in every control tick
+and every physics step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from skinlearn.sim.segment import SERIES_SWITCH_RAD, inertia_shape, inertia_shape_derivative
+
+Vec2 = tuple[float, float]
+STANDARD_GRAVITY = 9.80665
+"""m/s²."""
+
+_TERMS = 10  # series terms in q²: the first dropped is < 1e-19 of the leading one at |q| < 0.5
+
+
+def _even(coeff: Sequence[float]) -> tuple[tuple[float, ...], ...]:
+    """Coefficients in q² of an even series Σ a_k q^{2k}, of its derivative (odd, returned
+    as q·Σ b_k q^{2k}) and of its second derivative (even)."""
+    a = list(coeff)
+    d1 = [2 * (k + 1) * a[k + 1] for k in range(len(a) - 1)]
+    d2 = [(2 * k + 2) * (2 * k + 1) * a[k + 1] for k in range(len(a) - 1)]
+    return tuple(a), tuple(d1), tuple(d2)
+
+
+def _odd(coeff: Sequence[float]) -> tuple[tuple[float, ...], ...]:
+    """As :func:`_even` for an odd series q·Σ a_k q^{2k} (derivative even, second odd)."""
+    a = list(coeff)
+    d1 = [(2 * k + 1) * a[k] for k in range(len(a))]
+    d2 = [(2 * k + 3) * (2 * k + 2) * a[k + 1] for k in range(len(a) - 1)]
+    return tuple(a), tuple(d1), tuple(d2)
+
+
+def _alt(shift: int) -> list[float]:
+    """(−1)^k / (2k + shift)!, k = 0 … _TERMS (one spare for the derivatives)."""
+    return [(-1) ** k / math.factorial(2 * k + shift) for k in range(_TERMS + 1)]
+
+
+# t_x = sin q/q, t_y = (1 − cos q)/q, c_x = (1 − cos q)/q², c_y = (q − sin q)/q².
+_TX, _TY, _CX, _CY = _even(_alt(1)), _odd(_alt(2)), _even(_alt(2)), _odd(_alt(3))
+
+
+def _poly(c: tuple[float, ...], x: float) -> float:
+    out = 0.0
+    for a in reversed(c):
+        out = out * x + a
+    return out
+
+
+def arc_functions(q: float) -> tuple[Vec2, Vec2, Vec2, Vec2, Vec2, Vec2]:
+    """:math:`t, t', t'', c, c', c''` at ``q`` (rad), each an (x, y) pair (dimensionless)."""
+    if abs(q) < SERIES_SWITCH_RAD:
+        x = q * q
+        tx, ty, cx, cy = _TX, _TY, _CX, _CY
+        return (
+            (_poly(tx[0], x), q * _poly(ty[0], x)),
+            (q * _poly(tx[1], x), _poly(ty[1], x)),
+            (_poly(tx[2], x), q * _poly(ty[2], x)),
+            (_poly(cx[0], x), q * _poly(cy[0], x)),
+            (q * _poly(cx[1], x), _poly(cy[1], x)),
+            (_poly(cx[2], x), q * _poly(cy[2], x)),
+        )
+    c, s = math.cos(q), math.sin(q)
+    q2, q3 = q * q, q * q * q
+    q4 = q2 * q2
+    return (
+        (s / q, (1 - c) / q),
+        ((q * c - s) / q2, (q * s + c - 1) / q2),
+        (-(q2 * s + 2 * q * c - 2 * s) / q3, (q2 * c - 2 * q * s - 2 * c + 2) / q3),
+        ((1 - c) / q2, (q - s) / q2),
+        ((q * s + 2 * c - 2) / q3, -(q * c + q - 2 * s) / q3),
+        ((q2 * c - 4 * q * s - 6 * c + 6) / q4, (q2 * s + 4 * q * c + 2 * q - 6 * s) / q4),
+    )
+
+
+def _rot(cphi: float, sphi: float, v: Vec2) -> Vec2:
+    return (cphi * v[0] - sphi * v[1], sphi * v[0] + cphi * v[1])
+
+
+def gravity_in_base(mounting: str, tilt_rad: float = 0.0, g: float = STANDARD_GRAVITY) -> Vec2:
+    """The in-plane gravitational acceleration in the base frame (m/s²).
+
+    ``table``: the bending plane is horizontal, no in-plane gravity. ``hanging``: the plane is
+    vertical and the base tangent points straight down, g = (g, 0). ``tilt``: the plane is
+    vertical and the base tangent is turned by ``tilt_rad`` from straight down (positive
+    toward the robot's +y), g = g·(cos α, −sin α); α = π is a robot standing upright.
+    """
+    if mounting == "table":
+        return (0.0, 0.0)
+    if mounting == "hanging":
+        return (g, 0.0)
+    if mounting == "tilt":
+        return (g * math.cos(tilt_rad), -g * math.sin(tilt_rad))
+    raise ValueError(f"mounting must be 'table', 'hanging' or 'tilt', got {mounting!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class Jacobians:
+    """The kinematic terms of one state: ``j[i][l]`` = :math:`\\hat J_{il}`, ``jd[i][l]`` =
+    :math:`\\dot{\\hat J}_{il}` (``l`` ≤ ``i``), and the shape values of each segment
+    (:math:`f(q_i)`, :math:`f'(q_i)`). ``j`` and ``jd`` are empty where no coupling exists
+    (one segment on a table)."""
+
+    f: tuple[float, ...]
+    fp: tuple[float, ...]
+    j: tuple[tuple[Vec2, ...], ...]
+    jd: tuple[tuple[Vec2, ...], ...]
+
+
+@dataclass(frozen=True)
+class Chain:
+    """The geometry of n segments: their lengths (m) and the in-plane gravity in the base frame
+    (m/s², :func:`gravity_in_base`)."""
+
+    lengths_m: tuple[float, ...]
+    gravity: Vec2 = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if not self.lengths_m or any(not (0 < L < math.inf) for L in self.lengths_m):
+            raise ValueError(f"lengths_m must be one or more lengths > 0, got {self.lengths_m}")
+        if not all(math.isfinite(x) for x in self.gravity):
+            raise ValueError(f"gravity must be finite, got {self.gravity}")
+
+    @property
+    def n(self) -> int:
+        return len(self.lengths_m)
+
+    @property
+    def coupled(self) -> bool:
+        """Whether any term beyond the single-segment ones exists (n > 1 or gravity)."""
+        return self.n > 1 or self.gravity != (0.0, 0.0)
+
+    # -- kinematics --------------------------------------------------------------------------
+    def rings(self, q: Sequence[float]) -> list[tuple[float, float, float]]:
+        """(x, y, φ) of the base (0, 0, 0) and of each ring 1 … n in the base frame (m, rad)."""
+        out = [(0.0, 0.0, 0.0)]
+        x = y = phi = 0.0
+        for L, qi in zip(self.lengths_m, q, strict=True):
+            t = arc_functions(qi)[0]
+            cp, sp = math.cos(phi), math.sin(phi)
+            x += L * (cp * t[0] - sp * t[1])
+            y += L * (sp * t[0] + cp * t[1])
+            phi += qi
+            out.append((x, y, phi))
+        return out
+
+    def centres(self, q: Sequence[float]) -> list[Vec2]:
+        """The centre of mass of each segment in the base frame (m)."""
+        out = []
+        x = y = phi = 0.0
+        for L, qi in zip(self.lengths_m, q, strict=True):
+            arc = arc_functions(qi)
+            t, c = arc[0], arc[3]
+            cp, sp = math.cos(phi), math.sin(phi)
+            out.append((x + L * (cp * c[0] - sp * c[1]), y + L * (sp * c[0] + cp * c[1])))
+            x += L * (cp * t[0] - sp * t[1])
+            y += L * (sp * t[0] + cp * t[1])
+            phi += qi
+        return out
+
+    def jacobians(self, q: Sequence[float], qd: Sequence[float]) -> Jacobians:
+        """:math:`\\hat J`, :math:`\\dot{\\hat J}` and the shape values at ``(q, q̇)``."""
+        f = tuple(inertia_shape(x) for x in q)
+        fp = tuple(inertia_shape_derivative(x) for x in q)
+        if not self.coupled:
+            return Jacobians(f, fp, (), ())
+        n, lengths = self.n, self.lengths_m
+        # Per segment: base angle and rate, rotation, arc functions; ring positions/velocities.
+        tp_w: list[Vec2] = []  # L_j R(φ_{j-1}) t'(q_j)
+        tpd_w: list[Vec2] = []  # d/dt of the above
+        ring: list[Vec2] = [(0.0, 0.0)]
+        ring_v: list[Vec2] = [(0.0, 0.0)]
+        com: list[Vec2] = []
+        com_v: list[Vec2] = []
+        jj: list[list[Vec2]] = []
+        jd: list[list[Vec2]] = []
+        phi = phid = 0.0
+        for i in range(n):
+            L, qi, qdi = lengths[i], q[i], qd[i]
+            t, tp, tpp, c, cp, cpp = arc_functions(qi)
+            co, si = math.cos(phi), math.sin(phi)
+            px, py = ring[i]
+            vx, vy = ring_v[i]
+            rc, rcp, rcpp = _rot(co, si, c), _rot(co, si, cp), _rot(co, si, cpp)
+            rt, rtp, rtpp = _rot(co, si, t), _rot(co, si, tp), _rot(co, si, tpp)
+            pc = (px + L * rc[0], py + L * rc[1])
+            # Velocity of the centre: the base moves, the frame turns at φ̇, the arc reshapes.
+            vc = (vx + L * (-phid * rc[1] + rcp[0] * qdi), vy + L * (phid * rc[0] + rcp[1] * qdi))
+            # Scaled Jacobian of p_i and its rate, columns l < i then l = i.
+            row: list[Vec2] = []
+            row_d: list[Vec2] = []
+            for l in range(i):
+                wx, wy = tp_w[l]
+                wdx, wdy = tpd_w[l]
+                rx, ry = pc[0] - ring[l + 1][0], pc[1] - ring[l + 1][1]
+                rvx, rvy = vc[0] - ring_v[l + 1][0], vc[1] - ring_v[l + 1][1]
+                row.append(((wx - ry) / L, (wy + rx) / L))
+                row_d.append(((wdx - rvy) / L, (wdy + rvx) / L))
+            row.append(rcp)
+            row_d.append((-phid * rcp[1] + rcpp[0] * qdi, phid * rcp[0] + rcpp[1] * qdi))
+            jj.append(row)
+            jd.append(row_d)
+            com.append(pc)
+            com_v.append(vc)
+            # This segment's t' term for the segments beyond it.
+            tp_w.append((L * rtp[0], L * rtp[1]))
+            tpd_w.append(
+                (L * (-phid * rtp[1] + rtpp[0] * qdi), L * (phid * rtp[0] + rtpp[1] * qdi))
+            )
+            ring.append((px + L * rt[0], py + L * rt[1]))
+            ring_v.append(
+                (vx + L * (-phid * rt[1] + rtp[0] * qdi), vy + L * (phid * rt[0] + rtp[1] * qdi))
+            )
+            phi += qi
+            phid += qdi
+        return Jacobians(f, fp, tuple(tuple(r) for r in jj), tuple(tuple(r) for r in jd))
+
+    # -- dynamics ----------------------------------------------------------------------------
+    def mass_matrix(self, m_l2: Sequence[float], jac: Jacobians) -> list[list[float]]:
+        """:math:`M(q)` (kg·m²) from ``m_l2`` = :math:`(m_iL_i^2)` and :meth:`jacobians`."""
+        n = self.n
+        out = [[0.0] * n for _ in range(n)]
+        for i in range(n):
+            out[i][i] = m_l2[i] * jac.f[i]
+        for i, row in enumerate(jac.j):  # mass i couples every pair (k, l) with k, l ≤ i
+            for k in range(i + 1):
+                for l in range(i + 1):
+                    if k == i and l == i:
+                        continue
+                    out[k][l] += m_l2[i] * (row[k][0] * row[l][0] + row[k][1] * row[l][1])
+        return out
+
+    def coriolis(self, m_l2: Sequence[float], jac: Jacobians, qd: Sequence[float]) -> list[list[float]]:
+        """:math:`C(q, \\dot q)` (Nms/rad), the Christoffel factorisation."""
+        n = self.n
+        out = [[0.0] * n for _ in range(n)]
+        for i in range(n):
+            out[i][i] = 0.5 * m_l2[i] * jac.fp[i] * qd[i]
+        for i, (row, row_d) in enumerate(zip(jac.j, jac.jd, strict=True)):
+            for k in range(i + 1):
+                for l in range(i + 1):
+                    if k == i and l == i:
+                        continue
+                    out[k][l] += m_l2[i] * (row[k][0] * row_d[l][0] + row[k][1] * row_d[l][1])
+        return out
+
+    def gravity_torque(self, m_l2: Sequence[float], jac: Jacobians) -> list[float]:
+        """:math:`G(q)` (Nm): the gradient of the masses' potential energy."""
+        n = self.n
+        out = [0.0] * n
+        gx, gy = self.gravity
+        if gx == 0.0 and gy == 0.0:
+            return out
+        for i, row in enumerate(jac.j):
+            w = m_l2[i] / self.lengths_m[i]
+            for k in range(i + 1):
+                out[k] -= w * (row[k][0] * gx + row[k][1] * gy)
+        return out
+
+    def mass_regressor(
+        self, jac: Jacobians, qd: Sequence[float], qd_r: Sequence[float], qdd_r: Sequence[float]
+    ) -> list[list[float]]:
+        """The columns of :math:`Y` that multiply :math:`m_iL_i^2`: ``w[k][i]`` (row k, mass
+        i), so that :math:`\\sum_i w_{ki}\\,m_iL_i^2 = (M\\ddot q_r + C\\dot q_r + G)_k`."""
+        n = self.n
+        w = [[0.0] * n for _ in range(n)]
+        for i in range(n):
+            w[i][i] = jac.f[i] * qdd_r[i] + 0.5 * jac.fp[i] * qd[i] * qd_r[i]
+        if not jac.j:
+            return w
+        gx, gy = self.gravity
+        for i, (row, row_d) in enumerate(zip(jac.j, jac.jd, strict=True)):
+            gi = (gx / self.lengths_m[i], gy / self.lengths_m[i])
+            ax = ay = 0.0  # â_i without its self part, minus g/L_i
+            for l in range(i):
+                ax += row[l][0] * qdd_r[l] + row_d[l][0] * qd_r[l]
+                ay += row[l][1] * qdd_r[l] + row_d[l][1] * qd_r[l]
+            ax -= gi[0]
+            ay -= gi[1]
+            own = row[i]
+            w[i][i] += own[0] * ax + own[1] * ay
+            # Rows k < i see the whole â_i, its self part included.
+            ax += own[0] * qdd_r[i] + row_d[i][0] * qd_r[i]
+            ay += own[1] * qdd_r[i] + row_d[i][1] * qd_r[i]
+            for k in range(i):
+                w[k][i] = row[k][0] * ax + row[k][1] * ay
+        return w
+
+    def energy(
+        self, m_l2: Sequence[float], stiffness: Sequence[float], q: Sequence[float],
+        qd: Sequence[float],
+    ) -> float:  # fmt: skip
+        """Kinetic + elastic + gravitational energy (J), zero gravitational energy at the
+        base."""
+        jac = self.jacobians(q, qd)
+        m = self.mass_matrix(m_l2, jac)
+        n = self.n
+        kinetic = 0.5 * sum(qd[a] * m[a][b] * qd[b] for a in range(n) for b in range(n))
+        elastic = 0.5 * sum(k * x * x for k, x in zip(stiffness, q, strict=True))
+        gx, gy = self.gravity
+        grav = -sum(
+            m_l2[i] / self.lengths_m[i] ** 2 * (p[0] * gx + p[1] * gy)
+            for i, p in enumerate(self.centres(q))
+        )
+        return kinetic + elastic + grav
+
+    def step(
+        self,
+        q: Sequence[float],
+        qd: Sequence[float],
+        tau: Sequence[float],
+        dt: float,
+        m_l2: Sequence[float],
+        stiffness: Sequence[float],
+        damping: Sequence[float],
+        friction: Sequence[float],
+    ) -> tuple[list[float], list[float]]:
+        r"""Advance :math:`(q, \dot q)` by one linearly implicit Euler step of ``dt`` seconds.
+
+        With :math:`M_n, C_n, G_n` at the current state, the step solves
+
+        .. math::
+
+            (M_n + \Delta t\,(D + C_n) + \Delta t^2 K)\,\dot q_{n+1}
+                = M_n \dot q_n + \Delta t\,(\tau - K q_n - G_n) - \Delta t\,\tau_f,
+            \qquad q_{n+1} = q_n + \Delta t\,\dot q_{n+1}
+
+        where each segment's friction :math:`\tau_{f,i} \in [-F_i, F_i]` holds it still if the
+        rest of its row cannot overcome :math:`\Delta t F_i`, else is :math:`\pm F_i`
+        (sticking exactly, no regularisation). Damping, stiffness and Coriolis act at the new
+        velocity: unconditionally stable for the stiff :math:`D/M`. The set-valued problem
+        is solved by projected Gauss–Seidel (one pass is exact for n = 1: the
+        single-segment step).
+
+        Units: rad, rad/s, Nm, s; ``m_l2`` kg·m², ``stiffness`` Nm/rad, ``damping`` Nms/rad,
+        ``friction`` Nm (≥ 0), all per segment.
+        """
+        n = self.n
+        jac = self.jacobians(q, qd)
+        m = self.mass_matrix(m_l2, jac)
+        c = self.coriolis(m_l2, jac, qd)
+        g = self.gravity_torque(m_l2, jac)
+        a = [[dt * c[r][s] + m[r][s] for s in range(n)] for r in range(n)]
+        b = [0.0] * n
+        for r in range(n):
+            a[r][r] = m[r][r] + dt * (damping[r] + c[r][r]) + dt * dt * stiffness[r]
+            mv = m[r][r] * qd[r]
+            for s in range(n):
+                if s != r:
+                    mv += m[r][s] * qd[s]
+            b[r] = mv + dt * (tau[r] - stiffness[r] * q[r] - g[r])
+        v = list(qd)
+        for _ in range(1 if n == 1 else 200):
+            change = 0.0
+            for r in range(n):
+                rhs = b[r]
+                for s in range(n):
+                    if s != r:
+                        rhs -= a[r][s] * v[s]
+                limit = dt * friction[r]
+                new = 0.0 if abs(rhs) <= limit else (rhs - math.copysign(limit, rhs)) / a[r][r]
+                change = max(change, abs(new - v[r]))
+                v[r] = new
+            if change <= 1e-14 * (1.0 + max(abs(x) for x in v)):
+                break
+        return [q[r] + dt * v[r] for r in range(n)], v
