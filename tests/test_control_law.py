@@ -18,12 +18,19 @@ from skinlearn.control.filters import FilteredDerivative
 from skinlearn.control.trajectory import PRESETS
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim import segment
+from skinlearn.sim.chain import Chain
 from skinlearn.sim.config import SegmentConfig, TwinConfig
 
 SEG = SegmentConfig()
 TRUE_THETA = (SEG.mass_kg * SEG.length_m**2, SEG.stiffness_nm_per_rad, SEG.damping_nms_per_rad)
 
 finite = st.floats(-3.0, 3.0, allow_nan=False)
+ONE = Chain((SEG.length_m,))  # one segment on a table
+
+
+def R(q: float, qd: float, qdd: float) -> Reference:
+    """One segment's reference."""
+    return Reference((q,), (qd,), (qdd,))
 
 
 # -- the regressor -------------------------------------------------------------------------
@@ -33,12 +40,12 @@ def test_regressor_identity(q: float, qd: float, qd_r: float, qdd_r: float) -> N
     m_l2, k, d = TRUE_THETA
     m = m_l2 * segment.inertia_shape(q)
     c = 0.5 * m_l2 * segment.inertia_shape_derivative(q) * qd
-    y = pcc.regressor(q, qd, qd_r, qdd_r)
-    assert pcc.dot(y, TRUE_THETA) == pytest.approx(
+    y = pcc.regressor(ONE, [q], [qd], [qd_r], [qdd_r])
+    assert pcc.dot(y, TRUE_THETA)[0] == pytest.approx(
         m * qdd_r + (c + d) * qd_r + k * q, rel=1e-12, abs=1e-15
     )
-    assert pcc.mass_matrix(TRUE_THETA, q) == pytest.approx(m, rel=1e-15)
-    assert pcc.coriolis(TRUE_THETA, q, qd) == pytest.approx(c, rel=1e-15, abs=1e-18)
+    assert pcc.mass_matrix(ONE, TRUE_THETA, [q])[0][0] == pytest.approx(m, rel=1e-15)
+    assert pcc.coriolis(ONE, TRUE_THETA, [q], [qd])[0][0] == pytest.approx(c, rel=1e-15, abs=1e-18)
 
 
 @pytest.mark.parametrize("q", [-1.2, -0.3, 0.0, 0.05, 0.7, 1.1])
@@ -50,7 +57,7 @@ def test_regressor_matches_closed_forms_of_facts(q: float) -> None:
     else:
         c, s = math.cos(q), math.sin(q)
         f = 2 * (q * q * c + q * q - 4 * q * s - 4 * c + 4) / q**6
-    y = pcc.regressor(q, 0.0, 0.0, 1.0)
+    (y,) = pcc.regressor(ONE, [q], [0.0], [0.0], [1.0])
     assert y[0] == pytest.approx(f, rel=1e-8)
     assert y[1:] == (q, 0.0)
 
@@ -58,9 +65,9 @@ def test_regressor_matches_closed_forms_of_facts(q: float) -> None:
 def test_inverse_dynamics_drives_the_segment() -> None:
     """The torque Y(q, q̇, q̇, a)Θ makes the twin's own implicit step accelerate at a."""
     for q, qd, a in [(0.3, 0.5, 2.0), (-0.8, -1.0, -4.0), (0.0, 0.0, 1.0), (1.2, 0.2, -0.5)]:
-        tau = pcc.inverse_dynamics(TRUE_THETA, q, qd, a)
+        tau = pcc.inverse_dynamics(ONE, TRUE_THETA, [q], [qd], [a])
         dt = 1e-7
-        _, qd1 = segment.step(q, qd, tau, dt, *TRUE_THETA, 0.0)
+        _, (qd1,) = ONE.step([q], [qd], tau, dt, *([x] for x in TRUE_THETA), [0.0])
         assert (qd1 - qd) / dt == pytest.approx(a, rel=2e-3, abs=2e-3)
 
 
@@ -69,23 +76,25 @@ def test_m_dot_minus_two_c_vanishes() -> None:
     for q, qd in [(0.2, 1.0), (-0.9, 0.4), (1.4, -2.0)]:
         h = 1e-6
         m_dot = (
-            pcc.mass_matrix(TRUE_THETA, q + h * qd) - pcc.mass_matrix(TRUE_THETA, q - h * qd)
+            pcc.mass_matrix(ONE, TRUE_THETA, [q + h * qd])[0][0]
+            - pcc.mass_matrix(ONE, TRUE_THETA, [q - h * qd])[0][0]
         ) / (2 * h)
-        assert m_dot - 2 * pcc.coriolis(TRUE_THETA, q, qd) == pytest.approx(0.0, abs=1e-12)
+        c = pcc.coriolis(ONE, TRUE_THETA, [q], [qd])[0][0]
+        assert m_dot - 2 * c == pytest.approx(0.0, abs=1e-12)
 
 
 # -- the law ---------------------------------------------------------------------------------
 def test_sign_convention_and_terms() -> None:
     law = SlotineLi(lam=3.2, kd=0.8, gamma=(0.0, 0.0, 0.0))
     st0 = law.initial_state(TRUE_THETA)
-    ref = Reference(0.5, 0.2, -0.1)
-    tau, s1 = law.step(st0, 0.4, 0.1, ref, 0.01)
-    assert s1.q_err == pytest.approx(-0.1)
-    assert s1.qd_r == pytest.approx(0.2 - 3.2 * -0.1)
-    assert s1.qdd_r == pytest.approx(-0.1 - 3.2 * (0.1 - 0.2))
-    assert s1.s == pytest.approx((0.1 - 0.2) + 3.2 * -0.1)  # s = dq̃/dt + λ q̃
-    y = pcc.regressor(0.4, 0.1, s1.qd_r, s1.qdd_r)
-    assert tau == pytest.approx(pcc.dot(y, TRUE_THETA) - 0.8 * s1.s)
+    ref = R(0.5, 0.2, -0.1)
+    (tau,), s1 = law.step(st0, [0.4], [0.1], ref, 0.01)
+    assert s1.q_err == pytest.approx((-0.1,))
+    assert s1.qd_r == pytest.approx((0.2 - 3.2 * -0.1,))
+    assert s1.qdd_r == pytest.approx((-0.1 - 3.2 * (0.1 - 0.2),))
+    assert s1.s == pytest.approx(((0.1 - 0.2) + 3.2 * -0.1,))  # s = dq̃/dt + λ q̃
+    y = pcc.regressor(ONE, [0.4], [0.1], s1.qd_r, s1.qdd_r)
+    assert tau == pytest.approx(pcc.dot(y, TRUE_THETA)[0] - 0.8 * s1.s[0])
     assert s1.theta == TRUE_THETA and not s1.adapting
 
 
@@ -97,9 +106,9 @@ def _closed_loop(
 
     def rhs(t: float, x: np.ndarray) -> list[float]:
         q, qd = float(x[0]), float(x[1])
-        tau, _ = law.step(state, q, qd, ref(t), 0.0)
-        m = pcc.mass_matrix(TRUE_THETA, q)
-        c = pcc.coriolis(TRUE_THETA, q, qd)
+        (tau,), _ = law.step(state, [q], [qd], ref(t), 0.0)
+        m = pcc.mass_matrix(ONE, TRUE_THETA, [q])[0][0]
+        c = pcc.coriolis(ONE, TRUE_THETA, [q], [qd])[0][0]
         return [qd, (tau - (c + TRUE_THETA[2]) * qd - TRUE_THETA[1] * q) / m]
 
     sol = solve_ivp(
@@ -116,10 +125,10 @@ def test_on_s_zero_error_decays_as_exp_minus_lambda_t() -> None:
     law = SlotineLi(lam=lam, kd=0.8, gamma=(0.0, 0.0, 0.0))
 
     def ref(t: float) -> Reference:
-        return Reference(0.3 * math.sin(t), 0.3 * math.cos(t), -0.3 * math.sin(t))
+        return R(0.3 * math.sin(t), 0.3 * math.cos(t), -0.3 * math.sin(t))
 
     e0 = 0.2
-    t, x = _closed_loop(law, TRUE_THETA, 2.0, ref(0).q + e0, ref(0).qd - lam * e0, ref)
+    t, x = _closed_loop(law, TRUE_THETA, 2.0, ref(0).q[0] + e0, ref(0).qd[0] - lam * e0, ref)
     q_err = x[0] - 0.3 * np.sin(t)
     np.testing.assert_allclose(q_err, e0 * np.exp(-lam * t), atol=1e-6)
 
@@ -127,7 +136,7 @@ def test_on_s_zero_error_decays_as_exp_minus_lambda_t() -> None:
 def test_dq_starting_off_s_zero_converges_to_it() -> None:
     """Off s = 0, s decays with (K_D + D)/M, fast; then q̃ follows e^{−λt}."""
     law = SlotineLi(lam=3.2, kd=0.8, gamma=(0.0, 0.0, 0.0))
-    _, x = _closed_loop(law, TRUE_THETA, 2.0, 0.1, 0.0, lambda t: Reference(0.0, 0.0, 0.0))
+    _, x = _closed_loop(law, TRUE_THETA, 2.0, 0.1, 0.0, lambda t: R(0.0, 0.0, 0.0))
     assert abs(x[0][-1]) < 0.1 * math.exp(-3.2 * 2.0) * 1.5
     assert abs(x[0][-1]) > 0.1 * math.exp(-3.2 * 2.0) * 0.5
 
@@ -155,11 +164,11 @@ def test_tracks_the_twin_with_direct_torque(gamma: tuple[float, float, float]) -
             q = float(rig.ground_truth()["curvature_rad"])  # type: ignore[arg-type]
             ref = traj.at(k / rate)
             if k == 0:
-                filt.reset(q - ref.q)
-            qd = ref.qd + filt.update(q - ref.q)
-            tau, state = law.step(state, q, qd, ref, 1 / rate)
+                filt.reset(q - ref.q[0])
+            qd = ref.qd[0] + filt.update(q - ref.q[0])
+            (tau,), state = law.step(state, [q], [qd], ref, 1 / rate)
             rig.twin.set_torque(tau)
-            errors.append(q - ref.q)
+            errors.append(q - ref.q[0])
     err = np.degrees(np.asarray(errors[round(5 * rate) :]))  # after the start transient
     assert np.sqrt(np.mean(err**2)) < 0.04
     assert np.abs(err).max() < 0.07
@@ -186,7 +195,7 @@ def test_projection_keeps_theta_in_bounds(seq: list[tuple[float, ...]]) -> None:
     law = SlotineLi.from_config(cfg)
     state = law.initial_state(cfg.theta0)
     for q, qd, qr, qdr, qddr in seq:
-        _, state = law.step(state, q, qd, Reference(qr, qdr, qddr), 0.05)
+        _, state = law.step(state, [q], [qd], R(qr, qdr, qddr), 0.05)
         for lo, x, hi in zip(cfg.theta_min, state.theta, cfg.theta_max, strict=True):
             assert lo <= x <= hi
 
@@ -204,12 +213,12 @@ def _noise_run(
     theta0 = (0.002, 1.0, 0.2)
     law = SlotineLi(lam=3.2, kd=0.8, gamma=(1.2, 1.2, 1.2), sigma=sigma, theta_anchor=theta0)
     state = law.initial_state(theta0)
-    ref = Reference(0.3, 0.0, 0.0)
+    ref = R(0.3, 0.0, 0.0)
     out = []
     for _ in range(round(seconds * rate)):
         q = 0.3 + noise_rad * rng.standard_normal()
         qd = noise_rad * rate * rng.standard_normal() * 0.05
-        _, state = law.step(state, q, qd, ref, 1 / rate)
+        _, state = law.step(state, [q], [qd], ref, 1 / rate)
         out.append(state.theta[2])
     return np.asarray(out)
 
@@ -232,14 +241,14 @@ def test_noise_drives_drift_and_sigma_modification_bounds_it() -> None:
 def test_dead_zone_freezes_adaptation_inside() -> None:
     law = SlotineLi(lam=3.2, kd=0.8, gamma=(1.2, 1.2, 1.2), dead_zone=0.05)
     st0 = law.initial_state((0.6, 0.1, 0.1))
-    ref = Reference(0.3, 0.0, 0.0)
+    ref = R(0.3, 0.0, 0.0)
     # s = q̇ + λ q̃ = 0.0 + 3.2·0.01 = 0.032 < 0.05: frozen
-    _, s1 = law.step(st0, 0.31, 0.0, ref, 0.1)
-    assert s1.s == pytest.approx(0.032) and s1.theta == st0.theta and not s1.adapting
+    _, s1 = law.step(st0, [0.31], [0.0], ref, 0.1)
+    assert s1.s[0] == pytest.approx(0.032) and s1.theta == st0.theta and not s1.adapting
     # s = 3.2·0.05 = 0.16: adapts with s − δ = 0.11
-    _, s2 = law.step(st0, 0.35, 0.0, ref, 0.1)
+    _, s2 = law.step(st0, [0.35], [0.0], ref, 0.1)
     free = SlotineLi(lam=3.2, kd=0.8, gamma=(1.2, 1.2, 1.2))
-    _, s3 = free.step(st0, 0.35, 0.0, ref, 0.1)
+    _, s3 = free.step(st0, [0.35], [0.0], ref, 0.1)
     step_dz = np.subtract(s2.theta, st0.theta)
     step_free = np.subtract(s3.theta, st0.theta)
     np.testing.assert_allclose(step_dz, step_free * (0.16 - 0.05) / 0.16, rtol=1e-9)
@@ -247,11 +256,11 @@ def test_dead_zone_freezes_adaptation_inside() -> None:
 
 
 def test_freeze_when_saturated() -> None:
-    law = SlotineLi(gamma=(1.2, 1.2, 1.2), freeze_when_saturated=True, tau_range=(-0.5, 0.5))
+    law = SlotineLi(gamma=(1.2, 1.2, 1.2), freeze_when_saturated=True, tau_range=((-0.5, 0.5),))
     st0 = law.initial_state((0.6, 0.1, 0.1))
-    tau, s1 = law.step(st0, -0.5, 0.0, Reference(0.5, 0.0, 0.0), 0.1)  # far off: τ ≫ 0.5
+    (tau,), s1 = law.step(st0, [-0.5], [0.0], R(0.5, 0.0, 0.0), 0.1)  # far off: τ ≫ 0.5
     assert tau > 0.5 and s1.theta == st0.theta
-    tau, s2 = law.step(st0, 0.45, 0.0, Reference(0.5, 0.0, 0.0), 0.1)
+    (tau,), s2 = law.step(st0, [0.45], [0.0], R(0.5, 0.0, 0.0), 0.1)
     assert -0.5 <= tau <= 0.5 and s2.theta != st0.theta
 
 
@@ -263,7 +272,7 @@ def test_paper_config_has_no_robustification() -> None:
     assert (p.lambda_per_s, p.gamma, p.kd, p.theta0) == (3.2, (1.2,) * 3, 0.8, (0.6, 0.1, 0.1))
     law = SlotineLi.from_config(p)
     st0: AdaptiveState = law.initial_state(p.theta0)
-    _, s1 = law.step(st0, 1.0, 0.0, Reference(-1.0, 0.0, 0.0), 10.0)
+    _, s1 = law.step(st0, [1.0], [0.0], R(-1.0, 0.0, 0.0), 10.0)
     assert s1.theta[1] < 0  # nothing keeps K̂ positive in the paper's law
 
 

@@ -1,7 +1,8 @@
-r"""Slotine–Li adaptive tracking control of the PCC segment, with the usual robustifications.
+r"""Slotine–Li adaptive tracking control of n PCC segments, with the usual robustifications.
 
-With the curvature :math:`q` (rad), the reference :math:`q_d(t)` and its derivatives
-(sources §2; Slotine & Li 1987 — the paper's minus sign in :math:`s` is a typo):
+With the curvatures :math:`q` (rad, one per segment), the reference :math:`q_d(t)` and its
+derivatives (sources §2; Slotine & Li 1987 — the paper's minus sign in :math:`s` is a typo),
+every line per segment (Λ = λI):
 
 .. math::
 
@@ -15,7 +16,7 @@ With the curvature :math:`q` (rad), the reference :math:`q_d(t)` and its derivat
     \tau = Y(q, \dot q, \dot q_r, \ddot q_r)\,\hat\Theta - K_D\,s
 
 with the regressor :math:`Y` of :mod:`skinlearn.control.pcc` and
-:math:`\hat\Theta = [\widehat{mL^2}, \hat K, \hat D]`. On :math:`s = 0` the error obeys
+:math:`\hat\Theta = [\widehat{m_1L_1^2}, \hat K_1, \hat D_1, \dots]`. On :math:`s = 0` the error obeys
 :math:`\dot{\tilde q} = -\lambda\tilde q`, i.e. decays as :math:`e^{-\lambda t}`.
 
 Adaptation (the paper's law is :math:`\dot{\hat\Theta} = -\Gamma Y^\top s`), robustified
@@ -24,14 +25,15 @@ Adaptation (the paper's law is :math:`\dot{\hat\Theta} = -\Gamma Y^\top s`), rob
 .. math::
 
     \dot{\hat\Theta} = \begin{cases}
-        0 & |s| \le \delta \ \text{(dead zone)}\ \text{or the torque saturated (optional)} \\
+        0 & \max_i |s_i| \le \delta \ \text{(dead zone)}\ \text{or a torque saturated (optional)} \\
         -\Gamma\left(Y^\top s_\delta + \sigma(\hat\Theta - \Theta_0)\right) & \text{otherwise}
     \end{cases}
-    \qquad s_\delta = s - \delta\,\mathrm{sgn}(s)
+    \qquad s_{\delta,i} = \begin{cases} 0 & |s_i| \le \delta \\
+        s_i - \delta\,\mathrm{sgn}(s_i) & \text{otherwise} \end{cases}
 
 followed by the projection of :math:`\hat\Theta` onto the box
 :math:`[\Theta_{min}, \Theta_{max}]`. :math:`\delta = 0`, :math:`\sigma = 0` and no projection
-is the paper's law. :math:`\hat\Theta` is integrated by explicit Euler over the tick; the torque
+is the paper's law. One segment is the paper's scalar law exactly. :math:`\hat\Theta` is integrated by explicit Euler over the tick; the torque
 of a tick uses the estimate *before* that tick's update.
 
 Units: :math:`q` rad, :math:`\dot q` rad/s, :math:`s` rad/s, :math:`\tau` Nm (the calibration's
@@ -39,22 +41,31 @@ nominal torque), :math:`\lambda` 1/s, :math:`K_D` Nms/rad, :math:`\Gamma` diagon
 :math:`\sigma` 1/(unit of :math:`Y^\top s` per unit of :math:`\Theta`), :math:`\delta` rad/s.
 """
 
+
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from skinlearn.control.config import ControllerConfig
-from skinlearn.control.pcc import Theta, regressor
+from skinlearn.control.pcc import Regressor, Theta, regressor
+from skinlearn.sim.chain import Chain
+
+Vector = tuple[float, ...]
+"""One value per segment."""
+
+UNBOUNDED = (-math.inf, math.inf)
 
 
 @dataclass(frozen=True, slots=True)
 class Reference:
-    """The desired curvature and its first two derivatives (rad, rad/s, rad/s²)."""
+    """The desired curvatures and their first two derivatives, one per segment (rad, rad/s,
+    rad/s²)."""
 
-    q: float
-    qd: float
-    qdd: float
+    q: Vector
+    qd: Vector
+    qdd: Vector
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,23 +73,28 @@ class AdaptiveState:
     """:math:`\\hat\\Theta`, and the terms of the step that produced it (for the log).
 
     Attributes:
-        theta: the parameter estimate to use at the next step.
+        theta: the parameter estimate to use at the next step (three per segment).
         q_err: :math:`\\tilde q` (rad); s: :math:`s` (rad/s); qd_r, qdd_r: the reference
-            velocity and acceleration (rad/s, rad/s²); y: the regressor; tau_model:
-            :math:`Y\\hat\\Theta` (Nm).
+            velocity and acceleration (rad/s, rad/s²), one per segment; y: the regressor;
+            tau_model: :math:`Y\\hat\\Theta` (Nm, per segment).
         adapting: whether :math:`\\hat\\Theta` changed (false inside the dead zone, when frozen
             by saturation, or with zero gains); projected: whether the box clipped it.
     """
 
     theta: Theta
-    q_err: float = 0.0
-    s: float = 0.0
-    qd_r: float = 0.0
-    qdd_r: float = 0.0
-    y: Theta = (0.0, 0.0, 0.0)
-    tau_model: float = 0.0
+    q_err: Vector = ()
+    s: Vector = ()
+    qd_r: Vector = ()
+    qdd_r: Vector = ()
+    y: Regressor = ()
+    tau_model: Vector = ()
     adapting: bool = False
     projected: bool = False
+
+
+def per_segment(triple: Sequence[float], n: int) -> Theta:
+    """A per-segment triple (m·L², K, D) repeated for ``n`` segments: Θ's layout."""
+    return tuple(float(x) for x in triple) * n
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,14 +102,17 @@ class SlotineLi:
     """The control law and its adaptation; :meth:`step` is a pure function of its arguments.
 
     Attributes:
-        lam: :math:`\\lambda` (1/s); kd: :math:`K_D`; gamma: diagonal of :math:`\\Gamma`.
-        theta_min, theta_max: the projection box (used if ``projection``).
+        chain: the model's geometry (segment lengths, gravity); its n is the law's.
+        lam: :math:`\\lambda` (1/s); kd: :math:`K_D`; gamma: diagonal of :math:`\\Gamma`
+            (per segment, as (m·L², K, D) triples: Θ's layout).
+        theta_min, theta_max: the projection box (used if ``projection``), Θ's layout.
         sigma, theta_anchor: σ-modification and its :math:`\\Theta_0`.
-        dead_zone: :math:`\\delta` on :math:`s` (rad/s).
-        tau_range: (lowest, highest) torque the actuators can deliver (Nm); with
-            ``freeze_when_saturated`` adaptation holds while the command lies outside it.
+        dead_zone: :math:`\\delta` on each :math:`s_i` (rad/s).
+        tau_range: per segment, (lowest, highest) torque the actuators can deliver (Nm); with
+            ``freeze_when_saturated`` adaptation holds while any command lies outside it.
     """
 
+    chain: Chain = Chain((0.124,))
     lam: float = 3.2
     kd: float = 0.8
     gamma: Theta = (1.2, 1.2, 1.2)
@@ -104,69 +123,98 @@ class SlotineLi:
     theta_anchor: Theta = (0.0, 0.0, 0.0)
     dead_zone: float = 0.0
     freeze_when_saturated: bool = False
-    tau_range: tuple[float, float] = (-math.inf, math.inf)
+    tau_range: tuple[tuple[float, float], ...] = (UNBOUNDED,)
+
+    def __post_init__(self) -> None:
+        p = 3 * self.chain.n
+        for name in ("gamma", "theta_min", "theta_max", "theta_anchor"):
+            if len(getattr(self, name)) != p:
+                raise ValueError(f"{name} needs {p} values (3 per segment)")
+        if len(self.tau_range) != self.chain.n:
+            raise ValueError(f"tau_range needs one (low, high) per segment ({self.chain.n})")
 
     @classmethod
     def from_config(
-        cls, cfg: ControllerConfig, tau_range: tuple[float, float] | None = None
+        cls, cfg: ControllerConfig, tau_range: Sequence[tuple[float, float]] | None = None
     ) -> SlotineLi:
+        chain = cfg.chain()
+        n = chain.n
         return cls(
+            chain=chain,
             lam=cfg.lambda_per_s,
             kd=cfg.kd,
-            gamma=cfg.gamma,
+            gamma=per_segment(cfg.gamma, n),
             projection=cfg.projection,
-            theta_min=cfg.theta_min,
-            theta_max=cfg.theta_max,
+            theta_min=per_segment(cfg.theta_min, n),
+            theta_max=per_segment(cfg.theta_max, n),
             sigma=cfg.sigma,
-            theta_anchor=cfg.sigma_anchor,
+            theta_anchor=per_segment(cfg.sigma_anchor, n),
             dead_zone=cfg.dead_zone_rad_s,
             freeze_when_saturated=cfg.freeze_when_saturated,
-            tau_range=tau_range if tau_range is not None else (-math.inf, math.inf),
+            tau_range=tuple(tau_range) if tau_range is not None else (UNBOUNDED,) * n,
         )
 
-    def initial_state(self, theta0: Theta) -> AdaptiveState:
-        """The state before the first step (``theta0`` projected if projection is on)."""
-        theta = self._project(theta0)[0] if self.projection else theta0
+    def initial_state(self, theta0: Sequence[float]) -> AdaptiveState:
+        """The state before the first step (``theta0`` projected if projection is on); a
+        (m·L², K, D) triple is used for every segment."""
+        th = tuple(float(x) for x in theta0)
+        if len(th) == 3:
+            th = per_segment(th, self.chain.n)
+        if len(th) != 3 * self.chain.n:
+            raise ValueError(f"theta0 needs 3 or {3 * self.chain.n} values, got {len(th)}")
+        theta = self._project(th)[0] if self.projection else th
         return AdaptiveState(theta=theta)
 
     def _project(self, theta: Theta) -> tuple[Theta, bool]:
-        lo, hi = self.theta_min, self.theta_max
-        out = (
-            min(max(theta[0], lo[0]), hi[0]),
-            min(max(theta[1], lo[1]), hi[1]),
-            min(max(theta[2], lo[2]), hi[2]),
+        out = tuple(
+            min(max(t, lo), hi) for t, lo, hi in zip(theta, self.theta_min, self.theta_max)
         )
         return out, out != theta
 
     def step(
-        self, state: AdaptiveState, q: float, qd: float, ref: Reference, dt: float
-    ) -> tuple[float, AdaptiveState]:
-        """One tick: the torque for curvature ``q`` (rad) and rate ``qd`` (rad/s) against
+        self,
+        state: AdaptiveState,
+        q: Sequence[float],
+        qd: Sequence[float],
+        ref: Reference,
+        dt: float,
+    ) -> tuple[Vector, AdaptiveState]:
+        """One tick: the torques for curvatures ``q`` (rad) and rates ``qd`` (rad/s) against
         ``ref``, and the state after adapting over ``dt`` seconds."""
-        lam = self.lam
-        q_err = q - ref.q
-        qd_err = qd - ref.qd
-        qd_r = ref.qd - lam * q_err
-        qdd_r = ref.qdd - lam * qd_err
-        s = qd_err + lam * q_err
-        y = regressor(q, qd, qd_r, qdd_r)
+        lam, n = self.lam, self.chain.n
+        q_err = tuple(q[i] - ref.q[i] for i in range(n))
+        qd_err = tuple(qd[i] - ref.qd[i] for i in range(n))
+        qd_r = tuple(ref.qd[i] - lam * q_err[i] for i in range(n))
+        qdd_r = tuple(ref.qdd[i] - lam * qd_err[i] for i in range(n))
+        s = tuple(qd_err[i] + lam * q_err[i] for i in range(n))
+        y = regressor(self.chain, q, qd, qd_r, qdd_r)
         th = state.theta
-        tau_model = y[0] * th[0] + y[1] * th[1] + y[2] * th[2]
-        tau = tau_model - self.kd * s
+        tau_model_l = []
+        for row in y:
+            acc = 0.0
+            for a, b in zip(row, th):
+                acc += a * b
+            tau_model_l.append(acc)
+        tau_model = tuple(tau_model_l)
+        tau = tuple(tau_model[i] - self.kd * s[i] for i in range(n))
 
         delta = self.dead_zone
-        lo, hi = self.tau_range
-        frozen = abs(s) <= delta or (self.freeze_when_saturated and not lo <= tau <= hi)
+        saturated = self.freeze_when_saturated and any(
+            not lo <= t <= hi for t, (lo, hi) in zip(tau, self.tau_range)
+        )
+        frozen = all(abs(x) <= delta for x in s) or saturated
         if frozen or dt <= 0.0:
             new_theta, adapting, projected = th, False, False
         else:
-            s_d = s - math.copysign(delta, s)
+            s_d = tuple(0.0 if abs(x) <= delta else x - math.copysign(delta, x) for x in s)
             g, sig, a = self.gamma, self.sigma, self.theta_anchor
-            new_theta = (
-                th[0] - dt * g[0] * (y[0] * s_d + sig * (th[0] - a[0])),
-                th[1] - dt * g[1] * (y[1] * s_d + sig * (th[1] - a[1])),
-                th[2] - dt * g[2] * (y[2] * s_d + sig * (th[2] - a[2])),
-            )
+            new = []
+            for p in range(3 * n):
+                yts = 0.0
+                for k in range(n):
+                    yts += y[k][p] * s_d[k]
+                new.append(th[p] - dt * g[p] * (yts + sig * (th[p] - a[p])))
+            new_theta = tuple(new)
             projected = False
             if self.projection:
                 new_theta, projected = self._project(new_theta)

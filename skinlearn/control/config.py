@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Literal
 
 from skinlearn.config import ConfigError, dumps_toml, load_toml
+from skinlearn.sim.chain import Chain, gravity_in_base
 
 Triple = tuple[float, float, float]
 
@@ -96,6 +97,17 @@ class ControllerConfig:
             2-vCPU virtual machine the spinning starved the emulated boards in the other
             process (their stream went silent for 32–62 ms, docs/control.md).
 
+    The model's geometry (``docs/control.md``, "n segments"; the number of segments is
+    ``len(lengths_m)``):
+        lengths_m: (0.124,) — each segment's inextensible length (m), base to tip; the
+            paper's L1 = 124 mm. Measured, not adapted: Θ̂ holds m_i·L_i², K_i, D_i.
+        mounting: "table" — "table" (bending plane horizontal, no gravity in the model),
+            "hanging" (base tangent straight down) or "tilt" (plane vertical, base tangent
+            ``tilt_rad`` from straight down; π stands upright).
+        tilt_rad: 0.0 — see ``mounting``.
+        The gains, bounds and anchors above are per segment: the same (m·L², K, D) triple for
+        every segment.
+
     Session:
         rate_hz: None — the tick rate; None takes the bundle's (the estimator's) rate, which
             it must equal (the LSTM's dynamics are rate-specific: 85 Hz uni, 60 Hz bi).
@@ -123,6 +135,9 @@ class ControllerConfig:
     watchdog_ticks: int = 2
     prewarm_lead_s: float = 0.0005
     spin_s: float = 0.0
+    lengths_m: tuple[float, ...] = (0.124,)
+    mounting: Literal["table", "hanging", "tilt"] = "table"
+    tilt_rad: float = 0.0
     rate_hz: float | None = None
     warmup: bool = True
     warmup_interval_s: float = 5.0
@@ -169,6 +184,17 @@ class ControllerConfig:
             raise ValueError("rate_hz must be within [1, 1000]")
         if self.warmup_interval_s <= 0:
             raise ValueError("warmup_interval_s must be > 0")
+        if not 1 <= len(self.lengths_m) <= 8 or any(not 0 < x <= 10 for x in self.lengths_m):
+            raise ValueError("lengths_m must hold 1 to 8 lengths within (0, 10] m")
+        gravity_in_base(self.mounting, self.tilt_rad)  # names a bad mounting
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.lengths_m)
+
+    def chain(self) -> Chain:
+        """The model's geometry: the segments' lengths and the in-plane gravity."""
+        return Chain(tuple(self.lengths_m), gravity_in_base(self.mounting, self.tilt_rad))
 
     @classmethod
     def paper(cls, **changes: object) -> ControllerConfig:
