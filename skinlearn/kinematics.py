@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import math
 
+from collections.abc import Sequence
+
 from skinlearn.frames import Quat, Vec3
 
 IDENTITY: Quat = (0.0, 0.0, 0.0, 1.0)
@@ -103,3 +105,15 @@ def pcc_tip_position(q: float, length_m: float) -> Vec3:
     if abs(q) < 1e-4:
         return (length_m * (1 - q * q / 6), length_m * (q / 2 - q**3 / 24), 0.0)
     return (length_m * math.sin(q) / q, length_m * (1 - math.cos(q)) / q, 0.0)
+
+
+def segment_curvatures(orientations: Sequence[Quat], normal_in_base: Vec3) -> list[float]:
+    """The degree of curvature of each segment (rad) from the orientations of the rigid bodies
+    on consecutive rings, base to tip: segment i bends between bodies i and i + 1.
+
+    Every ring body was defined with the robot straight, so the plane normal is the same in
+    each of their frames (``normal_in_base``)."""
+    return [
+        curvature_from_poses(orientations[i], orientations[i + 1], normal_in_base)
+        for i in range(len(orientations) - 1)
+    ]

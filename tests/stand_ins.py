@@ -82,24 +82,25 @@ class TruthEstimator:
         self.noise_rad = noise_rad
         self.lag_ticks = lag_ticks
         self._rng = np.random.default_rng(seed)
-        self._history: deque[float] = deque(maxlen=lag_ticks + 1)
+        self._history: deque[tuple[float, ...]] = deque(maxlen=lag_ticks + 1)
         self.nan_at_step: int | None = None  # test hook: return NaN at this step
         self.steps = 0
 
     def reset(self) -> None:
         self._history.clear()
 
-    def step(self, x: Sequence[float]) -> float:
+    def step(self, x: Sequence[float]) -> float | tuple[float, ...]:
+        """Segment 1's curvature as a float on a one-segment twin, else every segment's."""
         truth = self.rig.ground_truth()
         if truth is None:
             raise RuntimeError("TruthEstimator needs a rig with ground truth (the twin)")
-        q = truth["curvature_rad"]
-        assert isinstance(q, float)
-        self._history.append(q)
+        q = truth["curvatures_rad"]
+        assert isinstance(q, list)
+        self._history.append(tuple(q))
         self.steps += 1
         if self.nan_at_step is not None and self.steps >= self.nan_at_step:
-            return math.nan
+            return math.nan if len(q) == 1 else (math.nan,) * len(q)
         value = self._history[0]
         if self.noise_rad > 0:
-            value += self.noise_rad * float(self._rng.standard_normal())
-        return value
+            value = tuple(v + self.noise_rad * float(self._rng.standard_normal()) for v in value)
+        return value[0] if len(value) == 1 else value

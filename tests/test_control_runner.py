@@ -70,9 +70,9 @@ def test_tick_feeds_the_duty_in_force_and_the_newest_skin() -> None:
     assert r.session.ticks == 60 == len(est.inputs)
     assert est.inputs[0][1:3] == [0.0, 0.0]
     for k in range(1, 60):
-        assert est.inputs[k][1:3] == pytest.approx(list(loop.h_duty[k - 1]))
+        assert est.inputs[k][1:3] == pytest.approx(list(loop.h_duty[k - 1, 0]))
         assert est.inputs[k][0] == 500.0 and est.inputs[k][3] == 500.0
-    assert max(loop.h_duty[:, 1]) > 0  # bi-low drives B while q̂ > q_d
+    assert max(loop.h_duty[:, 0, 1]) > 0  # bi-low drives B while q̂ > q_d
 
 
 def test_warmup_plays_the_papers_cycles_first() -> None:
@@ -93,7 +93,7 @@ def test_warmup_plays_the_papers_cycles_first() -> None:
     )
     loop = holder[-1]
     assert r.warmup_ticks == 400 and r.session.ticks == 500  # 8 intervals of 0.5 s, then 1 s
-    d = loop.h_duty
+    d = loop.h_duty[:, 0]
     assert (d[0:50, 0] == 1.0).all() and (d[50:100] == 0).all()
     assert (d[100:150, 0] == 1.0).all() and (d[200:250, 1] == 1.0).all()
     assert (d[300:350, 1] == 1.0).all() and (d[350:400] == 0).all()

@@ -125,16 +125,17 @@ def test_expression_matches_its_closed_form_derivatives(text: str, q: F, qd: F, 
     t, *got = tabulate(traj, 85.0, 30.0, 1.5)
     assert len(t) == 2550 and t[-1] == pytest.approx(2549 / 85)
     for value, exact, tol in zip(got, (q, qd, qdd), (2e-14, 3e-10, 1e-6), strict=True):
-        np.testing.assert_allclose(value, exact(t), rtol=0, atol=tol)
+        np.testing.assert_allclose(value[:, 0], exact(t), rtol=0, atol=tol)
 
 
 def test_expression_at_a_single_time_and_on_a_long_run() -> None:
     ref = Expression.parse("pi/6*sin(pi*t/4)").at(1.0)
-    assert ref.q == pytest.approx(PI / 6 * math.sin(PI / 4), abs=1e-15)
-    assert ref.qd == pytest.approx(PI**2 / 24 * math.cos(PI / 4), abs=1e-9)
-    assert ref.qdd == pytest.approx(-(PI**3) / 96 * math.sin(PI / 4), abs=1e-6)
+    assert ref.q[0] == pytest.approx(PI / 6 * math.sin(PI / 4), abs=1e-15)
+    assert ref.qd[0] == pytest.approx(PI**2 / 24 * math.cos(PI / 4), abs=1e-9)
+    assert ref.qdd[0] == pytest.approx(-(PI**3) / 96 * math.sin(PI / 4), abs=1e-6)
     # 10 min: the grid coarsens to stay within 200,001 samples (3 ms); still tight
-    t, q, qd, qdd = tabulate(parse_trajectory("pi/6*sin(pi*t/4)"), 85.0, 600.0, 1.0)
+    t, q, qd, qdd = (x[:, 0] if x.ndim == 2 else x
+                     for x in tabulate(parse_trajectory("pi/6*sin(pi*t/4)"), 85.0, 600.0, 1.0))  # fmt: skip
     np.testing.assert_allclose(q, PI / 6 * np.sin(PI * t / 4), rtol=0, atol=1e-13)
     np.testing.assert_allclose(qd, PI**2 / 24 * np.cos(PI * t / 4), rtol=0, atol=1e-9)
     np.testing.assert_allclose(qdd, -(PI**3) / 96 * np.sin(PI * t / 4), rtol=0, atol=1e-6)
@@ -225,7 +226,8 @@ def test_tabulate_refuses_references_beyond_the_limit() -> None:
     with pytest.raises(TrajectoryError, match=r"beyond the curvature limit ±70\.0°"):
         tabulate(parse_trajectory("80*deg*sin(t)"), 85.0, 5.0, math.radians(70))
     t, q, _, _ = tabulate(PRESETS["bi-low"], 60.0, 2.0, math.radians(70))
-    assert len(t) == 120 and t[1] == pytest.approx(1 / 60) and q[0] == 0.0
+    assert len(t) == 120 and t[1] == pytest.approx(1 / 60) and q.shape == (120, 1)
+    assert q[0, 0] == 0.0
 
 
 # -- CSV ---------------------------------------------------------------------------------

@@ -132,7 +132,7 @@ def test_mount_pose_is_arbitrary_but_curvature_is_exact() -> None:
     )
     twin = Twin(TwinConfig(mocap=quiet))
     for q in (-0.9, 0.0, 0.4, 1.2):
-        (_, bq), (tp, tq) = twin.mocap.true_poses(q)
+        (_, bq), (tp, tq) = twin.mocap.true_poses([q])
         assert curvature_from_poses(bq, tq, twin.normal_in_base) == pytest.approx(q, abs=1e-12)
         assert math.dist(tp, quiet.mount_position_m) <= twin.cfg.segment.length_m + 1e-12
 

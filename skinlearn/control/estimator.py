@@ -44,13 +44,39 @@ class Estimator(Protocol):
 
     features: tuple[str, ...]
 
-    def step(self, x: Sequence[float]) -> float:
-        """One tick: the curvature estimate (rad) for raw features ``x``."""
+    def step(self, x: Sequence[float]) -> float | Sequence[float]:
+        """One tick: the curvature estimate (rad) for raw features ``x``: one float for one
+        segment, or one per segment."""
         ...
 
     def reset(self) -> None:
         """Zero the recurrent state."""
         ...
+
+
+class MocapFeedback:
+    """Motion capture as the estimate: the newest valid curvature of every segment from the
+    ring bodies (held while tracking is lost; NaN before the first valid frame, which the
+    runner's safety check refuses). Takes no features.
+
+    The runner calls :meth:`observe` with each mocap frame's per-segment curvatures before it
+    calls :meth:`step`. Closing the loop on motion capture is the baseline a skin estimator is
+    compared with, and the way to run the controller before a model exists."""
+
+    features: tuple[str, ...] = ()
+
+    def __init__(self, segments: int) -> None:
+        self.value: tuple[float, ...] = (math.nan,) * segments
+
+    def observe(self, q: Sequence[float], valid: bool) -> None:
+        if valid:
+            self.value = tuple(q)
+
+    def step(self, x: Sequence[float]) -> tuple[float, ...]:
+        return self.value
+
+    def reset(self) -> None:
+        self.value = (math.nan,) * len(self.value)
 
 
 def prewarm(estimator: object) -> None:

@@ -47,7 +47,8 @@ from skinlearn.control.config import ControllerConfig
 from skinlearn.control.estimator import Estimator, prewarm
 from skinlearn.control.filters import FilteredDerivative
 from skinlearn.control.safety import Watchdog, log
-from skinlearn.control.trajectory import Trajectory, tabulate
+from skinlearn.control.trajectory import Segments, Trajectory, tabulate
+from skinlearn.kinematics import segment_curvatures
 from skinlearn.record.contract import Source, feature_sources, features
 from skinlearn.record.patterns import warmup_steps
 from skinlearn.record.session import (
@@ -63,16 +64,26 @@ from skinlearn.rig.base import Rig
 
 FIRST_SKIN_TIMEOUT_S = 0.5
 
-NO_REFERENCE = Reference(math.nan, 0.0, 0.0)  # warm-up ticks track nothing
-
-# Columns of the per-tick history table (float64).
+# Columns of the per-tick history table (float64), per segment: hist[tick, segment, column].
 Q_REF, Q_HAT, QD_HAT, Q_TRUE, TAU, SAT, DUTY_A, DUTY_B, TH0, TH1, TH2 = range(11)
 
 
 @dataclass
+class SegmentFigures:
+    """One segment's figures (degrees; NaN where there was nothing to compare)."""
+
+    rmse_tracking_mocap_deg: float = math.nan
+    rmse_estimation_mocap_deg: float = math.nan
+    rmse_tracking_truth_deg: float = math.nan
+    rmse_estimation_truth_deg: float = math.nan
+    max_abs_tracking_error_deg: float = math.nan
+
+
+@dataclass
 class RunResult:
-    """Figures of a control session (RMSE in degrees; NaN where there was nothing to
-    compare); ``session`` holds the engine's (ticks, timing, streams, how it ended)."""
+    """Figures of a control session (RMSE in degrees, over every segment together; NaN where
+    there was nothing to compare); ``segments`` holds each segment's, ``theta_*`` Θ̂ (three
+    per segment); ``session`` holds the engine's (ticks, timing, streams, how it ended)."""
 
     session: SessionStats
     trajectory: str = ""
@@ -84,10 +95,11 @@ class RunResult:
     rmse_tracking_truth_deg: float = math.nan
     rmse_estimation_truth_deg: float = math.nan
     max_abs_tracking_error_deg: float = math.nan
-    theta_final: tuple[float, float, float] = (math.nan, math.nan, math.nan)
-    theta_min: tuple[float, float, float] = (math.nan, math.nan, math.nan)
-    theta_max: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    theta_final: tuple[float, ...] = (math.nan, math.nan, math.nan)
+    theta_min: tuple[float, ...] = (math.nan, math.nan, math.nan)
+    theta_max: tuple[float, ...] = (math.nan, math.nan, math.nan)
     saturated_fraction: float = 0.0
+    segments: list[SegmentFigures] = field(default_factory=list)
     figures: list[str] = field(default_factory=list)
 
     def control_figures(self) -> dict[str, Any]:
@@ -99,19 +111,32 @@ class RunResult:
         return {**self.session.as_dict(), **self.control_figures()}
 
 
+def _calibrations(calibration: Calibration | Sequence[Calibration], n: int) -> list[Calibration]:
+    cals = [calibration] if isinstance(calibration, Calibration) else list(calibration)
+    if len(cals) == 1:
+        cals = cals * n
+    if len(cals) != n:
+        raise ValueError(f"need one calibration, or one per segment ({n}); got {len(cals)}")
+    return cals
+
+
 class ControlPolicy(Policy):
-    """The adaptive controller as a session policy.
+    """The adaptive controller as a session policy, for n segments (``cfg.lengths_m``).
 
     Args:
-        estimator: anything with ``features`` and ``step(x) -> q̂`` (rad); an optional
-            ``prewarm()`` that does not change its state.
-        calibration: the torque → PWM map.
+        estimator: anything with ``features`` and ``step(x) -> q̂`` (rad: a float for one
+            segment, else one per segment); an optional ``prewarm()`` that does not change its
+            state; an optional ``observe(q, valid)`` that is given each mocap frame's
+            per-segment curvatures (:class:`~skinlearn.control.estimator.MocapFeedback`).
+        calibration: the torque → PWM map, one for every segment or one per segment.
         cfg: the controller's configuration.
-        reference: ``(t, q, q̇, q̈)`` tabulated at the tick times (``trajectory.tabulate``).
+        reference: ``(t, q, q̇, q̈)`` tabulated at the tick times (``trajectory.tabulate``:
+            (time × segment) arrays).
         rate_hz: the tick rate.
 
-    The history of every tick is in ``hist`` (float columns ``Q_REF`` … ``TH2``); ``h_*`` are
-    views of its columns; motion capture by capture time in ``m_t_ns``, ``m_q``, ``m_valid``.
+    The history of every tick is in ``hist`` (tick × segment × the columns ``Q_REF`` …
+    ``TH2``); ``h_*`` are views (tick × segment); motion capture by capture time in
+    ``m_t_ns``, ``m_q`` (one tuple per frame), ``m_valid``.
     """
 
     topics = (cschema.CONTROL,)
@@ -119,25 +144,41 @@ class ControlPolicy(Policy):
     def __init__(
         self,
         estimator: Estimator,
-        calibration: Calibration,
+        calibration: Calibration | Sequence[Calibration],
         cfg: ControllerConfig,
         reference: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
         rate_hz: float,
     ) -> None:
-        self.estimator, self.calibration, self.cfg = estimator, calibration, cfg
+        self.estimator, self.cfg = estimator, cfg
+        self.n_seg = n_seg = cfg.n_segments
+        self.calibrations = cals = _calibrations(calibration, n_seg)
+        self.calibration = cals[0]
         self.rate_hz = rate_hz
         self.dt_s = 1.0 / rate_hz
-        self.law = SlotineLi.from_config(cfg, calibration.torque_range_nm)
+        self.law = SlotineLi.from_config(cfg, [c.torque_range_nm for c in cals])
         self.state: AdaptiveState = self.law.initial_state(cfg.theta0)
-        self.duty_for_torque = TorqueToDuty(calibration)
-        self.filter = FilteredDerivative(cfg.qdot_cutoff_hz, self.dt_s, cfg.qdot_filter_order)
+        self.duty_for_torque = [TorqueToDuty(c) for c in cals]
+        self.filters = [
+            FilteredDerivative(cfg.qdot_cutoff_hz, self.dt_s, cfg.qdot_filter_order)
+            for _ in range(n_seg)
+        ]
         self.differentiate_error = cfg.qdot_of == "error"
-        self.ref_t, self.ref_q, self.ref_qd, self.ref_qdd = reference
+        self._observe = getattr(estimator, "observe", None)
+        t, q, qd, qdd = reference
+        q, qd, qdd = (np.asarray(x, dtype=float).reshape(len(t), -1) for x in (q, qd, qdd))
+        if q.shape[1] != n_seg:
+            raise ValueError(f"the reference has {q.shape[1]} segments, the model {n_seg}")
+        self.ref_t = t
+        # Plain tuples per tick: the tick reads them without numpy.
+        self._refs = [
+            Reference(tuple(a), tuple(b), tuple(c))
+            for a, b, c in zip(q.tolist(), qd.tolist(), qdd.tolist(), strict=True)
+        ]
         self.n_track = len(self.ref_t)
         if cfg.warmup:
             steps = warmup_steps(cfg.warmup_interval_s, 1.0)
             self._warm_times = [s[0] for s in steps]
-            self._warm_duty = [(s[1], s[2]) for s in steps]
+            self._warm_duty = [(s[1], s[2]) * n_seg for s in steps]
             self.n_warm = round(8 * cfg.warmup_interval_s * rate_hz)
         else:
             self._warm_times, self._warm_duty, self.n_warm = [], [], 0
@@ -146,78 +187,125 @@ class ControlPolicy(Policy):
         self.warmup_end_s = self.n_warm / rate_hz
         self.safety = Watchdog(cfg.curvature_limit_rad)
         self.sources: list[Source] = []
-        self._last_ref = Reference(0.0, 0.0, 0.0)
-        self._last_q = (0.0, 0.0)
+        self._bodies: tuple[str, ...] = ()
+        self._normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+        nan_seg = (math.nan,) * n_seg
+        self._no_ref = Reference(nan_seg, (0.0,) * n_seg, (0.0,) * n_seg)
+        self._last_ref = Reference((0.0,) * n_seg, (0.0,) * n_seg, (0.0,) * n_seg)
+        self._last_q: tuple[tuple[float, ...], tuple[float, ...]] = ((0.0,) * n_seg,) * 2
         self.ticks_done = 0
         # This tick's values, from command() to after().
-        self._q_hat = self._qd_hat = self._tau = math.nan
-        self._saturated = False
-        self._ref = Reference(0.0, 0.0, 0.0)
-        self._mocap_q_valid: float | None = None
+        self._q_hat: tuple[float, ...] = nan_seg
+        self._qd_hat: tuple[float, ...] = nan_seg
+        self._tau: tuple[float, ...] = nan_seg
+        self._saturated: tuple[bool, ...] = (False,) * n_seg
+        self._ref = self._no_ref
+        self._mocap_q_valid: tuple[float, ...] | None = None
         # History: one row per tick, written once per tick.
         self.h_t_ns = np.zeros(n, dtype=np.int64)
-        self.hist = np.full((n, 11), np.nan)
+        self.hist = np.full((n, n_seg, 11), np.nan)
         h = self.hist
-        self.h_q_ref, self.h_q_hat, self.h_qd_hat = h[:, Q_REF], h[:, Q_HAT], h[:, QD_HAT]
-        self.h_q_true, self.h_tau, self.h_sat = h[:, Q_TRUE], h[:, TAU], h[:, SAT]
-        self.h_duty, self.h_theta = h[:, DUTY_A : DUTY_B + 1], h[:, TH0 : TH2 + 1]
+        self.h_q_ref, self.h_q_hat, self.h_qd_hat = h[:, :, Q_REF], h[:, :, Q_HAT], h[:, :, QD_HAT]
+        self.h_q_true, self.h_tau, self.h_sat = h[:, :, Q_TRUE], h[:, :, TAU], h[:, :, SAT]
+        self.h_duty, self.h_theta = h[:, :, DUTY_A : DUTY_B + 1], h[:, :, TH0 : TH2 + 1]
         # Motion capture, by capture time (receipt minus the system's latency).
         self.m_t_ns: list[int] = []
-        self.m_q: list[float] = []
+        self.m_q: list[tuple[float, ...]] = []
         self.m_valid: list[bool] = []
 
     def start(self, rig: Rig, cfg: SessionConfig) -> None:
         info = rig.info
-        if len(info.compartments) != 2:
+        if len(info.compartments) != 2 * self.n_seg:
             raise ValueError(
-                f"the controller drives two compartments; the rig has {len(info.compartments)}"
+                f"the controller drives {2 * self.n_seg} compartments ({self.n_seg} segments); "
+                f"the rig has {len(info.compartments)}"
             )
+        bodies = info.ring_bodies
+        if len(bodies) != self.n_seg + 1:
+            raise ValueError(
+                f"the controller needs {self.n_seg + 1} mocap bodies (base … tip); the rig "
+                f"names {len(bodies)}: {', '.join(bodies)}"
+            )
+        self._bodies, self._normal = bodies, info.normal_in_base
         self.sources = feature_sources(self.estimator.features, info.compartments,
                                        info.skin_channels)  # fmt: skip
-        rig.limit_duty(min(self.cfg.max_duty, self.calibration.max_duty))
+        rig.limit_duty(min(self.cfg.max_duty, *(c.max_duty for c in self.calibrations)))
 
     def metadata(self) -> dict[str, Any]:
         return {
             "kind": "control",
             "controller_config": dataclasses.asdict(self.cfg),
             "features": list(self.estimator.features),
+            "segments": self.n_seg,
         }
+
+    def _mocap_segments(self, frame: Any, q_engine: float, valid: bool) -> tuple[tuple[float, ...], bool]:
+        """Each segment's curvature from one mocap frame: the engine's for one segment (base
+        to tip), else from consecutive ring bodies (all must be tracked)."""
+        if self.n_seg == 1:
+            return (q_engine,), valid
+        bodies = [frame.body(name) for name in self._bodies]
+        if any(b is None for b in bodies):
+            return (math.nan,) * self.n_seg, False
+        q = segment_curvatures([b.orientation for b in bodies], self._normal)
+        return tuple(q), all(b.valid for b in bodies)
 
     # -- the tick ------------------------------------------------------------------------------
     def command(self, tick: Tick) -> Sequence[float]:
         j = tick.k
-        for m, q, valid in tick.mocaps:
+        n_seg = self.n_seg
+        for m, q_eng, valid_eng in tick.mocaps:
             latency = m.latency_s if math.isfinite(m.latency_s) else 0.0
+            q, valid = self._mocap_segments(m, q_eng, valid_eng)
             self.m_t_ns.append(m.host_time_ns - round(latency * 1e9))
             self.m_q.append(q)
             self.m_valid.append(valid)
             self._mocap_q_valid = q if valid else None
+            if self._observe is not None:
+                self._observe(q, valid)
         assert tick.skin is not None  # the session waits for the first frame
-        q_hat = self.estimator.step(features(tick.duty_in_force, tick.skin.adc, self.sources))
+        est = self.estimator.step(features(tick.duty_in_force, tick.skin.adc, self.sources))
+        q_hat = (float(est),) if isinstance(est, float | int) else tuple(est)
+        if len(q_hat) != n_seg:
+            raise ValueError(f"the estimator gave {len(q_hat)} curvatures for {n_seg} segments")
         k = j - self.n_warm
+        ref = self._refs[k] if k >= 0 else self._no_ref
         if k < 0 or not self.differentiate_error:
-            qd_hat = self.filter.update(q_hat)
+            qd_hat = tuple(f.update(x) for f, x in zip(self.filters, q_hat, strict=True))
         else:
             # q̂̇ = q̇_d + d/dt(q̂ − q_d), filtered: the filter's delay acts on the error only.
             if k == 0:
-                self.filter.shift(-float(self.ref_q[0]))
-            qd_hat = float(self.ref_qd[k]) + self.filter.update(q_hat - float(self.ref_q[k]))
-        self._q_hat, self._qd_hat, self._tau, self._saturated = q_hat, qd_hat, math.nan, False
-        self._ref = NO_REFERENCE  # until a tracking tick sets one
+                for f, x in zip(self.filters, ref.q, strict=True):
+                    f.shift(-x)
+            qd_hat = tuple(
+                ref.qd[i] + self.filters[i].update(q_hat[i] - ref.q[i]) for i in range(n_seg)
+            )
+        self._q_hat, self._qd_hat = q_hat, qd_hat
+        self._tau, self._saturated = (math.nan,) * n_seg, (False,) * n_seg
+        self._ref = self._no_ref  # until a tracking tick sets one
+        mocap = self._mocap_q_valid
         try:
-            self.safety.check(j, q_hat, qd_hat, self._mocap_q_valid)
+            for i in range(n_seg):
+                self.safety.check(j, q_hat[i], qd_hat[i], None if mocap is None else mocap[i],
+                                  segment=i if n_seg > 1 else None)  # fmt: skip
             if k < 0:
-                i = bisect.bisect_right(self._warm_times, j * self.dt_s) - 1
-                return self._warm_duty[i] if i >= 0 else (0.0, 0.0)
-            ref = Reference(float(self.ref_q[k]), float(self.ref_qd[k]), float(self.ref_qdd[k]))
+                w = bisect.bisect_right(self._warm_times, j * self.dt_s) - 1
+                return self._warm_duty[w] if w >= 0 else (0.0,) * (2 * n_seg)
             self._ref = ref
             tau, self.state = self.law.step(self.state, q_hat, qd_hat, ref, self.dt_s)
             self._tau = tau
-            self.safety.check_torque(j, tau)
+            for x in tau:
+                self.safety.check_torque(j, x)
         except Exception:
-            self._record(tick, (0.0, 0.0))
+            self._record(tick, (0.0,) * (2 * n_seg))
             raise
-        duty, self._saturated = self.duty_for_torque(tau)
+        duty: list[float] = []
+        sat = []
+        for i in range(n_seg):
+            d, s_i = self.duty_for_torque[i](tau[i])
+            duty.extend(d)
+            sat.append(s_i)
+        self._saturated = tuple(sat)
         self._last_ref, self._last_q = ref, (q_hat, qd_hat)
         return duty
 
@@ -232,27 +320,30 @@ class ControlPolicy(Policy):
 
     def _message(
         self, j: int, k: int, now: int, scheduled: int, late_ns: int, command_ns: int,
-        st: AdaptiveState, ref: Reference, q_hat: float, qd_hat: float, q_mocap: float | None,
-        q_true: float, tau: float, saturated: bool, sent: tuple[float, ...],
+        st: AdaptiveState, ref: Reference, q_hat: tuple[float, ...], qd_hat: tuple[float, ...],
+        q_mocap: tuple[float, ...] | None, q_true: tuple[float, ...], tau: tuple[float, ...],
+        saturated: tuple[bool, ...], sent: tuple[float, ...],
     ) -> list[Message]:  # fmt: skip
         """The tick's ``/control`` message (on the log's thread)."""
         tracking = k >= 0
+        n_seg = self.n_seg
+        none = [math.nan] * n_seg
         msg = cschema.ControlMsg(
             tick=j,
             phase="track" if tracking else "warmup",
             t_s=k * self.dt_s,
-            q_ref_rad=ref.q if tracking else 0.0,
-            qd_ref_rad_s=ref.qd,
-            qdd_ref_rad_s2=ref.qdd,
-            q_hat_rad=q_hat,
-            qd_hat_rad_s=qd_hat,
-            q_mocap_rad=q_mocap,
-            q_true_rad=q_true,
-            q_err_rad=st.q_err if tracking else None,
-            s_rad_s=st.s if tracking else None,
-            tau_nm=tau,
-            tau_model_nm=st.tau_model if tracking else None,
-            saturated=saturated,
+            q_ref_rad=list(ref.q) if tracking else [0.0] * n_seg,
+            qd_ref_rad_s=list(ref.qd),
+            qdd_ref_rad_s2=list(ref.qdd),
+            q_hat_rad=list(q_hat),
+            qd_hat_rad_s=list(qd_hat),
+            q_mocap_rad=list(q_mocap) if q_mocap is not None else none,
+            q_true_rad=list(q_true),
+            q_err_rad=list(st.q_err) if tracking else none,
+            s_rad_s=list(st.s) if tracking else none,
+            tau_nm=list(tau),
+            tau_model_nm=list(st.tau_model) if tracking else none,
+            saturated=any(saturated),
             duty=list(sent),
             theta=list(st.theta),
             adapting=st.adapting if tracking else False,
@@ -262,15 +353,20 @@ class ControlPolicy(Policy):
         )
         return [(cschema.CONTROL.name, now, cschema.CONTROL.encode(msg), scheduled)]
 
-    def _record(self, tick: Tick, duty: tuple[float, ...]) -> float:
+    def _record(self, tick: Tick, duty: tuple[float, ...]) -> tuple[float, ...]:
         truth = tick.truth
-        qt = truth.get("curvature_rad") if truth is not None else None
-        q_true = qt if isinstance(qt, float) else math.nan
+        n_seg = self.n_seg
+        qt = truth.get("curvatures_rad") if truth is not None else None
+        q_true = tuple(qt) if isinstance(qt, list) and len(qt) == n_seg else (math.nan,) * n_seg
         j = tick.k
-        q_ref = self._ref.q if j >= self.n_warm else math.nan
+        tracking = j >= self.n_warm
+        theta = self.state.theta
         self.h_t_ns[j] = tick.scheduled_ns
-        self.hist[j] = (q_ref, self._q_hat, self._qd_hat, q_true, self._tau, self._saturated,
-                        duty[0], duty[1], *self.state.theta)  # fmt: skip
+        row = self.hist[j]
+        for i in range(n_seg):
+            row[i] = (self._ref.q[i] if tracking else math.nan, self._q_hat[i], self._qd_hat[i],
+                      q_true[i], self._tau[i], self._saturated[i], duty[2 * i], duty[2 * i + 1],
+                      *theta[3 * i : 3 * i + 3])  # fmt: skip
         self.ticks_done = j + 1
         return q_true
 
@@ -280,19 +376,20 @@ class ControlPolicy(Policy):
         prewarm(self.estimator)
         q, qd = self._last_q
         tau, _ = self.law.step(self.state, q, qd, self._last_ref, self.dt_s)
-        self.duty_for_torque(tau)
+        for i, x in enumerate(tau):
+            self.duty_for_torque[i](x)
 
     # -- figures -------------------------------------------------------------------------------
     def mocap_at_ticks(self, max_gap_s: float = 0.05) -> np.ndarray:
-        """Motion-capture curvature interpolated to the tick times (NaN where tracking was
-        lost or the bracketing valid frames are more than ``max_gap_s`` apart)."""
+        """Motion-capture curvature interpolated to the tick times (tick × segment; NaN where
+        tracking was lost or the bracketing valid frames are more than ``max_gap_s`` apart)."""
         n = self.ticks_done
-        out = np.full(self.n_ticks, np.nan)
+        out = np.full((self.n_ticks, self.n_seg), np.nan)
         if not self.m_t_ns or n == 0:
             return out
         t = np.asarray(self.m_t_ns, dtype=np.int64)
-        q = np.asarray(self.m_q, dtype=float)
-        ok = np.asarray(self.m_valid, dtype=bool) & np.isfinite(q)
+        q = np.asarray(self.m_q, dtype=float).reshape(len(t), self.n_seg)
+        ok = np.asarray(self.m_valid, dtype=bool) & np.isfinite(q).all(axis=1)
         if ok.sum() < 2:
             return out
         t, q = t[ok], q[ok]
@@ -300,8 +397,9 @@ class ControlPolicy(Policy):
         i = np.clip(np.searchsorted(t, tick_t), 1, len(t) - 1)
         gap = (t[i] - t[i - 1]) * 1e-9
         inside = (tick_t >= t[0]) & (tick_t <= t[-1]) & (gap <= max_gap_s)
-        vals = np.interp(tick_t.astype(float), t.astype(float), q)
-        out[:n] = np.where(inside, vals, np.nan)
+        for s in range(self.n_seg):
+            vals = np.interp(tick_t.astype(float), t.astype(float), q[:, s])
+            out[:n, s] = np.where(inside, vals, np.nan)
         return out
 
 
@@ -310,26 +408,38 @@ def _rms_deg(err: np.ndarray) -> float:
     return float(np.degrees(np.sqrt(np.mean(err**2)))) if len(err) else math.nan
 
 
+def _max_deg(err: np.ndarray) -> float:
+    err = err[np.isfinite(err)]
+    return float(np.degrees(np.abs(err).max())) if len(err) else math.nan
+
+
 def summarise(policy: ControlPolicy, result: RunResult) -> np.ndarray:
     """Fill ``result``'s figures from the policy's history; return mocap at the ticks."""
     n = policy.ticks_done
     track = slice(policy.n_warm, max(policy.n_warm, n))
     q_mocap = policy.mocap_at_ticks()
     q_ref, q_hat, q_true = policy.h_q_ref[track], policy.h_q_hat[track], policy.h_q_true[track]
-    result.rmse_tracking_mocap_deg = _rms_deg(q_mocap[track] - q_ref)
-    result.rmse_estimation_mocap_deg = _rms_deg(q_hat - q_mocap[track])
-    result.rmse_tracking_truth_deg = _rms_deg(q_true - q_ref)
-    result.rmse_estimation_truth_deg = _rms_deg(q_hat - q_true)
-    err = q_mocap[track] - q_ref
-    err = err[np.isfinite(err)]
-    if len(err):
-        result.max_abs_tracking_error_deg = float(np.degrees(np.abs(err).max()))
-    theta = policy.h_theta[track]
+    qm = q_mocap[track]
+    pairs = {
+        "rmse_tracking_mocap_deg": qm - q_ref,
+        "rmse_estimation_mocap_deg": q_hat - qm,
+        "rmse_tracking_truth_deg": q_true - q_ref,
+        "rmse_estimation_truth_deg": q_hat - q_true,
+    }
+    for name, err in pairs.items():
+        setattr(result, name, _rms_deg(err))
+    result.max_abs_tracking_error_deg = _max_deg(qm - q_ref)
+    result.segments = [
+        SegmentFigures(**{name: _rms_deg(err[:, i]) for name, err in pairs.items()},
+                       max_abs_tracking_error_deg=_max_deg(qm[:, i] - q_ref[:, i]))  # fmt: skip
+        for i in range(policy.n_seg)
+    ]
+    theta = policy.h_theta[track].reshape(track.stop - track.start, 3 * policy.n_seg)
     theta = theta[np.isfinite(theta).all(axis=1)]
     if len(theta):
         result.theta_final = policy.state.theta
-        result.theta_min = tuple(float(x) for x in theta.min(axis=0))  # type: ignore[assignment]
-        result.theta_max = tuple(float(x) for x in theta.max(axis=0))  # type: ignore[assignment]
+        result.theta_min = tuple(float(x) for x in theta.min(axis=0))
+        result.theta_max = tuple(float(x) for x in theta.max(axis=0))
     if track.stop > track.start:
         result.saturated_fraction = float(np.nanmean(policy.h_sat[track]))
     return q_mocap
@@ -368,8 +478,8 @@ def session_config(cfg: ControllerConfig, rate_hz: float, skin_rate_hz: float) -
 def run_trajectory(
     rig: Rig,
     estimator: Estimator,
-    calibration: Calibration,
-    trajectory: Trajectory,
+    calibration: Calibration | Sequence[Calibration],
+    trajectory: Trajectory | Segments,
     cfg: ControllerConfig | None = None,
     duration_s: float | None = None,
     rate_hz: float | None = None,
@@ -413,7 +523,12 @@ def run_trajectory(
         return result.control_figures()
 
     meta = {"trajectory": trajectory.name, **(metadata or {})}
-    attachments = {"calibration.json": ("application/json", calibration.to_json().encode())}
+    cals = policy.calibrations
+    attachments = {
+        ("calibration.json" if i == 0 else f"calibration-{i + 1}.json"): (
+            "application/json", c.to_json().encode())
+        for i, c in enumerate(cals if len({id(c) for c in cals}) > 1 else cals[:1])
+    }  # fmt: skip
     show = (lambda s: on_progress(policy)) if on_progress is not None else None
     session_cfg = session_config(cfg, rate, rig.info.skin_rate_hz)
     previous = set_realtime_priority(rt_priority)
@@ -445,16 +560,20 @@ def _figures(
     n = policy.ticks_done
     sl = slice(policy.n_warm, n)
     t = (policy.h_t_ns[sl] - policy.h_t_ns[policy.n_warm]) * 1e-9
-    q_true = policy.h_q_true[sl]
-    return plot_session(
-        prefix,
-        t,
-        policy.h_q_ref[sl],
-        policy.h_q_hat[sl],
-        q_mocap[sl],
-        q_true if np.isfinite(q_true).any() else None,
-        policy.h_theta[sl],
-        policy.h_tau[sl],
-        policy.h_duty[sl],
-        title=title,
-    )
+    paths: list[Path] = []
+    for i in range(policy.n_seg):  # one figure set per segment
+        q_true = policy.h_q_true[sl, i]
+        one = policy.n_seg == 1
+        paths += plot_session(
+            prefix if one else f"{prefix}-seg{i + 1}",
+            t,
+            policy.h_q_ref[sl, i],
+            policy.h_q_hat[sl, i],
+            q_mocap[sl, i],
+            q_true if np.isfinite(q_true).any() else None,
+            policy.h_theta[sl, i],
+            policy.h_tau[sl, i],
+            policy.h_duty[sl, i],
+            title=title if one else f"{title}, segment {i + 1}",
+        )
+    return paths

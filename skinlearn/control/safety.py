@@ -31,21 +31,26 @@ class Watchdog:
     def __init__(self, curvature_limit_rad: float) -> None:
         self.limit = curvature_limit_rad
 
-    def check(self, tick: int, q_hat: float, qd_hat: float, q_mocap: float | None) -> None:
+    def check(
+        self, tick: int, q_hat: float, qd_hat: float, q_mocap: float | None,
+        segment: int | None = None,
+    ) -> None:  # fmt: skip
         """Raise on the first fault found at this tick. ``q_mocap`` is the newest valid
-        motion-capture curvature (None without one)."""
+        motion-capture curvature (None without one); ``segment`` (0-based) names the segment
+        in the message when there are several."""
+        of = "" if segment is None else f" of segment {segment + 1}"
         if not (math.isfinite(q_hat) and math.isfinite(qd_hat)):
             raise TickFault(
                 "non_finite",
                 "estimator",
-                f"estimate not finite at tick {tick} (q̂ = {q_hat}, q̂̇ = {qd_hat})",
+                f"estimate{of} not finite at tick {tick} (q̂ = {q_hat}, q̂̇ = {qd_hat})",
                 tick,
             )
         if abs(q_hat) > self.limit:
             raise TickFault(
                 "curvature_limit",
                 "estimator",
-                f"estimated curvature {math.degrees(q_hat):.1f}° beyond the limit "
+                f"estimated curvature{of} {math.degrees(q_hat):.1f}° beyond the limit "
                 f"±{math.degrees(self.limit):.1f}° at tick {tick}",
                 tick,
             )
@@ -53,7 +58,7 @@ class Watchdog:
             raise TickFault(
                 "curvature_limit",
                 "mocap",
-                f"motion-capture curvature {math.degrees(q_mocap):.1f}° beyond the limit "
+                f"motion-capture curvature{of} {math.degrees(q_mocap):.1f}° beyond the limit "
                 f"±{math.degrees(self.limit):.1f}° at tick {tick}",
                 tick,
             )

@@ -26,6 +26,12 @@ Three kinds, chosen by :func:`parse_trajectory`:
   are 3e-15 rad in :math:`q_d`, 1.2e-11 rad/s in :math:`\dot q_d` and 1.8e-8 rad/s² in
   :math:`\ddot q_d` (``tests/test_control_trajectory.py`` measures them).
 
+n segments (:class:`Segments`, ``parse_trajectory(spec, segments=n)``): a preset runs on every
+segment, segment i delayed by i quarter periods; the shape preset ``s-bend`` bends the
+segments alternately (segment i: :math:`(-1)^i(\pi/9)(1 - \cos(\pi t/6))`, an S for n = 2);
+expressions are one per segment separated by ``;``; a CSV has one column per segment,
+``q1_deg`` … ``qn_deg`` (or ``_rad``).
+
 Every kind evaluates on arrays of times (:meth:`Trajectory.sample`): the runner tabulates the
 reference at its tick times before it starts. A non-finite value (a CSV cell, an expression
 outside its domain) is refused with the row or the time where it occurs.
@@ -65,8 +71,71 @@ class Trajectory(ABC):
         """(q_d, q̇_d, q̈_d) at the times ``t_s`` (rad, rad/s, rad/s²)."""
 
     def at(self, t_s: float) -> Reference:
+        """The reference at one time, as one segment's."""
         q, qd, qdd = self.sample(np.array([t_s], dtype=float))
-        return Reference(float(q[0]), float(qd[0]), float(qdd[0]))
+        return Reference((float(q[0]),), (float(qd[0]),), (float(qdd[0]),))
+
+
+@dataclass(frozen=True, eq=False)
+class Shifted(Trajectory):
+    """``base`` delayed by ``delay_s``: :math:`q_d(t - \\Delta)`."""
+
+    name: str
+    base: Trajectory
+    delay_s: float
+    default_duration_s: float | None = None
+
+    def sample(self, t_s: Array) -> tuple[Array, Array, Array]:
+        return self.base.sample(np.asarray(t_s, dtype=float) - self.delay_s)
+
+
+@dataclass(frozen=True, eq=False)
+class Segments:
+    """One reference per segment; :meth:`sample` gives (time × segment) arrays."""
+
+    name: str
+    parts: tuple[Trajectory, ...]
+    default_duration_s: float | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.parts)
+
+    def sample(self, t_s: Array) -> tuple[Array, Array, Array]:
+        """(q_d, q̇_d, q̈_d), each of shape (len(t_s), n)."""
+        cols = [p.sample(np.asarray(t_s, dtype=float)) for p in self.parts]
+        q, qd, qdd = (np.stack([c[i] for c in cols], axis=1) for i in range(3))
+        return q, qd, qdd
+
+    def at(self, t_s: float) -> Reference:
+        q, qd, qdd = self.sample(np.array([t_s], dtype=float))
+        return Reference(tuple(q[0].tolist()), tuple(qd[0].tolist()), tuple(qdd[0].tolist()))
+
+
+def as_segments(traj: Trajectory | Segments) -> Segments:
+    """A single trajectory as the reference of one segment."""
+    if isinstance(traj, Segments):
+        return traj
+    return Segments(traj.name, (traj,), traj.default_duration_s)
+
+
+def on_every_segment(traj: Trajectory, n: int) -> Segments:
+    """``traj`` on each of ``n`` segments, segment i delayed by i quarter periods (a
+    sinusoid's; other kinds are not shifted)."""
+    quarter = 0.5 * math.pi / traj.omega if isinstance(traj, Sinusoid) else 0.0
+    parts = tuple(
+        traj if i == 0 or quarter == 0.0 else Shifted(f"{traj.name}+{i}/4", traj, i * quarter)
+        for i in range(n)
+    )
+    return Segments(traj.name, parts, traj.default_duration_s)
+
+
+def s_bend(n: int) -> Segments:
+    """The shape preset: segments bent alternately, (−1)^i (π/9)(1 − cos(πt/6)), from straight
+    to an S of ±40° (n = 2) and back every 12 s."""
+    up = Sinusoid("s-bend", PI / 9, -PI / 9, 0.0, PI / 6, formula="(π/9)(1 − cos(πt/6))")
+    down = Sinusoid("s-bend−", -PI / 9, PI / 9, 0.0, PI / 6, formula="−(π/9)(1 − cos(πt/6))")
+    return Segments("s-bend", tuple(up if i % 2 == 0 else down for i in range(n)), 60.0)
 
 
 # -- presets ------------------------------------------------------------------------------------
@@ -130,26 +199,32 @@ class Spline(Trajectory):
         return s(x), s(x, 1), s(x, 2)
 
 
-def load_csv(path: str | Path) -> Spline:
-    """A natural cubic spline through a CSV file's ``t_s`` and ``q_deg`` or ``q_rad`` columns.
+def load_csv(path: str | Path, segments: int = 1) -> Spline | Segments:
+    """A natural cubic spline through a CSV file's ``t_s`` and ``q_deg`` or ``q_rad`` columns
+    (``q1_deg`` … ``qn_deg`` or ``_rad`` for n segments: :class:`Segments`).
 
     Times must start at or before 0 and increase strictly; values must be finite numbers."""
     path = Path(path)
+    stems = ["q"] if segments == 1 else [f"q{i + 1}" for i in range(segments)]
     try:
         with path.open(newline="") as f:
             reader = csv.DictReader(f)
             cols = [c.strip() for c in (reader.fieldnames or [])]
-            units = [c for c in ("q_deg", "q_rad") if c in cols]
-            if "t_s" not in cols or len(units) != 1:
+            unit = next((u for u in ("deg", "rad") if all(f"{q}_{u}" in cols for q in stems)), "")
+            if "t_s" not in cols or not unit or all(f"{q}_{o}" in cols for q in stems
+                                                     for o in ("deg", "rad")):  # fmt: skip
+                want = "'q_deg' or 'q_rad'" if segments == 1 else (
+                    f"'q1_deg' … 'q{segments}_deg' or the same in _rad")  # fmt: skip
                 raise TrajectoryError(
-                    f"{path}: need a 't_s' column and exactly one of 'q_deg' or 'q_rad' "
+                    f"{path}: need a 't_s' column and exactly one of {want} "
                     f"(found: {', '.join(cols) or 'no header'})"
                 )
+            units = [f"{q}_{unit}" for q in stems]
             reader.fieldnames = cols
-            rows: list[tuple[float, float]] = []
+            rows: list[tuple[float, ...]] = []
             for line, row in enumerate(reader, start=2):
                 values = []
-                for col in ("t_s", units[0]):
+                for col in ("t_s", *units):
                     try:
                         values.append(float(row[col]))
                     except (TypeError, ValueError):
@@ -160,20 +235,26 @@ def load_csv(path: str | Path) -> Spline:
                         raise TrajectoryError(f"{path}:{line}: {col} {row[col]!r} is not finite")
                 if rows and values[0] <= rows[-1][0]:
                     raise TrajectoryError(f"{path}:{line}: t_s must increase strictly")
-                rows.append((values[0], values[1]))
+                rows.append(tuple(values))
     except FileNotFoundError as e:
         raise TrajectoryError(f"{path}: no such file") from e
     except (UnicodeDecodeError, csv.Error) as e:
         raise TrajectoryError(f"{path}: not a CSV text file ({e})") from e
     if len(rows) < 2:
         raise TrajectoryError(f"{path}: need at least two rows")
-    t, q = np.asarray(rows).T
+    t, *qs = np.asarray(rows).T
     if t[0] > 0:
         raise TrajectoryError(f"{path}: t_s must start at 0 (or before); it starts at {t[0]:g}")
-    if units[0] == "q_deg":
-        q = np.radians(q)
-    spline = CubicSpline(t, q, bc_type="natural")
-    return Spline(str(path), spline, default_duration_s=float(t[-1]))
+    if unit == "deg":
+        qs = [np.radians(q) for q in qs]
+    splines = [
+        Spline(f"{path}:{col}" if segments > 1 else str(path),
+               CubicSpline(t, q, bc_type="natural"), default_duration_s=float(t[-1]))
+        for col, q in zip(units, qs, strict=True)
+    ]  # fmt: skip
+    if segments == 1:
+        return splines[0]
+    return Segments(str(path), tuple(splines), float(t[-1]))
 
 
 # -- expressions ---------------------------------------------------------------------------------
@@ -321,37 +402,62 @@ class Expression(Trajectory):
         return Spline(self.name, CubicSpline(grid, q)).sample(t)
 
 
-def parse_trajectory(spec: str) -> Trajectory:
-    """A preset name, a ``.csv`` file, or an expression of ``t`` (see the module docstring)."""
+SHAPES = ("s-bend",)
+"""Shape presets: one reference per segment, not a preset repeated."""
+
+
+def parse_trajectory(spec: str, segments: int = 1) -> Trajectory | Segments:
+    """A preset name, a ``.csv`` file, or an expression of ``t`` (see the module docstring);
+    with ``segments`` > 1 a :class:`Segments` (a preset on every segment, phase-shifted; a
+    shape; a CSV column or an expression per segment)."""
     spec = spec.strip()
+    if segments == 1 and spec not in SHAPES:
+        if spec in PRESETS:
+            return PRESETS[spec]
+        if spec.lower().endswith(".csv"):
+            return load_csv(spec)
+        if not spec:
+            raise TrajectoryError(f"empty trajectory (presets: {', '.join(PRESETS)})")
+        return Expression.parse(spec)
+    if spec == "s-bend":
+        return s_bend(segments)
     if spec in PRESETS:
-        return PRESETS[spec]
+        return on_every_segment(PRESETS[spec], segments)
     if spec.lower().endswith(".csv"):
-        return load_csv(spec)
-    if not spec:
-        raise TrajectoryError(f"empty trajectory (presets: {', '.join(PRESETS)})")
-    return Expression.parse(spec)
+        return load_csv(spec, segments)
+    parts = [p.strip() for p in spec.split(";")]
+    if len(parts) != segments or not all(parts):
+        raise TrajectoryError(
+            f"{spec!r}: need {segments} expressions separated by ';' (one per segment), or a "
+            f"preset ({', '.join((*PRESETS, *SHAPES))}) or a CSV file"
+        )
+    return Segments(spec, tuple(Expression.parse(p) for p in parts))
 
 
 def tabulate(
-    traj: Trajectory, rate_hz: float, duration_s: float, limit_rad: float
+    traj: Trajectory | Segments, rate_hz: float, duration_s: float, limit_rad: float
 ) -> tuple[Array, Array, Array, Array]:
-    """The reference at the tick times ``k / rate_hz`` for ``k`` in ``[0, duration·rate)``.
+    """The reference at the tick times ``k / rate_hz`` for ``k`` in ``[0, duration·rate)``:
+    ``t`` and (time × segment) arrays of q_d, q̇_d, q̈_d.
 
     Raises :class:`TrajectoryError` where a CSV is too short or the reference leaves
     ``±limit_rad``."""
+    segs = as_segments(traj)
     n = max(1, round(duration_s * rate_hz))
     t = np.arange(n) / rate_hz
-    if isinstance(traj, Spline) and duration_s > traj.end_s + 1e-9:
-        raise TrajectoryError(
-            f"{traj.name}: covers {traj.end_s:g} s, shorter than the requested {duration_s:g} s"
-        )
-    q, qd, qdd = traj.sample(t)
+    for part in segs.parts:
+        if isinstance(part, Spline) and duration_s > part.end_s + 1e-9:
+            raise TrajectoryError(
+                f"{part.name}: covers {part.end_s:g} s, shorter than the requested "
+                f"{duration_s:g} s"
+            )
+    q, qd, qdd = segs.sample(t)
     over = np.abs(q) > limit_rad
     if over.any():
-        k = int(over.argmax())
+        k, i = np.unravel_index(int(over.argmax()), q.shape)
+        where = f" (segment {i + 1})" if segs.n > 1 else ""
         raise TrajectoryError(
-            f"trajectory {traj.name!r}: asks for {math.degrees(q[k]):.1f}° at t = {t[k]:g} s, "
-            f"beyond the curvature limit ±{math.degrees(limit_rad):.1f}°"
+            f"trajectory {traj.name!r}: asks for {math.degrees(q[k, i]):.1f}°{where} at "
+            f"t = {t[k]:g} s, beyond the curvature limit ±{math.degrees(limit_rad):.1f}°"
         )
     return t, q, qd, qdd

@@ -110,12 +110,17 @@ class EventMsg:
 
 @dataclass(slots=True)
 class TruthMsg:
-    """The digital twin's true state at a tick (only on the twin)."""
+    """The digital twin's true state at a tick (only on the twin). The scalars are segment
+    1's (the only one of a single-segment twin); the lists hold every segment's; the
+    pressures are two per segment (A, B)."""
 
     curvature_rad: float
     rate_rad_s: float
     pressure_kpa: list[float]
     torque_nm: float
+    curvatures_rad: list[float]
+    rates_rad_s: list[float]
+    torques_nm: list[float]
 
 
 @dataclass(slots=True)

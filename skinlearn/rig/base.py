@@ -59,6 +59,8 @@ class RigInfo:
         skin_rate_hz / mocap_rate_hz: nominal rates of the two streams.
         max_duty: the highest PWM duty the rig accepts; commands are clamped to it.
         skin_device / mocap_device: how errors name the two streams (a port, an address).
+        bodies: the rigid bodies on every ring, base to tip (n + 1 for n segments; empty:
+            ``base_body`` and ``tip_body``, one segment).
     """
 
     kind: str
@@ -73,6 +75,12 @@ class RigInfo:
     description: str = ""
     skin_device: str = "skin board"
     mocap_device: str = "mocap"
+    bodies: tuple[str, ...] = ()
+
+    @property
+    def ring_bodies(self) -> tuple[str, ...]:
+        """The bodies base → tip; segment i bends between entries i and i + 1."""
+        return self.bodies or (self.base_body, self.tip_body)
 
 
 def clamp_duty(duty: Sequence[float], max_duty: float, n: int) -> tuple[float, ...]:

@@ -32,10 +32,11 @@ class SimRig(Rig):
         c = self.twin.cfg
         self.info = RigInfo(
             kind="sim",
-            compartments=("A", "B"),
+            compartments=c.compartments,
             skin_channels=tuple(c.skin_board.channels),
             base_body=c.mocap.base_body,
             tip_body=c.mocap.tip_body,
+            bodies=self.twin.mocap.names,
             normal_in_base=self.twin.normal_in_base,
             skin_rate_hz=c.skin_board.rate_hz,
             mocap_rate_hz=c.mocap.rate_hz,
@@ -43,7 +44,7 @@ class SimRig(Rig):
             description=f"digital twin, seed {c.seed}",
         )
         self._now_ns = 0
-        self.duty: tuple[float, ...] = (0.0, 0.0)
+        self.duty: tuple[float, ...] = (0.0,) * len(c.compartments)
 
     def connect(self) -> None:
         self._wall0_ns = time.monotonic_ns() - self._now_ns
@@ -73,7 +74,7 @@ class SimRig(Rig):
 
     def _send_pwm(self, duty: tuple[float, ...]) -> tuple[float, ...]:
         self.duty = duty
-        self.twin.set_duty(duty[0], duty[1])
+        self.twin.set_duty(*duty)
         return duty
 
     def ground_truth(self) -> dict[str, float | list[float]]:
@@ -83,6 +84,9 @@ class SimRig(Rig):
             "rate_rad_s": st.qd_rad_s,
             "pressure_kpa": list(st.pressure_kpa),
             "torque_nm": st.torque_nm,
+            "curvatures_rad": list(st.q_seg),
+            "rates_rad_s": list(st.qd_seg),
+            "torques_nm": list(st.torque_seg),
         }
 
     def read_skin(self) -> list[SkinFrame]:

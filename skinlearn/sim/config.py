@@ -9,7 +9,10 @@ motion capture). SI units throughout; angles in radians, pressures in kPa (gauge
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 PSI_TO_KPA = 6.894757
 
@@ -183,8 +186,9 @@ class SkinBoardConfig:
     def __post_init__(self) -> None:
         if self.rate_hz <= 0:
             raise ValueError("rate_hz must be > 0")
-        if any(c not in ("A", "B") for c in self.channels):
-            raise ValueError("channels name skins 'A' or 'B'")
+        if any(not c or c[0] not in "AB" or not (c[1:] == "" or c[1:].isdigit())
+               for c in self.channels):  # fmt: skip
+            raise ValueError("channels name skins 'A' or 'B' (A1, B1, … with n segments)")
 
 
 @dataclass(frozen=True)
@@ -204,6 +208,8 @@ class MocapConfig:
         mount_yaw_rad: 0.6 — the robot's heading on the table; mount_tilt_rad: 0.02 — the table
             is not quite level in the mocap frame.
         base_body / tip_body: rigid-body names; base_id / tip_id: their streaming ids.
+        ring_body: with n > 1 segments the rings between them carry bodies named
+            ``ring1`` … ``ring{n-1}`` (this prefix), ids after ``tip_id``.
     """
 
     rate_hz: float = 120.0
@@ -220,6 +226,7 @@ class MocapConfig:
     tip_body: str = "tip"
     base_id: int = 1
     tip_id: int = 2
+    ring_body: str = "ring"
 
     def __post_init__(self) -> None:
         if self.rate_hz <= 0:
@@ -237,6 +244,19 @@ class TwinConfig:
 
     ``initial_cycles`` is how many full-scale strain cycles the skins have been through when
     the twin starts (0: a skin fresh from storage, showing its first-cycle effect).
+
+    n segments (docs/twin.md, "n segments"):
+        segments: 1 — how many segments in series, each a copy of ``segment`` with its own
+            two compartments (``pneumatics``) and two skins (``skin_a``, ``skin_b``; their own
+            noise). With n > 1 the compartments are A1, B1, A2, B2, … and the skin channels
+            the same names; n = 1 keeps A and B.
+        skin_coupling: 0.05 — each skin also sees this fraction of its neighbouring segments'
+            bending strain (the strip is glued across the ring; a 5 % crosstalk).
+        mounting: "table" — "table" (bending plane horizontal, ball transfers under the tip:
+            friction, no gravity in the plane), "hanging" (base tangent straight down; no
+            friction) or "tilt" (plane vertical, base tangent ``tilt_rad`` from straight down;
+            π stands upright). The mocap world follows (Motive's y up).
+        tilt_rad: 0.0.
     """
 
     seed: int = 0
@@ -247,6 +267,30 @@ class TwinConfig:
     skin_b: SkinConfig = field(default_factory=_skin_b)
     skin_board: SkinBoardConfig = field(default_factory=SkinBoardConfig)
     mocap: MocapConfig = field(default_factory=MocapConfig)
+    segments: int = 1
+    skin_coupling: float = 0.05
+    mounting: Literal["table", "hanging", "tilt"] = "table"
+    tilt_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.segments <= 4:
+            raise ValueError("segments must be within [1, 4]")
+        if not 0 <= self.skin_coupling <= 0.5:
+            raise ValueError("skin_coupling must be within [0, 0.5]")
+        if self.mounting not in ("table", "hanging", "tilt"):
+            raise ValueError("mounting must be 'table', 'hanging' or 'tilt'")
+        if not abs(self.tilt_rad) <= 2 * math.pi:
+            raise ValueError("tilt_rad must be within [-2π, 2π]")
+        if self.segments > 1 and tuple(self.skin_board.channels) == ("A", "B"):
+            object.__setattr__(self, "skin_board", dataclasses.replace(
+                self.skin_board, channels=self.compartments))  # fmt: skip
+
+    @property
+    def compartments(self) -> tuple[str, ...]:
+        """A, B for one segment; A1, B1, A2, B2, … for n."""
+        if self.segments == 1:
+            return ("A", "B")
+        return tuple(f"{c}{i + 1}" for i in range(self.segments) for c in "AB")
 
     @property
     def nominal_period_ns(self) -> int:

@@ -1,12 +1,16 @@
-r"""Motion capture of the segment's base and tip rings, as an OptiTrack system reports them.
+r"""Motion capture of the robot's rings (base, ring 1, …, tip), as an OptiTrack system reports
+them.
 
-Geometry. The segment's base frame has x along the base tangent, y toward positive bending
-and z the bending-plane normal. The robot lies on a table: its base frame sits in the mocap
-world (Motive's y-up) at ``mount_position_m``, with the plane normal along world +y, turned by
-``mount_yaw_rad`` about it and tilted by ``mount_tilt_rad``. The rigid bodies were defined in
-Motive while the robot was straight, so both report the identity orientation at q = 0; their
-relative rotation is then a rotation by q about the plane normal, which in the base body's
-frame is :attr:`SimMocap.normal_in_base`.
+Geometry. The robot's base frame has x along the base tangent, y toward positive bending
+and z the bending-plane normal. On a table its base frame sits in the mocap world (Motive's
+y-up) at ``mount_position_m``, with the plane normal along world +y, turned by
+``mount_yaw_rad`` about it and tilted by ``mount_tilt_rad``. Hanging or tilted, the plane is
+vertical: the normal is horizontal, the base tangent turned by the tilt α from straight down
+(world −y), then the whole turned by the yaw. The rigid bodies were defined in Motive while the
+robot was straight, so all report the identity orientation at q = 0; the relative rotation of
+consecutive rings is then a rotation by that segment's q about the plane normal, which in
+every ring's body frame is :attr:`SimMocap.normal_in_base`. Ring positions and angles come
+from :meth:`skinlearn.sim.chain.Chain.rings`.
 
 Each frame: poses at mid-exposure with position noise (m) and a small random rotation
 (rad, per axis); tracking losses as a renewal process (exponential gaps and durations) during
@@ -19,24 +23,43 @@ from __future__ import annotations
 import math
 
 from skinlearn.frames import MocapFrame, Quat, RigidBody, Vec3
+from collections.abc import Sequence
+
 from skinlearn.kinematics import (
-    pcc_tip_position,
     quat_conj,
     quat_from_axis_angle,
     quat_from_rotvec,
     quat_mul,
     rotate,
 )
+from skinlearn.sim.chain import Chain
 from skinlearn.sim.config import MocapConfig
 from skinlearn.sim.noise import Stream
 
 
-def mount_orientation(yaw_rad: float, tilt_rad: float) -> Quat:
-    """World orientation of the segment's base frame (plane normal → world +y, then yaw, tilt)."""
-    align = quat_from_axis_angle((1.0, 0.0, 0.0), -math.pi / 2)  # seg z → world y
+def mount_orientation(
+    yaw_rad: float, tilt_rad: float, mounting: str = "table", base_tilt_rad: float = 0.0
+) -> Quat:
+    """World orientation of the robot's base frame. Table: plane normal → world +y, then yaw,
+    then the table's tilt. Hanging / tilt: normal → world z, base tangent ``base_tilt_rad``
+    from world −y (0 when hanging), then yaw about world y."""
     yaw = quat_from_axis_angle((0.0, 1.0, 0.0), yaw_rad)
-    tilt = quat_from_axis_angle((1.0, 0.0, 0.0), tilt_rad)
-    return quat_mul(tilt, quat_mul(yaw, align))
+    if mounting == "table":
+        align = quat_from_axis_angle((1.0, 0.0, 0.0), -math.pi / 2)  # seg z → world y
+        tilt = quat_from_axis_angle((1.0, 0.0, 0.0), tilt_rad)
+        return quat_mul(tilt, quat_mul(yaw, align))
+    alpha = base_tilt_rad if mounting == "tilt" else 0.0
+    return quat_mul(yaw, quat_from_axis_angle((0.0, 0.0, 1.0), alpha - math.pi / 2))
+
+
+def body_names(cfg: MocapConfig, segments: int) -> tuple[str, ...]:
+    """The rigid bodies from base to tip: base, ring1 … ring{n-1}, tip."""
+    rings = tuple(f"{cfg.ring_body}{i}" for i in range(1, segments))
+    return (cfg.base_body, *rings, cfg.tip_body)
+
+
+def body_ids(cfg: MocapConfig, segments: int) -> tuple[int, ...]:
+    return (cfg.base_id, *(cfg.tip_id + i for i in range(1, segments)), cfg.tip_id)
 
 
 class _Tracker:
@@ -60,25 +83,29 @@ class _Tracker:
 
 
 class SimMocap:
-    """Produces :class:`MocapFrame` s of the base and tip rigid bodies."""
+    """Produces :class:`MocapFrame` s of the rigid bodies on every ring (base … tip)."""
 
     def __init__(
         self,
         cfg: MocapConfig,
-        length_m: float,
+        chain: Chain,
         noise: Stream,
         start_frame: int,
         clock_offset_s: float,
+        mounting: str = "table",
+        tilt_rad: float = 0.0,
     ) -> None:
         self.clock_offset_s = clock_offset_s
         self.cfg = cfg
-        self.length_m = length_m
+        self.chain = chain
         self.noise = noise
-        self.mount = mount_orientation(cfg.mount_yaw_rad, cfg.mount_tilt_rad)
+        self.mount = mount_orientation(cfg.mount_yaw_rad, cfg.mount_tilt_rad, mounting, tilt_rad)
         self._body_offset = quat_conj(self.mount)  # body frames read identity when straight
         self.normal_in_base: Vec3 = rotate(self.mount, (0.0, 0.0, 1.0))
         self.frame_number = start_frame
-        self._trackers = (_Tracker(cfg, noise), _Tracker(cfg, noise))
+        self.names = body_names(cfg, chain.n)
+        self.ids = body_ids(cfg, chain.n)
+        self._trackers = tuple(_Tracker(cfg, noise) for _ in self.names)
 
     def _noisy(self, position: Vec3, orientation: Quat) -> tuple[Vec3, Quat]:
         n, sp, so = self.noise.normal, self.cfg.position_noise_m, self.cfg.orientation_noise_rad
@@ -86,21 +113,26 @@ class SimMocap:
         dq = quat_from_rotvec((so * n(), so * n(), so * n()))
         return p, quat_mul(dq, orientation)
 
-    def true_poses(self, q_rad: float) -> tuple[tuple[Vec3, Quat], tuple[Vec3, Quat]]:
-        """Noise-free world poses (position, orientation) of the base and tip bodies."""
+    def true_poses(self, q_rad: Sequence[float]) -> list[tuple[Vec3, Quat]]:
+        """Noise-free world poses (position, orientation) of the bodies, base to tip, with the
+        segments bent to ``q_rad``."""
         base_p = self.cfg.mount_position_m
-        base_q = quat_mul(self.mount, self._body_offset)
-        tip_local = pcc_tip_position(q_rad, self.length_m)
-        tip_offset = rotate(self.mount, tip_local)
-        tip_p = (base_p[0] + tip_offset[0], base_p[1] + tip_offset[1], base_p[2] + tip_offset[2])
-        bend = quat_from_axis_angle((0.0, 0.0, 1.0), q_rad)
-        tip_q = quat_mul(quat_mul(self.mount, bend), self._body_offset)
-        return (base_p, base_q), (tip_p, tip_q)
+        out = []
+        for x, y, phi in self.chain.rings(q_rad):
+            off = rotate(self.mount, (x, y, 0.0))
+            bend = quat_from_axis_angle((0.0, 0.0, 1.0), phi)
+            out.append(
+                (
+                    (base_p[0] + off[0], base_p[1] + off[1], base_p[2] + off[2]),
+                    quat_mul(quat_mul(self.mount, bend), self._body_offset),
+                )
+            )
+        return out
 
     def frame(
-        self, t_exposure_s: float, q_rad: float, host_time_ns: int, latency_s: float
+        self, t_exposure_s: float, q_rad: Sequence[float], host_time_ns: int, latency_s: float
     ) -> MocapFrame:
-        """The frame of mid-exposure time ``t_exposure_s`` with the segment bent to ``q_rad``.
+        """The frame of mid-exposure time ``t_exposure_s`` with the segments bent to ``q_rad``.
 
         The frame's ``timestamp_s`` is the mocap system's own clock, which started
         ``clock_offset_s`` before the twin.
@@ -109,11 +141,7 @@ class SimMocap:
         bodies = []
         poses = self.true_poses(q_rad)
         for tracker, (p, q), body_id, name in zip(
-            self._trackers,
-            poses,
-            (cfg.base_id, cfg.tip_id),
-            (cfg.base_body, cfg.tip_body),
-            strict=False,
+            self._trackers, poses, self.ids, self.names, strict=True
         ):
             pos, ori, valid = tracker.update(t_exposure_s, self._noisy(p, q))
             bodies.append(

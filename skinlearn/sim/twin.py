@@ -1,11 +1,16 @@
-"""The digital twin of the rig: segment, pneumatics, two skins, skin board and motion capture.
+"""The digital twin of the rig: n segments (one by default), each with its pneumatics and two
+skins, the skin board and motion capture.
 
 :class:`Twin` advances in its own time (integer nanoseconds from 0) in fixed physics steps and
 emits what the devices would send, stamped with the time the host would receive it:
 
 - :class:`~skinlearn.frames.SkinFrame` at the skin board's rate (ADC counts per channel,
   u16 sequence number, the board's drifting and wrapping µs clock);
-- :class:`~skinlearn.frames.MocapFrame` at the mocap rate (base and tip rigid bodies).
+- :class:`~skinlearn.frames.MocapFrame` at the mocap rate (rigid bodies on the base, every
+  ring between segments and the tip).
+
+The segments are :mod:`skinlearn.sim.chain` (coupled inertia, gravity when not on a table);
+each skin sees its own segment's bending plus ``skin_coupling`` of its neighbours'.
 
 Events between physics steps see the state linearly interpolated to their exact time. The
 twin never sleeps: :class:`skinlearn.rig.sim.SimRig` runs it in virtual time behind the Rig
@@ -18,7 +23,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from skinlearn.frames import U32, MocapFrame, SkinFrame
-from skinlearn.sim import segment
+from skinlearn.sim.chain import Chain, gravity_in_base
 from skinlearn.sim.config import TwinConfig
 from skinlearn.sim.mocap import SimMocap
 from skinlearn.sim.noise import streams
@@ -28,17 +33,27 @@ from skinlearn.sim.skin import Skin, adc_counts
 NOISE_STREAMS = ("skin_a", "skin_b", "adc", "board", "mocap", "latency")
 
 
+def _skin_streams(n: int) -> tuple[str, ...]:
+    # Segment 1's skins keep the single-segment streams, so one segment draws as before.
+    return tuple(f"skin_{c}{i + 1}" for i in range(1, n) for c in "ab")
+
+
 @dataclass(frozen=True, slots=True)
 class TwinState:
-    """The twin's true state at ``t_ns``: curvature (rad), rate (rad/s), pressures (kPa),
-    the net actuation torque (Nm) and the applied duties."""
+    """The twin's true state at ``t_ns``: curvature (rad), rate (rad/s), pressures (kPa, two
+    per segment), the net actuation torque (Nm) and the applied duties (two per segment).
+    ``q_rad``, ``qd_rad_s`` and ``torque_nm`` are segment 1's; ``q_seg``, ``qd_seg`` and
+    ``torque_seg`` every segment's."""
 
     t_ns: int
     q_rad: float
     qd_rad_s: float
-    pressure_kpa: tuple[float, float]
+    pressure_kpa: tuple[float, ...]
     torque_nm: float
-    duty: tuple[float, float]
+    duty: tuple[float, ...]
+    q_seg: tuple[float, ...] = ()
+    qd_seg: tuple[float, ...] = ()
+    torque_seg: tuple[float, ...] = ()
 
 
 class Twin:
@@ -47,34 +62,49 @@ class Twin:
 
     def __init__(self, cfg: TwinConfig | None = None) -> None:
         self.cfg = cfg = cfg or TwinConfig()
-        seg = cfg.segment
-        self._noise = noise = streams(cfg.seed, NOISE_STREAMS)
+        seg, n = cfg.segment, cfg.segments
+        self.n = n
+        self._noise = noise = streams(cfg.seed, NOISE_STREAMS + _skin_streams(n))
         self.dt_ns = round(seg.step_s * 1e9)
         self.dt_s = self.dt_ns * 1e-9
         self.m_l2 = seg.mass_kg * seg.length_m**2
-        self.pneumatics = Pneumatics(cfg.pneumatics, self.dt_s)
+        self.chain = Chain((seg.length_m,) * n, gravity_in_base(cfg.mounting, cfg.tilt_rad))
+        self._params = (
+            [self.m_l2] * n,
+            [seg.stiffness_nm_per_rad] * n,
+            [seg.damping_nms_per_rad] * n,
+            [seg.friction_nm if cfg.mounting == "table" else 0.0] * n,  # ball transfers
+        )
+        self.pneumatics_seg = [Pneumatics(cfg.pneumatics, self.dt_s) for _ in range(n)]
+        self.pneumatics = self.pneumatics_seg[0]
         supply = cfg.pneumatics.supply_kpa
-        self.skins = {
-            "A": Skin(cfg.skin_a, seg.length_m, supply, cfg.initial_cycles, noise["skin_a"]),
-            "B": Skin(cfg.skin_b, seg.length_m, supply, cfg.initial_cycles, noise["skin_b"]),
-        }
+        names = cfg.compartments
+        # Skin name → (segment, chamber under it, its config).
+        self._chamber = {name: (k // 2, k % 2) for k, name in enumerate(names)}
+        self.skins = {}
+        for k, name in enumerate(names):
+            i, side = divmod(k, 2)
+            stream = noise[("skin_a", "skin_b")[side] if i == 0 else f"skin_{'ab'[side]}{i + 1}"]
+            skin_cfg = cfg.skin_a if side == 0 else cfg.skin_b
+            self.skins[name] = Skin(skin_cfg, seg.length_m, supply, cfg.initial_cycles, stream)
         board = cfg.skin_board
-        self._chamber = {"A": 0, "B": 1}
         start_us = board.device_clock_start_us
         self._device_start_us = noise["board"].integers(U32) if start_us < 0 else start_us % U32
         self._skin_seq = noise["board"].integers(1 << 16)
         self.mocap = SimMocap(
             cfg.mocap,
-            seg.length_m,
+            self.chain,
             noise["mocap"],
             start_frame=noise["mocap"].integers(1 << 20),
             clock_offset_s=100.0 + 1000.0 * noise["mocap"].uniform(),
+            mounting=cfg.mounting,
+            tilt_rad=cfg.tilt_rad,
         )
         self.t_ns = 0
-        self.q = 0.0
-        self.qd = 0.0
-        self._torque_override: float | None = None
-        self.torque_nm = 0.0
+        self.q_seg = [0.0] * n
+        self.qd_seg = [0.0] * n
+        self._torque_override: tuple[float, ...] | None = None
+        self.torque_seg = [0.0] * n
         self._skin_period_ns = 1e9 / board.rate_hz
         self._mocap_period_ns = 1e9 / cfg.mocap.rate_hz
         self._skin_k = 0
@@ -86,15 +116,38 @@ class Twin:
         self.mocap_out: deque[MocapFrame] = deque()
 
     # -- inputs ---------------------------------------------------------------------------
-    def set_duty(self, duty_a: float, duty_b: float) -> None:
-        """PWM duty in [0, 1] of compartments A and B (applied from the next step)."""
-        self.pneumatics.set_duty(duty_a, duty_b)
+    def set_duty(self, *duty: float) -> None:
+        """PWM duty in [0, 1] of every compartment, A and B of each segment in turn (applied
+        from the next step)."""
+        if len(duty) != 2 * self.n:
+            raise ValueError(f"expected {2 * self.n} duties (A, B per segment), got {len(duty)}")
+        for i, p in enumerate(self.pneumatics_seg):
+            p.set_duty(duty[2 * i], duty[2 * i + 1])
 
-    def set_torque(self, torque_nm: float | None) -> None:
-        """Bypass the pneumatics and apply ``torque_nm`` directly (None: back to pneumatics).
+    def set_torque(self, *torque_nm: float | None) -> None:
+        """Bypass the pneumatics and apply ``torque_nm`` (one per segment) directly (None:
+        back to pneumatics).
 
-        For identification and tests of the segment alone."""
-        self._torque_override = torque_nm
+        For identification and tests of the segments alone."""
+        if torque_nm in ((), (None,)):
+            self._torque_override = None
+        elif len(torque_nm) != self.n or any(t is None for t in torque_nm):
+            raise ValueError(f"expected {self.n} torques or None")
+        else:
+            self._torque_override = tuple(float(t) for t in torque_nm)  # type: ignore[arg-type]
+
+    @property
+    def q(self) -> float:
+        """Segment 1's curvature (rad): the only one with one segment."""
+        return self.q_seg[0]
+
+    @property
+    def qd(self) -> float:
+        return self.qd_seg[0]
+
+    @property
+    def torque_nm(self) -> float:
+        return self.torque_seg[0]
 
     @property
     def skin_rate_hz(self) -> float:
@@ -111,10 +164,10 @@ class Twin:
     # -- state ----------------------------------------------------------------------------
     @property
     def state(self) -> TwinState:
-        p = self.pneumatics.pressure_kpa
-        return TwinState(
-            self.t_ns, self.q, self.qd, (p[0], p[1]), self.torque_nm, self.pneumatics.duty
-        )
+        pressure = tuple(x for p in self.pneumatics_seg for x in p.pressure_kpa)
+        duty = tuple(x for p in self.pneumatics_seg for x in p.duty)
+        return TwinState(self.t_ns, self.q_seg[0], self.qd_seg[0], pressure, self.torque_seg[0],
+                         duty, tuple(self.q_seg), tuple(self.qd_seg), tuple(self.torque_seg))  # fmt: skip
 
     @property
     def normal_in_base(self) -> tuple[float, float, float]:
@@ -124,41 +177,47 @@ class Twin:
     def advance(self, until_ns: int) -> None:
         """Step the physics up to ``until_ns`` (to the last whole step), emitting device
         output for every sample time passed."""
-        seg = self.cfg.segment
-        dt_ns, dt_s, m_l2 = self.dt_ns, self.dt_s, self.m_l2
-        k, d, f = seg.stiffness_nm_per_rad, seg.damping_nms_per_rad, seg.friction_nm
+        dt_ns, dt_s = self.dt_ns, self.dt_s
+        m_l2, k, d, f = self._params
         next_skin = self._skin_epoch_ns + round(self._skin_k * self._skin_period_ns)
         next_mocap = round(self._mocap_k * self._mocap_period_ns)
-        step = segment.step
+        step, pneumatics = self.chain.step, self.pneumatics_seg
         while self.t_ns + dt_ns <= until_ns:
-            q_prev, t_prev = self.q, self.t_ns
-            torque = self.pneumatics.step()
+            q_prev, t_prev = self.q_seg, self.t_ns
+            torque = [p.step() for p in pneumatics]
             if self._torque_override is not None:
-                torque = self._torque_override
-            self.torque_nm = torque
-            self.q, self.qd = step(self.q, self.qd, torque, dt_s, m_l2, k, d, f)
+                torque = list(self._torque_override)
+            self.torque_seg = torque
+            self.q_seg, self.qd_seg = step(q_prev, self.qd_seg, torque, dt_s, m_l2, k, d, f)
             self.t_ns = t_now = t_prev + dt_ns
+            q_now = self.q_seg
             while next_skin <= t_now:
-                self._emit_skin(
-                    next_skin, q_prev + (self.q - q_prev) * (next_skin - t_prev) / dt_ns
-                )
+                w = next_skin - t_prev
+                self._emit_skin(next_skin, [x + (y - x) * w / dt_ns for x, y in zip(q_prev, q_now)])
                 self._skin_k += 1
                 next_skin = self._skin_epoch_ns + round(self._skin_k * self._skin_period_ns)
             while next_mocap <= t_now:
-                self._emit_mocap(
-                    next_mocap, q_prev + (self.q - q_prev) * (next_mocap - t_prev) / dt_ns
-                )
+                w = next_mocap - t_prev
+                self._emit_mocap(next_mocap, [x + (y - x) * w / dt_ns for x, y in zip(q_prev, q_now)])
                 self._mocap_k += 1
                 next_mocap = round(self._mocap_k * self._mocap_period_ns)
 
-    def _emit_skin(self, t_ns: int, q: float) -> None:
+    def skin_bend(self, q: list[float], segment: int) -> float:
+        """The curvature a skin on ``segment`` responds to (rad): its own plus
+        ``skin_coupling`` × its neighbours'."""
+        if self.n == 1:
+            return q[0]
+        near = sum(q[j] for j in (segment - 1, segment + 1) if 0 <= j < self.n)
+        return q[segment] + self.cfg.skin_coupling * near
+
+    def _emit_skin(self, t_ns: int, q: list[float]) -> None:
         board = self.cfg.skin_board
         t_s = t_ns * 1e-9
-        pressure = self.pneumatics.pressure_kpa
-        resistance = {
-            name: skin.sample(t_s, q, pressure[self._chamber[name]])
-            for name, skin in self.skins.items()
-        }
+        resistance = {}
+        for name, skin in self.skins.items():
+            i, side = self._chamber[name]
+            pressure = self.pneumatics_seg[i].pressure_kpa[side]
+            resistance[name] = skin.sample(t_s, self.skin_bend(q, i), pressure)
         adc_noise = self._noise["adc"].normal
         adc = tuple(
             adc_counts(
@@ -175,7 +234,7 @@ class Twin:
         self.skin_out.append(SkinFrame(self._skin_seq, device_us, adc, host))
         self._skin_seq = (self._skin_seq + 1) & 0xFFFF
 
-    def _emit_mocap(self, t_ns: int, q: float) -> None:
+    def _emit_mocap(self, t_ns: int, q: list[float]) -> None:
         cfg = self.cfg.mocap
         jitter = abs(self._noise["latency"].normal()) * 0.0002
         latency_s = cfg.latency_s + jitter
