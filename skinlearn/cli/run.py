@@ -50,6 +50,15 @@ def _deg(x: float) -> str:
     return "—" if not math.isfinite(x) else f"{x:.2f}°"
 
 
+def progress_figures(loop: ControlPolicy, j: int) -> str:
+    """The live figures of tick ``j``: q̂ (and q_d) per segment, Θ̂."""
+    deg = [f"{math.degrees(x):.1f}" for x in loop.h_q_hat[j]]
+    out = f"q̂ {'/'.join(deg)}°"
+    if j >= loop.n_warm:
+        out += f"  q_d {'/'.join(f'{math.degrees(x):.1f}' for x in loop.h_q_ref[j])}°"
+    return out + f"  Θ̂ [{', '.join(f'{x:.3g}' for x in loop.state.theta)}]"
+
+
 def result_table(r: RunResult, title: str) -> Table:
     s = r.session
     t = Table(title=title)
@@ -78,7 +87,15 @@ def result_table(r: RunResult, title: str) -> Table:
         t.add_row("tracking RMSE (twin truth)", _deg(r.rmse_tracking_truth_deg), "")
         t.add_row("estimation RMSE (twin truth)", _deg(r.rmse_estimation_truth_deg), "")
     t.add_row("max |tracking error| (mocap)", _deg(r.max_abs_tracking_error_deg), "")
-    t.add_row("Θ̂ final [m·L², K, D]", ", ".join(f"{x:.4g}" for x in r.theta_final), "")
+    if len(r.segments) > 1:
+        for i, seg in enumerate(r.segments, start=1):
+            t.add_row(
+                f"segment {i}: tracking / estimation RMSE (mocap)",
+                f"{_deg(seg.rmse_tracking_mocap_deg)} / {_deg(seg.rmse_estimation_mocap_deg)}",
+                f"{paper[0]:.2f}° / {paper[1]:.2f}°" if paper else "",
+            )
+    per = "[m·L², K, D]" + (" per segment" if len(r.segments) > 1 else "")
+    t.add_row(f"Θ̂ final {per}", ", ".join(f"{x:.4g}" for x in r.theta_final), "")
     t.add_row(
         "Θ̂ range",
         ", ".join(f"{a:.3g}…{b:.3g}" for a, b in zip(r.theta_min, r.theta_max, strict=True)),
@@ -220,18 +237,12 @@ def run_cmd(
             j = loop.ticks_done - 1
             if j < 0:
                 return
-            k = j - loop.n_warm
-            th = loop.state.theta
             progress.update(
                 task,
                 total=loop.n_ticks,
                 completed=loop.ticks_done,
-                phase="warm-up" if k < 0 else "tracking",
-                figures=(
-                    f"q̂ {math.degrees(loop.h_q_hat[j]):6.1f}°"
-                    + (f"  q_d {math.degrees(loop.h_q_ref[j]):6.1f}°" if k >= 0 else "")
-                    + f"  Θ̂ [{th[0]:.3g}, {th[1]:.3g}, {th[2]:.3g}]"
-                ),
+                phase="warm-up" if j < loop.n_warm else "tracking",
+                figures=progress_figures(loop, j),
             )
 
         try:

@@ -147,3 +147,121 @@ def demo_cmd(
             out, quick=quick, say=lambda m: console.print(f"[bold]›[/] {escape(m)}"), progress=show
         )
     console.print(escape(f"wrote {report} ({(time.perf_counter() - t0) / 60:.1f} min)"))
+
+
+@app.command("control")
+def control_cmd(
+    calibration: Annotated[
+        list[Path],
+        typer.Option(
+            help="calibration.json from 'skinlearn calibrate-pwm' (give it once for every "
+            "segment, or once per segment)."
+        ),
+    ],
+    trajectory: Annotated[
+        str,
+        typer.Option(
+            help="A preset (on every segment, each a quarter period later), 's-bend', a CSV "
+            "(t_s, q1_deg … qn_deg) or one expression of t per segment separated by ';'."
+        ),
+    ] = "uni-low",
+    segments: Annotated[
+        int | None,
+        field_number(TwinConfig, "segments", "Segments in series (default: the --config's).",
+                     show_default=False),
+    ] = None,
+    mounting: Annotated[
+        str | None,
+        typer.Option(help="table, hanging or tilt (default: the --config's, table)."),
+    ] = None,
+    tilt: Annotated[
+        float | None,
+        typer.Option(help="With --mounting tilt: the base tangent's angle from straight down, "
+                     "in degrees (180: standing)."),
+    ] = None,
+    duration: Annotated[float, number(SIM_DURATION, "Seconds of tracking.")] = 120.0,
+    rate: Annotated[
+        float, field_number(SessionConfig, "rate_hz", "Control rate in Hz.")
+    ] = 85.0,
+    seed: Annotated[
+        int | None, typer.Option(help="Twin seed (default: the --config's).", show_default=False)
+    ] = None,
+    config: Annotated[Path | None, typer.Option(help="Twin config TOML.")] = None,
+    controller: Annotated[
+        Path | None, typer.Option(help="A controller TOML (default: the robust defaults).")
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(help="MCAP file (default: data/runs/<time>-sim-<trajectory>.mcap)."),
+    ] = None,
+    plot: Annotated[bool, typer.Option(help="Write the tracking and error PNGs.")] = True,
+    overwrite: OverwriteOpt = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the result as one JSON object on stdout.")
+    ] = False,
+) -> None:
+    """Close the adaptive controller's loop on the twin with motion capture as the estimate:
+    n segments, on a table, hanging or tilted, no estimator needed."""
+    import dataclasses
+
+    from skinlearn.calibrate.pwm_map import Calibration
+    from skinlearn.cli.common import output_console, print_json
+    from skinlearn.cli.run import result_table
+    from skinlearn.control.config import ControllerConfig
+    from skinlearn.control.estimator import MocapFeedback
+    from skinlearn.control.runner import run_trajectory
+    from skinlearn.control.trajectory import PRESETS, SHAPES, parse_trajectory
+    from skinlearn.record.session import SessionFault
+    from skinlearn.rig.sim import SimRig
+
+    shown = output_console(as_json)
+    twin_cfg = load_twin_config(config, seed)
+    changes: dict[str, object] = {}
+    if segments is not None:
+        changes["segments"] = segments
+    if mounting is not None:
+        if mounting not in ("table", "hanging", "tilt"):
+            raise typer.BadParameter("expected table, hanging or tilt", param_hint="'--mounting'")
+        changes["mounting"] = mounting
+    if tilt is not None:
+        if not math.isfinite(tilt) or abs(tilt) > 360:
+            raise typer.BadParameter(f"{tilt} is not within [-360, 360]", param_hint="'--tilt'")
+        changes["tilt_rad"] = math.radians(tilt)
+    if changes:
+        twin_cfg = dataclasses.replace(twin_cfg, **changes)  # type: ignore[arg-type]
+    n = twin_cfg.segments
+    cals = [Calibration.load(p) for p in calibration]
+    if len(cals) not in (1, n):
+        raise typer.BadParameter(
+            f"give one calibration, or one per segment ({n}); got {len(cals)}",
+            param_hint="'--calibration'",
+        )
+    ctl = ControllerConfig.load(controller) if controller is not None else ControllerConfig()
+    ctl = ctl.with_geometry((twin_cfg.segment.length_m,) * n, twin_cfg.mounting, twin_cfg.tilt_rad)
+    traj = parse_trajectory(trajectory, n)
+    if out is None:
+        stem = trajectory if trajectory in (*PRESETS, *SHAPES) else "custom"
+        out = Path("data/runs") / f"{datetime.now():%Y%m%d-%H%M%S}-sim-{stem}.mcap"
+    check_out(out, overwrite)
+    rig = SimRig(twin_cfg)
+    shown.print(f"controlling {n} segment(s), {twin_cfg.mounting}, {traj.name} on mocap → {out}")
+    meta = {"trajectory_spec": trajectory, "feedback": "mocap", "twin_toml": dumps_toml(twin_cfg)}
+    try:
+        with shown.status(f"simulating {duration:g} s of tracking"):
+            result = run_trajectory(rig, MocapFeedback(n), cals, traj, ctl, duration_s=duration,
+                                    rate_hz=rate, out=out,
+                                    figures=out.with_suffix("") if plot else None,
+                                    metadata=meta)  # fmt: skip
+    except SessionFault as e:
+        shown.print(result_table(e.result, f"sim control {out.name} (fault)"))
+        if as_json:
+            print_json(e.result.as_dict())
+        raise
+    shown.print(result_table(result, f"sim control {out.name}"))
+    if as_json:
+        print_json({"path": str(out), "n_segments": n, "mounting": twin_cfg.mounting,
+                    **result.as_dict()})  # fmt: skip
+    for f in (str(out), *result.figures):
+        shown.print(escape(f"wrote {f}"))
+    if result.session.exit_code:
+        raise typer.Exit(result.session.exit_code)

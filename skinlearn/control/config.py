@@ -192,6 +192,28 @@ class ControllerConfig:
     def n_segments(self) -> int:
         return len(self.lengths_m)
 
+    def with_geometry(
+        self, lengths_m: tuple[float, ...], mounting: str, tilt_rad: float = 0.0
+    ) -> ControllerConfig:
+        """This configuration for a robot of these segments and this mounting.
+
+        With gravity in the model (not on a table) the mass term drives the gravity
+        feedforward: the paper's Θ̂(0) m·L² = 0.6 (~350× the nominal) asks tens of Nm of
+        every segment, saturates every compartment and — with ``freeze_when_saturated`` —
+        freezes the adaptation for good (measured on the twin: 35–42° RMSE, 100 % saturated,
+        hanging). So there Θ̂(0)'s m·L² starts at the nominal and its bound is 10× the
+        nominal; on a table nothing changes (the mass barely matters there)."""
+        out = dataclasses.replace(self, lengths_m=tuple(lengths_m), mounting=mounting,  # type: ignore[arg-type]
+                                  tilt_rad=tilt_rad)  # fmt: skip
+        if mounting == "table":
+            return out
+        m_nom = NOMINAL_THETA[0]
+        return dataclasses.replace(
+            out,
+            theta0=(min(out.theta0[0], m_nom), *out.theta0[1:]),  # type: ignore[arg-type]
+            theta_max=(min(out.theta_max[0], 10 * m_nom), *out.theta_max[1:]),  # type: ignore[arg-type]
+        )
+
     def chain(self) -> Chain:
         """The model's geometry: the segments' lengths and the in-plane gravity."""
         return Chain(tuple(self.lengths_m), gravity_in_base(self.mounting, self.tilt_rad))

@@ -459,9 +459,12 @@ def set_realtime_priority(priority: int) -> int | None:
     return previous
 
 
-def session_config(cfg: ControllerConfig, rate_hz: float, skin_rate_hz: float) -> SessionConfig:
-    """The engine's settings for a control session: wait for the first skin frame, vent when
-    the skins fall silent for more than ``(watchdog_ticks − 1)·T_tick + T_frame`` (the
+def session_config(
+    cfg: ControllerConfig, rate_hz: float, skin_rate_hz: float, on_mocap: bool = False
+) -> SessionConfig:
+    """The engine's settings for a control session: wait for the first skin frame (and, for
+    an estimator that reads motion capture, ``on_mocap``, the first valid mocap frame), vent
+    when the skins fall silent for more than ``(watchdog_ticks − 1)·T_tick + T_frame`` (the
     ``watchdog_ticks``-th tick after the first missing frame was due, while a single late
     frame does not trip it), go on without mocap."""
     frame_s = 1.0 / skin_rate_hz if skin_rate_hz > 0 else 0.0
@@ -470,6 +473,7 @@ def session_config(cfg: ControllerConfig, rate_hz: float, skin_rate_hz: float) -
         skin_timeout_s=(cfg.watchdog_ticks - 1) / rate_hz + frame_s,
         mocap_timeout_s=None,
         first_skin_timeout_s=FIRST_SKIN_TIMEOUT_S,
+        first_mocap_timeout_s=FIRST_SKIN_TIMEOUT_S if on_mocap else None,
         prewarm_lead_s=cfg.prewarm_lead_s,
         spin_s=cfg.spin_s,
     )
@@ -530,7 +534,8 @@ def run_trajectory(
         for i, c in enumerate(cals if len({id(c) for c in cals}) > 1 else cals[:1])
     }  # fmt: skip
     show = (lambda s: on_progress(policy)) if on_progress is not None else None
-    session_cfg = session_config(cfg, rate, rig.info.skin_rate_hz)
+    session_cfg = session_config(cfg, rate, rig.info.skin_rate_hz,
+                                 on_mocap=hasattr(estimator, "observe"))  # fmt: skip
     previous = set_realtime_priority(rt_priority)
     try:
         result.session = run_session(rig, policy, out, session_cfg, meta, attachments, show,

@@ -74,6 +74,8 @@ class SessionConfig:
             (None: the session goes on without mocap, as the controller does).
         first_skin_timeout_s: wait up to this long for the first skin frame and start tick 0
             then (None: tick 0 is at once).
+        first_mocap_timeout_s: as well, wait up to this long for the first valid mocap
+            curvature (for a policy that closes its loop on motion capture; None: no wait).
         late_threshold_s: a tick that starts more than this after its time is late.
         flush_interval_s: wall-time bound on what a crash (kill -9) can lose.
         prewarm_lead_s: call the policy's ``prewarm`` this long before each deadline.
@@ -85,6 +87,7 @@ class SessionConfig:
     skin_timeout_s: float = bounded(0.25, 0.0, 60.0, "s", open_lo=True)
     mocap_timeout_s: float | None = bounded(0.5, 0.0, 60.0, "s", open_lo=True)
     first_skin_timeout_s: float | None = bounded(None, 0.0, 60.0, "s")
+    first_mocap_timeout_s: float | None = bounded(None, 0.0, 60.0, "s")
     late_threshold_s: float = bounded(0.002, 0.0, 10.0, "s")
     flush_interval_s: float = bounded(0.25, 0.0, 60.0, "s")
     prewarm_lead_s: float = bounded(0.0, 0.0, 1.0, "s")
@@ -505,6 +508,24 @@ class Session:
                 t += round(self.period_ns / 4)
                 rig.wait_until(t)
             self.log_pending()
+        if cfg.first_mocap_timeout_s is not None:
+            deadline = rig.now_ns() + round(cfg.first_mocap_timeout_s * 1e9)
+            t = rig.now_ns()
+            while True:
+                self._intake()
+                if tk.curvature_valid:
+                    break
+                if rig.now_ns() >= deadline:
+                    raise TickFault(
+                        "mocap_timeout",
+                        rig.info.mocap_device,
+                        f"no valid mocap frame within {cfg.first_mocap_timeout_s:g} s of "
+                        "starting",
+                        -1,
+                    )
+                t += round(self.period_ns / 4)
+                rig.wait_until(t)
+            # The frames of the wait stay for tick 0: its policy reads them (and logs them).
         self.t0_ns = rig.now_ns()
         self.health.start(self.t0_ns)
         self.event(self.t0_ns, "start", f"{self.stats.planned_ticks} ticks at {cfg.rate_hz:g} Hz")

@@ -14,6 +14,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from skinlearn.config import bounded, check_ranges
+
 PSI_TO_KPA = 6.894757
 
 
@@ -267,20 +269,15 @@ class TwinConfig:
     skin_b: SkinConfig = field(default_factory=_skin_b)
     skin_board: SkinBoardConfig = field(default_factory=SkinBoardConfig)
     mocap: MocapConfig = field(default_factory=MocapConfig)
-    segments: int = 1
-    skin_coupling: float = 0.05
+    segments: int = bounded(1, 1, 4)
+    skin_coupling: float = bounded(0.05, 0.0, 0.5)
     mounting: Literal["table", "hanging", "tilt"] = "table"
-    tilt_rad: float = 0.0
+    tilt_rad: float = bounded(0.0, -2 * math.pi, 2 * math.pi, "rad")
 
     def __post_init__(self) -> None:
-        if not 1 <= self.segments <= 4:
-            raise ValueError("segments must be within [1, 4]")
-        if not 0 <= self.skin_coupling <= 0.5:
-            raise ValueError("skin_coupling must be within [0, 0.5]")
+        check_ranges(self)
         if self.mounting not in ("table", "hanging", "tilt"):
             raise ValueError("mounting must be 'table', 'hanging' or 'tilt'")
-        if not abs(self.tilt_rad) <= 2 * math.pi:
-            raise ValueError("tilt_rad must be within [-2π, 2π]")
         if self.segments > 1 and tuple(self.skin_board.channels) == ("A", "B"):
             object.__setattr__(self, "skin_board", dataclasses.replace(
                 self.skin_board, channels=self.compartments))  # fmt: skip
