@@ -49,14 +49,15 @@ from torch import nn
 
 from skinlearn.control.bundle import load_bundle
 from skinlearn.control.config import ControllerConfig
-from skinlearn.control.estimator import OnnxEstimator
+from skinlearn.control.estimator import OnnxEstimator, PerSegment
 from skinlearn.control.runner import ControlPolicy, run_trajectory, session_config
 from skinlearn.control.schema import CONTROL
-from skinlearn.control.trajectory import PRESETS, tabulate
+from skinlearn.control.trajectory import PRESETS, parse_trajectory, tabulate
 from skinlearn.record.session import Session, SessionConfig, SessionFault, run_session
 from skinlearn.rig.hardware import HardwareRig
 from skinlearn.rig.open import load_rig_config
 from skinlearn.rig.sim import SimRig
+from skinlearn.sim.config import TwinConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from stand_ins import twin_calibration
@@ -160,16 +161,17 @@ def estimator_latency(folder: Path, n: int, n_gap: int) -> list[tuple[str, str, 
 
 
 def tick_compute(
-    estimator: OnnxEstimator,
+    estimator: OnnxEstimator | PerSegment,
     folder: Path,
     seconds: float,
     realtime: bool,
     rt_priority: int,
     spin_s: float,
+    segments: int = 1,
 ) -> dict[str, float]:
-    cfg = ControllerConfig(warmup=False, spin_s=spin_s)
-    rig = SimRig(realtime=realtime)
-    ref = tabulate(PRESETS["uni-high"], 85.0, seconds, cfg.curvature_limit_rad)
+    cfg = ControllerConfig(warmup=False, spin_s=spin_s).with_geometry((0.124,) * segments, "table")
+    rig = SimRig(TwinConfig(segments=segments), realtime=realtime)
+    ref = tabulate(parse_trajectory("uni-high", segments), 85.0, seconds, cfg.curvature_limit_rad)
     estimator.reset()
     policy = ControlPolicy(estimator, twin_calibration(), cfg, ref, 85.0)
     timing: dict[str, np.ndarray] = {}
@@ -182,8 +184,13 @@ def tick_compute(
     if rt_priority > 0:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
     try:
-        st = run_session(rig, policy, folder / f"tick-{realtime}.mcap",
-                         session_config(cfg, 85.0, rig.info.skin_rate_hz), on_end=keep)  # fmt: skip
+        st = run_session(
+            rig,
+            policy,
+            folder / f"tick-{realtime}-{segments}.mcap",
+            session_config(cfg, 85.0, rig.info.skin_rate_hz),
+            on_end=keep,
+        )
     finally:
         if rt_priority > 0:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
@@ -235,8 +242,10 @@ def main() -> None:
         "stalls for 20-30 ms about once a minute on a loaded 2-CPU machine)",
     )
     args = parser.parse_args()
-    print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs; "
-          f"spin {args.spin * 1e3:g} ms, rt priority {args.rt_priority}")  # fmt: skip
+    print(
+        f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs; "
+        f"spin {args.spin * 1e3:g} ms, rt priority {args.rt_priority}"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         if not args.only_emulator:
@@ -256,20 +265,42 @@ def main() -> None:
             cal, rate, controller = twin_calibration(), 85.0, ControllerConfig()
 
         print("\n2. control-tick compute (everything but the wait), µs")
-        print(f"{'mode':30s} {'ticks':>6s} {'p50':>7s} {'p99':>7s} {'max':>8s} "
-              f"{'cpu p50':>8s} {'cpu p99':>8s}")  # fmt: skip
-        modes = [("twin, back to back", False, 120.0), ("twin, real time 85 Hz", True, 20.0)]
-        for label, realtime, secs in [] if args.only_emulator else modes:
-            r = tick_compute(est, folder, secs, realtime, args.rt_priority, args.spin)
-            print(f"{label:30s} {r['ticks']:6.0f} {r['p50']:7.1f} {r['p99']:7.1f} "
-                  f"{r['max']:8.1f} {r['cpu_p50']:8.1f} {r['cpu_p99']:8.1f}")  # fmt: skip
+        print(
+            f"{'mode':30s} {'ticks':>6s} {'p50':>7s} {'p99':>7s} {'max':>8s} "
+            f"{'cpu p50':>8s} {'cpu p99':>8s}"
+        )
+        # n = 3: three single-segment LSTMs side by side (PerSegment) and the 3-segment law
+        # with its 3 × 9 regressor, beside n = 1 in the same run (goal p99 ≤ 0.5 ms at n = 3).
+        three = PerSegment([OnnxEstimator(folder / "lstm2.onnx") for _ in range(3)])
+        modes = [
+            ("twin, back to back", False, 120.0, 1, est),
+            ("twin, real time 85 Hz", True, 20.0, 1, est),
+            ("n=3, back to back", False, 60.0, 3, three),
+            ("n=3, real time 85 Hz", True, 20.0, 3, three),
+        ]
+        p99: dict[int, list[float]] = {1: [], 3: []}
+        for label, realtime, secs, n_seg, e in [] if args.only_emulator else modes:
+            r = tick_compute(e, folder, secs, realtime, args.rt_priority, args.spin, n_seg)
+            p99[n_seg].append(r["p99"])
+            print(
+                f"{label:30s} {r['ticks']:6.0f} {r['p50']:7.1f} {r['p99']:7.1f} "
+                f"{r['max']:8.1f} {r['cpu_p50']:8.1f} {r['cpu_p99']:8.1f}"
+            )
+        if p99[1] and p99[3]:
+            print(
+                f"n = 3 / n = 1 tick compute p99: back to back {p99[3][0] / p99[1][0]:.2f}×, "
+                f"real time {p99[3][1] / p99[1][1]:.2f}× (goal at n = 3: p99 ≤ 500 µs; "
+                f"{'met' if max(p99[3]) <= 500 else 'NOT met'} here)"
+            )
 
         if args.skip_emulator:
             return
         print(f"\n3. {rate:g} Hz against 'skinlearn rig emulate', {args.seconds:g} s")
         base = sleep_baseline(10.0, rate)
-        print(f"sleep-only loop lateness: p50 {pct(base, 50):.3f} ms, p99 {pct(base, 99):.3f} "
-              f"ms, max {base.max():.3f} ms, > 2 ms: {(base > 2).sum()}")  # fmt: skip
+        print(
+            f"sleep-only loop lateness: p50 {pct(base, 50):.3f} ms, p99 {pct(base, 99):.3f} "
+            f"ms, max {base.max():.3f} ms, > 2 ms: {(base > 2).sum()}"
+        )
         emu, toml = start_emulator(folder)
         try:
             rig = HardwareRig(load_rig_config(toml))
@@ -302,27 +333,37 @@ def main() -> None:
                 args.keep.mkdir(parents=True, exist_ok=True)
                 shutil.copy(folder / "emulated.mcap", args.keep / "emulated.mcap")
         st = r.session
-        print(f"ended {st.ended}; ticks {st.ticks} of {st.planned_ticks}; missed deadlines "
-              f"(late > 2 ms) {st.late_ticks}; lateness p99 {st.late_p99_ms:.3f} ms, max "
-              f"{st.late_max_ms:.3f} ms")  # fmt: skip
-        print(f"tick compute p50 {st.compute_p50_ms * 1e3:.1f} µs, p99 "
-              f"{st.compute_p99_ms * 1e3:.1f} µs, max {st.compute_max_ms * 1e3:.1f} µs; cpu "
-              f"p99 {st.cpu_p99_ms * 1e3:.1f} µs; skin frames {st.skin_frames}, mocap frames "
-              f"{st.mocap_frames}; longest skin silence "
-              f"{st.max_skin_silence_ms:.1f} ms")  # fmt: skip
+        print(
+            f"ended {st.ended}; ticks {st.ticks} of {st.planned_ticks}; missed deadlines "
+            f"(late > 2 ms) {st.late_ticks}; lateness p99 {st.late_p99_ms:.3f} ms, max "
+            f"{st.late_max_ms:.3f} ms"
+        )
+        print(
+            f"tick compute p50 {st.compute_p50_ms * 1e3:.1f} µs, p99 "
+            f"{st.compute_p99_ms * 1e3:.1f} µs, max {st.compute_max_ms * 1e3:.1f} µs; cpu "
+            f"p99 {st.cpu_p99_ms * 1e3:.1f} µs; skin frames {st.skin_frames}, mocap frames "
+            f"{st.mocap_frames}; longest skin silence "
+            f"{st.max_skin_silence_ms:.1f} ms"
+        )
         late, overran = late_ticks(folder / "emulated.mcap", round(1e9 / rate))
         long = (stalls[:, 1] - stalls[:, 0]) * 1e-6 if len(stalls) else np.zeros(0)
-        print(f"an idle process beside it (1 ms sleeps) woke > 2 ms late {(long > 2).sum()} "
-              f"times, longest {long.max() if len(long) else 0:.1f} ms; late ticks during one "
-              f"of its stalls (> 1 ms): {coinciding(late, stalls)} of {len(late)}; ticks "
-              f"whose command went out after the next tick was due: {overran}")  # fmt: skip
+        print(
+            f"an idle process beside it (1 ms sleeps) woke > 2 ms late {(long > 2).sum()} "
+            f"times, longest {long.max() if len(long) else 0:.1f} ms; late ticks during one "
+            f"of its stalls (> 1 ms): {coinciding(late, stalls)} of {len(late)}; ticks "
+            f"whose command went out after the next tick was due: {overran}"
+        )
         if stolen is not None:
             share = stolen / (1e3 * watcher.seconds * (os.cpu_count() or 1))
-            print(f"hypervisor steal over the run: {stolen:.0f} ms of CPU time "
-                  f"({share:.2%} of the CPUs)")  # fmt: skip
+            print(
+                f"hypervisor steal over the run: {stolen:.0f} ms of CPU time "
+                f"({share:.2%} of the CPUs)"
+            )
         untrained = "" if args.bundle else " (an untrained LSTM: pass --bundle for real figures)"
-        print(f"tracking RMSE (mocap) {r.rmse_tracking_mocap_deg:.2f}°, estimation RMSE "
-              f"{r.rmse_estimation_mocap_deg:.2f}°{untrained}")  # fmt: skip
+        print(
+            f"tracking RMSE (mocap) {r.rmse_tracking_mocap_deg:.2f}°, estimation RMSE "
+            f"{r.rmse_estimation_mocap_deg:.2f}°{untrained}"
+        )
     print(f"\nload average after: {os.getloadavg()[0]:.2f}")
 
 

@@ -20,7 +20,6 @@ about other axes (mocap noise). :math:`n` is expressed in the base body's frame;
 from __future__ import annotations
 
 import math
-
 from collections.abc import Sequence
 
 from skinlearn.frames import Quat, Vec3

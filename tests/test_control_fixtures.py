@@ -158,9 +158,15 @@ class FakeRig(Rig):
         return []
 
     def ground_truth(self) -> dict[str, float | list[float]]:
-        return {"curvature_rad": self.truth_q, "rate_rad_s": 0.0, "pressure_kpa": [0.0, 0.0],
-                "torque_nm": 0.0, "curvatures_rad": [self.truth_q], "rates_rad_s": [0.0],
-                "torques_nm": [0.0]}  # fmt: skip
+        return {
+            "curvature_rad": self.truth_q,
+            "rate_rad_s": 0.0,
+            "pressure_kpa": [0.0, 0.0],
+            "torque_nm": 0.0,
+            "curvatures_rad": [self.truth_q],
+            "rates_rad_s": [0.0],
+            "torques_nm": [0.0],
+        }
 
 
 class ScriptedEstimator:

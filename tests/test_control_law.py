@@ -267,8 +267,11 @@ def test_freeze_when_saturated() -> None:
 def test_paper_config_has_no_robustification() -> None:
     p = ControllerConfig.paper()
     assert (p.projection, p.sigma, p.dead_zone_rad_s, p.freeze_when_saturated) == (
-        False, 0.0, 0.0, False,
-    )  # fmt: skip
+        False,
+        0.0,
+        0.0,
+        False,
+    )
     assert (p.lambda_per_s, p.gamma, p.kd, p.theta0) == (3.2, (1.2,) * 3, 0.8, (0.6, 0.1, 0.1))
     law = SlotineLi.from_config(p)
     st0: AdaptiveState = law.initial_state(p.theta0)

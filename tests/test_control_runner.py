@@ -350,8 +350,16 @@ def test_a_rig_that_cannot_connect_leaves_no_file(tmp_path: Path) -> None:
     out = tmp_path / "run.mcap"
     with pytest.raises(RigError, match="ttyACM9"):
         est = ScriptedEstimator(lambda k: 0.0)
-        run_trajectory(Unplugged(), est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
-                    duration_s=1.0, rate_hz=85.0, out=out)  # fmt: skip
+        run_trajectory(
+            Unplugged(),
+            est,
+            CAL,
+            PRESETS["uni-low"],
+            ControllerConfig(warmup=False),
+            duration_s=1.0,
+            rate_hz=85.0,
+            out=out,
+        )
     assert not out.exists()
 
 
@@ -359,6 +367,14 @@ def test_a_bundle_the_rig_cannot_feed_is_refused_after_connect_and_vents(tmp_pat
     rig = FakeRig()
     est = ScriptedEstimator(lambda k: 0.0, features=("pwm_a", "skin_c"))
     with pytest.raises(ContractError, match="skin_c"):
-        run_trajectory(rig, est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
-                    duration_s=1.0, rate_hz=85.0, out=tmp_path / "run.mcap")  # fmt: skip
+        run_trajectory(
+            rig,
+            est,
+            CAL,
+            PRESETS["uni-low"],
+            ControllerConfig(warmup=False),
+            duration_s=1.0,
+            rate_hz=85.0,
+            out=tmp_path / "run.mcap",
+        )
     assert rig.closed and not (tmp_path / "run.mcap").exists()

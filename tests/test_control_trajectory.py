@@ -134,8 +134,10 @@ def test_expression_at_a_single_time_and_on_a_long_run() -> None:
     assert ref.qd[0] == pytest.approx(PI**2 / 24 * math.cos(PI / 4), abs=1e-9)
     assert ref.qdd[0] == pytest.approx(-(PI**3) / 96 * math.sin(PI / 4), abs=1e-6)
     # 10 min: the grid coarsens to stay within 200,001 samples (3 ms); still tight
-    t, q, qd, qdd = (x[:, 0] if x.ndim == 2 else x
-                     for x in tabulate(parse_trajectory("pi/6*sin(pi*t/4)"), 85.0, 600.0, 1.0))  # fmt: skip
+    t, q, qd, qdd = (
+        x[:, 0] if x.ndim == 2 else x
+        for x in tabulate(parse_trajectory("pi/6*sin(pi*t/4)"), 85.0, 600.0, 1.0)
+    )
     np.testing.assert_allclose(q, PI / 6 * np.sin(PI * t / 4), rtol=0, atol=1e-13)
     np.testing.assert_allclose(qd, PI**2 / 24 * np.cos(PI * t / 4), rtol=0, atol=1e-9)
     np.testing.assert_allclose(qdd, -(PI**3) / 96 * np.sin(PI * t / 4), rtol=0, atol=1e-6)
@@ -143,9 +145,11 @@ def test_expression_at_a_single_time_and_on_a_long_run() -> None:
 
 @settings(max_examples=60, deadline=None)
 @given(
-    a=st.floats(-1, 1), b=st.floats(0.1, 3), c=st.floats(-1, 1),
+    a=st.floats(-1, 1),
+    b=st.floats(0.1, 3),
+    c=st.floats(-1, 1),
     fn=st.sampled_from(["sin", "cos", "exp"]),
-)  # fmt: skip
+)
 def test_generated_expressions_differentiate_correctly(
     a: float, b: float, c: float, fn: str
 ) -> None:

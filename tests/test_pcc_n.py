@@ -16,8 +16,11 @@ from skinlearn.control.adaptive import Reference, SlotineLi
 from skinlearn.sim import segment
 from skinlearn.sim.chain import Chain, arc_functions, gravity_in_base
 
-MOUNTS = {"table": (0.0, 0.0), "hanging": gravity_in_base("hanging"),
-          "tilt": gravity_in_base("tilt", 2.3)}  # fmt: skip
+MOUNTS = {
+    "table": (0.0, 0.0),
+    "hanging": gravity_in_base("hanging"),
+    "tilt": gravity_in_base("tilt", 2.3),
+}
 LENGTHS = (0.124, 0.105, 0.09)
 M_L2 = (0.13 * 0.124**2, 0.10 * 0.105**2, 0.07 * 0.09**2)
 
@@ -55,7 +58,7 @@ def test_arc_functions_match_sympy_on_both_branches() -> None:
 def test_regressor_identity(n: int, mount: str) -> None:
     """Y·Θ = M q̈_r + (C + D) q̇_r + K q + G at random states, with M, C, G evaluated apart."""
     chain, theta = _chain(n, mount), _theta(n)
-    m_l2, k, d = pcc.split(theta)
+    _, k, d = pcc.split(theta)
     rng = np.random.default_rng(n)
     for _ in range(40):
         q, qd, qd_r, qdd_r = _state(rng, n)
@@ -84,8 +87,10 @@ def test_mass_matrix_is_symmetric_positive_and_mdot_minus_2c_is_skew(n: int) -> 
         assert np.linalg.eigvalsh(m).min() > 0
         qp = [a + h * b for a, b in zip(q, qd, strict=True)]
         qm = [a - h * b for a, b in zip(q, qd, strict=True)]
-        m_dot = (np.array(pcc.mass_matrix(chain, theta, qp))
-                 - np.array(pcc.mass_matrix(chain, theta, qm))) / (2 * h)  # fmt: skip
+        m_dot = (
+            np.array(pcc.mass_matrix(chain, theta, qp))
+            - np.array(pcc.mass_matrix(chain, theta, qm))
+        ) / (2 * h)
         skew = m_dot - 2 * np.array(pcc.coriolis(chain, theta, q, qd))
         # central differences: O(h²), and f's closed form (~1e-11 relative near the switch) / h
         tol = 1e-6 * np.abs(m_dot).max() + 1e-11 * np.abs(m).max() / h
@@ -105,8 +110,10 @@ def test_gravity_is_the_gradient_of_the_potential() -> None:
         def u(x: list[float]) -> float:
             return chain.energy(m_l2, [0.0] * 3, x, [0.0] * 3)
 
-        grad = [(u([*q[:i], q[i] + h, *q[i + 1 :]]) - u([*q[:i], q[i] - h, *q[i + 1 :]])) / (2 * h)
-                for i in range(3)]  # fmt: skip
+        grad = [
+            (u([*q[:i], q[i] + h, *q[i + 1 :]]) - u([*q[:i], q[i] - h, *q[i + 1 :]])) / (2 * h)
+            for i in range(3)
+        ]
         assert pcc.gravity(chain, theta, q) == pytest.approx(grad, rel=1e-6, abs=1e-10)
 
 
@@ -169,15 +176,19 @@ def test_one_segment_on_a_table_is_todays_model_exactly() -> None:
     for _ in range(200):
         q, qd, qd_r, qdd_r = (float(x) for x in rng.uniform(-2, 2, 4))
         y = pcc.regressor(chain, [q], [qd], [qd_r], [qdd_r])
-        want = (segment.inertia_shape(q) * qdd_r
-                + 0.5 * segment.inertia_shape_derivative(q) * qd * qd_r)  # fmt: skip
+        want = (
+            segment.inertia_shape(q) * qdd_r + 0.5 * segment.inertia_shape_derivative(q) * qd * qd_r
+        )
         assert y == ((want, q, qd_r),)
     law = SlotineLi(chain=chain, sigma=0.05, theta_anchor=(0.002, 1.0, 0.2))
     st = law.initial_state((0.6, 0.1, 0.1))
     tau, st1 = law.step(st, [0.4], [0.1], Reference((0.3,), (0.2,), (-0.1,)), 1 / 85)
     q_err, qd_err = 0.4 - 0.3, 0.1 - 0.2
     qd_r, qdd_r, s = 0.2 - 3.2 * q_err, -0.1 - 3.2 * qd_err, qd_err + 3.2 * q_err
-    y0 = segment.inertia_shape(0.4) * qdd_r + 0.5 * segment.inertia_shape_derivative(0.4) * 0.1 * qd_r
+    y0 = (
+        segment.inertia_shape(0.4) * qdd_r
+        + 0.5 * segment.inertia_shape_derivative(0.4) * 0.1 * qd_r
+    )
     assert tau == (y0 * 0.6 + 0.4 * 0.1 + qd_r * 0.1 - 0.8 * s,)
     assert st1.theta[1] == 0.1 - (1 / 85) * 1.2 * (0.4 * s + 0.05 * (0.1 - 1.0))
     # The twin's step.

@@ -48,8 +48,15 @@ SAMPLES = {
     schema.TICK.name: schema.encode_tick(4, 100, 3, 7, -1),
     schema.EVENTS.name: schema.encode_event("fault", "port gone", "/dev/ttyACM0"),
     schema.TRUTH.name: schema.encode_truth(
-        {"curvature_rad": 0.1, "rate_rad_s": 0.0, "pressure_kpa": [1.0, 0.0], "torque_nm": 0.2,
-         "curvatures_rad": [0.1], "rates_rad_s": [0.0], "torques_nm": [0.2]}  # fmt: skip
+        {
+            "curvature_rad": 0.1,
+            "rate_rad_s": 0.0,
+            "pressure_kpa": [1.0, 0.0],
+            "torque_nm": 0.2,
+            "curvatures_rad": [0.1],
+            "rates_rad_s": [0.0],
+            "torques_nm": [0.2],
+        }
     ),
     "/mocap/tip": schema.encode_pose(1_500_000_000, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), "m"),
 }
@@ -63,10 +70,30 @@ def test_every_message_has_exactly_the_fields_and_types_of_its_schema(
 ) -> None:
     if topic is CONTROL:
         data = CONTROL.encode(
-            ControlMsg(1, "track", 0.0, [0.1], [0.0], [0.0], [math.nan], [0.0], [None],
-                       [math.inf], [0.0], [0.0], [0.1], [0.1], False, [0.2, 0.0],
-                       [0.6, math.nan, 0.1], True, False, 3.0, 40.0)
-        )  # fmt: skip
+            ControlMsg(
+                1,
+                "track",
+                0.0,
+                [0.1],
+                [0.0],
+                [0.0],
+                [math.nan],
+                [0.0],
+                [None],
+                [math.inf],
+                [0.0],
+                [0.0],
+                [0.1],
+                [0.1],
+                False,
+                [0.2, 0.0],
+                [0.6, math.nan, 0.1],
+                True,
+                False,
+                3.0,
+                40.0,
+            )
+        )
     else:
         data = SAMPLES[topic.name]
     msg = json.loads(data)

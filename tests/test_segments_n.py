@@ -142,8 +142,15 @@ def test_two_segments_hanging_track_on_mocap_with_bounded_theta() -> None:
     twin_cfg = TwinConfig(segments=2, mounting="hanging", seed=3)
     cfg = ControllerConfig(warmup=False).with_geometry((0.124, 0.124), "hanging")
     assert cfg.theta0[0] == NOMINAL_THETA[0] and cfg.theta_max[0] == 10 * NOMINAL_THETA[0]
-    r = run_trajectory(SimRig(twin_cfg), MocapFeedback(2), twin_calibration(twin_cfg),
-                       parse_trajectory("uni-high", 2), cfg, duration_s=20.0, rate_hz=85.0)  # fmt: skip
+    r = run_trajectory(
+        SimRig(twin_cfg),
+        MocapFeedback(2),
+        twin_calibration(twin_cfg),
+        parse_trajectory("uni-high", 2),
+        cfg,
+        duration_s=20.0,
+        rate_hz=85.0,
+    )
     assert r.session.ended == "completed"
     assert len(r.segments) == 2 and len(r.theta_final) == 6
     for seg in r.segments:
@@ -157,8 +164,15 @@ def test_two_segments_hanging_track_on_mocap_with_bounded_theta() -> None:
 def test_the_runner_refuses_a_rig_with_other_segments() -> None:
     cfg = ControllerConfig(lengths_m=(0.124, 0.124), warmup=False)
     with pytest.raises(ValueError, match="drives 4 compartments"):
-        run_trajectory(SimRig(TwinConfig()), MocapFeedback(2), twin_calibration(),
-                       parse_trajectory("bi-low", 2), cfg, duration_s=1.0, rate_hz=85.0)  # fmt: skip
+        run_trajectory(
+            SimRig(TwinConfig()),
+            MocapFeedback(2),
+            twin_calibration(),
+            parse_trajectory("bi-low", 2),
+            cfg,
+            duration_s=1.0,
+            rate_hz=85.0,
+        )
 
 
 def test_sim_control_cli(tmp_path: Path) -> None:
@@ -167,16 +181,42 @@ def test_sim_control_cli(tmp_path: Path) -> None:
     cal = tmp_path / "calibration.json"
     twin_calibration().save(cal)
     out = tmp_path / "run.mcap"
-    proc = skinlearn("sim", "control", "--calibration", cal, "--segments", "2",
-                     "--trajectory", "s-bend", "--duration", "6", "--no-plot", "--out", out,
-                     "--json")  # fmt: skip
+    proc = skinlearn(
+        "sim",
+        "control",
+        "--calibration",
+        cal,
+        "--segments",
+        "2",
+        "--trajectory",
+        "s-bend",
+        "--duration",
+        "6",
+        "--no-plot",
+        "--out",
+        out,
+        "--json",
+    )
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert doc["n_segments"] == 2 and doc["ended"] == "completed" and out.exists()
     assert len(doc["segments"]) == 2 and len(doc["theta_final"]) == 6
     assert all(0 < s["rmse_tracking_truth_deg"] < 10 for s in doc["segments"])
     assert "segment 2: tracking / estimation RMSE (mocap)" in proc.stderr
-    bad = skinlearn("sim", "control", "--calibration", cal, "--calibration", cal,
-                    "--calibration", cal, "--segments", "2", "--duration", "1",
-                    "--out", tmp_path / "x.mcap")  # fmt: skip
+    bad = skinlearn(
+        "sim",
+        "control",
+        "--calibration",
+        cal,
+        "--calibration",
+        cal,
+        "--calibration",
+        cal,
+        "--segments",
+        "2",
+        "--duration",
+        "1",
+        "--out",
+        tmp_path / "x.mcap",
+    )
     assert bad.returncode == 2 and "one per segment (2); got 3" in bad.stderr  # a usage error

@@ -167,8 +167,12 @@ def control_cmd(
     ] = "uni-low",
     segments: Annotated[
         int | None,
-        field_number(TwinConfig, "segments", "Segments in series (default: the --config's).",
-                     show_default=False),
+        field_number(
+            TwinConfig,
+            "segments",
+            "Segments in series (default: the --config's).",
+            show_default=False,
+        ),
     ] = None,
     mounting: Annotated[
         str | None,
@@ -176,13 +180,13 @@ def control_cmd(
     ] = None,
     tilt: Annotated[
         float | None,
-        typer.Option(help="With --mounting tilt: the base tangent's angle from straight down, "
-                     "in degrees (180: standing)."),
+        typer.Option(
+            help="With --mounting tilt: the base tangent's angle from straight down, "
+            "in degrees (180: standing)."
+        ),
     ] = None,
     duration: Annotated[float, number(SIM_DURATION, "Seconds of tracking.")] = 120.0,
-    rate: Annotated[
-        float, field_number(SessionConfig, "rate_hz", "Control rate in Hz.")
-    ] = 85.0,
+    rate: Annotated[float, field_number(SessionConfig, "rate_hz", "Control rate in Hz.")] = 85.0,
     seed: Annotated[
         int | None, typer.Option(help="Twin seed (default: the --config's).", show_default=False)
     ] = None,
@@ -248,10 +252,18 @@ def control_cmd(
     meta = {"trajectory_spec": trajectory, "feedback": "mocap", "twin_toml": dumps_toml(twin_cfg)}
     try:
         with shown.status(f"simulating {duration:g} s of tracking"):
-            result = run_trajectory(rig, MocapFeedback(n), cals, traj, ctl, duration_s=duration,
-                                    rate_hz=rate, out=out,
-                                    figures=out.with_suffix("") if plot else None,
-                                    metadata=meta)  # fmt: skip
+            result = run_trajectory(
+                rig,
+                MocapFeedback(n),
+                cals,
+                traj,
+                ctl,
+                duration_s=duration,
+                rate_hz=rate,
+                out=out,
+                figures=out.with_suffix("") if plot else None,
+                metadata=meta,
+            )
     except SessionFault as e:
         shown.print(result_table(e.result, f"sim control {out.name} (fault)"))
         if as_json:
@@ -259,8 +271,9 @@ def control_cmd(
         raise
     shown.print(result_table(result, f"sim control {out.name}"))
     if as_json:
-        print_json({"path": str(out), "n_segments": n, "mounting": twin_cfg.mounting,
-                    **result.as_dict()})  # fmt: skip
+        print_json(
+            {"path": str(out), "n_segments": n, "mounting": twin_cfg.mounting, **result.as_dict()}
+        )
     for f in (str(out), *result.figures):
         shown.print(escape(f"wrote {f}"))
     if result.session.exit_code:

@@ -16,8 +16,8 @@ every line per segment (Λ = λI):
     \tau = Y(q, \dot q, \dot q_r, \ddot q_r)\,\hat\Theta - K_D\,s
 
 with the regressor :math:`Y` of :mod:`skinlearn.control.pcc` and
-:math:`\hat\Theta = [\widehat{m_1L_1^2}, \hat K_1, \hat D_1, \dots]`. On :math:`s = 0` the error obeys
-:math:`\dot{\tilde q} = -\lambda\tilde q`, i.e. decays as :math:`e^{-\lambda t}`.
+:math:`\hat\Theta = [\widehat{m_1L_1^2}, \hat K_1, \hat D_1, \dots]`. On :math:`s = 0` the
+error obeys :math:`\dot{\tilde q} = -\lambda\tilde q`, i.e. decays as :math:`e^{-\lambda t}`.
 
 Adaptation (the paper's law is :math:`\dot{\hat\Theta} = -\Gamma Y^\top s`), robustified
 (Ioannou & Sun 1996):
@@ -33,23 +33,23 @@ Adaptation (the paper's law is :math:`\dot{\hat\Theta} = -\Gamma Y^\top s`), rob
 
 followed by the projection of :math:`\hat\Theta` onto the box
 :math:`[\Theta_{min}, \Theta_{max}]`. :math:`\delta = 0`, :math:`\sigma = 0` and no projection
-is the paper's law. One segment is the paper's scalar law exactly. :math:`\hat\Theta` is integrated by explicit Euler over the tick; the torque
-of a tick uses the estimate *before* that tick's update.
+is the paper's law; one segment is the paper's scalar law exactly. :math:`\hat\Theta` is
+integrated by explicit Euler over the tick; the torque of a tick uses the estimate *before*
+that tick's update.
 
 Units: :math:`q` rad, :math:`\dot q` rad/s, :math:`s` rad/s, :math:`\tau` Nm (the calibration's
 nominal torque), :math:`\lambda` 1/s, :math:`K_D` Nms/rad, :math:`\Gamma` diagonal,
 :math:`\sigma` 1/(unit of :math:`Y^\top s` per unit of :math:`\Theta`), :math:`\delta` rad/s.
 """
 
-
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from skinlearn.control.config import ControllerConfig
-from skinlearn.control.pcc import Regressor, Theta, regressor
+from skinlearn.control.pcc import Theta
 from skinlearn.sim.chain import Chain
 
 Vector = tuple[float, ...]
@@ -75,8 +75,8 @@ class AdaptiveState:
     Attributes:
         theta: the parameter estimate to use at the next step (three per segment).
         q_err: :math:`\\tilde q` (rad); s: :math:`s` (rad/s); qd_r, qdd_r: the reference
-            velocity and acceleration (rad/s, rad/s²), one per segment; y: the regressor;
-            tau_model: :math:`Y\\hat\\Theta` (Nm, per segment).
+            velocity and acceleration (rad/s, rad/s²), one per segment; tau_model:
+            :math:`Y\\hat\\Theta` (Nm, per segment).
         adapting: whether :math:`\\hat\\Theta` changed (false inside the dead zone, when frozen
             by saturation, or with zero gains); projected: whether the box clipped it.
     """
@@ -86,7 +86,6 @@ class AdaptiveState:
     s: Vector = ()
     qd_r: Vector = ()
     qdd_r: Vector = ()
-    y: Regressor = ()
     tau_model: Vector = ()
     adapting: bool = False
     projected: bool = False
@@ -112,7 +111,7 @@ class SlotineLi:
             ``freeze_when_saturated`` adaptation holds while any command lies outside it.
     """
 
-    chain: Chain = Chain((0.124,))
+    chain: Chain = field(default_factory=lambda: Chain((0.124,)))
     lam: float = 3.2
     kd: float = 0.8
     gamma: Theta = (1.2, 1.2, 1.2)
@@ -167,7 +166,8 @@ class SlotineLi:
 
     def _project(self, theta: Theta) -> tuple[Theta, bool]:
         out = tuple(
-            min(max(t, lo), hi) for t, lo, hi in zip(theta, self.theta_min, self.theta_max)
+            min(max(t, lo), hi)
+            for t, lo, hi in zip(theta, self.theta_min, self.theta_max, strict=True)
         )
         return out, out != theta
 
@@ -179,54 +179,70 @@ class SlotineLi:
         ref: Reference,
         dt: float,
     ) -> tuple[Vector, AdaptiveState]:
-        """One tick: the torques for curvatures ``q`` (rad) and rates ``qd`` (rad/s) against
-        ``ref``, and the state after adapting over ``dt`` seconds."""
+        r"""One tick: the torques for curvatures ``q`` (rad) and rates ``qd`` (rad/s) against
+        ``ref``, and the state after adapting over ``dt`` seconds.
+
+        Y is used through its structure (:meth:`Chain.mass_regressor`'s n × n mass block,
+        K and D diagonal): :math:`(Y\Theta)_k = \sum_i w_{ki}\Theta_{m,i} + q_k\Theta_{K,k}
+        + \dot q_{r,k}\Theta_{D,k}`, and :math:`Y^\top s` likewise."""
         lam, n = self.lam, self.chain.n
-        q_err = tuple(q[i] - ref.q[i] for i in range(n))
-        qd_err = tuple(qd[i] - ref.qd[i] for i in range(n))
-        qd_r = tuple(ref.qd[i] - lam * q_err[i] for i in range(n))
-        qdd_r = tuple(ref.qdd[i] - lam * qd_err[i] for i in range(n))
-        s = tuple(qd_err[i] + lam * q_err[i] for i in range(n))
-        y = regressor(self.chain, q, qd, qd_r, qdd_r)
+        rq, rqd, rqdd = ref.q, ref.qd, ref.qdd
+        q_err, qd_r, qdd_r, s = [0.0] * n, [0.0] * n, [0.0] * n, [0.0] * n
+        for i in range(n):
+            e = q[i] - rq[i]
+            ed = qd[i] - rqd[i]
+            q_err[i] = e
+            qd_r[i] = rqd[i] - lam * e
+            qdd_r[i] = rqdd[i] - lam * ed
+            s[i] = ed + lam * e
+        w = self.chain.mass_regressor(q, qd, qd_r, qdd_r)
         th = state.theta
-        tau_model_l = []
-        for row in y:
+        tau_model, tau = [0.0] * n, [0.0] * n
+        for k in range(n):
+            wk = w[k]
             acc = 0.0
-            for a, b in zip(row, th):
-                acc += a * b
-            tau_model_l.append(acc)
-        tau_model = tuple(tau_model_l)
-        tau = tuple(tau_model[i] - self.kd * s[i] for i in range(n))
+            for i in range(n):
+                acc += wk[i] * th[3 * i]
+            acc += q[k] * th[3 * k + 1]
+            acc += qd_r[k] * th[3 * k + 2]
+            tau_model[k] = acc
+            tau[k] = acc - self.kd * s[k]
 
         delta = self.dead_zone
-        saturated = self.freeze_when_saturated and any(
-            not lo <= t <= hi for t, (lo, hi) in zip(tau, self.tau_range)
-        )
-        frozen = all(abs(x) <= delta for x in s) or saturated
+        saturated = False
+        if self.freeze_when_saturated:
+            for t, (lo, hi) in zip(tau, self.tau_range, strict=True):
+                if not lo <= t <= hi:
+                    saturated = True
+        frozen = saturated or all(abs(x) <= delta for x in s)
         if frozen or dt <= 0.0:
             new_theta, adapting, projected = th, False, False
         else:
-            s_d = tuple(0.0 if abs(x) <= delta else x - math.copysign(delta, x) for x in s)
+            s_d = [0.0 if abs(x) <= delta else x - math.copysign(delta, x) for x in s]
             g, sig, a = self.gamma, self.sigma, self.theta_anchor
-            new = []
-            for p in range(3 * n):
+            new = list(th)
+            for i in range(n):
                 yts = 0.0
                 for k in range(n):
-                    yts += y[k][p] * s_d[k]
-                new.append(th[p] - dt * g[p] * (yts + sig * (th[p] - a[p])))
+                    yts += w[k][i] * s_d[k]
+                for p, y in (
+                    (3 * i, yts),
+                    (3 * i + 1, q[i] * s_d[i]),
+                    (3 * i + 2, qd_r[i] * s_d[i]),
+                ):
+                    new[p] = th[p] - dt * g[p] * (y + sig * (th[p] - a[p]))
             new_theta = tuple(new)
             projected = False
             if self.projection:
                 new_theta, projected = self._project(new_theta)
             adapting = new_theta != th
-        return tau, AdaptiveState(
+        return tuple(tau), AdaptiveState(
             theta=new_theta,
-            q_err=q_err,
-            s=s,
-            qd_r=qd_r,
-            qdd_r=qdd_r,
-            y=y,
-            tau_model=tau_model,
+            q_err=tuple(q_err),
+            s=tuple(s),
+            qd_r=tuple(qd_r),
+            qdd_r=tuple(qdd_r),
+            tau_model=tuple(tau_model),
             adapting=adapting,
             projected=projected,
         )

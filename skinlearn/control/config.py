@@ -203,15 +203,19 @@ class ControllerConfig:
         freezes the adaptation for good (measured on the twin: 35–42° RMSE, 100 % saturated,
         hanging). So there Θ̂(0)'s m·L² starts at the nominal and its bound is 10× the
         nominal; on a table nothing changes (the mass barely matters there)."""
-        out = dataclasses.replace(self, lengths_m=tuple(lengths_m), mounting=mounting,  # type: ignore[arg-type]
-                                  tilt_rad=tilt_rad)  # fmt: skip
+        out = dataclasses.replace(
+            self,
+            lengths_m=tuple(lengths_m),
+            mounting=mounting,  # type: ignore[arg-type]
+            tilt_rad=tilt_rad,
+        )
         if mounting == "table":
             return out
         m_nom = NOMINAL_THETA[0]
         return dataclasses.replace(
             out,
-            theta0=(min(out.theta0[0], m_nom), *out.theta0[1:]),  # type: ignore[arg-type]
-            theta_max=(min(out.theta_max[0], 10 * m_nom), *out.theta_max[1:]),  # type: ignore[arg-type]
+            theta0=(min(out.theta0[0], m_nom), *out.theta0[1:]),
+            theta_max=(min(out.theta_max[0], 10 * m_nom), *out.theta_max[1:]),
         )
 
     def chain(self) -> Chain:

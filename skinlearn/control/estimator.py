@@ -79,6 +79,35 @@ class MocapFeedback:
         self.value = (math.nan,) * len(self.value)
 
 
+class PerSegment:
+    """One single-segment estimator per segment, side by side: segment i's model reads its
+    own compartments and skins (its feature names with the segment number appended:
+    ``pwm_a`` → ``pwm_a2``) and gives that segment's curvature. The baseline beside one
+    model with n outputs."""
+
+    def __init__(self, models: Sequence[Any]) -> None:
+        self.models = list(models)
+        self.features = tuple(
+            f"{name}{i + 1}" for i, m in enumerate(self.models) for name in m.features
+        )
+        self._widths = [len(m.features) for m in self.models]
+
+    def step(self, x: Sequence[float]) -> tuple[float, ...]:
+        out, at = [], 0
+        for m, w in zip(self.models, self._widths, strict=True):
+            out.append(float(m.step(x[at : at + w])))
+            at += w
+        return tuple(out)
+
+    def reset(self) -> None:
+        for m in self.models:
+            m.reset()
+
+    def prewarm(self) -> None:
+        for m in self.models:
+            prewarm(m)
+
+
 def prewarm(estimator: object) -> None:
     """Call ``estimator.prewarm()`` where it has one (it must not change its state)."""
     fn = getattr(estimator, "prewarm", None)

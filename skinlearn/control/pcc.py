@@ -56,7 +56,7 @@ def regressor(
 ) -> Regressor:
     """:math:`Y(q, \\dot q, \\dot q_r, \\ddot q_r)` for Θ (n rows of 3n)."""
     n = chain.n
-    w = chain.mass_regressor(chain.jacobians(q, qd), qd, qd_r, qdd_r)
+    w = chain.mass_regressor(q, qd, qd_r, qdd_r)
     rows = []
     for k in range(n):
         row = [0.0] * (3 * n)
@@ -80,9 +80,12 @@ def dot(y: Regressor, theta: Sequence[float]) -> tuple[float, ...]:
 
 
 def inverse_dynamics(
-    chain: Chain, theta: Sequence[float], q: Sequence[float], qd: Sequence[float],
+    chain: Chain,
+    theta: Sequence[float],
+    q: Sequence[float],
+    qd: Sequence[float],
     qdd: Sequence[float],
-) -> tuple[float, ...]:  # fmt: skip
+) -> tuple[float, ...]:
     """The torques (Nm) that give acceleration ``qdd`` at state ``(q, qd)``:
     :math:`Y(q, \\dot q, \\dot q, \\ddot q)\\,\\Theta`."""
     return dot(regressor(chain, q, qd, qd, qdd), theta)

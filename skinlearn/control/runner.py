@@ -227,8 +227,9 @@ class ControlPolicy(Policy):
                 f"names {len(bodies)}: {', '.join(bodies)}"
             )
         self._bodies, self._normal = bodies, info.normal_in_base
-        self.sources = feature_sources(self.estimator.features, info.compartments,
-                                       info.skin_channels)  # fmt: skip
+        self.sources = feature_sources(
+            self.estimator.features, info.compartments, info.skin_channels
+        )
         rig.limit_duty(min(self.cfg.max_duty, *(c.max_duty for c in self.calibrations)))
 
     def metadata(self) -> dict[str, Any]:
@@ -239,7 +240,9 @@ class ControlPolicy(Policy):
             "segments": self.n_seg,
         }
 
-    def _mocap_segments(self, frame: Any, q_engine: float, valid: bool) -> tuple[tuple[float, ...], bool]:
+    def _mocap_segments(
+        self, frame: Any, q_engine: float, valid: bool
+    ) -> tuple[tuple[float, ...], bool]:
         """Each segment's curvature from one mocap frame: the engine's for one segment (base
         to tip), else from consecutive ring bodies (all must be tracked)."""
         if self.n_seg == 1:
@@ -286,8 +289,13 @@ class ControlPolicy(Policy):
         mocap = self._mocap_q_valid
         try:
             for i in range(n_seg):
-                self.safety.check(j, q_hat[i], qd_hat[i], None if mocap is None else mocap[i],
-                                  segment=i if n_seg > 1 else None)  # fmt: skip
+                self.safety.check(
+                    j,
+                    q_hat[i],
+                    qd_hat[i],
+                    None if mocap is None else mocap[i],
+                    segment=i if n_seg > 1 else None,
+                )
             if k < 0:
                 w = bisect.bisect_right(self._warm_times, j * self.dt_s) - 1
                 return self._warm_duty[w] if w >= 0 else (0.0,) * (2 * n_seg)
@@ -313,21 +321,47 @@ class ControlPolicy(Policy):
         q_true = self._record(tick, sent)
         # The tick's values, as they are now; the message is built and encoded on the log's
         # thread (the state and the reference are immutable).
-        values = (tick.k, tick.k - self.n_warm, tick.now_ns, tick.scheduled_ns, tick.late_ns,
-                  tick.command_ns, self.state, self._ref, self._q_hat, self._qd_hat,
-                  self._mocap_q_valid, q_true, self._tau, self._saturated, sent)  # fmt: skip
+        values = (
+            tick.k,
+            tick.k - self.n_warm,
+            tick.now_ns,
+            tick.scheduled_ns,
+            tick.late_ns,
+            tick.command_ns,
+            self.state,
+            self._ref,
+            self._q_hat,
+            self._qd_hat,
+            self._mocap_q_valid,
+            q_true,
+            self._tau,
+            self._saturated,
+            sent,
+        )
         return lambda: self._message(*values)
 
     def _message(
-        self, j: int, k: int, now: int, scheduled: int, late_ns: int, command_ns: int,
-        st: AdaptiveState, ref: Reference, q_hat: tuple[float, ...], qd_hat: tuple[float, ...],
-        q_mocap: tuple[float, ...] | None, q_true: tuple[float, ...], tau: tuple[float, ...],
-        saturated: tuple[bool, ...], sent: tuple[float, ...],
-    ) -> list[Message]:  # fmt: skip
+        self,
+        j: int,
+        k: int,
+        now: int,
+        scheduled: int,
+        late_ns: int,
+        command_ns: int,
+        st: AdaptiveState,
+        ref: Reference,
+        q_hat: tuple[float, ...],
+        qd_hat: tuple[float, ...],
+        q_mocap: tuple[float, ...] | None,
+        q_true: tuple[float, ...],
+        tau: tuple[float, ...],
+        saturated: tuple[bool, ...],
+        sent: tuple[float, ...],
+    ) -> list[Message]:
         """The tick's ``/control`` message (on the log's thread)."""
         tracking = k >= 0
         n_seg = self.n_seg
-        none = [math.nan] * n_seg
+        none: list[float | None] = [math.nan] * n_seg
         msg = cschema.ControlMsg(
             tick=j,
             phase="track" if tracking else "warmup",
@@ -337,12 +371,12 @@ class ControlPolicy(Policy):
             qdd_ref_rad_s2=list(ref.qdd),
             q_hat_rad=list(q_hat),
             qd_hat_rad_s=list(qd_hat),
-            q_mocap_rad=list(q_mocap) if q_mocap is not None else none,
+            q_mocap_rad=list[float | None](q_mocap) if q_mocap is not None else none,
             q_true_rad=list(q_true),
-            q_err_rad=list(st.q_err) if tracking else none,
-            s_rad_s=list(st.s) if tracking else none,
+            q_err_rad=list[float | None](st.q_err) if tracking else none,
+            s_rad_s=list[float | None](st.s) if tracking else none,
             tau_nm=list(tau),
-            tau_model_nm=list(st.tau_model) if tracking else none,
+            tau_model_nm=list[float | None](st.tau_model) if tracking else none,
             saturated=any(saturated),
             duty=list(sent),
             theta=list(st.theta),
@@ -364,9 +398,17 @@ class ControlPolicy(Policy):
         self.h_t_ns[j] = tick.scheduled_ns
         row = self.hist[j]
         for i in range(n_seg):
-            row[i] = (self._ref.q[i] if tracking else math.nan, self._q_hat[i], self._qd_hat[i],
-                      q_true[i], self._tau[i], self._saturated[i], duty[2 * i], duty[2 * i + 1],
-                      *theta[3 * i : 3 * i + 3])  # fmt: skip
+            row[i] = (
+                self._ref.q[i] if tracking else math.nan,
+                self._q_hat[i],
+                self._qd_hat[i],
+                q_true[i],
+                self._tau[i],
+                self._saturated[i],
+                duty[2 * i],
+                duty[2 * i + 1],
+                *theta[3 * i : 3 * i + 3],
+            )
         self.ticks_done = j + 1
         return q_true
 
@@ -430,8 +472,10 @@ def summarise(policy: ControlPolicy, result: RunResult) -> np.ndarray:
         setattr(result, name, _rms_deg(err))
     result.max_abs_tracking_error_deg = _max_deg(qm - q_ref)
     result.segments = [
-        SegmentFigures(**{name: _rms_deg(err[:, i]) for name, err in pairs.items()},
-                       max_abs_tracking_error_deg=_max_deg(qm[:, i] - q_ref[:, i]))  # fmt: skip
+        SegmentFigures(
+            **{name: _rms_deg(err[:, i]) for name, err in pairs.items()},
+            max_abs_tracking_error_deg=_max_deg(qm[:, i] - q_ref[:, i]),
+        )
         for i in range(policy.n_seg)
     ]
     theta = policy.h_theta[track].reshape(track.stop - track.start, 3 * policy.n_seg)
@@ -517,8 +561,13 @@ def run_trajectory(
         duration_s = trajectory.default_duration_s or 60.0
     reference = tabulate(trajectory, rate, duration_s, cfg.curvature_limit_rad)
     policy = ControlPolicy(estimator, calibration, cfg, reference, rate)
-    result = RunResult(session=SessionStats(), trajectory=trajectory.name, rate_hz=rate,
-                       duration_s=duration_s, warmup_ticks=policy.n_warm)  # fmt: skip
+    result = RunResult(
+        session=SessionStats(),
+        trajectory=trajectory.name,
+        rate_hz=rate,
+        duration_s=duration_s,
+        warmup_ticks=policy.n_warm,
+    )
     q_mocap = np.full(policy.n_ticks, np.nan)
 
     def on_end(session: Session) -> dict[str, Any]:
@@ -530,16 +579,20 @@ def run_trajectory(
     cals = policy.calibrations
     attachments = {
         ("calibration.json" if i == 0 else f"calibration-{i + 1}.json"): (
-            "application/json", c.to_json().encode())
+            "application/json",
+            c.to_json().encode(),
+        )
         for i, c in enumerate(cals if len({id(c) for c in cals}) > 1 else cals[:1])
-    }  # fmt: skip
+    }
     show = (lambda s: on_progress(policy)) if on_progress is not None else None
-    session_cfg = session_config(cfg, rate, rig.info.skin_rate_hz,
-                                 on_mocap=hasattr(estimator, "observe"))  # fmt: skip
+    session_cfg = session_config(
+        cfg, rate, rig.info.skin_rate_hz, on_mocap=hasattr(estimator, "observe")
+    )
     previous = set_realtime_priority(rt_priority)
     try:
-        result.session = run_session(rig, policy, out, session_cfg, meta, attachments, show,
-                                     progress_interval_s, on_end)  # fmt: skip
+        result.session = run_session(
+            rig, policy, out, session_cfg, meta, attachments, show, progress_interval_s, on_end
+        )
     except SessionFault as e:
         result.session = e.stats
         e.result = result

@@ -32,9 +32,13 @@ class Watchdog:
         self.limit = curvature_limit_rad
 
     def check(
-        self, tick: int, q_hat: float, qd_hat: float, q_mocap: float | None,
+        self,
+        tick: int,
+        q_hat: float,
+        qd_hat: float,
+        q_mocap: float | None,
         segment: int | None = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         """Raise on the first fault found at this tick. ``q_mocap`` is the newest valid
         motion-capture curvature (None without one); ``segment`` (0-based) names the segment
         in the message when there are several."""

@@ -23,9 +23,9 @@ class ControlMsg:
     motion-capture curvature; q_true: the twin's truth (null on hardware); q_err = q_hat -
     q_ref; s = dq_err/dt + lambda q_err; tau: the commanded torque (calibration units),
     tau_model = Y theta; saturated: a tau beyond its calibrated range; duty: the PWM sent (A, B
-    of each segment); theta: [m L^2, K, D] of each segment used at this tick; adapting/projected: whether theta changed / was
-    clipped; late_us: how late the tick started; command_us: compute time from the tick's
-    start to the PWM command."""
+    of each segment); theta: [m L^2, K, D] of each segment used at this tick;
+    adapting/projected: whether theta changed / was clipped; late_us: how late the tick
+    started; command_us: compute time from the tick's start to the PWM command."""
 
     tick: int
     phase: str

@@ -211,10 +211,16 @@ def load_csv(path: str | Path, segments: int = 1) -> Spline | Segments:
             reader = csv.DictReader(f)
             cols = [c.strip() for c in (reader.fieldnames or [])]
             unit = next((u for u in ("deg", "rad") if all(f"{q}_{u}" in cols for q in stems)), "")
-            if "t_s" not in cols or not unit or all(f"{q}_{o}" in cols for q in stems
-                                                     for o in ("deg", "rad")):  # fmt: skip
-                want = "'q_deg' or 'q_rad'" if segments == 1 else (
-                    f"'q1_deg' … 'q{segments}_deg' or the same in _rad")  # fmt: skip
+            if (
+                "t_s" not in cols
+                or not unit
+                or all(f"{q}_{o}" in cols for q in stems for o in ("deg", "rad"))
+            ):
+                want = (
+                    "'q_deg' or 'q_rad'"
+                    if segments == 1
+                    else (f"'q1_deg' … 'q{segments}_deg' or the same in _rad")
+                )
                 raise TrajectoryError(
                     f"{path}: need a 't_s' column and exactly one of {want} "
                     f"(found: {', '.join(cols) or 'no header'})"
@@ -248,10 +254,13 @@ def load_csv(path: str | Path, segments: int = 1) -> Spline | Segments:
     if unit == "deg":
         qs = [np.radians(q) for q in qs]
     splines = [
-        Spline(f"{path}:{col}" if segments > 1 else str(path),
-               CubicSpline(t, q, bc_type="natural"), default_duration_s=float(t[-1]))
+        Spline(
+            f"{path}:{col}" if segments > 1 else str(path),
+            CubicSpline(t, q, bc_type="natural"),
+            default_duration_s=float(t[-1]),
+        )
         for col, q in zip(units, qs, strict=True)
-    ]  # fmt: skip
+    ]
     if segments == 1:
         return splines[0]
     return Segments(str(path), tuple(splines), float(t[-1]))
@@ -448,8 +457,7 @@ def tabulate(
     for part in segs.parts:
         if isinstance(part, Spline) and duration_s > part.end_s + 1e-9:
             raise TrajectoryError(
-                f"{part.name}: covers {part.end_s:g} s, shorter than the requested "
-                f"{duration_s:g} s"
+                f"{part.name}: covers {part.end_s:g} s, shorter than the requested {duration_s:g} s"
             )
     q, qd, qdd = segs.sample(t)
     over = np.abs(q) > limit_rad

@@ -240,9 +240,10 @@ class Topic:
 
     @cached_property
     def schema(self) -> dict[str, Any]:
-        out = {"title": self.schema_name, "description": " ".join(
-            (self.message.__doc__ or "").split()
-        )}  # fmt: skip
+        out = {
+            "title": self.schema_name,
+            "description": " ".join((self.message.__doc__ or "").split()),
+        }
         return {**out, **_json_schema(self.message)}
 
     @cached_property

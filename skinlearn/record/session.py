@@ -358,8 +358,12 @@ def _messages(p: tuple[Any, ...]) -> Iterator[Message]:
         yield (schema.EVENTS.name, now, schema.encode_event(kind, message), None)
     if sent is not None:
         yield (schema.PWM.name, now, schema.encode_pwm(k, sent), scheduled)
-        yield (schema.TICK.name, now, schema.encode_tick(k, scheduled, late, skin_seq, frame),
-               scheduled)  # fmt: skip
+        yield (
+            schema.TICK.name,
+            now,
+            schema.encode_tick(k, scheduled, late, skin_seq, frame),
+            scheduled,
+        )
         if truth is not None:
             yield (schema.TRUTH.name, now, schema.encode_truth(truth), scheduled)
     if extra is not None:
@@ -519,8 +523,7 @@ class Session:
                     raise TickFault(
                         "mocap_timeout",
                         rig.info.mocap_device,
-                        f"no valid mocap frame within {cfg.first_mocap_timeout_s:g} s of "
-                        "starting",
+                        f"no valid mocap frame within {cfg.first_mocap_timeout_s:g} s of starting",
                         -1,
                     )
                 t += round(self.period_ns / 4)
@@ -588,10 +591,24 @@ class Session:
         tk.duty_in_force = sent
         if log is not None:
             h = self.health
-            log.put(_messages, (
-                k, scheduled, now, tk.late_ns, tk.skins, tk.mocaps, self._bodies, sent,
-                h.last_skin_seq, h.last_mocap_frame, tk.truth, tk.events, extra,
-            ))  # fmt: skip
+            log.put(
+                _messages,
+                (
+                    k,
+                    scheduled,
+                    now,
+                    tk.late_ns,
+                    tk.skins,
+                    tk.mocaps,
+                    self._bodies,
+                    sent,
+                    h.last_skin_seq,
+                    h.last_mocap_frame,
+                    tk.truth,
+                    tk.events,
+                    extra,
+                ),
+            )
             tk.skins, tk.mocaps, tk.events = [], [], []
         else:
             tk.skins.clear()
@@ -667,10 +684,24 @@ class Session:
         ended the session, or the one a fault or a signal cut short."""
         tk = self.tick_state
         if self.log is not None and (tk.skins or tk.mocaps or tk.events):
-            self.log.put(_messages, (
-                tk.k, 0, tk.now_ns, 0, tk.skins, tk.mocaps, self._bodies, None, -1, -1, None,
-                tk.events, None,
-            ))  # fmt: skip
+            self.log.put(
+                _messages,
+                (
+                    tk.k,
+                    0,
+                    tk.now_ns,
+                    0,
+                    tk.skins,
+                    tk.mocaps,
+                    self._bodies,
+                    None,
+                    -1,
+                    -1,
+                    None,
+                    tk.events,
+                    None,
+                ),
+            )
             tk.skins, tk.mocaps, tk.events = [], [], []
 
     def vent(self) -> None:
@@ -741,19 +772,22 @@ def run_session(
                 flush_interval_s=cfg.flush_interval_s,
                 extra_topics=policy.topics,
             )
-            writer.metadata("session", {
-                "software": f"skinlearn {__version__}",
-                "git_commit": commit,
-                "start_time_utc": datetime.now(UTC).isoformat(),
-                "rate_hz": cfg.rate_hz,
-                "duration_s": policy.duration_s,
-                "warmup_end_s": policy.warmup_end_s,
-                "notes": cfg.notes,
-                "rig": dataclasses.asdict(info),
-                "session_config": dataclasses.asdict(cfg),
-                **policy.metadata(),
-                **(session_metadata or {}),
-            })  # fmt: skip
+            writer.metadata(
+                "session",
+                {
+                    "software": f"skinlearn {__version__}",
+                    "git_commit": commit,
+                    "start_time_utc": datetime.now(UTC).isoformat(),
+                    "rate_hz": cfg.rate_hz,
+                    "duration_s": policy.duration_s,
+                    "warmup_end_s": policy.warmup_end_s,
+                    "notes": cfg.notes,
+                    "rig": dataclasses.asdict(info),
+                    "session_config": dataclasses.asdict(cfg),
+                    **policy.metadata(),
+                    **(session_metadata or {}),
+                },
+            )
             for name, (media_type, data) in (attachments or {}).items():
                 writer.attachment(name, media_type, data)
             writer.flush()
@@ -851,6 +885,12 @@ def record(
     """Record an open-loop ``actuation`` (a Schedule, the step experiment) into ``out``."""
     show = (lambda s: on_progress(s.stats)) if on_progress is not None else None
     return run_session(
-        rig, ActuationPolicy(actuation), out, cfg, session_metadata, attachments, show,
+        rig,
+        ActuationPolicy(actuation),
+        out,
+        cfg,
+        session_metadata,
+        attachments,
+        show,
         progress_interval_s,
-    )  # fmt: skip
+    )

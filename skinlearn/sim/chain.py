@@ -75,24 +75,24 @@ Vec2 = tuple[float, float]
 STANDARD_GRAVITY = 9.80665
 """m/s²."""
 
-_TERMS = 10  # series terms in q²: the first dropped is < 1e-19 of the leading one at |q| < 0.5
+_TERMS = 7  # series terms in q²: the first dropped is < 1e-17 of the leading one at |q| < 0.5
 
 
-def _even(coeff: Sequence[float]) -> tuple[tuple[float, ...], ...]:
-    """Coefficients in q² of an even series Σ a_k q^{2k}, of its derivative (odd, returned
-    as q·Σ b_k q^{2k}) and of its second derivative (even)."""
+def _even(coeff: Sequence[float]) -> list[list[float]]:
+    """Coefficients in q² of an even series Σ a_k q^{2k}, of its derivative (odd, as
+    q·Σ b_k q^{2k}) and of its second derivative (even), ``_TERMS`` each."""
     a = list(coeff)
-    d1 = [2 * (k + 1) * a[k + 1] for k in range(len(a) - 1)]
-    d2 = [(2 * k + 2) * (2 * k + 1) * a[k + 1] for k in range(len(a) - 1)]
-    return tuple(a), tuple(d1), tuple(d2)
+    d1 = [2 * (k + 1) * a[k + 1] for k in range(_TERMS)]
+    d2 = [(2 * k + 2) * (2 * k + 1) * a[k + 1] for k in range(_TERMS)]
+    return [a[:_TERMS], d1, d2]
 
 
-def _odd(coeff: Sequence[float]) -> tuple[tuple[float, ...], ...]:
+def _odd(coeff: Sequence[float]) -> list[list[float]]:
     """As :func:`_even` for an odd series q·Σ a_k q^{2k} (derivative even, second odd)."""
     a = list(coeff)
-    d1 = [(2 * k + 1) * a[k] for k in range(len(a))]
-    d2 = [(2 * k + 3) * (2 * k + 2) * a[k + 1] for k in range(len(a) - 1)]
-    return tuple(a), tuple(d1), tuple(d2)
+    d1 = [(2 * k + 1) * a[k] for k in range(_TERMS)]
+    d2 = [(2 * k + 3) * (2 * k + 2) * a[k + 1] for k in range(_TERMS)]
+    return [a[:_TERMS], d1, d2]
 
 
 def _alt(shift: int) -> list[float]:
@@ -100,29 +100,45 @@ def _alt(shift: int) -> list[float]:
     return [(-1) ** k / math.factorial(2 * k + shift) for k in range(_TERMS + 1)]
 
 
-# t_x = sin q/q, t_y = (1 − cos q)/q, c_x = (1 − cos q)/q², c_y = (q − sin q)/q².
+# t_x = sin q/q, t_y = (1 − cos q)/q, c_x = (1 − cos q)/q², c_y = (q − sin q)/q². Per power of
+# q², the coefficients of the twelve values arc_functions returns (t, t', t'', c, c', c'', each
+# x then y), highest power first for Horner's rule. t_y, t'_x, t''_y, c_y, c'_x and c''_y are odd:
+# q times a series in q².
 _TX, _TY, _CX, _CY = _even(_alt(1)), _odd(_alt(2)), _even(_alt(2)), _odd(_alt(3))
-
-
-def _poly(c: tuple[float, ...], x: float) -> float:
-    out = 0.0
-    for a in reversed(c):
-        out = out * x + a
-    return out
+_ORDER = (
+    (_TX, 0),
+    (_TY, 0),
+    (_TX, 1),
+    (_TY, 1),
+    (_TX, 2),
+    (_TY, 2),
+    (_CX, 0),
+    (_CY, 0),
+    (_CX, 1),
+    (_CY, 1),
+    (_CX, 2),
+    (_CY, 2),
+)
+_SERIES = tuple(tuple(f[d][k] for f, d in _ORDER) for k in reversed(range(_TERMS)))
 
 
 def arc_functions(q: float) -> tuple[Vec2, Vec2, Vec2, Vec2, Vec2, Vec2]:
     """:math:`t, t', t'', c, c', c''` at ``q`` (rad), each an (x, y) pair (dimensionless)."""
     if abs(q) < SERIES_SWITCH_RAD:
         x = q * q
-        tx, ty, cx, cy = _TX, _TY, _CX, _CY
+        v0 = v1 = v2 = v3 = v4 = v5 = v6 = v7 = v8 = v9 = v10 = v11 = 0.0
+        for a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11 in _SERIES:  # Horner in q²
+            v0, v1, v2, v3 = v0 * x + a0, v1 * x + a1, v2 * x + a2, v3 * x + a3
+            v4, v5, v6, v7 = v4 * x + a4, v5 * x + a5, v6 * x + a6, v7 * x + a7
+            v8, v9, v10, v11 = v8 * x + a8, v9 * x + a9, v10 * x + a10, v11 * x + a11
+        # the odd ones carry a factor q (_ODD)
         return (
-            (_poly(tx[0], x), q * _poly(ty[0], x)),
-            (q * _poly(tx[1], x), _poly(ty[1], x)),
-            (_poly(tx[2], x), q * _poly(ty[2], x)),
-            (_poly(cx[0], x), q * _poly(cy[0], x)),
-            (q * _poly(cx[1], x), _poly(cy[1], x)),
-            (_poly(cx[2], x), q * _poly(cy[2], x)),
+            (v0, q * v1),
+            (q * v2, v3),
+            (v4, q * v5),
+            (v6, q * v7),
+            (q * v8, v9),
+            (v10, q * v11),
         )
     c, s = math.cos(q), math.sin(q)
     q2, q3 = q * q, q * q * q
@@ -135,10 +151,6 @@ def arc_functions(q: float) -> tuple[Vec2, Vec2, Vec2, Vec2, Vec2, Vec2]:
         ((q * s + 2 * c - 2) / q3, -(q * c + q - 2 * s) / q3),
         ((q2 * c - 4 * q * s - 6 * c + 6) / q4, (q2 * s + 4 * q * c + 2 * q - 6 * s) / q4),
     )
-
-
-def _rot(cphi: float, sphi: float, v: Vec2) -> Vec2:
-    return (cphi * v[0] - sphi * v[1], sphi * v[0] + cphi * v[1])
 
 
 def gravity_in_base(mounting: str, tilt_rad: float = 0.0, g: float = STANDARD_GRAVITY) -> Vec2:
@@ -229,55 +241,53 @@ class Chain:
         if not self.coupled:
             return Jacobians(f, fp, (), ())
         n, lengths = self.n, self.lengths_m
-        # Per segment: base angle and rate, rotation, arc functions; ring positions/velocities.
-        tp_w: list[Vec2] = []  # L_j R(φ_{j-1}) t'(q_j)
-        tpd_w: list[Vec2] = []  # d/dt of the above
-        ring: list[Vec2] = [(0.0, 0.0)]
-        ring_v: list[Vec2] = [(0.0, 0.0)]
-        com: list[Vec2] = []
-        com_v: list[Vec2] = []
-        jj: list[list[Vec2]] = []
-        jd: list[list[Vec2]] = []
+        # Per segment l, for the segments beyond it: w_l = L_l R(φ_{l-1}) t'(q_l), its rate, and
+        # the ring P_l at its end with the ring's velocity (flat floats: this runs every step).
+        wx, wy, wdx, wdy = [0.0] * n, [0.0] * n, [0.0] * n, [0.0] * n
+        px, py, vx, vy = [0.0] * (n + 1), [0.0] * (n + 1), [0.0] * (n + 1), [0.0] * (n + 1)
+        jj: list[tuple[Vec2, ...]] = []
+        jd: list[tuple[Vec2, ...]] = []
         phi = phid = 0.0
+        cos, sin = math.cos, math.sin
         for i in range(n):
             L, qi, qdi = lengths[i], q[i], qd[i]
-            t, tp, tpp, c, cp, cpp = arc_functions(qi)
-            co, si = math.cos(phi), math.sin(phi)
-            px, py = ring[i]
-            vx, vy = ring_v[i]
-            rc, rcp, rcpp = _rot(co, si, c), _rot(co, si, cp), _rot(co, si, cpp)
-            rt, rtp, rtpp = _rot(co, si, t), _rot(co, si, tp), _rot(co, si, tpp)
-            pc = (px + L * rc[0], py + L * rc[1])
-            # Velocity of the centre: the base moves, the frame turns at φ̇, the arc reshapes.
-            vc = (vx + L * (-phid * rc[1] + rcp[0] * qdi), vy + L * (phid * rc[0] + rcp[1] * qdi))
-            # Scaled Jacobian of p_i and its rate, columns l < i then l = i.
+            (tx, ty), (tpx, tpy), (tppx, tppy), (cx, cy), (cpx, cpy), (cppx, cppy) = arc_functions(
+                qi
+            )
+            co, si = cos(phi), sin(phi)
+            # Rotated into the base frame: R c, R c', R c'', R t, R t', R t''.
+            rcx, rcy = co * cx - si * cy, si * cx + co * cy
+            rcpx, rcpy = co * cpx - si * cpy, si * cpx + co * cpy
+            rcppx, rcppy = co * cppx - si * cppy, si * cppx + co * cppy
+            rtx, rty = co * tx - si * ty, si * tx + co * ty
+            rtpx, rtpy = co * tpx - si * tpy, si * tpx + co * tpy
+            rtppx, rtppy = co * tppx - si * tppy, si * tppx + co * tppy
+            bx, by, bvx, bvy = px[i], py[i], vx[i], vy[i]
+            # The centre and its velocity: the base moves, the frame turns at φ̇, the arc reshapes.
+            pcx, pcy = bx + L * rcx, by + L * rcy
+            vcx = bvx + L * (-phid * rcy + rcpx * qdi)
+            vcy = bvy + L * (phid * rcx + rcpy * qdi)
+            inv = 1.0 / L
             row: list[Vec2] = []
             row_d: list[Vec2] = []
-            for l in range(i):
-                wx, wy = tp_w[l]
-                wdx, wdy = tpd_w[l]
-                rx, ry = pc[0] - ring[l + 1][0], pc[1] - ring[l + 1][1]
-                rvx, rvy = vc[0] - ring_v[l + 1][0], vc[1] - ring_v[l + 1][1]
-                row.append(((wx - ry) / L, (wy + rx) / L))
-                row_d.append(((wdx - rvy) / L, (wdy + rvx) / L))
-            row.append(rcp)
-            row_d.append((-phid * rcp[1] + rcpp[0] * qdi, phid * rcp[0] + rcpp[1] * qdi))
-            jj.append(row)
-            jd.append(row_d)
-            com.append(pc)
-            com_v.append(vc)
-            # This segment's t' term for the segments beyond it.
-            tp_w.append((L * rtp[0], L * rtp[1]))
-            tpd_w.append(
-                (L * (-phid * rtp[1] + rtpp[0] * qdi), L * (phid * rtp[0] + rtpp[1] * qdi))
-            )
-            ring.append((px + L * rt[0], py + L * rt[1]))
-            ring_v.append(
-                (vx + L * (-phid * rt[1] + rtp[0] * qdi), vy + L * (phid * rt[0] + rtp[1] * qdi))
-            )
+            for col in range(i):  # Ĵ_il = (w_l + S(p_i − P_l))/L_i and its rate
+                rx, ry = pcx - px[col + 1], pcy - py[col + 1]
+                rvx, rvy = vcx - vx[col + 1], vcy - vy[col + 1]
+                row.append(((wx[col] - ry) * inv, (wy[col] + rx) * inv))
+                row_d.append(((wdx[col] - rvy) * inv, (wdy[col] + rvx) * inv))
+            row.append((rcpx, rcpy))
+            row_d.append((-phid * rcpy + rcppx * qdi, phid * rcpx + rcppy * qdi))
+            jj.append(tuple(row))
+            jd.append(tuple(row_d))
+            wx[i], wy[i] = L * rtpx, L * rtpy
+            wdx[i] = L * (-phid * rtpy + rtppx * qdi)
+            wdy[i] = L * (phid * rtpx + rtppy * qdi)
+            px[i + 1], py[i + 1] = bx + L * rtx, by + L * rty
+            vx[i + 1] = bvx + L * (-phid * rty + rtpx * qdi)
+            vy[i + 1] = bvy + L * (phid * rtx + rtpy * qdi)
             phi += qi
             phid += qdi
-        return Jacobians(f, fp, tuple(tuple(r) for r in jj), tuple(tuple(r) for r in jd))
+        return Jacobians(f, fp, tuple(jj), tuple(jd))
 
     # -- dynamics ----------------------------------------------------------------------------
     def mass_matrix(self, m_l2: Sequence[float], jac: Jacobians) -> list[list[float]]:
@@ -286,15 +296,17 @@ class Chain:
         out = [[0.0] * n for _ in range(n)]
         for i in range(n):
             out[i][i] = m_l2[i] * jac.f[i]
-        for i, row in enumerate(jac.j):  # mass i couples every pair (k, l) with k, l ≤ i
+        for i, row in enumerate(jac.j):  # mass i couples every pair (k, col) with k, col ≤ i
             for k in range(i + 1):
-                for l in range(i + 1):
-                    if k == i and l == i:
+                for col in range(i + 1):
+                    if k == i and col == i:
                         continue
-                    out[k][l] += m_l2[i] * (row[k][0] * row[l][0] + row[k][1] * row[l][1])
+                    out[k][col] += m_l2[i] * (row[k][0] * row[col][0] + row[k][1] * row[col][1])
         return out
 
-    def coriolis(self, m_l2: Sequence[float], jac: Jacobians, qd: Sequence[float]) -> list[list[float]]:
+    def coriolis(
+        self, m_l2: Sequence[float], jac: Jacobians, qd: Sequence[float]
+    ) -> list[list[float]]:
         """:math:`C(q, \\dot q)` (Nms/rad), the Christoffel factorisation."""
         n = self.n
         out = [[0.0] * n for _ in range(n)]
@@ -302,10 +314,10 @@ class Chain:
             out[i][i] = 0.5 * m_l2[i] * jac.fp[i] * qd[i]
         for i, (row, row_d) in enumerate(zip(jac.j, jac.jd, strict=True)):
             for k in range(i + 1):
-                for l in range(i + 1):
-                    if k == i and l == i:
+                for col in range(i + 1):
+                    if k == i and col == i:
                         continue
-                    out[k][l] += m_l2[i] * (row[k][0] * row_d[l][0] + row[k][1] * row_d[l][1])
+                    out[k][col] += m_l2[i] * (row[k][0] * row_d[col][0] + row[k][1] * row_d[col][1])
         return out
 
     def gravity_torque(self, m_l2: Sequence[float], jac: Jacobians) -> list[float]:
@@ -322,25 +334,31 @@ class Chain:
         return out
 
     def mass_regressor(
-        self, jac: Jacobians, qd: Sequence[float], qd_r: Sequence[float], qdd_r: Sequence[float]
+        self,
+        q: Sequence[float],
+        qd: Sequence[float],
+        qd_r: Sequence[float],
+        qdd_r: Sequence[float],
     ) -> list[list[float]]:
-        """The columns of :math:`Y` that multiply :math:`m_iL_i^2`: ``w[k][i]`` (row k, mass
-        i), so that :math:`\\sum_i w_{ki}\\,m_iL_i^2 = (M\\ddot q_r + C\\dot q_r + G)_k`."""
+        r"""The columns of :math:`Y` that multiply :math:`m_iL_i^2`: ``w[k][i]`` (row k, mass
+        i), so that :math:`\sum_i w_{ki}\,m_iL_i^2 = (M\ddot q_r + C\dot q_r + G)_k`."""
         n = self.n
+        if not self.coupled:  # one segment on a table: f(q)q̈_r + ½f′(q)q̇q̇_r
+            x = q[0]
+            return [
+                [inertia_shape(x) * qdd_r[0] + 0.5 * inertia_shape_derivative(x) * qd[0] * qd_r[0]]
+            ]
+        jac = self.jacobians(q, qd)
         w = [[0.0] * n for _ in range(n)]
         for i in range(n):
             w[i][i] = jac.f[i] * qdd_r[i] + 0.5 * jac.fp[i] * qd[i] * qd_r[i]
-        if not jac.j:
-            return w
         gx, gy = self.gravity
         for i, (row, row_d) in enumerate(zip(jac.j, jac.jd, strict=True)):
-            gi = (gx / self.lengths_m[i], gy / self.lengths_m[i])
-            ax = ay = 0.0  # â_i without its self part, minus g/L_i
-            for l in range(i):
-                ax += row[l][0] * qdd_r[l] + row_d[l][0] * qd_r[l]
-                ay += row[l][1] * qdd_r[l] + row_d[l][1] * qd_r[l]
-            ax -= gi[0]
-            ay -= gi[1]
+            L = self.lengths_m[i]
+            ax, ay = -gx / L, -gy / L  # â_i without its self part, minus g/L_i
+            for col in range(i):
+                ax += row[col][0] * qdd_r[col] + row_d[col][0] * qd_r[col]
+                ay += row[col][1] * qdd_r[col] + row_d[col][1] * qd_r[col]
             own = row[i]
             w[i][i] += own[0] * ax + own[1] * ay
             # Rows k < i see the whole â_i, its self part included.
@@ -351,9 +369,12 @@ class Chain:
         return w
 
     def energy(
-        self, m_l2: Sequence[float], stiffness: Sequence[float], q: Sequence[float],
+        self,
+        m_l2: Sequence[float],
+        stiffness: Sequence[float],
+        q: Sequence[float],
         qd: Sequence[float],
-    ) -> float:  # fmt: skip
+    ) -> float:
         """Kinetic + elastic + gravitational energy (J), zero gravitational energy at the
         base."""
         jac = self.jacobians(q, qd)

@@ -188,8 +188,9 @@ class SkinBoardConfig:
     def __post_init__(self) -> None:
         if self.rate_hz <= 0:
             raise ValueError("rate_hz must be > 0")
-        if any(not c or c[0] not in "AB" or not (c[1:] == "" or c[1:].isdigit())
-               for c in self.channels):  # fmt: skip
+        if any(
+            not c or c[0] not in "AB" or not (c[1:] == "" or c[1:].isdigit()) for c in self.channels
+        ):
             raise ValueError("channels name skins 'A' or 'B' (A1, B1, … with n segments)")
 
 
@@ -279,8 +280,9 @@ class TwinConfig:
         if self.mounting not in ("table", "hanging", "tilt"):
             raise ValueError("mounting must be 'table', 'hanging' or 'tilt'")
         if self.segments > 1 and tuple(self.skin_board.channels) == ("A", "B"):
-            object.__setattr__(self, "skin_board", dataclasses.replace(
-                self.skin_board, channels=self.compartments))  # fmt: skip
+            object.__setattr__(
+                self, "skin_board", dataclasses.replace(self.skin_board, channels=self.compartments)
+            )
 
     @property
     def compartments(self) -> tuple[str, ...]:

@@ -21,10 +21,9 @@ mid-exposure) and the network delay to the host.
 from __future__ import annotations
 
 import math
-
-from skinlearn.frames import MocapFrame, Quat, RigidBody, Vec3
 from collections.abc import Sequence
 
+from skinlearn.frames import MocapFrame, Quat, RigidBody, Vec3
 from skinlearn.kinematics import (
     quat_conj,
     quat_from_axis_angle,
@@ -137,7 +136,6 @@ class SimMocap:
         The frame's ``timestamp_s`` is the mocap system's own clock, which started
         ``clock_offset_s`` before the twin.
         """
-        cfg = self.cfg
         bodies = []
         poses = self.true_poses(q_rad)
         for tracker, (p, q), body_id, name in zip(

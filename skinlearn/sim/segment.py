@@ -68,4 +68,3 @@ def inertia_shape_derivative_closed(q: float) -> float:
     """The closed form of :math:`f'(q)` at any :math:`q \\ne 0`."""
     c, s = math.cos(q), math.sin(q)
     return 2 * (-(q**3) * s - 8 * q * q * c - 4 * q * q + 24 * q * s + 24 * c - 24) / q**7
-

@@ -166,8 +166,17 @@ class Twin:
     def state(self) -> TwinState:
         pressure = tuple(x for p in self.pneumatics_seg for x in p.pressure_kpa)
         duty = tuple(x for p in self.pneumatics_seg for x in p.duty)
-        return TwinState(self.t_ns, self.q_seg[0], self.qd_seg[0], pressure, self.torque_seg[0],
-                         duty, tuple(self.q_seg), tuple(self.qd_seg), tuple(self.torque_seg))  # fmt: skip
+        return TwinState(
+            self.t_ns,
+            self.q_seg[0],
+            self.qd_seg[0],
+            pressure,
+            self.torque_seg[0],
+            duty,
+            tuple(self.q_seg),
+            tuple(self.qd_seg),
+            tuple(self.torque_seg),
+        )
 
     @property
     def normal_in_base(self) -> tuple[float, float, float]:
@@ -193,12 +202,17 @@ class Twin:
             q_now = self.q_seg
             while next_skin <= t_now:
                 w = next_skin - t_prev
-                self._emit_skin(next_skin, [x + (y - x) * w / dt_ns for x, y in zip(q_prev, q_now)])
+                self._emit_skin(
+                    next_skin, [x + (y - x) * w / dt_ns for x, y in zip(q_prev, q_now, strict=True)]
+                )
                 self._skin_k += 1
                 next_skin = self._skin_epoch_ns + round(self._skin_k * self._skin_period_ns)
             while next_mocap <= t_now:
                 w = next_mocap - t_prev
-                self._emit_mocap(next_mocap, [x + (y - x) * w / dt_ns for x, y in zip(q_prev, q_now)])
+                self._emit_mocap(
+                    next_mocap,
+                    [x + (y - x) * w / dt_ns for x, y in zip(q_prev, q_now, strict=True)],
+                )
                 self._mocap_k += 1
                 next_mocap = round(self._mocap_k * self._mocap_period_ns)
 
