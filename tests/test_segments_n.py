@@ -137,11 +137,13 @@ def test_per_segment_expressions_and_csv(tmp_path: Path) -> None:
 # -- closing the loop ------------------------------------------------------------------------
 def test_two_segments_hanging_track_on_mocap_with_bounded_theta() -> None:
     """n = 2 hanging, uni-high on both segments (phase-shifted), mocap as the estimate:
-    both segments track below the paper's single-segment 4.09° within 20 s (Θ̂ from the
+    both segments track well below the paper's single-segment 4.09° within 20 s (Θ̂ from the
     nominal mass, K̂ and D̂ from the paper's start) and Θ̂ stays in its box."""
     twin_cfg = TwinConfig(segments=2, mounting="hanging", seed=3)
     cfg = ControllerConfig(warmup=False).with_geometry((0.124, 0.124), "hanging")
     assert cfg.theta0[0] == NOMINAL_THETA[0] and cfg.theta_max[0] == 10 * NOMINAL_THETA[0]
+    assert cfg.gamma[0] == pytest.approx(1.2 * NOMINAL_THETA[0] / NOMINAL_THETA[1])
+    assert ControllerConfig().with_geometry((0.124,), "table") == ControllerConfig()
     r = run_trajectory(
         SimRig(twin_cfg),
         MocapFeedback(2),
@@ -154,8 +156,9 @@ def test_two_segments_hanging_track_on_mocap_with_bounded_theta() -> None:
     assert r.session.ended == "completed"
     assert len(r.segments) == 2 and len(r.theta_final) == 6
     for seg in r.segments:
-        assert 0.1 < seg.rmse_tracking_truth_deg < 4.09  # the paper's uni-high, one segment
+        assert 0.1 < seg.rmse_tracking_truth_deg < 2.5  # the paper's uni-high: 4.09°
         assert seg.rmse_estimation_truth_deg < 1.5  # mocap's latency and hold
+    assert r.saturated_fraction < 0.01
     lo, hi = cfg.theta_min * 2, cfg.theta_max * 2
     assert all(a <= x <= b for a, x, b in zip(lo, r.theta_min, hi, strict=True))
     assert all(a <= x <= b for a, x, b in zip(lo, r.theta_max, hi, strict=True))

@@ -198,11 +198,19 @@ class ControllerConfig:
         """This configuration for a robot of these segments and this mounting.
 
         With gravity in the model (not on a table) the mass term drives the gravity
-        feedforward: the paper's Θ̂(0) m·L² = 0.6 (~350× the nominal) asks tens of Nm of
-        every segment, saturates every compartment and — with ``freeze_when_saturated`` —
-        freezes the adaptation for good (measured on the twin: 35–42° RMSE, 100 % saturated,
-        hanging). So there Θ̂(0)'s m·L² starts at the nominal and its bound is 10× the
-        nominal; on a table nothing changes (the mass barely matters there)."""
+        feedforward, and two things of the paper's table settings no longer fit:
+
+        - Θ̂(0)'s m·L² = 0.6 (~350× the nominal) asks tens of Nm of every segment, saturates
+          every compartment and — with ``freeze_when_saturated`` — freezes the adaptation for
+          good (twin, n = 2 hanging, uni-high: 35° and 42° RMSE, 100 % saturated). Here m·L²
+          starts at the nominal and is bounded at 10× it.
+        - The gravity column of Y is ~(g/L)/12 ≈ 7 per rad against 1 for K, while m·L² is
+          ~600× smaller than K: with the same Γ the mass estimate moves thousands of times
+          faster than K̂ relative to its size and swings between its bounds (twin, 40 s:
+          segment 1 at 3.6° RMSE, 13 % saturated). Its gain is scaled by the nominal m·L²/K
+          (Γ_m = 1.2 × 0.0017 ≈ 0.002): 0.84° and 1.70°, never saturated.
+
+        On a table nothing changes (the mass barely matters there)."""
         out = dataclasses.replace(
             self,
             lengths_m=tuple(lengths_m),
@@ -211,11 +219,12 @@ class ControllerConfig:
         )
         if mounting == "table":
             return out
-        m_nom = NOMINAL_THETA[0]
+        m_nom, k_nom = NOMINAL_THETA[0], NOMINAL_THETA[1]
         return dataclasses.replace(
             out,
             theta0=(min(out.theta0[0], m_nom), *out.theta0[1:]),
             theta_max=(min(out.theta_max[0], 10 * m_nom), *out.theta_max[1:]),
+            gamma=(out.gamma[0] * m_nom / k_nom, *out.gamma[1:]),
         )
 
     def chain(self) -> Chain:
