@@ -34,7 +34,7 @@ test: lint js-deps
 	$(BIN)/pytest -n 2 $(PYTEST_ARGS)
 
 demo: install
-	$(BIN)/skinlearn demo --out data/demo $(if $(QUICK),--quick,)
+	$(BIN)/skinlearn demo --out data/demo $(if $(QUICK),--quick,) $(if $(SEGMENTS),--segments $(SEGMENTS),)
 
 # Paper-scale acceptance checks (minutes): training figures of issue 6 and the like.
 acceptance: install js-deps

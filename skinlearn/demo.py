@@ -3,7 +3,11 @@
 record the uni set (8 × 150 s at 85 Hz) and the bi set (7 sessions, 30 min at 60 Hz) plus a
 test session of each → build both datasets → train with β selection over hidden sizes →
 calibrate-pwm → deploy → run the paper's four trajectories → ``report.md`` with the figures.
-Every number in the report is read from what this run produced. ``quick`` shrinks every step
+With ``segments = 2`` it adds a two-segment section: the controller on a 2-segment twin, on a
+table and hanging, each of the paper's presets on both segments (phase-shifted) and the
+s-bend, its loop closed on motion capture (a skin estimator for n segments needs the
+multi-target datasets of issue 14). Every number in the report is read from what this run
+produced. ``quick`` shrinks every step
 (fewer, shorter sessions; one hidden size; short runs) for a smoke test of about a minute.
 """
 
@@ -21,7 +25,9 @@ from skinlearn.calibrate.experiment import CalibrationConfig
 from skinlearn.calibrate.report import plot as plot_calibration
 from skinlearn.calibrate.run import calibrate
 from skinlearn.control.bundle import load_bundle
-from skinlearn.control.runner import run_trajectory
+from skinlearn.control.config import ControllerConfig
+from skinlearn.control.estimator import MocapFeedback
+from skinlearn.control.runner import RunResult, run_trajectory
 from skinlearn.control.trajectory import parse_trajectory
 from skinlearn.data.build import BuildSettings, build_dataset
 from skinlearn.data.info import plot_session
@@ -96,14 +102,51 @@ def _labelled(progress: Callable[[str, Status], None], kind: str) -> Callable[[i
     return lambda h, status: progress(f"{kind} H={h}", status)
 
 
+SEGMENT_RUNS = ("uni-low", "uni-high", "bi-low", "bi-high", "s-bend")
+MOUNTINGS = ("table", "hanging")
+
+
+def run_segments(
+    out: Path, calibration: Any, run_s: float, say: Callable[[str], None] = print
+) -> dict[tuple[str, str], RunResult]:
+    """The two-segment section: every trajectory of ``SEGMENT_RUNS`` on a 2-segment twin at
+    every mounting of ``MOUNTINGS``, motion capture as the estimate, ``run_s`` of tracking
+    (no warm-up: the skins play no part), the single-segment calibration on each segment."""
+    runs = {}
+    for mounting in MOUNTINGS:
+        twin_cfg = TwinConfig(seed=700, segments=2, mounting=mounting)  # type: ignore[arg-type]
+        cfg = ControllerConfig(warmup=False).with_geometry(
+            (twin_cfg.segment.length_m,) * 2, mounting
+        )
+        for name in SEGMENT_RUNS:
+            say(f"run 2 segments, {mounting}, {name}")
+            stem = f"n2-{mounting}-{name}"
+            runs[mounting, name] = run_trajectory(
+                SimRig(twin_cfg),
+                MocapFeedback(2),
+                calibration,
+                parse_trajectory(name, 2),
+                cfg,
+                duration_s=run_s,
+                rate_hz=85.0,
+                out=out / "runs" / f"{stem}.mcap",
+                figures=out / "runs" / stem,
+            )
+    return runs
+
+
 def run_demo(
     out: str | Path,
     quick: bool = False,
     say: Callable[[str], None] = print,
     progress: Callable[[str, Status], None] | None = None,
+    segments: int = 1,
 ) -> Path:
     """Run the pipeline into ``out`` and return the report's path. ``say`` hears each step;
-    ``progress(label, status)`` follows the training of each model ("uni H=30", …)."""
+    ``progress(label, status)`` follows the training of each model ("uni H=30", …);
+    ``segments = 2`` adds the two-segment section."""
+    if segments not in (1, 2):
+        raise ValueError(f"segments must be 1 or 2, got {segments}")
     out = Path(out)
     plan = DemoPlan.quick() if quick else DemoPlan.full()
     t0 = time.monotonic()
@@ -181,8 +224,48 @@ def run_demo(
             )
             runs[name] = res
         walls[f"deploy + run {kind}"] = time.monotonic() - t
+    seg_runs: dict[tuple[str, str], RunResult] = {}
+    if segments == 2:
+        t = time.monotonic()
+        seg_runs = run_segments(out, cal_report.calibration, plan.run_s, say)
+        walls["2 segments"] = time.monotonic() - t
     walls["total"] = time.monotonic() - t0
-    return write_report(out, plan, quick, data, cal_report, runs, walls)
+    return write_report(out, plan, quick, data, cal_report, runs, walls, seg_runs)
+
+
+def segments_section(seg_runs: dict[tuple[str, str], RunResult], run_s: float) -> list[str]:
+    """The report's two-segment section: per segment tracking RMSE against motion capture
+    beside the paper's single-segment figure, saturation, Θ̂'s range."""
+    lines = [
+        "",
+        "## Two segments (closed on motion capture)",
+        "",
+        f"A 2-segment twin (each segment the one above), {run_s:g} s per run at 85 Hz, each "
+        "preset on both segments (segment 2 a quarter period later) and the s-bend; the loop "
+        "is closed on the ring bodies' motion capture (no skin estimator yet for n segments), "
+        "so only tracking is compared with the paper's single-segment figures. Hanging, the "
+        "model carries gravity; Θ̂ starts from the nominal mass (docs/control.md).",
+        "",
+        "| mounting | trajectory | paper (1 segment) | segment 1 | segment 2 | saturated "
+        "| Θ̂ m·L² range (seg 1, seg 2) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for (mounting, name), r in seg_runs.items():
+        paper = PAPER["runs"].get(name)
+        s1, s2 = r.segments
+        lines.append(
+            f"| {mounting} | {name} | {f'{paper[0]}°' if paper else '—'} | "
+            f"{_f(s1.rmse_tracking_mocap_deg)}° | {_f(s2.rmse_tracking_mocap_deg)}° | "
+            f"{100 * r.saturated_fraction:.1f} % | "
+            f"{r.theta_min[0]:.2g}…{r.theta_max[0]:.2g}, {r.theta_min[3]:.2g}…"
+            f"{r.theta_max[3]:.2g} |"
+        )
+    lines += [""] + [
+        f"![{m} {n}](runs/n2-{m}-{n}-seg1-tracking.png) "
+        f"![{m} {n}](runs/n2-{m}-{n}-seg2-tracking.png)"
+        for m, n in seg_runs
+    ]
+    return lines
 
 
 def _f(x: float, digits: int = 2) -> str:
@@ -197,6 +280,7 @@ def write_report(
     cal_report: Any,
     runs: dict[str, Any],
     walls: dict[str, float],
+    seg_runs: dict[tuple[str, str], RunResult] | None = None,
 ) -> Path:
     lines = ["# skinlearn on the digital twin: the paper's results beside ours", ""]
     lines += [
@@ -295,8 +379,10 @@ def write_report(
         + [f"![{n}](runs/{n}-tracking.png) ![{n} error](runs/{n}-error.png)" for n in runs]
         + ["", "Adapted parameters Θ̂ = [m·L², K, D] over each run:", ""]
         + [f"![{n} parameters](runs/{n}-params.png)" for n in runs]
-        + ["", "## Wall time", "", "| step | s |", "|---|---|"]
     )
+    if seg_runs:
+        lines += segments_section(seg_runs, plan.run_s)
+    lines += ["", "## Wall time", "", "| step | s |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in walls.items()]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
@@ -310,6 +396,10 @@ def write_report(
                         "estimation_deg": r.rmse_estimation_mocap_deg,
                     }
                     for n, r in runs.items()
+                },
+                "segments": {
+                    f"{m}/{n}": [s.rmse_tracking_mocap_deg for s in r.segments]
+                    for (m, n), r in (seg_runs or {}).items()
                 },
             },
             indent=2,

@@ -223,3 +223,22 @@ def test_sim_control_cli(tmp_path: Path) -> None:
         tmp_path / "x.mcap",
     )
     assert bad.returncode == 2 and "one per segment (2); got 3" in bad.stderr  # a usage error
+
+
+@pytest.mark.slow
+def test_demo_two_segment_section(tmp_path: Path) -> None:
+    """The demo's two-segment section: every mounting × trajectory run, its row in the report
+    with both segments' figures, and each segment's tracking PNG on disk."""
+    from skinlearn.demo import MOUNTINGS, SEGMENT_RUNS, run_segments, segments_section
+
+    runs = run_segments(tmp_path, twin_calibration(), 4.0, say=lambda m: None)
+    assert set(runs) == {(m, n) for m in MOUNTINGS for n in SEGMENT_RUNS}
+    text = "\n".join(segments_section(runs, 4.0))
+    for (mounting, name), r in runs.items():
+        s1, s2 = r.segments
+        row = f"| {mounting} | {name} |"
+        assert row in text and f"{s1.rmse_tracking_mocap_deg:.2f}°" in text
+        assert math.isfinite(s2.rmse_tracking_mocap_deg)
+        for seg in (1, 2):
+            png = tmp_path / "runs" / f"n2-{mounting}-{name}-seg{seg}-tracking.png"
+            assert png.read_bytes()[:4] == b"\x89PNG"

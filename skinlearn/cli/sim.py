@@ -135,6 +135,15 @@ def demo_cmd(
     quick: Annotated[
         bool, typer.Option(help="A small smoke run of the same chain (about a minute).")
     ] = False,
+    segments: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            max=2,
+            help="2 adds the two-segment section (a 2-segment twin on a table and hanging; "
+            "about 10 more minutes, 2 with --quick).",
+        ),
+    ] = 1,
 ) -> None:
     """The whole pipeline on the twin (record → dataset → train → calibrate → deploy → run)
     and a report with the paper's numbers beside ours."""
@@ -144,7 +153,11 @@ def demo_cmd(
     t0 = time.perf_counter()
     with training_progress() as show:
         report = run_demo(
-            out, quick=quick, say=lambda m: console.print(f"[bold]›[/] {escape(m)}"), progress=show
+            out,
+            quick=quick,
+            say=lambda m: console.print(f"[bold]›[/] {escape(m)}"),
+            progress=show,
+            segments=segments,
         )
     console.print(escape(f"wrote {report} ({(time.perf_counter() - t0) / 60:.1f} min)"))
 
