@@ -11,7 +11,10 @@ In one run:
    everything in the tick except the wait: estimator, filter, law, safety, torque map,
    command, bookkeeping and queuing the log (MCAP written by the log's thread): back to back,
    and paced in real time at 85 Hz
-   (with the pre-warm; thread CPU time beside the wall time shows what preemption adds);
+   (with the pre-warm; thread CPU time beside the wall time shows what preemption adds), and
+   the same with the live view on (``--live``: a ``LiveServer`` on 127.0.0.1 with one client,
+   npm ``@foxglove/ws-protocol`` from ``tests/js``, subscribed to every channel), with the
+   ratio of the two p99s (issue 17's goal: within 10 %);
 3. **85 Hz against ``skinlearn rig emulate``** — the hardware rig (serial boards on ptys,
    NatNet on 127.0.0.1) for ``--seconds``: ticks against planned, late ticks (> 2 ms after
    their deadline: missed deadlines), lateness p99, tick compute p99; plus two baselines of
@@ -36,6 +39,7 @@ import dataclasses
 import json
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -53,6 +57,7 @@ from skinlearn.control.estimator import OnnxEstimator, PerSegment
 from skinlearn.control.runner import ControlPolicy, run_trajectory, session_config
 from skinlearn.control.schema import CONTROL
 from skinlearn.control.trajectory import PRESETS, parse_trajectory, tabulate
+from skinlearn.record.live import LiveServer
 from skinlearn.record.session import Session, SessionConfig, SessionFault, run_session
 from skinlearn.rig.hardware import HardwareRig
 from skinlearn.rig.open import load_rig_config
@@ -62,6 +67,7 @@ from skinlearn.sim.config import TwinConfig
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from stand_ins import twin_calibration
 
+JS = Path(__file__).resolve().parents[1] / "tests" / "js"
 GAP_S = 1 / 85.0
 LATE_THRESHOLD_NS = round(SessionConfig.late_threshold_s * 1e9)
 
@@ -168,6 +174,7 @@ def tick_compute(
     rt_priority: int,
     spin_s: float,
     segments: int = 1,
+    live: bool = False,
 ) -> dict[str, float]:
     cfg = ControllerConfig(warmup=False, spin_s=spin_s).with_geometry((0.124,) * segments, "table")
     rig = SimRig(TwinConfig(segments=segments), realtime=realtime)
@@ -181,19 +188,28 @@ def tick_compute(
         timing["cpu"] = np.frombuffer(session.cpu, dtype=np.int64) * 1e-3
         return {}
 
+    server = LiveServer(port=0) if live else None
+    client = None
+    if server is not None:  # one viewer, subscribed to everything, reading all the while
+        client = subprocess.Popen(
+            ["node", str(JS / "live_client.mjs"), server.url, str(seconds + 30), "read"],
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        )  # fmt: skip
+        time.sleep(1.0)  # connected before tick 0
     if rt_priority > 0:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
     try:
-        st = run_session(
-            rig,
-            policy,
-            folder / f"tick-{realtime}-{segments}.mcap",
-            session_config(cfg, 85.0, rig.info.skin_rate_hz),
-            on_end=keep,
-        )
+        st = run_session(rig, policy, folder / f"tick-{realtime}-{segments}-{live}.mcap",
+                         session_config(cfg, 85.0, rig.info.skin_rate_hz), on_end=keep,
+                         live=server)  # fmt: skip
     finally:
         if rt_priority > 0:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        received = 0
+        if server is not None and client is not None:
+            out, _ = client.communicate(timeout=seconds + 60)  # it ends at the stop event
+            server.close()
+            received = sum(s["count"] for s in json.loads(out)["seen"].values())
     comp, cpu = timing["compute"], timing["cpu"]
     return {
         "ticks": float(st.ticks),
@@ -203,7 +219,18 @@ def tick_compute(
         "cpu_p50": pct(cpu, 50),
         "cpu_p99": pct(cpu, 99),
         "late": float(st.late_ticks),
+        "received": float(received),
     }
+
+
+def has_live_client() -> bool:
+    import importlib.util
+
+    return (
+        importlib.util.find_spec("foxglove") is not None
+        and shutil.which("node") is not None
+        and (JS / "node_modules" / "@foxglove" / "ws-protocol").exists()
+    )
 
 
 def late_ticks(mcap: Path, period_ns: int) -> tuple[np.ndarray, int]:
@@ -265,32 +292,35 @@ def main() -> None:
             cal, rate, controller = twin_calibration(), 85.0, ControllerConfig()
 
         print("\n2. control-tick compute (everything but the wait), µs")
-        print(
-            f"{'mode':30s} {'ticks':>6s} {'p50':>7s} {'p99':>7s} {'max':>8s} "
-            f"{'cpu p50':>8s} {'cpu p99':>8s}"
-        )
+        print(f"{'mode':30s} {'ticks':>6s} {'p50':>7s} {'p99':>7s} {'max':>8s} "
+              f"{'cpu p50':>8s} {'cpu p99':>8s}")  # fmt: skip
         # n = 3: three single-segment LSTMs side by side (PerSegment) and the 3-segment law
         # with its 3 × 9 regressor, beside n = 1 in the same run (goal p99 ≤ 0.5 ms at n = 3).
         three = PerSegment([OnnxEstimator(folder / "lstm2.onnx") for _ in range(3)])
-        modes = [
-            ("twin, back to back", False, 120.0, 1, est),
-            ("twin, real time 85 Hz", True, 20.0, 1, est),
-            ("n=3, back to back", False, 60.0, 3, three),
-            ("n=3, real time 85 Hz", True, 20.0, 3, three),
-        ]
-        p99: dict[int, list[float]] = {1: [], 3: []}
-        for label, realtime, secs, n_seg, e in [] if args.only_emulator else modes:
-            r = tick_compute(e, folder, secs, realtime, args.rt_priority, args.spin, n_seg)
-            p99[n_seg].append(r["p99"])
+        modes = [("twin, back to back", False, 120.0, 1, est, False),
+                 ("twin, real time 85 Hz", True, 20.0, 1, est, False)]  # fmt: skip
+        if has_live_client():
+            modes.append(("  the same, --live, 1 client", True, 20.0, 1, est, True))
+        else:
+            print("(no live run: needs foxglove-sdk, node and tests/js/node_modules)")
+        modes += [("n=3, back to back", False, 60.0, 3, three, False),
+                  ("n=3, real time 85 Hz", True, 20.0, 3, three, False)]  # fmt: skip
+        p99: dict[tuple[int, bool, bool], float] = {}  # (segments, real time, live) → p99
+        for label, realtime, secs, n_seg, e, live in [] if args.only_emulator else modes:
+            r = tick_compute(e, folder, secs, realtime, args.rt_priority, args.spin, n_seg, live)
+            p99[n_seg, realtime, live] = r["p99"]
+            got = f"  (the client got {r['received']:.0f} messages)" if live else ""
+            print(f"{label:30s} {r['ticks']:6.0f} {r['p50']:7.1f} {r['p99']:7.1f} "
+                  f"{r['max']:8.1f} {r['cpu_p50']:8.1f} {r['cpu_p99']:8.1f}{got}")  # fmt: skip
+        if (1, True, True) in p99:
+            ratio = p99[1, True, True] / p99[1, True, False]
+            print(f"tick p99 with --live / without: {ratio:.3f} (goal ≤ 1.10)")
+        if (3, True, False) in p99:
+            n3 = [p99[3, False, False], p99[3, True, False]]
+            back, real = n3[0] / p99[1, False, False], n3[1] / p99[1, True, False]
             print(
-                f"{label:30s} {r['ticks']:6.0f} {r['p50']:7.1f} {r['p99']:7.1f} "
-                f"{r['max']:8.1f} {r['cpu_p50']:8.1f} {r['cpu_p99']:8.1f}"
-            )
-        if p99[1] and p99[3]:
-            print(
-                f"n = 3 / n = 1 tick compute p99: back to back {p99[3][0] / p99[1][0]:.2f}×, "
-                f"real time {p99[3][1] / p99[1][1]:.2f}× (goal at n = 3: p99 ≤ 500 µs; "
-                f"{'met' if max(p99[3]) <= 500 else 'NOT met'} here)"
+                f"n = 3 / n = 1 tick compute p99: back to back {back:.2f}×, real time {real:.2f}× "
+                f"(goal at n = 3: p99 ≤ 500 µs; {'met' if max(n3) <= 500 else 'NOT met'} here)"
             )
 
         if args.skip_emulator:

@@ -16,6 +16,21 @@ from skinlearn.sim.config import TwinConfig
 from skinlearn.sim.twin import Twin
 
 
+def twin_truth(twin: Twin) -> dict[str, float | list[float]]:
+    """The twin's true state (what ``/twin/truth`` logs): segment 1's curvature, rate and
+    torque, every compartment's pressure, and every segment's (``curvatures_rad``, …)."""
+    st = twin.state
+    return {
+        "curvature_rad": st.q_rad,
+        "rate_rad_s": st.qd_rad_s,
+        "pressure_kpa": list(st.pressure_kpa),
+        "torque_nm": st.torque_nm,
+        "curvatures_rad": list(st.q_seg),
+        "rates_rad_s": list(st.qd_seg),
+        "torques_nm": list(st.torque_seg),
+    }
+
+
 class SimRig(Rig):
     """The digital twin as a rig. ``twin`` stays reachable for ground truth in sim-only tools.
 
@@ -78,16 +93,7 @@ class SimRig(Rig):
         return duty
 
     def ground_truth(self) -> dict[str, float | list[float]]:
-        st = self.twin.state
-        return {
-            "curvature_rad": st.q_rad,
-            "rate_rad_s": st.qd_rad_s,
-            "pressure_kpa": list(st.pressure_kpa),
-            "torque_nm": st.torque_nm,
-            "curvatures_rad": list(st.q_seg),
-            "rates_rad_s": list(st.qd_seg),
-            "torques_nm": list(st.torque_seg),
-        }
+        return twin_truth(self.twin)
 
     def read_skin(self) -> list[SkinFrame]:
         out, now, queue = [], self._now_ns, self.twin.skin_out

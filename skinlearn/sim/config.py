@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -120,6 +121,11 @@ class SkinConfig:
 
     Attributes (defaults and why):
         bend_sign: +1 for skin A, −1 for skin B.
+        chamber: the compartment whose inflation strains it; "" (default): A for
+            ``bend_sign`` > 0, else B — the chamber the skin lies over. ``skin_a`` and
+            ``skin_b`` lie on every segment and take A or B (their segment's chamber); an
+            extra skin names a compartment of the twin: A or B with one segment, A1, B1, A2, …
+            with n (which segment it sits on, too).
         offset_m: 0.010 — skin surface above the inextensible layer; ε = 0.08 at 1 rad.
         prestrain: 0.015 — strips are mounted slightly stretched.
         inflation_strain: 0.010 at full supply pressure.
@@ -136,6 +142,7 @@ class SkinConfig:
     """
 
     bend_sign: float = 1.0
+    chamber: str = ""
     offset_m: float = 0.010
     prestrain: float = 0.015
     inflation_strain: float = 0.010
@@ -160,6 +167,33 @@ class SkinConfig:
             raise ValueError("hysteresis_widths and hysteresis_weights need the same length")
         if self.relax_tau_s <= 0 or self.creep_tau_s <= 0:
             raise ValueError("relax_tau_s and creep_tau_s must be > 0")
+        if self.chamber and not re.fullmatch(r"[AB][1-9]?", self.chamber):
+            raise ValueError(
+                f"chamber must be A or B (A1, B1, … with n segments), got {self.chamber!r}"
+            )
+
+    @property
+    def over_chamber(self) -> str:
+        """The compartment whose pressure inflates this skin."""
+        return self.chamber or ("A" if self.bend_sign > 0 else "B")
+
+
+#: The skin board reads at most this many channels (the firmware's limit).
+MAX_SKINS = 8
+
+
+def compartment_names(segments: int) -> tuple[str, ...]:
+    """A, B for one segment; A1, B1, A2, B2, … for n (the compartments and the skins on
+    them)."""
+    if segments == 1:
+        return ("A", "B")
+    return tuple(f"{c}{i + 1}" for i in range(segments) for c in "AB")
+
+
+def skin_names(extra: int, segments: int = 1) -> tuple[str, ...]:
+    """The twin's skin names: each segment's two (:func:`compartment_names`), then C, D, …
+    for ``extra`` more."""
+    return compartment_names(segments) + tuple(chr(ord("C") + i) for i in range(extra))
 
 
 @dataclass(frozen=True)
@@ -174,7 +208,8 @@ class SkinBoardConfig:
         clock_ppm: 30 — the board's crystal error; device time runs fast by this much.
         device_clock_start_us: the board's µs clock at twin time 0; -1 draws it from the seed
             anywhere in the u32 range (so runs cross the 71.6-min wrap now and then).
-        channels: the skin each ADC channel reads.
+        channels: the skin each ADC channel reads (1–8 of the twin's skins: A, B, and C, D …
+            for ``TwinConfig.extra_skins``).
     """
 
     rate_hz: float = 250.0
@@ -188,10 +223,10 @@ class SkinBoardConfig:
     def __post_init__(self) -> None:
         if self.rate_hz <= 0:
             raise ValueError("rate_hz must be > 0")
-        if any(
-            not c or c[0] not in "AB" or not (c[1:] == "" or c[1:].isdigit()) for c in self.channels
+        if not 1 <= len(self.channels) <= MAX_SKINS or len(set(self.channels)) != len(
+            self.channels
         ):
-            raise ValueError("channels name skins 'A' or 'B' (A1, B1, … with n segments)")
+            raise ValueError(f"channels name 1 to {MAX_SKINS} different skins")
 
 
 @dataclass(frozen=True)
@@ -247,7 +282,6 @@ class TwinConfig:
 
     ``initial_cycles`` is how many full-scale strain cycles the skins have been through when
     the twin starts (0: a skin fresh from storage, showing its first-cycle effect).
-
     n segments (docs/twin.md, "n segments"):
         segments: 1 — how many segments in series, each a copy of ``segment`` with its own
             two compartments (``pneumatics``) and two skins (``skin_a``, ``skin_b``; their own
@@ -260,6 +294,11 @@ class TwinConfig:
             friction) or "tilt" (plane vertical, base tangent ``tilt_rad`` from straight down;
             π stands upright). The mocap world follows (Motive's y up).
         tilt_rad: 0.0.
+
+    ``extra_skins`` are skins C, D, … beside each segment's two (several over one chamber, or
+    cut from other batches: each with its own parameters and noise); each names in its
+    ``chamber`` the compartment it sits over (A or B with one segment; A1, B1, A2, … with n,
+    so also its segment). The skin board reads those its ``channels`` name.
     """
 
     seed: int = 0
@@ -274,6 +313,7 @@ class TwinConfig:
     skin_coupling: float = bounded(0.05, 0.0, 0.5)
     mounting: Literal["table", "hanging", "tilt"] = "table"
     tilt_rad: float = bounded(0.0, -2 * math.pi, 2 * math.pi, "rad")
+    extra_skins: tuple[SkinConfig, ...] = ()
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -283,13 +323,57 @@ class TwinConfig:
             object.__setattr__(
                 self, "skin_board", dataclasses.replace(self.skin_board, channels=self.compartments)
             )
+        names = skin_names(len(self.extra_skins), self.segments)
+        if len(names) > MAX_SKINS:
+            raise ValueError(
+                f"at most {MAX_SKINS} skins ({2 * self.segments} on {self.segments} segment(s) "
+                f"and {MAX_SKINS - 2 * self.segments} extra), got {len(names)}"
+            )
+        for key, skin in (("skin_a", self.skin_a), ("skin_b", self.skin_b)):
+            if skin.chamber not in ("", "A", "B"):
+                raise ValueError(
+                    f"{key}.chamber is {skin.chamber!r}: the segment skins take A or B "
+                    "(their own segment's chamber)"
+                )
+        for i, skin in enumerate(self.extra_skins):
+            if skin.over_chamber not in self.compartments:
+                raise ValueError(
+                    f"extra_skins[{i}].chamber is {skin.chamber!r}, but the twin's compartments "
+                    f"are {', '.join(self.compartments)}"
+                )
+        unknown = [c for c in self.skin_board.channels if c not in names]
+        if unknown:
+            raise ValueError(
+                f"skin_board.channels name {', '.join(unknown)}, but the twin's skins are "
+                f"{', '.join(names)} (add extra_skins for more)"
+            )
 
     @property
     def compartments(self) -> tuple[str, ...]:
         """A, B for one segment; A1, B1, A2, B2, … for n."""
-        if self.segments == 1:
-            return ("A", "B")
-        return tuple(f"{c}{i + 1}" for i in range(self.segments) for c in "AB")
+        return compartment_names(self.segments)
+
+    @property
+    def skins(self) -> dict[str, SkinConfig]:
+        """Every skin by name: each segment's A and B (``skin_a``, ``skin_b``), then the
+        extra ones."""
+        names = skin_names(len(self.extra_skins), self.segments)
+        configs = (self.skin_a, self.skin_b) * self.segments + self.extra_skins
+        return dict(zip(names, configs, strict=True))
+
+    @property
+    def skin_chambers(self) -> dict[str, tuple[int, int]]:
+        """Every skin by name → (segment index from 0, side: 0 for A, 1 for B) of the
+        compartment it sits over, whose bending and inflation strain it."""
+        out = {}
+        for name, skin in self.skins.items():
+            if name in self.compartments:  # a segment's own: its side, its segment
+                k = self.compartments.index(name)
+                out[name] = (k // 2, "AB".index(skin.over_chamber))
+            else:
+                k = self.compartments.index(skin.over_chamber)
+                out[name] = (k // 2, k % 2)
+        return out
 
     @property
     def nominal_period_ns(self) -> int:

@@ -1,5 +1,5 @@
 """The digital twin of the rig: n segments (one by default), each with its pneumatics and two
-skins, the skin board and motion capture.
+skins, any extra skins over its chambers, the skin board and motion capture.
 
 :class:`Twin` advances in its own time (integer nanoseconds from 0) in fixed physics steps and
 emits what the devices would send, stamped with the time the host would receive it:
@@ -33,9 +33,16 @@ from skinlearn.sim.skin import Skin, adc_counts
 NOISE_STREAMS = ("skin_a", "skin_b", "adc", "board", "mocap", "latency")
 
 
-def _skin_streams(n: int) -> tuple[str, ...]:
-    # Segment 1's skins keep the single-segment streams, so one segment draws as before.
-    return tuple(f"skin_{c}{i + 1}" for i in range(1, n) for c in "ab")
+def _skin_stream(name: str) -> str:
+    """A skin's noise stream: skin_a, skin_b for segment 1's (A1, B1 or A, B), skin_a2, …,
+    skin_c, … for the others."""
+    return f"skin_{name[0].lower() if name in ('A1', 'B1') else name.lower()}"
+
+
+def _skin_streams(cfg: TwinConfig) -> tuple[str, ...]:
+    # After the fixed ones, in the order of cfg.skins: adding a segment or an extra skin
+    # never shifts another's draws.
+    return tuple(s for s in map(_skin_stream, cfg.skins) if s not in NOISE_STREAMS)
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,7 +71,7 @@ class Twin:
         self.cfg = cfg = cfg or TwinConfig()
         seg, n = cfg.segment, cfg.segments
         self.n = n
-        self._noise = noise = streams(cfg.seed, NOISE_STREAMS + _skin_streams(n))
+        self._noise = noise = streams(cfg.seed, NOISE_STREAMS + _skin_streams(cfg))
         self.dt_ns = round(seg.step_s * 1e9)
         self.dt_s = self.dt_ns * 1e-9
         self.m_l2 = seg.mass_kg * seg.length_m**2
@@ -78,15 +85,13 @@ class Twin:
         self.pneumatics_seg = [Pneumatics(cfg.pneumatics, self.dt_s) for _ in range(n)]
         self.pneumatics = self.pneumatics_seg[0]
         supply = cfg.pneumatics.supply_kpa
-        names = cfg.compartments
-        # Skin name → (segment, chamber under it, its config).
-        self._chamber = {name: (k // 2, k % 2) for k, name in enumerate(names)}
-        self.skins = {}
-        for k, name in enumerate(names):
-            i, side = divmod(k, 2)
-            stream = noise[("skin_a", "skin_b")[side] if i == 0 else f"skin_{'ab'[side]}{i + 1}"]
-            skin_cfg = cfg.skin_a if side == 0 else cfg.skin_b
-            self.skins[name] = Skin(skin_cfg, seg.length_m, supply, cfg.initial_cycles, stream)
+        # Skin name → (segment, chamber under it: 0 A, 1 B); segment 1's A and B keep the
+        # single-segment noise streams, so one segment draws as before extras and segments.
+        self._chamber = cfg.skin_chambers
+        self.skins = {
+            name: Skin(c, seg.length_m, supply, cfg.initial_cycles, noise[_skin_stream(name)])
+            for name, c in cfg.skins.items()
+        }
         board = cfg.skin_board
         start_us = board.device_clock_start_us
         self._device_start_us = noise["board"].integers(U32) if start_us < 0 else start_us % U32
