@@ -122,6 +122,7 @@ def test_session_file_holds_every_tick(tmp_path: Path) -> None:
     assert len(track) == 255 and track[0]["t_s"] == 0.0
     assert set(CONTROL.schema["required"]) <= set(track[10])
     assert track[10]["q_true_rad"] is not None and len(track[10]["theta"]) == 3
+    assert track[10]["sigma_hat_rad"] == [None]  # a single model: no σ̂, one null per segment
     assert len(src.decoded("/pwm")) == r.session.ticks + 1  # every tick, and the final vent
     assert src.decoded("/pwm")[-1][2]["duty"] == [0.0, 0.0]
     assert len(src.decoded("/skin")) == r.session.skin_frames
@@ -139,6 +140,18 @@ def test_session_file_holds_every_tick(tmp_path: Path) -> None:
         assert Path(f).read_bytes()[:8] == PNG
     assert Path(r.figures[0]).name == "run-tracking.png"
     assert Path(r.figures[1]).name == "run-error.png"
+
+
+def test_sigma_is_one_value_per_segment() -> None:
+    """σ̂ per segment: none stays none, a single-target ensemble's one value stands for every
+    segment, a list must have one per segment."""
+    from skinlearn.control.runner import _per_segment_sigma
+
+    assert _per_segment_sigma(None, 2) is None
+    assert _per_segment_sigma(0.02, 3) == (0.02, 0.02, 0.02)
+    assert _per_segment_sigma([0.01, 0.03], 2) == (0.01, 0.03)
+    with pytest.raises(ValueError, match="3 σ̂ values for 2 segments"):
+        _per_segment_sigma([0.1, 0.2, 0.3], 2)
 
 
 def test_rmse_against_mocap_and_truth_on_a_known_offset() -> None:

@@ -93,6 +93,7 @@ def test_every_message_has_exactly_the_fields_and_types_of_its_schema(
                 False,
                 3.0,
                 40.0,
+                [None],
             )
         )
     else:

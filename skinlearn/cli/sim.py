@@ -13,10 +13,10 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from skinlearn.cli.common import OverwriteOpt, check_out, console, field_number, number
-from skinlearn.config import Range, dumps_toml, load_toml
+from skinlearn.cli.common import OverwriteOpt, check_out, console, console_err, field_number, number
+from skinlearn.config import ConfigError, Range, dumps_toml, load_toml
 from skinlearn.record.patterns import PatternConfig, generate
-from skinlearn.record.session import SessionConfig
+from skinlearn.record.session import Interrupted, SessionConfig
 from skinlearn.sim.config import TwinConfig
 
 # The twin's quick look keeps the whole trace in memory for its plot (skin at 250 Hz): at most an
@@ -144,6 +144,13 @@ def demo_cmd(
             "about 10 more minutes, 2 with --quick).",
         ),
     ] = 1,
+    plant: Annotated[
+        str, typer.Option(help="The twin's plant: pcc (constant curvature) or rod (MuJoCo).")
+    ] = "pcc",
+    beside: Annotated[
+        Path | None,
+        typer.Option(help="An earlier run's report.json to put beside this run's figures."),
+    ] = None,
 ) -> None:
     """The whole pipeline on the twin (record → dataset → train → calibrate → deploy → run)
     and a report with the paper's numbers beside ours."""
@@ -152,13 +159,21 @@ def demo_cmd(
 
     t0 = time.perf_counter()
     with training_progress() as show:
-        report = run_demo(
-            out,
-            quick=quick,
-            say=lambda m: console.print(f"[bold]›[/] {escape(m)}"),
-            progress=show,
-            segments=segments,
-        )
+        if plant not in ("pcc", "rod"):
+            raise ConfigError(f"--plant: expected 'pcc' or 'rod', got {plant!r}")
+        try:
+            report = run_demo(
+                out,
+                quick=quick,
+                say=lambda m: console.print(f"[bold]›[/] {escape(m)}"),
+                progress=show,
+                plant=plant,
+                beside=beside,
+                segments=segments,
+            )
+        except Interrupted as e:  # one of its sessions vented and finished its file
+            console_err.print(f"demo stopped by {e} (the session's file is finished)")
+            raise typer.Exit(128 + e.signum) from e
     console.print(escape(f"wrote {report} ({(time.perf_counter() - t0) / 60:.1f} min)"))
 
 
@@ -245,7 +260,11 @@ def control_cmd(
             raise typer.BadParameter(f"{tilt} is not within [-360, 360]", param_hint="'--tilt'")
         changes["tilt_rad"] = math.radians(tilt)
     if changes:
-        twin_cfg = dataclasses.replace(twin_cfg, **changes)  # type: ignore[arg-type]
+        try:
+            twin_cfg = dataclasses.replace(twin_cfg, **changes)  # type: ignore[arg-type]
+        except ValueError as e:  # the flags against the --config (a rod plant, say)
+            flags = "/".join(f"'--{k.removesuffix('_rad').replace('_', '-')}'" for k in changes)
+            raise typer.BadParameter(str(e), param_hint=flags) from e
     n = twin_cfg.segments
     cals = [Calibration.load(p) for p in calibration]
     if len(cals) not in (1, n):

@@ -68,7 +68,7 @@ if TYPE_CHECKING:
 FIRST_SKIN_TIMEOUT_S = 0.5
 
 # Columns of the per-tick history table (float64), per segment: hist[tick, segment, column].
-Q_REF, Q_HAT, QD_HAT, Q_TRUE, TAU, SAT, DUTY_A, DUTY_B, TH0, TH1, TH2 = range(11)
+Q_REF, Q_HAT, QD_HAT, Q_TRUE, TAU, SAT, DUTY_A, DUTY_B, TH0, TH1, TH2, SIGMA = range(12)
 
 
 @dataclass
@@ -103,6 +103,8 @@ class RunResult:
     theta_max: tuple[float, ...] = (math.nan, math.nan, math.nan)
     saturated_fraction: float = 0.0
     segments: list[SegmentFigures] = field(default_factory=list)
+    sigma_median_deg: float = math.nan  # the estimator's σ̂ over the ticks run (NaN: none)
+    sigma_max_deg: float = math.nan
     figures: list[str] = field(default_factory=list)
 
     def control_figures(self) -> dict[str, Any]:
@@ -123,6 +125,19 @@ def _calibrations(calibration: Calibration | Sequence[Calibration], n: int) -> l
     return cals
 
 
+def _per_segment_sigma(sigma: float | Sequence[float] | None, n: int) -> tuple[float, ...] | None:
+    """The estimator's σ̂ (rad) as one value per segment: None without one; a single value (a
+    single-target ensemble) stands for every segment."""
+    if sigma is None:
+        return None
+    if isinstance(sigma, float | int):
+        return (float(sigma),) * n
+    out = tuple(float(x) for x in sigma)
+    if len(out) != n:
+        raise ValueError(f"the estimator gave {len(out)} σ̂ values for {n} segments")
+    return out
+
+
 class ControlPolicy(Policy):
     """The adaptive controller as a session policy, for n segments (``cfg.lengths_m``).
 
@@ -138,7 +153,7 @@ class ControlPolicy(Policy):
         rate_hz: the tick rate.
 
     The history of every tick is in ``hist`` (tick × segment × the columns ``Q_REF`` …
-    ``TH2``); ``h_*`` are views (tick × segment); motion capture by capture time in
+    ``SIGMA``); ``h_*`` are views (tick × segment); motion capture by capture time in
     ``m_t_ns``, ``m_q`` (one tuple per frame), ``m_valid``.
     """
 
@@ -188,7 +203,7 @@ class ControlPolicy(Policy):
         self.n_ticks = n = self.n_warm + self.n_track
         self.duration_s = n / rate_hz
         self.warmup_end_s = self.n_warm / rate_hz
-        self.safety = Watchdog(cfg.curvature_limit_rad)
+        self.safety = Watchdog(cfg.curvature_limit_rad, cfg.sigma_limit_rad)
         self.sources: list[Source] = []
         self._bodies: tuple[str, ...] = ()
         self._normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
@@ -199,6 +214,7 @@ class ControlPolicy(Policy):
         self.ticks_done = 0
         # This tick's values, from command() to after().
         self._q_hat: tuple[float, ...] = nan_seg
+        self._sigma: tuple[float, ...] | None = None
         self._qd_hat: tuple[float, ...] = nan_seg
         self._tau: tuple[float, ...] = nan_seg
         self._saturated: tuple[bool, ...] = (False,) * n_seg
@@ -206,11 +222,12 @@ class ControlPolicy(Policy):
         self._mocap_q_valid: tuple[float, ...] | None = None
         # History: one row per tick, written once per tick.
         self.h_t_ns = np.zeros(n, dtype=np.int64)
-        self.hist = np.full((n, n_seg, 11), np.nan)
+        self.hist = np.full((n, n_seg, 12), np.nan)
         h = self.hist
         self.h_q_ref, self.h_q_hat, self.h_qd_hat = h[:, :, Q_REF], h[:, :, Q_HAT], h[:, :, QD_HAT]
         self.h_q_true, self.h_tau, self.h_sat = h[:, :, Q_TRUE], h[:, :, TAU], h[:, :, SAT]
         self.h_duty, self.h_theta = h[:, :, DUTY_A : DUTY_B + 1], h[:, :, TH0 : TH2 + 1]
+        self.h_sigma = h[:, :, SIGMA]  # σ̂ (rad), NaN without one
         # Motion capture, by capture time (receipt minus the system's latency).
         self.m_t_ns: list[int] = []
         self.m_q: list[tuple[float, ...]] = []
@@ -274,6 +291,7 @@ class ControlPolicy(Policy):
         q_hat = (float(est),) if isinstance(est, float | int) else tuple(est)
         if len(q_hat) != n_seg:
             raise ValueError(f"the estimator gave {len(q_hat)} curvatures for {n_seg} segments")
+        sigma = self._sigma = _per_segment_sigma(getattr(self.estimator, "sigma", None), n_seg)
         k = j - self.n_warm
         ref = self._refs[k] if k >= 0 else self._no_ref
         if k < 0 or not self.differentiate_error:
@@ -297,6 +315,7 @@ class ControlPolicy(Policy):
                     q_hat[i],
                     qd_hat[i],
                     None if mocap is None else mocap[i],
+                    None if sigma is None else sigma[i],
                     segment=i if n_seg > 1 else None,
                 )
             if k < 0:
@@ -340,6 +359,7 @@ class ControlPolicy(Policy):
             self._tau,
             self._saturated,
             sent,
+            self._sigma,
         )
         return lambda: self._message(*values)
 
@@ -360,6 +380,7 @@ class ControlPolicy(Policy):
         tau: tuple[float, ...],
         saturated: tuple[bool, ...],
         sent: tuple[float, ...],
+        sigma: tuple[float, ...] | None,
     ) -> list[Message]:
         """The tick's ``/control`` message (on the log's thread)."""
         tracking = k >= 0
@@ -387,6 +408,7 @@ class ControlPolicy(Policy):
             projected=st.projected if tracking else False,
             late_us=late_ns * 1e-3,
             command_us=command_ns * 1e-3,
+            sigma_hat_rad=list[float | None](sigma) if sigma is not None else none,
         )
         return [(cschema.CONTROL.name, now, cschema.CONTROL.encode(msg), scheduled)]
 
@@ -400,6 +422,7 @@ class ControlPolicy(Policy):
         theta = self.state.theta
         self.h_t_ns[j] = tick.scheduled_ns
         row = self.hist[j]
+        sigma = (math.nan,) * n_seg if self._sigma is None else self._sigma
         for i in range(n_seg):
             row[i] = (
                 self._ref.q[i] if tracking else math.nan,
@@ -411,6 +434,7 @@ class ControlPolicy(Policy):
                 duty[2 * i],
                 duty[2 * i + 1],
                 *theta[3 * i : 3 * i + 3],
+                sigma[i],
             )
         self.ticks_done = j + 1
         return q_true
@@ -489,6 +513,11 @@ def summarise(policy: ControlPolicy, result: RunResult) -> np.ndarray:
         result.theta_max = tuple(float(x) for x in theta.max(axis=0))
     if track.stop > track.start:
         result.saturated_fraction = float(np.nanmean(policy.h_sat[track]))
+    sigma = policy.h_sigma[:n].ravel()
+    sigma = sigma[np.isfinite(sigma)]
+    if len(sigma):
+        result.sigma_median_deg = float(np.degrees(np.median(sigma)))
+        result.sigma_max_deg = float(np.degrees(sigma.max()))
     return q_mocap
 
 

@@ -25,7 +25,10 @@ class ControlMsg:
     tau_model = Y theta; saturated: a tau beyond its calibrated range; duty: the PWM sent (A, B
     of each segment); theta: [m L^2, K, D] of each segment used at this tick;
     adapting/projected: whether theta changed / was clipped; late_us: how late the tick
-    started; command_us: compute time from the tick's start to the PWM command."""
+    started; command_us: compute time from the tick's start to the PWM command;
+    sigma_hat_rad: the estimator's uncertainty σ̂ of each segment at this tick (a seed
+    ensemble's calibrated spread; a single-target ensemble's one σ̂ stands for every segment;
+    null for a single model)."""
 
     tick: int
     phase: str
@@ -48,6 +51,7 @@ class ControlMsg:
     projected: bool
     late_us: float
     command_us: float
+    sigma_hat_rad: list[float | None]
 
 
 CONTROL = Topic("/control", "skinlearn.ControlTick", ControlMsg)

@@ -30,9 +30,10 @@ import tty
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, Literal, Self, get_args
 
 from skinlearn.config import ConfigError, dumps_toml
+from skinlearn.rig.base import Closing
 from skinlearn.rig.config import MocapLinkConfig, RigConfig, SkinPortConfig, ValvePortConfig
 from skinlearn.rig.natnet.packets import (
     DEFAULT_COMMAND_PORT,
@@ -48,7 +49,7 @@ from skinlearn.rig.natnet.server import NatNetServer, NatNetServerConfig
 from skinlearn.rig.serial.boards import CombinedBoardModel, SkinBoardModel, ValveBoardModel
 from skinlearn.rig.sim import twin_truth
 from skinlearn.sim.config import TwinConfig
-from skinlearn.sim.twin import Twin
+from skinlearn.sim.twin import make_twin
 
 FaultKind = Literal[
     "mocap-stop", "mocap-nan", "skin-drop", "skin-vanish", "valve-vanish", "freeze", "slow-board"
@@ -204,12 +205,12 @@ class EmulatorStats:
     skin_lines_dropped: int = 0
 
 
-class EmulatedRig:
+class EmulatedRig(Closing):
     """Runs the twin in real time behind two pseudo-terminals and a NatNet server."""
 
     def __init__(self, cfg: EmulatorConfig | None = None) -> None:
         self.cfg = cfg = cfg or EmulatorConfig()
-        self.twin = Twin(cfg.twin)
+        self.twin = make_twin(cfg.twin)
         board = cfg.twin.skin_board
         self.skin_board = SkinBoardModel(channels=len(board.channels), rate_hz=round(board.rate_hz))
         self.valve_board = ValveBoardModel(max_duty_permille=cfg.max_duty_permille)
@@ -285,11 +286,9 @@ class EmulatedRig:
         self.skin_pty.close()
         self.valve_pty.close()
 
-    def __enter__(self) -> EmulatedRig:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __enter__(self) -> Self:
+        self.start()
+        return self
 
     def check(self) -> None:
         """Re-raise an error of the emulator's thread."""

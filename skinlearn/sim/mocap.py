@@ -112,12 +112,18 @@ class SimMocap:
         dq = quat_from_rotvec((so * n(), so * n(), so * n()))
         return p, quat_mul(dq, orientation)
 
-    def true_poses(self, q_rad: Sequence[float]) -> list[tuple[Vec3, Quat]]:
+    def true_poses(
+        self, q_rad: Sequence[float], tip_xy: tuple[float, float] | None = None
+    ) -> list[tuple[Vec3, Quat]]:
         """Noise-free world poses (position, orientation) of the bodies, base to tip, with the
-        segments bent to ``q_rad``."""
+        segments bent to ``q_rad``; the tip at ``tip_xy`` in the base frame (m) when given
+        (the rod plant's tip, off the arc), else on the arcs."""
         base_p = self.cfg.mount_position_m
+        rings = list(self.chain.rings(q_rad))
+        if tip_xy is not None:
+            rings[-1] = (tip_xy[0], tip_xy[1], rings[-1][2])
         out = []
-        for x, y, phi in self.chain.rings(q_rad):
+        for x, y, phi in rings:
             off = rotate(self.mount, (x, y, 0.0))
             bend = quat_from_axis_angle((0.0, 0.0, 1.0), phi)
             out.append(
@@ -129,15 +135,21 @@ class SimMocap:
         return out
 
     def frame(
-        self, t_exposure_s: float, q_rad: Sequence[float], host_time_ns: int, latency_s: float
+        self,
+        t_exposure_s: float,
+        q_rad: Sequence[float],
+        host_time_ns: int,
+        latency_s: float,
+        tip_xy: tuple[float, float] | None = None,
     ) -> MocapFrame:
-        """The frame of mid-exposure time ``t_exposure_s`` with the segments bent to ``q_rad``.
+        """The frame of mid-exposure time ``t_exposure_s`` with the segments bent to ``q_rad``
+        (the tip at ``tip_xy`` in the base frame when given, else on the arcs).
 
         The frame's ``timestamp_s`` is the mocap system's own clock, which started
         ``clock_offset_s`` before the twin.
         """
         bodies = []
-        poses = self.true_poses(q_rad)
+        poses = self.true_poses(q_rad, tip_xy)
         for tracker, (p, q), body_id, name in zip(
             self._trackers, poses, self.ids, self.names, strict=True
         ):

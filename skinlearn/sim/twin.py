@@ -63,6 +63,17 @@ class TwinState:
     torque_seg: tuple[float, ...] = ()
 
 
+def make_twin(cfg: TwinConfig | None = None) -> Twin:
+    """The twin of ``cfg``'s plant: the PCC segment (``[plant] kind = "pcc"``, the default) or
+    the MuJoCo rod (``"rod"``, :class:`skinlearn.sim.rod.RodTwin`)."""
+    cfg = cfg or TwinConfig()
+    if cfg.plant.kind == "rod":
+        from skinlearn.sim.rod import RodTwin
+
+        return RodTwin(cfg)
+    return Twin(cfg)
+
+
 class Twin:
     """The simulated rig. Drive it with :meth:`set_duty` / :meth:`set_torque` and
     :meth:`advance`; collect device output from :attr:`skin_out` and :attr:`mocap_out`."""
@@ -162,8 +173,7 @@ class Twin:
         """Change the skin board's sample rate from the next sample on (the host's ``R``)."""
         if rate_hz <= 0:
             raise ValueError("rate_hz must be > 0")
-        next_skin = self._skin_epoch_ns + round(self._skin_k * self._skin_period_ns)
-        self._skin_epoch_ns, self._skin_k = next_skin, 0
+        self._skin_epoch_ns, self._skin_k = self._next_skin_ns(), 0
         self._skin_period_ns = 1e9 / rate_hz
 
     # -- state ----------------------------------------------------------------------------
@@ -193,9 +203,9 @@ class Twin:
         output for every sample time passed."""
         dt_ns, dt_s = self.dt_ns, self.dt_s
         m_l2, k, d, f = self._params
-        next_skin = self._skin_epoch_ns + round(self._skin_k * self._skin_period_ns)
-        next_mocap = round(self._mocap_k * self._mocap_period_ns)
+        next_skin, next_mocap = self._next_skin_ns(), self._next_mocap_ns()
         step, pneumatics = self.chain.step, self.pneumatics_seg
+        skin_segment = [self._chamber[name][0] for name in self.skins]
         while self.t_ns + dt_ns <= until_ns:
             q_prev, t_prev = self.q_seg, self.t_ns
             torque = [p.step() for p in pneumatics]
@@ -207,11 +217,10 @@ class Twin:
             q_now = self.q_seg
             while next_skin <= t_now:
                 w = next_skin - t_prev
-                self._emit_skin(
-                    next_skin, [x + (y - x) * w / dt_ns for x, y in zip(q_prev, q_now, strict=True)]
-                )
+                q = [x + (y - x) * w / dt_ns for x, y in zip(q_prev, q_now, strict=True)]
+                self._emit_skin(next_skin, [self.skin_bend(q, i) for i in skin_segment])
                 self._skin_k += 1
-                next_skin = self._skin_epoch_ns + round(self._skin_k * self._skin_period_ns)
+                next_skin = self._next_skin_ns()
             while next_mocap <= t_now:
                 w = next_mocap - t_prev
                 self._emit_mocap(
@@ -219,7 +228,7 @@ class Twin:
                     [x + (y - x) * w / dt_ns for x, y in zip(q_prev, q_now, strict=True)],
                 )
                 self._mocap_k += 1
-                next_mocap = round(self._mocap_k * self._mocap_period_ns)
+                next_mocap = self._next_mocap_ns()
 
     def skin_bend(self, q: list[float], segment: int) -> float:
         """The curvature a skin on ``segment`` responds to (rad): its own plus
@@ -229,14 +238,25 @@ class Twin:
         near = sum(q[j] for j in (segment - 1, segment + 1) if 0 <= j < self.n)
         return q[segment] + self.cfg.skin_coupling * near
 
-    def _emit_skin(self, t_ns: int, q: list[float]) -> None:
+    def _next_skin_ns(self) -> int:
+        """Twin time of the skin board's next sample."""
+        return self._skin_epoch_ns + round(self._skin_k * self._skin_period_ns)
+
+    def _next_mocap_ns(self) -> int:
+        """Twin time of the next mocap frame's mid-exposure."""
+        return round(self._mocap_k * self._mocap_period_ns)
+
+    def _emit_skin(self, t_ns: int, bend: list[float]) -> None:
+        """A skin frame at ``t_ns``; ``bend`` is the bending angle (rad) under each skin, in
+        :attr:`skins` order (on the PCC segments :meth:`skin_bend` of the skin's segment; on
+        the rod L × the mean curvature under A's and B's footprints, q under the extra
+        skins)."""
         board = self.cfg.skin_board
         t_s = t_ns * 1e-9
         resistance = {}
-        for name, skin in self.skins.items():
+        for (name, skin), b in zip(self.skins.items(), bend, strict=True):
             i, side = self._chamber[name]
-            pressure = self.pneumatics_seg[i].pressure_kpa[side]
-            resistance[name] = skin.sample(t_s, self.skin_bend(q, i), pressure)
+            resistance[name] = skin.sample(t_s, b, self.pneumatics_seg[i].pressure_kpa[side])
         adc_noise = self._noise["adc"].normal
         adc = tuple(
             adc_counts(
@@ -253,11 +273,15 @@ class Twin:
         self.skin_out.append(SkinFrame(self._skin_seq, device_us, adc, host))
         self._skin_seq = (self._skin_seq + 1) & 0xFFFF
 
-    def _emit_mocap(self, t_ns: int, q: list[float]) -> None:
+    def _emit_mocap(
+        self, t_ns: int, q: list[float], tip_xy: tuple[float, float] | None = None
+    ) -> None:
+        """A mocap frame at ``t_ns`` with the segments bent to ``q`` and, off the arcs, the
+        tip at ``tip_xy`` in the base frame (m)."""
         cfg = self.cfg.mocap
         jitter = abs(self._noise["latency"].normal()) * 0.0002
         latency_s = cfg.latency_s + jitter
         host = t_ns + round((latency_s + cfg.network_s) * 1e9)
         host = max(host, self._last_mocap_host_ns)
         self._last_mocap_host_ns = host
-        self.mocap_out.append(self.mocap.frame(t_ns * 1e-9, q, host, latency_s))
+        self.mocap_out.append(self.mocap.frame(t_ns * 1e-9, q, host, latency_s, tip_xy))

@@ -36,10 +36,10 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, replace
-from types import TracebackType
+from typing import Self
 
 from skinlearn.frames import MocapFrame, unwrap_u32
-from skinlearn.rig.base import DeviceLost, RigError
+from skinlearn.rig.base import Closing, DeviceLost, RigError
 from skinlearn.rig.natnet.packets import (
     DEFAULT_COMMAND_PORT,
     DEFAULT_DATA_PORT,
@@ -143,7 +143,7 @@ class ClientStats:
     keepalives: int = 0
 
 
-class NatNetClient:
+class NatNetClient(Closing):
     """Receives a NatNet stream. Use as a context manager, or ``connect()``/``close()``.
 
     >>> with NatNetClient(NatNetClientConfig(server_address="10.0.0.5")) as c:  # doctest: +SKIP
@@ -292,16 +292,9 @@ class NatNetClient:
         self._cmd = self._data = self._wake_r = self._wake_w = None
         self._socks = []
 
-    def __enter__(self) -> NatNetClient:
-        return self.connect()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
+    def __enter__(self) -> Self:
+        self.connect()
+        return self
 
     # --- reading -------------------------------------------------------------------------------
 
@@ -345,13 +338,6 @@ class NatNetClient:
         """Send a REQUEST and wait for its RESPONSE (None if the server does not know it)."""
         reply = self._transact(build_request(command), (Response, Empty), f"REQUEST {command!r}")
         return reply if isinstance(reply, Response) else None
-
-    def refresh_model(self) -> ModelDef:
-        """Request MODELDEF again (e.g. after a rigid body was added in Motive)."""
-        model = self._transact(build_empty(MessageId.REQUEST_MODELDEF), (ModelDef,), "MODELDEF")
-        assert isinstance(model, ModelDef)
-        self._set_model(model)
-        return model
 
     def echo(self) -> tuple[float, int]:
         """ECHOREQUEST round trip: (round-trip time in seconds, server clock in ticks)."""
