@@ -49,6 +49,7 @@ PLANT ?= pcc
 DEMO_OUT := data/demo$(if $(filter rod,$(PLANT)),-rod,)
 demo: install
 	$(BIN)/skinlearn demo --out $(DEMO_OUT) --plant $(PLANT) $(if $(QUICK),--quick,) \
+	  $(if $(SEGMENTS),--segments $(SEGMENTS),) \
 	  $(if $(and $(filter rod,$(PLANT)),$(wildcard data/demo/report.json)),--beside data/demo/report.json,)
 
 # Paper-scale acceptance checks (minutes): training figures of issue 6 and the like.

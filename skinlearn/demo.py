@@ -3,7 +3,11 @@
 record the uni set (8 × 150 s at 85 Hz) and the bi set (7 sessions, 30 min at 60 Hz) plus a
 test session of each → build both datasets → train with β selection over hidden sizes →
 calibrate-pwm → deploy → run the paper's four trajectories → ``report.md`` with the figures.
-Every number in the report is read from what this run produced. ``quick`` shrinks every step
+With ``segments = 2`` it adds a two-segment section: the controller on a 2-segment twin, on a
+table and hanging, each of the paper's presets on both segments (phase-shifted) and the
+s-bend, its loop closed on motion capture (a skin estimator for n segments needs the
+multi-target datasets of issue 14). Every number in the report is read from what this run
+produced. ``quick`` shrinks every step
 (fewer, shorter sessions; one hidden size; short runs) for a smoke test of about a minute.
 ``plant = "rod"`` runs the same chain on the MuJoCo rod plant (``make demo PLANT=rod``) and adds
 the rod's shape against the PCC arc of the same tip angle; ``beside`` names an earlier run's
@@ -26,7 +30,9 @@ from skinlearn.calibrate.report import plot as plot_calibration
 from skinlearn.calibrate.run import calibrate
 from skinlearn.config import ConfigError
 from skinlearn.control.bundle import load_bundle
-from skinlearn.control.runner import run_trajectory
+from skinlearn.control.config import ControllerConfig
+from skinlearn.control.estimator import MocapFeedback
+from skinlearn.control.runner import RunResult, run_trajectory
 from skinlearn.control.trajectory import parse_trajectory
 from skinlearn.data.build import BuildSettings, build_dataset
 from skinlearn.data.info import plot_session
@@ -109,16 +115,54 @@ def stopped_by_signal(stats: SessionStats) -> None:
         raise Interrupted(signal.Signals[stats.signal])
 
 
+SEGMENT_RUNS = ("uni-low", "uni-high", "bi-low", "bi-high", "s-bend")
+MOUNTINGS = ("table", "hanging")
+
+
+def run_segments(
+    out: Path, calibration: Any, run_s: float, say: Callable[[str], None] = print
+) -> dict[tuple[str, str], RunResult]:
+    """The two-segment section: every trajectory of ``SEGMENT_RUNS`` on a 2-segment twin at
+    every mounting of ``MOUNTINGS``, motion capture as the estimate, ``run_s`` of tracking
+    (no warm-up: the skins play no part), the single-segment calibration on each segment."""
+    runs = {}
+    for mounting in MOUNTINGS:
+        twin_cfg = TwinConfig(seed=700, segments=2, mounting=mounting)  # type: ignore[arg-type]
+        cfg = ControllerConfig(warmup=False).with_geometry(
+            (twin_cfg.segment.length_m,) * 2, mounting
+        )
+        for name in SEGMENT_RUNS:
+            say(f"run 2 segments, {mounting}, {name}")
+            stem = f"n2-{mounting}-{name}"
+            runs[mounting, name] = run_trajectory(
+                SimRig(twin_cfg),
+                MocapFeedback(2),
+                calibration,
+                parse_trajectory(name, 2),
+                cfg,
+                duration_s=run_s,
+                rate_hz=85.0,
+                out=out / "runs" / f"{stem}.mcap",
+                figures=out / "runs" / stem,
+            )
+            stopped_by_signal(runs[mounting, name].session)
+    return runs
+
+
 def run_demo(
     out: str | Path,
     quick: bool = False,
     say: Callable[[str], None] = print,
     progress: Callable[[str, Status], None] | None = None,
+    segments: int = 1,
     plant: str = "pcc",
     beside: Path | None = None,
 ) -> Path:
     """Run the pipeline into ``out`` and return the report's path. ``say`` hears each step;
-    ``progress(label, status)`` follows the training of each model ("uni H=30", …)."""
+    ``progress(label, status)`` follows the training of each model ("uni H=30", …);
+    ``segments = 2`` adds the two-segment section."""
+    if segments not in (1, 2):
+        raise ValueError(f"segments must be 1 or 2, got {segments}")
     out = Path(out)
     plan = DemoPlan.quick() if quick else DemoPlan.full()
     plant_cfg = PlantConfig(kind=plant)  # type: ignore[arg-type]
@@ -200,11 +244,16 @@ def run_demo(
             stopped_by_signal(res.session)
             runs[name] = res
         walls[f"deploy + run {kind}"] = time.monotonic() - t
+    seg_runs: dict[tuple[str, str], RunResult] = {}
+    if segments == 2:
+        t = time.monotonic()
+        seg_runs = run_segments(out, cal_report.calibration, plan.run_s, say)
+        walls["2 segments"] = time.monotonic() - t
     if plant == "rod":
         say("rod shapes")
         plot_rod_shapes(rod_snapshots(TwinConfig(plant=plant_cfg)), out / "rod-shape.png")
     walls["total"] = time.monotonic() - t0
-    return write_report(out, plan, quick, data, cal_report, runs, walls, plant, earlier)
+    return write_report(out, plan, quick, data, cal_report, runs, walls, plant, earlier, seg_runs)
 
 
 def rod_snapshots(
@@ -245,6 +294,41 @@ K_EQ = TwinConfig().segment.stiffness_nm_per_rad
 D_EQ = TwinConfig().segment.damping_nms_per_rad
 
 
+def segments_section(seg_runs: dict[tuple[str, str], RunResult], run_s: float) -> list[str]:
+    """The report's two-segment section: per segment tracking RMSE against motion capture
+    beside the paper's single-segment figure, saturation, Θ̂'s range."""
+    lines = [
+        "",
+        "## Two segments (closed on motion capture)",
+        "",
+        f"A 2-segment twin (each segment the one above), {run_s:g} s per run at 85 Hz, each "
+        "preset on both segments (segment 2 a quarter period later) and the s-bend; the loop "
+        "is closed on the ring bodies' motion capture (no skin estimator yet for n segments), "
+        "so only tracking is compared with the paper's single-segment figures. Hanging, the "
+        "model carries gravity; Θ̂ starts from the nominal mass (docs/control.md).",
+        "",
+        "| mounting | trajectory | paper (1 segment) | segment 1 | segment 2 | saturated "
+        "| Θ̂ m·L² range (seg 1, seg 2) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for (mounting, name), r in seg_runs.items():
+        paper = PAPER["runs"].get(name)
+        s1, s2 = r.segments
+        lines.append(
+            f"| {mounting} | {name} | {f'{paper[0]}°' if paper else '—'} | "
+            f"{_f(s1.rmse_tracking_mocap_deg)}° | {_f(s2.rmse_tracking_mocap_deg)}° | "
+            f"{100 * r.saturated_fraction:.1f} % | "
+            f"{r.theta_min[0]:.2g}…{r.theta_max[0]:.2g}, {r.theta_min[3]:.2g}…"
+            f"{r.theta_max[3]:.2g} |"
+        )
+    lines += [""] + [
+        f"![{m} {n}](runs/n2-{m}-{n}-seg1-tracking.png) "
+        f"![{m} {n}](runs/n2-{m}-{n}-seg2-tracking.png)"
+        for m, n in seg_runs
+    ]
+    return lines
+
+
 def _f(x: float, digits: int = 2) -> str:
     return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
@@ -259,6 +343,7 @@ def write_report(
     walls: dict[str, float],
     plant: str = "pcc",
     earlier: dict[str, Any] | None = None,
+    seg_runs: dict[tuple[str, str], RunResult] | None = None,
 ) -> Path:
     earlier = earlier or {}
     on = "the MuJoCo rod plant" if plant == "rod" else "the digital twin"
@@ -383,6 +468,8 @@ def write_report(
         + ["", "Adapted parameters Θ̂ = [m·L², K, D] over each run:", ""]
         + [f"![{n} parameters](runs/{n}-params.png)" for n in runs]
     )
+    if seg_runs:
+        lines += segments_section(seg_runs, plan.run_s)
     if plant == "rod":
         lines += [
             "",
@@ -416,6 +503,10 @@ def write_report(
                         "estimation_deg": r.rmse_estimation_mocap_deg,
                     }
                     for n, r in runs.items()
+                },
+                "segments": {
+                    f"{m}/{n}": [s.rmse_tracking_mocap_deg for s in r.segments]
+                    for (m, n), r in (seg_runs or {}).items()
                 },
             },
             indent=2,

@@ -77,7 +77,7 @@ def test_twin_extra_skins_read_their_own_strain() -> None:
     cfg = TwinConfig(extra_skins=extra, skin_board=SkinBoardConfig(channels=("A", "C", "D")))
     assert list(cfg.skins) == ["A", "B", "C", "D"]
     twin = Twin(cfg)
-    assert twin._chamber == {"A": 0, "B": 1, "C": 0, "D": 0}
+    assert twin._chamber == {"A": (0, 0), "B": (0, 1), "C": (0, 0), "D": (0, 0)}
     # the bending strain is σ·t·q/L: C at half of A's offset strains half as much
     a, c = twin.skins["A"], twin.skins["C"]
     assert c.strain(0.5, 0.0) - c.cfg.prestrain == pytest.approx(
@@ -96,6 +96,38 @@ def test_twin_extra_skins_read_their_own_strain() -> None:
     two.advance(3_000_000_000)
     assert two.skins["A"].drift == twin.skins["A"].drift != 0.0
     assert two.skins["B"].drift == twin.skins["B"].drift
+
+
+def test_extra_skins_on_n_segments_name_their_compartment() -> None:
+    # two segments: A1, B1, A2, B2 on the segments, C over A2, D over A1
+    extra = (SkinConfig(chamber="A2"), SkinConfig(chamber="A1"))
+    board = SkinBoardConfig(channels=("A1", "B1", "A2", "B2", "C", "D"))
+    cfg = TwinConfig(segments=2, extra_skins=extra, skin_board=board)
+    assert list(cfg.skins) == ["A1", "B1", "A2", "B2", "C", "D"]
+    assert cfg.skin_chambers == {
+        "A1": (0, 0), "B1": (0, 1), "A2": (1, 0), "B2": (1, 1), "C": (1, 0), "D": (0, 0)
+    }  # fmt: skip
+    twin = Twin(cfg)
+    twin.set_torque(0.0, 0.6)  # bend segment 2 only
+    twin.advance(2_000_000_000)
+    assert abs(twin.q_seg[0]) < 0.2 and twin.q_seg[1] > 0.3
+    first, last = np.array(twin.skin_out[0].adc), np.array(twin.skin_out[-1].adc)
+    rise = last - first
+    # C (over A2) rises as A2 does; D (over A1) only by the 5 % crosstalk, as A1
+    assert rise[4] > 20 and rise[4] == pytest.approx(rise[2], rel=0.15)
+    assert abs(rise[5]) < 0.3 * rise[4]
+    # the segment skins of a one-segment twin keep their noise with segments and extras
+    one = Twin(TwinConfig(extra_skins=(SkinConfig(chamber="A"),)))
+    assert one._noise["skin_a"].normal() == Twin(cfg)._noise["skin_a"].normal()
+    with pytest.raises(ValueError, match=r"extra_skins\[0\]\.chamber is '', but the twin's "
+                       "compartments are A1, B1, A2, B2"):  # fmt: skip
+        TwinConfig(segments=2, extra_skins=(SkinConfig(),))
+    with pytest.raises(ValueError, match=r"extra_skins\[0\]\.chamber is 'A2', .* are A, B"):
+        TwinConfig(extra_skins=(SkinConfig(chamber="A2"),))
+    with pytest.raises(ValueError, match=r"skin_a\.chamber is 'A2': the segment skins take A"):
+        TwinConfig(segments=2, skin_a=SkinConfig(chamber="A2"))
+    with pytest.raises(ValueError, match="at most 8 skins"):
+        TwinConfig(segments=4, extra_skins=(SkinConfig(chamber="A1"),))
 
 
 def test_twin_refuses_a_board_channel_it_has_no_skin_for() -> None:

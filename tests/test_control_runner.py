@@ -70,9 +70,9 @@ def test_tick_feeds_the_duty_in_force_and_the_newest_skin() -> None:
     assert r.session.ticks == 60 == len(est.inputs)
     assert est.inputs[0][1:3] == [0.0, 0.0]
     for k in range(1, 60):
-        assert est.inputs[k][1:3] == pytest.approx(list(loop.h_duty[k - 1]))
+        assert est.inputs[k][1:3] == pytest.approx(list(loop.h_duty[k - 1, 0]))
         assert est.inputs[k][0] == 500.0 and est.inputs[k][3] == 500.0
-    assert max(loop.h_duty[:, 1]) > 0  # bi-low drives B while q̂ > q_d
+    assert max(loop.h_duty[:, 0, 1]) > 0  # bi-low drives B while q̂ > q_d
 
 
 def test_warmup_plays_the_papers_cycles_first() -> None:
@@ -93,7 +93,7 @@ def test_warmup_plays_the_papers_cycles_first() -> None:
     )
     loop = holder[-1]
     assert r.warmup_ticks == 400 and r.session.ticks == 500  # 8 intervals of 0.5 s, then 1 s
-    d = loop.h_duty
+    d = loop.h_duty[:, 0]
     assert (d[0:50, 0] == 1.0).all() and (d[50:100] == 0).all()
     assert (d[100:150, 0] == 1.0).all() and (d[200:250, 1] == 1.0).all()
     assert (d[300:350, 1] == 1.0).all() and (d[350:400] == 0).all()
@@ -122,6 +122,7 @@ def test_session_file_holds_every_tick(tmp_path: Path) -> None:
     assert len(track) == 255 and track[0]["t_s"] == 0.0
     assert set(CONTROL.schema["required"]) <= set(track[10])
     assert track[10]["q_true_rad"] is not None and len(track[10]["theta"]) == 3
+    assert track[10]["sigma_hat_rad"] == [None]  # a single model: no σ̂, one null per segment
     assert len(src.decoded("/pwm")) == r.session.ticks + 1  # every tick, and the final vent
     assert src.decoded("/pwm")[-1][2]["duty"] == [0.0, 0.0]
     assert len(src.decoded("/skin")) == r.session.skin_frames
@@ -139,6 +140,18 @@ def test_session_file_holds_every_tick(tmp_path: Path) -> None:
         assert Path(f).read_bytes()[:8] == PNG
     assert Path(r.figures[0]).name == "run-tracking.png"
     assert Path(r.figures[1]).name == "run-error.png"
+
+
+def test_sigma_is_one_value_per_segment() -> None:
+    """σ̂ per segment: none stays none, a single-target ensemble's one value stands for every
+    segment, a list must have one per segment."""
+    from skinlearn.control.runner import _per_segment_sigma
+
+    assert _per_segment_sigma(None, 2) is None
+    assert _per_segment_sigma(0.02, 3) == (0.02, 0.02, 0.02)
+    assert _per_segment_sigma([0.01, 0.03], 2) == (0.01, 0.03)
+    with pytest.raises(ValueError, match="3 σ̂ values for 2 segments"):
+        _per_segment_sigma([0.1, 0.2, 0.3], 2)
 
 
 def test_rmse_against_mocap_and_truth_on_a_known_offset() -> None:
@@ -350,8 +363,16 @@ def test_a_rig_that_cannot_connect_leaves_no_file(tmp_path: Path) -> None:
     out = tmp_path / "run.mcap"
     with pytest.raises(RigError, match="ttyACM9"):
         est = ScriptedEstimator(lambda k: 0.0)
-        run_trajectory(Unplugged(), est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
-                    duration_s=1.0, rate_hz=85.0, out=out)  # fmt: skip
+        run_trajectory(
+            Unplugged(),
+            est,
+            CAL,
+            PRESETS["uni-low"],
+            ControllerConfig(warmup=False),
+            duration_s=1.0,
+            rate_hz=85.0,
+            out=out,
+        )
     assert not out.exists()
 
 
@@ -359,6 +380,14 @@ def test_a_bundle_the_rig_cannot_feed_is_refused_after_connect_and_vents(tmp_pat
     rig = FakeRig()
     est = ScriptedEstimator(lambda k: 0.0, features=("pwm_a", "skin_c"))
     with pytest.raises(ContractError, match="skin_c"):
-        run_trajectory(rig, est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
-                    duration_s=1.0, rate_hz=85.0, out=tmp_path / "run.mcap")  # fmt: skip
+        run_trajectory(
+            rig,
+            est,
+            CAL,
+            PRESETS["uni-low"],
+            ControllerConfig(warmup=False),
+            duration_s=1.0,
+            rate_hz=85.0,
+            out=tmp_path / "run.mcap",
+        )
     assert rig.closed and not (tmp_path / "run.mcap").exists()

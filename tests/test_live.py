@@ -81,7 +81,7 @@ def test_tangent_and_length_from_the_twins_true_poses() -> None:
     rig = SimRig()
     m, length = rig.twin.mocap, rig.twin.cfg.segment.length_m  # the twin's L
     for q in (-0.8, 0.05, 0.7):
-        (bp, bq), (tp, _) = m.true_poses(q)
+        (bp, bq), (tp, _) = m.true_poses([q])
         normal_w = rotate(bq, m.normal_in_base)
         t, ell = tangent_and_length(bp, tp, normal_w, q)
         assert ell == pytest.approx(length, rel=1e-9)

@@ -56,9 +56,9 @@ def layout() -> Any:
         (_path(schema.PWM, "duty", 1), "compartment B", None),
     ])  # fmt: skip
     curvature = plot("degree of curvature", "rad", [
-        (_path(CONTROL, "q_hat_rad"), "estimate q̂", _hex(ARCS["estimate"])),
+        (_path(CONTROL, "q_hat_rad", 0), "estimate q̂", _hex(ARCS["estimate"])),
         (_path(schema.CURVATURE, "curvature_rad"), "mocap", _hex(ARCS["mocap"])),
-        (_path(CONTROL, "q_ref_rad"), "reference q_d", _hex(ARCS["reference"])),
+        (_path(CONTROL, "q_ref_rad", 0), "reference q_d", _hex(ARCS["reference"])),
         (_path(schema.TRUTH, "curvature_rad"), "twin truth", _hex(ARCS["truth"])),
     ])  # fmt: skip
     theta = plot("Θ̂ = [m·L², K, D]", "Θ̂", [

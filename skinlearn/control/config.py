@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Literal
 
 from skinlearn.config import ConfigError, bounded, check_ranges, dumps_toml, load_toml
+from skinlearn.sim.chain import Chain, gravity_in_base
 
 Triple = tuple[float, float, float]
 
@@ -102,6 +103,17 @@ class ControllerConfig:
             2-vCPU virtual machine the spinning starved the emulated boards in the other
             process (their stream went silent for 32–62 ms, docs/control.md).
 
+    The model's geometry (``docs/control.md``, "n segments"; the number of segments is
+    ``len(lengths_m)``):
+        lengths_m: (0.124,) — each segment's inextensible length (m), base to tip; the
+            paper's L1 = 124 mm. Measured, not adapted: Θ̂ holds m_i·L_i², K_i, D_i.
+        mounting: "table" — "table" (bending plane horizontal, no gravity in the model),
+            "hanging" (base tangent straight down) or "tilt" (plane vertical, base tangent
+            ``tilt_rad`` from straight down; π stands upright).
+        tilt_rad: 0.0 — see ``mounting``.
+        The gains, bounds and anchors above are per segment: the same (m·L², K, D) triple for
+        every segment.
+
     Session:
         rate_hz: None — the tick rate; None takes the bundle's (the estimator's) rate, which
             it must equal (the LSTM's dynamics are rate-specific: 85 Hz uni, 60 Hz bi).
@@ -130,6 +142,9 @@ class ControllerConfig:
     watchdog_ticks: int = 2
     prewarm_lead_s: float = 0.0005
     spin_s: float = 0.0
+    lengths_m: tuple[float, ...] = (0.124,)
+    mounting: Literal["table", "hanging", "tilt"] = "table"
+    tilt_rad: float = 0.0
     rate_hz: float | None = None
     warmup: bool = True
     warmup_interval_s: float = 5.0
@@ -177,6 +192,52 @@ class ControllerConfig:
             raise ValueError("rate_hz must be within [1, 1000]")
         if self.warmup_interval_s <= 0:
             raise ValueError("warmup_interval_s must be > 0")
+        if not 1 <= len(self.lengths_m) <= 8 or any(not 0 < x <= 10 for x in self.lengths_m):
+            raise ValueError("lengths_m must hold 1 to 8 lengths within (0, 10] m")
+        gravity_in_base(self.mounting, self.tilt_rad)  # names a bad mounting
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.lengths_m)
+
+    def with_geometry(
+        self, lengths_m: tuple[float, ...], mounting: str, tilt_rad: float = 0.0
+    ) -> ControllerConfig:
+        """This configuration for a robot of these segments and this mounting.
+
+        With gravity in the model (not on a table) the mass term drives the gravity
+        feedforward, and two things of the paper's table settings no longer fit:
+
+        - Θ̂(0)'s m·L² = 0.6 (~350× the nominal) asks tens of Nm of every segment, saturates
+          every compartment and — with ``freeze_when_saturated`` — freezes the adaptation for
+          good (twin, n = 2 hanging, uni-high: 35° and 42° RMSE, 100 % saturated). Here m·L²
+          starts at the nominal and is bounded at 10× it.
+        - The gravity column of Y is ~(g/L)/12 ≈ 7 per rad against 1 for K, while m·L² is
+          ~600× smaller than K: with the same Γ the mass estimate moves thousands of times
+          faster than K̂ relative to its size and swings between its bounds (twin, 40 s:
+          segment 1 at 3.6° RMSE, 13 % saturated). Its gain is scaled by the nominal m·L²/K
+          (Γ_m = 1.2 × 0.0017 ≈ 0.002): 0.84° and 1.70°, never saturated.
+
+        On a table nothing changes (the mass barely matters there)."""
+        out = dataclasses.replace(
+            self,
+            lengths_m=tuple(lengths_m),
+            mounting=mounting,  # type: ignore[arg-type]
+            tilt_rad=tilt_rad,
+        )
+        if mounting == "table":
+            return out
+        m_nom, k_nom = NOMINAL_THETA[0], NOMINAL_THETA[1]
+        return dataclasses.replace(
+            out,
+            theta0=(min(out.theta0[0], m_nom), *out.theta0[1:]),
+            theta_max=(min(out.theta_max[0], 10 * m_nom), *out.theta_max[1:]),
+            gamma=(out.gamma[0] * m_nom / k_nom, *out.gamma[1:]),
+        )
+
+    def chain(self) -> Chain:
+        """The model's geometry: the segments' lengths and the in-plane gravity."""
+        return Chain(tuple(self.lengths_m), gravity_in_base(self.mounting, self.tilt_rad))
 
     @classmethod
     def paper(cls, **changes: object) -> ControllerConfig:

@@ -49,13 +49,68 @@ class Estimator(Protocol):
 
     features: tuple[str, ...]
 
-    def step(self, x: Sequence[float]) -> float:
-        """One tick: the curvature estimate (rad) for raw features ``x``."""
+    def step(self, x: Sequence[float]) -> float | Sequence[float]:
+        """One tick: the curvature estimate (rad) for raw features ``x``: one float for one
+        segment, or one per segment."""
         ...
 
     def reset(self) -> None:
         """Zero the recurrent state."""
         ...
+
+
+class MocapFeedback:
+    """Motion capture as the estimate: the newest valid curvature of every segment from the
+    ring bodies (held while tracking is lost; NaN before the first valid frame, which the
+    runner's safety check refuses). Takes no features.
+
+    The runner calls :meth:`observe` with each mocap frame's per-segment curvatures before it
+    calls :meth:`step`. Closing the loop on motion capture is the baseline a skin estimator is
+    compared with, and the way to run the controller before a model exists."""
+
+    features: tuple[str, ...] = ()
+
+    def __init__(self, segments: int) -> None:
+        self.value: tuple[float, ...] = (math.nan,) * segments
+
+    def observe(self, q: Sequence[float], valid: bool) -> None:
+        if valid:
+            self.value = tuple(q)
+
+    def step(self, x: Sequence[float]) -> tuple[float, ...]:
+        return self.value
+
+    def reset(self) -> None:
+        self.value = (math.nan,) * len(self.value)
+
+
+class PerSegment:
+    """One single-segment estimator per segment, side by side: segment i's model reads its
+    own compartments and skins (its feature names with the segment number appended:
+    ``pwm_a`` → ``pwm_a2``) and gives that segment's curvature. The baseline beside one
+    model with n outputs."""
+
+    def __init__(self, models: Sequence[Any]) -> None:
+        self.models = list(models)
+        self.features = tuple(
+            f"{name}{i + 1}" for i, m in enumerate(self.models) for name in m.features
+        )
+        self._widths = [len(m.features) for m in self.models]
+
+    def step(self, x: Sequence[float]) -> tuple[float, ...]:
+        out, at = [], 0
+        for m, w in zip(self.models, self._widths, strict=True):
+            out.append(float(m.step(x[at : at + w])))
+            at += w
+        return tuple(out)
+
+    def reset(self) -> None:
+        for m in self.models:
+            m.reset()
+
+    def prewarm(self) -> None:
+        for m in self.models:
+            prewarm(m)
 
 
 def prewarm(estimator: object) -> None:

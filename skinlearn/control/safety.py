@@ -43,16 +43,19 @@ class Watchdog:
         qd_hat: float,
         q_mocap: float | None,
         sigma: float | None = None,
+        segment: int | None = None,
     ) -> None:
         """Raise on the first fault found at this tick. ``q_mocap`` is the newest valid
         motion-capture curvature (None without one); ``sigma`` the estimate's σ̂ in rad (None:
-        the estimator gives none)."""
+        the estimator gives none); ``segment`` (0-based) names the segment in the message when
+        there are several."""
+        of = "" if segment is None else f" of segment {segment + 1}"
         finite_sigma = sigma is None or math.isfinite(sigma)
         if not (math.isfinite(q_hat) and math.isfinite(qd_hat) and finite_sigma):
             raise TickFault(
                 "non_finite",
                 "estimator",
-                f"estimate not finite at tick {tick} (q̂ = {q_hat}, q̂̇ = {qd_hat}"
+                f"estimate{of} not finite at tick {tick} (q̂ = {q_hat}, q̂̇ = {qd_hat}"
                 + (f", σ̂ = {sigma})" if sigma is not None else ")"),
                 tick,
             )
@@ -60,7 +63,7 @@ class Watchdog:
             raise TickFault(
                 "uncertain",
                 "estimator",
-                f"estimate uncertain at tick {tick}: σ̂ = {math.degrees(sigma):.2f}° beyond "
+                f"estimate{of} uncertain at tick {tick}: σ̂ = {math.degrees(sigma):.2f}° beyond "
                 f"the limit {math.degrees(self.sigma_limit):.2f}° (controller.toml "
                 "sigma_limit_rad)",
                 tick,
@@ -69,7 +72,7 @@ class Watchdog:
             raise TickFault(
                 "curvature_limit",
                 "estimator",
-                f"estimated curvature {math.degrees(q_hat):.1f}° beyond the limit "
+                f"estimated curvature{of} {math.degrees(q_hat):.1f}° beyond the limit "
                 f"±{math.degrees(self.limit):.1f}° at tick {tick}",
                 tick,
             )
@@ -77,7 +80,7 @@ class Watchdog:
             raise TickFault(
                 "curvature_limit",
                 "mocap",
-                f"motion-capture curvature {math.degrees(q_mocap):.1f}° beyond the limit "
+                f"motion-capture curvature{of} {math.degrees(q_mocap):.1f}° beyond the limit "
                 f"±{math.degrees(self.limit):.1f}° at tick {tick}",
                 tick,
             )

@@ -157,17 +157,19 @@ class ShapeView:
     :meth:`arcs` decodes them when a picture is wanted. The base pose, the base tangent and the
     segment's length come from the mocap bodies (:func:`tangent_and_length`, kept from the
     newest frame in which both were tracked, in the base body's frame so that they follow its
-    pose); each arc bends the segment by one source's curvature: mocap, the controller's
-    estimate and reference, the twin's truth. ``segments`` splits the length into equal
-    constant-curvature segments, each with its share of the angle, until the messages carry
-    one angle per segment.
+    pose); each arc bends the robot by one source's curvature: mocap, the controller's
+    estimate and reference, the twin's truth. The length is split into ``segments`` equal
+    constant-curvature segments (default: the rig's, one per pair of consecutive ring bodies);
+    the controller and the twin give one angle per segment (``/control``'s lists,
+    ``/twin/truth``'s ``curvatures_rad``), the mocap's base-to-tip ``/curvature`` is shared
+    equally among them.
     """
 
-    def __init__(self, info: RigInfo, segments: int = 1) -> None:
+    def __init__(self, info: RigInfo, segments: int | None = None) -> None:
         self.base_topic = schema.pose_topic(info.base_body).name
         self.tip_topic = schema.pose_topic(info.tip_body).name
         self.normal_in_base: Vec3 = _unit(info.normal_in_base)
-        self.segments = segments
+        self.segments = segments if segments is not None else len(info.ring_bodies) - 1
         self._latest: dict[str, bytes] = {}
         self._wanted = {
             self.base_topic, self.tip_topic, schema.CURVATURE.name, schema.TRUTH.name, "/control"
@@ -189,22 +191,31 @@ class ShapeView:
         p, q = pose["position"], pose["orientation"]
         return (p["x"], p["y"], p["z"]), (q["x"], q["y"], q["z"], q["w"])
 
-    def angles(self) -> dict[str, float]:
-        """Each source's newest curvature (rad), where it has one."""
-        out: dict[str, float] = {}
+    def segment_angles(self) -> dict[str, list[float]]:
+        """Each source's newest curvature of every segment (rad), where it has them all."""
+        n = self.segments
+        out: dict[str, list[float | None]] = {}
         if (d := self._latest.get(schema.CURVATURE.name)) is not None:
             q = json.loads(d)["curvature_rad"]
-            if q is not None:
-                out["mocap"] = q
+            out["mocap"] = [None if q is None else q / n] * n
         if (d := self._latest.get("/control")) is not None:
             c = json.loads(d)
-            if c.get("q_hat_rad") is not None:
-                out["estimate"] = c["q_hat_rad"]
-            if c.get("phase") == "track":
+            out["estimate"] = c["q_hat_rad"]
+            if c["phase"] == "track":
                 out["reference"] = c["q_ref_rad"]
         if (d := self._latest.get(schema.TRUTH.name)) is not None:
-            out["truth"] = json.loads(d)["curvature_rad"]
-        return {k: v for k, v in out.items() if math.isfinite(v)}
+            out["truth"] = json.loads(d)["curvatures_rad"]
+        whole = {}
+        for k, v in out.items():
+            qs = [x for x in v if x is not None and math.isfinite(x)]
+            if len(v) == n and len(qs) == n:
+                whole[k] = qs
+        return whole
+
+    def angles(self) -> dict[str, float]:
+        """Each source's newest base-to-tip curvature (rad: the segments' sum), where it has
+        one."""
+        return {k: math.fsum(v) for k, v in self.segment_angles().items()}
 
     def arcs(self) -> dict[str, list[Vec3]]:
         """Each source's arc as points in the mocap frame (empty before the first base pose
@@ -215,7 +226,8 @@ class ShapeView:
             return {}
         base_p, base_q = base
         normal_w = rotate(base_q, self.normal_in_base)
-        angles = self.angles()
+        segment_angles = self.segment_angles()
+        angles = {k: math.fsum(v) for k, v in segment_angles.items()}
         curvature = self._latest.get(schema.CURVATURE.name)
         tracked = curvature is not None and json.loads(curvature)["valid"]
         if tip is not None and tracked and "mocap" in angles:
@@ -229,8 +241,7 @@ class ShapeView:
         n = self.segments
         lengths = [self._length / n] * n
         return {
-            name: pcc_backbone(base_p, t_w, bend, [q / n] * n, lengths)
-            for name, q in angles.items()
+            name: pcc_backbone(base_p, t_w, bend, q, lengths) for name, q in segment_angles.items()
         }
 
 

@@ -10,7 +10,9 @@ motion capture). SI units throughout; angles in radians, pressures in kPa (gauge
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -120,8 +122,11 @@ class SkinConfig:
 
     Attributes (defaults and why):
         bend_sign: +1 for skin A, −1 for skin B.
-        chamber: the compartment (``A`` or ``B``) whose inflation strains it; "" (default):
-            A for ``bend_sign`` > 0, else B — the chamber the skin lies over.
+        chamber: the compartment whose inflation strains it; "" (default): A for
+            ``bend_sign`` > 0, else B — the chamber the skin lies over. ``skin_a`` and
+            ``skin_b`` lie on every segment and take A or B (their segment's chamber); an
+            extra skin names a compartment of the twin: A or B with one segment, A1, B1, A2, …
+            with n (which segment it sits on, too).
         offset_m: 0.010 — skin surface above the inextensible layer; ε = 0.08 at 1 rad.
         prestrain: 0.015 — strips are mounted slightly stretched.
         inflation_strain: 0.010 at full supply pressure.
@@ -163,8 +168,10 @@ class SkinConfig:
             raise ValueError("hysteresis_widths and hysteresis_weights need the same length")
         if self.relax_tau_s <= 0 or self.creep_tau_s <= 0:
             raise ValueError("relax_tau_s and creep_tau_s must be > 0")
-        if self.chamber not in ("", "A", "B"):
-            raise ValueError(f"chamber must be A or B (or empty), got {self.chamber!r}")
+        if self.chamber and not re.fullmatch(r"[AB][1-9]?", self.chamber):
+            raise ValueError(
+                f"chamber must be A or B (A1, B1, … with n segments), got {self.chamber!r}"
+            )
 
     @property
     def over_chamber(self) -> str:
@@ -176,9 +183,18 @@ class SkinConfig:
 MAX_SKINS = 8
 
 
-def skin_names(extra: int) -> tuple[str, ...]:
-    """The twin's skin names: A, B, then C, D, … for ``extra`` more."""
-    return tuple(chr(ord("A") + i) for i in range(2 + extra))
+def compartment_names(segments: int) -> tuple[str, ...]:
+    """A, B for one segment; A1, B1, A2, B2, … for n (the compartments and the skins on
+    them)."""
+    if segments == 1:
+        return ("A", "B")
+    return tuple(f"{c}{i + 1}" for i in range(segments) for c in "AB")
+
+
+def skin_names(extra: int, segments: int = 1) -> tuple[str, ...]:
+    """The twin's skin names: each segment's two (:func:`compartment_names`), then C, D, …
+    for ``extra`` more."""
+    return compartment_names(segments) + tuple(chr(ord("C") + i) for i in range(extra))
 
 
 @dataclass(frozen=True)
@@ -231,6 +247,8 @@ class MocapConfig:
         mount_yaw_rad: 0.6 — the robot's heading on the table; mount_tilt_rad: 0.02 — the table
             is not quite level in the mocap frame.
         base_body / tip_body: rigid-body names; base_id / tip_id: their streaming ids.
+        ring_body: with n > 1 segments the rings between them carry bodies named
+            ``ring1`` … ``ring{n-1}`` (this prefix), ids after ``tip_id``.
     """
 
     rate_hz: float = 120.0
@@ -247,6 +265,7 @@ class MocapConfig:
     tip_body: str = "tip"
     base_id: int = 1
     tip_id: int = 2
+    ring_body: str = "ring"
 
     def __post_init__(self) -> None:
         if self.rate_hz <= 0:
@@ -342,9 +361,23 @@ class TwinConfig:
 
     ``initial_cycles`` is how many full-scale strain cycles the skins have been through when
     the twin starts (0: a skin fresh from storage, showing its first-cycle effect).
-    ``extra_skins`` are skins C, D, … beside A and B (several over one chamber, or cut from
-    other batches: each with its own parameters and noise); the skin board reads those its
-    ``channels`` name.
+    n segments (docs/twin.md, "n segments"):
+        segments: 1 — how many segments in series, each a copy of ``segment`` with its own
+            two compartments (``pneumatics``) and two skins (``skin_a``, ``skin_b``; their own
+            noise). With n > 1 the compartments are A1, B1, A2, B2, … and the skin channels
+            the same names; n = 1 keeps A and B.
+        skin_coupling: 0.05 — each skin also sees this fraction of its neighbouring segments'
+            bending strain (the strip is glued across the ring; a 5 % crosstalk).
+        mounting: "table" — "table" (bending plane horizontal, ball transfers under the tip:
+            friction, no gravity in the plane), "hanging" (base tangent straight down; no
+            friction) or "tilt" (plane vertical, base tangent ``tilt_rad`` from straight down;
+            π stands upright). The mocap world follows (Motive's y up).
+        tilt_rad: 0.0.
+
+    ``extra_skins`` are skins C, D, … beside each segment's two (several over one chamber, or
+    cut from other batches: each with its own parameters and noise); each names in its
+    ``chamber`` the compartment it sits over (A or B with one segment; A1, B1, A2, … with n,
+    so also its segment). The skin board reads those its ``channels`` name.
     """
 
     seed: int = 0
@@ -356,17 +389,48 @@ class TwinConfig:
     skin_b: SkinConfig = field(default_factory=_skin_b)
     skin_board: SkinBoardConfig = field(default_factory=SkinBoardConfig)
     mocap: MocapConfig = field(default_factory=MocapConfig)
+    segments: int = bounded(1, 1, 4)
+    skin_coupling: float = bounded(0.05, 0.0, 0.5)
+    mounting: Literal["table", "hanging", "tilt"] = "table"
+    tilt_rad: float = bounded(0.0, -2 * math.pi, 2 * math.pi, "rad")
     extra_skins: tuple[SkinConfig, ...] = ()
 
     def __post_init__(self) -> None:
-        names = skin_names(len(self.extra_skins))
+        check_ranges(self)
+        if self.mounting not in ("table", "hanging", "tilt"):
+            raise ValueError("mounting must be 'table', 'hanging' or 'tilt'")
+        if self.segments > 1 and tuple(self.skin_board.channels) == ("A", "B"):
+            object.__setattr__(
+                self, "skin_board", dataclasses.replace(self.skin_board, channels=self.compartments)
+            )
+        names = skin_names(len(self.extra_skins), self.segments)
         if len(names) > MAX_SKINS:
-            raise ValueError(f"at most {MAX_SKINS} skins (A, B and {MAX_SKINS - 2} extra)")
+            raise ValueError(
+                f"at most {MAX_SKINS} skins ({2 * self.segments} on {self.segments} segment(s) "
+                f"and {MAX_SKINS - 2 * self.segments} extra), got {len(names)}"
+            )
+        for key, skin in (("skin_a", self.skin_a), ("skin_b", self.skin_b)):
+            if skin.chamber not in ("", "A", "B"):
+                raise ValueError(
+                    f"{key}.chamber is {skin.chamber!r}: the segment skins take A or B "
+                    "(their own segment's chamber)"
+                )
+        for i, skin in enumerate(self.extra_skins):
+            if skin.over_chamber not in self.compartments:
+                raise ValueError(
+                    f"extra_skins[{i}].chamber is {skin.chamber!r}, but the twin's compartments "
+                    f"are {', '.join(self.compartments)}"
+                )
         unknown = [c for c in self.skin_board.channels if c not in names]
         if unknown:
             raise ValueError(
                 f"skin_board.channels name {', '.join(unknown)}, but the twin's skins are "
                 f"{', '.join(names)} (add extra_skins for more)"
+            )
+        if self.plant.kind == "rod" and self.segments > 1:
+            raise ValueError(
+                f'segments = {self.segments} needs plant.kind = "pcc": the rod plant '
+                "simulates one segment"
             )
         retardation = self.segment.damping_nms_per_rad / self.segment.stiffness_nm_per_rad
         if self.plant.kind == "rod" and self.plant.step_s >= 2 * retardation:
@@ -376,10 +440,31 @@ class TwinConfig:
             )
 
     @property
+    def compartments(self) -> tuple[str, ...]:
+        """A, B for one segment; A1, B1, A2, B2, … for n."""
+        return compartment_names(self.segments)
+
+    @property
     def skins(self) -> dict[str, SkinConfig]:
-        """Every skin by name: A, B, then the extra ones."""
-        extra = dict(zip(skin_names(len(self.extra_skins))[2:], self.extra_skins, strict=True))
-        return {"A": self.skin_a, "B": self.skin_b, **extra}
+        """Every skin by name: each segment's A and B (``skin_a``, ``skin_b``), then the
+        extra ones."""
+        names = skin_names(len(self.extra_skins), self.segments)
+        configs = (self.skin_a, self.skin_b) * self.segments + self.extra_skins
+        return dict(zip(names, configs, strict=True))
+
+    @property
+    def skin_chambers(self) -> dict[str, tuple[int, int]]:
+        """Every skin by name → (segment index from 0, side: 0 for A, 1 for B) of the
+        compartment it sits over, whose bending and inflation strain it."""
+        out = {}
+        for name, skin in self.skins.items():
+            if name in self.compartments:  # a segment's own: its side, its segment
+                k = self.compartments.index(name)
+                out[name] = (k // 2, "AB".index(skin.over_chamber))
+            else:
+                k = self.compartments.index(skin.over_chamber)
+                out[name] = (k // 2, k % 2)
+        return out
 
     @property
     def nominal_period_ns(self) -> int:

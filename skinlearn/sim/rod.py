@@ -471,6 +471,7 @@ class RodTwin(Twin):
         self.dt_ns = round(p.step_s * 1e9)
         self.dt_s = self.dt_ns * 1e-9
         self.pneumatics = Pneumatics(cfg.pneumatics, self.dt_s)
+        self.pneumatics_seg = [self.pneumatics]  # one segment: TwinConfig refuses more
         length = seg.length_m
         gravity = rotate(quat_conj(self.mocap.mount), (0.0, -p.gravity_m_s2, 0.0))
         self.rod = Rod(
@@ -519,8 +520,9 @@ class RodTwin(Twin):
             before, t_prev = self._sensed, self.t_ns
             torque = self.pneumatics.step()
             if self._torque_override is not None:
-                torque = self._torque_override
-            self.torque_nm = ctrl[0] = torque
+                torque = self._torque_override[0]
+            ctrl[0] = torque
+            self.torque_seg = [torque]
             rod.step()
             self._sensed = after = self._read()
             self.t_ns = t_now = t_prev + dt_ns
@@ -529,13 +531,13 @@ class RodTwin(Twin):
                 q = before[0] + (after[0] - before[0]) * a
                 bend_a = before[1] + (after[1] - before[1]) * a
                 bend_b = before[2] + (after[2] - before[2]) * a
-                self._emit_skin(next_skin, (bend_a, bend_b) + (q,) * n_extra)
+                self._emit_skin(next_skin, [bend_a, bend_b] + [q] * n_extra)
                 self._skin_k += 1
                 next_skin = self._next_skin_ns()
             while next_mocap <= t_now:
                 a = (next_mocap - t_prev) / dt_ns
                 q, x, y = (before[i] + (after[i] - before[i]) * a for i in (0, 3, 4))
-                self._emit_mocap(next_mocap, q, (x, y))
+                self._emit_mocap(next_mocap, [q], (x, y))
                 self._mocap_k += 1
                 next_mocap = self._next_mocap_ns()
-        self.q, self.qd = self._sensed[0], rod.tip_rate
+        self.q_seg, self.qd_seg = [self._sensed[0]], [rod.tip_rate]

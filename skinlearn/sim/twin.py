@@ -1,12 +1,16 @@
-"""The digital twin of the rig: segment, pneumatics, skins (A, B and any extra), skin board and
-motion capture.
+"""The digital twin of the rig: n segments (one by default), each with its pneumatics and two
+skins, any extra skins over its chambers, the skin board and motion capture.
 
 :class:`Twin` advances in its own time (integer nanoseconds from 0) in fixed physics steps and
 emits what the devices would send, stamped with the time the host would receive it:
 
 - :class:`~skinlearn.frames.SkinFrame` at the skin board's rate (ADC counts per channel,
   u16 sequence number, the board's drifting and wrapping µs clock);
-- :class:`~skinlearn.frames.MocapFrame` at the mocap rate (base and tip rigid bodies).
+- :class:`~skinlearn.frames.MocapFrame` at the mocap rate (rigid bodies on the base, every
+  ring between segments and the tip).
+
+The segments are :mod:`skinlearn.sim.chain` (coupled inertia, gravity when not on a table);
+each skin sees its own segment's bending plus ``skin_coupling`` of its neighbours'.
 
 Events between physics steps see the state linearly interpolated to their exact time. The
 twin never sleeps: :class:`skinlearn.rig.sim.SimRig` runs it in virtual time behind the Rig
@@ -19,7 +23,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from skinlearn.frames import U32, MocapFrame, SkinFrame
-from skinlearn.sim import segment
+from skinlearn.sim.chain import Chain, gravity_in_base
 from skinlearn.sim.config import TwinConfig
 from skinlearn.sim.mocap import SimMocap
 from skinlearn.sim.noise import streams
@@ -29,17 +33,34 @@ from skinlearn.sim.skin import Skin, adc_counts
 NOISE_STREAMS = ("skin_a", "skin_b", "adc", "board", "mocap", "latency")
 
 
+def _skin_stream(name: str) -> str:
+    """A skin's noise stream: skin_a, skin_b for segment 1's (A1, B1 or A, B), skin_a2, …,
+    skin_c, … for the others."""
+    return f"skin_{name[0].lower() if name in ('A1', 'B1') else name.lower()}"
+
+
+def _skin_streams(cfg: TwinConfig) -> tuple[str, ...]:
+    # After the fixed ones, in the order of cfg.skins: adding a segment or an extra skin
+    # never shifts another's draws.
+    return tuple(s for s in map(_skin_stream, cfg.skins) if s not in NOISE_STREAMS)
+
+
 @dataclass(frozen=True, slots=True)
 class TwinState:
-    """The twin's true state at ``t_ns``: curvature (rad), rate (rad/s), pressures (kPa),
-    the net actuation torque (Nm) and the applied duties."""
+    """The twin's true state at ``t_ns``: curvature (rad), rate (rad/s), pressures (kPa, two
+    per segment), the net actuation torque (Nm) and the applied duties (two per segment).
+    ``q_rad``, ``qd_rad_s`` and ``torque_nm`` are segment 1's; ``q_seg``, ``qd_seg`` and
+    ``torque_seg`` every segment's."""
 
     t_ns: int
     q_rad: float
     qd_rad_s: float
-    pressure_kpa: tuple[float, float]
+    pressure_kpa: tuple[float, ...]
     torque_nm: float
-    duty: tuple[float, float]
+    duty: tuple[float, ...]
+    q_seg: tuple[float, ...] = ()
+    qd_seg: tuple[float, ...] = ()
+    torque_seg: tuple[float, ...] = ()
 
 
 def make_twin(cfg: TwinConfig | None = None) -> Twin:
@@ -59,35 +80,47 @@ class Twin:
 
     def __init__(self, cfg: TwinConfig | None = None) -> None:
         self.cfg = cfg = cfg or TwinConfig()
-        seg = cfg.segment
-        extra = tuple(f"skin_{n.lower()}" for n in list(cfg.skins)[2:])
-        self._noise = noise = streams(cfg.seed, NOISE_STREAMS + extra)  # A, B's unchanged
+        seg, n = cfg.segment, cfg.segments
+        self.n = n
+        self._noise = noise = streams(cfg.seed, NOISE_STREAMS + _skin_streams(cfg))
         self.dt_ns = round(seg.step_s * 1e9)
         self.dt_s = self.dt_ns * 1e-9
         self.m_l2 = seg.mass_kg * seg.length_m**2
-        self.pneumatics = Pneumatics(cfg.pneumatics, self.dt_s)
+        self.chain = Chain((seg.length_m,) * n, gravity_in_base(cfg.mounting, cfg.tilt_rad))
+        self._params = (
+            [self.m_l2] * n,
+            [seg.stiffness_nm_per_rad] * n,
+            [seg.damping_nms_per_rad] * n,
+            [seg.friction_nm if cfg.mounting == "table" else 0.0] * n,  # ball transfers
+        )
+        self.pneumatics_seg = [Pneumatics(cfg.pneumatics, self.dt_s) for _ in range(n)]
+        self.pneumatics = self.pneumatics_seg[0]
         supply = cfg.pneumatics.supply_kpa
+        # Skin name → (segment, chamber under it: 0 A, 1 B); segment 1's A and B keep the
+        # single-segment noise streams, so one segment draws as before extras and segments.
+        self._chamber = cfg.skin_chambers
         self.skins = {
-            name: Skin(c, seg.length_m, supply, cfg.initial_cycles, noise[f"skin_{name.lower()}"])
+            name: Skin(c, seg.length_m, supply, cfg.initial_cycles, noise[_skin_stream(name)])
             for name, c in cfg.skins.items()
         }
         board = cfg.skin_board
-        self._chamber = {name: "AB".index(c.over_chamber) for name, c in cfg.skins.items()}
         start_us = board.device_clock_start_us
         self._device_start_us = noise["board"].integers(U32) if start_us < 0 else start_us % U32
         self._skin_seq = noise["board"].integers(1 << 16)
         self.mocap = SimMocap(
             cfg.mocap,
-            seg.length_m,
+            self.chain,
             noise["mocap"],
             start_frame=noise["mocap"].integers(1 << 20),
             clock_offset_s=100.0 + 1000.0 * noise["mocap"].uniform(),
+            mounting=cfg.mounting,
+            tilt_rad=cfg.tilt_rad,
         )
         self.t_ns = 0
-        self.q = 0.0
-        self.qd = 0.0
-        self._torque_override: float | None = None
-        self.torque_nm = 0.0
+        self.q_seg = [0.0] * n
+        self.qd_seg = [0.0] * n
+        self._torque_override: tuple[float, ...] | None = None
+        self.torque_seg = [0.0] * n
         self._skin_period_ns = 1e9 / board.rate_hz
         self._mocap_period_ns = 1e9 / cfg.mocap.rate_hz
         self._skin_k = 0
@@ -99,15 +132,38 @@ class Twin:
         self.mocap_out: deque[MocapFrame] = deque()
 
     # -- inputs ---------------------------------------------------------------------------
-    def set_duty(self, duty_a: float, duty_b: float) -> None:
-        """PWM duty in [0, 1] of compartments A and B (applied from the next step)."""
-        self.pneumatics.set_duty(duty_a, duty_b)
+    def set_duty(self, *duty: float) -> None:
+        """PWM duty in [0, 1] of every compartment, A and B of each segment in turn (applied
+        from the next step)."""
+        if len(duty) != 2 * self.n:
+            raise ValueError(f"expected {2 * self.n} duties (A, B per segment), got {len(duty)}")
+        for i, p in enumerate(self.pneumatics_seg):
+            p.set_duty(duty[2 * i], duty[2 * i + 1])
 
-    def set_torque(self, torque_nm: float | None) -> None:
-        """Bypass the pneumatics and apply ``torque_nm`` directly (None: back to pneumatics).
+    def set_torque(self, *torque_nm: float | None) -> None:
+        """Bypass the pneumatics and apply ``torque_nm`` (one per segment) directly (None:
+        back to pneumatics).
 
-        For identification and tests of the segment alone."""
-        self._torque_override = torque_nm
+        For identification and tests of the segments alone."""
+        if torque_nm in ((), (None,)):
+            self._torque_override = None
+        elif len(torque_nm) != self.n or any(t is None for t in torque_nm):
+            raise ValueError(f"expected {self.n} torques or None")
+        else:
+            self._torque_override = tuple(float(t) for t in torque_nm)  # type: ignore[arg-type]
+
+    @property
+    def q(self) -> float:
+        """Segment 1's curvature (rad): the only one with one segment."""
+        return self.q_seg[0]
+
+    @property
+    def qd(self) -> float:
+        return self.qd_seg[0]
+
+    @property
+    def torque_nm(self) -> float:
+        return self.torque_seg[0]
 
     @property
     def skin_rate_hz(self) -> float:
@@ -123,9 +179,18 @@ class Twin:
     # -- state ----------------------------------------------------------------------------
     @property
     def state(self) -> TwinState:
-        p = self.pneumatics.pressure_kpa
+        pressure = tuple(x for p in self.pneumatics_seg for x in p.pressure_kpa)
+        duty = tuple(x for p in self.pneumatics_seg for x in p.duty)
         return TwinState(
-            self.t_ns, self.q, self.qd, (p[0], p[1]), self.torque_nm, self.pneumatics.duty
+            self.t_ns,
+            self.q_seg[0],
+            self.qd_seg[0],
+            pressure,
+            self.torque_seg[0],
+            duty,
+            tuple(self.q_seg),
+            tuple(self.qd_seg),
+            tuple(self.torque_seg),
         )
 
     @property
@@ -136,31 +201,42 @@ class Twin:
     def advance(self, until_ns: int) -> None:
         """Step the physics up to ``until_ns`` (to the last whole step), emitting device
         output for every sample time passed."""
-        seg = self.cfg.segment
-        dt_ns, dt_s, m_l2 = self.dt_ns, self.dt_s, self.m_l2
-        k, d, f = seg.stiffness_nm_per_rad, seg.damping_nms_per_rad, seg.friction_nm
+        dt_ns, dt_s = self.dt_ns, self.dt_s
+        m_l2, k, d, f = self._params
         next_skin, next_mocap = self._next_skin_ns(), self._next_mocap_ns()
-        n_skins = len(self.skins)
-        step = segment.step
+        step, pneumatics = self.chain.step, self.pneumatics_seg
+        skin_segment = [self._chamber[name][0] for name in self.skins]
         while self.t_ns + dt_ns <= until_ns:
-            q_prev, t_prev = self.q, self.t_ns
-            torque = self.pneumatics.step()
+            q_prev, t_prev = self.q_seg, self.t_ns
+            torque = [p.step() for p in pneumatics]
             if self._torque_override is not None:
-                torque = self._torque_override
-            self.torque_nm = torque
-            self.q, self.qd = step(self.q, self.qd, torque, dt_s, m_l2, k, d, f)
+                torque = list(self._torque_override)
+            self.torque_seg = torque
+            self.q_seg, self.qd_seg = step(q_prev, self.qd_seg, torque, dt_s, m_l2, k, d, f)
             self.t_ns = t_now = t_prev + dt_ns
+            q_now = self.q_seg
             while next_skin <= t_now:
-                q = q_prev + (self.q - q_prev) * (next_skin - t_prev) / dt_ns
-                self._emit_skin(next_skin, (q,) * n_skins)
+                w = next_skin - t_prev
+                q = [x + (y - x) * w / dt_ns for x, y in zip(q_prev, q_now, strict=True)]
+                self._emit_skin(next_skin, [self.skin_bend(q, i) for i in skin_segment])
                 self._skin_k += 1
                 next_skin = self._next_skin_ns()
             while next_mocap <= t_now:
+                w = next_mocap - t_prev
                 self._emit_mocap(
-                    next_mocap, q_prev + (self.q - q_prev) * (next_mocap - t_prev) / dt_ns
+                    next_mocap,
+                    [x + (y - x) * w / dt_ns for x, y in zip(q_prev, q_now, strict=True)],
                 )
                 self._mocap_k += 1
                 next_mocap = self._next_mocap_ns()
+
+    def skin_bend(self, q: list[float], segment: int) -> float:
+        """The curvature a skin on ``segment`` responds to (rad): its own plus
+        ``skin_coupling`` × its neighbours'."""
+        if self.n == 1:
+            return q[0]
+        near = sum(q[j] for j in (segment - 1, segment + 1) if 0 <= j < self.n)
+        return q[segment] + self.cfg.skin_coupling * near
 
     def _next_skin_ns(self) -> int:
         """Twin time of the skin board's next sample."""
@@ -170,17 +246,17 @@ class Twin:
         """Twin time of the next mocap frame's mid-exposure."""
         return round(self._mocap_k * self._mocap_period_ns)
 
-    def _emit_skin(self, t_ns: int, bend: tuple[float, ...]) -> None:
+    def _emit_skin(self, t_ns: int, bend: list[float]) -> None:
         """A skin frame at ``t_ns``; ``bend`` is the bending angle (rad) under each skin, in
-        :attr:`skins` order (q for all on the PCC segment; on the rod L × the mean curvature
-        under A's and B's footprints, q under the extra skins)."""
+        :attr:`skins` order (on the PCC segments :meth:`skin_bend` of the skin's segment; on
+        the rod L × the mean curvature under A's and B's footprints, q under the extra
+        skins)."""
         board = self.cfg.skin_board
         t_s = t_ns * 1e-9
-        pressure = self.pneumatics.pressure_kpa
-        resistance = {
-            name: skin.sample(t_s, bend[i], pressure[self._chamber[name]])
-            for i, (name, skin) in enumerate(self.skins.items())
-        }
+        resistance = {}
+        for (name, skin), b in zip(self.skins.items(), bend, strict=True):
+            i, side = self._chamber[name]
+            resistance[name] = skin.sample(t_s, b, self.pneumatics_seg[i].pressure_kpa[side])
         adc_noise = self._noise["adc"].normal
         adc = tuple(
             adc_counts(
@@ -197,9 +273,11 @@ class Twin:
         self.skin_out.append(SkinFrame(self._skin_seq, device_us, adc, host))
         self._skin_seq = (self._skin_seq + 1) & 0xFFFF
 
-    def _emit_mocap(self, t_ns: int, q: float, tip_xy: tuple[float, float] | None = None) -> None:
-        """A mocap frame at ``t_ns`` with the tip at angle ``q`` and, off the arc, at
-        ``tip_xy`` in the base frame (m)."""
+    def _emit_mocap(
+        self, t_ns: int, q: list[float], tip_xy: tuple[float, float] | None = None
+    ) -> None:
+        """A mocap frame at ``t_ns`` with the segments bent to ``q`` and, off the arcs, the
+        tip at ``tip_xy`` in the base frame (m)."""
         cfg = self.cfg.mocap
         jitter = abs(self._noise["latency"].normal()) * 0.0002
         latency_s = cfg.latency_s + jitter
