@@ -503,46 +503,37 @@ class Session:
 
     # -- steps ---------------------------------------------------------------------------------
     def start(self) -> None:
-        """Tick 0's time: now, or the first skin frame's arrival."""
+        """Tick 0's time: now, or once the first skin frame (and, if asked, the first valid
+        mocap curvature) has arrived."""
         rig, cfg, tk = self.rig, self.cfg, self.tick_state
-        t = rig.now_ns()
-        self.health.start(t)
+        self.health.start(rig.now_ns())
         if cfg.first_skin_timeout_s is not None and rig.info.skin_channels:
-            deadline = t + round(cfg.first_skin_timeout_s * 1e9)
-            while tk.skin is None:
-                self._intake()
-                if tk.skin is not None:
-                    break
-                if rig.now_ns() >= deadline:
-                    raise TickFault(
-                        "skin_timeout",
-                        rig.info.skin_device,
-                        f"no skin frame within {cfg.first_skin_timeout_s:g} s of starting",
-                        -1,
-                    )
-                t += round(self.period_ns / 4)
-                rig.wait_until(t)
+            self._await(lambda: tk.skin is not None, cfg.first_skin_timeout_s,
+                        "skin_timeout", rig.info.skin_device, "skin frame")  # fmt: skip
             self.log_pending()
         if cfg.first_mocap_timeout_s is not None:
-            deadline = rig.now_ns() + round(cfg.first_mocap_timeout_s * 1e9)
-            t = rig.now_ns()
-            while True:
-                self._intake()
-                if tk.curvature_valid:
-                    break
-                if rig.now_ns() >= deadline:
-                    raise TickFault(
-                        "mocap_timeout",
-                        rig.info.mocap_device,
-                        f"no valid mocap frame within {cfg.first_mocap_timeout_s:g} s of starting",
-                        -1,
-                    )
-                t += round(self.period_ns / 4)
-                rig.wait_until(t)
+            self._await(lambda: tk.curvature_valid, cfg.first_mocap_timeout_s,
+                        "mocap_timeout", rig.info.mocap_device, "valid mocap frame")  # fmt: skip
             # The frames of the wait stay for tick 0: its policy reads them (and logs them).
         self.t0_ns = rig.now_ns()
         self.health.start(self.t0_ns)
         self.event(self.t0_ns, "start", f"{self.stats.planned_ticks} ticks at {cfg.rate_hz:g} Hz")
+
+    def _await(
+        self, arrived: Callable[[], bool], timeout_s: float, kind: str, device: str, what: str
+    ) -> None:
+        """Take frames every quarter period until ``arrived()``; a fault after ``timeout_s``."""
+        rig = self.rig
+        t = rig.now_ns()
+        deadline = t + round(timeout_s * 1e9)
+        while True:
+            self._intake()
+            if arrived():
+                return
+            if rig.now_ns() >= deadline:
+                raise TickFault(kind, device, f"no {what} within {timeout_s:g} s of starting", -1)
+            t += round(self.period_ns / 4)
+            rig.wait_until(t)
 
     def event(self, t_ns: int, kind: str, message: str = "", device: str = "") -> None:
         if self.log is not None:
