@@ -85,20 +85,21 @@ def test_local_ray_gives_the_local_results_and_says_where(tmp_path: Path) -> Non
 def test_local_ray_shows_progress_and_stays_on_loopback(tmp_path: Path) -> None:
     """Progress arrives while the candidates train (the last report of each says done), and
     every socket of the Ray started here is bound to 127.0.0.1."""
-    seen: dict[int, list[Status]] = {}
+    seen: dict[str, list[Status]] = {}
     leaks: list[object] = []
 
-    def progress(h: int, s: Status) -> None:
+    def progress(label: str, s: Status) -> None:
         if not seen and have_ss():
             leaks.extend(non_loopback(descendants([os.getpid()]), wildcard_ok=False))
-        seen.setdefault(h, []).append(s)
+        seen.setdefault(label, []).append(s)
 
     slow = replace(CFG, max_epochs=12)
     report = fit(small(), tmp_path / "m", slow, hidden=(4, 6), baselines=False, jobs=2,
                  backend="ray", progress=progress)  # fmt: skip
     assert leaks == []
-    assert sorted(seen) == [4, 6]
-    for h, statuses in seen.items():
+    assert sorted(seen) == ["H=4", "H=6"]  # one label per candidate
+    for key, statuses in seen.items():
+        h = int(key.removeprefix("H="))
         assert len(statuses) >= 2  # reports during training, not only the final one
         assert statuses[-1].done and not any(s.done for s in statuses[:-1])
         iterations = report.candidates[(4, 6).index(h)].metrics["iterations"]
