@@ -80,10 +80,15 @@ def channel_topics(path: Path) -> dict[int, str]:
 
 
 def damage_chunk(recording: Path, out: Path, which: int) -> tuple[ChunkIndex, set[Key]]:
-    """Flip one byte in the middle of chunk ``which``'s compressed data; its messages."""
+    """Flip one byte in the middle of the compressed data of chunk ``which`` — or of the next
+    one holding more than 100 messages (chunks close on size and on wall time, so one may hold
+    only the tail of a tick) — and return it and its messages."""
     data = bytearray(recording.read_bytes())
-    chunk = chunk_indexes(recording)[which]
-    lost = in_chunk(bytes(data), chunk, channel_topics(recording))
+    topics = channel_topics(recording)
+    for chunk in chunk_indexes(recording)[which:]:
+        lost = in_chunk(bytes(data), chunk, topics)
+        if len(lost) > 100:
+            break
     data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0x01
     out.write_bytes(bytes(data))
     return chunk, lost
