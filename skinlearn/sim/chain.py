@@ -68,6 +68,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 from skinlearn.sim.segment import SERIES_SWITCH_RAD, inertia_shape, inertia_shape_derivative
 
@@ -197,11 +198,11 @@ class Chain:
         if not all(math.isfinite(x) for x in self.gravity):
             raise ValueError(f"gravity must be finite, got {self.gravity}")
 
-    @property
+    @cached_property
     def n(self) -> int:
         return len(self.lengths_m)
 
-    @property
+    @cached_property
     def coupled(self) -> bool:
         """Whether any term beyond the single-segment ones exists (n > 1 or gravity)."""
         return self.n > 1 or self.gravity != (0.0, 0.0)
@@ -421,6 +422,15 @@ class Chain:
         ``friction`` Nm (≥ 0), all per segment.
         """
         n = self.n
+        if not self.coupled:  # one segment on a table: the same arithmetic without the lists
+            x, v0, ml2 = q[0], qd[0], m_l2[0]
+            m0 = ml2 * inertia_shape(x)
+            c0 = 0.5 * ml2 * inertia_shape_derivative(x) * v0
+            a0 = m0 + dt * (damping[0] + c0) + dt * dt * stiffness[0]
+            rhs = m0 * v0 + dt * (tau[0] - stiffness[0] * x)
+            limit = dt * friction[0]
+            v1 = 0.0 if abs(rhs) <= limit else (rhs - math.copysign(limit, rhs)) / a0
+            return [x + dt * v1], [v1]
         jac = self.jacobians(q, qd)
         m = self.mass_matrix(m_l2, jac)
         c = self.coriolis(m_l2, jac, qd)
