@@ -43,6 +43,11 @@ def test_onnx_steps_match_torch_eager_with_carried_state(tmp_path: Path) -> None
     assert abs(ours[-1] - ours[0]) > 1e-4
     est.reset()
     assert est.step(xs[0]) == pytest.approx(ours[0], abs=1e-7)
+    # a pre-warm runs the model but leaves the state alone: the steps after it are unchanged
+    est.reset()
+    for i, x in enumerate(xs[:50]):
+        est.prewarm()
+        assert est.step(x) == ours[i]
 
 
 def test_non_finite_output_is_flagged_or_raised(tmp_path: Path) -> None:

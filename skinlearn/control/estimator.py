@@ -179,14 +179,11 @@ class OnnxEstimator:
             raise EstimatorError(f"{path}: bad rate_hz or hidden_size metadata ({e})") from e
         self._check_io()
         f, h = len(self.features), self.hidden_size
-        self._x = np.zeros((1, f), dtype=np.float32)
         self._h0 = self._initial(meta, "initial_h", h)
         self._c0 = self._initial(meta, "initial_c", h)
-        self._h = self._h0.copy()
-        self._c = self._c0.copy()
         self.has_sigma = "sigma" in {o.name for o in self._session.get_outputs()}
-        self._outputs = ["y", "h_out", "c_out", *(["sigma"] if self.has_sigma else [])]
         self.sigma: float | None = math.nan if self.has_sigma else None
+        self._bind(f, h)
         self.strict = False  # the warm-up only exercises the session; its outputs are unused
         self.last_finite = True
         self.steps = 0
@@ -221,8 +218,33 @@ class OnnxEstimator:
 
         The first run after the process has slept is slow on a busy machine (its code and data
         are out of the caches: ~0.35 ms instead of ~0.02 ms measured here); the runner calls
-        this shortly before each tick so that the tick's own step is fast."""
-        self._session.run(self._outputs, {"x": self._x, "h": self._h, "c": self._c})
+        this shortly before each tick so that the tick's own step is fast. The outputs land in
+        the buffers the next step overwrites; the state it reads is untouched."""
+        self._session.run_with_iobinding(self._binding[self._side])
+
+    def _bind(self, features: int, hidden: int) -> None:
+        """Bind every input and output to a preallocated array, twice (I/O binding: no
+        per-step allocation or argument checking in Python; sources §10). Binding ``i`` reads
+        the state pair ``i`` and writes pair ``1 − i``; a step runs ``_binding[_side]`` and
+        flips ``_side`` when its output is finite, so the new state becomes the next input."""
+        zeros = np.zeros
+        self._x = zeros((1, features), dtype=np.float32)
+        self._y = zeros((1, 1), dtype=np.float32)
+        self._sigma_out = zeros((1, 1), dtype=np.float32)
+        self._state = [(self._h0.copy(), self._c0.copy()), (self._h0.copy(), self._c0.copy())]
+        self._binding = []
+        for side in (0, 1):
+            b = self._session.io_binding()
+            (h_in, c_in), (h_out, c_out) = self._state[side], self._state[1 - side]
+            outputs = [("y", self._y), ("h_out", h_out), ("c_out", c_out)]
+            if self.has_sigma:
+                outputs.append(("sigma", self._sigma_out))
+            for name, arr in [("x", self._x), ("h", h_in), ("c", c_in)]:
+                b.bind_cpu_input(name, arr)
+            for name, arr in outputs:
+                b.bind_output(name, "cpu", 0, np.float32, list(arr.shape), arr.ctypes.data)
+            self._binding.append(b)
+        self._side = 0
 
     def _initial(self, meta: dict[str, str], key: str, hidden: int) -> np.ndarray:
         """The state a session starts from: metadata ``key`` (a JSON list), else zeros."""
@@ -236,22 +258,22 @@ class OnnxEstimator:
 
     def reset(self) -> None:
         """Back to the model's initial state (``initial_h``/``initial_c``, zero if absent)."""
-        self._h = self._h0.copy()
-        self._c = self._c0.copy()
+        h, c = self._state[self._side]
+        h[...] = self._h0
+        c[...] = self._c0
         self.last_finite = True
         if self.has_sigma:
             self.sigma = math.nan
 
     def step(self, x: Sequence[float]) -> float:
         self._x[0, :] = x
-        out = self._session.run(self._outputs, {"x": self._x, "h": self._h, "c": self._c})
-        y, h, c = out[0], out[1], out[2]
+        self._session.run_with_iobinding(self._binding[self._side])
         if self.has_sigma:
-            self.sigma = float(out[3].reshape(-1)[0])
-        value = float(y.reshape(-1)[0])
+            self.sigma = float(self._sigma_out[0, 0])
+        value = float(self._y[0, 0])
         self.steps += 1
         if math.isfinite(value):
-            self._h, self._c = h, c
+            self._side ^= 1  # the state just written is the next step's input
             self.last_finite = True
         else:
             self.last_finite = False

@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -177,11 +178,22 @@ class BoardPort(Closing):
     # --- writing and waiting -------------------------------------------------------------------
 
     def write(self, data: bytes) -> None:
-        """Send ``data``; raises :class:`DeviceLost` if the port is (or turns out to be) gone."""
+        """Send ``data``; raises :class:`DeviceLost` if the port is (or turns out to be) gone.
+
+        On a POSIX port (pyserial opens it non-blocking) the line goes to the OS in one
+        ``os.write``; pyserial's own write, with its timeout, sends whatever did not fit. That
+        skips pyserial's wait-for-writable ``select`` after every write: ~18 µs of a tick."""
         self.check()
         with self._write_lock:
             try:
-                self._serial.write(data)
+                fd, sent = getattr(self._serial, "fd", None), 0
+                if isinstance(fd, int):
+                    try:
+                        sent = os.write(fd, data)
+                    except BlockingIOError:
+                        sent = 0
+                if sent < len(data):
+                    self._serial.write(data[sent:])
             except Exception as e:  # serial.SerialException (incl. write timeout), OSError
                 self._set_lost(f"{type(e).__name__}: {e}")
         self.check()
