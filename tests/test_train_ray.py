@@ -108,8 +108,9 @@ def test_local_ray_shows_progress_and_stays_on_loopback(tmp_path: Path) -> None:
 
 
 def test_a_failed_ray_task_is_reported_and_the_others_kept() -> None:
-    tasks = [Task(4, replace(CFG, hidden=4, lr=1e30)), Task(6, replace(CFG, hidden=6))]
-    bad, good = run(tasks, small(), backend="ray", jobs=2)
+    tasks = [Task(4, replace(CFG, hidden=4, lr=1e30), small()),
+             Task(6, replace(CFG, hidden=6), small())]  # fmt: skip
+    bad, good = run(tasks, backend="ray", jobs=2)
     assert isinstance(bad.error, TrainError) and "training diverged" in str(bad.error)
     assert bad.where["backend"] == "ray" and bad.where["node_id"]
     assert good.ok and good.result is not None

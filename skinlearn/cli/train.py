@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import fields, replace
 from pathlib import Path
@@ -32,7 +32,7 @@ if TYPE_CHECKING:  # the loop imports torch: only when a command trains
     from skinlearn.train.backends import BackendName
     from skinlearn.train.evaluate import Evaluation
     from skinlearn.train.loop import Status
-    from skinlearn.train.sweep import FitReport
+    from skinlearn.train.sweep import FitReport, Spread
 
 D = TrainConfig()  # every default below comes from here
 
@@ -53,57 +53,147 @@ def parse_hidden(text: str) -> list[int]:
     return sizes
 
 
+MAX_SEED = 2**32 - 1  # numpy's and torch's seeds both take it
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``--seed``: ``3``, a list ``0,1,2``, a range ``0-4`` (both ends in), or a mix."""
+    seeds: list[int] = []
+    for part in text.replace(" ", "").split(","):
+        lo, dash, hi = part.partition("-")
+        try:
+            a = int(lo)
+            b = int(hi) if dash else a
+        except ValueError as e:
+            raise typer.BadParameter(
+                f"expected seeds like 0, 0,1,2 or 0-4, got {part!r}", param_hint="--seed"
+            ) from e
+        if not 0 <= a <= b <= MAX_SEED:
+            raise typer.BadParameter(
+                f"expected 0 <= first <= last <= {MAX_SEED}, got {part!r}", param_hint="--seed"
+            )
+        if b - a >= 10_000:
+            raise typer.BadParameter(f"the range {part} has over 10000 seeds", param_hint="--seed")
+        seeds.extend(range(a, b + 1))
+    return seeds
+
+
+def parse_lrs(text: str) -> list[float]:
+    """``--lr``: ``2e-3`` or a list ``1e-3,3e-3``: finite and positive."""
+    try:
+        rates = [float(p) for p in text.replace(" ", "").split(",") if p]
+    except ValueError as e:
+        raise typer.BadParameter(
+            "expected numbers like 2e-3 or 1e-3,3e-3", param_hint="--lr"
+        ) from e
+    bad = next((r for r in rates if not (math.isfinite(r) and r > 0)), None)
+    if not rates or bad is not None:
+        raise typer.BadParameter(
+            f"expected finite positive rates, got {bad if rates else text!r}", param_hint="--lr"
+        )
+    return rates
+
+
 def _fmt(v: float | None, digits: int = 3) -> str:
     return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
 
 
+class _Bars:
+    """The live display of :func:`training_progress`: ``bars(label, status)`` adds or
+    updates the bar of ``label``; ``bars.failed(label, error)`` marks it failed."""
+
+    def __init__(self, bar: Progress, total: int | None) -> None:
+        self.bar = bar
+        self.tasks: dict[str, Any] = {}
+        self.trained = self.lost = 0
+        self.total = total
+        self.overall = None
+        if total is not None and total > 1:
+            self.overall = bar.add_task("", total=total, label="sweep", alpha="", best="",
+                                        left="", note=self._note())  # fmt: skip
+
+    def _note(self) -> str:
+        lost = f", [red]{self.lost} failed[/]" if self.lost else ""
+        return f"{self.trained + self.lost} of {self.total} over{lost}"
+
+    def _task(self, label: str) -> Any:
+        if label not in self.tasks:
+            self.tasks[label] = self.bar.add_task("", total=None, label=label, alpha="—",
+                                                  best="—", left="—", note="")  # fmt: skip
+        return self.tasks[label]
+
+    def _over(self) -> None:
+        if self.overall is not None:
+            self.bar.update(self.overall, completed=self.trained + self.lost, note=self._note())
+
+    def __call__(self, label: str, s: Status) -> None:
+        task = self._task(label)
+        self.bar.update(task, completed=s.iteration, total=s.max_iterations or None,
+                        alpha=_fmt(s.alpha_rmse_deg), best=_fmt(s.best_rmse_deg),
+                        left=s.patience_left)  # fmt: skip
+        if s.done:
+            self.bar.stop_task(task)
+            self.trained += 1
+            self._over()
+
+    def failed(self, label: str, error: str) -> None:
+        task = self._task(label)
+        self.bar.update(task, note="[red]failed[/]")  # the error: in the table and the exit line
+        self.bar.stop_task(task)
+        self.lost += 1
+        self._over()
+
+
 @contextmanager
-def training_progress(out: Console = console) -> Iterator[Callable[[str, Status], None]]:
-    """Live progress bars on ``out``, one per model being trained: ``show(label, status)`` adds
-    or updates the bar of ``label`` (iteration, α, best α so far, patience left)."""
+def training_progress(
+    out: Console = console, total: int | None = None, width: int = 9
+) -> Iterator[_Bars]:
+    """Live progress bars on ``out``, one per model being trained (iteration, α, best α so
+    far, patience left), labels ``width`` wide; with ``total`` > 1 runs, a first bar counts
+    the runs that are over (trained or failed)."""
     columns = (
-        TextColumn("{task.fields[label]:<9}"),
+        TextColumn(f"{{task.fields[label]:<{width}}}"),
         BarColumn(bar_width=24),
         TextColumn("it {task.completed:>6.0f}"),
         TextColumn("α {task.fields[alpha]}°"),
         TextColumn("best {task.fields[best]}°"),
         TextColumn("patience left {task.fields[left]}"),
         TimeElapsedColumn(),
+        TextColumn("{task.fields[note]}"),
     )
     with Progress(*columns, console=out, refresh_per_second=4) as bar:
-        tasks: dict[str, Any] = {}
-
-        def show(label: str, s: Status) -> None:
-            if label not in tasks:
-                tasks[label] = bar.add_task("", total=None, label=label, alpha="—", best="—",
-                                            left="—")  # fmt: skip
-            bar.update(
-                tasks[label],
-                completed=s.iteration,
-                total=s.max_iterations or None,
-                alpha=_fmt(s.alpha_rmse_deg),
-                best=_fmt(s.best_rmse_deg),
-                left=s.patience_left,
-            )
-            if s.done:
-                bar.stop_task(tasks[label])
-
-        yield show
+        yield _Bars(bar, total)
 
 
 def train_cmd(
-    data: Annotated[Path | None, typer.Argument(help="Dataset folder (data/NAME).")] = None,
+    data: Annotated[
+        list[Path] | None,
+        typer.Argument(
+            help="Dataset folder (data/NAME); several: the same sweep on each, one model each."
+        ),
+    ] = None,
     data_alias: Annotated[Path | None, hidden_alias("--data")] = None,
     hidden: Annotated[
         str,
         typer.Option(
-            help="LSTM hidden units; a comma list trains each and keeps the smallest β RMSE."
+            help="LSTM hidden units; a comma list trains each and keeps the smallest β RMSE "
+            "(the mean over the seeds)."
         ),
     ] = "30",
     out: Annotated[
-        Path | None, typer.Option(help="Model folder (default models/<dataset name>).")
+        Path | None,
+        typer.Option(
+            help="Model folder (default models/<dataset name>); with several datasets, the "
+            "folder that holds one per dataset, OUT/<dataset name> (default models)."
+        ),
     ] = None,
-    seed: Annotated[int | None, typer.Option(help=f"Random seed. {_default('seed')}")] = None,
+    seed: Annotated[
+        str | None,
+        typer.Option(
+            help="Random seed; a list (0,1,2) or range (0-4) trains each and reports the "
+            f"mean ± SD over seeds. {_default('seed')}"
+        ),
+    ] = None,
     ensemble: Annotated[
         int | None,
         typer.Option(
@@ -174,7 +264,12 @@ def train_cmd(
         float | None,
         typer.Option(help=f"Relative α gain that resets patience. {_default('min_delta')}"),
     ] = None,
-    lr: Annotated[float | None, typer.Option(help=f"Adam learning rate. {_default('lr')}")] = None,
+    lr: Annotated[
+        str | None,
+        typer.Option(
+            help=f"Adam learning rate; a comma list (1e-3,3e-3) trains each. {_default('lr')}"
+        ),
+    ] = None,
     weight_decay: Annotated[
         float | None,
         typer.Option(help=f"L2 regularisation (coupled, weights only). {_default('weight_decay')}"),
@@ -196,7 +291,7 @@ def train_cmd(
     jobs: Annotated[
         int,
         typer.Option(
-            help="Models (hidden sizes, ensemble members) trained at once, each in its own "
+            help="Models (grid candidates, ensemble members) trained at once, each in its own "
             "process (0: one per CPU); with --backend ray and no --address, the CPUs of the "
             "local Ray. The results do not depend on it.",
             min=0,
@@ -219,25 +314,29 @@ def train_cmd(
     baselines: Annotated[bool, typer.Option(help="Fit and report the two baselines.")] = True,
     as_json: JsonOpt = False,
 ) -> None:
-    """Train the curvature LSTM on a dataset and save it in models/NAME/."""
-    from skinlearn.train.sweep import fit
+    """Train the curvature LSTM on a dataset and save it in models/NAME/: one candidate per
+    hidden size × learning rate × seed (× dataset), the best by β kept."""
+    from skinlearn.train.sweep import Grid, label, sweep
 
-    data = deprecated(data_alias, "--data DATA", "a positional DATA") or data
-    if data is None:
+    old = deprecated(data_alias, "--data DATA", "a positional DATA")
+    datasets = [*([old] if old is not None else []), *(data or [])]
+    if not datasets:
         raise typer.BadParameter("give the dataset folder", param_hint="'DATA'")
 
     given: dict[str, Any] = {
-        "seed": seed, "ensemble": ensemble, "max_epochs": max_epochs, "mode": mode,
+        "ensemble": ensemble, "max_epochs": max_epochs, "mode": mode,
         "dropout": dropout, "linear_path": linear_path, "learn_init": learn_init, "ema": ema,
         "window": window, "batch": batch, "burn_in": burn_in, "val_every": val_every,
         "val_unit": val_unit, "patience": patience,
-        "min_delta": min_delta, "lr": lr, "weight_decay": weight_decay, "grad_clip": grad_clip,
+        "min_delta": min_delta, "weight_decay": weight_decay, "grad_clip": grad_clip,
         "lr_drop": lr_drop, "lr_drops": lr_drops,
         "threads": threads,
     }  # fmt: skip
     names = {f.name for f in fields(TrainConfig)}
     assert set(given) <= names
     sizes = parse_hidden(hidden)
+    seeds = parse_seeds(seed) if seed is not None else None
+    rates = parse_lrs(lr) if lr is not None else None
     if backend not in ("local", "ray"):
         raise typer.BadParameter("expected local or ray", param_hint="--backend")
     if address is not None and backend != "ray":
@@ -245,14 +344,26 @@ def train_cmd(
     try:
         start = TrainConfig.paper() if paper else D
         cfg = replace(start, hidden=sizes[0], **{k: v for k, v in given.items() if v is not None})
+        cfg = replace(cfg, seed=(seeds or [cfg.seed])[0])
+        for rate in rates or []:
+            replace(cfg, lr=rate)  # checks every rate
     except ValueError as e:
         raise typer.BadParameter(str(e)) from e
-    out = out if out is not None else Path("models") / data.resolve().name
+    if len(datasets) == 1:
+        outs = [out if out is not None else Path("models") / datasets[0].resolve().name]
+    else:
+        outs = [(out or Path("models")) / d.resolve().name for d in datasets]
 
-    with training_progress(console_err if as_json else console) as show:
-        report = fit(
-            data,
-            out,
+    grid = Grid(tuple(sizes), tuple(rates or [cfg.lr]), tuple(seeds or [cfg.seed]))
+    tags = [d.resolve().name for d in datasets] if len(datasets) > 1 else [None]
+    k = cfg.ensemble
+    members = [replace(c, seed=c.seed + i) for c in grid.configs(cfg) for i in range(k)]
+    width = max(len(label(m, grid, t)) for m in members for t in tags)
+    runs = len(members) * len(datasets)
+    with training_progress(console_err if as_json else console, runs, max(9, width)) as show:
+        result = sweep(
+            datasets,
+            outs,
             cfg,
             sizes,
             progress=show,
@@ -260,18 +371,44 @@ def train_cmd(
             jobs=jobs,
             backend=cast("BackendName", backend),
             address=address,
+            seeds=seeds,
+            lrs=rates,
+            failed=show.failed,
         )
     if as_json:
-        print_json(fit_summary(report))
+        summaries = [fit_summary(r) for r in result.reports]
+        if len(datasets) == 1 and summaries:
+            print_json(summaries[0])
+        else:
+            print_json({"models": summaries, "backend": result.backend,
+                        "lost": {str(d): e for d, e in result.lost.items()},
+                        "wall_s": result.wall_s})  # fmt: skip
     else:
-        print_fit(report, data)
-    if report.failed:
-        first = report.failed[0]
-        raise TrainError(
-            f"{len(report.failed)} of {len(report.failed) + len(report.candidates)} candidates "
-            f"failed (H={first.hidden} on {ran_on(first.where)}: {first.error}); "
-            f"{report.out} holds the best of the others"
-        )
+        for report in result.reports:
+            print_fit(report, Path(report.chosen.metrics["dataset"]))
+        for d, error in result.lost.items():
+            console.print(escape(f"{d}: every candidate failed, nothing saved: {error}"),
+                          style="red", highlight=False)  # fmt: skip
+    failed = [(r, f) for r in result.reports for f in r.failed]
+    if result.lost and not result.reports:
+        d, error = next(iter(result.lost.items()))
+        raise TrainError(f"{d}: {error}")
+    if failed or result.lost:
+        total = sum(len(r.failed) + len(r.candidates) for r in result.reports)
+        if failed:
+            r, f = failed[0]
+            point = replace(r.chosen.config, hidden=f.hidden, lr=f.lr, seed=f.seed, ensemble=1)
+            first = f"{label(point, r.grid)} on {ran_on(f.where)}: {f.error}"
+            if len(datasets) > 1:
+                first = f"{r.chosen.metrics['dataset_name']} {first}"
+            where = ", ".join(str(r.out) for r in result.reports)
+            lost = f"; {len(result.lost)} dataset(s) lost" if result.lost else ""
+            raise TrainError(
+                f"{len(failed)} of {total} candidates failed ({first}){lost}; {where} "
+                f"{'holds' if len(result.reports) == 1 else 'hold'} the best of the others"
+            )
+        d, error = next(iter(result.lost.items()))
+        raise TrainError(f"{d}: every candidate failed ({error}); the other datasets were saved")
 
 
 def ran_on(where: dict[str, Any]) -> str:
@@ -284,22 +421,31 @@ def ran_on(where: dict[str, Any]) -> str:
 _SCORES = ("alpha_rmse_deg", "beta_rmse_deg", "test_rmse_deg", "train_rmse_deg")
 
 
+def _candidate(report: FitReport, r: Any, keep: tuple[str, ...]) -> dict[str, Any]:
+    point = {"name": report.name(r), "hidden": r.config.hidden, "lr": r.config.lr}
+    return point | {"seed": r.config.seed} | {k: r.metrics[k] for k in keep if k in r.metrics}
+
+
 def fit_summary(report: FitReport) -> dict[str, Any]:
     """``train --json``: the model folder, every candidate, the baselines, the choice."""
     keep = (*_SCORES, "iterations", "epochs", "best_iteration", "stopped", "train_wall_s",
             "samples_per_s", "ran_on", "ensemble", "members", "sigma_scale",
             "sigma_coverage_2")  # fmt: skip
+    c = report.chosen.config
     return {
         "model": str(report.out),
         "dataset": report.chosen.metrics["dataset"],
-        "chosen_hidden": report.chosen.config.hidden,
+        "chosen_hidden": c.hidden,
+        "chosen_lr": c.lr,
+        "chosen_seed": c.seed,
         "backend": report.backend,
-        "candidates": [
-            {"hidden": r.config.hidden, **{k: r.metrics[k] for k in keep if k in r.metrics}}
-            for r in report.candidates
-        ],
+        "grid": report.chosen.metrics["grid"],
+        "candidates": [_candidate(report, r, keep) for r in report.candidates],
+        "settings": report.chosen.metrics["settings"],
         "failed": [
-            {"hidden": f.hidden, "error": f.error, "ran_on": f.where} for f in report.failed
+            {"name": f.name, "hidden": f.hidden, "lr": f.lr, "seed": f.seed}
+            | {"error": f.error, "ran_on": f.where}
+            for f in report.failed
         ],
         "baselines": [{"name": b.name, **b.to_dict()} for b in report.baselines],
         "wall_s": report.wall_s,
@@ -307,7 +453,10 @@ def fit_summary(report: FitReport) -> dict[str, Any]:
 
 
 def print_fit(report: FitReport, data: Path) -> None:
-    """``train``'s table: every candidate and baseline, the stop, the comparison."""
+    """``train``'s table: every candidate and baseline (and with several seeds, each setting's
+    mean ± SD over them), the stop, the comparison."""
+    from skinlearn.train.sweep import label
+
     table = Table(title=f"curvature estimators on {data} (RMSE in degrees)")
     wheres = [r.metrics.get("ran_on", {}) for r in report.candidates]
     wheres += [f.where for f in report.failed]
@@ -318,9 +467,15 @@ def print_fit(report: FitReport, data: Path) -> None:
     add_row = table.add_row if remote else (lambda *cells: table.add_row(*cells[:7]))
     chosen = report.chosen
     k = chosen.config.ensemble
+    seeds = report.grid is not None and len(report.grid.seed) > 1
+
+    def point(r: Any) -> str:  # a candidate's or a failure's cell: H=30, lr=…, s2 as varied
+        cfg = replace(chosen.config, hidden=r.hidden, lr=r.lr, seed=r.seed, ensemble=1)
+        return label(cfg, report.grid)
+
     for r in report.candidates:
         m = r.metrics
-        mark = " ← chosen (smallest β)" if r is chosen and len(report.candidates) > 1 else ""
+        mark = " ← chosen" if r is chosen and len(report.candidates) > 1 else ""
         for member in m.get("members", []):
             add_row(
                 "  member",
@@ -334,7 +489,7 @@ def print_fit(report: FitReport, data: Path) -> None:
             )
         add_row(
             "LSTM" if k == 1 else f"LSTM × {k} (mean)",
-            f"H={r.config.hidden}{mark}",
+            f"{point(r.config)}{mark}",
             _fmt(m["alpha_rmse_deg"]),
             _fmt(m["beta_rmse_deg"]),
             _fmt(m["test_rmse_deg"]),
@@ -343,7 +498,7 @@ def print_fit(report: FitReport, data: Path) -> None:
             ran_on(m["ran_on"]),
         )
     for f in report.failed:
-        add_row("LSTM", f"H={f.hidden} failed", "—", "—", "—", "—", "—", ran_on(f.where))
+        add_row("LSTM", f"{point(f)} failed", "—", "—", "—", "—", "—", ran_on(f.where))
     for b in report.baselines:
         add_row(
             b.name,
@@ -356,6 +511,8 @@ def print_fit(report: FitReport, data: Path) -> None:
             "here",
         )
     console.print(table)
+    if seeds:
+        print_settings(report)
     m = chosen.metrics
     if k == 1:
         console.print(
@@ -381,6 +538,37 @@ def print_fit(report: FitReport, data: Path) -> None:
             f"{abs(gain):.0f} % {'lower' if gain >= 0 else 'higher'}"
         )
     console.print(escape(f"wrote {report.out}"))
+
+
+def _spread(s: Spread | None) -> str:
+    if s is None:
+        return "—"
+    return f"{s.mean:.3f}" if s.sd is None else f"{s.mean:.3f} ± {s.sd:.3f}"
+
+
+def print_settings(report: FitReport) -> None:
+    """The grid's settings (hidden size, rate) over their seeds: mean ± sample SD."""
+    grid = report.grid
+    assert grid is not None
+    table = Table(title=f"over seeds {', '.join(map(str, grid.seed))}: mean ± SD (degrees)")
+    for col in ("H", "lr", "seeds", "α", "β", "test", "iterations"):
+        table.add_column(col, justify="right")
+    table.add_column("")
+    chosen = report.chosen_setting
+    for s in report.settings:
+        its = s.spread("iterations")
+        lost = f" ({len(s.failed)} failed)" if s.failed else ""
+        table.add_row(
+            str(s.hidden),
+            f"{s.lr:g}",
+            f"{len(s.runs)}{lost}",
+            _spread(s.spread("alpha_rmse_deg")),
+            _spread(s.spread("beta_rmse_deg")),
+            _spread(s.spread("test_rmse_deg")),
+            "—" if its is None else f"{its.mean:.0f}",
+            "← chosen" if s is chosen and len(report.settings) > 1 else "",
+        )
+    console.print(table)
 
 
 def evaluate_cmd(

@@ -1,10 +1,12 @@
 """Where a sweep's trainings run: this process, a pool of local processes, or Ray tasks.
 
-:func:`run` takes a list of :class:`Task` (a key, a :class:`TrainConfig`) and a dataset folder,
+:func:`run` takes a list of :class:`Task` (a key, a :class:`TrainConfig`, a dataset folder),
 trains each with :func:`skinlearn.train.loop.train` and returns one :class:`Outcome` per task,
 in the order given: the result or the error, and where it ran. A task that fails does not
-stop the others (its error is in its outcome); an error of the caller's (the progress
-callback, Ctrl-C) stops them all at once.
+stop the others (its error is in its outcome, and ``finished`` hears of it as soon as it is
+known); an error of the caller's (a callback, Ctrl-C) stops them all at once. The tasks of one
+call may train on different datasets: a whole grid (datasets × hidden sizes × seeds ×
+learning rates, :mod:`skinlearn.train.sweep`) is one call, so Ray is started once for it.
 
 Backends:
 
@@ -14,7 +16,7 @@ Backends:
   a Ray instance with ``jobs`` CPUs (0: one per CPU) is started in this process, bound to
   127.0.0.1 only, without dashboard or usage statistics, and stopped at the end; with one
   (``HOST:PORT`` of a head started with ``ray start --head``, or ``auto``) the tasks run on
-  that cluster. The dataset's files are put in Ray's object store once; each task unpacks
+  that cluster. Each dataset's files are put in Ray's object store once; each task unpacks
   them into a temporary folder of its node and trains from there, so nodes need no shared
   file system (skinlearn, with the same versions, must be installed on each; docs/cluster.md).
 
@@ -47,6 +49,7 @@ from skinlearn.train.loop import Status, TrainResult, train
 BackendName = Literal["local", "ray"]
 BACKENDS: tuple[BackendName, ...] = ("local", "ray")
 Progress = Callable[[Hashable, Status], None]  # (task key, status)
+Finished = Callable[["Outcome"], None]  # a task's outcome, as soon as it is known
 REPORT_EVERY_S = 0.25  # a worker sends its task's progress at most this often
 
 # Ray keeps a node on loopback only when its address is 127.0.0.1 and Ray runs as a single
@@ -57,10 +60,12 @@ _RAY_SINGLE_NODE = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 @dataclass(frozen=True)
 class Task:
-    """One training of a sweep: ``key`` names it in progress and outcomes (hashable)."""
+    """One training of a sweep: ``key`` names it in progress and outcomes (hashable), ``data``
+    is its dataset folder."""
 
     key: Hashable
     cfg: TrainConfig
+    data: Path
 
 
 @dataclass
@@ -81,15 +86,16 @@ class Outcome:
 
 def run(
     tasks: Sequence[Task],
-    data: str | Path,
     progress: Progress | None = None,
     backend: BackendName = "local",
     jobs: int = 1,
     address: str | None = None,
+    finished: Finished | None = None,
 ) -> list[Outcome]:
-    """Train every task on the dataset folder ``data``; one outcome per task, in order.
-    ``progress(key, status)`` follows training; its last call for a task that finished has
-    ``status.done``."""
+    """Train every task on its dataset folder; one outcome per task, in order.
+    ``progress(key, status)`` follows training; its last call for a task that trained has
+    ``status.done``. ``finished(outcome)`` is called once per task as soon as it is over,
+    trained or failed."""
     if backend not in BACKENDS:
         raise TrainError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if jobs < 0:
@@ -99,11 +105,11 @@ def run(
     if not tasks:
         return []
     if backend == "ray":
-        return _run_ray(list(tasks), Path(data), progress, jobs, address)
+        return _run_ray(list(tasks), progress, finished, jobs, address)
     jobs = min(len(tasks), jobs or usable_cpus())
     if jobs == 1:
-        return [_run_here(t, data, progress) for t in tasks]
-    return _run_pool(list(tasks), data, progress, jobs)
+        return [_run_here(t, progress, finished) for t in tasks]
+    return _run_pool(list(tasks), progress, finished, jobs)
 
 
 def usable_cpus() -> int:
@@ -151,11 +157,12 @@ def _portable(error: Exception) -> Exception:
 
 
 def _train_catching(
-    task: Task, data: str | Path, report: Callable[[Status], None] | None
+    task: Task, report: Callable[[Status], None] | None, data: Path | None = None
 ) -> tuple[TrainResult | None, Exception | None]:
-    """Train one task; an error of the task's own is returned, not raised."""
+    """Train one task (on ``data``, a copy of its dataset, if given); an error of the task's
+    own is returned, not raised."""
     try:
-        return train(task.cfg, data, report), None
+        return train(task.cfg, task.data if data is None else data, report), None
     except Exception as e:
         return None, _portable(e)
 
@@ -177,12 +184,19 @@ def _throttled(send: Callable[[Status], None]) -> Callable[[Status], None]:
 # -- this process -----------------------------------------------------------------------------
 
 
-def _run_here(task: Task, data: str | Path, progress: Progress | None) -> Outcome:
+def _close(outcome: Outcome, progress: Progress | None, finished: Finished | None) -> Outcome:
+    """Tell the callbacks that ``outcome``'s task is over (the done status if it trained)."""
+    if progress is not None and outcome.result is not None:
+        progress(outcome.task.key, done_status(outcome.result))
+    if finished is not None:
+        finished(outcome)
+    return outcome
+
+
+def _run_here(task: Task, progress: Progress | None, finished: Finished | None) -> Outcome:
     report = None if progress is None else (lambda s: progress(task.key, s))
-    result, error = _train_catching(task, data, report)
-    if progress is not None and result is not None:
-        progress(task.key, done_status(result))
-    return Outcome(task, result, error, _here("local"))
+    result, error = _train_catching(task, report)
+    return _close(Outcome(task, result, error, _here("local")), progress, finished)
 
 
 # -- local worker processes -------------------------------------------------------------------
@@ -198,21 +212,21 @@ def _worker_init(queue: Any) -> None:
 
 
 def _pool_task(
-    task: Task, data: str | Path, report: bool
+    task: Task, report: bool
 ) -> tuple[TrainResult | None, Exception | None, dict[str, Any]]:
     send = _throttled(lambda s: _worker_queue.put((task.key, s))) if report else None
-    result, error = _train_catching(task, data, send)
+    result, error = _train_catching(task, send)
     return result, error, _here("local")
 
 
 def _run_pool(
-    tasks: list[Task], data: str | Path, progress: Progress | None, jobs: int
+    tasks: list[Task], progress: Progress | None, finished: Finished | None, jobs: int
 ) -> list[Outcome]:
     """The tasks in ``jobs`` spawned processes. Spawned workers re-import the caller's main
     module: scripts that call this need the usual ``if __name__ == "__main__":`` guard."""
     ctx = multiprocessing.get_context("spawn")  # not fork: torch's thread pools do not survive it
     queue = ctx.Queue()
-    finished: set[Hashable] = set()  # keys whose last status has been shown
+    over: set[Hashable] = set()  # keys whose last status has been shown
     before = {p.pid for p in multiprocessing.active_children()}
     pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init, initargs=(queue,))
     outcomes: dict[int, Outcome] = {}
@@ -223,12 +237,12 @@ def _run_pool(
                 key, status = queue.get_nowait()
             except Empty:
                 return
-            if key not in finished:  # a report that arrives after the result is dropped
+            if key not in over:  # a report that arrives after the result is dropped
                 progress(key, status)
 
     try:
         futures: dict[Future[Any], int] = {
-            pool.submit(_pool_task, t, data, progress is not None): i for i, t in enumerate(tasks)
+            pool.submit(_pool_task, t, progress is not None): i for i, t in enumerate(tasks)
         }
         pending = set(futures)
         while pending:
@@ -240,10 +254,9 @@ def _run_pool(
                     result, error, where = f.result()
                 except Exception as e:  # the worker process died, or its result did not pickle
                     result, error, where = None, e, {"backend": "local"}
-                outcomes[futures[f]] = Outcome(task, result, error, where)
-                finished.add(task.key)
-                if progress is not None and result is not None:
-                    progress(task.key, done_status(result))
+                over.add(task.key)
+                outcome = Outcome(task, result, error, where)
+                outcomes[futures[f]] = _close(outcome, progress, finished)
         drain()
     except BaseException:
         # a running task would otherwise train on for minutes, and the interpreter waits for
@@ -342,7 +355,7 @@ def _ray_task(
         folder.mkdir()
         for file, content in files.items():
             (folder / file).write_bytes(content)
-        result, error = _train_catching(task, folder, send)
+        result, error = _train_catching(task, send, folder)
     where["dataset_copy"] = str(folder)
     return result, error, where
 
@@ -358,44 +371,53 @@ def _restore_path(error: Exception, copy: str, original: str) -> Exception:
         return TrainError(text.replace(copy, original))
 
 
+def _start_ray(ray: Any, tasks: list[Task], jobs: int, address: str | None) -> bool:
+    """Start a local Ray or join the cluster at ``address``, unless this process already
+    has one; True if it was started here (and is to be stopped at the end)."""
+    if ray.is_initialized():
+        return False
+    common = {"include_dashboard": False, "log_to_driver": False, "logging_level": "warning"}
+    if address is None:
+        threads = max(t.cfg.threads for t in tasks)
+        ray.init(num_cpus=min(len(tasks), jobs or usable_cpus()) * threads, **common)
+        return True
+    try:
+        ray.init(address=address, **common)
+    except (ConnectionError, ValueError, RuntimeError) as e:
+        raise TrainError(f"--address {address}: cannot join the Ray cluster ({e})") from e
+    return True
+
+
 def _run_ray(
-    tasks: list[Task], data: Path, progress: Progress | None, jobs: int, address: str | None
+    tasks: list[Task],
+    progress: Progress | None,
+    finished: Finished | None,
+    jobs: int,
+    address: str | None,
 ) -> list[Outcome]:
-    local = address is None
     if address is not None:
         _check_head(address)
-    ray = _import_ray(local)
-    started = False
-    if not ray.is_initialized():
-        common = {"include_dashboard": False, "log_to_driver": False, "logging_level": "warning"}
-        if local:
-            threads = max(t.cfg.threads for t in tasks)
-            cpus = min(len(tasks), jobs or usable_cpus()) * threads
-            ray.init(num_cpus=cpus, **common)
-        else:
-            try:
-                ray.init(address=address, **common)
-            except (ConnectionError, ValueError, RuntimeError) as e:
-                raise TrainError(f"--address {address}: cannot join the Ray cluster ({e})") from e
-        started = True
-    original = str(data.resolve())
-    files = _dataset_files(data)
+    ray = _import_ray(address is None)
+    started = _start_ray(ray, tasks, jobs, address)
+    folders = {t.data.resolve(): t.data for t in tasks}  # each dataset once, as first given
     outcomes: dict[int, Outcome] = {}
     refs: dict[Any, int] = {}
     try:
-        files_ref = ray.put(files)  # once: each node fetches it once
+        # each dataset's files go into the object store once; each node fetches them once
+        shipped = {full: ray.put(_dataset_files(given)) for full, given in folders.items()}
         sink = ray.remote(num_cpus=0)(_ProgressSink).remote() if progress is not None else None
         remote = ray.remote(_ray_task)
-        name = data.resolve().name
         for i, t in enumerate(tasks):
-            refs[remote.options(num_cpus=t.cfg.threads).remote(t, name, files_ref, sink)] = i
-        finished: set[Hashable] = set()
+            full = t.data.resolve()
+            ref = remote.options(num_cpus=t.cfg.threads).remote(t, full.name, shipped[full], sink)
+            refs[ref] = i
+        over: set[Hashable] = set()
 
         def drain() -> None:
             if sink is None or progress is None:
                 return
             for key, status in ray.get(sink.drain.remote()):
-                if key not in finished:
+                if key not in over:
                     progress(key, status)
 
         pending = list(refs)
@@ -404,19 +426,18 @@ def _run_ray(
             drain()
             for ref in done:
                 i = refs[ref]
+                task = tasks[i]
                 try:
                     result, error, where = ray.get(ref)
                 except Exception as e:  # the worker or its node died (Ray's own errors)
                     result, error, where = None, TrainError(describe(e)), {"backend": "ray"}
                 copy = where.pop("dataset_copy", None)
                 if result is not None:
-                    result.metrics["dataset"] = original
+                    result.metrics["dataset"] = str(task.data.resolve())
                 elif error is not None and copy is not None:
-                    error = _restore_path(error, copy, str(data))
-                outcomes[i] = Outcome(tasks[i], result, error, where)
-                finished.add(tasks[i].key)
-                if progress is not None and result is not None:
-                    progress(tasks[i].key, done_status(result))
+                    error = _restore_path(error, copy, str(task.data))
+                over.add(task.key)
+                outcomes[i] = _close(Outcome(task, result, error, where), progress, finished)
     except BaseException:
         for ref, i in refs.items():
             if i not in outcomes:

@@ -1,19 +1,29 @@
-"""``skinlearn train``'s model selection: one model per hidden size, the baselines, the choice.
+"""``skinlearn train``'s sweep grid and model selection: datasets × hidden sizes × learning
+rates × seeds, the baselines, the choice.
 
-:func:`fit` trains a candidate per hidden size (:func:`skinlearn.train.loop.train`) — with
-``ensemble`` K > 1, K members per hidden size from K seeds, combined by
-:func:`skinlearn.train.loop.ensemble` and chosen on the mean's β — on one of
-the backends of :mod:`skinlearn.train.backends` (this process, a pool of local processes, or
-Ray), keeps the smallest β RMSE, fits the two baselines on the same blocks and saves the chosen
-model in ``models/NAME/``. A candidate's result does not depend on the backend or on how many
-train at once: each is seeded alone and runs the same kernels with the same thread count
-(tested bit for bit). A candidate that fails is reported (:attr:`FitReport.failed`, and
-``failed_candidates`` in metrics.json) and the choice is made among the others; only when
-every candidate fails is the first one's error raised.
+:func:`sweep` trains one candidate per point of the grid (:func:`skinlearn.train.loop.train`)
+— with ``ensemble`` K > 1, K members per point from seeds ``seed … seed + K − 1``, combined by
+:func:`skinlearn.train.loop.ensemble` — all in one call to one of the backends of
+:mod:`skinlearn.train.backends` (this process, a pool of local processes, or Ray: every
+dataset, hidden size, rate and seed at once). A candidate's result does not depend on the
+backend or on how many train at once: each is seeded alone and runs the same kernels with the
+same thread count (tested bit for bit).
+
+The choice, per dataset: a *setting* is a (hidden size, learning rate); its β RMSE is the mean
+over its seeds. The setting with the smallest mean β is chosen (ties: the smaller hidden size,
+then the smaller rate), and of its seeds the one with the smallest β is the model saved. With
+one seed and one rate that is the smallest β over the hidden sizes, ties to the smaller size.
+A candidate that fails is reported (:attr:`FitReport.failed`, ``failed_candidates`` in
+metrics.json); a setting that lost a seed is chosen only when no setting has all of its seeds.
+:func:`fit` is the one-dataset sweep; it raises the first error when every candidate fails,
+:func:`sweep` reports such a dataset as lost and keeps the others.
 """
 
 from __future__ import annotations
 
+import itertools
+import math
+import statistics
 import time
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field, replace
@@ -21,32 +31,135 @@ from pathlib import Path
 from typing import Any
 
 from skinlearn.train import TrainError, artifacts
-from skinlearn.train.backends import BackendName, Task, describe, run
+from skinlearn.train.backends import BackendName, Outcome, Task, describe, run
 from skinlearn.train.baselines import BaselineResult, run_baselines
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.loop import Status, TrainResult, ensemble
 
 Progress = Callable[[str, Status], None]  # (run label, status)
+Failed = Callable[[str, str], None]  # (run label, the error's line), as soon as it failed
+SCORES = ("alpha_rmse_deg", "beta_rmse_deg", "test_rmse_deg", "train_rmse_deg")
+MAX_TRAININGS = 10_000  # a grid larger than this is refused (a typo in a range, most likely)
 
 
-def label(cfg: TrainConfig) -> str:
-    """A training run's label in progress displays: ``H=30``, or ``H=30 s2`` for the
-    ensemble member trained from seed 2."""
-    return f"H={cfg.hidden}" if cfg.ensemble == 1 else f"H={cfg.hidden} s{cfg.seed}"
+@dataclass(frozen=True)
+class Grid:
+    """What a sweep varies: hidden sizes, learning rates and seeds (each distinct, in the
+    order given); every combination is a candidate."""
+
+    hidden: tuple[int, ...]
+    lr: tuple[float, ...]
+    seed: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        for what, values in (("hidden sizes", self.hidden), ("learning rates", self.lr),
+                             ("seeds", self.seed)):  # fmt: skip
+            if not values:
+                raise TrainError(f"no {what} given")
+            if len(set(values)) != len(values):
+                raise TrainError(f"{what} repeat: {', '.join(map(fmt_lr, values))}")
+
+    def configs(self, cfg: TrainConfig) -> list[TrainConfig]:
+        """Every candidate's config, hidden size first, then rate, then seed."""
+        return [replace(cfg, hidden=h, lr=lr, seed=s)
+                for h in self.hidden for lr in self.lr for s in self.seed]  # fmt: skip
+
+    def name(self, cfg: TrainConfig) -> str:
+        """A candidate's name (its folder is ``candidates/h<name>``): the hidden size, and the
+        rate and the seed where the grid has several: ``30``, ``30-lr0.003-s2``."""
+        parts = [str(cfg.hidden)]
+        if len(self.lr) > 1:
+            parts.append(f"lr{fmt_lr(cfg.lr)}")
+        if len(self.seed) > 1:
+            parts.append(f"s{cfg.seed}")
+        return "-".join(parts)
+
+    def to_dict(self) -> dict[str, list[Any]]:
+        return {"hidden": list(self.hidden), "lr": list(self.lr), "seed": list(self.seed)}
+
+
+def fmt_lr(v: float) -> str:
+    return f"{v:g}"
+
+
+def label(cfg: TrainConfig, grid: Grid | None = None, dataset: str | None = None) -> str:
+    """A training run's label in progress displays: ``H=30``, with the rate where the grid
+    has several (``H=30 lr=0.003``), the seed where it has several or the run is an ensemble
+    member (``H=30 s2``), and the dataset's name first where there are several."""
+    parts = [] if dataset is None else [dataset]
+    parts.append(f"H={cfg.hidden}")
+    if grid is not None and len(grid.lr) > 1:
+        parts.append(f"lr={fmt_lr(cfg.lr)}")
+    if cfg.ensemble > 1 or (grid is not None and len(grid.seed) > 1):
+        parts.append(f"s{cfg.seed}")
+    return " ".join(parts)
 
 
 @dataclass(frozen=True)
 class Failure:
-    """A candidate that did not train: its hidden size, the error's line, where it ran."""
+    """A candidate that did not train: its point of the grid, name, error's line, where it
+    ran."""
 
     hidden: int
+    lr: float
+    seed: int
+    name: str
     error: str
     where: dict[str, Any]
 
 
+@dataclass(frozen=True)
+class Spread:
+    """A score over a setting's seeds: mean, sample standard deviation (None for one seed),
+    lowest, highest, how many."""
+
+    mean: float
+    sd: float | None
+    low: float
+    high: float
+    n: int
+
+    @classmethod
+    def of(cls, values: Sequence[float | None]) -> Spread | None:
+        """The spread of the values that are numbers (None when none is)."""
+        vs = [v for v in values if v is not None and math.isfinite(v)]
+        if not vs:
+            return None
+        sd = statistics.stdev(vs) if len(vs) > 1 else None
+        return cls(statistics.fmean(vs), sd, min(vs), max(vs), len(vs))
+
+
+@dataclass
+class Setting:
+    """One (hidden size, learning rate) of a dataset's sweep: its trained seeds and its
+    failed ones."""
+
+    hidden: int
+    lr: float
+    runs: list[TrainResult] = field(default_factory=list)  # in seed order
+    failed: list[Failure] = field(default_factory=list)
+
+    def spread(self, score: str) -> Spread | None:
+        return Spread.of([r.metrics[score] for r in self.runs])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "hidden": self.hidden,
+            "lr": self.lr,
+            "seeds": [r.config.seed for r in self.runs],
+            "failed_seeds": [f.seed for f in self.failed],
+            **{s: _spread_dict(self.spread(s)) for s in (*SCORES, "iterations")},
+        }
+
+
+def _spread_dict(s: Spread | None) -> dict[str, Any] | None:
+    return None if s is None else {"mean": s.mean, "sd": s.sd, "min": s.low, "max": s.high,
+                                   "n": s.n}  # fmt: skip
+
+
 @dataclass
 class FitReport:
-    """The result of ``skinlearn train``: every candidate, the baselines, the choice."""
+    """One dataset's sweep: every candidate, the settings, the baselines, the choice."""
 
     out: Path
     candidates: list[TrainResult]
@@ -55,6 +168,27 @@ class FitReport:
     wall_s: float
     failed: list[Failure] = field(default_factory=list)
     backend: str = "local"
+    grid: Grid | None = None
+    settings: list[Setting] = field(default_factory=list)
+
+    @property
+    def chosen_setting(self) -> Setting:
+        c = self.chosen.config
+        return next(s for s in self.settings if (s.hidden, s.lr) == (c.hidden, c.lr))
+
+    def name(self, r: TrainResult) -> str:
+        return self.grid.name(r.config) if self.grid is not None else str(r.config.hidden)
+
+
+@dataclass
+class SweepReport:
+    """A sweep over several datasets: one report per dataset that trained, the first error
+    of each dataset where every candidate failed (nothing is saved for it)."""
+
+    reports: list[FitReport]
+    lost: dict[Path, str]
+    wall_s: float
+    backend: str
 
 
 def fit(
@@ -67,70 +201,178 @@ def fit(
     jobs: int = 1,
     backend: BackendName = "local",
     address: str | None = None,
+    seeds: Sequence[int] | None = None,
+    lrs: Sequence[float] | None = None,
+    failed: Failed | None = None,
 ) -> FitReport:
-    """Train one model (``cfg.ensemble`` > 1: one ensemble of that many seeds) per hidden size
-    (default: ``cfg.hidden`` alone), pick the smallest β RMSE, run the baselines, save the
-    chosen model in ``out`` (and each candidate in ``out/candidates/hH`` when there are
-    several). ``progress(label, status)`` follows training (:func:`label`); its last call for
-    a run has ``status.done``. A hidden size with a failed member is a failed candidate.
+    """The sweep of one dataset (:func:`sweep`); raises the first candidate's error when every
+    candidate failed (nothing is saved then)."""
+    result = sweep([Path(data)], [Path(out)], cfg, hidden, progress, baselines, jobs, backend,
+                   address, seeds, lrs, failed, _raise_lost=True)  # fmt: skip
+    return result.reports[0]
 
-    ``jobs``: how many runs (members) train at once, each in its own process with ``cfg.threads``
-    torch threads; 1 (the default) trains them one after the other in this process, 0 takes
-    one per CPU this process may use (the CLI's default). ``backend="ray"`` runs each
-    candidate as a Ray task: on a Ray started here with ``jobs`` CPUs, or on the cluster at
-    ``address`` (:mod:`skinlearn.train.backends`). Each candidate's metrics.json says where it
-    ran (``ran_on``).
+
+def sweep(
+    datasets: Sequence[Path],
+    outs: Sequence[Path],
+    cfg: TrainConfig,
+    hidden: Sequence[int] | None = None,
+    progress: Progress | None = None,
+    baselines: bool = True,
+    jobs: int = 1,
+    backend: BackendName = "local",
+    address: str | None = None,
+    seeds: Sequence[int] | None = None,
+    lrs: Sequence[float] | None = None,
+    failed: Failed | None = None,
+    *,
+    _raise_lost: bool = False,
+) -> SweepReport:
+    """Train every (dataset, hidden size, learning rate, seed) candidate, choose per dataset
+    (module docstring), run the baselines on the chosen model's blocks and save the chosen
+    model in the dataset's ``outs`` folder (and every candidate in ``out/candidates/h<name>``
+    when there are several, :meth:`Grid.name`). Defaults: ``cfg``'s hidden size, rate, seed.
+
+    ``progress(label, status)`` follows training (:func:`label`); its last call for a run that
+    trained has ``status.done``; ``failed(label, error)`` hears of a run that failed as soon
+    as it did. A candidate with a failed ensemble member is a failed candidate.
+
+    ``jobs``: how many runs train at once, each in its own process with ``cfg.threads`` torch
+    threads; 1 trains them one after the other in this process, 0 takes one per CPU this
+    process may use (the CLI's default). ``backend="ray"`` runs each as a Ray task: on a Ray
+    started here with ``jobs`` CPUs, or on the cluster at ``address``
+    (:mod:`skinlearn.train.backends`); one start of Ray for the whole grid. Each candidate's
+    metrics.json says where it ran (``ran_on``).
     """
-    hidden = (cfg.hidden,) if hidden is None else tuple(hidden)
-    if not hidden:
-        raise TrainError("no hidden sizes given")
-    t0 = time.perf_counter()
+    if len(datasets) != len(outs) or not datasets:
+        raise TrainError("give one model folder per dataset")
+    full = [Path(d).resolve() for d in datasets]
+    twice = next((d for i, d in enumerate(full) if d in full[:i]), None)
+    if twice is not None:
+        raise TrainError(f"{twice}: the dataset is given twice")
+    to = [Path(o).resolve() for o in outs]
+    clash = next((o for i, o in enumerate(to) if o in to[:i]), None)
+    if clash is not None:
+        raise TrainError(f"{clash}: two datasets would write the same model folder")
+    grid = Grid(
+        tuple(hidden) if hidden is not None else (cfg.hidden,),
+        tuple(lrs) if lrs is not None else (cfg.lr,),
+        tuple(seeds) if seeds is not None else (cfg.seed,),
+    )
     k = cfg.ensemble
-    configs = [replace(cfg, hidden=h, seed=cfg.seed + i) for h in hidden for i in range(k)]
-    tasks = [Task(key=label(c), cfg=c) for c in configs]
+    ordered = sorted(grid.seed)
+    close = next(((a, b) for a, b in itertools.pairwise(ordered) if b - a < k), None)
+    if close is not None:
+        raise TrainError(
+            f"seeds {close[0]} and {close[1]} are closer than the ensemble's {k} members "
+            f"(an ensemble from seed s trains seeds s … s+{k - 1}); space the seeds by {k}"
+        )
+    try:
+        configs = grid.configs(cfg)
+    except ValueError as e:
+        raise TrainError(str(e)) from e
+    trainings = len(datasets) * len(configs) * k
+    if trainings > MAX_TRAININGS:
+        raise TrainError(f"the grid has {trainings} trainings, more than {MAX_TRAININGS}")
+    t0 = time.perf_counter()
+    tag = (lambda d: d.name) if len(datasets) > 1 else (lambda d: None)
+    tasks = [
+        Task(key=label(m, grid, tag(d)), cfg=m, data=Path(d))
+        for d in datasets
+        for c in configs
+        for m in [replace(c, seed=c.seed + i) for i in range(k)]
+    ]
 
     def report(key: Hashable, status: Status) -> None:
         assert progress is not None and isinstance(key, str)
         progress(key, status)
 
-    outcomes = run(tasks, data, progress and report, backend=backend, jobs=jobs, address=address)
-    if not any(o.ok for o in outcomes):
-        error = outcomes[0].error
-        assert error is not None
-        raise error
+    def finished(o: Outcome) -> None:
+        if failed is not None and o.error is not None:
+            failed(str(o.task.key), describe(o.error))
+
+    outcomes = run(tasks, progress and report, backend=backend, jobs=jobs, address=address,
+                   finished=finished)  # fmt: skip
+    per_data = len(configs) * k
+    reports, lost = [], {}
+    for j, d in enumerate(datasets):
+        mine = outcomes[j * per_data : (j + 1) * per_data]
+        if not any(o.ok for o in mine):
+            error = mine[0].error
+            assert error is not None
+            if _raise_lost:
+                raise error
+            lost[Path(d)] = describe(error)
+            continue
+        groups = [mine[i : i + k] for i in range(0, len(mine), k)]
+        try:
+            reports.append(_choose(groups, grid, Path(outs[j]), baselines, backend, t0))
+        except TrainError as e:
+            if _raise_lost:
+                raise
+            lost[Path(d)] = str(e)
+    return SweepReport(reports, lost, time.perf_counter() - t0, backend)
+
+
+def _choose(
+    groups: list[list[Outcome]],
+    grid: Grid,
+    out: Path,
+    baselines: bool,
+    backend: BackendName,
+    t0: float,
+) -> FitReport:
+    """One dataset's candidates (each a list of its ensemble members' outcomes): the
+    settings, the choice, the baselines, the saved folders."""
     results: list[TrainResult] = []
     failed: list[Failure] = []
-    for i in range(0, len(outcomes), k):  # one hidden size: its members, in seed order
-        group = outcomes[i : i + k]
+    settings = {(h, lr): Setting(h, lr) for h in grid.hidden for lr in grid.lr}
+    for group in groups:  # one candidate: its members, in seed order
+        first = group[0].task.cfg
+        setting = settings[(first.hidden, first.lr)]
         bad = next((o for o in group if o.error is not None), None)
-        if bad is not None and bad.error is not None:  # a member missing: not that ensemble
-            failed.append(Failure(bad.task.cfg.hidden, describe(bad.error), bad.where))
+        if bad is not None and bad.error is not None:  # a member missing: not that candidate
+            setting.failed.append(Failure(first.hidden, first.lr, first.seed, grid.name(first),
+                                          describe(bad.error), bad.where))  # fmt: skip
+            failed.append(setting.failed[-1])
             continue
         for o in group:
             assert o.result is not None
             o.result.metrics["ran_on"] = o.where
         members = [o.result for o in group if o.result is not None]
-        results.append(members[0] if k == 1 else ensemble(members))
+        results.append(members[0] if len(members) == 1 else ensemble(members))
+        setting.runs.append(results[-1])
     if not results:
-        raise TrainError(f"every hidden size lost a member: {failed[0].error}")
-    chosen = min(results, key=lambda r: (r.metrics["beta_rmse_deg"], r.config.hidden))
+        raise TrainError(f"every candidate lost a member: {failed[0].error}")
+    trained = [s for s in settings.values() if s.runs]
+    complete = [s for s in trained if not s.failed] or trained
+
+    def beta(s: Setting) -> float:
+        spread = s.spread("beta_rmse_deg")
+        return spread.mean if spread is not None else math.inf
+
+    best = min(complete, key=lambda s: (beta(s), s.hidden, s.lr))
+    chosen = min(best.runs, key=lambda r: (r.metrics["beta_rmse_deg"], r.config.seed))
     base = run_baselines(chosen.blocks, chosen.metrics["rate_hz"]) if baselines else []
     wall = time.perf_counter() - t0
-    out = Path(out)
+    table = [s.to_dict() for s in settings.values()]
     for r in results:
         r.metrics["chosen_hidden"] = chosen.config.hidden
-        r.metrics["candidates"] = {
-            str(c.config.hidden): c.metrics["beta_rmse_deg"] for c in results
-        }
+        r.metrics["chosen_lr"] = chosen.config.lr
+        r.metrics["chosen_seed"] = chosen.config.seed
+        r.metrics["grid"] = grid.to_dict()
+        r.metrics["candidates"] = {grid.name(c.config): c.metrics["beta_rmse_deg"] for c in results}
         r.metrics["failed_candidates"] = {
-            str(f.hidden): {"error": f.error, "ran_on": f.where} for f in failed
+            f.name: {"error": f.error, "ran_on": f.where} for f in failed
         }
+        r.metrics["settings"] = table
         r.metrics["baselines"] = {b.name: b.to_dict() for b in base}
         r.baselines = base
         r.metrics["fit_wall_s"] = wall
-    if len(hidden) > 1:
+    if len(groups) > 1:
         for r in results:
-            artifacts.save(out / "candidates" / f"h{r.config.hidden}", r)
+            artifacts.save(out / "candidates" / f"h{grid.name(r.config)}", r)
     artifacts.save(out, chosen)
     return FitReport(out=out, candidates=results, chosen=chosen, baselines=base, wall_s=wall,
-                     failed=failed, backend=backend)  # fmt: skip
+                     failed=failed, backend=backend, grid=grid,
+                     settings=list(settings.values()))  # fmt: skip
