@@ -20,7 +20,7 @@ from skinlearn.train import TrainError
 from skinlearn.train.backends import Task, run
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.loop import Status
-from skinlearn.train.sweep import FitReport, fit
+from skinlearn.train.sweep import FitReport, fit, sweep
 
 # not importorskip: importing ray here would come before the backend keeps a local Ray on
 # 127.0.0.1 (skinlearn/train/backends.py)
@@ -43,43 +43,50 @@ def weights(folder: Path) -> dict[str, torch.Tensor]:
     return torch.load(folder / "weights.pt", weights_only=True)
 
 
-def assert_same_models(a: Path, b: Path, hidden: list[int]) -> None:
-    """The model folders ``a`` and ``b`` hold the same candidates, bit for bit."""
-    for h in hidden:
-        wa, wb = weights(a / "candidates" / f"h{h}"), weights(b / "candidates" / f"h{h}")
+def assert_same_models(a: Path, b: Path, names: list[str], data: Path | None = None) -> None:
+    """The model folders ``a`` and ``b`` hold the same candidates (``candidates/h<name>``),
+    bit for bit, and the same choice."""
+    for name in names:
+        wa, wb = weights(a / "candidates" / f"h{name}"), weights(b / "candidates" / f"h{name}")
         assert wa.keys() == wb.keys()
         for k in wa:
-            assert torch.equal(wa[k], wb[k]), (h, k)
+            assert torch.equal(wa[k], wb[k]), (name, k)
     ma = json.loads((a / "metrics.json").read_text())
     mb = json.loads((b / "metrics.json").read_text())
-    for k in ("candidates", "chosen_hidden", "beta_rmse_deg", "test_rmse_deg", "iterations"):
+    for k in ("candidates", "chosen_hidden", "chosen_seed", "settings", "beta_rmse_deg",
+              "test_rmse_deg", "iterations"):  # fmt: skip
         assert ma[k] == mb[k], k
-    assert ma["dataset"] == mb["dataset"] == str(small().resolve())
+    assert ma["dataset"] == mb["dataset"] == str((data or small()).resolve())
 
 
-def test_local_ray_gives_the_local_results_and_says_where(tmp_path: Path) -> None:
-    """The installed command on a local Ray (2 CPUs) trains the candidates the local pool
-    trains, bit for bit, and metrics.json names the Ray node each ran on."""
-    ref = fit(small(), tmp_path / "local", CFG, hidden=(4, 6), baselines=False, jobs=1)
+def test_local_ray_gives_the_pool_results_for_a_grid_and_says_where(tmp_path: Path) -> None:
+    """The installed command on a local Ray (2 CPUs): two datasets × H 4,6 × seeds 0,1 are the
+    local pool's candidates bit for bit, with the same choice; one Ray for the whole grid,
+    and metrics.json names the node each candidate ran on."""
+    datasets = [small(), small("bi")]
+    names = [f"{h}-s{s}" for h in (4, 6) for s in (0, 1)]
+    ref = sweep(datasets, [tmp_path / "local" / d.name for d in datasets], CFG, hidden=(4, 6),
+                seeds=(0, 1), baselines=False, jobs=2)  # fmt: skip
+    assert not ref.lost
     out = tmp_path / "ray"
-    proc = skinlearn("train", small(), "--hidden", "4,6", "--out", out, "--no-baselines",
-                     "--backend", "ray", "--jobs", "2", "--json", *FAST)  # fmt: skip
+    proc = skinlearn("train", *datasets, "--hidden", "4,6", "--seed", "0,1", "--out", out,
+                     "--no-baselines", "--backend", "ray", "--jobs", "2", "--json",
+                     *FAST)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
-    assert summary["backend"] == "ray" and summary["failed"] == []
-    assert_same_models(ref.out, out, [4, 6])
+    assert summary["backend"] == "ray" and summary["lost"] == {}
     nodes = set()
-    for h in (4, 6):
-        m = json.loads((out / "candidates" / f"h{h}" / "metrics.json").read_text())
-        where = m["ran_on"]
-        assert where["backend"] == "ray" and where["node_ip"] == "127.0.0.1"
-        assert len(where["node_id"]) == 56 and where["pid"] != os.getpid()
-        nodes.add(where["node_id"])
-    assert len(nodes) == 1  # one local node
-    assert [c["ran_on"] for c in summary["candidates"]] == [
-        json.loads((out / "candidates" / f"h{h}" / "metrics.json").read_text())["ran_on"]
-        for h in (4, 6)
-    ]
+    for data, model in zip(datasets, summary["models"], strict=True):
+        assert model["failed"] == []
+        assert_same_models(tmp_path / "local" / data.name, out / data.name, names, data)
+        for name, c in zip(names, model["candidates"], strict=True):
+            where = json.loads((out / data.name / "candidates" / f"h{name}" / "metrics.json")
+                               .read_text())["ran_on"]  # fmt: skip
+            assert c["name"] == name and c["ran_on"] == where
+            assert where["backend"] == "ray" and where["node_ip"] == "127.0.0.1"
+            assert len(where["node_id"]) == 56 and where["pid"] != os.getpid()
+            nodes.add(where["node_id"])
+    assert len(nodes) == 1  # one local node, started once for both datasets
 
 
 def test_local_ray_shows_progress_and_stays_on_loopback(tmp_path: Path) -> None:
@@ -110,7 +117,9 @@ def test_local_ray_shows_progress_and_stays_on_loopback(tmp_path: Path) -> None:
 def test_a_failed_ray_task_is_reported_and_the_others_kept() -> None:
     tasks = [Task(4, replace(CFG, hidden=4, lr=1e30), small()),
              Task(6, replace(CFG, hidden=6), small())]  # fmt: skip
-    bad, good = run(tasks, backend="ray", jobs=2)
+    heard: list[object] = []
+    bad, good = run(tasks, backend="ray", jobs=2, finished=heard.append)
+    assert sorted(heard, key=lambda o: o.task.key) == [bad, good]  # type: ignore[attr-defined]
     assert isinstance(bad.error, TrainError) and "training diverged" in str(bad.error)
     assert bad.where["backend"] == "ray" and bad.where["node_id"]
     assert good.ok and good.result is not None
@@ -145,14 +154,16 @@ def test_two_nodes_share_the_sweep_and_match_the_local_run(tmp_path: Path, two_n
     """A head and a worker (separate ``ray start`` processes, one CPU each): the candidates
     spread over both nodes, the results are the local pool's bit for bit, and no connection
     leaves loopback while they train."""
-    hidden = [4, 6, 8, 10]
+    hidden, seeds = [4, 6], [0, 1]
+    names = [f"{h}-s{s}" for h in hidden for s in seeds]
     cfg = replace(CFG, max_epochs=8)
     args = ["--max-epochs", "8", *FAST[2:]]
     t0 = time.perf_counter()
-    ref: FitReport = fit(small(), tmp_path / "local", cfg, hidden=hidden, baselines=False, jobs=2)
+    ref: FitReport = fit(small(), tmp_path / "local", cfg, hidden=hidden, seeds=seeds,
+                         baselines=False, jobs=2)  # fmt: skip
     local_s = time.perf_counter() - t0
     out = tmp_path / "cluster"
-    cmd = [str(SKINLEARN), "train", str(small()), "--hidden", ",".join(map(str, hidden)),
+    cmd = [str(SKINLEARN), "train", str(small()), "--hidden", "4,6", "--seed", "0-1",
            "--out", str(out), "--no-baselines", "--backend", "ray",
            "--address", two_nodes.address, "--json", *args]  # fmt: skip
     t0 = time.perf_counter()
@@ -168,15 +179,15 @@ def test_two_nodes_share_the_sweep_and_match_the_local_run(tmp_path: Path, two_n
     cluster_s = time.perf_counter() - t0
     assert proc.returncode == 0, stderr
     assert leaks == set()
-    assert_same_models(ref.out, out, hidden)
+    assert_same_models(ref.out, out, names)
     placed = {}
-    for h in hidden:
-        m = json.loads((out / "candidates" / f"h{h}" / "metrics.json").read_text())
-        placed[h] = (m["ran_on"]["node_id"], m["ran_on"]["node_ip"])
+    for name in names:
+        m = json.loads((out / "candidates" / f"h{name}" / "metrics.json").read_text())
+        placed[name] = (m["ran_on"]["node_id"], m["ran_on"]["node_ip"])
     assert {ip for _, ip in placed.values()} == {"127.0.0.2", "127.0.0.3"}
     assert len({node for node, _ in placed.values()}) == 2
     summary = json.loads(stdout)
-    print(f"\ntwo nodes: {len(hidden)} candidates in {cluster_s:.1f} s (local pool, 2 "
+    print(f"\ntwo nodes: {len(names)} candidates in {cluster_s:.1f} s (local pool, 2 "
           f"processes: {local_s:.1f} s); placement "
-          + ", ".join(f"H={h} → {ip} {node[:8]}" for h, (node, ip) in placed.items())
-          + f"; β {summary['candidates'][0]['beta_rmse_deg']:.4f}° (H=4) on both")  # fmt: skip
+          + ", ".join(f"{n} → {ip} {node[:8]}" for n, (node, ip) in placed.items())
+          + f"; β {summary['candidates'][0]['beta_rmse_deg']:.4f}° (H=4 s0) on both")  # fmt: skip

@@ -36,7 +36,7 @@ import tempfile
 import time
 from collections.abc import Callable, Hashable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass, replace
+from dataclasses import astuple, dataclass, replace
 from pathlib import Path
 from queue import Empty
 from typing import Any, Literal
@@ -45,6 +45,7 @@ from skinlearn.data.schema import MANIFEST_FILE, TABLE_FILE
 from skinlearn.train import TrainError
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.loop import Status, TrainResult, train
+from skinlearn.train.sink import ProgressSink
 
 BackendName = Literal["local", "ray"]
 BACKENDS: tuple[BackendName, ...] = ("local", "ray")
@@ -325,20 +326,6 @@ def _dataset_files(data: Path) -> dict[str, bytes]:
     return files
 
 
-class _ProgressSink:
-    """A Ray actor that collects the tasks' progress until the driver drains it."""
-
-    def __init__(self) -> None:
-        self.items: list[tuple[Hashable, Status]] = []
-
-    def put(self, key: Hashable, status: Status) -> None:
-        self.items.append((key, status))
-
-    def drain(self) -> list[tuple[Hashable, Status]]:
-        items, self.items = self.items, []
-        return items
-
-
 def _ray_task(
     task: Task, name: str, files: dict[str, bytes], sink: Any
 ) -> tuple[TrainResult | None, Exception | None, dict[str, Any]]:
@@ -349,7 +336,7 @@ def _ray_task(
 
     ctx = ray.get_runtime_context()
     where = _here("ray", node_id=ctx.get_node_id(), node_ip=ray.util.get_node_ip_address())
-    send = _throttled(lambda s: sink.put.remote(task.key, s)) if sink is not None else None
+    send = _throttled(lambda s: sink.put.remote(task.key, astuple(s))) if sink is not None else None
     with tempfile.TemporaryDirectory(prefix="skinlearn-data-") as tmp:
         folder = Path(tmp) / name
         folder.mkdir()
@@ -405,7 +392,7 @@ def _run_ray(
     try:
         # each dataset's files go into the object store once; each node fetches them once
         shipped = {full: ray.put(_dataset_files(given)) for full, given in folders.items()}
-        sink = ray.remote(num_cpus=0)(_ProgressSink).remote() if progress is not None else None
+        sink = ray.remote(num_cpus=0)(ProgressSink).remote() if progress is not None else None
         remote = ray.remote(_ray_task)
         for i, t in enumerate(tasks):
             full = t.data.resolve()
@@ -416,9 +403,9 @@ def _run_ray(
         def drain() -> None:
             if sink is None or progress is None:
                 return
-            for key, status in ray.get(sink.drain.remote()):
+            for key, fields in ray.get(sink.drain.remote()):
                 if key not in over:
-                    progress(key, status)
+                    progress(key, Status(*fields))
 
         pending = list(refs)
         while pending:
