@@ -253,8 +253,8 @@ def test_a_dataset_whose_every_candidate_fails_does_not_lose_the_others(
         (["--seed", "4-2"], "expected 0 <= first <= last"),
         (["--seed", "x"], "expected seeds like 0, 0,1,2 or 0-4"),
         (["--seed", "0-99999"], "over 10000 seeds"),
-        (["--lr", "0"], "expected finite positive rates"),
-        (["--lr", "nan"], "expected finite positive rates"),
+        (["--lr", "0"], "need lr > 0"),
+        (["--lr", "2e-3,nan"], "lr must be a finite number, got nan"),
         (["--lr", "1e-3,x"], "expected numbers like 2e-3"),
     ],
 )

@@ -79,18 +79,15 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def parse_lrs(text: str) -> list[float]:
-    """``--lr``: ``2e-3`` or a list ``1e-3,3e-3``: finite and positive."""
+    """``--lr``: ``2e-3`` or a list ``1e-3,3e-3`` (each checked by :class:`TrainConfig`)."""
     try:
         rates = [float(p) for p in text.replace(" ", "").split(",") if p]
     except ValueError as e:
         raise typer.BadParameter(
             "expected numbers like 2e-3 or 1e-3,3e-3", param_hint="--lr"
         ) from e
-    bad = next((r for r in rates if not (math.isfinite(r) and r > 0)), None)
-    if not rates or bad is not None:
-        raise typer.BadParameter(
-            f"expected finite positive rates, got {bad if rates else text!r}", param_hint="--lr"
-        )
+    if not rates:
+        raise typer.BadParameter("expected numbers like 2e-3 or 1e-3,3e-3", param_hint="--lr")
     return rates
 
 
