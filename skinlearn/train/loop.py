@@ -13,14 +13,13 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
 
 from skinlearn.data.schema import TARGET, manifest_hash
 from skinlearn.train import TrainError
-from skinlearn.train.baselines import BaselineResult
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.data import (
     Block,
@@ -42,6 +41,9 @@ from skinlearn.train.model import (
     calibrate_sigma,
 )
 from skinlearn.train.score import coverage, predict, predict_spread, rmse_deg, torch_settings
+
+if TYPE_CHECKING:  # scikit-learn is for the driver's baselines: a worker that trains skips it
+    from skinlearn.train.baselines import BaselineResult
 
 
 @dataclass
