@@ -166,7 +166,9 @@ def train_cmd(
     data: Annotated[
         list[Path] | None,
         typer.Argument(
-            help="Dataset folder (data/NAME); several: the same sweep on each, one model each."
+            help="Dataset folder (data/NAME); several: the same sweep on each, one model each.",
+            metavar="DATA",
+            show_default=False,
         ),
     ] = None,
     data_alias: Annotated[Path | None, hidden_alias("--data")] = None,
