@@ -241,7 +241,7 @@ def test_a_dataset_whose_every_candidate_fails_does_not_lose_the_others(
     assert proc.returncode == 1
     line = error_line(proc)
     assert line.startswith(f"error: {broken}: every candidate failed ({broken}/ticks.parquet: ")
-    assert line.endswith("; the other datasets were saved")
+    assert line.endswith(f"; saved {out / small().resolve().name}")
     assert f"{broken}: every candidate failed, nothing saved" in proc.stdout
     assert (out / small().resolve().name / "weights.pt").exists()
     assert not (out / "broken").exists()

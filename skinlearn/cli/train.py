@@ -32,7 +32,7 @@ if TYPE_CHECKING:  # the loop imports torch: only when a command trains
     from skinlearn.train.backends import BackendName
     from skinlearn.train.evaluate import Evaluation
     from skinlearn.train.loop import Status
-    from skinlearn.train.sweep import FitReport, Spread
+    from skinlearn.train.sweep import FitReport, Spread, SweepReport
 
 D = TrainConfig()  # every default below comes from here
 
@@ -315,6 +315,7 @@ def train_cmd(
 ) -> None:
     """Train the curvature LSTM on a dataset and save it in models/NAME/: one candidate per
     hidden size × learning rate × seed (× dataset), the best by β kept."""
+    from skinlearn.train.backends import describe
     from skinlearn.train.sweep import Grid, label, sweep
 
     old = deprecated(data_alias, "--data DATA", "a positional DATA")
@@ -380,34 +381,52 @@ def train_cmd(
             print_json(summaries[0])
         else:
             print_json({"models": summaries, "backend": result.backend,
-                        "lost": {str(d): e for d, e in result.lost.items()},
+                        "lost": {str(d): describe(e) for d, e in result.lost.items()},
                         "wall_s": result.wall_s})  # fmt: skip
     else:
         for report in result.reports:
             print_fit(report, Path(report.chosen.metrics["dataset"]))
         for d, error in result.lost.items():
-            console.print(escape(f"{d}: every candidate failed, nothing saved: {error}"),
+            console.print(escape(f"{d}: every candidate failed, nothing saved: {describe(error)}"),
                           style="red", highlight=False)  # fmt: skip
+    if len(datasets) == 1 and result.lost:
+        raise next(iter(result.lost.values()))  # the one dataset's own error
+    line = failure_line(result)
+    if line is not None:
+        raise TrainError(line)
+
+
+def failure_line(result: SweepReport) -> str | None:
+    """The one line ``train`` exits with when a candidate or a whole dataset failed: how
+    many, the first of each, and what was saved (None when nothing failed)."""
+    from skinlearn.train.backends import describe
+    from skinlearn.train.sweep import label
+
     failed = [(r, f) for r in result.reports for f in r.failed]
-    if result.lost and not result.reports:
-        d, error = next(iter(result.lost.items()))
-        raise TrainError(f"{d}: {error}")
-    if failed or result.lost:
+    if not failed and not result.lost:
+        return None
+    several = len(result.reports) + len(result.lost) > 1
+    parts = []
+    if failed:
+        r, f = failed[0]
         total = sum(len(r.failed) + len(r.candidates) for r in result.reports)
-        if failed:
-            r, f = failed[0]
-            point = replace(r.chosen.config, hidden=f.hidden, lr=f.lr, seed=f.seed, ensemble=1)
-            first = f"{label(point, r.grid)} on {ran_on(f.where)}: {f.error}"
-            if len(datasets) > 1:
-                first = f"{r.chosen.metrics['dataset_name']} {first}"
-            where = ", ".join(str(r.out) for r in result.reports)
-            lost = f"; {len(result.lost)} dataset(s) lost" if result.lost else ""
-            raise TrainError(
-                f"{len(failed)} of {total} candidates failed ({first}){lost}; {where} "
-                f"{'holds' if len(result.reports) == 1 else 'hold'} the best of the others"
-            )
-        d, error = next(iter(result.lost.items()))
-        raise TrainError(f"{d}: every candidate failed ({error}); the other datasets were saved")
+        point = replace(r.chosen.config, hidden=f.hidden, lr=f.lr, seed=f.seed, ensemble=1)
+        tag = Path(r.chosen.metrics["dataset"]).name if several else None
+        first = f"{label(point, r.grid, tag)} on {ran_on(f.where)}: {f.error}"
+        parts.append(f"{len(failed)} of {total} candidates failed ({first})")
+    if result.lost:
+        d, e = next(iter(result.lost.items()))
+        more = f" (and {len(result.lost) - 1} more datasets)" if len(result.lost) > 1 else ""
+        parts.append(f"{d}: every candidate failed ({describe(e)}){more}")
+    saved = ", ".join(str(r.out) for r in result.reports)
+    if not saved:
+        parts.append("nothing saved")
+    elif failed:
+        parts.append(f"{saved} {'holds' if len(result.reports) == 1 else 'hold'} the best of "
+                     "the others")  # fmt: skip
+    else:
+        parts.append(f"saved {saved}")
+    return "; ".join(parts)
 
 
 def ran_on(where: dict[str, Any]) -> str:

@@ -186,7 +186,7 @@ class SweepReport:
     of each dataset where every candidate failed (nothing is saved for it)."""
 
     reports: list[FitReport]
-    lost: dict[Path, str]
+    lost: dict[Path, BaseException]
     wall_s: float
     backend: str
 
@@ -208,7 +208,9 @@ def fit(
     """The sweep of one dataset (:func:`sweep`); raises the first candidate's error when every
     candidate failed (nothing is saved then)."""
     result = sweep([Path(data)], [Path(out)], cfg, hidden, progress, baselines, jobs, backend,
-                   address, seeds, lrs, failed, _raise_lost=True)  # fmt: skip
+                   address, seeds, lrs, failed)  # fmt: skip
+    if result.lost:
+        raise next(iter(result.lost.values()))
     return result.reports[0]
 
 
@@ -225,8 +227,6 @@ def sweep(
     seeds: Sequence[int] | None = None,
     lrs: Sequence[float] | None = None,
     failed: Failed | None = None,
-    *,
-    _raise_lost: bool = False,
 ) -> SweepReport:
     """Train every (dataset, hidden size, learning rate, seed) candidate, choose per dataset
     (module docstring), run the baselines on the chosen model's blocks and save the chosen
@@ -294,23 +294,20 @@ def sweep(
     outcomes = run(tasks, progress and report, backend=backend, jobs=jobs, address=address,
                    finished=finished)  # fmt: skip
     per_data = len(configs) * k
-    reports, lost = [], {}
+    reports: list[FitReport] = []
+    lost: dict[Path, BaseException] = {}
     for j, d in enumerate(datasets):
         mine = outcomes[j * per_data : (j + 1) * per_data]
         if not any(o.ok for o in mine):
             error = mine[0].error
             assert error is not None
-            if _raise_lost:
-                raise error
-            lost[Path(d)] = describe(error)
+            lost[Path(d)] = error
             continue
         groups = [mine[i : i + k] for i in range(0, len(mine), k)]
         try:
             reports.append(_choose(groups, grid, Path(outs[j]), baselines, backend, t0))
-        except TrainError as e:
-            if _raise_lost:
-                raise
-            lost[Path(d)] = str(e)
+        except TrainError as e:  # every candidate lost an ensemble member
+            lost[Path(d)] = e
     return SweepReport(reports, lost, time.perf_counter() - t0, backend)
 
 
