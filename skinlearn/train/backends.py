@@ -14,7 +14,8 @@ Backends:
   this process, 0: one per CPU this process may use).
 - ``ray``: every task is a Ray task asking for ``cfg.threads`` CPUs. Without an ``address``
   a Ray instance with ``jobs`` CPUs (0: one per CPU) is started in this process, bound to
-  127.0.0.1 only, without dashboard or usage statistics, and stopped at the end; with one
+  127.0.0.1 only, without dashboard or usage statistics, its workers at this process's
+  priority (not Ray's nice 15), and stopped at the end; with one
   (``HOST:PORT`` of a head started with ``ray start --head``, or ``auto``) the tasks run on
   that cluster. Each dataset's files are put in Ray's object store once; each task unpacks
   them into a temporary folder of its node and trains from there, so nodes need no shared
@@ -366,7 +367,11 @@ def _start_ray(ray: Any, tasks: list[Task], jobs: int, address: str | None) -> b
     common = {"include_dashboard": False, "log_to_driver": False, "logging_level": "warning"}
     if address is None:
         threads = max(t.cfg.threads for t in tasks)
-        ray.init(num_cpus=min(len(tasks), jobs or usable_cpus()) * threads, **common)
+        # Ray runs its workers at nice 15 (for its own daemons' sake); on a shared machine
+        # that leaves the trainings the CPU other jobs do not want, where the pool's
+        # processes compete at the caller's priority. A local Ray's workers keep it too.
+        ray.init(num_cpus=min(len(tasks), jobs or usable_cpus()) * threads,
+                 _system_config={"worker_niceness": os.nice(0)}, **common)  # fmt: skip
         return True
     try:
         ray.init(address=address, **common)
