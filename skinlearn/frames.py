@@ -136,6 +136,14 @@ class MocapFrame:
                 return b
         return None
 
+    def tracked(self, *names: str) -> bool:
+        """Whether every one of these bodies is in the frame and tracked (``valid``)."""
+        for name in names:
+            b = self.body(name)
+            if b is None or not b.valid:
+                return False
+        return True
+
 
 def unwrap_u32(previous_unwrapped: int | None, raw: int) -> int:
     """Extend a wrapping u32 counter to an unbounded integer.

@@ -150,11 +150,11 @@ class FakeRig(Rig):
         self.commands.append((self.t, duty))
         return duty
 
-    def read_skin(self) -> list[SkinFrame]:
+    def _read_skin(self) -> list[SkinFrame]:
         out, self._skin = self._skin, []
         return out
 
-    def read_mocap(self) -> list[MocapFrame]:
+    def _read_mocap(self) -> list[MocapFrame]:
         return []
 
     def ground_truth(self) -> dict[str, float | list[float]]:

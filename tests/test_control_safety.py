@@ -46,8 +46,8 @@ class DroppingSimRig(SimRig):
         self.commands: list[tuple[int, tuple[float, ...]]] = []
         self.last_frame_ns = 0
 
-    def read_skin(self) -> list[SkinFrame]:
-        frames = [f for f in super().read_skin() if f.host_time_ns < self.stop_ns]
+    def _read_skin(self) -> list[SkinFrame]:
+        frames = [f for f in super()._read_skin() if f.host_time_ns < self.stop_ns]
         if frames:
             self.last_frame_ns = frames[-1].host_time_ns
         return frames

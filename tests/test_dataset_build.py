@@ -423,8 +423,8 @@ class NoMocapRig(SimRig):
         super().__init__(cfg)
         self.info = dataclasses.replace(self.info, mocap_rate_hz=0.0)
 
-    def read_mocap(self) -> list[MocapFrame]:
-        super().read_mocap()
+    def _read_mocap(self) -> list[MocapFrame]:
+        super()._read_mocap()
         return []
 
 

@@ -106,7 +106,7 @@ class FaultyRig(Rig):
     def _send_pwm(self, duty: tuple[float, ...]) -> tuple[float, ...]:
         return self.inner.set_pwm(duty)
 
-    def read_skin(self) -> list[SkinFrame]:
+    def _read_skin(self) -> list[SkinFrame]:
         if self.mode == "port" and self.now_ns() > self.fail_after_ns:
             raise DeviceLost("/dev/ttyACM0", "serial port vanished")
         frames = self.inner.read_skin()
@@ -114,7 +114,7 @@ class FaultyRig(Rig):
             frames = [f for f in frames if f.seq % 50 != 0]
         return frames
 
-    def read_mocap(self) -> list[MocapFrame]:
+    def _read_mocap(self) -> list[MocapFrame]:
         frames = self.inner.read_mocap()
         return [] if self.mode == "mocap" and self.now_ns() > self.fail_after_ns else frames
 

@@ -19,8 +19,9 @@ import serial
 
 from skinlearn.frames import SkinFrame
 from skinlearn.rig.base import DeviceLost, RigError
+from skinlearn.rig.health import StreamHealth
 from skinlearn.rig.serial.boards import CombinedBoardModel, SkinBoardModel, ValveBoardModel
-from skinlearn.rig.serial.link import BoardPort, SkinLink, StreamTracker, ValveLink
+from skinlearn.rig.serial.link import BoardPort, SkinLink, ValveLink
 from skinlearn.rig.serial.protocol import (
     DutyAck,
     SkinData,
@@ -154,24 +155,23 @@ def median_step_us(frames: list[SkinFrame]) -> float:
     )
 
 
-# --- the stream tracker (pure) -----------------------------------------------------------------
+# --- the stream health (pure) ------------------------------------------------------------------
 
 
 def test_tracker_counts_gaps() -> None:
-    t = StreamTracker()
+    t = StreamHealth()
     ms = 1_000_000
-    assert t.update(10, 40_000, 0) == "first"
-    assert t.update(11, 44_000, 4 * ms) == "ok"
-    assert t.update(14, 56_000, 16 * ms) == "gap"
-    assert (t.gaps, t.resets, t.frames) == (2, 0, 3)
+    assert t.skin(10, 40_000, 0) == "first"
+    assert t.skin(11, 44_000, 4 * ms) == "ok"
+    assert t.skin(14, 56_000, 16 * ms) == "gap"
+    assert (t.skin_lost, t.skin_resets, t.skin_frames) == (2, 0, 3)
 
 
 def test_tracker_handles_wrap_around() -> None:
-    t = StreamTracker()
-    t.update(0xFFFF, 2**32 - 1000, 0)
-    assert t.update(0, 3000, 4_000_000) == "ok"  # seq and device time both wrapped
-    assert t.device_time_us == 2**32 + 3000
-    assert t.resets == 0 and t.gaps == 0
+    t = StreamHealth()
+    t.skin(0xFFFF, 2**32 - 1000, 0)
+    assert t.skin(0, 3000, 4_000_000) == "ok"  # seq and device time both wrapped
+    assert t.skin_resets == 0 and t.skin_lost == 0
 
 
 @pytest.mark.parametrize(
@@ -184,18 +184,18 @@ def test_tracker_handles_wrap_around() -> None:
     ],
 )
 def test_tracker_detects_resets(seq: int, time_us: int, host_dt_ns: int) -> None:
-    t = StreamTracker()
-    t.update(500, 2_000_000, 0)
-    assert t.update(seq, time_us, host_dt_ns) == "reset"
-    assert t.resets == 1 and t.gaps == 0
+    t = StreamHealth()
+    t.skin(500, 2_000_000, 0)
+    assert t.skin(seq, time_us, host_dt_ns) == "reset"
+    assert t.skin_resets == 1 and t.skin_lost == 0
 
 
 def test_tracker_detects_reset_hidden_by_the_wrap() -> None:
     # The board ran 50 min (past 2³¹ µs), then rebooted; seq was near its own wrap, so both
     # steps look forward. Only the host clock (1.5 s later, not 21 min) tells.
-    t = StreamTracker()
-    t.update(60_000, 3_000_000_000, 0)
-    assert t.update(2, 300_000, 1_500_000_000) == "reset"
+    t = StreamHealth()
+    t.skin(60_000, 3_000_000_000, 0)
+    assert t.skin(2, 300_000, 1_500_000_000) == "reset"
 
 
 # --- loop:// -------------------------------------------------------------------------------------

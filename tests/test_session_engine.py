@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import signal
@@ -15,7 +16,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from skinlearn.frames import MocapFrame, RigidBody
+from skinlearn.frames import MocapFrame, RigidBody, SkinFrame
 from skinlearn.record.inspect import read_session
 from skinlearn.record.patterns import PatternConfig, generate
 from skinlearn.record.session import SessionConfig, SessionFault, record
@@ -156,8 +157,8 @@ def test_the_file_never_claims_a_vent_that_could_not_be_sent(tmp_path: Path) -> 
 class _NanBodies(SimRig):
     """The twin whose mocap sends NaN and infinite poses for the tip between 1 and 2 s."""
 
-    def read_mocap(self) -> list[MocapFrame]:
-        frames = super().read_mocap()
+    def _read_mocap(self) -> list[MocapFrame]:
+        frames = super()._read_mocap()
         if not 1e9 < self.now_ns() < 2e9:
             return frames
         out = []
@@ -217,3 +218,37 @@ def test_a_signal_while_the_file_is_being_created_still_finishes_it(
     src = read_session(out)
     assert src.complete and src.summary()["ended"] == "interrupted"
     assert src.summary()["vent"] == "acknowledged"
+
+
+class _RebootingSkin(SimRig):
+    """The twin whose skin board reboots at 1 s (seq and clock restart) and loses every 40th
+    frame on the wire."""
+
+    reboot: SkinFrame | None = None
+
+    def _read_skin(self) -> list[SkinFrame]:
+        out = []
+        for f in super()._read_skin():
+            if f.host_time_ns >= 1_000_000_000:
+                r = self.reboot = self.reboot or f
+                f = dataclasses.replace(
+                    f, seq=f.seq - r.seq, device_time_us=f.device_time_us - r.device_time_us
+                )
+            if f.seq % 40 != 39:
+                out.append(f)
+        return out
+
+
+def test_the_engine_reads_the_health_the_rig_reports() -> None:
+    rig = _RebootingSkin()
+    stats = record(rig, generate(PatternConfig(duration_s=2.0, warmup=False)), None)
+    h = rig.health
+    assert stats.ended == "completed"
+    assert (stats.skin_frames, stats.skin_lost, stats.skin_resets) == (
+        h.skin_frames,
+        h.skin_lost,
+        h.skin_resets,
+    )
+    assert h.skin_frames > 400 and h.skin_resets == 1
+    assert h.skin_lost == pytest.approx(h.skin_frames / 39, abs=2)  # 1 in 40, not 65535
+    assert stats.mocap_frames == h.mocap_frames > 100 and h.mocap_gaps == 0

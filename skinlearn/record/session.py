@@ -10,7 +10,7 @@ wants logged. Everything else is here, once:
 2. optionally wait for the first skin frame (``first_skin_timeout_s``); tick 0 is then;
 3. **ticks** on a drift-free schedule, tick k at t₀ + k/rate (never "sleep one period"); a tick
    that starts more than ``late_threshold_s`` after its time is late. A tick takes every skin
-   and mocap frame that arrived (:class:`~skinlearn.rig.health.StreamHealth` counts gaps,
+   and mocap frame that arrived (the rig's :attr:`~skinlearn.rig.base.Rig.health` counts gaps,
    resets and silence; each mocap frame gives a curvature), checks the streams' silence,
    asks the policy for the duty, sends it — ``Rig.set_pwm`` clamps once and returns what was
    sent, and that is what the file logs — and then queues its messages;
@@ -55,7 +55,6 @@ from skinlearn.record import schema
 from skinlearn.record.patterns import PAPER_RATE_HZ
 from skinlearn.record.writer import SessionWriter
 from skinlearn.rig.base import DeviceLost, Rig, RigError
-from skinlearn.rig.health import StreamHealth
 
 if TYPE_CHECKING:
     from skinlearn.record.live import LiveServer
@@ -489,7 +488,7 @@ class Session:
             planned_ticks=round(planned * cfg.rate_hz), planned_s=planned, path=""
         )
         self.signals = StopSignals()  # run_session installs them as handlers
-        self.health = StreamHealth()
+        self.health = rig.reset_health()  # the rig counts what read_skin/read_mocap return
         self.tick_state = Tick(duty_in_force=(0.0,) * len(info.compartments))
         self.t0_ns = 0
         self._bodies = (info.base_body, info.tip_body)
@@ -639,11 +638,9 @@ class Session:
 
     def _intake(self) -> None:
         """Take every frame that arrived; each mocap frame gets its curvature."""
-        tk, h, rig = self.tick_state, self.health, self.rig
+        tk, rig = self.tick_state, self.rig
         skins = rig.read_skin()
         if skins:
-            for f in skins:
-                h.skin(f)
             tk.skins.extend(skins)
             tk.skin = skins[-1]
         base_name, tip_name = self._bodies
@@ -654,7 +651,6 @@ class Session:
                 self._curvature = curvature_from_poses(
                     base.orientation, tip.orientation, self._normal
                 )
-            h.mocap(m, valid)
             tk.mocaps.append((m, self._curvature, valid))
             tk.curvature_rad, tk.curvature_valid = self._curvature, valid
 

@@ -12,7 +12,7 @@ A tick of a loop looks like::
             t += period_ns
             rig.wait_until(t)
             skin = rig.read_skin()      # every frame that arrived since the last call
-            mocap = rig.read_mocap()
+            mocap = rig.read_mocap()    # (both counted in rig.health: gaps, resets, silence)
             sent = rig.set_pwm((duty_a, duty_b))   # the duties that went out
 
 ``set_pwm`` is the one place where duties are clamped (to ``[0, info.max_duty]``, NaN → 0) and
@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from typing import Self
 
 from skinlearn.frames import MocapFrame, SkinFrame
+from skinlearn.rig.health import StreamHealth
 
 
 class RigError(RuntimeError):
@@ -156,13 +157,43 @@ class Rig(Closing, ABC):
             raise ValueError(f"max_duty must be within (0, 1], got {max_duty}")
         self.info = dataclasses.replace(self.info, max_duty=min(self.info.max_duty, max_duty))
 
-    @abstractmethod
+    @property
+    def health(self) -> StreamHealth:
+        """The streams' gaps, resets and silence, of every frame read since
+        :meth:`reset_health` (or the first read)."""
+        h: StreamHealth | None = self.__dict__.get("_health")
+        return h if h is not None else self.reset_health()
+
+    def reset_health(self) -> StreamHealth:
+        """Count the streams afresh from here (a session's start); returns the new counts."""
+        self._health = StreamHealth()
+        return self._health
+
     def read_skin(self) -> list[SkinFrame]:
-        """Every skin frame that arrived since the last call, oldest first."""
+        """Every skin frame that arrived since the last call, oldest first (counted in
+        :attr:`health`)."""
+        frames = self._read_skin()
+        h = self.health
+        for f in frames:
+            h.skin(f.seq, f.device_time_us, f.host_time_ns)
+        return frames
+
+    def read_mocap(self) -> list[MocapFrame]:
+        """Every mocap frame that arrived since the last call, oldest first (counted in
+        :attr:`health`: tracked when the base and the tip body are)."""
+        frames = self._read_mocap()
+        h, base, tip = self.health, self.info.base_body, self.info.tip_body
+        for m in frames:
+            h.mocap(m, m.tracked(base, tip))
+        return frames
 
     @abstractmethod
-    def read_mocap(self) -> list[MocapFrame]:
-        """Every mocap frame that arrived since the last call, oldest first."""
+    def _read_skin(self) -> list[SkinFrame]:
+        """The skin frames that arrived since the last call, oldest first."""
+
+    @abstractmethod
+    def _read_mocap(self) -> list[MocapFrame]:
+        """The mocap frames that arrived since the last call, oldest first."""
 
     def ground_truth(self) -> dict[str, float | list[float]] | None:
         """The true state where the rig knows it (the twin does; real hardware returns None)."""

@@ -133,8 +133,8 @@ class HardwareRig(Rig):
         """Zero duty, waiting for the valve board's acknowledgement (what it applied)."""
         return self._need()[1].vent(wait=True)
 
-    def read_skin(self) -> list[SkinFrame]:
+    def _read_skin(self) -> list[SkinFrame]:
         return self._need()[0].read()
 
-    def read_mocap(self) -> list[MocapFrame]:
+    def _read_mocap(self) -> list[MocapFrame]:
         return self._need()[2].read()

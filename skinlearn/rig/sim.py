@@ -95,13 +95,13 @@ class SimRig(Rig):
     def ground_truth(self) -> dict[str, float | list[float]]:
         return twin_truth(self.twin)
 
-    def read_skin(self) -> list[SkinFrame]:
+    def _read_skin(self) -> list[SkinFrame]:
         out, now, queue = [], self._now_ns, self.twin.skin_out
         while queue and queue[0].host_time_ns <= now:
             out.append(queue.popleft())
         return out
 
-    def read_mocap(self) -> list[MocapFrame]:
+    def _read_mocap(self) -> list[MocapFrame]:
         out, now, queue = [], self._now_ns, self.twin.mocap_out
         while queue and queue[0].host_time_ns <= now:
             out.append(queue.popleft())

@@ -6,7 +6,7 @@
 """
 
 from skinlearn.rig.serial.boards import CombinedBoardModel, SkinBoardModel, ValveBoardModel
-from skinlearn.rig.serial.link import BoardPort, SkinLink, StreamTracker, ValveLink
+from skinlearn.rig.serial.link import BoardPort, SkinLink, ValveLink
 from skinlearn.rig.serial.protocol import LineDecoder, decode_line, encode
 
 __all__ = [
@@ -15,7 +15,6 @@ __all__ = [
     "LineDecoder",
     "SkinBoardModel",
     "SkinLink",
-    "StreamTracker",
     "ValveBoardModel",
     "ValveLink",
     "decode_line",

@@ -31,8 +31,9 @@ from dataclasses import dataclass
 
 import serial
 
-from skinlearn.frames import SkinFrame, unwrap_u32
+from skinlearn.frames import SkinFrame
 from skinlearn.rig.base import Closing, DeviceLost, RigError
+from skinlearn.rig.health import StreamHealth
 from skinlearn.rig.serial.protocol import (
     BAUD,
     PROTOCOL_VERSION,
@@ -246,65 +247,6 @@ def _check_protocol(name: str, protocol: int) -> None:
 
 # --- skin ------------------------------------------------------------------------------------
 
-RESET_CLOCK_LEAD_US = 1_000_000
-"""A device clock that runs ahead of the host's by more than this (plus 1 %), in µs, between
-two frames means the board rebooted and its clock wrapped meanwhile."""
-
-
-class StreamTracker:
-    """Lost frames and board resets from each frame's seq and device time (pure logic).
-
-    For consecutive frames with seq step ``ds = (seq - last) mod 2¹⁶`` and device-time step
-    ``dt`` (signed u32 difference, µs):
-
-    - a **reset** if ``ds == 0`` or ``ds >= 2¹⁵`` (the sequence repeated or went back), if
-      ``dt < 0`` (the device clock went back), or if ``dt`` exceeds the host-clock step by
-      more than 1 s + 1 % (a reboot hidden by the u32 wrap);
-    - else ``ds - 1`` frames were **lost** (a gap).
-
-    Attributes:
-        frames: frames seen.
-        gaps: frames lost in gaps.
-        resets: resets detected.
-        device_time_us: the current frame's device time, unwrapped across u32 wraps since the
-            last reset (None before the first frame).
-    """
-
-    def __init__(self) -> None:
-        self.frames = 0
-        self.gaps = 0
-        self.resets = 0
-        self.device_time_us: int | None = None
-        self._last: tuple[int, int, int] | None = None  # seq, raw device time, host ns
-
-    def update(self, seq: int, device_time_us: int, host_time_ns: int) -> str:
-        """Account for one frame; returns ``"first"``, ``"ok"``, ``"gap"`` or ``"reset"``."""
-        self.frames += 1
-        last, self._last = self._last, (seq, device_time_us, host_time_ns)
-        if last is None:
-            self.device_time_us = device_time_us
-            return "first"
-        last_seq, last_time, last_host_ns = last
-        ds = (seq - last_seq) % 0x10000
-        dt = (device_time_us - last_time) % 0x100000000
-        if dt >= 0x80000000:
-            dt -= 0x100000000
-        host_dt_us = (host_time_ns - last_host_ns) // 1000
-        if (
-            ds == 0
-            or ds >= 0x8000
-            or dt < 0
-            or dt > host_dt_us + RESET_CLOCK_LEAD_US + host_dt_us // 100
-        ):
-            self.resets += 1
-            self.device_time_us = device_time_us
-            return "reset"
-        self.device_time_us = unwrap_u32(self.device_time_us, device_time_us)
-        if ds > 1:
-            self.gaps += ds - 1
-            return "gap"
-        return "ok"
-
 
 @dataclass(frozen=True)
 class SkinLinkStats:
@@ -313,7 +255,7 @@ class SkinLinkStats:
     Attributes:
         frames: skin frames received.
         gaps: frames lost (sequence numbers skipped).
-        resets: board resets detected (see :class:`StreamTracker`).
+        resets: board resets detected (see :class:`~skinlearn.rig.health.StreamHealth`).
         dropped: frames thrown away because :meth:`SkinLink.read` was not called for too long.
         naks: refusals received.
         decoder: the port's line-decoder counters (garbage, bad checksums, ...).
@@ -355,7 +297,7 @@ class SkinLink(Closing):
         self.port, self._owns_port = _own_port(port, baudrate)
         self.name = self.port.name
         self.identity: SkinIdentity | None = None
-        self.tracker = StreamTracker()
+        self.health = StreamHealth()  # of every frame received, read or dropped
         self._frames: deque[SkinFrame] = deque()
         self._max_buffered = max_buffered
         self._dropped = 0
@@ -366,7 +308,7 @@ class SkinLink(Closing):
     def _on_message(self, msg: Message, host_time_ns: int) -> None:
         match msg:
             case SkinData():
-                status = self.tracker.update(msg.seq, msg.device_time_us, host_time_ns)
+                status = self.health.skin(msg.seq, msg.device_time_us, host_time_ns)
                 if status == "reset":
                     log.warning("%s: skin board reset (seq %d)", self.name, msg.seq)
                 if len(self._frames) >= self._max_buffered:
@@ -395,9 +337,14 @@ class SkinLink(Closing):
     @property
     def stats(self) -> SkinLinkStats:
         with self.port.cond:
-            t = self.tracker
+            h = self.health
             return SkinLinkStats(
-                t.frames, t.gaps, t.resets, self._dropped, len(self._naks), self.port.stats()
+                h.skin_frames,
+                h.skin_lost,
+                h.skin_resets,
+                self._dropped,
+                len(self._naks),
+                self.port.stats(),
             )
 
     def _command(
