@@ -27,12 +27,10 @@ from skinlearn.cli.common import (
     deprecated,
     field_number,
     hidden_alias,
-    live_rig,
     live_server,
     output_console,
     print_json,
-    rig_config_from_options,
-    with_twin_seed,
+    session_rig,
 )
 from skinlearn.record.session import SessionConfig, SessionStats
 from skinlearn.rig.open import open_rig
@@ -124,14 +122,8 @@ def calibrate_cmd(
             mcap = check_out(
                 out or Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-calib.mcap", overwrite
             )
-            rig_cfg = with_twin_seed(
-                rig_config_from_options(rig, skin_port, valve_port, natnet_server), seed
-            )
-            rig_cfg = live_rig(rig_cfg, live)
+            rig_cfg, meta = session_rig(rig, skin_port, valve_port, natnet_server, seed, live)
             the_rig = open_rig(rig_cfg)
-            meta: dict[str, object] = {"rig_spec": rig}
-            if rig_cfg.kind == "sim":  # --seed, else the rig TOML's twin.seed
-                meta["twin_seed"] = rig_cfg.twin.seed
             with live_server(live, console) as server, console.status("calibrating") as status:
 
                 def show(st: SessionStats) -> None:

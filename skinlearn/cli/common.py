@@ -217,12 +217,27 @@ def describe_rig(rig: str, cfg: RigConfig, flags: bool = False) -> str:
     return f"{rig}{' + flags' if flags else ''} ({where})"
 
 
-def with_twin_seed(cfg: RigConfig, seed: int | None) -> RigConfig:
-    """``cfg`` with the twin reseeded by ``--seed`` when it was given; without it the TOML's
-    ``twin.seed`` (0 for ``--rig sim``) stays. A hardware rig has no twin to seed."""
-    if seed is None or cfg.kind != "sim":
-        return cfg
-    return dataclasses.replace(cfg, twin=dataclasses.replace(cfg.twin, seed=seed))
+def session_rig(
+    rig: str,
+    skin_port: str | None,
+    valve_port: str | None,
+    natnet_server: str | None,
+    seed: int | None,
+    live: str | None,
+) -> tuple[RigConfig, dict[str, object]]:
+    """The rig of a session command (``record``, ``calibrate-pwm``, ``run``) and the session
+    metadata naming it. ``--seed`` reseeds the twin when given (without it the TOML's
+    ``twin.seed``, 0 for ``--rig sim``, stays; a hardware rig has no twin to seed); a twin
+    watched ``--live`` runs in real time (a hardware rig always does)."""
+    cfg = rig_config_from_options(rig, skin_port, valve_port, natnet_server)
+    if cfg.kind == "sim" and seed is not None:
+        cfg = dataclasses.replace(cfg, twin=dataclasses.replace(cfg.twin, seed=seed))
+    if cfg.kind == "sim" and live is not None:
+        cfg = dataclasses.replace(cfg, realtime=True)
+    meta: dict[str, object] = {"rig_spec": rig}
+    if cfg.kind == "sim":
+        meta["twin_seed"] = cfg.twin.seed
+    return cfg, meta
 
 
 def session_progress(out: Console) -> Progress:
@@ -262,13 +277,6 @@ def live_argv(args: list[str]) -> list[str]:
         if a == "--live" and not (i + 1 < len(args) and looks_like_address(args[i + 1])):
             out[i] = f"--live={DEFAULT_ADDRESS}"
     return out
-
-
-def live_rig(cfg: RigConfig, live: str | None) -> RigConfig:
-    """A twin watched live runs in real time (a hardware rig always does)."""
-    if live is None or cfg.kind != "sim":
-        return cfg
-    return dataclasses.replace(cfg, realtime=True)
 
 
 @contextlib.contextmanager

@@ -25,12 +25,10 @@ from skinlearn.cli.common import (
     console,
     console_err,
     field_number,
-    live_rig,
     live_server,
     print_json,
-    rig_config_from_options,
     session_progress,
-    with_twin_seed,
+    session_rig,
 )
 from skinlearn.config import dumps_toml
 from skinlearn.record.patterns import (
@@ -183,19 +181,14 @@ def record_cmd(
         levels=levels,
     )
     rate_hz = rate if rate is not None else PAPER_RATE_HZ.get(pattern, SessionConfig.rate_hz)
-    rig_cfg = with_twin_seed(
-        rig_config_from_options(rig, skin_port, valve_port, natnet_server), seed
-    )
-    rig_cfg = live_rig(rig_cfg, live)
+    rig_cfg, rig_meta = session_rig(rig, skin_port, valve_port, natnet_server, seed, live)
     if out is None:
         stem = Path(pattern).stem if pattern.endswith(".csv") else pattern
         out = Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-{stem}-s{pattern_seed}.mcap"
     check_out(out, overwrite)
     the_rig = open_rig(rig_cfg)
     attachments = {"rig.toml": ("application/toml", dumps_toml(rig_cfg).encode())}
-    meta: dict[str, object] = {**pattern_meta, "seed": pattern_seed, "rig_spec": rig}
-    if rig_cfg.kind == "sim":  # the twin's seed: --seed, else the rig TOML's twin.seed
-        meta["twin_seed"] = rig_cfg.twin.seed
+    meta: dict[str, object] = {**pattern_meta, "seed": pattern_seed, **rig_meta}
     cfg = SessionConfig(rate_hz=rate_hz, notes=notes)
     console.print(
         escape(

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
@@ -26,14 +27,12 @@ from skinlearn.cli.common import (
     ValvePortOpt,
     check_out,
     deprecated,
-    live_rig,
     live_server,
     number,
     output_console,
     print_json,
-    rig_config_from_options,
     session_progress,
-    with_twin_seed,
+    session_rig,
 )
 from skinlearn.config import Range, dumps_toml
 from skinlearn.control.bundle import load_bundle
@@ -122,6 +121,30 @@ def result_table(r: RunResult, title: str) -> Table:
     return t
 
 
+def report_run(
+    console: Console,
+    r: RunResult,
+    title: str,
+    as_json: bool,
+    out: Path | None = None,
+    json_extra: dict[str, object] | None = None,
+) -> None:
+    """Print a run's :func:`result_table` (and with ``--json`` its figures, after
+    ``json_extra``). With ``out``, the run that ended without a fault: the files it wrote,
+    how an interruption vented, and its exit code (``typer.Exit`` when non-zero)."""
+    console.print(result_table(r, title))
+    if as_json:
+        print_json({**(json_extra or {}), **r.as_dict()})
+    if out is None:
+        return
+    for f in (str(out), *r.figures):
+        console.print(escape(f"wrote {f}"))
+    if r.session.ended == "interrupted":
+        console.print(f"interrupted by {r.session.signal}: vent {r.session.vent}")
+    if r.session.exit_code:
+        raise typer.Exit(r.session.exit_code)
+
+
 def run_cmd(
     bundle: Annotated[
         Path,
@@ -206,10 +229,7 @@ def run_cmd(
     if trajectory is None:
         trajectory = "bi-low" if len(b.features) > 2 else "uni-low"
     traj = parse_trajectory(trajectory)
-    rig_cfg = with_twin_seed(
-        rig_config_from_options(rig, skin_port, valve_port, natnet_server), seed
-    )
-    rig_cfg = live_rig(rig_cfg, live)
+    rig_cfg, rig_meta = session_rig(rig, skin_port, valve_port, natnet_server, seed, live)
     the_rig = open_rig(rig_cfg)
     if out is None:
         stem = (
@@ -224,13 +244,11 @@ def run_cmd(
     meta = {
         "bundle": str(bundle),
         "trajectory_spec": trajectory,
-        "rig_spec": rig,
+        **rig_meta,
         "paper_law": paper,
         "model_metadata": b.estimator.metadata,
         "rig_toml": dumps_toml(rig_cfg),
     }
-    if rig_cfg.kind == "sim":  # --seed, else the rig TOML's twin.seed
-        meta["twin_seed"] = rig_cfg.twin.seed
     console.print(
         f"running {traj.name} at {b.rate_hz:g} Hz on "
         f"{the_rig.info.description or the_rig.info.kind} → {out}"
@@ -268,16 +286,6 @@ def run_cmd(
             )
         except SessionFault as e:
             progress.stop()
-            console.print(result_table(e.result, f"run {out.name} (fault)"))
-            if as_json:
-                print_json(e.result.as_dict())
+            report_run(console, e.result, f"run {out.name} (fault)", as_json)
             raise
-    console.print(result_table(result, f"run {out.name}"))
-    if as_json:
-        print_json(result.as_dict())
-    for f in (str(out), *result.figures):
-        console.print(escape(f"wrote {f}"))
-    if result.session.ended == "interrupted":
-        console.print(f"interrupted by {result.session.signal}: vent {result.session.vent}")
-    if result.session.exit_code:
-        raise typer.Exit(result.session.exit_code)
+    report_run(console, result, f"run {out.name}", as_json, out)

@@ -238,8 +238,8 @@ def control_cmd(
     import dataclasses
 
     from skinlearn.calibrate.pwm_map import Calibration
-    from skinlearn.cli.common import output_console, print_json
-    from skinlearn.cli.run import result_table
+    from skinlearn.cli.common import output_console
+    from skinlearn.cli.run import report_run
     from skinlearn.control.config import ControllerConfig
     from skinlearn.control.estimator import MocapFeedback
     from skinlearn.control.runner import run_trajectory
@@ -298,16 +298,7 @@ def control_cmd(
                 metadata=meta,
             )
     except SessionFault as e:
-        shown.print(result_table(e.result, f"sim control {out.name} (fault)"))
-        if as_json:
-            print_json(e.result.as_dict())
+        report_run(shown, e.result, f"sim control {out.name} (fault)", as_json)
         raise
-    shown.print(result_table(result, f"sim control {out.name}"))
-    if as_json:
-        print_json(
-            {"path": str(out), "n_segments": n, "mounting": twin_cfg.mounting, **result.as_dict()}
-        )
-    for f in (str(out), *result.figures):
-        shown.print(escape(f"wrote {f}"))
-    if result.session.exit_code:
-        raise typer.Exit(result.session.exit_code)
+    extra = {"path": str(out), "n_segments": n, "mounting": twin_cfg.mounting}
+    report_run(shown, result, f"sim control {out.name}", as_json, out, extra)
