@@ -24,8 +24,6 @@ from collections.abc import Sequence
 
 from skinlearn.frames import Quat, Vec3
 
-IDENTITY: Quat = (0.0, 0.0, 0.0, 1.0)
-
 
 def quat_mul(a: Quat, b: Quat) -> Quat:
     """Hamilton product :math:`a \\otimes b` (apply b, then a)."""

@@ -70,11 +70,6 @@ def field_number(cls: type, name: str, help: str, *names: str, **kwargs: Any) ->
     return number(field_range(cls, name), help, *names, **kwargs)
 
 
-def number_argument(rng: Range, help: str, **kwargs: Any) -> Any:
-    """:func:`number` for a positional argument."""
-    return typer.Argument(help=f"{help} Range {rng}.", callback=_range_check(rng), **kwargs)
-
-
 # Ranges shared by several commands (a dataclass field's own range is read with field_number).
 SERVER_PORT = Range(0, 65535)  # a port to serve on; 0 lets the system pick a free one
 CLIENT_PORT = Range(1, 65535)  # a port to connect to

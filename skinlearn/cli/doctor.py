@@ -18,7 +18,7 @@ from skinlearn.cli.common import (
     rig_config_from_options,
 )
 
-MARK = {"ok": "[green]✓[/]", "warn": "[yellow]![/]", "fail": "[red]✗[/]", "skip": "·"}
+MARK = {"ok": "[green]✓[/]", "warn": "[yellow]![/]", "fail": "[red]✗[/]"}
 
 
 def doctor_cmd(

@@ -78,7 +78,7 @@ from skinlearn.data.schema import (
 from skinlearn.data.table import write_dataset
 from skinlearn.record import contract
 from skinlearn.record import schema as rec
-from skinlearn.record.reader import Damage, McapRead, SessionFileError, scan_mcap
+from skinlearn.record.reader import Damage, McapRead, SessionFileError, read_bytes, scan_mcap
 
 #: The topics a build reads; every other channel is skipped by id without being decoded.
 BUILD_TOPICS = (rec.TICK.name, rec.PWM.name, rec.SKIN.name, rec.CURVATURE.name, rec.EVENTS.name)
@@ -412,16 +412,10 @@ def _json_or(value: str | None, default: Any) -> Any:
 def read_streams(path: str | Path) -> SessionStreams:
     """Read and decode the build's topics of one session file (see the module docstring)."""
     path = Path(path)
-    where = str(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError as e:
-        raise BuildError(f"{where}: no such file") from e
-    except IsADirectoryError as e:
-        raise BuildError(f"{where}: is a directory, not a session file") from e
     with _gc_paused():
         try:
-            raw = scan_mcap(data, where, BUILD_TOPICS)
+            data = read_bytes(path)
+            raw = scan_mcap(data, str(path), BUILD_TOPICS)
         except SessionFileError as e:
             raise BuildError(str(e)) from e
         return decode_streams(raw, path, hashlib.sha256(data).hexdigest())

@@ -221,11 +221,3 @@ class Manifest:
 def manifest_hash(folder: str | Path) -> str:
     """SHA-256 of a dataset's manifest.json bytes: the dataset's identity in model artifacts."""
     return hashlib.sha256((Path(folder) / MANIFEST_FILE).read_bytes()).hexdigest()
-
-
-def file_sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with Path(path).open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()

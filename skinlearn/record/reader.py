@@ -336,16 +336,20 @@ def _decompress(compression: str, payload: memoryview, size: int) -> bytes:
     raise _Bad(f"unsupported chunk compression {compression!r}")
 
 
-def read_mcap(path: str | Path, topics: Iterable[str] | None = None) -> McapRead:
-    """Read the MCAP file ``path`` (see the module docstring); keep ``topics`` (None: all)."""
-    path = Path(path)
+def read_bytes(path: Path) -> bytes:
+    """The whole file ``path``; :class:`SessionFileError` naming it if it is not a file."""
     try:
-        data = path.read_bytes()
+        return path.read_bytes()
     except FileNotFoundError as e:
         raise SessionFileError(f"{path}: no such file") from e
     except IsADirectoryError as e:
         raise SessionFileError(f"{path}: is a directory, not a session file") from e
-    return scan_mcap(data, str(path), topics)
+
+
+def read_mcap(path: str | Path, topics: Iterable[str] | None = None) -> McapRead:
+    """Read the MCAP file ``path`` (see the module docstring); keep ``topics`` (None: all)."""
+    path = Path(path)
+    return scan_mcap(read_bytes(path), str(path), topics)
 
 
 def scan_mcap(data: bytes, where: str, topics: Iterable[str] | None = None) -> McapRead:

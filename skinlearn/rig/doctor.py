@@ -33,7 +33,7 @@ from skinlearn.rig.serial.protocol import (
     encode,
 )
 
-OK, WARN, FAIL, SKIP = "ok", "warn", "fail", "skip"
+OK, WARN, FAIL = "ok", "warn", "fail"
 
 
 @dataclass
