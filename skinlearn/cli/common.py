@@ -97,6 +97,7 @@ TwinSeedOpt = Annotated[
 OverwriteOpt = Annotated[
     bool, typer.Option("--overwrite", help="Replace output files that already exist.")
 ]
+OverwritePngOpt = Annotated[bool, typer.Option("--overwrite", help="Replace the PNG if it exists.")]
 
 
 def check_out(path: Path, overwrite: bool, flag: str = "'--out'") -> Path:

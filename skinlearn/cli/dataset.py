@@ -21,6 +21,7 @@ from rich.table import Table
 
 from skinlearn.cli.common import (
     JsonOpt,
+    OverwritePngOpt,
     check_out,
     console,
     console_err,
@@ -198,9 +199,7 @@ def info_cmd(
         Path | None,
         typer.Option(help="PNG path (default: FOLDER/SESSION.png); implies --plot."),
     ] = None,
-    overwrite: Annotated[
-        bool, typer.Option("--overwrite", help="Replace the PNG if it exists.")
-    ] = False,
+    overwrite: OverwritePngOpt = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Print counts, durations, ranges and the invalid fraction; --plot draws a session."""

@@ -13,7 +13,15 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from skinlearn.cli.common import OverwriteOpt, check_out, console, console_err, field_number, number
+from skinlearn.cli.common import (
+    JsonOpt,
+    OverwriteOpt,
+    check_out,
+    console,
+    console_err,
+    field_number,
+    number,
+)
 from skinlearn.config import ConfigError, Range, dumps_toml, load_toml
 from skinlearn.record.patterns import PatternConfig, generate
 from skinlearn.record.session import Interrupted, SessionConfig, stop_signals
@@ -229,9 +237,7 @@ def control_cmd(
     ] = None,
     plot: Annotated[bool, typer.Option(help="Write the tracking and error PNGs.")] = True,
     overwrite: OverwriteOpt = False,
-    as_json: Annotated[
-        bool, typer.Option("--json", help="Print the result as one JSON object on stdout.")
-    ] = False,
+    as_json: JsonOpt = False,
 ) -> None:
     """Close the adaptive controller's loop on the twin with motion capture as the estimate:
     n segments, on a table, hanging or tilted, no estimator needed."""

@@ -18,6 +18,7 @@ from rich.table import Table
 
 from skinlearn.cli.common import (
     JsonOpt,
+    OverwritePngOpt,
     check_out,
     console,
     console_err,
@@ -404,9 +405,7 @@ def evaluate_cmd(
         Path | None,
         typer.Option(help="PNG path (default: MODEL/prediction-DATA.png); implies --plot."),
     ] = None,
-    overwrite: Annotated[
-        bool, typer.Option("--overwrite", help="Replace the PNG if it exists.")
-    ] = False,
+    overwrite: OverwritePngOpt = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Score a saved model on a held-out dataset, step by step with carried state (as

@@ -52,7 +52,7 @@ import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from decimal import Decimal
 from fractions import Fraction
 from pathlib import Path
@@ -237,20 +237,12 @@ class SessionReport:
         return self.invalid_mocap + self.invalid_skin + self.invalid_lost
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "path": self.path,
-            "complete": self.complete,
-            "problem": self.problem,
-            "ticks_read": self.ticks_read,
-            "warmup_dropped": self.warmup_dropped,
-            "no_skin_dropped": self.no_skin_dropped,
-            "rows": self.rows,
-            "invalid_mocap": self.invalid_mocap,
-            "invalid_skin": self.invalid_skin,
-            "invalid_lost": self.invalid_lost,
-            "duration_s": round(self.duration_s, 6),
-            "splits": dict(self.splits),
-        }
+        """The manifest's entry: every field but the session id, hash and message counts."""
+        d = {k: v for k, v in asdict(self).items() if k not in _NOT_IN_MANIFEST}
+        return {**d, "duration_s": round(self.duration_s, 6)}
+
+
+_NOT_IN_MANIFEST = ("session", "sha256", "messages", "decoded")
 
 
 @dataclass
