@@ -13,7 +13,15 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from skinlearn.cli.common import OverwriteOpt, check_out, console, console_err, field_number, number
+from skinlearn.cli.common import (
+    JsonOpt,
+    OverwriteOpt,
+    check_out,
+    console,
+    console_err,
+    field_number,
+    number,
+)
 from skinlearn.config import ConfigError, Range, dumps_toml, load_toml
 from skinlearn.record.patterns import PatternConfig, generate
 from skinlearn.record.session import Interrupted, SessionConfig, stop_signals
@@ -229,17 +237,15 @@ def control_cmd(
     ] = None,
     plot: Annotated[bool, typer.Option(help="Write the tracking and error PNGs.")] = True,
     overwrite: OverwriteOpt = False,
-    as_json: Annotated[
-        bool, typer.Option("--json", help="Print the result as one JSON object on stdout.")
-    ] = False,
+    as_json: JsonOpt = False,
 ) -> None:
     """Close the adaptive controller's loop on the twin with motion capture as the estimate:
     n segments, on a table, hanging or tilted, no estimator needed."""
     import dataclasses
 
     from skinlearn.calibrate.pwm_map import Calibration
-    from skinlearn.cli.common import output_console, print_json
-    from skinlearn.cli.run import result_table
+    from skinlearn.cli.common import output_console
+    from skinlearn.cli.run import report_run
     from skinlearn.control.config import ControllerConfig
     from skinlearn.control.estimator import MocapFeedback
     from skinlearn.control.runner import run_trajectory
@@ -298,16 +304,7 @@ def control_cmd(
                 metadata=meta,
             )
     except SessionFault as e:
-        shown.print(result_table(e.result, f"sim control {out.name} (fault)"))
-        if as_json:
-            print_json(e.result.as_dict())
+        report_run(shown, e.result, f"sim control {out.name} (fault)", as_json)
         raise
-    shown.print(result_table(result, f"sim control {out.name}"))
-    if as_json:
-        print_json(
-            {"path": str(out), "n_segments": n, "mounting": twin_cfg.mounting, **result.as_dict()}
-        )
-    for f in (str(out), *result.figures):
-        shown.print(escape(f"wrote {f}"))
-    if result.session.exit_code:
-        raise typer.Exit(result.session.exit_code)
+    extra = {"path": str(out), "n_segments": n, "mounting": twin_cfg.mounting}
+    report_run(shown, result, f"sim control {out.name}", as_json, out, extra)

@@ -52,7 +52,7 @@ import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from decimal import Decimal
 from fractions import Fraction
 from pathlib import Path
@@ -78,7 +78,7 @@ from skinlearn.data.schema import (
 from skinlearn.data.table import write_dataset
 from skinlearn.record import contract
 from skinlearn.record import schema as rec
-from skinlearn.record.reader import Damage, McapRead, SessionFileError, scan_mcap
+from skinlearn.record.reader import Damage, McapRead, SessionFileError, read_bytes, scan_mcap
 
 #: The topics a build reads; every other channel is skipped by id without being decoded.
 BUILD_TOPICS = (rec.TICK.name, rec.PWM.name, rec.SKIN.name, rec.CURVATURE.name, rec.EVENTS.name)
@@ -237,20 +237,12 @@ class SessionReport:
         return self.invalid_mocap + self.invalid_skin + self.invalid_lost
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "path": self.path,
-            "complete": self.complete,
-            "problem": self.problem,
-            "ticks_read": self.ticks_read,
-            "warmup_dropped": self.warmup_dropped,
-            "no_skin_dropped": self.no_skin_dropped,
-            "rows": self.rows,
-            "invalid_mocap": self.invalid_mocap,
-            "invalid_skin": self.invalid_skin,
-            "invalid_lost": self.invalid_lost,
-            "duration_s": round(self.duration_s, 6),
-            "splits": dict(self.splits),
-        }
+        """The manifest's entry: every field but the session id, hash and message counts."""
+        d = {k: v for k, v in asdict(self).items() if k not in _NOT_IN_MANIFEST}
+        return {**d, "duration_s": round(self.duration_s, 6)}
+
+
+_NOT_IN_MANIFEST = ("session", "sha256", "messages", "decoded")
 
 
 @dataclass
@@ -412,16 +404,10 @@ def _json_or(value: str | None, default: Any) -> Any:
 def read_streams(path: str | Path) -> SessionStreams:
     """Read and decode the build's topics of one session file (see the module docstring)."""
     path = Path(path)
-    where = str(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError as e:
-        raise BuildError(f"{where}: no such file") from e
-    except IsADirectoryError as e:
-        raise BuildError(f"{where}: is a directory, not a session file") from e
     with _gc_paused():
         try:
-            raw = scan_mcap(data, where, BUILD_TOPICS)
+            data = read_bytes(path)
+            raw = scan_mcap(data, str(path), BUILD_TOPICS)
         except SessionFileError as e:
             raise BuildError(str(e)) from e
         return decode_streams(raw, path, hashlib.sha256(data).hexdigest())
