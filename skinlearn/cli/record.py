@@ -40,6 +40,7 @@ from skinlearn.record.patterns import (
     Schedule,
     from_csv,
     generate,
+    generate_segments,
 )
 from skinlearn.record.session import SessionConfig, SessionFault, SessionStats, record
 from skinlearn.rig.open import open_rig
@@ -192,6 +193,9 @@ def record_cmd(
         out = Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-{stem}-s{pattern_seed}.mcap"
     check_out(out, overwrite)
     the_rig = open_rig(rig_cfg)
+    n_comp = len(the_rig.info.compartments)
+    if n_comp > 2 and not pattern.endswith(".csv"):  # n segments: one pattern per segment
+        schedule = generate_segments(PatternConfig(**pattern_meta["pattern"]), n_comp // 2)  # type: ignore[arg-type]
     attachments = {"rig.toml": ("application/toml", dumps_toml(rig_cfg).encode())}
     meta: dict[str, object] = {**pattern_meta, "seed": pattern_seed, "rig_spec": rig}
     if rig_cfg.kind == "sim":  # the twin's seed: --seed, else the rig TOML's twin.seed

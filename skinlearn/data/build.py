@@ -82,6 +82,9 @@ from skinlearn.record.reader import Damage, McapRead, SessionFileError, scan_mca
 
 #: The topics a build reads; every other channel is skipped by id without being decoded.
 BUILD_TOPICS = (rec.TICK.name, rec.PWM.name, rec.SKIN.name, rec.CURVATURE.name, rec.EVENTS.name)
+#: Read as well, and decoded only for a rig of n > 1 segments: the mocap frames, whose ring
+#: bodies give each segment's curvature (``curvature_rad1`` … ``curvature_rad<n>``).
+SEGMENT_TOPIC = rec.MOCAP.name
 
 SplitFractions = tuple[float, float, float]
 #: ``auto``, ``uni``, ``bi``, ``all`` or a comma-separated list of channel names.
@@ -170,6 +173,10 @@ class SessionStreams:
         curv_log_ns, curv_rad, curv_valid, curv_latency_s: ``/curvature`` receive times, the
             degree of curvature (rad; NaN where null), the tracking-valid flag, and the mocap
             latency (s; 0 where the source gave none).
+        seg_log_ns, seg_rad, seg_valid, seg_latency_s: for a rig of n > 1 segments (its
+            metadata's ring ``bodies``), each ``/mocap`` frame's receive time, every segment's
+            curvature from consecutive ring bodies (F × n, rad), whether every ring body was
+            tracked, and the latency; empty (n = 0 columns) for one segment.
         events: ``/events`` as (log_time ns, kind, message).
         complete: the file was finished; otherwise ``ending`` says where reading stopped.
         damage: the damaged records the reader skipped (:class:`~skinlearn.record.reader.
@@ -209,6 +216,15 @@ class SessionStreams:
     decoded: int
     chunks: int
     notes: list[str] = field(default_factory=list)
+    seg_log_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    seg_rad: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    seg_valid: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    seg_latency_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def segments(self) -> int:
+        """Segments with a curvature of their own (0: one segment, base to tip only)."""
+        return int(self.seg_rad.shape[1])
 
 
 @dataclass
@@ -421,7 +437,7 @@ def read_streams(path: str | Path) -> SessionStreams:
         raise BuildError(f"{where}: is a directory, not a session file") from e
     with _gc_paused():
         try:
-            raw = scan_mcap(data, where, BUILD_TOPICS)
+            raw = scan_mcap(data, where, (*BUILD_TOPICS, SEGMENT_TOPIC))
         except SessionFileError as e:
             raise BuildError(str(e)) from e
         return decode_streams(raw, path, hashlib.sha256(data).hexdigest())
@@ -514,6 +530,7 @@ def decode_streams(raw: McapRead, path: Path, sha256: str) -> SessionStreams:
     no_latency = int(np.isnan(lat).sum())
     if no_latency:
         notes.append(f"{no_latency} mocap frames without latency_s: taken as 0")
+    seg = _segment_streams(raw, rig, where)
     return SessionStreams(
         path=path,
         session=path.stem,
@@ -550,7 +567,59 @@ def decode_streams(raw: McapRead, path: Path, sha256: str) -> SessionStreams:
         decoded=sum(counts.values()),
         chunks=raw.chunks,
         notes=notes,
+        **seg,
     )
+
+
+def _segment_streams(raw: McapRead, rig: dict[str, Any], where: str) -> dict[str, np.ndarray]:
+    """Each segment's curvature per ``/mocap`` frame, for a rig whose metadata names n + 1 > 2
+    ring bodies (``bodies``, base to tip); {} for one segment. A frame where a ring body is
+    missing, untracked or not finite is invalid (its curvatures NaN)."""
+    bodies = [str(b) for b in rig.get("bodies") or ()]
+    if len(bodies) <= 2:
+        return {}
+    log_ns, items = _payloads(raw, SEGMENT_TOPIC)
+    frames = _bulk_json(SEGMENT_TOPIC, items, where)
+    quats = np.full((len(frames), len(bodies), 4), np.nan)
+    tracked = np.zeros(len(frames), bool)
+    latency = np.zeros(len(frames))
+    index = {b: i for i, b in enumerate(bodies)}
+    for f, frame in enumerate(frames):
+        try:
+            seen = 0
+            for b in frame["bodies"]:
+                i = index.get(b["name"])
+                if i is not None and b["valid"] and None not in b["orientation"]:
+                    quats[f, i] = b["orientation"]
+                    seen += 1
+            tracked[f] = seen == len(bodies)
+            latency[f] = frame.get("latency_s") or 0.0
+        except (KeyError, TypeError, ValueError) as e:
+            raise BuildError(f"{where}: {SEGMENT_TOPIC} frame #{f} is malformed ({e})") from e
+    normal = np.asarray(rig.get("normal_in_base") or (0.0, 0.0, 1.0), dtype=np.float64)
+    q = segment_curvatures_np(quats, normal)
+    ok = tracked & np.isfinite(q).all(axis=1)
+    q[~ok] = np.nan
+    return {
+        "seg_log_ns": np.asarray(log_ns, dtype=np.int64),
+        "seg_rad": q,
+        "seg_valid": ok,
+        "seg_latency_s": np.nan_to_num(latency, nan=0.0),
+    }
+
+
+def segment_curvatures_np(quats: np.ndarray, normal_in_base: np.ndarray) -> np.ndarray:
+    r""":func:`skinlearn.kinematics.segment_curvatures` over many frames at once: ring-body
+    orientations (F, n + 1, 4) as (x, y, z, w) → each segment's curvature (F, n) in rad,
+    :math:`\theta_i = 2\,\mathrm{atan2}(\mathbf v_i \cdot n, w_i)` of the relative rotation
+    :math:`r_i = q_i^{-1} q_{i+1} = (\mathbf v_i, w_i)`, taken with :math:`w_i \ge 0`."""
+    a, b = quats[:, :-1], quats[:, 1:]
+    av, aw = -a[..., :3], a[..., 3:]  # the conjugate of a
+    bv, bw = b[..., :3], b[..., 3:]
+    v = aw * bv + bw * av + np.cross(av, bv)
+    w = (aw * bw - (av * bv).sum(-1, keepdims=True))[..., 0]
+    s = np.where(w < 0, -1.0, 1.0)
+    return 2.0 * np.arctan2(s * (v @ normal_in_base), s * w)
 
 
 def _float_or_nan(value: str | None) -> float:
@@ -653,6 +722,19 @@ def align_session(s: SessionStreams, cfg: BuildSettings) -> AlignedSession:
     pose_ns, q_ok = _sorted_by(pose_ns, s.curv_rad[ok])
     q, covered = interpolate_valid(log_ns, pose_ns, q_ok, round(cfg.max_gap_s * 1e9))
 
+    # Every segment's curvature (n > 1 segments), the same way from the ring bodies' frames.
+    seg_q = []
+    if s.segments:
+        ok = s.seg_valid
+        seg_pose = s.seg_log_ns[ok] - np.round(s.seg_latency_s[ok] * 1e9).astype(np.int64)
+        order = np.argsort(seg_pose, kind="stable")
+        for i in range(s.segments):
+            qi, cov_i = interpolate_valid(
+                log_ns, seg_pose[order], s.seg_rad[ok, i][order], round(cfg.max_gap_s * 1e9)
+            )
+            seg_q.append(qi)
+            covered &= cov_i
+
     keep = np.ones(len(tick), dtype=bool)
     end = warmup_end_ns(s) if cfg.drop_warmup else None
     if end is not None:
@@ -663,13 +745,17 @@ def align_session(s: SessionStreams, cfg: BuildSettings) -> AlignedSession:
     valid = covered & ~stale & ~lost
 
     cols: dict[str, Any] = {"t_s": t_s[keep]}
-    names = [c.name for c in recording_channels(s.compartments, s.skin_channels)[:-1]]
+    names = [
+        c.name for c in recording_channels(s.compartments, s.skin_channels) if c.kind != "target"
+    ]
     sources = contract.feature_sources(names, s.compartments, s.skin_channels)
     x = contract.feature_matrix(duty[keep], s.skin_adc[k[keep]], sources)
     for i, column in enumerate(names):
         cols[column] = x[:, i].astype(np.float32)
     v = valid[keep]
     cols["curvature_rad"] = np.where(v, q[keep], np.nan)
+    for i, qi in enumerate(seg_q):
+        cols[segment_target(i)] = np.where(v, qi[keep], np.nan)
     cols["valid"] = v
     return AlignedSession(
         table=pd.DataFrame(cols),
@@ -879,15 +965,27 @@ def _same_path(name: str, path: Path) -> bool:
         return False
 
 
+def segment_target(i: int) -> str:
+    """The target column of segment ``i`` (0-based) of an n-segment recording:
+    ``curvature_rad1`` …, the segment number appended as to its compartments' ``pwm_a1``."""
+    return f"{TARGET}{i + 1}"
+
+
 def recording_channels(
-    compartments: Sequence[str], skin_channels: Sequence[str]
+    compartments: Sequence[str], skin_channels: Sequence[str], segments: int = 0
 ) -> tuple[Channel, ...]:
     """A recording's columns: ``pwm_<c>`` (duty) per compartment, ``skin_<s>`` (ADC counts)
-    per skin channel, in the rig's order, then the target ``curvature_rad``."""
+    per skin channel, in the rig's order, then the target ``curvature_rad`` (base to tip)
+    and, for ``segments`` = n > 1, every segment's ``curvature_rad1`` … ``curvature_rad<n>``
+    (from the ring bodies of ``/mocap``)."""
     return (
         *(Channel(f"pwm_{c.lower()}", "input", DUTY, f"compartment {c}") for c in compartments),
         *(Channel(f"skin_{c.lower()}", "sensor", ADC, f"skin {c}") for c in skin_channels),
         Channel(TARGET, "target", RAD, "/curvature"),
+        *(
+            Channel(segment_target(i), "target", RAD, f"/mocap ring bodies {i}-{i + 1}")
+            for i in range(segments)
+        ),
     )
 
 
@@ -988,6 +1086,11 @@ def _check_compatible(streams: Sequence[SessionStreams]) -> None:
             raise BuildError(
                 f"sessions recorded at different rates: {first.path.name} at "
                 f"{first.rate_hz:g} Hz, {s.path.name} at {s.rate_hz:g} Hz (build them separately)"
+            )
+        if s.segments != first.segments:
+            raise BuildError(
+                f"sessions of different robots: {first.path.name} has "
+                f"{max(first.segments, 1)} segment(s), {s.path.name} {max(s.segments, 1)}"
             )
         for what, a, b in (
             ("skin channels", first.skin_channels, s.skin_channels),
@@ -1135,7 +1238,8 @@ def build_dataset(
     t2 = time.perf_counter()
 
     counts, invalid_by_split = split_counts(table)
-    channels = recording_channels(streams[0].compartments, streams[0].skin_channels)
+    n_seg = streams[0].segments
+    channels = recording_channels(streams[0].compartments, streams[0].skin_channels, n_seg)
     inputs = [c.name for c in channels if c.kind == "input"]
     sensors = [c.name for c in channels if c.kind == "sensor"]
     features = choose_features(table, cfg.features, str(out), inputs, sensors)
@@ -1143,6 +1247,7 @@ def build_dataset(
         name=cfg.name or out.name,
         rate_hz=streams[0].rate_hz,
         features=features,
+        target=",".join(segment_target(i) for i in range(n_seg)) if n_seg else TARGET,
         channels=channels,
         counts=counts,
         invalid=int((~table["valid"]).sum()),

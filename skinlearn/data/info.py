@@ -192,9 +192,10 @@ def plot_session(
         ax.set_ylabel(f"{'sensors' if kind == 'sensor' else 'inputs'} [{unit}]")
         ax.legend(loc="upper right", fontsize=8, ncol=max(1, len(by_kind[kind]) // 4))
     ax = axes[-1]
-    q = np.degrees(sub[manifest.target].to_numpy(float))
-    ax.plot(t, q, lw=0.8, color="k", label=manifest.target.removesuffix("_rad"))
-    for i, name in enumerate(n for n in manifest.targets if n != manifest.target):
+    first = manifest.outputs[0]
+    q = np.degrees(sub[first].to_numpy(float))
+    ax.plot(t, q, lw=0.8, color="k", label=first.removesuffix("_rad"))
+    for i, name in enumerate(n for n in manifest.targets if n != first):
         ax.plot(t, np.degrees(sub[name].to_numpy(float)), lw=0.8, color=f"C{i}", label=name)
     if (~valid).any():
         low = np.nanmin(q) if np.isfinite(q).any() else 0.0

@@ -15,8 +15,9 @@ t_s             float64   tick time since the session's first tick, s
                           ADC counts of the newest frame; an import's ``--sensor``:
                           any unit, e.g. V)
 *target* …      float64   one or more ground-truth columns, rad (the first is
-                          ``curvature_rad`` for a recording; NaN where ``valid`` is
-                          false)
+                          ``curvature_rad`` for a recording, base to tip; an n-segment
+                          recording adds each segment's ``curvature_rad1`` …
+                          ``curvature_rad<n>``; NaN where ``valid`` is false)
 valid           bool      false where a ground truth is missing (tracking lost longer
                           than the alignment threshold, a gap in an import) or the
                           sensor reading is stale; such rows are kept for the sequence
@@ -28,7 +29,8 @@ Which columns a dataset has, what kind each is and its unit is the manifest's ``
 (:class:`Channel`). Rows are in time order within each session and sessions are contiguous.
 The manifest (:class:`Manifest`) also records the sources, the rate, the feature names a model
 should take (input and sensor channels, in model-input order), the target a model is trained
-on (``target``, the first target by default), counts per split and the alignment settings; its
+on (``target``, the first target by default; several, comma-separated, for a model with one
+output each: an n-segment recording's ``curvature_rad1,…,curvature_rad<n>``), counts per split and the alignment settings; its
 SHA-256 identifies the dataset in every model trained on it.
 
 Version 1 manifests (before named channels) have no ``channels``: their table has the fixed
@@ -159,10 +161,11 @@ class Manifest:
             raise DatasetError(f"manifest {self.name}: channel(s) {', '.join(twice)} twice")
         if not self.targets:
             raise DatasetError(f"manifest {self.name}: no target channel")
-        if self.target not in self.targets:
+        wrong = [t for t in self.outputs if t not in self.targets]
+        if wrong or not self.outputs or len(set(self.outputs)) != len(self.outputs):
             raise DatasetError(
-                f"manifest {self.name}: target {self.target!r} is not a target channel "
-                f"({', '.join(self.targets)})"
+                f"manifest {self.name}: target {self.target!r} is not one or more distinct "
+                f"target channels ({', '.join(self.targets)})"
             )
         usable = set(self.inputs) | set(self.sensors)
         unknown = [f for f in self.features if f not in usable]
@@ -186,6 +189,13 @@ class Manifest:
     @property
     def targets(self) -> tuple[str, ...]:
         return self._of("target")
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        """The target channels a model trained on this dataset outputs, in order: ``target``
+        split at commas (one for a single segment, ``curvature_rad1,curvature_rad2`` for a
+        model with one output per segment)."""
+        return tuple(t.strip() for t in self.target.split(","))
 
     def channel(self, name: str) -> Channel:
         for c in self.channels:

@@ -13,13 +13,18 @@ The paper's training data (sources §1):
 each optionally preceded by the warm-up: two cycles of inflating and deflating each
 compartment for ``warmup_interval_s`` (5 s in the paper), which removes the skins' first-cycle
 effect. Every pattern is a pure function of its config and seed.
+
+A robot of n segments (2n compartments A1, B1, A2, B2, …) gets one such schedule per segment,
+side by side (:class:`SegmentSchedules`, :func:`generate_segments`): segment i's from seed
+``seed + i·SEGMENT_SEED_STRIDE``, so that the segments move independently (an estimator must
+tell their bending apart) and segment 1's is the single-segment schedule of the same seed.
 """
 
 from __future__ import annotations
 
 import bisect
 import csv
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -161,6 +166,52 @@ def generate(cfg: PatternConfig) -> Schedule:
         duration_s=t0 + cfg.duration_s,
         warmup_end_s=t0,
         description={"kind": cfg.kind, "seed": str(cfg.seed)},
+    )
+
+
+#: segment i's pattern seed is ``seed + i · SEGMENT_SEED_STRIDE`` (mod 2³²)
+SEGMENT_SEED_STRIDE = 1_000_003
+
+
+@dataclass(frozen=True)
+class SegmentSchedules:
+    """One :class:`Schedule` per segment, side by side: the duties (A1, B1, A2, B2, …). Ends
+    when the longest ends; each segment vents after its own end."""
+
+    segments: tuple[Schedule, ...]
+
+    @property
+    def duration_s(self) -> float:
+        return max(s.duration_s for s in self.segments)
+
+    @property
+    def warmup_end_s(self) -> float:
+        return max(s.warmup_end_s for s in self.segments)
+
+    @property
+    def description(self) -> dict[str, str]:
+        return {**self.segments[0].description, "segments": str(len(self.segments))}
+
+    def command(self, t_s: float, obs: object = None) -> tuple[float, ...] | None:
+        """The recorder's hook: every segment's duties, None once the last has ended."""
+        return None if t_s >= self.duration_s else self.at(t_s)
+
+    def at(self, t_s: float) -> tuple[float, ...]:
+        return tuple(d for s in self.segments for d in s.at(t_s))
+
+
+def generate_segments(cfg: PatternConfig, segments: int) -> Schedule | SegmentSchedules:
+    """``cfg``'s pattern on each of ``segments`` segments (segment i from seed
+    ``cfg.seed + i·SEGMENT_SEED_STRIDE``); one segment: :func:`generate` of ``cfg``."""
+    if segments < 1:
+        raise ValueError(f"segments must be >= 1, got {segments}")
+    if segments == 1:
+        return generate(cfg)
+    return SegmentSchedules(
+        tuple(
+            generate(replace(cfg, seed=(cfg.seed + i * SEGMENT_SEED_STRIDE) % (SEED_MAX + 1)))
+            for i in range(segments)
+        )
     )
 
 

@@ -137,6 +137,7 @@ def model_shape(model: Estimator) -> dict[str, Any]:
         "dropout": one.dropout.p,
         "linear_path": one.linear is not None,
         "members": model.size if isinstance(model, CurvatureEnsemble) else 1,
+        "outputs": one.n_outputs,
     }
 
 
@@ -146,8 +147,13 @@ def build_model(shape: dict[str, Any]) -> Estimator:
     if not 1 <= members <= 32:
         raise ValueError(f"members {members} not in [1, 32]")
     linear = bool(shape.get("linear_path", False))
+    outputs = int(shape.get("outputs", 1))
+    if not 1 <= outputs <= 8:
+        raise ValueError(f"outputs {outputs} not in [1, 8]")
     one = [
-        CurvatureLSTM(int(shape["n_inputs"]), int(shape["hidden"]), float(shape["dropout"]), linear)
+        CurvatureLSTM(
+            int(shape["n_inputs"]), int(shape["hidden"]), float(shape["dropout"]), linear, outputs
+        )
         for _ in range(members)
     ]
     return one[0] if members == 1 else CurvatureEnsemble(one)

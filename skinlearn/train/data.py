@@ -6,6 +6,12 @@ started on them). Rows with ``valid`` false stay in the input sequence and get m
 
 Normalisation is fitted on the train split only: the input means and standard deviations over
 every train row, the target's over the valid train rows.
+
+A model may have several outputs (one per segment of an n-segment robot: the manifest's
+``target`` names them, comma-separated). With one target the ground truth is (T,) per block
+and the normalised targets (S, L) per batch, as before; with n it is (T, n) and (S, L, n), and
+the target statistics are one per output. ``valid`` is per row either way (a row is valid when
+every output's ground truth is).
 """
 
 from __future__ import annotations
@@ -33,7 +39,7 @@ class Block:
     split: str
     t_s: np.ndarray  # (T,)
     x: np.ndarray  # (T, F) float32 raw inputs in feature order
-    y_rad: np.ndarray  # (T,) float64, NaN where not valid
+    y_rad: np.ndarray  # (T,) float64 (n outputs: (T, n)), NaN where not valid
     valid: np.ndarray  # (T,) bool
     n_context: int = 0
     session_start: bool = True  # whether the first row (context included) begins the session
@@ -44,13 +50,18 @@ class Block:
 
 @dataclass(frozen=True)
 class Normalisation:
-    """z = (x − mean) / std per input; curvature = target_mean + target_std · output."""
+    """z = (x − mean) / std per input; curvature = target_mean + target_std · output (one
+    float each for one output, a tuple of one per output for several)."""
 
     features: tuple[str, ...]
     mean: tuple[float, ...]
     std: tuple[float, ...]
-    target_mean: float
-    target_std: float
+    target_mean: float | tuple[float, ...]
+    target_std: float | tuple[float, ...]
+
+    @property
+    def outputs(self) -> int:
+        return 1 if isinstance(self.target_mean, float) else len(self.target_mean)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2)
@@ -58,12 +69,16 @@ class Normalisation:
     @classmethod
     def from_json(cls, text: str) -> Normalisation:
         d = json.loads(text)
+
+        def target(v: float | list[float]) -> float | tuple[float, ...]:
+            return tuple(float(x) for x in v) if isinstance(v, list) else float(v)
+
         return cls(
             features=tuple(d["features"]),
             mean=tuple(d["mean"]),
             std=tuple(d["std"]),
-            target_mean=float(d["target_mean"]),
-            target_std=float(d["target_std"]),
+            target_mean=target(d["target_mean"]),
+            target_std=target(d["target_std"]),
         )
 
 
@@ -83,7 +98,8 @@ def blocks(
     target: str = TARGET,
 ) -> list[Block]:
     """Every block of ``split`` (None: every session whole, whatever its splits), with the
-    inputs ``features`` and the ground truth ``target`` (a manifest's ``target``).
+    inputs ``features`` and the ground truth ``target`` (a manifest's ``target``: one
+    column, or several comma-separated, which gives (T, n) targets).
 
     With ``context``, each block also carries its session's earlier rows as unscored context,
     so that it is run from the session's start, as a deployed estimator would have been:
@@ -99,8 +115,11 @@ def blocks(
     session_starts = np.flatnonzero(np.r_[True, session[1:] != session[:-1]])
     first = session_starts[np.searchsorted(session_starts, starts, side="right") - 1]
     x = table.loc[:, list(features)].to_numpy(np.float32)
-    y = table[target].to_numpy(np.float64)
+    names = [t.strip() for t in target.split(",")]
+    y = table[names[0] if len(names) == 1 else names].to_numpy(np.float64)
     valid = table["valid"].to_numpy(bool)
+    if y.ndim == 2:  # a row is valid only where every output has its ground truth
+        valid = valid & np.isfinite(y).all(axis=1)
     t = table["t_s"].to_numpy(np.float64)
     splits = table["split"].to_numpy(object)
     out = []
@@ -116,7 +135,7 @@ def blocks(
                 split=str(splits[a]) if split is not None else "all",
                 t_s=t[c:b],
                 x=x[c:b],
-                y_rad=np.where(ok, y[c:b], np.nan),
+                y_rad=np.where(ok if y.ndim == 1 else ok[:, None], y[c:b], np.nan),
                 valid=ok,
                 n_context=int(a - c),
                 session_start=bool(c == a0),
@@ -135,13 +154,15 @@ def fit_normalisation(train: list[Block], features: tuple[str, ...]) -> Normalis
         raise TrainError("the training split has fewer than two valid rows")
     std = x.std(axis=0)
     std = np.where(std > 1e-12, std, 1.0)  # a constant input: leave it centred, unscaled
-    y_std = float(y.std())
+    y_mean, y_std = y.mean(axis=0), y.std(axis=0)
+    y_std = np.where(y_std > 1e-12, y_std, 1.0)
+    one = y.ndim == 1
     return Normalisation(
         features=features,
         mean=tuple(float(v) for v in x.mean(axis=0)),
         std=tuple(float(v) for v in std),
-        target_mean=float(y.mean()),
-        target_std=y_std if y_std > 1e-12 else 1.0,
+        target_mean=float(y_mean) if one else tuple(float(v) for v in y_mean),
+        target_std=float(y_std) if one else tuple(float(v) for v in y_std),
     )
 
 
@@ -163,7 +184,7 @@ class Padded:
     """Sequences side by side, padded on the right: raw inputs, normalised targets, masks.
 
     ``x``: (S, L, F) raw inputs (the model normalises); ``z``: (S, L) normalised targets
-    (0 where masked); ``mask``: (S, L) 1 where the row is in the loss; ``session_start``: (S,)
+    ((S, L, n) for n outputs; 0 where masked); ``mask``: (S, L) 1 where the row is in the loss; ``session_start``: (S,)
     whether each sequence begins a session.
     """
 
@@ -182,13 +203,17 @@ def pad(pieces: list[Piece], norm: Normalisation) -> Padded:
     length = max(len(p.x) for p in pieces)
     n_in = pieces[0].x.shape[1]
     x = np.zeros((len(pieces), length, n_in), np.float32)
-    z = np.zeros((len(pieces), length), np.float32)
+    outputs = pieces[0].y_rad.shape[1:]  # () for one output, (n,) for n
+    z = np.zeros((len(pieces), length, *outputs), np.float32)
     m = np.zeros((len(pieces), length), np.float32)
+    mean, std = np.asarray(norm.target_mean), np.asarray(norm.target_std)
     for i, p in enumerate(pieces):
         n = len(p.x)
         x[i, :n], x[i, n:] = p.x, p.x[-1]
-        ok = p.in_loss & ~np.isnan(p.y_rad)
-        z[i, :n] = np.where(ok, (np.nan_to_num(p.y_rad) - norm.target_mean) / norm.target_std, 0)
+        finite = np.isfinite(p.y_rad) if not outputs else np.isfinite(p.y_rad).all(axis=1)
+        ok = p.in_loss & finite
+        rows = ok if not outputs else ok[:, None]
+        z[i, :n] = np.where(rows, (np.nan_to_num(p.y_rad) - mean) / std, 0)
         m[i, :n] = ok
     starts = torch.tensor([p.session_start for p in pieces], dtype=torch.bool)
     return Padded(torch.from_numpy(x), torch.from_numpy(z), torch.from_numpy(m), starts)

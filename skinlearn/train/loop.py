@@ -196,13 +196,28 @@ def make_optimizer(model: CurvatureLSTM, cfg: TrainConfig, lr: float) -> torch.o
 
 
 @torch.no_grad()
-def alpha_rmse_deg(model: CurvatureLSTM, batch: Padded, target_std: float) -> float:
-    """RMSE on α in degrees, full sequences from a zero state, dropout off."""
+def alpha_rmse_deg(
+    model: CurvatureLSTM, batch: Padded, target_std: float | tuple[float, ...]
+) -> float:
+    """RMSE on α in degrees, full sequences from a zero state, dropout off (n outputs: over
+    every output's errors in rad)."""
     model.eval()
     z, _ = model.forward_z(batch.x)
     model.train()
-    mse = float(((z - batch.z) ** 2 * batch.mask).sum() / batch.mask.sum())
-    return math.degrees(math.sqrt(mse) * target_std)
+    if isinstance(target_std, float):
+        mse = float(((z - batch.z) ** 2 * batch.mask).sum() / batch.mask.sum())
+        return math.degrees(math.sqrt(mse) * target_std)
+    err = (z - batch.z) * torch.tensor(target_std, dtype=z.dtype)
+    mse = float((err**2 * batch.mask[..., None]).sum() / (batch.mask.sum() * err.shape[-1]))
+    return math.degrees(math.sqrt(mse))
+
+
+def masked_half_mse(pred: torch.Tensor, z: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+    """½ · the mean squared error over the rows of mask ``m`` (S, L) and, for n outputs
+    ((S, L, n) predictions), over every output."""
+    if pred.dim() == m.dim():
+        return 0.5 * ((pred - z) ** 2 * m).sum() / m.sum()
+    return 0.5 * ((pred - z) ** 2 * m[..., None]).sum() / (m.sum() * pred.shape[-1])
 
 
 def train(
@@ -210,16 +225,21 @@ def train(
     data: str | Path,
     progress: Callable[[Status], None] | None = None,
     on_validate: Callable[[CurvatureLSTM, Validation], bool | None] | None = None,
+    features: tuple[str, ...] | None = None,
+    target: str | None = None,
 ) -> TrainResult:
     """Train one model on the dataset folder ``data``. ``progress`` is called after every
     iteration; ``on_validate`` after every α validation with the scored weights (its own time
     is not counted; if it returns True, training stops there). Runs with ``cfg.threads``
     torch threads and deterministic kernels, and restores the caller's settings after.
+    ``features`` and ``target`` replace the manifest's (a per-segment model of an n-segment
+    dataset: that segment's channels and its ``curvature_rad<i>``); the model has one output
+    per comma-separated target.
 
     Raises :class:`TrainError` as soon as the training loss is not finite (the model has
     diverged: nothing of it is worth keeping)."""
     with torch_settings(cfg.threads, deterministic=True):
-        return _train(cfg, data, progress, on_validate)
+        return _train(cfg, data, progress, on_validate, features, target)
 
 
 def _train(
@@ -227,11 +247,18 @@ def _train(
     data: str | Path,
     progress: Callable[[Status], None] | None,
     on_validate: Callable[[CurvatureLSTM, Validation], bool | None] | None,
+    features_: tuple[str, ...] | None = None,
+    target_: str | None = None,
 ) -> TrainResult:
     # ---- data -------------------------------------------------------------------------
     table, manifest = load(data)
-    features = tuple(manifest.features)
-    split = split_blocks(table, features, str(data), manifest.target)
+    features = tuple(features_ or manifest.features)
+    target = target_ or manifest.target
+    missing = [c for c in (*features, *target.split(",")) if c not in table.columns]
+    if missing:
+        raise TrainError(f"{data}: no column {', '.join(missing)} in the dataset")
+    outputs = len(target.split(","))
+    split = split_blocks(table, features, str(data), target)
     norm = fit_normalisation(split["train"], features)
     alpha = pad(whole(split["alpha"]), norm)
     if cfg.mode == "matlab":
@@ -244,7 +271,7 @@ def _train(
 
     # ---- model ------------------------------------------------------------------------
     rng = seed_everything(cfg.seed)
-    model = CurvatureLSTM(len(features), cfg.hidden, cfg.dropout, cfg.linear_path)
+    model = CurvatureLSTM(len(features), cfg.hidden, cfg.dropout, cfg.linear_path, outputs)
     if cfg.init == "matlab":
         init_like_matlab(model)
     model.set_normalisation(norm)
@@ -298,8 +325,9 @@ def _train(
         "features": list(features),
         "units": manifest.units(features),
         "inputs": [f for f in features if f in manifest.inputs],
-        "target": manifest.target,
+        "target": target,
         "rows": {s: int(sum(len(b) - b.n_context for b in bs)) for s, bs in split.items()},
+        **per_output_rmse(split, preds, target),
     }
     return TrainResult(
         config=cfg,
@@ -313,6 +341,27 @@ def _train(
         predictions=preds,
         blocks=split,
     )
+
+
+def per_output_rmse(
+    split: dict[str, list[Block]], preds: dict[str, list[np.ndarray]], target: str
+) -> dict[str, Any]:
+    """For a model with n > 1 outputs, ``<split>_rmse_deg_per_output``: each output's RMSE
+    (degrees) per split, keyed by its target (``curvature_rad1`` …); {} for one output."""
+    names = target.split(",")
+    if len(names) == 1:
+        return {}
+    return {
+        f"{s}_rmse_deg_per_output": (
+            {
+                name: rmse_deg(bs, [p[:, i] for p in preds[s]], [b.y_rad[:, i] for b in bs])
+                for i, name in enumerate(names)
+            }
+            if bs
+            else None
+        )
+        for s, bs in split.items()
+    }
 
 
 def ensemble(members: list[TrainResult]) -> TrainResult:
@@ -349,6 +398,7 @@ def ensemble(members: list[TrainResult]) -> TrainResult:
         "beta_rmse_deg": rmse["beta"],
         "test_rmse_deg": rmse["test"] if split["test"] else None,
         "train_rmse_deg": rmse["train"],
+        **per_output_rmse(split, preds, str(m0["target"])),
         # the members trained one after the other: their sums
         "iterations": sum(m.metrics["iterations"] for m in members),
         "epochs": sum(m.metrics["epochs"] for m in members),
@@ -430,7 +480,7 @@ class _Run:
         cfg: TrainConfig,
         model: CurvatureLSTM,
         alpha: Padded,
-        target_std: float,
+        target_std: float | tuple[float, ...],
         progress: Callable[[Status], None] | None,
         on_validate: Callable[[CurvatureLSTM, Validation], bool | None] | None,
     ) -> None:
@@ -463,7 +513,7 @@ class _Run:
                 _, state = model.forward_z(x, state)
             return state
         pred, (h, c) = model.forward_z(x, state)
-        loss = 0.5 * ((pred - z) ** 2 * m).sum() / n
+        loss = masked_half_mse(pred, z, m)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_clip > 0:

@@ -14,6 +14,10 @@ model maps raw inputs (PWM duty, ADC counts) to radians on its own. The LSTM is 
 
     \\hat q_t = \\bar q + s_q (w^\\top h_t + b + [v^\\top z_t]).
 
+With ``n_outputs`` = n > 1 (one curvature per segment of an n-segment robot) the head is
+n × H (and the linear path n × F): :math:`\\hat q_t \\in \\mathbb R^n`, each output with its
+own :math:`\\bar q_i, s_{q,i}`; the outputs are (…, T, n) instead of (…, T).
+
 The bracketed term is the optional *linear path* (``linear_path``): a linear map of the
 normalised inputs added to the head, so that the static, near-linear part of the sensor →
 curvature relation extrapolates linearly and the LSTM only carries the history on top of it.
@@ -36,7 +40,8 @@ State = tuple[torch.Tensor, torch.Tensor]
 
 
 class CurvatureLSTM(nn.Module):
-    """Raw inputs (…, T, F) → curvature in rad (…, T). Dropout is active only in train()."""
+    """Raw inputs (…, T, F) → curvature in rad (…, T), or (…, T, n) for ``n_outputs`` = n > 1.
+    Dropout is active only in train()."""
 
     in_mean: torch.Tensor
     in_std: torch.Tensor
@@ -44,18 +49,26 @@ class CurvatureLSTM(nn.Module):
     out_std: torch.Tensor
 
     def __init__(
-        self, n_inputs: int, hidden: int, dropout: float = 0.1, linear_path: bool = False
+        self,
+        n_inputs: int,
+        hidden: int,
+        dropout: float = 0.1,
+        linear_path: bool = False,
+        n_outputs: int = 1,
     ) -> None:
         super().__init__()
-        self.n_inputs, self.hidden = n_inputs, hidden
+        if n_outputs < 1:
+            raise ValueError(f"n_outputs must be >= 1, got {n_outputs}")
+        self.n_inputs, self.hidden, self.n_outputs = n_inputs, hidden, n_outputs
+        out_shape = () if n_outputs == 1 else (n_outputs,)
         self.register_buffer("in_mean", torch.zeros(n_inputs))
         self.register_buffer("in_std", torch.ones(n_inputs))
-        self.register_buffer("out_mean", torch.zeros(()))
-        self.register_buffer("out_std", torch.ones(()))
+        self.register_buffer("out_mean", torch.zeros(out_shape))
+        self.register_buffer("out_std", torch.ones(out_shape))
         self.dropout = nn.Dropout(dropout)
         self.lstm = nn.LSTM(n_inputs, hidden, batch_first=True)
-        self.head = nn.Linear(hidden, 1)
-        self.linear = nn.Linear(n_inputs, 1, bias=False) if linear_path else None
+        self.head = nn.Linear(hidden, n_outputs)
+        self.linear = nn.Linear(n_inputs, n_outputs, bias=False) if linear_path else None
         # the state a sequence starts from: zero (MATLAB) unless training learns it
         self.h0 = nn.Parameter(torch.zeros(hidden), requires_grad=False)
         self.c0 = nn.Parameter(torch.zeros(hidden), requires_grad=False)
@@ -63,11 +76,14 @@ class CurvatureLSTM(nn.Module):
     def set_normalisation(self, norm: Normalisation) -> None:
         self.in_mean.copy_(torch.tensor(norm.mean))
         self.in_std.copy_(torch.tensor(norm.std))
-        self.out_mean.fill_(norm.target_mean)
-        self.out_std.fill_(norm.target_std)
+        if norm.outputs != self.n_outputs:
+            raise ValueError(f"normalisation for {norm.outputs} outputs, model has {self.n_outputs}")
+        self.out_mean.copy_(torch.tensor(norm.target_mean))
+        self.out_std.copy_(torch.tensor(norm.target_std))
 
     def forward_z(self, x: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, State]:
-        """Raw inputs (B, T, F) → normalised outputs (B, T) and the final (h, c)."""
+        """Raw inputs (B, T, F) → normalised outputs (B, T) (n outputs: (B, T, n)) and the
+        final (h, c)."""
         z = self.dropout((x - self.in_mean) / self.in_std)
         if state is None:
             h0, c0 = self.initial_state(x.shape[0])
@@ -76,14 +92,16 @@ class CurvatureLSTM(nn.Module):
         return self.readout(out, z), (h, c)
 
     def readout(self, h: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        """Normalised output from the hidden state (…, H) and the normalised inputs (…, F)."""
+        """Normalised output (…) — (…, n) for n outputs — from the hidden state (…, H) and
+        the normalised inputs (…, F)."""
         y = self.head(h)
         if self.linear is not None:
             y = y + self.linear(z)
         return y.squeeze(-1)
 
     def forward(self, x: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, State]:
-        """Raw inputs (B, T, F) → curvature (B, T) in rad and the final (h, c)."""
+        """Raw inputs (B, T, F) → curvature (B, T) in rad ((B, T, n) for n outputs) and the
+        final (h, c)."""
         y, state = self.forward_z(x, state)
         return self.out_mean + self.out_std * y, state
 
@@ -94,7 +112,7 @@ class CurvatureLSTM(nn.Module):
     @torch.no_grad()
     def step(self, x: torch.Tensor, state: State) -> tuple[torch.Tensor, State]:
         """One tick, deployment style: raw inputs (B, F) and (h, c) each (B, H) → curvature
-        (B,) in rad and the new (h, c). Inference only (no dropout)."""
+        (B,) in rad ((B, n) for n outputs) and the new (h, c). Inference only (no dropout)."""
         h, c = state
         z = (x - self.in_mean) / self.in_std
         w_ih, w_hh, b_ih, b_hh = self.lstm.all_weights[0]
@@ -129,17 +147,21 @@ class CurvatureEnsemble(nn.Module):
             raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
         first = members[0]
         for m in members[1:]:
-            if (m.n_inputs, m.hidden, m.linear is None) != (
+            if (m.n_inputs, m.hidden, m.linear is None, m.n_outputs) != (
                 first.n_inputs,
                 first.hidden,
                 first.linear is None,
+                first.n_outputs,
             ):
-                raise ValueError("ensemble members must share n_inputs, hidden and linear_path")
+                raise ValueError(
+                    "ensemble members must share n_inputs, hidden, linear_path and n_outputs"
+                )
             for name in ("in_mean", "in_std", "out_mean", "out_std"):
                 if not torch.equal(getattr(m, name), getattr(first, name)):
                     raise ValueError(f"ensemble members must share their normalisation ({name})")
         self.members = nn.ModuleList(members)
         self.n_inputs, self.member_hidden, self.size = first.n_inputs, first.hidden, len(members)
+        self.n_outputs = first.n_outputs
         self.hidden = self.size * self.member_hidden  # the width of the carried state
         self.register_buffer("sigma_scale", torch.ones(()))
 

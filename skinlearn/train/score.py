@@ -33,9 +33,16 @@ def torch_settings(threads: int = 1, deterministic: bool = True) -> Iterator[Non
         torch.use_deterministic_algorithms(before[1])
 
 
-def rmse_deg(blocks_: list[Block], preds: list[np.ndarray]) -> float:
-    """Root-mean-square error in degrees over the valid rows of all blocks (NaN if none)."""
-    err = [p[b.valid] - b.y_rad[b.valid] for b, p in zip(blocks_, preds, strict=True)]
+def rmse_deg(
+    blocks_: list[Block], preds: list[np.ndarray], truth: list[np.ndarray] | None = None
+) -> float:
+    """Root-mean-square error in degrees over the valid rows of all blocks (NaN if none), and
+    over every output of a model with several; ``truth`` replaces the blocks' ``y_rad`` (one
+    output's column of them)."""
+    ys = truth if truth is not None else [b.y_rad for b in blocks_]
+    err = [
+        p[b.valid] - y[b.valid] for b, p, y in zip(blocks_, preds, ys, strict=True)
+    ]
     e = np.concatenate(err) if err else np.array([])
     return math.degrees(float(np.sqrt(np.mean(e**2)))) if len(e) else math.nan
 
@@ -78,17 +85,18 @@ def predict_steps(
     model.eval()
     out, sigmas = [], []
     spread = isinstance(model, CurvatureEnsemble)
+    shape = () if model.n_outputs == 1 else (model.n_outputs,)
     for b in blocks_:
         state = model.initial_state(1)
         x = torch.from_numpy(b.x)
-        y, s = np.empty(len(b)), np.empty(len(b))
+        y, s = np.empty((len(b), *shape)), np.empty((len(b), *shape))
         for t in range(len(b)):
             if isinstance(model, CurvatureEnsemble):
                 q, sig, state = model.step_spread(x[t : t + 1], state)
-                s[t] = float(sig[0])
+                s[t] = sig[0].numpy()
             else:
                 q, state = model.step(x[t : t + 1], state)
-            y[t] = float(q[0])
+            y[t] = q[0].numpy()
         out.append(y)
         sigmas.append(s)
     return out, sigmas if spread else None
