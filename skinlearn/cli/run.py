@@ -203,12 +203,22 @@ def run_cmd(
         )
     if warmup is not None:
         cfg = dataclasses.replace(cfg, warmup=warmup)
+    n_seg = getattr(b.estimator, "outputs", 1)  # a model with n outputs: n segments
     if trajectory is None:
         trajectory = "bi-low" if len(b.features) > 2 else "uni-low"
-    traj = parse_trajectory(trajectory)
+    traj = parse_trajectory(trajectory, n_seg)
     rig_cfg = with_twin_seed(
         rig_config_from_options(rig, skin_port, valve_port, natnet_server), seed
     )
+    if cfg.n_segments != n_seg:  # the robot's geometry: the twin's, else the controller TOML's
+        if rig_cfg.kind != "sim":
+            raise typer.BadParameter(
+                f"the model estimates {n_seg} segments, the controller config has "
+                f"{cfg.n_segments} (set lengths_m, mounting in a --controller TOML)",
+                param_hint="'--controller'",
+            )
+        tw = rig_cfg.twin
+        cfg = cfg.with_geometry((tw.segment.length_m,) * n_seg, tw.mounting, tw.tilt_rad)
     rig_cfg = live_rig(rig_cfg, live)
     the_rig = open_rig(rig_cfg)
     if out is None:

@@ -7,12 +7,18 @@ The model (``model.onnx`` of a bundle) is a single-step stateful LSTM (sources �
   counts, e.g. ``pwm_a,skin_a,skin_b,skin_c,skin_d``, or an imported dataset's channels; each
   one's unit in the metadata key ``units``; normalisation is inside the graph), ``h`` and
   ``c`` float32 [1, 1, H];
-- outputs ``y`` float32 [1, 1] — the curvature in rad — and ``h_out``, ``c_out``; a seed
-  ensemble's model also ``sigma`` float32 [1, 1] — σ̂, the members' calibrated spread in rad
-  (kept in :attr:`OnnxEstimator.sigma`; None for a single model);
+- outputs ``y`` float32 [1, n] — the curvature in rad, n = 1, or one per segment for a model
+  with n outputs (metadata ``outputs``) — and ``h_out``, ``c_out``; a seed ensemble's model
+  also ``sigma`` float32 [1, n] — σ̂, the members' calibrated spread in rad (kept in
+  :attr:`OnnxEstimator.sigma`; None for a single model);
 - metadata ``features``, ``rate_hz``, ``hidden_size`` (the state's width); optionally
-  ``units`` (JSON: feature → unit), ``members`` (K), ``initial_h`` and ``initial_c`` (JSON
-  lists: the state a session starts from; zero if absent).
+  ``units`` (JSON: feature → unit), ``members`` (K), ``outputs`` (n, 1 if absent),
+  ``initial_h`` and ``initial_c`` (JSON lists: the state a session starts from; zero if
+  absent).
+
+:meth:`OnnxEstimator.step` returns a float for one output and a tuple of n floats for n (σ̂
+likewise), which the runner takes as one curvature per segment: ONE onnxruntime call a tick
+for every segment.
 
 onnxruntime is stateless, so :class:`OnnxEstimator` carries ``h`` and ``c`` from step to step.
 The session runs on one thread, sequentially, without spinning, and is warmed up before use
@@ -141,8 +147,8 @@ class OnnxEstimator:
         features: feature names in input order; units: each one's unit (from the metadata,
         "?" where absent); rate_hz: the rate it was trained at; hidden_size: the state's width
         (H, or K·H for an ensemble); metadata: every metadata_props entry; last_finite:
-        whether the last output was finite; sigma: the last step's σ̂ in rad (None: the model
-        has no ``sigma`` output).
+        whether the last output was finite; sigma: the last step's σ̂ in rad, a tuple for n
+        outputs (None: the model has no ``sigma`` output); outputs: n.
     """
 
     def __init__(self, path: str | Path, warmup_steps: int = 200, strict: bool = False) -> None:
@@ -175,8 +181,13 @@ class OnnxEstimator:
         try:
             self.rate_hz = float(meta["rate_hz"])
             self.hidden_size = int(meta["hidden_size"])
+            self.outputs = int(meta.get("outputs", "1"))
         except ValueError as e:
-            raise EstimatorError(f"{path}: bad rate_hz or hidden_size metadata ({e})") from e
+            raise EstimatorError(
+                f"{path}: bad rate_hz, hidden_size or outputs metadata ({e})"
+            ) from e
+        if not 1 <= self.outputs <= 8:
+            raise EstimatorError(f"{path}: outputs {self.outputs} not in [1, 8]")
         self._check_io()
         f, h = len(self.features), self.hidden_size
         self._x = np.zeros((1, f), dtype=np.float32)
@@ -186,7 +197,8 @@ class OnnxEstimator:
         self._c = self._c0.copy()
         self.has_sigma = "sigma" in {o.name for o in self._session.get_outputs()}
         self._outputs = ["y", "h_out", "c_out", *(["sigma"] if self.has_sigma else [])]
-        self.sigma: float | None = math.nan if self.has_sigma else None
+        self._nan = math.nan if self.outputs == 1 else (math.nan,) * self.outputs
+        self.sigma: float | tuple[float, ...] | None = self._nan if self.has_sigma else None
         self.strict = False  # the warm-up only exercises the session; its outputs are unused
         self.last_finite = True
         self.steps = 0
@@ -215,6 +227,12 @@ class OnnxEstimator:
         for name in ("y", "h_out", "c_out"):
             if name not in outputs:
                 raise EstimatorError(f"{path}: no output {name!r} (outputs: {sorted(outputs)})")
+        width = outputs["y"].shape[-1] if outputs["y"].shape else None
+        if isinstance(width, int) and width != self.outputs:
+            raise EstimatorError(
+                f"{path}: output 'y' has {width} values, the metadata says outputs "
+                f"{self.outputs}"
+            )
 
     def prewarm(self) -> None:
         """Run the model on the last input and state and discard the result.
@@ -240,17 +258,25 @@ class OnnxEstimator:
         self._c = self._c0.copy()
         self.last_finite = True
         if self.has_sigma:
-            self.sigma = math.nan
+            self.sigma = self._nan
 
-    def step(self, x: Sequence[float]) -> float:
+    def step(self, x: Sequence[float]) -> float | tuple[float, ...]:
+        """One tick: the curvature (rad), a float for one output, a tuple for n."""
         self._x[0, :] = x
         out = self._session.run(self._outputs, {"x": self._x, "h": self._h, "c": self._c})
         y, h, c = out[0], out[1], out[2]
-        if self.has_sigma:
-            self.sigma = float(out[3].reshape(-1)[0])
-        value = float(y.reshape(-1)[0])
         self.steps += 1
-        if math.isfinite(value):
+        if self.outputs == 1:
+            value: float | tuple[float, ...] = float(y.reshape(-1)[0])
+            if self.has_sigma:
+                self.sigma = float(out[3].reshape(-1)[0])
+            finite = math.isfinite(value)  # type: ignore[arg-type]
+        else:
+            value = tuple(y.reshape(-1).tolist())
+            if self.has_sigma:
+                self.sigma = tuple(out[3].reshape(-1).tolist())
+            finite = all(map(math.isfinite, value))
+        if finite:
             self._h, self._c = h, c
             self.last_finite = True
         else:

@@ -4,9 +4,11 @@ The ONNX model is one tick of the estimator with its state outside (onnxruntime 
 
 - inputs ``x`` float32 [1, F] (raw features: PWM duty, ADC counts, in the order of the
   metadata key ``features``), ``h`` and ``c`` float32 [1, 1, H];
-- outputs ``y`` float32 [1, 1] (curvature, rad), ``h_out`` and ``c_out``; an ensemble's model
-  (``members`` K > 1 in the metadata) also ``sigma`` float32 [1, 1] (σ̂, rad), and its state
-  is the members' side by side ([1, 1, K·H], ``hidden_size`` K·H).
+- outputs ``y`` float32 [1, n] (curvature, rad: n = 1, or one per segment of a model with n
+  outputs, metadata ``outputs`` n and ``target`` their names), ``h_out`` and ``c_out``; an
+  ensemble's model (``members`` K > 1 in the metadata) also ``sigma`` float32 [1, n] (σ̂ per
+  output, rad), and its state is the members' side by side ([1, 1, K·H], ``hidden_size``
+  K·H).
 
 The input and output normalisation are inside the graph, exported in eval mode (dropout is
 the identity), so one ``nn.LSTM`` becomes one ONNX LSTM node. metadata_props carry the
@@ -56,7 +58,7 @@ class DeployError(ConfigError):
 
 class OneStep(nn.Module):
     """One tick of :class:`CurvatureLSTM`: (x [1, F], h [1, 1, H], c [1, 1, H]) →
-    (y [1, 1], h_out, c_out)."""
+    (y [1, n], h_out, c_out)."""
 
     def __init__(self, model: CurvatureLSTM) -> None:
         super().__init__()
@@ -68,30 +70,31 @@ class OneStep(nn.Module):
         m = self.model
         z = (x - m.in_mean) / m.in_std
         out, (h_out, c_out) = m.lstm(z[:, None, :], (h, c))
-        y = m.out_mean + m.out_std * m.readout(out[:, 0, :], z)[:, None]
+        r = m.readout(out[:, 0, :], z)  # [1] for one output, [1, n] for n
+        y = m.out_mean + m.out_std * (r[:, None] if r.dim() == 1 else r)
         return y, h_out, c_out
 
 
 class EnsembleStep(nn.Module):
     """One tick of :class:`CurvatureEnsemble` as ONE LSTM of K·H units: (x [1, F],
-    h [1, 1, K·H], c [1, 1, K·H]) → (y [1, 1] the members' mean, h_out, c_out, sigma [1, 1]).
+    h [1, 1, K·H], c [1, 1, K·H]) → (y [1, n] the members' mean, h_out, c_out, sigma [1, n]).
 
     The members' weights are laid side by side: for each gate g (torch order i, f, g, o),
     rows g·K·H + k·H … of the input weights and biases are member k's rows g·H …, and the
     recurrent weights are block-diagonal (member k's H × H block at column k·H), so unit
-    k·H + j of the fused cell evolves exactly as unit j of member k; the head maps K·H → K
-    with block-diagonal rows. One ONNX LSTM node runs faster than K small ones (measured in
+    k·H + j of the fused cell evolves exactly as unit j of member k; the head maps K·H → K·n
+    with block-diagonal rows (row k·n + i: member k's output i). One ONNX LSTM node runs faster than K small ones (measured in
     bench/control_tick.py), and the zeros add nothing: parity with the members is checked
     tick by tick like any model's."""
 
     def __init__(self, model: CurvatureEnsemble) -> None:
         super().__init__()
-        k_, h_, f_ = model.size, model.member_hidden, model.n_inputs
+        k_, h_, f_, n_ = model.size, model.member_hidden, model.n_inputs, model.n_outputs
         self.model = model
         self.lstm = nn.LSTM(f_, k_ * h_, batch_first=True)
-        self.head = nn.Linear(k_ * h_, k_)
+        self.head = nn.Linear(k_ * h_, k_ * n_)
         first = model.lstms[0]
-        self.linear = nn.Linear(f_, k_, bias=False) if first.linear is not None else None
+        self.linear = nn.Linear(f_, k_ * n_, bias=False) if first.linear is not None else None
         with torch.no_grad():
             for p in (*self.lstm.parameters(), *self.head.parameters()):
                 p.zero_()
@@ -108,10 +111,11 @@ class EnsembleStep(nn.Module):
                     fused_hh[rows, cols] = w_hh[own]
                     fused_bih[rows] = b_ih[own]
                     fused_bhh[rows] = b_hh[own]
-                self.head.weight[k, cols] = m.head.weight[0]
-                self.head.bias[k] = m.head.bias[0]
+                rows_out = slice(k * n_, (k + 1) * n_)
+                self.head.weight[rows_out, cols] = m.head.weight
+                self.head.bias[rows_out] = m.head.bias
                 if self.linear is not None and m.linear is not None:
-                    self.linear.weight[k] = m.linear.weight[0]
+                    self.linear.weight[rows_out] = m.linear.weight
 
     def forward(
         self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor
@@ -123,9 +127,10 @@ class EnsembleStep(nn.Module):
         y = self.head(out[:, 0, :])
         if self.linear is not None:
             y = y + self.linear(z)
-        q = first.out_mean + first.out_std * y  # [1, K], rad
-        mean, sigma = e.spread(q)
-        return mean[:, None], h_out, c_out, sigma[:, None]
+        y = y.reshape(1, e.size, e.n_outputs).transpose(1, 2)  # [1, n, K]
+        q = first.out_mean.reshape(-1, 1) + first.out_std.reshape(-1, 1) * y  # rad
+        mean, sigma = e.spread(q)  # [1, n] each
+        return mean, h_out, c_out, sigma
 
 
 @dataclass
@@ -139,6 +144,7 @@ class DeployReport:
     features: tuple[str, ...]
     rate_hz: float
     members: int = 1
+    outputs: int = 1
 
 
 def export_onnx(model: Estimator, path: Path, metadata: dict[str, str]) -> onnx.ModelProto:
@@ -248,9 +254,9 @@ def synthetic_inputs(model: Estimator, features: tuple[str, ...], steps: int) ->
 
 
 def check_parity(model: Estimator, onnx_path: Path, inputs: np.ndarray) -> float:
-    """Max |torch step − onnxruntime step| in rad over every tick of ``inputs`` (an ensemble's
-    estimate and σ̂ both); inf as soon as an output is not finite (NaN never matches, not even
-    NaN)."""
+    """Max |torch step − onnxruntime step| in rad over every tick of ``inputs`` and every
+    output (an ensemble's estimate and σ̂ both); inf as soon as an output is not finite (NaN
+    never matches, not even NaN)."""
     est = OnnxEstimator(onnx_path, warmup_steps=0)
     est.reset()
     h, c = model.initial_state(1)
@@ -258,18 +264,30 @@ def check_parity(model: Estimator, onnx_path: Path, inputs: np.ndarray) -> float
     with torch.no_grad():
         for row in inputs:
             x = torch.from_numpy(row)[None]
-            y_onnx = est.step(row.tolist())
+            y_onnx = np.asarray(est.step(row.tolist()), dtype=np.float64).reshape(-1)
             if isinstance(model, CurvatureEnsemble):
                 y_t, s_t, (h, c) = model.step_spread(x, (h, c))
-                s_onnx = math.nan if est.sigma is None else est.sigma  # no output: no match
-                diff = max(abs(float(y_t[0]) - y_onnx), abs(float(s_t[0]) - s_onnx))
+                # no sigma output: no match
+                s_onnx = np.asarray(math.nan if est.sigma is None else est.sigma).reshape(-1)
+                diff = max(
+                    _worst(y_t[0].numpy(), y_onnx), _worst(s_t[0].numpy(), s_onnx)
+                )
             else:
                 y_t, (h, c) = model.step(x, (h, c))
-                diff = abs(float(y_t[0]) - y_onnx)
+                diff = _worst(y_t[0].numpy(), y_onnx)
             if not math.isfinite(diff):
                 return math.inf
             worst = max(worst, diff)
     return worst
+
+
+def _worst(a: np.ndarray, b: np.ndarray) -> float:
+    """max |a − b| over outputs of equal count (inf if the counts differ or any is NaN)."""
+    a = np.asarray(a, dtype=np.float64).reshape(-1)
+    if a.shape != b.shape:
+        return math.inf
+    d = np.abs(a - b)
+    return float(d.max()) if np.isfinite(d).all() else math.inf
 
 
 def deploy(
@@ -303,6 +321,7 @@ def deploy(
         "rate_hz": repr(rate),
         "hidden_size": str(model.hidden),
         "members": str(getattr(model, "size", 1)),
+        "outputs": str(model.n_outputs),
         "initial_h": json.dumps([float(v) for v in h0[0]]),
         "initial_c": json.dumps([float(v) for v in c0[0]]),
         "dataset": str(metrics.get("dataset_name", "")),
@@ -349,6 +368,7 @@ def deploy(
         features,
         rate,
         getattr(model, "size", 1),
+        model.n_outputs,
     )
 
 
