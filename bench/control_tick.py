@@ -19,7 +19,10 @@ In one run:
    (with the pre-warm; thread CPU time beside the wall time shows what preemption adds), and
    the same with the live view on (``--live``: a ``LiveServer`` on 127.0.0.1 with one client,
    npm ``@foxglove/ws-protocol`` from ``tests/js``, subscribed to every channel), with the
-   ratio of the two p99s (issue 17's goal: within 10 %);
+   ratio of the two p99s (issue 17's goal: within 10 %); and on a 3-segment twin with the
+   3-segment law (issue 16's goal: p99 ≤ 0.5 ms at n = 3): one LSTM with three outputs (one
+   ONNX call a tick, what ``skinlearn deploy`` writes for a 3-segment dataset), then three
+   single-output LSTMs side by side (``PerSegment``, three calls) as a second row;
 3. **85 Hz against ``skinlearn rig emulate``** — the hardware rig (serial boards on ptys,
    NatNet on 127.0.0.1) for ``--seconds``: ticks against planned, late ticks (> 2 ms after
    their deadline: missed deadlines), lateness p99, tick compute p99; plus two baselines of
@@ -117,6 +120,21 @@ def export(model: Step, f: int, h: int, path: Path, rate_hz: float = 85.0) -> Pa
     return path
 
 
+def export_n_outputs(path: Path, n: int, h: int) -> Path:
+    """A deployed-format LSTM of ``n`` segments' duties A and skins A (``pwm_a1, skin_a1,
+    pwm_a2, …``) with ``n`` outputs, through skinlearn's own export (untrained weights: the
+    cost of a step does not depend on them)."""
+    from skinlearn.deploy.export import export_onnx
+    from skinlearn.train.model import CurvatureLSTM
+
+    names = [f"{k}_a{i + 1}" for i in range(n) for k in ("pwm", "skin")]
+    torch.manual_seed(0)
+    model = CurvatureLSTM(len(names), h, 0.0, False, n).eval()
+    meta = {"features": ",".join(names), "rate_hz": "85.0", "hidden_size": str(h)}
+    export_onnx(model, path, {**meta, "outputs": str(n)})
+    return path
+
+
 def pct(a: list[float] | np.ndarray, q: float) -> float:
     return float(np.percentile(np.asarray(a), q))
 
@@ -205,7 +223,7 @@ def ensemble_latency(folder: Path, n: int, members: int) -> list[tuple[str, floa
 
 
 def tick_compute(
-    estimator: OnnxEstimator | PerSegment,
+    estimator: OnnxEstimator | PerSegment,  # one n-output model, or n single ones
     folder: Path,
     seconds: float,
     realtime: bool,
@@ -343,9 +361,11 @@ def main() -> None:
         print("\n2. control-tick compute (everything but the wait), µs")
         print(f"{'mode':30s} {'ticks':>6s} {'p50':>7s} {'p99':>7s} {'max':>8s} "
               f"{'cpu p50':>8s} {'cpu p99':>8s}")  # fmt: skip
-        # n = 3: three single-segment LSTMs side by side (PerSegment) and the 3-segment law
-        # with its 3 × 9 regressor, beside n = 1 in the same run (goal p99 ≤ 0.5 ms at n = 3).
-        three = PerSegment([OnnxEstimator(folder / "lstm2.onnx") for _ in range(3)])
+        # n = 3: one LSTM with three outputs (one ONNX call a tick) and, as a second row,
+        # three single-segment LSTMs side by side (PerSegment), each with the 3-segment law
+        # and its 3 × 9 regressor, beside n = 1 in the same run (goal p99 ≤ 0.5 ms at n = 3).
+        three = OnnxEstimator(export_n_outputs(folder / "lstm3out.onnx", 3, 30))
+        per_segment = PerSegment([OnnxEstimator(folder / "lstm2.onnx") for _ in range(3)])
         modes = [("twin, back to back", False, 120.0, 1, est, False),
                  ("twin, real time 85 Hz", True, 20.0, 1, est, False)]  # fmt: skip
         if has_live_client():
@@ -353,11 +373,14 @@ def main() -> None:
         else:
             print("(no live run: needs foxglove-sdk, node and tests/js/node_modules)")
         modes += [("n=3, back to back", False, 60.0, 3, three, False),
-                  ("n=3, real time 85 Hz", True, 20.0, 3, three, False)]  # fmt: skip
+                  ("n=3, real time 85 Hz", True, 20.0, 3, three, False),
+                  ("n=3 PerSegment, back to back", False, 60.0, 3, per_segment, False),
+                  ("n=3 PerSegment, real time", True, 20.0, 3, per_segment, False)]  # fmt: skip
         p99: dict[tuple[int, bool, bool], float] = {}  # (segments, real time, live) → p99
         for label, realtime, secs, n_seg, e, live in [] if args.only_emulator else modes:
             r = tick_compute(e, folder, secs, realtime, args.rt_priority, args.spin, n_seg, live)
-            p99[n_seg, realtime, live] = r["p99"]
+            if e is not per_segment:
+                p99[n_seg, realtime, live] = r["p99"]
             got = f"  (the client got {r['received']:.0f} messages)" if live else ""
             print(f"{label:30s} {r['ticks']:6.0f} {r['p50']:7.1f} {r['p99']:7.1f} "
                   f"{r['max']:8.1f} {r['cpu_p50']:8.1f} {r['cpu_p99']:8.1f}{got}")  # fmt: skip

@@ -3,11 +3,13 @@
 record the uni set (8 × 150 s at 85 Hz) and the bi set (7 sessions, 30 min at 60 Hz) plus a
 test session of each → build both datasets → train with β selection over hidden sizes →
 calibrate-pwm → deploy → run the paper's four trajectories → ``report.md`` with the figures.
-With ``segments = 2`` it adds a two-segment section: the controller on a 2-segment twin, on a
-table and hanging, each of the paper's presets on both segments (phase-shifted) and the
-s-bend, its loop closed on motion capture (a skin estimator for n segments needs the
-multi-target datasets of issue 14). Every number in the report is read from what this run
-produced. ``quick`` shrinks every step
+With ``segments = 2`` it adds two two-segment sections: the controller on a 2-segment twin, on
+a table and hanging, each of the paper's presets on both segments (phase-shifted) and the
+s-bend, its loop closed on motion capture; then the same runs closed on ONE skin estimator
+with two outputs (:func:`run_segments_estimated`: record a 2-segment bi set on both mountings
+→ dataset with ``curvature_rad1,curvature_rad2`` → train, with the per-segment single-output
+models as the baseline → deploy one ONNX step → run). Every number in the report is read
+from what this run produced. ``quick`` shrinks every step
 (fewer, shorter sessions; one hidden size; short runs) for a smoke test of about a minute.
 ``plant = "rod"`` runs the same chain on the MuJoCo rod plant (``make demo PLANT=rod``) and adds
 the rod's shape against the PCC arc of the same tip angle; ``beside`` names an earlier run's
@@ -37,7 +39,7 @@ from skinlearn.control.trajectory import parse_trajectory
 from skinlearn.data.build import BuildSettings, build_dataset
 from skinlearn.data.info import plot_session
 from skinlearn.deploy.export import deploy
-from skinlearn.record.patterns import PAPER_RATE_HZ, PatternConfig, generate
+from skinlearn.record.patterns import PAPER_RATE_HZ, PatternConfig, generate, generate_segments
 from skinlearn.record.session import Interrupted, SessionConfig, SessionStats, record
 from skinlearn.rig.sim import SimRig
 from skinlearn.sim.config import PlantConfig, TwinConfig
@@ -149,6 +151,85 @@ def run_segments(
     return runs
 
 
+@dataclass
+class SegmentEstimate:
+    """The two-segment estimator's chain: the dataset's counts, the training report (the
+    n-output model and the per-segment baseline), the ONNX parity and the closed-loop runs."""
+
+    counts: dict[str, int]
+    report: Any
+    parity_rad: float
+    runs: dict[tuple[str, str], RunResult]
+
+
+def run_segments_estimated(
+    out: Path,
+    calibration_path: Path,
+    plan: DemoPlan,
+    say: Callable[[str], None] = print,
+    progress: Callable[[str, Status], None] | None = None,
+) -> SegmentEstimate:
+    """The two-segment section closed on a skin estimator: ``plan.sessions['bi']`` bi
+    sessions per mounting (one pattern per segment, :func:`generate_segments`) plus a test
+    session on the table, one dataset (both segments' curvatures as targets), one model with
+    two outputs (H = 30; the per-segment models beside it), one ONNX step, and every run of
+    ``SEGMENT_RUNS`` × ``MOUNTINGS`` closed on it with the bundle's warm-up."""
+    paths = []
+    count = plan.sessions["bi"]
+    for m, mounting in enumerate(MOUNTINGS):
+        for i in range(count + (1 if m == 0 else 0)):
+            seed = 801 + 10 * m + i
+            test = i == count
+            name = f"n2-{mounting}-{'test-' if test else ''}s{seed}"
+            path = out / "raw" / f"{name}.mcap"
+            say(f"record {name}")
+            rig = SimRig(TwinConfig(seed=seed, segments=2, mounting=mounting))  # type: ignore[arg-type]
+            pattern = PatternConfig(kind="bi", duration_s=plan.duration_s["bi"], seed=seed)
+            session = SessionConfig(rate_hz=85.0)
+            stopped_by_signal(record(rig, generate_segments(pattern, 2), path, session))
+            paths.append((path, test))
+    say("dataset build n2")
+    built = build_dataset(
+        [p for p, _ in paths],
+        out / "data" / "n2",
+        BuildSettings(test=tuple(p.stem for p, t in paths if t), overwrite=True),
+        on_warning=lambda w: None,
+    )
+    say("train n2 (one model, 2 outputs; per-segment models beside it)")
+    follow = _labelled(progress, "n2") if progress is not None else None
+    report = fit(
+        out / "data" / "n2",
+        out / "models" / "n2",
+        TrainConfig(max_epochs=plan.max_epochs),
+        hidden=(30,),
+        progress=follow,
+        jobs=0,
+    )
+    say("deploy n2")
+    dep = deploy(out / "models" / "n2", calibration_path, out / "bundles" / "n2")
+    bundle = load_bundle(out / "bundles" / "n2")
+    runs = {}
+    for mounting in MOUNTINGS:
+        twin_cfg = TwinConfig(seed=700, segments=2, mounting=mounting)  # type: ignore[arg-type]
+        cfg = bundle.controller.with_geometry((twin_cfg.segment.length_m,) * 2, mounting)
+        for name in SEGMENT_RUNS:
+            say(f"run 2 segments on the estimator, {mounting}, {name}")
+            stem = f"n2est-{mounting}-{name}"
+            bundle.estimator.reset()
+            runs[mounting, name] = run_trajectory(
+                SimRig(twin_cfg),
+                bundle.estimator,
+                bundle.calibration,
+                parse_trajectory(name, 2),
+                cfg,
+                duration_s=plan.run_s,
+                out=out / "runs" / f"{stem}.mcap",
+                figures=out / "runs" / stem,
+            )
+            stopped_by_signal(runs[mounting, name].session)
+    return SegmentEstimate(built.manifest.counts, report, dep.parity_max_rad, runs)
+
+
 def run_demo(
     out: str | Path,
     quick: bool = False,
@@ -245,15 +326,21 @@ def run_demo(
             runs[name] = res
         walls[f"deploy + run {kind}"] = time.monotonic() - t
     seg_runs: dict[tuple[str, str], RunResult] = {}
+    seg_est: SegmentEstimate | None = None
     if segments == 2:
         t = time.monotonic()
         seg_runs = run_segments(out, cal_report.calibration, plan.run_s, say)
         walls["2 segments"] = time.monotonic() - t
+        t = time.monotonic()
+        seg_est = run_segments_estimated(out, cal_path, plan, say, progress)
+        walls["2 segments on the estimator"] = time.monotonic() - t
     if plant == "rod":
         say("rod shapes")
         plot_rod_shapes(rod_snapshots(TwinConfig(plant=plant_cfg)), out / "rod-shape.png")
     walls["total"] = time.monotonic() - t0
-    return write_report(out, plan, quick, data, cal_report, runs, walls, plant, earlier, seg_runs)
+    return write_report(
+        out, plan, quick, data, cal_report, runs, walls, plant, earlier, seg_runs, seg_est
+    )
 
 
 def rod_snapshots(
@@ -329,6 +416,68 @@ def segments_section(seg_runs: dict[tuple[str, str], RunResult], run_s: float) -
     return lines
 
 
+def estimated_section(est: SegmentEstimate, run_s: float) -> list[str]:
+    """The report's section of the two-segment runs closed on the two-output skin estimator:
+    its dataset and training figures (each output beside the per-segment models), then per
+    run and segment tracking and closed-loop estimation RMSE against motion capture beside
+    the paper's single-segment figures, and Θ̂'s range."""
+    m = est.report.chosen.metrics
+    split = "test" if m.get("test_rmse_deg") is not None else "beta"
+    own = m.get(f"{split}_rmse_deg_per_output") or {}
+    alone = {r["target"]: r for r in m.get("per_segment_baseline", [])}
+    c = est.counts
+    lines = [
+        "",
+        "## Two segments (closed on one skin estimator with two outputs)",
+        "",
+        f"A 2-segment bi set on the twin (one pattern per segment, both mountings): "
+        f"{sum(c.values()):,} points (train {c.get('train', 0):,}, α {c.get('alpha', 0):,}, "
+        f"β {c.get('beta', 0):,}, test {c.get('test', 0):,}); one LSTM, H = "
+        f"{est.report.chosen.config.hidden}, eight inputs (four duties, four skins) and two "
+        f"outputs, exported to one ONNX step (parity {est.parity_rad:.1e} rad); beside it "
+        "each segment's own single-output LSTM of the same size (its two duties and two "
+        f"skins). {split} RMSE:",
+        "",
+        "| segment | one model, 2 outputs | per-segment model | paper (1 segment, bi) |",
+        "|---|---|---|---|",
+    ]
+    for i, (name, v) in enumerate(own.items(), start=1):
+        base = alone.get(name, {}).get(f"{split}_rmse_deg")
+        lines.append(
+            f"| {i} | {_f(v, 3)}° | {_f(base, 3) if base is not None else '—'}° | "
+            f"{PAPER['bi']['test_rmse']}° |"
+        )
+    lines += [
+        "",
+        f"{run_s:g} s per run at 85 Hz after the bundle's warm-up, the loop closed on the "
+        "estimate (not on motion capture); tracking and estimation RMSE against motion capture "
+        "per segment:",
+        "",
+        "| mounting | trajectory | paper tracking / estimation | segment 1 | segment 2 | "
+        "saturated | Θ̂ m·L² range (seg 1, seg 2) | Θ̂ bounded |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for (mounting, name), r in est.runs.items():
+        paper = PAPER["runs"].get(name)
+        cells = " | ".join(
+            f"{_f(s.rmse_tracking_mocap_deg)}° / {_f(s.rmse_estimation_mocap_deg)}°"
+            for s in r.segments
+        )
+        bounded = all(math.isfinite(x) for x in (*r.theta_min, *r.theta_max))
+        lines.append(
+            f"| {mounting} | {name} | {f'{paper[0]}° / {paper[1]}°' if paper else '—'} | "
+            f"{cells} | {100 * r.saturated_fraction:.1f} % | "
+            f"{r.theta_min[0]:.2g}…{r.theta_max[0]:.2g}, {r.theta_min[3]:.2g}…"
+            f"{r.theta_max[3]:.2g} | {'yes' if bounded else 'NO'} |"
+        )
+    lines += [""] + [
+        f"![{m} {n}](runs/n2est-{m}-{n}-seg1-tracking.png) "
+        f"![{m} {n}](runs/n2est-{m}-{n}-seg2-tracking.png)"
+        for m, n in est.runs
+    ]
+    return lines
+
+
 def _f(x: float, digits: int = 2) -> str:
     return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
@@ -344,6 +493,7 @@ def write_report(
     plant: str = "pcc",
     earlier: dict[str, Any] | None = None,
     seg_runs: dict[tuple[str, str], RunResult] | None = None,
+    seg_est: SegmentEstimate | None = None,
 ) -> Path:
     earlier = earlier or {}
     on = "the MuJoCo rod plant" if plant == "rod" else "the digital twin"
@@ -470,6 +620,8 @@ def write_report(
     )
     if seg_runs:
         lines += segments_section(seg_runs, plan.run_s)
+    if seg_est is not None:
+        lines += estimated_section(seg_est, plan.run_s)
     if plant == "rod":
         lines += [
             "",
@@ -507,6 +659,15 @@ def write_report(
                 "segments": {
                     f"{m}/{n}": [s.rmse_tracking_mocap_deg for s in r.segments]
                     for (m, n), r in (seg_runs or {}).items()
+                },
+                "segments_estimated": {
+                    f"{m}/{n}": {
+                        "tracking_deg": [s.rmse_tracking_mocap_deg for s in r.segments],
+                        "estimation_deg": [s.rmse_estimation_mocap_deg for s in r.segments],
+                        "theta_min": list(r.theta_min),
+                        "theta_max": list(r.theta_max),
+                    }
+                    for (m, n), r in (seg_est.runs if seg_est else {}).items()
                 },
             },
             indent=2,

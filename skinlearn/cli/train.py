@@ -286,7 +286,8 @@ _SCORES = ("alpha_rmse_deg", "beta_rmse_deg", "test_rmse_deg", "train_rmse_deg")
 
 def fit_summary(report: FitReport) -> dict[str, Any]:
     """``train --json``: the model folder, every candidate, the baselines, the choice."""
-    keep = (*_SCORES, "iterations", "epochs", "best_iteration", "stopped", "train_wall_s",
+    keep = (*_SCORES, *(f"{s}_per_output" for s in _SCORES), "iterations", "epochs",
+            "best_iteration", "stopped", "train_wall_s",
             "samples_per_s", "ran_on", "ensemble", "members", "sigma_scale",
             "sigma_coverage_2")  # fmt: skip
     return {
@@ -302,6 +303,7 @@ def fit_summary(report: FitReport) -> dict[str, Any]:
             {"hidden": f.hidden, "error": f.error, "ran_on": f.where} for f in report.failed
         ],
         "baselines": [{"name": b.name, **b.to_dict()} for b in report.baselines],
+        "per_segment_baseline": report.chosen.metrics.get("per_segment_baseline", []),
         "wall_s": report.wall_s,
     }
 
@@ -355,8 +357,27 @@ def print_fit(report: FitReport, data: Path) -> None:
             f"{b.fit_s:.1f}",
             "here",
         )
-    console.print(table)
     m = chosen.metrics
+    per_output = {s: m.get(f"{s}_rmse_deg_per_output") or {} for s in ("alpha", "beta", "test")}
+    for i, name in enumerate(per_output["beta"]):  # n outputs: each segment's share
+        add_row(
+            f"  output {i + 1}",
+            name,
+            *(_fmt(per_output[s].get(name)) for s in ("alpha", "beta", "test")),
+            "", "", "",
+        )  # fmt: skip
+    for row in m.get("per_segment_baseline", []):
+        add_row(
+            f"LSTM segment {row['segment']} alone",
+            f"{row['target']} from {', '.join(row['features'])}",
+            _fmt(row["alpha_rmse_deg"]),
+            _fmt(row["beta_rmse_deg"]),
+            _fmt(row["test_rmse_deg"]),
+            "—",
+            f"{row['train_wall_s']:.1f}",
+            "here",
+        )
+    console.print(table)
     if k == 1:
         console.print(
             f"H={chosen.config.hidden}: stopped ({m['stopped']}) after {m['iterations']} "

@@ -230,8 +230,7 @@ class OnnxEstimator:
         width = outputs["y"].shape[-1] if outputs["y"].shape else None
         if isinstance(width, int) and width != self.outputs:
             raise EstimatorError(
-                f"{path}: output 'y' has {width} values, the metadata says outputs "
-                f"{self.outputs}"
+                f"{path}: output 'y' has {width} values, the metadata says outputs {self.outputs}"
             )
 
     def prewarm(self) -> None:

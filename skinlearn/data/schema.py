@@ -30,8 +30,8 @@ Which columns a dataset has, what kind each is and its unit is the manifest's ``
 The manifest (:class:`Manifest`) also records the sources, the rate, the feature names a model
 should take (input and sensor channels, in model-input order), the target a model is trained
 on (``target``, the first target by default; several, comma-separated, for a model with one
-output each: an n-segment recording's ``curvature_rad1,…,curvature_rad<n>``), counts per split and the alignment settings; its
-SHA-256 identifies the dataset in every model trained on it.
+output each: an n-segment recording's ``curvature_rad1,…,curvature_rad<n>``), counts per
+split and the alignment settings; its SHA-256 identifies the dataset in every model trained on it.
 
 Version 1 manifests (before named channels) have no ``channels``: their table has the fixed
 columns ``pwm_a, pwm_b, skin_a, skin_b, curvature_rad`` (:data:`LEGACY_CHANNELS`), which is

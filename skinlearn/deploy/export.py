@@ -83,7 +83,8 @@ class EnsembleStep(nn.Module):
     rows g·K·H + k·H … of the input weights and biases are member k's rows g·H …, and the
     recurrent weights are block-diagonal (member k's H × H block at column k·H), so unit
     k·H + j of the fused cell evolves exactly as unit j of member k; the head maps K·H → K·n
-    with block-diagonal rows (row k·n + i: member k's output i). One ONNX LSTM node runs faster than K small ones (measured in
+    with block-diagonal rows (row k·n + i: member k's output i). One ONNX LSTM node runs
+    faster than K small ones (measured in
     bench/control_tick.py), and the zeros add nothing: parity with the members is checked
     tick by tick like any model's."""
 
@@ -269,9 +270,7 @@ def check_parity(model: Estimator, onnx_path: Path, inputs: np.ndarray) -> float
                 y_t, s_t, (h, c) = model.step_spread(x, (h, c))
                 # no sigma output: no match
                 s_onnx = np.asarray(math.nan if est.sigma is None else est.sigma).reshape(-1)
-                diff = max(
-                    _worst(y_t[0].numpy(), y_onnx), _worst(s_t[0].numpy(), s_onnx)
-                )
+                diff = max(_worst(y_t[0].numpy(), y_onnx), _worst(s_t[0].numpy(), s_onnx))
             else:
                 y_t, (h, c) = model.step(x, (h, c))
                 diff = _worst(y_t[0].numpy(), y_onnx)

@@ -184,7 +184,8 @@ class Padded:
     """Sequences side by side, padded on the right: raw inputs, normalised targets, masks.
 
     ``x``: (S, L, F) raw inputs (the model normalises); ``z``: (S, L) normalised targets
-    ((S, L, n) for n outputs; 0 where masked); ``mask``: (S, L) 1 where the row is in the loss; ``session_start``: (S,)
+    ((S, L, n) for n outputs; 0 where masked); ``mask``: (S, L) 1 where the row is in the
+    loss; ``session_start``: (S,)
     whether each sequence begins a session.
     """
 

@@ -77,7 +77,9 @@ class CurvatureLSTM(nn.Module):
         self.in_mean.copy_(torch.tensor(norm.mean))
         self.in_std.copy_(torch.tensor(norm.std))
         if norm.outputs != self.n_outputs:
-            raise ValueError(f"normalisation for {norm.outputs} outputs, model has {self.n_outputs}")
+            raise ValueError(
+                f"normalisation for {norm.outputs} outputs, model has {self.n_outputs}"
+            )
         self.out_mean.copy_(torch.tensor(norm.target_mean))
         self.out_std.copy_(torch.tensor(norm.target_std))
 

@@ -40,9 +40,7 @@ def rmse_deg(
     over every output of a model with several; ``truth`` replaces the blocks' ``y_rad`` (one
     output's column of them)."""
     ys = truth if truth is not None else [b.y_rad for b in blocks_]
-    err = [
-        p[b.valid] - y[b.valid] for b, p, y in zip(blocks_, preds, ys, strict=True)
-    ]
+    err = [p[b.valid] - y[b.valid] for b, p, y in zip(blocks_, preds, ys, strict=True)]
     e = np.concatenate(err) if err else np.array([])
     return math.degrees(float(np.sqrt(np.mean(e**2)))) if len(e) else math.nan
 

@@ -10,10 +10,18 @@ train at once: each is seeded alone and runs the same kernels with the same thre
 (tested bit for bit). A candidate that fails is reported (:attr:`FitReport.failed`, and
 ``failed_candidates`` in metrics.json) and the choice is made among the others; only when
 every candidate fails is the first one's error raised.
+
+For a dataset with n > 1 targets (an n-segment recording: one model with n outputs), the
+baselines also hold the per-segment alternative (:func:`fit_per_segment`): n single-output
+LSTMs of the chosen hidden size, segment i's reading only its own channels (``pwm_a<i>``,
+``skin_a<i>`` …) for its ``curvature_rad<i>``, saved in ``out/per-segment/s<i>`` and scored
+in metrics.json's ``per_segment_baseline`` beside the n-output model's
+``<split>_rmse_deg_per_output``.
 """
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field, replace
@@ -24,7 +32,7 @@ from skinlearn.train import TrainError, artifacts
 from skinlearn.train.backends import BackendName, Task, describe, run
 from skinlearn.train.baselines import BaselineResult, run_baselines
 from skinlearn.train.config import TrainConfig
-from skinlearn.train.loop import Status, TrainResult, ensemble
+from skinlearn.train.loop import Status, TrainResult, ensemble, train
 
 Progress = Callable[[str, Status], None]  # (run label, status)
 
@@ -115,8 +123,13 @@ def fit(
         raise TrainError(f"every hidden size lost a member: {failed[0].error}")
     chosen = min(results, key=lambda r: (r.metrics["beta_rmse_deg"], r.config.hidden))
     base = run_baselines(chosen.blocks, chosen.metrics["rate_hz"]) if baselines else []
-    wall = time.perf_counter() - t0
     out = Path(out)
+    targets = str(chosen.metrics["target"]).split(",")
+    per_segment = []
+    if baselines and len(targets) > 1:
+        single = replace(chosen.config, ensemble=1)
+        per_segment = fit_per_segment(data, out, single, tuple(targets), chosen.features, progress)
+    wall = time.perf_counter() - t0
     for r in results:
         r.metrics["chosen_hidden"] = chosen.config.hidden
         r.metrics["candidates"] = {
@@ -126,6 +139,8 @@ def fit(
             str(f.hidden): {"error": f.error, "ran_on": f.where} for f in failed
         }
         r.metrics["baselines"] = {b.name: b.to_dict() for b in base}
+        if per_segment:
+            r.metrics["per_segment_baseline"] = per_segment
         r.baselines = base
         r.metrics["fit_wall_s"] = wall
     if len(hidden) > 1:
@@ -134,3 +149,45 @@ def fit(
     artifacts.save(out, chosen)
     return FitReport(out=out, candidates=results, chosen=chosen, baselines=base, wall_s=wall,
                      failed=failed, backend=backend)  # fmt: skip
+
+
+_SEGMENT_NUMBER = re.compile(r"[a-z_](\d+)$")
+
+
+def segment_features(features: Sequence[str], i: int) -> tuple[str, ...]:
+    """The features of segment ``i`` (0-based) of an n-segment recording: those whose name
+    ends in its number (``pwm_a2``, ``skin_b2`` for i = 1)."""
+    own = tuple(f for f in features if (m := _SEGMENT_NUMBER.search(f)) and int(m[1]) == i + 1)
+    if not own:
+        raise TrainError(f"no feature of segment {i + 1} among {', '.join(features)}")
+    return own
+
+
+def fit_per_segment(
+    data: str | Path,
+    out: Path,
+    cfg: TrainConfig,
+    targets: tuple[str, ...],
+    features: tuple[str, ...],
+    progress: Progress | None = None,
+) -> list[dict[str, Any]]:
+    """The per-segment baseline: for each target i, one single-output model of ``cfg`` on
+    segment i's own features (:func:`segment_features`), saved in ``out/per-segment/s<i>``;
+    returns each one's target, features and RMSE (degrees) per split."""
+    rows = []
+    for i, target in enumerate(targets):
+        feats = segment_features(features, i)
+        tag = f"segment {i + 1} H={cfg.hidden}"
+        follow = (lambda st, tag=tag: progress(tag, st)) if progress is not None else None
+        r = train(cfg, data, follow, features=feats, target=target)
+        artifacts.save(out / "per-segment" / f"s{i + 1}", r)
+        rows.append(
+            {
+                "segment": i + 1,
+                "target": target,
+                "features": list(feats),
+                **{k: r.metrics[k] for k in ("alpha_rmse_deg", "beta_rmse_deg", "test_rmse_deg")},
+                "train_wall_s": r.metrics["train_wall_s"],
+            }
+        )
+    return rows
