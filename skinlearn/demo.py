@@ -82,6 +82,9 @@ class DemoPlan:
     hidden: tuple[int, ...]
     max_epochs: int
     run_s: float
+    #: the 2-segment estimator's set: bi sessions per mounting and their length (s)
+    seg_sessions: int = 2
+    seg_duration_s: float = 150.0
 
     @classmethod
     def full(cls) -> DemoPlan:
@@ -102,6 +105,8 @@ class DemoPlan:
             {k: PAPER_RATE_HZ[k] for k in ("uni", "bi")},
             (30,),
             60,
+            40.0,
+            1,
             40.0,
         )
 
@@ -169,13 +174,13 @@ def run_segments_estimated(
     say: Callable[[str], None] = print,
     progress: Callable[[str, Status], None] | None = None,
 ) -> SegmentEstimate:
-    """The two-segment section closed on a skin estimator: ``plan.sessions['bi']`` bi
-    sessions per mounting (one pattern per segment, :func:`generate_segments`) plus a test
-    session on the table, one dataset (both segments' curvatures as targets), one model with
-    two outputs (H = 30; the per-segment models beside it), one ONNX step, and every run of
+    """The two-segment section closed on a skin estimator: ``plan.seg_sessions`` bi
+    sessions of ``plan.seg_duration_s`` per mounting (one pattern per segment,
+    :func:`generate_segments`) plus a test session on the table, one dataset (both
+    segments' curvatures as targets), one model with two outputs (H = 30; the per-segment models beside it), one ONNX step, and every run of
     ``SEGMENT_RUNS`` × ``MOUNTINGS`` closed on it with the bundle's warm-up."""
     paths = []
-    count = plan.sessions["bi"]
+    count = plan.seg_sessions
     for m, mounting in enumerate(MOUNTINGS):
         for i in range(count + (1 if m == 0 else 0)):
             seed = 801 + 10 * m + i
@@ -184,7 +189,7 @@ def run_segments_estimated(
             path = out / "raw" / f"{name}.mcap"
             say(f"record {name}")
             rig = SimRig(TwinConfig(seed=seed, segments=2, mounting=mounting))  # type: ignore[arg-type]
-            pattern = PatternConfig(kind="bi", duration_s=plan.duration_s["bi"], seed=seed)
+            pattern = PatternConfig(kind="bi", duration_s=plan.seg_duration_s, seed=seed)
             session = SessionConfig(rate_hz=85.0)
             stopped_by_signal(record(rig, generate_segments(pattern, 2), path, session))
             paths.append((path, test))

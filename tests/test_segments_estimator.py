@@ -214,7 +214,8 @@ def test_record_build_train_deploy_run_on_a_two_segment_twin(tmp_path: Path) -> 
     est = OnnxEstimator(tmp_path / "b" / "model.onnx")
     assert est.outputs == 2 and est.features[:4] == ("pwm_a1", "pwm_b1", "pwm_a2", "pwm_b2")
     p = skinlearn("run", tmp_path / "b", "--rig", rig, "--trajectory", "s-bend", "--duration",
-                  "4", "--no-warmup", "--out", tmp_path / "run.mcap", "--no-plot", "--json")  # fmt: skip
+                  "4", "--no-warmup", "--out", tmp_path / "run.mcap", "--no-plot",
+                  "--json")  # fmt: skip
     assert p.returncode == 0, p.stderr
     result = json.loads(p.stdout[p.stdout.index("{") :])
     assert len(result["segments"]) == 2
@@ -223,4 +224,5 @@ def test_record_build_train_deploy_run_on_a_two_segment_twin(tmp_path: Path) -> 
     # a single-segment twin cannot run a two-output model: one line, non-zero
     p = skinlearn("run", tmp_path / "b", "--duration", "2", "--no-warmup", "--out",
                   tmp_path / "run1.mcap", "--no-plot")  # fmt: skip
-    assert p.returncode != 0 and "Traceback" not in p.stderr
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert "the model estimates 2 segment(s), the twin has 1" in " ".join(p.stderr.split())

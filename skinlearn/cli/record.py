@@ -38,6 +38,7 @@ from skinlearn.record.patterns import (
     PAPER_RATE_HZ,
     PatternConfig,
     Schedule,
+    SegmentSchedules,
     from_csv,
     generate,
     generate_segments,
@@ -194,8 +195,10 @@ def record_cmd(
     check_out(out, overwrite)
     the_rig = open_rig(rig_cfg)
     n_comp = len(the_rig.info.compartments)
+    actuation: Schedule | SegmentSchedules = schedule
     if n_comp > 2 and not pattern.endswith(".csv"):  # n segments: one pattern per segment
-        schedule = generate_segments(PatternConfig(**pattern_meta["pattern"]), n_comp // 2)  # type: ignore[arg-type]
+        cfg_n = PatternConfig(**pattern_meta["pattern"])  # type: ignore[arg-type]
+        actuation = generate_segments(cfg_n, n_comp // 2)
     attachments = {"rig.toml": ("application/toml", dumps_toml(rig_cfg).encode())}
     meta: dict[str, object] = {**pattern_meta, "seed": pattern_seed, "rig_spec": rig}
     if rig_cfg.kind == "sim":  # the twin's seed: --seed, else the rig TOML's twin.seed
@@ -220,7 +223,7 @@ def record_cmd(
 
         try:
             stats = record(
-                the_rig, schedule, out, cfg, meta, attachments, on_progress=show, live=server
+                the_rig, actuation, out, cfg, meta, attachments, on_progress=show, live=server
             )
         except SessionFault as e:
             progress.stop()

@@ -220,6 +220,12 @@ def run_cmd(
         tw = rig_cfg.twin
         cfg = cfg.with_geometry((tw.segment.length_m,) * n_seg, tw.mounting, tw.tilt_rad)
     rig_cfg = live_rig(rig_cfg, live)
+    if rig_cfg.kind == "sim" and rig_cfg.twin.segments != n_seg:
+        raise typer.BadParameter(
+            f"the model estimates {n_seg} segment(s), the twin has {rig_cfg.twin.segments} "
+            "(set [twin] segments in the rig TOML)",
+            param_hint="'--rig'",
+        )
     the_rig = open_rig(rig_cfg)
     if out is None:
         stem = (
