@@ -177,8 +177,9 @@ def run_segments_estimated(
     """The two-segment section closed on a skin estimator: ``plan.seg_sessions`` bi
     sessions of ``plan.seg_duration_s`` per mounting (one pattern per segment,
     :func:`generate_segments`) plus a test session on the table, one dataset (both
-    segments' curvatures as targets), one model with two outputs (H = 30; the per-segment models beside it), one ONNX step, and every run of
-    ``SEGMENT_RUNS`` × ``MOUNTINGS`` closed on it with the bundle's warm-up."""
+    segments' curvatures as targets), one model with two outputs (H = 30; the per-segment
+    models beside it), one ONNX step, and every run of ``SEGMENT_RUNS`` × ``MOUNTINGS``
+    closed on it with the bundle's warm-up."""
     paths = []
     count = plan.seg_sessions
     for m, mounting in enumerate(MOUNTINGS):
