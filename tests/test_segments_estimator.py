@@ -226,3 +226,32 @@ def test_record_build_train_deploy_run_on_a_two_segment_twin(tmp_path: Path) -> 
                   tmp_path / "run1.mcap", "--no-plot")  # fmt: skip
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert "the model estimates 2 segment(s), the twin has 1" in " ".join(p.stderr.split())
+
+
+# -- calibrate-pwm per segment ------------------------------------------------------------------
+def test_calibrate_pwm_calibrates_every_segment_against_the_twins_k_and_d(tmp_path: Path) -> None:
+    """On a 2-segment twin lying on a table: one session and one calibration per segment,
+    each segment's K and D (against the twin's true torque) within the single-segment test's
+    bounds of the twin's own; hanging is refused with one line (gravity is not handled)."""
+    rig = tmp_path / "twin2.toml"
+    rig.write_text('kind = "sim"\n\n[twin]\nsegments = 2\n')
+    p = skinlearn("calibrate-pwm", "--rig", rig, "--out", tmp_path / "cal.mcap",
+                  "--calibration", tmp_path / "cal.json", "--no-plot", "--json")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout[p.stdout.index('{"segments"') :])
+    true = TwinConfig().segment
+    assert [s["segment"] for s in out["segments"]] == [1, 2]
+    for i, seg in enumerate(out["segments"], start=1):
+        assert (tmp_path / f"cal-seg{i}.json").is_file() and (
+            tmp_path / f"cal-seg{i}.mcap"
+        ).is_file()
+        for step in seg["step_fits"].values():
+            assert step["K_true_torque"] == pytest.approx(true.stiffness_nm_per_rad, rel=0.03)
+            assert step["D_true_torque"] == pytest.approx(true.damping_nms_per_rad, rel=0.10)
+    hanging = tmp_path / "hanging.toml"
+    hanging.write_text('kind = "sim"\n\n[twin]\nsegments = 2\nmounting = "hanging"\n')
+    p = skinlearn("calibrate-pwm", "--rig", hanging, "--out", tmp_path / "h.mcap",
+                  "--calibration", tmp_path / "h.json")  # fmt: skip
+    assert p.returncode == 2 and "neither identifies nor compensates gravity" in " ".join(
+        p.stderr.split()
+    )

@@ -235,8 +235,15 @@ def _curvature_series(src: SessionFile, t0_ns: int) -> tuple[np.ndarray, np.ndar
     return arr[:, 0], arr[:, 1]
 
 
-def _truth_torque(src: SessionFile, t0_ns: int) -> tuple[np.ndarray, np.ndarray] | None:
-    rows = [((log - t0_ns) * 1e-9, v["torque_nm"]) for log, _, v in src.decoded("/twin/truth")]
+def _truth_torque(
+    src: SessionFile, t0_ns: int, segment: int = 1
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The twin's true torque on ``segment`` (1-based) over time, s from t0 (None: not a
+    twin session)."""
+    rows = [
+        ((log - t0_ns) * 1e-9, v["torques_nm"][segment - 1] if segment > 1 else v["torque_nm"])
+        for log, _, v in src.decoded("/twin/truth")
+    ]
     if not rows:
         return None
     arr = np.array(rows)
@@ -265,7 +272,8 @@ def fit_session(src: SessionFile, cfg: CalibrationConfig) -> FitReport:
     starts = {e["compartment"]: e for e in _events(src, "calib_step_start")}
     vents = {e["compartment"]: e for e in _events(src, "calib_vent_end")}
     ends = {e["compartment"]: e for e in _events(src, "calib_step_end")}
-    truth = _truth_torque(src, t0_ns)
+    segment = int(src.session_metadata().get("calibration_segment", 1))
+    truth = _truth_torque(src, t0_ns, segment)
     for name, start in starts.items():
         if name not in ends or name not in vents or name not in maps:
             continue

@@ -1,4 +1,15 @@
-"""Run the calibration on a rig: record the step experiment, then fit it from the file."""
+"""Run the calibration on a rig: record the step experiment, then fit it from the file.
+
+On a robot of n > 1 segments (2n compartments A1, B1, A2, B2, …) the experiment calibrates one
+segment a session (:class:`SegmentSlot`): its duties go to that segment's two compartments,
+every other compartment stays vented. The robot must lie on a table: there, with the other
+segments vented, statics are K q = τ segment by segment (the PCC model's stiffness is
+diagonal and there is no gravity in the plane), so the others stay straight and the base→tip
+curvature the experiment reads is the calibrated segment's own at every steady level; the
+inertial coupling during the identification step is what the K, D test bounds. Hanging or
+tilted, gravity would load every level: neither identified nor compensated here (the CLI
+refuses such a twin; on hardware, calibrate the robot lying on a table).
+"""
 
 from __future__ import annotations
 
@@ -47,6 +58,26 @@ class _PerCompartment:
         return _interim_map(self.cfg, name)(levels)
 
 
+class SegmentSlot:
+    """The step experiment on segment ``segment`` (0-based) of ``segments``: its (A, B)
+    duties at that segment's compartments (2i, 2i + 1), the others vented."""
+
+    def __init__(self, experiment: StepExperiment, segment: int, segments: int) -> None:
+        if not 0 <= segment < segments:
+            raise ValueError(f"segment {segment + 1} of {segments}: no such segment")
+        self.experiment, self.segment, self.segments = experiment, segment, segments
+        self.duration_s = experiment.duration_s
+        self.warmup_end_s = experiment.warmup_end_s
+
+    def command(self, t_s: float, obs: Any) -> tuple[float, ...] | None:
+        duty = self.experiment.command(t_s, obs)
+        if duty is None:
+            return None
+        out = [0.0] * (2 * self.segments)
+        out[2 * self.segment : 2 * self.segment + 2] = duty
+        return tuple(out)
+
+
 def calibrate(
     rig: Rig,
     cfg: CalibrationConfig,
@@ -55,17 +86,25 @@ def calibrate(
     session_metadata: dict[str, Any] | None = None,
     on_progress: Callable[[SessionStats], None] | None = None,
     live: LiveServer | None = None,
+    segment: int = 0,
 ) -> tuple[FitReport | None, SessionStats]:
     """Record the step experiment on ``rig`` into ``out_mcap`` and fit it (no report when a
     signal interrupted the experiment: ``stats.ended`` says so); ``live`` serves it as it
-    happens (:mod:`skinlearn.record.live`)."""
+    happens (:mod:`skinlearn.record.live`). On a rig of n > 1 segments it calibrates
+    ``segment`` (0-based; :class:`SegmentSlot`), recorded as ``calibration_segment`` (1-based)
+    in the session metadata."""
     dispatch = _PerCompartment(cfg)
     experiment = StepExperiment(cfg, dispatch)
     dispatch.experiment = experiment
+    segments = max(1, len(rig.info.compartments) // 2)
+    actuation: StepExperiment | SegmentSlot = experiment
     meta = {"calibration_config": _as_dict(cfg), **(session_metadata or {})}
+    if segments > 1:
+        actuation = SegmentSlot(experiment, segment, segments)
+        meta["calibration_segment"] = segment + 1
     stats = record(
         rig,
-        experiment,
+        actuation,
         out_mcap,
         SessionConfig(rate_hz=rate_hz),
         meta,

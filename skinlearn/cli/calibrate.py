@@ -8,7 +8,7 @@ import warnings
 from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.markup import escape
@@ -128,7 +128,23 @@ def calibrate_cmd(
                 rig_config_from_options(rig, skin_port, valve_port, natnet_server), seed
             )
             rig_cfg = live_rig(rig_cfg, live)
+            tw = rig_cfg.twin
+            if rig_cfg.kind == "sim" and tw.segments > 1 and tw.mounting != "table":
+                raise typer.BadParameter(
+                    f"a {rig_cfg.twin.mounting} robot of {rig_cfg.twin.segments} segments: "
+                    "calibrate-pwm neither identifies nor compensates gravity; calibrate "
+                    'it on a table (mounting = "table")',
+                    param_hint="'--rig'",
+                )
             the_rig = open_rig(rig_cfg)
+            n_seg = max(1, len(the_rig.info.compartments) // 2)
+            if n_seg > 1:
+                seg_meta: dict[str, object] = {"rig_spec": rig}
+                if rig_cfg.kind == "sim":
+                    seg_meta["twin_seed"] = tw.seed
+                _per_segment(the_rig, cfg, mcap, calibration, png if plot else None, rate,
+                             seg_meta, overwrite, console, as_json)  # fmt: skip
+                return
             meta: dict[str, object] = {"rig_spec": rig}
             if rig_cfg.kind == "sim":  # --seed, else the rig TOML's twin.seed
                 meta["twin_seed"] = rig_cfg.twin.seed
@@ -153,3 +169,64 @@ def calibrate_cmd(
     console.print(escape(f"wrote {' and '.join(written)} ({time.perf_counter() - t0:.1f} s)"))
     if as_json:
         print_json({**dataclasses.asdict(report), "session": mcap, "wrote": written})
+
+
+def segment_path(path: Path, segment: int) -> Path:
+    """``cal.json`` → ``cal-seg2.json`` for segment 2 (1-based) of an n-segment robot."""
+    return path.with_name(f"{path.stem}-seg{segment}{path.suffix}")
+
+
+def _per_segment(
+    the_rig: Any,
+    cfg: CalibrationConfig,
+    mcap: Path,
+    calibration: Path,
+    png: Path | None,
+    rate: float,
+    meta: dict[str, object],
+    overwrite: bool,
+    console: Any,
+    as_json: bool,
+) -> None:
+    """calibrate-pwm on a robot of n > 1 segments: one session and one calibration per
+    segment (``-seg<i>`` before each file's suffix), the others vented
+    (:class:`skinlearn.calibrate.run.SegmentSlot`)."""
+    from skinlearn.calibrate import report as rep
+    from skinlearn.calibrate.run import calibrate
+
+    n = len(the_rig.info.compartments) // 2
+    files = [
+        (segment_path(mcap, i), segment_path(calibration, i), png and segment_path(png, i))
+        for i in range(1, n + 1)
+    ]
+    for m, c, p in files:
+        for f in (m, c, p):
+            if f is not None:
+                check_out(f, overwrite)
+    results = []
+    for i, (m, c, p) in enumerate(files):
+        t0 = time.perf_counter()
+        with console.status(f"calibrating segment {i + 1} of {n}") as status:
+
+            def show(st: SessionStats, i: int = i) -> None:
+                status.update(f"segment {i + 1} of {n}: {st.elapsed_s:.0f} s, {st.ticks} ticks")
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                report, stats = calibrate(the_rig, cfg, m, rate, meta, show, segment=i)
+        console.print(f"recorded {escape(str(m))}")
+        if report is None:
+            console.print(f"interrupted by {stats.signal}: vent {escape(stats.vent)}; no fit")
+            raise typer.Exit(stats.exit_code)
+        for w in report.warnings:
+            console.print(f"[yellow]warning:[/] segment {i + 1}: {escape(w)}")
+        report.calibration.save(c)
+        written = [str(c)] + ([str(rep.plot(report, p))] if p is not None else [])
+        table = rep.table(report)
+        table.title = f"segment {i + 1} of {n}: {table.title or ''}"
+        console.print(table)
+        console.print(escape(f"wrote {' and '.join(written)} ({time.perf_counter() - t0:.1f} s)"))
+        results.append({"segment": i + 1, **dataclasses.asdict(report), "session": m,
+                        "wrote": written})  # fmt: skip
+    if as_json:
+        print_json({"segments": results})
