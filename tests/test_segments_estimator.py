@@ -255,3 +255,31 @@ def test_calibrate_pwm_calibrates_every_segment_against_the_twins_k_and_d(tmp_pa
     assert p.returncode == 2 and "neither identifies nor compensates gravity" in " ".join(
         p.stderr.split()
     )
+
+
+# -- the hardware config -------------------------------------------------------------------------
+def test_a_hardware_rig_names_its_ring_bodies_and_two_compartments_per_segment(
+    tmp_path: Path,
+) -> None:
+    from skinlearn.config import ConfigError
+    from skinlearn.rig.hardware import HardwareRig
+    from skinlearn.rig.open import load_rig_config
+
+    ok = tmp_path / "rig.toml"
+    ok.write_text(
+        'kind = "hardware"\n[valves]\ncompartments = ["A1", "B1", "A2", "B2"]\n'
+        '[skin]\nchannels = ["A1", "B1", "A2", "B2"]\n'
+        '[mocap]\nring_bodies = ["base", "ring1", "tip"]\n'
+    )
+    info = HardwareRig(load_rig_config(ok)).info
+    assert info.ring_bodies == ("base", "ring1", "tip")
+    assert (info.base_body, info.tip_body) == ("base", "tip")
+    assert len(info.compartments) == 4 and len(info.skin_channels) == 4
+    bad = tmp_path / "bad.toml"
+    bad.write_text('kind = "hardware"\n[mocap]\nring_bodies = ["base", "ring1", "tip"]\n')
+    with pytest.raises(ConfigError, match="valves.compartments needs 4"):
+        load_rig_config(bad)
+    twice = tmp_path / "twice.toml"
+    twice.write_text('kind = "hardware"\n[mocap]\nring_bodies = ["base", "base"]\n')
+    with pytest.raises(ConfigError, match="distinct"):
+        load_rig_config(twice)

@@ -22,6 +22,9 @@ A rig TOML (human-written) looks like::
     base_body = "base"        # Motive rigid-body names on the segment's end rings
     tip_body = "tip"
     normal_in_base = [0.0, 1.0, 0.0]  # bending-plane normal in the base body's frame
+    # n > 1 segments: the bodies on every ring, base to tip (then [valves] has 2n
+    # compartments A1, B1, A2, B2, …)
+    # ring_bodies = ["base", "ring1", "tip"]
 
 Every key has a default; a file names only what differs. ``skinlearn rig config`` prints one.
 """
@@ -70,9 +73,22 @@ class MocapLinkConfig:
     tip_body: str = "tip"
     normal_in_base: tuple[float, float, float] = (0.0, 1.0, 0.0)
     timeout_s: float = bounded(0.5, 0.0, 60.0, "s", open_lo=True)
+    #: n > 1 segments: the rigid bodies on every ring, base to tip (n + 1 names; segment i
+    #: bends between entries i and i + 1); empty: ``base_body`` and ``tip_body``, one segment
+    ring_bodies: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         check_ranges(self)
+        rings = self.ring_bodies
+        if rings and (len(rings) < 2 or len(set(rings)) != len(rings) or not all(rings)):
+            raise ValueError(
+                f"mocap.ring_bodies must name 2 or more distinct bodies, got {list(rings)}"
+            )
+
+    @property
+    def bodies(self) -> tuple[str, ...]:
+        """The ring bodies base → tip (``base_body``, ``tip_body`` for one segment)."""
+        return self.ring_bodies or (self.base_body, self.tip_body)
 
     def client(self, silence_timeout_s: float | None = None) -> NatNetClientConfig:
         """The NatNet client settings of this stream (silent for ``timeout_s`` unless told)."""
@@ -103,3 +119,9 @@ class RigConfig:
     def __post_init__(self) -> None:
         if not 0.0 < self.max_duty <= 1.0:
             raise ValueError(f"max_duty must be within (0, 1], got {self.max_duty}")
+        n = len(self.mocap.bodies) - 1
+        if self.kind == "hardware" and n > 1 and len(self.valves.compartments) != 2 * n:
+            raise ValueError(
+                f"mocap.ring_bodies names {n} segments, so valves.compartments needs {2 * n} "
+                f"(A1, B1, …), got {len(self.valves.compartments)}"
+            )

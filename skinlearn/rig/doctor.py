@@ -9,6 +9,7 @@ ones that depend on it.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import time
 from dataclasses import dataclass
@@ -382,15 +383,16 @@ class Doctor:
             "'Bitstream Version' to 3.0 or 4.1",
         )
         names = set(client.body_names.values())
-        missing = [b for b in (m.base_body, m.tip_body) if b not in names]
+        missing = [b for b in m.bodies if b not in names]
         if missing:
             self.add(
                 "rigid bodies",
                 FAIL,
                 f"missing {', '.join(missing)}; Motive streams "
                 f"{', '.join(sorted(names)) or 'none'}",
-                "name the rigid bodies on the base and tip rings in Motive, or set "
-                "[mocap] base_body and tip_body to their names",
+                "name the rigid bodies on the base and tip rings (and every ring between "
+                "segments) in Motive, or set [mocap] base_body and tip_body (ring_bodies) "
+                "to their names",
             )
             return
         try:
@@ -443,35 +445,38 @@ class Doctor:
                 self._silent_fix(),
             )
             return
-        both = [
-            f
-            for f in frames
-            if (b := f.body(m.base_body)) and (t := f.body(m.tip_body)) and b.valid and t.valid
-        ]
+        both = [f for f in frames if all((b := f.body(name)) and b.valid for name in m.bodies)]
         share = len(both) / len(frames)
         ok = share >= 0.95
+        which = "base and tip" if len(m.bodies) == 2 else f"all {len(m.bodies)} ring bodies"
         self.add(
             "tracking",
             OK if ok else FAIL,
-            f"{len(frames)} frames, base and tip tracked in {share:.1%}{latency}",
+            f"{len(frames)} frames, {which} tracked in {share:.1%}{latency}",
             ""
             if ok
             else "markers are occluded: check camera coverage of both rings, "
             "marker cleanliness, and Motive's rigid-body definitions",
         )
-        if both:
+        if both:  # every segment's curvature (one: base to tip), each near 0 when vented
             last = both[-1]
-            base, tip = last.body(m.base_body), last.body(m.tip_body)
-            assert base is not None and tip is not None
-            q = math.degrees(
-                curvature_from_poses(base.orientation, tip.orientation, m.normal_in_base)
+            rings = [last.body(name) for name in m.bodies]
+            qs = [
+                math.degrees(curvature_from_poses(a.orientation, b.orientation, m.normal_in_base))
+                for a, b in itertools.pairwise(rings)
+                if a is not None and b is not None
+            ]
+            straight = all(abs(q) < 10 for q in qs)
+            now = ", ".join(
+                f"{q:.1f}°" if len(qs) == 1 else f"segment {i} {q:.1f}°"
+                for i, q in enumerate(qs, start=1)
             )
             self.add(
                 "curvature",
-                OK if abs(q) < 10 else WARN,
-                f"{q:.1f}° now",
+                OK if straight else WARN,
+                f"{now} now",
                 ""
-                if abs(q) < 10
+                if straight
                 else "a vented robot should be near 0°: redefine the "
                 "rigid bodies with the robot straight, or check [mocap] normal_in_base",
             )

@@ -29,9 +29,10 @@ class HardwareRig(Rig):
             kind="hardware",
             compartments=tuple(cfg.valves.compartments),
             skin_channels=tuple(cfg.skin.channels),
-            base_body=m.base_body,
-            tip_body=m.tip_body,
+            base_body=m.bodies[0],
+            tip_body=m.bodies[-1],
             normal_in_base=m.normal_in_base,
+            bodies=m.ring_bodies,
             skin_rate_hz=cfg.skin.rate_hz,
             mocap_rate_hz=0.0,  # known after the handshake
             max_duty=cfg.max_duty,
@@ -77,13 +78,13 @@ class HardwareRig(Rig):
             m = cfg.mocap
             self.mocap = NatNetClient(m.client()).connect()
             names = set(self.mocap.body_names.values())
-            missing = [b for b in (m.base_body, m.tip_body) if b not in names]
+            missing = [b for b in m.bodies if b not in names]
             if missing:
                 raise RigError(
                     self.mocap.server,
                     f"no rigid body named {', '.join(repr(b) for b in missing)} in Motive's "
                     f"model (it streams: {', '.join(sorted(names)) or 'none'}); set "
-                    "[mocap] base_body / tip_body",
+                    "[mocap] base_body / tip_body" + (" / ring_bodies" if m.ring_bodies else ""),
                 )
             rate = self.mocap.frame_rate_hz or 0.0
             self.info = RigInfo(**{**self.info.__dict__, "mocap_rate_hz": rate})
