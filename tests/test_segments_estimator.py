@@ -277,7 +277,7 @@ def test_a_hardware_rig_names_its_ring_bodies_and_two_compartments_per_segment(
     assert len(info.compartments) == 4 and len(info.skin_channels) == 4
     bad = tmp_path / "bad.toml"
     bad.write_text('kind = "hardware"\n[mocap]\nring_bodies = ["base", "ring1", "tip"]\n')
-    with pytest.raises(ConfigError, match="valves.compartments needs 4"):
+    with pytest.raises(ConfigError, match=r"valves\.compartments needs 4"):
         load_rig_config(bad)
     twice = tmp_path / "twice.toml"
     twice.write_text('kind = "hardware"\n[mocap]\nring_bodies = ["base", "base"]\n')
