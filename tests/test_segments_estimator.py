@@ -283,3 +283,35 @@ def test_a_hardware_rig_names_its_ring_bodies_and_two_compartments_per_segment(
     twice.write_text('kind = "hardware"\n[mocap]\nring_bodies = ["base", "base"]\n')
     with pytest.raises(ConfigError, match="distinct"):
         load_rig_config(twice)
+
+
+# -- the demo's section ----------------------------------------------------------------------------
+def test_the_demo_section_puts_each_segment_beside_the_papers_figures() -> None:
+    from types import SimpleNamespace as NS
+
+    from skinlearn.demo import SegmentEstimate, estimated_section
+
+    metrics = {
+        "test_rmse_deg": 1.0,
+        "test_rmse_deg_per_output": {"curvature_rad1": 0.9, "curvature_rad2": 1.1},
+        "per_segment_baseline": [
+            {"target": "curvature_rad1", "test_rmse_deg": 1.4},
+            {"target": "curvature_rad2", "test_rmse_deg": 1.6},
+        ],
+    }
+    report = NS(chosen=NS(metrics=metrics, config=NS(hidden=30)))
+    seg = [NS(rmse_tracking_mocap_deg=2.0, rmse_estimation_mocap_deg=1.5),
+           NS(rmse_tracking_mocap_deg=3.0, rmse_estimation_mocap_deg=2.5)]  # fmt: skip
+    run = NS(segments=seg, saturated_fraction=0.01, theta_min=(0.1,) * 6, theta_max=(0.5,) * 6)
+    est = SegmentEstimate(
+        {"train": 10, "alpha": 2, "beta": 2, "test": 3},
+        report,
+        3e-7,
+        {("hanging", "uni-low"): run, ("table", "s-bend"): run},  # type: ignore[dict-item]
+    )
+    text = "\n".join(estimated_section(est, 120.0))
+    assert "| 1 | 0.900° | 1.400° | 1.95° |" in text
+    assert "| 2 | 1.100° | 1.600° | 1.95° |" in text
+    assert "| hanging | uni-low | 4.35° / 2.78° | 2.00° / 1.50° | 3.00° / 2.50° |" in text
+    assert "| table | s-bend | — |" in text and "| yes |" in text
+    assert "parity 3.0e-07 rad" in text and "17 points" in text
