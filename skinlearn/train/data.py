@@ -61,7 +61,7 @@ class Normalisation:
 
     @property
     def outputs(self) -> int:
-        return 1 if isinstance(self.target_mean, float) else len(self.target_mean)
+        return len(self.target_mean) if isinstance(self.target_mean, tuple | list) else 1
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2)

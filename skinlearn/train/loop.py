@@ -204,7 +204,7 @@ def alpha_rmse_deg(
     model.eval()
     z, _ = model.forward_z(batch.x)
     model.train()
-    if isinstance(target_std, float):
+    if not isinstance(target_std, tuple | list):
         mse = float(((z - batch.z) ** 2 * batch.mask).sum() / batch.mask.sum())
         return math.degrees(math.sqrt(mse) * target_std)
     err = (z - batch.z) * torch.tensor(target_std, dtype=z.dtype)
