@@ -36,8 +36,10 @@ from skinlearn.record.patterns import (
     PAPER_RATE_HZ,
     PatternConfig,
     Schedule,
+    SegmentSchedules,
     from_csv,
     generate,
+    generate_segments,
 )
 from skinlearn.record.session import SessionConfig, SessionFault, SessionStats, record
 from skinlearn.rig.open import open_rig
@@ -187,6 +189,11 @@ def record_cmd(
         out = Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-{stem}-s{pattern_seed}.mcap"
     check_out(out, overwrite)
     the_rig = open_rig(rig_cfg)
+    n_comp = len(the_rig.info.compartments)
+    actuation: Schedule | SegmentSchedules = schedule
+    if n_comp > 2 and not pattern.endswith(".csv"):  # n segments: one pattern per segment
+        cfg_n = PatternConfig(**pattern_meta["pattern"])  # type: ignore[arg-type]
+        actuation = generate_segments(cfg_n, n_comp // 2)
     attachments = {"rig.toml": ("application/toml", dumps_toml(rig_cfg).encode())}
     meta: dict[str, object] = {**pattern_meta, "seed": pattern_seed, **rig_meta}
     cfg = SessionConfig(rate_hz=rate_hz, notes=notes)
@@ -209,7 +216,7 @@ def record_cmd(
 
         try:
             stats = record(
-                the_rig, schedule, out, cfg, meta, attachments, on_progress=show, live=server
+                the_rig, actuation, out, cfg, meta, attachments, on_progress=show, live=server
             )
         except SessionFault as e:
             progress.stop()

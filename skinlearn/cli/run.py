@@ -226,10 +226,26 @@ def run_cmd(
         )
     if warmup is not None:
         cfg = dataclasses.replace(cfg, warmup=warmup)
+    n_seg = getattr(b.estimator, "outputs", 1)  # a model with n outputs: n segments
     if trajectory is None:
         trajectory = "bi-low" if len(b.features) > 2 else "uni-low"
-    traj = parse_trajectory(trajectory)
+    traj = parse_trajectory(trajectory, n_seg)
     rig_cfg, rig_meta = session_rig(rig, skin_port, valve_port, natnet_server, seed, live)
+    if cfg.n_segments != n_seg:  # the robot's geometry: the twin's, else the controller TOML's
+        if rig_cfg.kind != "sim":
+            raise typer.BadParameter(
+                f"the model estimates {n_seg} segments, the controller config has "
+                f"{cfg.n_segments} (set lengths_m, mounting in a --controller TOML)",
+                param_hint="'--controller'",
+            )
+        tw = rig_cfg.twin
+        cfg = cfg.with_geometry((tw.segment.length_m,) * n_seg, tw.mounting, tw.tilt_rad)
+    if rig_cfg.kind == "sim" and rig_cfg.twin.segments != n_seg:
+        raise typer.BadParameter(
+            f"the model estimates {n_seg} segment(s), the twin has {rig_cfg.twin.segments} "
+            "(set [twin] segments in the rig TOML)",
+            param_hint="'--rig'",
+        )
     the_rig = open_rig(rig_cfg)
     if out is None:
         stem = (

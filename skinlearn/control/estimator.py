@@ -7,12 +7,18 @@ The model (``model.onnx`` of a bundle) is a single-step stateful LSTM (sources �
   counts, e.g. ``pwm_a,skin_a,skin_b,skin_c,skin_d``, or an imported dataset's channels; each
   one's unit in the metadata key ``units``; normalisation is inside the graph), ``h`` and
   ``c`` float32 [1, 1, H];
-- outputs ``y`` float32 [1, 1] — the curvature in rad — and ``h_out``, ``c_out``; a seed
-  ensemble's model also ``sigma`` float32 [1, 1] — σ̂, the members' calibrated spread in rad
-  (kept in :attr:`OnnxEstimator.sigma`; None for a single model);
+- outputs ``y`` float32 [1, n] — the curvature in rad, n = 1, or one per segment for a model
+  with n outputs (metadata ``outputs``) — and ``h_out``, ``c_out``; a seed ensemble's model
+  also ``sigma`` float32 [1, n] — σ̂, the members' calibrated spread in rad (kept in
+  :attr:`OnnxEstimator.sigma`; None for a single model);
 - metadata ``features``, ``rate_hz``, ``hidden_size`` (the state's width); optionally
-  ``units`` (JSON: feature → unit), ``members`` (K), ``initial_h`` and ``initial_c`` (JSON
-  lists: the state a session starts from; zero if absent).
+  ``units`` (JSON: feature → unit), ``members`` (K), ``outputs`` (n, 1 if absent),
+  ``initial_h`` and ``initial_c`` (JSON lists: the state a session starts from; zero if
+  absent).
+
+:meth:`OnnxEstimator.step` returns a float for one output and a tuple of n floats for n (σ̂
+likewise), which the runner takes as one curvature per segment: ONE onnxruntime call a tick
+for every segment.
 
 onnxruntime is stateless, so :class:`OnnxEstimator` carries ``h`` and ``c`` from step to step.
 The session runs on one thread, sequentially, without spinning, and is warmed up before use
@@ -141,8 +147,8 @@ class OnnxEstimator:
         features: feature names in input order; units: each one's unit (from the metadata,
         "?" where absent); rate_hz: the rate it was trained at; hidden_size: the state's width
         (H, or K·H for an ensemble); metadata: every metadata_props entry; last_finite:
-        whether the last output was finite; sigma: the last step's σ̂ in rad (None: the model
-        has no ``sigma`` output).
+        whether the last output was finite; sigma: the last step's σ̂ in rad, a tuple for n
+        outputs (None: the model has no ``sigma`` output); outputs: n.
     """
 
     def __init__(self, path: str | Path, warmup_steps: int = 200, strict: bool = False) -> None:
@@ -175,14 +181,20 @@ class OnnxEstimator:
         try:
             self.rate_hz = float(meta["rate_hz"])
             self.hidden_size = int(meta["hidden_size"])
+            self.outputs = int(meta.get("outputs", "1"))
         except ValueError as e:
-            raise EstimatorError(f"{path}: bad rate_hz or hidden_size metadata ({e})") from e
+            raise EstimatorError(
+                f"{path}: bad rate_hz, hidden_size or outputs metadata ({e})"
+            ) from e
+        if not 1 <= self.outputs <= 8:
+            raise EstimatorError(f"{path}: outputs {self.outputs} not in [1, 8]")
         self._check_io()
         f, h = len(self.features), self.hidden_size
         self._h0 = self._initial(meta, "initial_h", h)
         self._c0 = self._initial(meta, "initial_c", h)
         self.has_sigma = "sigma" in {o.name for o in self._session.get_outputs()}
-        self.sigma: float | None = math.nan if self.has_sigma else None
+        self._nan = math.nan if self.outputs == 1 else (math.nan,) * self.outputs
+        self.sigma: float | tuple[float, ...] | None = self._nan if self.has_sigma else None
         self._bind(f, h)
         self.strict = False  # the warm-up only exercises the session; its outputs are unused
         self.last_finite = True
@@ -212,6 +224,11 @@ class OnnxEstimator:
         for name in ("y", "h_out", "c_out"):
             if name not in outputs:
                 raise EstimatorError(f"{path}: no output {name!r} (outputs: {sorted(outputs)})")
+        width = outputs["y"].shape[-1] if outputs["y"].shape else None
+        if isinstance(width, int) and width != self.outputs:
+            raise EstimatorError(
+                f"{path}: output 'y' has {width} values, the metadata says outputs {self.outputs}"
+            )
 
     def prewarm(self) -> None:
         """Run the model on the last input and state and discard the result.
@@ -229,8 +246,8 @@ class OnnxEstimator:
         flips ``_side`` when its output is finite, so the new state becomes the next input."""
         zeros = np.zeros
         self._x = zeros((1, features), dtype=np.float32)
-        self._y = zeros((1, 1), dtype=np.float32)
-        self._sigma_out = zeros((1, 1), dtype=np.float32)
+        self._y = zeros((1, self.outputs), dtype=np.float32)
+        self._sigma_out = zeros((1, self.outputs), dtype=np.float32)
         self._state = [(self._h0.copy(), self._c0.copy()), (self._h0.copy(), self._c0.copy())]
         self._binding = []
         for side in (0, 1):
@@ -263,16 +280,25 @@ class OnnxEstimator:
         c[...] = self._c0
         self.last_finite = True
         if self.has_sigma:
-            self.sigma = math.nan
+            self.sigma = self._nan
 
-    def step(self, x: Sequence[float]) -> float:
+    def step(self, x: Sequence[float]) -> float | tuple[float, ...]:
+        """One tick: the curvature (rad), a float for one output, a tuple for n."""
         self._x[0, :] = x
         self._session.run_with_iobinding(self._binding[self._side])
-        if self.has_sigma:
-            self.sigma = float(self._sigma_out[0, 0])
-        value = float(self._y[0, 0])
         self.steps += 1
-        if math.isfinite(value):
+        if self.outputs == 1:
+            one = float(self._y[0, 0])
+            if self.has_sigma:
+                self.sigma = float(self._sigma_out[0, 0])
+            value: float | tuple[float, ...] = one
+            finite = math.isfinite(one)
+        else:
+            value = tuple(self._y[0].tolist())
+            if self.has_sigma:
+                self.sigma = tuple(self._sigma_out[0].tolist())
+            finite = all(map(math.isfinite, value))
+        if finite:
             self._side ^= 1  # the state just written is the next step's input
             self.last_finite = True
         else:

@@ -17,12 +17,20 @@ A candidate that fails is reported (:attr:`FitReport.failed`, ``failed_candidate
 metrics.json); a setting that lost a seed is chosen only when no setting has all of its seeds.
 :func:`fit` is the one-dataset sweep; it raises the first error when every candidate fails,
 :func:`sweep` reports such a dataset as lost and keeps the others.
+
+For a dataset with n > 1 targets (an n-segment recording: one model with n outputs), the
+baselines also hold the per-segment alternative (:func:`fit_per_segment`): n single-output
+LSTMs of the chosen hidden size, segment i's reading only its own channels (``pwm_a<i>``,
+``skin_a<i>`` …) for its ``curvature_rad<i>``, saved in ``out/per-segment/s<i>`` and scored
+in metrics.json's ``per_segment_baseline`` beside the n-output model's
+``<split>_rmse_deg_per_output``.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+import re
 import statistics
 import time
 from collections.abc import Callable, Hashable, Sequence
@@ -34,7 +42,7 @@ from skinlearn.train import TrainError, artifacts
 from skinlearn.train.backends import BackendName, Outcome, Task, describe, run
 from skinlearn.train.baselines import BaselineResult, run_baselines
 from skinlearn.train.config import TrainConfig
-from skinlearn.train.loop import Status, TrainResult, ensemble
+from skinlearn.train.loop import Status, TrainResult, ensemble, train
 
 Progress = Callable[[str, Status], None]  # (run label, status)
 Failed = Callable[[str, str], None]  # (run label, the error's line), as soon as it failed
@@ -305,7 +313,9 @@ def sweep(
             continue
         groups = [mine[i : i + k] for i in range(0, len(mine), k)]
         try:
-            reports.append(_choose(groups, grid, Path(outs[j]), baselines, backend, t0))
+            reports.append(
+                _choose(groups, grid, Path(d), Path(outs[j]), baselines, backend, t0, progress)
+            )
         except TrainError as e:  # every candidate lost an ensemble member
             lost[Path(d)] = e
     return SweepReport(reports, lost, time.perf_counter() - t0, backend)
@@ -314,10 +324,12 @@ def sweep(
 def _choose(
     groups: list[list[Outcome]],
     grid: Grid,
+    data: Path,
     out: Path,
     baselines: bool,
     backend: BackendName,
     t0: float,
+    progress: Progress | None,
 ) -> FitReport:
     """One dataset's candidates (each a list of its ensemble members' outcomes): the
     settings, the choice, the baselines, the saved folders."""
@@ -351,6 +363,11 @@ def _choose(
     best = min(complete, key=lambda s: (beta(s), s.hidden, s.lr))
     chosen = min(best.runs, key=lambda r: (r.metrics["beta_rmse_deg"], r.config.seed))
     base = run_baselines(chosen.blocks, chosen.metrics["rate_hz"]) if baselines else []
+    targets = str(chosen.metrics["target"]).split(",")
+    per_segment = []
+    if baselines and len(targets) > 1:
+        single = replace(chosen.config, ensemble=1)
+        per_segment = fit_per_segment(data, out, single, tuple(targets), chosen.features, progress)
     wall = time.perf_counter() - t0
     table = [s.to_dict() for s in settings.values()]
     for r in results:
@@ -364,6 +381,8 @@ def _choose(
         }
         r.metrics["settings"] = table
         r.metrics["baselines"] = {b.name: b.to_dict() for b in base}
+        if per_segment:
+            r.metrics["per_segment_baseline"] = per_segment
         r.baselines = base
         r.metrics["fit_wall_s"] = wall
     if len(groups) > 1:
@@ -373,3 +392,45 @@ def _choose(
     return FitReport(out=out, candidates=results, chosen=chosen, baselines=base, wall_s=wall,
                      failed=failed, backend=backend, grid=grid,
                      settings=list(settings.values()))  # fmt: skip
+
+
+_SEGMENT_NUMBER = re.compile(r"[a-z_](\d+)$")
+
+
+def segment_features(features: Sequence[str], i: int) -> tuple[str, ...]:
+    """The features of segment ``i`` (0-based) of an n-segment recording: those whose name
+    ends in its number (``pwm_a2``, ``skin_b2`` for i = 1)."""
+    own = tuple(f for f in features if (m := _SEGMENT_NUMBER.search(f)) and int(m[1]) == i + 1)
+    if not own:
+        raise TrainError(f"no feature of segment {i + 1} among {', '.join(features)}")
+    return own
+
+
+def fit_per_segment(
+    data: str | Path,
+    out: Path,
+    cfg: TrainConfig,
+    targets: tuple[str, ...],
+    features: tuple[str, ...],
+    progress: Progress | None = None,
+) -> list[dict[str, Any]]:
+    """The per-segment baseline: for each target i, one single-output model of ``cfg`` on
+    segment i's own features (:func:`segment_features`), saved in ``out/per-segment/s<i>``;
+    returns each one's target, features and RMSE (degrees) per split."""
+    rows = []
+    for i, target in enumerate(targets):
+        feats = segment_features(features, i)
+        tag = f"segment {i + 1} H={cfg.hidden}"
+        follow = (lambda st, tag=tag: progress(tag, st)) if progress is not None else None
+        r = train(cfg, data, follow, features=feats, target=target)
+        artifacts.save(out / "per-segment" / f"s{i + 1}", r)
+        rows.append(
+            {
+                "segment": i + 1,
+                "target": target,
+                "features": list(feats),
+                **{k: r.metrics[k] for k in ("alpha_rmse_deg", "beta_rmse_deg", "test_rmse_deg")},
+                "train_wall_s": r.metrics["train_wall_s"],
+            }
+        )
+    return rows
