@@ -10,8 +10,10 @@ multi-target datasets of issue 14). Every number in the report is read from what
 produced. ``quick`` shrinks every step
 (fewer, shorter sessions; one hidden size; short runs) for a smoke test of about a minute.
 ``plant = "rod"`` runs the same chain on the MuJoCo rod plant (``make demo PLANT=rod``) and adds
-the rod's shape against the PCC arc of the same tip angle; ``beside`` names an earlier run's
-``report.json`` (the PCC twin's) whose figures the report puts beside this run's.
+the rod's shape against the PCC arc of the same tip angle; ``beside`` names another run's
+``report.json`` (the PCC twin's) whose figures the report puts beside this run's; it is read
+when the report is written, so both runs can go side by side. On the rod it adds the rod under
+gravity (hanging and a level cantilever, with and without gravity in the law's model).
 """
 
 from __future__ import annotations
@@ -117,6 +119,10 @@ def stopped_by_signal(stats: SessionStats) -> None:
 
 SEGMENT_RUNS = ("uni-low", "uni-high", "bi-low", "bi-high", "s-bend")
 MOUNTINGS = ("table", "hanging")
+# The rod with gravity in its bending plane: hanging (base tangent down) and the horizontal
+# cantilever (plane vertical, base tangent level: tilt π/2 from hanging, sagging toward B).
+GRAVITY_MOUNTS: tuple[tuple[str, float], ...] = (("hanging", 0.0), ("tilt", math.pi / 2))
+GRAVITY_LAWS = ("PCC", "PCC + gravity")
 
 
 def run_segments(
@@ -149,6 +155,66 @@ def run_segments(
     return runs
 
 
+def rod_sag_deg(mounting: str, tilt_rad: float) -> float:
+    """The rod's tip angle at rest with both compartments vented (°): what gravity alone
+    bends it to at this mounting (0 on the table)."""
+    from skinlearn.sim.rod import RodTwin
+
+    rod = RodTwin(
+        TwinConfig(plant=PlantConfig(kind="rod"), mounting=mounting, tilt_rad=tilt_rad)  # type: ignore[arg-type]
+    )
+    rod.advance(3_000_000_000)  # 15 slow time constants
+    return math.degrees(rod.q)
+
+
+def run_gravity(
+    out: Path, bundles: dict[str, Any], run_s: float, say: Callable[[str], None] = print
+) -> dict[tuple[str, str, str], RunResult]:
+    """The gravity section on the rod plant: at each mounting of ``GRAVITY_MOUNTS`` the
+    paper's four trajectories with the skins' estimator of ``bundles`` (trained on the table),
+    once with the single-segment PCC law as deployed (no gravity in its model) and once with
+    the same law given the mounting (``ControllerConfig.with_geometry``: the gravity column
+    :math:`\\partial G/\\partial(mL^2)` in the regressor, Θ̂'s mass from the nominal)."""
+    runs = {}
+    for mounting, tilt in GRAVITY_MOUNTS:
+        twin_cfg = TwinConfig(
+            seed=500,
+            plant=PlantConfig(kind="rod"),
+            mounting=mounting,  # type: ignore[arg-type]
+            tilt_rad=tilt,
+        )
+        where = _mount_label(mounting, tilt)
+        for kind, bundle in bundles.items():
+            table_law = bundle.controller
+            laws = {
+                "PCC": table_law,
+                "PCC + gravity": table_law.with_geometry(
+                    (twin_cfg.segment.length_m,), mounting, tilt
+                ),
+            }
+            for level in ("low", "high"):
+                name = f"{kind}-{level}"
+                for law, cfg in laws.items():
+                    say(f"run {name} on the rod, {where}, law {law}")
+                    stem = f"rod-{mounting}-{name}-{'g' if law != 'PCC' else 'pcc'}"
+                    runs[where, name, law] = run_trajectory(
+                        SimRig(twin_cfg),
+                        bundle.estimator,
+                        bundle.calibration,
+                        parse_trajectory(name),
+                        cfg,
+                        duration_s=run_s,
+                        out=out / "runs" / f"{stem}.mcap",
+                        figures=out / "runs" / stem,
+                    )
+                    stopped_by_signal(runs[where, name, law].session)
+    return runs
+
+
+def _mount_label(mounting: str, tilt_rad: float) -> str:
+    return mounting if mounting != "tilt" else f"tilt {math.degrees(tilt_rad):g}°"
+
+
 def run_demo(
     out: str | Path,
     quick: bool = False,
@@ -157,16 +223,19 @@ def run_demo(
     segments: int = 1,
     plant: str = "pcc",
     beside: Path | None = None,
+    gravity: bool = True,
 ) -> Path:
     """Run the pipeline into ``out`` and return the report's path. ``say`` hears each step;
     ``progress(label, status)`` follows the training of each model ("uni H=30", …);
-    ``segments = 2`` adds the two-segment section."""
+    ``segments = 2`` adds the two-segment section; ``gravity`` (on the rod) the rod under
+    gravity."""
     if segments not in (1, 2):
         raise ValueError(f"segments must be 1 or 2, got {segments}")
     out = Path(out)
     plan = DemoPlan.quick() if quick else DemoPlan.full()
     plant_cfg = PlantConfig(kind=plant)  # type: ignore[arg-type]
-    earlier = _read_beside(beside)
+    if beside is not None and Path(beside).exists():
+        _read_beside(beside)  # a bad file fails now, not after the run
 
     def twin(seed: int) -> SimRig:
         return SimRig(TwinConfig(seed=seed, plant=plant_cfg))
@@ -222,12 +291,13 @@ def run_demo(
     plot_calibration(cal_report, out / "calibration.png")
     walls["calibrate-pwm"] = time.monotonic() - t
     runs = {}
+    bundles = {}
     for kind in ("uni", "bi"):
         t = time.monotonic()
         say(f"deploy {kind}")
         dep = deploy(out / "models" / kind, cal_path, out / "bundles" / kind)
         data[kind]["parity"] = dep.parity_max_rad
-        bundle = load_bundle(out / "bundles" / kind)
+        bundles[kind] = bundle = load_bundle(out / "bundles" / kind)
         for level in ("low", "high"):
             name = f"{kind}-{level}"
             say(f"run {name}")
@@ -249,11 +319,20 @@ def run_demo(
         t = time.monotonic()
         seg_runs = run_segments(out, cal_report.calibration, plan.run_s, say)
         walls["2 segments"] = time.monotonic() - t
+    grav_runs: dict[tuple[str, str, str], RunResult] = {}
+    if plant == "rod" and gravity:
+        t = time.monotonic()
+        grav_runs = run_gravity(out, bundles, plan.run_s, say)
+        walls["rod under gravity"] = time.monotonic() - t
     if plant == "rod":
         say("rod shapes")
         plot_rod_shapes(rod_snapshots(TwinConfig(plant=plant_cfg)), out / "rod-shape.png")
     walls["total"] = time.monotonic() - t0
-    return write_report(out, plan, quick, data, cal_report, runs, walls, plant, earlier, seg_runs)
+    # Read last, so that the run it names may still be going when this one starts.
+    earlier = _read_beside(beside)
+    return write_report(
+        out, plan, quick, data, cal_report, runs, walls, plant, earlier, seg_runs, grav_runs
+    )
 
 
 def rod_snapshots(
@@ -333,6 +412,43 @@ def _f(x: float, digits: int = 2) -> str:
     return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
 
+def gravity_section(grav_runs: dict[tuple[str, str, str], RunResult], run_s: float) -> list[str]:
+    """The report's rod-under-gravity section: per mounting and trajectory, tracking and
+    estimation RMSE of the PCC law without and with gravity in its model, saturation, Θ̂."""
+    wheres = list(dict.fromkeys(w for w, _, _ in grav_runs))
+    sags = {w: rod_sag_deg(*_mount_of(w)) for w in wheres}
+    lines = [
+        "",
+        "## The rod under gravity",
+        "",
+        f"The rod plant with gravity in its bending plane, {run_s:g} s per run, the skins' "
+        "estimators above (trained on the table): the single-segment PCC law as deployed "
+        "(no gravity in its model) and the same law given the mounting (a gravity column in "
+        "its regressor, docs/control.md). Vented, gravity alone bends the rod to "
+        + ", ".join(f"{sags[w]:.2f}° {w}" for w in wheres)
+        + ": hanging it only stiffens the rod (the table law's K̂ absorbs it); the level "
+        "cantilever sags toward B by a moment the table law can only fight with its error "
+        "term.",
+        "",
+        "| mounting | trajectory | paper: tracking / estimation | law | tracking | estimation "
+        "| saturated | K̂ range | D̂ range |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for (where, name, law), r in grav_runs.items():
+        pt, pe = PAPER["runs"][name]
+        lines.append(
+            f"| {where} | {name} | {pt}° / {pe}° | {law} | {_f(r.rmse_tracking_mocap_deg)}° | "
+            f"{_f(r.rmse_estimation_mocap_deg)}° | {100 * r.saturated_fraction:.1f} % | "
+            f"{r.theta_min[1]:.2f}…{r.theta_max[1]:.2f} | {r.theta_min[2]:.2f}…"
+            f"{r.theta_max[2]:.2f} |"
+        )
+    return lines
+
+
+def _mount_of(where: str) -> tuple[str, float]:
+    return next((m, t) for m, t in GRAVITY_MOUNTS if _mount_label(m, t) == where)
+
+
 def write_report(
     out: Path,
     plan: DemoPlan,
@@ -344,6 +460,7 @@ def write_report(
     plant: str = "pcc",
     earlier: dict[str, Any] | None = None,
     seg_runs: dict[tuple[str, str], RunResult] | None = None,
+    grav_runs: dict[tuple[str, str, str], RunResult] | None = None,
 ) -> Path:
     earlier = earlier or {}
     on = "the MuJoCo rod plant" if plant == "rod" else "the digital twin"
@@ -470,6 +587,8 @@ def write_report(
     )
     if seg_runs:
         lines += segments_section(seg_runs, plan.run_s)
+    if grav_runs:
+        lines += gravity_section(grav_runs, plan.run_s)
     if plant == "rod":
         lines += [
             "",
@@ -507,6 +626,16 @@ def write_report(
                 "segments": {
                     f"{m}/{n}": [s.rmse_tracking_mocap_deg for s in r.segments]
                     for (m, n), r in (seg_runs or {}).items()
+                },
+                "gravity": {
+                    f"{w}/{n}/{law}": {
+                        "tracking_deg": r.rmse_tracking_mocap_deg,
+                        "estimation_deg": r.rmse_estimation_mocap_deg,
+                        "saturated": r.saturated_fraction,
+                        "theta_min": list(r.theta_min),
+                        "theta_max": list(r.theta_max),
+                    }
+                    for (w, n, law), r in (grav_runs or {}).items()
                 },
             },
             indent=2,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 from installed_cli import error_line, skinlearn
+from stand_ins import twin_calibration
 
 from skinlearn.config import ConfigError, from_dict
 from skinlearn.demo import rod_snapshots
@@ -331,3 +333,85 @@ def test_rod_twin_feeds_extra_skins_the_tip_angle() -> None:
     frame = twin.skin_out[-1]
     assert len(frame.adc) == 3
     assert frame.adc[2] > frame.adc[1]  # C sits over A (its default), stretched by q > 0
+
+
+# -- several segments --------------------------------------------------------------------------
+def test_two_segments_with_equal_moments_bend_as_one_long_rod_on_the_arc() -> None:
+    """Two segments of length L, each under the same uniform moment M, are one rod of length
+    2L under M: constant curvature κ = M/EI, each segment's angle M·L/EI, ring 1 and the tip
+    on the circle of radius 1/κ, (sin κs, 1 − cos κs)/κ at s = L and 2L."""
+    moment = 0.05
+    two = Rod([segment(), segment()], 0.002)
+    two.set_moments([moment, moment])
+    one = Rod([segment(length_m=2 * L, mass_kg=2 * M_KG, elements=40)], 0.002)
+    one.set_moments([moment])
+    for rod in (two, one):
+        rod.settle(3.0)
+    kappa = moment / EI
+    q1, q2 = two.segment_angles()
+    assert q1 == pytest.approx(kappa * L, rel=1e-4)
+    assert q2 == pytest.approx(kappa * L, rel=1e-4)
+    assert two.tip_angle == pytest.approx(one.tip_angle, rel=1e-6)
+    assert np.allclose(two.curvature(), kappa, rtol=1e-4)
+    on_arc = [(math.sin(kappa * s) / kappa, (1 - math.cos(kappa * s)) / kappa) for s in (L, 2 * L)]
+    rings = two.ring_positions()
+    assert np.allclose(rings, on_arc, atol=5e-5), (rings, on_arc)  # 0.05 mm: the chain's chords
+    assert np.allclose(rings[1], one.tip_position(), atol=1e-9)
+
+
+def test_two_segment_rod_twin_each_segment_its_chambers_skins_and_rings() -> None:
+    """A 2-segment rod twin: segment 2's compartment bends segment 2 only; the skins over it
+    read it; motion capture on every ring gives each segment's angle and the rings where the
+    rod's segment ends are."""
+    cfg = TwinConfig(plant=PlantConfig(kind="rod"), segments=2)
+    twin = make_twin(cfg)
+    assert isinstance(twin, RodTwin)
+    twin.set_duty(0.0, 0.0, 1.0, 0.0)
+    twin.advance(3_000_000_000)
+    q1, q2 = twin.q_seg
+    assert abs(q1) < math.radians(0.3)  # the dead band of the ball transfers
+    assert math.degrees(q2) == pytest.approx(62.0, abs=1.5)  # the single segment's full-A bend
+    assert twin.state.q_seg == pytest.approx((q1, q2))
+    frame = twin.mocap_out[-1]
+    assert [b.name for b in frame.bodies] == ["base", "ring1", "tip"]
+    base, ring, tip = frame.bodies
+    normal = twin.normal_in_base
+    assert curvature_from_poses(base.orientation, ring.orientation, normal) == pytest.approx(
+        q1, abs=math.radians(0.5)
+    )
+    assert curvature_from_poses(ring.orientation, tip.orientation, normal) == pytest.approx(
+        q2, abs=math.radians(0.5)
+    )
+    r1, r2 = twin.rod.ring_positions()
+    assert math.dist(ring.position_m, base.position_m) == pytest.approx(math.hypot(*r1), abs=1e-3)
+    assert math.dist(tip.position_m, base.position_m) == pytest.approx(math.hypot(*r2), abs=1e-3)
+    # The skins: A1, B1, A2, B2 on the board; A2 over the filled chamber reads its bend.
+    adc = dict(zip(cfg.skin_board.channels, twin.skin_out[-1].adc, strict=True))
+    assert set(adc) == {"A1", "B1", "A2", "B2"}
+    rest = make_twin(cfg)
+    rest.advance(3_000_000_000)
+    rest_adc = dict(zip(cfg.skin_board.channels, rest.skin_out[-1].adc, strict=True))
+    assert adc["A2"] > rest_adc["A2"] + 50
+    assert abs(adc["A1"] - rest_adc["A1"]) < 0.2 * (adc["A2"] - rest_adc["A2"])
+
+
+def test_sim_control_closes_the_loop_on_a_two_segment_rod(tmp_path: Path) -> None:
+    """The installed command on a 2-segment rod, hanging, loop closed on every ring's motion
+    capture with gravity in the law: both segments track, the file holds both segments."""
+    cfg = tmp_path / "rod2.toml"
+    cfg.write_text('segments = 2\nmounting = "hanging"\n\n[plant]\nkind = "rod"\n')
+    cal = tmp_path / "calibration.json"
+    twin_calibration().save(cal)
+    out = tmp_path / "run.mcap"
+    proc = skinlearn(
+        "sim", "control", "--calibration", cal, "--config", cfg, "--trajectory", "s-bend",
+        "--duration", "6", "--no-plot", "--out", out, "--json",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["n_segments"] == 2 and doc["ended"] == "completed"
+    assert all(0 < s["rmse_tracking_mocap_deg"] < 10 for s in doc["segments"]), doc["segments"]
+    src = read_session(out)
+    truth = [m["curvatures_rad"] for _, _, m in src.decoded("/twin/truth")]
+    assert len(truth) > 100 and all(len(q) == 2 for q in truth)
+    assert min(q[0] for q in truth) < -math.radians(5) < math.radians(5) < max(q[1] for q in truth)

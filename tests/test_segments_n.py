@@ -225,24 +225,20 @@ def test_sim_control_cli(tmp_path: Path) -> None:
     assert bad.returncode == 2 and "one per segment (2); got 3" in bad.stderr  # a usage error
 
 
-def test_the_rod_plant_with_several_segments_is_refused_in_one_line(tmp_path: Path) -> None:
-    """The rod plant simulates one segment: segments > 1 with it is refused, from a config
-    (exit 1, naming the file) or from the flag against a rod config (exit 2, naming it)."""
+def test_the_rod_plant_takes_several_segments_and_the_flag(tmp_path: Path) -> None:
+    """The rod plant chains n segments (tests/test_rod.py checks it); a rod config takes
+    ``--segments`` like a PCC one, and a bad count is still refused naming the flag."""
     from skinlearn.sim.config import PlantConfig
 
-    with pytest.raises(ValueError, match="segments = 2 needs plant"):
-        TwinConfig(segments=2, plant=PlantConfig(kind="rod"))
-    assert TwinConfig(segments=1, plant=PlantConfig(kind="rod")).segments == 1
-    rod2 = tmp_path / "rod2.toml"
-    rod2.write_text('segments = 2\n[plant]\nkind = "rod"\n')
-    cal = tmp_path / "missing.json"
-    line = error_line(skinlearn("sim", "control", "--calibration", cal, "--config", rod2))
-    assert "rod2.toml" in line and "the rod plant simulates one segment" in line
+    assert TwinConfig(segments=2, plant=PlantConfig(kind="rod")).compartments == (
+        "A1", "B1", "A2", "B2",
+    )  # fmt: skip
     rod = tmp_path / "rod.toml"
     rod.write_text('[plant]\nkind = "rod"\n')
-    flag = skinlearn("sim", "control", "--calibration", cal, "--config", rod, "--segments", "2")
+    cal = tmp_path / "missing.json"
+    flag = skinlearn("sim", "control", "--calibration", cal, "--config", rod, "--segments", "9")
     assert flag.returncode == 2 and "Traceback" not in flag.stderr, flag.stderr
-    assert "'--segments'" in flag.stderr and "simulates one segment" in flag.stderr
+    assert "'--segments'" in flag.stderr
 
 
 @pytest.mark.slow

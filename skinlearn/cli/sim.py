@@ -151,6 +151,13 @@ def demo_cmd(
         Path | None,
         typer.Option(help="An earlier run's report.json to put beside this run's figures."),
     ] = None,
+    gravity: Annotated[
+        bool,
+        typer.Option(
+            help="With --plant rod: the rod under gravity (hanging and a level cantilever, "
+            "the law with and without gravity; 16 more runs)."
+        ),
+    ] = True,
 ) -> None:
     """The whole pipeline on the twin (record → dataset → train → calibrate → deploy → run)
     and a report with the paper's numbers beside ours."""
@@ -171,6 +178,7 @@ def demo_cmd(
                     plant=plant,
                     beside=beside,
                     segments=segments,
+                    gravity=gravity,
                 )
         except Interrupted as e:  # a session it was in vented and finished its file
             console_err.print(f"demo stopped by {e}")

@@ -427,11 +427,6 @@ class TwinConfig:
                 f"skin_board.channels name {', '.join(unknown)}, but the twin's skins are "
                 f"{', '.join(names)} (add extra_skins for more)"
             )
-        if self.plant.kind == "rod" and self.segments > 1:
-            raise ValueError(
-                f'segments = {self.segments} needs plant.kind = "pcc": the rod plant '
-                "simulates one segment"
-            )
         retardation = self.segment.damping_nms_per_rad / self.segment.stiffness_nm_per_rad
         if self.plant.kind == "rod" and self.plant.step_s >= 2 * retardation:
             raise ValueError(

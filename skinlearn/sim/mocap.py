@@ -113,15 +113,18 @@ class SimMocap:
         return p, quat_mul(dq, orientation)
 
     def true_poses(
-        self, q_rad: Sequence[float], tip_xy: tuple[float, float] | None = None
+        self, q_rad: Sequence[float], ring_xy: Sequence[tuple[float, float]] | None = None
     ) -> list[tuple[Vec3, Quat]]:
         """Noise-free world poses (position, orientation) of the bodies, base to tip, with the
-        segments bent to ``q_rad``; the tip at ``tip_xy`` in the base frame (m) when given
-        (the rod plant's tip, off the arc), else on the arcs."""
+        segments bent to ``q_rad`` (ring k turned by :math:`q_1 + … + q_k`); rings 1 … n at
+        ``ring_xy`` in the base frame (m) when given (the rod plant's, off the arcs), else on
+        the arcs."""
         base_p = self.cfg.mount_position_m
         rings = list(self.chain.rings(q_rad))
-        if tip_xy is not None:
-            rings[-1] = (tip_xy[0], tip_xy[1], rings[-1][2])
+        if ring_xy is not None:
+            if len(ring_xy) != len(rings) - 1:
+                raise ValueError(f"expected {len(rings) - 1} ring positions, got {len(ring_xy)}")
+            rings[1:] = [(x, y, r[2]) for (x, y), r in zip(ring_xy, rings[1:], strict=True)]
         out = []
         for x, y, phi in rings:
             off = rotate(self.mount, (x, y, 0.0))
@@ -140,16 +143,16 @@ class SimMocap:
         q_rad: Sequence[float],
         host_time_ns: int,
         latency_s: float,
-        tip_xy: tuple[float, float] | None = None,
+        ring_xy: Sequence[tuple[float, float]] | None = None,
     ) -> MocapFrame:
         """The frame of mid-exposure time ``t_exposure_s`` with the segments bent to ``q_rad``
-        (the tip at ``tip_xy`` in the base frame when given, else on the arcs).
+        (rings 1 … n at ``ring_xy`` in the base frame when given, else on the arcs).
 
         The frame's ``timestamp_s`` is the mocap system's own clock, which started
         ``clock_offset_s`` before the twin.
         """
         bodies = []
-        poses = self.true_poses(q_rad, tip_xy)
+        poses = self.true_poses(q_rad, ring_xy)
         for tracker, (p, q), body_id, name in zip(
             self._trackers, poses, self.ids, self.names, strict=True
         ):

@@ -199,6 +199,9 @@ class Rod:
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
         self._tip_site = self.model.site("tip").id
+        # Rings 1 … n: the sites between segments, then the tip.
+        self._ring_sites = [self.model.site(f"ring{k}").id for k in range(1, len(segments))]
+        self._ring_sites.append(self._tip_site)
         self._n_seg = len(segments)
         self._friction_base = np.array([seg.friction_nm for seg in self.segments])
         self._friction = self._friction_base * 1.0
@@ -298,6 +301,13 @@ class Rod:
                 f' size="{_fmt(r)}" mass="0" contype="{_ROD_TYPE}"'
                 f' conaffinity="{_OBSTACLE_TYPE}" condim="3"/>',
             ]
+            k_seg = self._segment_of[j]
+            if k_seg + 1 < len(self.segments) and (
+                j + 1 == len(s) or self._segment_of[j + 1] != k_seg
+            ):
+                # the ring between segments k and k + 1, on this element's link
+                ring = self._starts[k_seg + 1] - sj
+                lines.append(f'{indent}  <site name="ring{k_seg + 1}" pos="{_fmt(ring)} 0 0"/>')
             prev = sj
             indent += "  "
         lines += [
@@ -435,6 +445,12 @@ class Rod:
         p = self.data.site_xpos[self._tip_site]
         return float(p[0]), float(p[1])
 
+    def ring_positions(self) -> np.ndarray:
+        """Positions of rings 1 … n (each segment's end; the last is the tip) in the base
+        frame, shape (n, 2) (m)."""
+        mujoco.mj_kinematics(self.model, self.data)
+        return self.data.site_xpos[self._ring_sites, :2].copy()
+
     def shape(self) -> np.ndarray:
         """Centre-line points (base, hinges, tip) in the base frame, shape (N + 2, 2) (m)."""
         mujoco.mj_kinematics(self.model, self.data)
@@ -454,26 +470,42 @@ class Rod:
 
 
 class RodTwin(Twin):
-    """The digital twin with the MuJoCo rod as its plant (``[plant] kind = "rod"``).
+    r"""The digital twin with the MuJoCo rod as its plant (``[plant] kind = "rod"``).
 
     Everything but the plant is the PCC twin's: pneumatics, skins, skin board, motion capture,
-    noise streams and timing. Per physics step the pneumatic torque becomes the chamber
-    moment :math:`\\tau` (distributed by the width profile); skins read :math:`L\\,\\bar\\kappa`
-    under their footprints (:math:`\\bar\\kappa` the mean curvature, so a uniform bend reads
-    :math:`q` as on the PCC segment), the tip rigid body sits where the rod's tip is, rotated
-    by the tip angle :math:`q`. Samples between steps see these interpolated linearly.
+    noise streams and timing. With ``segments = n`` the rod is n segments in one chain, each a
+    copy of ``[segment]`` with its own pneumatics (compartments A1, B1, A2, …) and two skins.
+    Per physics step each segment's pneumatic torque becomes its chamber moment
+    :math:`\tau_k` (distributed by the width profile). Skin A or B of segment k reads
+    :math:`L\,\bar\kappa` under its footprint on that segment (:math:`\bar\kappa` the mean
+    curvature, so a uniform bend reads :math:`q_k` as on the PCC segment; an extra skin reads
+    its segment's :math:`q_k`), plus ``skin_coupling`` × the neighbouring segments' bends as on
+    the PCC chain. The ring bodies sit where the rod's segment ends are, ring k turned by
+    :math:`q_1 + … + q_k`. Samples between steps see all of these interpolated linearly.
     """
 
     def __init__(self, cfg: TwinConfig | None = None) -> None:
         super().__init__(cfg)
         cfg = self.cfg
-        p, seg = cfg.plant, cfg.segment
+        p, seg, n = cfg.plant, cfg.segment, cfg.segments
         self.dt_ns = round(p.step_s * 1e9)
         self.dt_s = self.dt_ns * 1e-9
-        self.pneumatics = Pneumatics(cfg.pneumatics, self.dt_s)
-        self.pneumatics_seg = [self.pneumatics]  # one segment: TwinConfig refuses more
+        self.pneumatics_seg = [Pneumatics(cfg.pneumatics, self.dt_s) for _ in range(n)]
+        self.pneumatics = self.pneumatics_seg[0]
         length = seg.length_m
         gravity = rotate(quat_conj(self.mocap.mount), (0.0, -p.gravity_m_s2, 0.0))
+        # Skin footprints, in self.skins' order: a segment's A and B over that segment (arc
+        # length from the rod's base); extra skins read their segment's q (no footprint).
+        spans = {0: p.skin_a_span, 1: p.skin_b_span}
+        footprints: list[tuple[float, float]] = []
+        skin_rows: list[tuple[int, int | None]] = []  # (segment, footprint index or None)
+        for name, (k, side) in self._chamber.items():
+            if name in cfg.compartments:
+                a, b = spans[side]
+                skin_rows.append((k, len(footprints)))
+                footprints.append(((k + a) * length, (k + b) * length))
+            else:
+                skin_rows.append((k, None))
         self.rod = Rod(
             [
                 RodSegment(
@@ -485,7 +517,8 @@ class RodTwin(Twin):
                     chamber_profile=p.chamber_profile,
                     friction_nm=seg.friction_nm,
                 )
-            ],
+            ]
+            * n,
             self.dt_s,
             gravity_m_s2=gravity,
             thickness_m=p.thickness_m,
@@ -495,49 +528,61 @@ class RodTwin(Twin):
                 else None
             ),
             tip_load_n=p.tip_load_n,
-            skins=[(a * length, b * length) for a, b in (p.skin_a_span, p.skin_b_span)],
+            skins=footprints,
         )
         # The ball transfers carry the weight's share normal to the plane.
         self.rod.set_friction_scale(abs(gravity[2]) / p.gravity_m_s2 if p.gravity_m_s2 else 1.0)
+        # One matrix from the hinge angles to what the sensors read: q_1 … q_n, then the
+        # bend under each skin (own footprint or q_k, plus the coupling to its neighbours).
         rows = self.rod.sense_matrix
-        self._sense = np.vstack([rows[0], length * rows[1], length * rows[2]])
+        q_rows = rows[:n]
+        sense = [q_rows]
+        for k, f in skin_rows:
+            own = q_rows[k] if f is None else length * rows[n + f]
+            near = sum((q_rows[j] for j in (k - 1, k + 1) if 0 <= j < n), np.zeros_like(own))
+            sense.append((own + cfg.skin_coupling * near)[None, :])
+        self._sense = np.vstack(sense)
+        self._n_skins = len(skin_rows)
         self._sensed = self._read()
 
-    def _read(self) -> tuple[float, float, float, float, float]:
-        """(q, bend under skin A, bend under skin B, tip x, tip y) now (rad, m)."""
+    def _read(self) -> np.ndarray:
+        """(q_1 … q_n, bend under each skin, ring 1 … n x, y) now (rad, m)."""
         rod = self.rod
-        mujoco.mj_kinematics(rod.model, rod.data)  # the step left the poses a step old
-        q, bend_a, bend_b = (self._sense @ rod.data.qpos).tolist()
-        return q, bend_a, bend_b, float(rod.tip_xpos[0]), float(rod.tip_xpos[1])
+        rings = rod.ring_positions()  # the step left the poses a step old: recomputed
+        return np.concatenate([self._sense @ rod.data.qpos, rings.ravel()])
 
     def advance(self, until_ns: int) -> None:
         """Step the rod up to ``until_ns`` (to the last whole step), emitting device output for
         every sample time passed."""
-        dt_ns, rod, ctrl = self.dt_ns, self.rod, self.rod.data.ctrl
+        dt_ns, rod, ctrl, n = self.dt_ns, self.rod, self.rod.data.ctrl, self.n
+        skins = slice(n, n + self._n_skins)
+        rings = slice(n + self._n_skins, None)
         next_skin, next_mocap = self._next_skin_ns(), self._next_mocap_ns()
-        n_extra = len(self.skins) - 2  # extra skins (issue 14) read the whole length: q
         while self.t_ns + dt_ns <= until_ns:
             before, t_prev = self._sensed, self.t_ns
-            torque = self.pneumatics.step()
+            torque = [p.step() for p in self.pneumatics_seg]
             if self._torque_override is not None:
-                torque = self._torque_override[0]
-            ctrl[0] = torque
-            self.torque_seg = [torque]
+                torque = list(self._torque_override)
+            ctrl[:n] = torque
+            self.torque_seg = torque
             rod.step()
             self._sensed = after = self._read()
             self.t_ns = t_now = t_prev + dt_ns
             while next_skin <= t_now:
                 a = (next_skin - t_prev) / dt_ns
-                q = before[0] + (after[0] - before[0]) * a
-                bend_a = before[1] + (after[1] - before[1]) * a
-                bend_b = before[2] + (after[2] - before[2]) * a
-                self._emit_skin(next_skin, [bend_a, bend_b] + [q] * n_extra)
+                self._emit_skin(
+                    next_skin, (before[skins] + (after[skins] - before[skins]) * a).tolist()
+                )
                 self._skin_k += 1
                 next_skin = self._next_skin_ns()
             while next_mocap <= t_now:
                 a = (next_mocap - t_prev) / dt_ns
-                q, x, y = (before[i] + (after[i] - before[i]) * a for i in (0, 3, 4))
-                self._emit_mocap(next_mocap, [q], (x, y))
+                now = before + (after - before) * a
+                xy = now[rings].tolist()
+                self._emit_mocap(
+                    next_mocap, now[:n].tolist(), list(zip(xy[::2], xy[1::2], strict=True))
+                )
                 self._mocap_k += 1
                 next_mocap = self._next_mocap_ns()
-        self.q_seg, self.qd_seg = [self._sensed[0]], [rod.tip_rate]
+        self.q_seg = self._sensed[:n].tolist()
+        self.qd_seg = (rod.sense_matrix[:n] @ rod.data.qvel).tolist()

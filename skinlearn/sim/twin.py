@@ -274,14 +274,14 @@ class Twin:
         self._skin_seq = (self._skin_seq + 1) & 0xFFFF
 
     def _emit_mocap(
-        self, t_ns: int, q: list[float], tip_xy: tuple[float, float] | None = None
+        self, t_ns: int, q: list[float], ring_xy: list[tuple[float, float]] | None = None
     ) -> None:
-        """A mocap frame at ``t_ns`` with the segments bent to ``q`` and, off the arcs, the
-        tip at ``tip_xy`` in the base frame (m)."""
+        """A mocap frame at ``t_ns`` with the segments bent to ``q`` and, off the arcs, rings
+        1 … n at ``ring_xy`` in the base frame (m)."""
         cfg = self.cfg.mocap
         jitter = abs(self._noise["latency"].normal()) * 0.0002
         latency_s = cfg.latency_s + jitter
         host = t_ns + round((latency_s + cfg.network_s) * 1e9)
         host = max(host, self._last_mocap_host_ns)
         self._last_mocap_host_ns = host
-        self.mocap_out.append(self.mocap.frame(t_ns * 1e-9, q, host, latency_s, tip_xy))
+        self.mocap_out.append(self.mocap.frame(t_ns * 1e-9, q, host, latency_s, ring_xy))
