@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from installed_cli import error_line, skinlearn
+from installed_cli import skinlearn
 from stand_ins import twin_calibration
 
 from skinlearn.control import pcc
