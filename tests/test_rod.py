@@ -5,12 +5,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import signal
+import subprocess
+import time
 from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
-from installed_cli import error_line, skinlearn
+from installed_cli import SKINLEARN, error_line, skinlearn
 from stand_ins import twin_calibration
 
 from skinlearn.config import ConfigError, from_dict
@@ -415,3 +418,41 @@ def test_sim_control_closes_the_loop_on_a_two_segment_rod(tmp_path: Path) -> Non
     truth = [m["curvatures_rad"] for _, _, m in src.decoded("/twin/truth")]
     assert len(truth) > 100 and all(len(q) == 2 for q in truth)
     assert min(q[0] for q in truth) < -math.radians(5) < math.radians(5) < max(q[1] for q in truth)
+
+
+def test_rig_emulate_and_doctor_on_the_rod_plant(tmp_path: Path) -> None:
+    """``rig emulate --config`` with a rod twin behind the emulated boards and NatNet, then
+    ``doctor`` against it, both the installed command. A 1 N tip load bends the vented rod to
+    F·L²/(2·EI) = 3.4° less the ball transfers' dead band (a PCC twin would read 0°): doctor's
+    curvature line shows the rod is what answers."""
+    twin = tmp_path / "twin.toml"
+    twin.write_text('[plant]\nkind = "rod"\ntip_load_n = [0.0, 1.0]\n')
+    rig = tmp_path / "rig.toml"
+    log = (tmp_path / "emulator.log").open("wb")
+    em = subprocess.Popen(
+        [str(SKINLEARN), "rig", "emulate", "--config", str(twin), "--command-port", "0",
+         "--unicast", "--write-rig", str(rig), "--duration", "120"],
+        stdout=log, stderr=subprocess.STDOUT, cwd=tmp_path,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not rig.exists():
+            assert em.poll() is None, (tmp_path / "emulator.log").read_text()
+            assert time.monotonic() < deadline, "the emulator did not start"
+            time.sleep(0.1)
+        res = skinlearn("doctor", "--rig", rig)
+        assert res.returncode == 0, res.stdout + res.stderr
+        assert "the rig is ready" in res.stdout
+        line = next(x for x in res.stdout.splitlines() if "° now" in x)
+        q_deg = float(line.split("° now")[0].split()[-1])
+        bend = math.degrees(1.0 * L**2 / (2 * EI))
+        dead_band = math.degrees(0.004 / K)  # friction F holds it short by up to F/K
+        assert bend - dead_band - 0.2 <= q_deg <= bend + 0.1, line  # measured in-process 3.14°
+    finally:
+        em.send_signal(signal.SIGINT)
+        try:
+            em.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            em.kill()
+            em.wait()
+    assert em.returncode == 0, (tmp_path / "emulator.log").read_text()
