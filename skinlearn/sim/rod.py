@@ -200,8 +200,10 @@ class Rod:
         self.data = mujoco.MjData(self.model)
         self._tip_site = self.model.site("tip").id
         # Rings 1 … n: the sites between segments, then the tip.
-        self._ring_sites = [self.model.site(f"ring{k}").id for k in range(1, len(segments))]
-        self._ring_sites.append(self._tip_site)
+        ring_sites = [self.model.site(f"ring{k}").id for k in range(1, len(segments))]
+        ring_sites.append(self._tip_site)
+        if ring_sites != list(range(len(segments))):  # the only sites, in tree order
+            raise AssertionError(f"ring sites {ring_sites} are not 0 … n − 1")
         self._n_seg = len(segments)
         self._friction_base = np.array([seg.friction_nm for seg in self.segments])
         self._friction = self._friction_base * 1.0
@@ -235,6 +237,7 @@ class Rod:
         self._ten, self._ctrl, self._bias = d.ten_length, d.ctrl, d.qfrc_bias
         self._contact = d.qfrc_constraint if obstacle is not None else None
         self.tip_xpos = d.site_xpos[self._tip_site]
+        self._ring_xy = d.site_xpos[: self._n_seg, :2]  # rings 1 … n (a view)
         self.set_tip_force(*tip_load_n)
         mujoco.mj_forward(self.model, self.data)
 
@@ -449,7 +452,7 @@ class Rod:
         """Positions of rings 1 … n (each segment's end; the last is the tip) in the base
         frame, shape (n, 2) (m)."""
         mujoco.mj_kinematics(self.model, self.data)
-        return self.data.site_xpos[self._ring_sites, :2].copy()
+        return self._ring_xy.copy()
 
     def shape(self) -> np.ndarray:
         """Centre-line points (base, hinges, tip) in the base frame, shape (N + 2, 2) (m)."""
@@ -543,13 +546,18 @@ class RodTwin(Twin):
             sense.append((own + cfg.skin_coupling * near)[None, :])
         self._sense = np.vstack(sense)
         self._n_skins = len(skin_rows)
+        self._n_sense = n + self._n_skins
+        self._n_read = self._n_sense + 2 * n
         self._sensed = self._read()
 
     def _read(self) -> np.ndarray:
         """(q_1 … q_n, bend under each skin, ring 1 … n x, y) now (rad, m)."""
         rod = self.rod
-        rings = rod.ring_positions()  # the step left the poses a step old: recomputed
-        return np.concatenate([self._sense @ rod.data.qpos, rings.ravel()])
+        out = np.empty(self._n_read)
+        out[: self._n_sense] = self._sense @ rod.data.qpos
+        mujoco.mj_kinematics(rod.model, rod.data)  # the step left the poses a step old
+        out[self._n_sense :] = rod._ring_xy.ravel()
+        return out
 
     def advance(self, until_ns: int) -> None:
         """Step the rod up to ``until_ns`` (to the last whole step), emitting device output for
@@ -568,16 +576,16 @@ class RodTwin(Twin):
             rod.step()
             self._sensed = after = self._read()
             self.t_ns = t_now = t_prev + dt_ns
+            if next_skin <= t_now or next_mocap <= t_now:
+                change = after - before
             while next_skin <= t_now:
                 a = (next_skin - t_prev) / dt_ns
-                self._emit_skin(
-                    next_skin, (before[skins] + (after[skins] - before[skins]) * a).tolist()
-                )
+                self._emit_skin(next_skin, (before[skins] + change[skins] * a).tolist())
                 self._skin_k += 1
                 next_skin = self._next_skin_ns()
             while next_mocap <= t_now:
                 a = (next_mocap - t_prev) / dt_ns
-                now = before + (after - before) * a
+                now = before + change * a
                 xy = now[rings].tolist()
                 self._emit_mocap(
                     next_mocap, now[:n].tolist(), list(zip(xy[::2], xy[1::2], strict=True))
