@@ -18,6 +18,7 @@ gravity (hanging and a level cantilever, with and without gravity in the law's m
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import signal
@@ -224,15 +225,20 @@ def run_demo(
     plant: str = "pcc",
     beside: Path | None = None,
     gravity: bool = True,
+    run_s: float | None = None,
 ) -> Path:
     """Run the pipeline into ``out`` and return the report's path. ``say`` hears each step;
     ``progress(label, status)`` follows the training of each model ("uni H=30", …);
     ``segments = 2`` adds the two-segment section; ``gravity`` (on the rod) the rod under
-    gravity."""
+    gravity; ``run_s`` overrides the plan's seconds per closed-loop run."""
     if segments not in (1, 2):
         raise ValueError(f"segments must be 1 or 2, got {segments}")
     out = Path(out)
     plan = DemoPlan.quick() if quick else DemoPlan.full()
+    if run_s is not None:
+        if not (math.isfinite(run_s) and 0 < run_s <= 3600):
+            raise ConfigError(f"--run-seconds: expected a number in (0, 3600] s, got {run_s!r}")
+        plan = dataclasses.replace(plan, run_s=run_s)
     plant_cfg = PlantConfig(kind=plant)  # type: ignore[arg-type]
     if beside is not None and Path(beside).exists():
         _read_beside(beside)  # a bad file fails now, not after the run
@@ -467,6 +473,7 @@ def write_report(
     lines = [f"# skinlearn on {on}: the paper's results beside ours", ""]
     lines += [
         f"{'Quick smoke run (QUICK=1): smaller than the paper. ' if quick else ''}"
+        f"Closed-loop runs of {plan.run_s:g} s. "
         f"Produced by `make demo{' PLANT=rod' if plant == 'rod' else ''}` in "
         f"{walls['total'] / 60:.1f} min; every number below was measured in this run"
         + (

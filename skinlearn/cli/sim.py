@@ -158,6 +158,12 @@ def demo_cmd(
             "the law with and without gravity; 16 more runs)."
         ),
     ] = True,
+    run_seconds: Annotated[
+        float | None,
+        typer.Option(
+            help="Seconds of each closed-loop run (default: the paper's 120, 40 with --quick)."
+        ),
+    ] = None,
 ) -> None:
     """The whole pipeline on the twin (record → dataset → train → calibrate → deploy → run)
     and a report with the paper's numbers beside ours."""
@@ -179,6 +185,7 @@ def demo_cmd(
                     beside=beside,
                     segments=segments,
                     gravity=gravity,
+                    run_s=run_seconds,
                 )
         except Interrupted as e:  # a session it was in vented and finished its file
             console_err.print(f"demo stopped by {e}")
