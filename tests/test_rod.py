@@ -86,6 +86,21 @@ def test_horizontal_cantilever_sags_q_l4_over_8ei() -> None:
     assert -y == pytest.approx(expected, rel=0.02)
 
 
+def test_gravity_hanging_stiffens_by_mgl_over_12_and_level_sags_wl3_over_6ei() -> None:
+    """What the gravity section of the demo rests on. Hanging (gravity along the base
+    tangent), a moment τ bends the rod to τ/(K + k_g), k_g = m g L/12 at small q (the arc
+    centroid's x_c ≈ L(1/2 − q²/24)); level (gravity across it), the rod's own weight tilts
+    the tip by w L³/(6 EI) (Euler–Bernoulli), what a PCC law without gravity must hold up."""
+    hang = Rod([segment()], 0.002, gravity_m_s2=(G, 0.0, 0.0))
+    hang.set_moments([0.02])
+    level = Rod([segment()], 0.002, gravity_m_s2=(0.0, -G, 0.0))
+    for rod in (hang, level):
+        rod.settle(3.0)
+    k_g = 0.02 / hang.tip_angle - K
+    assert k_g == pytest.approx(M_KG * G * L / 12, rel=0.02)
+    assert level.tip_angle == pytest.approx(-RHO_A * G * L**3 / (6 * EI), rel=0.01)
+
+
 def test_tip_force_deflects_f_l3_over_3ei() -> None:
     force = 0.05
     rod = Rod([segment()], 0.001, tip_load_n=(0.0, force))
