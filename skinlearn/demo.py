@@ -431,7 +431,7 @@ def gravity_section(grav_runs: dict[tuple[str, str, str], RunResult], run_s: flo
         "estimators above (trained on the table): the single-segment PCC law as deployed "
         "(no gravity in its model) and the same law given the mounting (a gravity column in "
         "its regressor, docs/control.md). Vented, gravity alone bends the rod to "
-        + ", ".join(f"{sags[w]:.2f}° {w}" for w in wheres)
+        + ", ".join(f"{round(sags[w], 2) + 0.0:.2f}° {w}" for w in wheres)  # no "-0.00"
         + ": hanging it only stiffens the rod (the table law's K̂ absorbs it); the level "
         "cantilever sags toward B by a moment the table law can only fight with its error "
         "term.",

@@ -141,6 +141,7 @@ BAD_NUMBERS = [
     (["calibrate-pwm", "--levels", "3"], "'--levels'", "3"),
     (["sim", "run", "--duration", "1e6"], "'--duration'", "1000000.0"),
     (["sim", "run", "--rate", "0"], "'--rate'", "0.0"),
+    (["demo", "--run-seconds", "nan"], "'--run-seconds'", "nan"),
     (["mocap", "listen", "--command-port", "70000"], "'--command-port'", "70000"),
     (["mocap", "listen", "--timeout", "inf"], "'--timeout'", "inf"),
     (["mocap", "listen", "--refresh", "0"], "'--refresh'", "0.0"),

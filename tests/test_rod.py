@@ -471,3 +471,33 @@ def test_rig_emulate_and_doctor_on_the_rod_plant(tmp_path: Path) -> None:
             em.kill()
             em.wait()
     assert em.returncode == 0, (tmp_path / "emulator.log").read_text()
+
+
+def test_demo_gravity_section_reports_each_run_and_the_measured_sag() -> None:
+    """The report's rod-under-gravity section: one row per mounting × trajectory × law with
+    that run's figures, and the vented rod's sag measured on the rod at each mounting (0 hanging,
+    −w L³/(6 EI) level)."""
+    from skinlearn.control.runner import RunResult
+    from skinlearn.demo import GRAVITY_LAWS, gravity_section
+    from skinlearn.record.session import SessionStats
+
+    runs = {}
+    for i, (where, name, law) in enumerate(
+        (w, n, law)
+        for w in ("hanging", "tilt 90°")
+        for n in ("uni-low", "bi-high")
+        for law in GRAVITY_LAWS
+    ):
+        runs[where, name, law] = RunResult(
+            SessionStats(),
+            rmse_tracking_mocap_deg=1.0 + i / 100,
+            rmse_estimation_mocap_deg=0.5,
+            theta_min=(0.001, 0.1, 0.1),
+            theta_max=(0.01, 1.0 + i / 100, 0.3),
+        )
+    text = "\n".join(gravity_section(runs, 120.0))
+    rows = [line for line in text.splitlines() if line.startswith("| hanging") or "| tilt" in line]
+    assert len(rows) == 8
+    assert "| tilt 90° | bi-high | 5.1° / 3.73° | PCC + gravity | 1.07° |" in text
+    level = math.degrees(RHO_A * G * L**3 / (6 * EI))
+    assert f"-{level:.2f}° tilt 90°" in text and " 0.00° hanging" in text

@@ -160,8 +160,9 @@ def demo_cmd(
     ] = True,
     run_seconds: Annotated[
         float | None,
-        typer.Option(
-            help="Seconds of each closed-loop run (default: the paper's 120, 40 with --quick)."
+        number(
+            SIM_DURATION,
+            "Seconds of each closed-loop run (default: the paper's 120, 40 with --quick).",
         ),
     ] = None,
 ) -> None:
