@@ -127,14 +127,24 @@ GRAVITY_LAWS = ("PCC", "PCC + gravity")
 
 
 def run_segments(
-    out: Path, calibration: Any, run_s: float, say: Callable[[str], None] = print
+    out: Path,
+    calibration: Any,
+    run_s: float,
+    say: Callable[[str], None] = print,
+    plant: PlantConfig | None = None,
 ) -> dict[tuple[str, str], RunResult]:
-    """The two-segment section: every trajectory of ``SEGMENT_RUNS`` on a 2-segment twin at
-    every mounting of ``MOUNTINGS``, motion capture as the estimate, ``run_s`` of tracking
-    (no warm-up: the skins play no part), the single-segment calibration on each segment."""
+    """The two-segment section: every trajectory of ``SEGMENT_RUNS`` on a 2-segment twin (of
+    ``plant``: the PCC chain by default, or a 2-segment rod) at every mounting of
+    ``MOUNTINGS``, motion capture as the estimate, ``run_s`` of tracking (no warm-up: the skins
+    play no part), the single-segment calibration on each segment."""
     runs = {}
     for mounting in MOUNTINGS:
-        twin_cfg = TwinConfig(seed=700, segments=2, mounting=mounting)  # type: ignore[arg-type]
+        twin_cfg = TwinConfig(
+            seed=700,
+            segments=2,
+            mounting=mounting,  # type: ignore[arg-type]
+            plant=plant or PlantConfig(),
+        )
         cfg = ControllerConfig(warmup=False).with_geometry(
             (twin_cfg.segment.length_m,) * 2, mounting
         )
@@ -323,7 +333,7 @@ def run_demo(
     seg_runs: dict[tuple[str, str], RunResult] = {}
     if segments == 2:
         t = time.monotonic()
-        seg_runs = run_segments(out, cal_report.calibration, plan.run_s, say)
+        seg_runs = run_segments(out, cal_report.calibration, plan.run_s, say, plant_cfg)
         walls["2 segments"] = time.monotonic() - t
     grav_runs: dict[tuple[str, str, str], RunResult] = {}
     if plant == "rod" and gravity:
