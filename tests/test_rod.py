@@ -448,6 +448,7 @@ def test_rig_emulate_and_doctor_on_the_rod_plant(tmp_path: Path) -> None:
         [str(SKINLEARN), "rig", "emulate", "--config", str(twin), "--command-port", "0",
          "--unicast", "--write-rig", str(rig), "--duration", "120"],
         stdout=log, stderr=subprocess.STDOUT, cwd=tmp_path,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # xdist ignores it
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 120
