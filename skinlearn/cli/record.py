@@ -25,12 +25,10 @@ from skinlearn.cli.common import (
     console,
     console_err,
     field_number,
-    live_rig,
     live_server,
     print_json,
-    rig_config_from_options,
     session_progress,
-    with_twin_seed,
+    session_rig,
 )
 from skinlearn.config import dumps_toml
 from skinlearn.record.patterns import (
@@ -38,8 +36,10 @@ from skinlearn.record.patterns import (
     PAPER_RATE_HZ,
     PatternConfig,
     Schedule,
+    SegmentSchedules,
     from_csv,
     generate,
+    generate_segments,
 )
 from skinlearn.record.session import SessionConfig, SessionFault, SessionStats, record
 from skinlearn.rig.open import open_rig
@@ -183,19 +183,19 @@ def record_cmd(
         levels=levels,
     )
     rate_hz = rate if rate is not None else PAPER_RATE_HZ.get(pattern, SessionConfig.rate_hz)
-    rig_cfg = with_twin_seed(
-        rig_config_from_options(rig, skin_port, valve_port, natnet_server), seed
-    )
-    rig_cfg = live_rig(rig_cfg, live)
+    rig_cfg, rig_meta = session_rig(rig, skin_port, valve_port, natnet_server, seed, live)
     if out is None:
         stem = Path(pattern).stem if pattern.endswith(".csv") else pattern
         out = Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-{stem}-s{pattern_seed}.mcap"
     check_out(out, overwrite)
     the_rig = open_rig(rig_cfg)
+    n_comp = len(the_rig.info.compartments)
+    actuation: Schedule | SegmentSchedules = schedule
+    if n_comp > 2 and not pattern.endswith(".csv"):  # n segments: one pattern per segment
+        cfg_n = PatternConfig(**pattern_meta["pattern"])  # type: ignore[arg-type]
+        actuation = generate_segments(cfg_n, n_comp // 2)
     attachments = {"rig.toml": ("application/toml", dumps_toml(rig_cfg).encode())}
-    meta: dict[str, object] = {**pattern_meta, "seed": pattern_seed, "rig_spec": rig}
-    if rig_cfg.kind == "sim":  # the twin's seed: --seed, else the rig TOML's twin.seed
-        meta["twin_seed"] = rig_cfg.twin.seed
+    meta: dict[str, object] = {**pattern_meta, "seed": pattern_seed, **rig_meta}
     cfg = SessionConfig(rate_hz=rate_hz, notes=notes)
     console.print(
         escape(
@@ -216,7 +216,7 @@ def record_cmd(
 
         try:
             stats = record(
-                the_rig, schedule, out, cfg, meta, attachments, on_progress=show, live=server
+                the_rig, actuation, out, cfg, meta, attachments, on_progress=show, live=server
             )
         except SessionFault as e:
             progress.stop()
