@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import signal
+import subprocess
+import time
 from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
-from installed_cli import error_line, skinlearn
+from installed_cli import SKINLEARN, error_line, skinlearn
+from stand_ins import twin_calibration
 
 from skinlearn.config import ConfigError, from_dict
 from skinlearn.demo import rod_snapshots
@@ -79,6 +84,21 @@ def test_horizontal_cantilever_sags_q_l4_over_8ei() -> None:
     expected = RHO_A * G * L**4 / (8 * EI)
     assert expected / L < 0.02  # small deflection
     assert -y == pytest.approx(expected, rel=0.02)
+
+
+def test_gravity_hanging_stiffens_by_mgl_over_12_and_level_sags_wl3_over_6ei() -> None:
+    """What the gravity section of the demo rests on. Hanging (gravity along the base
+    tangent), a moment τ bends the rod to τ/(K + k_g), k_g = m g L/12 at small q (the arc
+    centroid's x_c ≈ L(1/2 − q²/24)); level (gravity across it), the rod's own weight tilts
+    the tip by w L³/(6 EI) (Euler–Bernoulli), what a PCC law without gravity must hold up."""
+    hang = Rod([segment()], 0.002, gravity_m_s2=(G, 0.0, 0.0))
+    hang.set_moments([0.02])
+    level = Rod([segment()], 0.002, gravity_m_s2=(0.0, -G, 0.0))
+    for rod in (hang, level):
+        rod.settle(3.0)
+    k_g = 0.02 / hang.tip_angle - K
+    assert k_g == pytest.approx(M_KG * G * L / 12, rel=0.02)
+    assert level.tip_angle == pytest.approx(-RHO_A * G * L**3 / (6 * EI), rel=0.01)
 
 
 def test_tip_force_deflects_f_l3_over_3ei() -> None:
@@ -331,3 +351,154 @@ def test_rod_twin_feeds_extra_skins_the_tip_angle() -> None:
     frame = twin.skin_out[-1]
     assert len(frame.adc) == 3
     assert frame.adc[2] > frame.adc[1]  # C sits over A (its default), stretched by q > 0
+
+
+# -- several segments --------------------------------------------------------------------------
+def test_two_segments_with_equal_moments_bend_as_one_long_rod_on_the_arc() -> None:
+    """Two segments of length L, each under the same uniform moment M, are one rod of length
+    2L under M: constant curvature κ = M/EI, each segment's angle M·L/EI, ring 1 and the tip
+    on the circle of radius 1/κ, (sin κs, 1 − cos κs)/κ at s = L and 2L."""
+    moment = 0.05
+    two = Rod([segment(), segment()], 0.002)
+    two.set_moments([moment, moment])
+    one = Rod([segment(length_m=2 * L, mass_kg=2 * M_KG, elements=40)], 0.002)
+    one.set_moments([moment])
+    for rod in (two, one):
+        rod.settle(3.0)
+    kappa = moment / EI
+    q1, q2 = two.segment_angles()
+    assert q1 == pytest.approx(kappa * L, rel=1e-4)
+    assert q2 == pytest.approx(kappa * L, rel=1e-4)
+    assert two.tip_angle == pytest.approx(one.tip_angle, rel=1e-6)
+    assert np.allclose(two.curvature(), kappa, rtol=1e-4)
+    on_arc = [(math.sin(kappa * s) / kappa, (1 - math.cos(kappa * s)) / kappa) for s in (L, 2 * L)]
+    rings = two.ring_positions()
+    assert np.allclose(rings, on_arc, atol=5e-5), (rings, on_arc)  # 0.05 mm: the chain's chords
+    assert np.allclose(rings[1], one.tip_position(), atol=1e-9)
+
+
+def test_two_segment_rod_twin_each_segment_its_chambers_skins_and_rings() -> None:
+    """A 2-segment rod twin: segment 2's compartment bends segment 2 only; the skins over it
+    read it; motion capture on every ring gives each segment's angle and the rings where the
+    rod's segment ends are."""
+    cfg = TwinConfig(plant=PlantConfig(kind="rod"), segments=2)
+    twin = make_twin(cfg)
+    assert isinstance(twin, RodTwin)
+    twin.set_duty(0.0, 0.0, 1.0, 0.0)
+    twin.advance(3_000_000_000)
+    q1, q2 = twin.q_seg
+    assert abs(q1) < math.radians(0.3)  # the dead band of the ball transfers
+    assert math.degrees(q2) == pytest.approx(62.0, abs=1.5)  # the single segment's full-A bend
+    assert twin.state.q_seg == pytest.approx((q1, q2))
+    frame = twin.mocap_out[-1]
+    assert [b.name for b in frame.bodies] == ["base", "ring1", "tip"]
+    base, ring, tip = frame.bodies
+    normal = twin.normal_in_base
+    assert curvature_from_poses(base.orientation, ring.orientation, normal) == pytest.approx(
+        q1, abs=math.radians(0.5)
+    )
+    assert curvature_from_poses(ring.orientation, tip.orientation, normal) == pytest.approx(
+        q2, abs=math.radians(0.5)
+    )
+    r1, r2 = twin.rod.ring_positions()
+    assert math.dist(ring.position_m, base.position_m) == pytest.approx(math.hypot(*r1), abs=1e-3)
+    assert math.dist(tip.position_m, base.position_m) == pytest.approx(math.hypot(*r2), abs=1e-3)
+    # The skins: A1, B1, A2, B2 on the board; A2 over the filled chamber reads its bend.
+    adc = dict(zip(cfg.skin_board.channels, twin.skin_out[-1].adc, strict=True))
+    assert set(adc) == {"A1", "B1", "A2", "B2"}
+    rest = make_twin(cfg)
+    rest.advance(3_000_000_000)
+    rest_adc = dict(zip(cfg.skin_board.channels, rest.skin_out[-1].adc, strict=True))
+    assert adc["A2"] > rest_adc["A2"] + 50
+    assert abs(adc["A1"] - rest_adc["A1"]) < 0.2 * (adc["A2"] - rest_adc["A2"])
+
+
+def test_sim_control_closes_the_loop_on_a_two_segment_rod(tmp_path: Path) -> None:
+    """The installed command on a 2-segment rod, hanging, loop closed on every ring's motion
+    capture with gravity in the law: both segments track, the file holds both segments."""
+    cfg = tmp_path / "rod2.toml"
+    cfg.write_text('segments = 2\nmounting = "hanging"\n\n[plant]\nkind = "rod"\n')
+    cal = tmp_path / "calibration.json"
+    twin_calibration().save(cal)
+    out = tmp_path / "run.mcap"
+    proc = skinlearn(
+        "sim", "control", "--calibration", cal, "--config", cfg, "--trajectory", "s-bend",
+        "--duration", "6", "--no-plot", "--out", out, "--json",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["n_segments"] == 2 and doc["ended"] == "completed"
+    assert all(0 < s["rmse_tracking_mocap_deg"] < 10 for s in doc["segments"]), doc["segments"]
+    src = read_session(out)
+    truth = [m["curvatures_rad"] for _, _, m in src.decoded("/twin/truth")]
+    assert len(truth) > 100 and all(len(q) == 2 for q in truth)
+    assert min(q[0] for q in truth) < -math.radians(5) < math.radians(5) < max(q[1] for q in truth)
+
+
+def test_rig_emulate_and_doctor_on_the_rod_plant(tmp_path: Path) -> None:
+    """``rig emulate --config`` with a rod twin behind the emulated boards and NatNet, then
+    ``doctor`` against it, both the installed command. A 1 N tip load bends the vented rod to
+    F·L²/(2·EI) = 3.4° less the ball transfers' dead band (a PCC twin would read 0°): doctor's
+    curvature line shows the rod is what answers."""
+    twin = tmp_path / "twin.toml"
+    twin.write_text('[plant]\nkind = "rod"\ntip_load_n = [0.0, 1.0]\n')
+    rig = tmp_path / "rig.toml"
+    log = (tmp_path / "emulator.log").open("wb")
+    em = subprocess.Popen(
+        [str(SKINLEARN), "rig", "emulate", "--config", str(twin), "--command-port", "0",
+         "--unicast", "--write-rig", str(rig), "--duration", "120"],
+        stdout=log, stderr=subprocess.STDOUT, cwd=tmp_path,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # xdist ignores it
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not rig.exists():
+            assert em.poll() is None, (tmp_path / "emulator.log").read_text()
+            assert time.monotonic() < deadline, "the emulator did not start"
+            time.sleep(0.1)
+        res = skinlearn("doctor", "--rig", rig)
+        assert res.returncode == 0, res.stdout + res.stderr
+        assert "the rig is ready" in res.stdout
+        line = next(x for x in res.stdout.splitlines() if "° now" in x)
+        q_deg = float(line.split("° now")[0].split()[-1])
+        bend = math.degrees(1.0 * L**2 / (2 * EI))
+        dead_band = math.degrees(0.004 / K)  # friction F holds it short by up to F/K
+        assert bend - dead_band - 0.2 <= q_deg <= bend + 0.1, line  # measured in-process 3.14°
+    finally:
+        em.send_signal(signal.SIGINT)
+        try:
+            em.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            em.kill()
+            em.wait()
+    assert em.returncode == 0, (tmp_path / "emulator.log").read_text()
+
+
+def test_demo_gravity_section_reports_each_run_and_the_measured_sag() -> None:
+    """The report's rod-under-gravity section: one row per mounting × trajectory × law with
+    that run's figures, and the vented rod's sag measured on the rod at each mounting (0 hanging,
+    −w L³/(6 EI) level)."""
+    from skinlearn.control.runner import RunResult
+    from skinlearn.demo import GRAVITY_LAWS, gravity_section
+    from skinlearn.record.session import SessionStats
+
+    runs = {}
+    for i, (where, name, law) in enumerate(
+        (w, n, law)
+        for w in ("hanging", "tilt 90°")
+        for n in ("uni-low", "bi-high")
+        for law in GRAVITY_LAWS
+    ):
+        runs[where, name, law] = RunResult(
+            SessionStats(),
+            rmse_tracking_mocap_deg=1.0 + i / 100,
+            rmse_estimation_mocap_deg=0.5,
+            theta_min=(0.001, 0.1, 0.1),
+            theta_max=(0.01, 1.0 + i / 100, 0.3),
+        )
+    text = "\n".join(gravity_section(runs, 120.0))
+    rows = [line for line in text.splitlines() if line.startswith("| hanging") or "| tilt" in line]
+    assert len(rows) == 8
+    assert "| tilt 90° | bi-high | 5.1° / 3.73° | PCC + gravity | 1.07° |" in text
+    level = math.degrees(RHO_A * G * L**3 / (6 * EI))
+    assert f"-{level:.2f}° tilt 90°" in text and " 0.00° hanging" in text

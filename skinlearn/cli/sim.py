@@ -159,6 +159,20 @@ def demo_cmd(
         Path | None,
         typer.Option(help="An earlier run's report.json to put beside this run's figures."),
     ] = None,
+    gravity: Annotated[
+        bool,
+        typer.Option(
+            help="With --plant rod: the rod under gravity (hanging and a level cantilever, "
+            "the law with and without gravity; 16 more runs)."
+        ),
+    ] = True,
+    run_seconds: Annotated[
+        float | None,
+        number(
+            SIM_DURATION,
+            "Seconds of each closed-loop run (default: the paper's 120, 40 with --quick).",
+        ),
+    ] = None,
 ) -> None:
     """The whole pipeline on the twin (record → dataset → train → calibrate → deploy → run)
     and a report with the paper's numbers beside ours."""
@@ -179,6 +193,8 @@ def demo_cmd(
                     plant=plant,
                     beside=beside,
                     segments=segments,
+                    gravity=gravity,
+                    run_s=run_seconds,
                 )
         except Interrupted as e:  # a session it was in vented and finished its file
             console_err.print(f"demo stopped by {e}")
