@@ -384,8 +384,9 @@ def train_cmd(
                         "lost": {str(d): describe(e) for d, e in result.lost.items()},
                         "wall_s": result.wall_s})  # fmt: skip
     else:
+        shown = {d.resolve(): d for d in datasets}  # the tables name them as the user did
         for report in result.reports:
-            print_fit(report, Path(report.chosen.metrics["dataset"]))
+            print_fit(report, shown[Path(report.chosen.metrics["dataset"])])
         for d, error in result.lost.items():
             console.print(escape(f"{d}: every candidate failed, nothing saved: {describe(error)}"),
                           style="red", highlight=False)  # fmt: skip
