@@ -158,6 +158,13 @@ def train_cmd(
     burn_in: Annotated[
         int | None, typer.Option(help=f"TBPTT warm-up steps per piece. {_default('burn_in')}")
     ] = None,
+    stop_on: Annotated[
+        str | None,
+        typer.Option(
+            help="What early stopping and the choice of hidden size judge: alpha (then the "
+            f"choice is on β) or alpha+beta (both on α and β pooled). {_default('stop_on')}"
+        ),
+    ] = None,
     val_every: Annotated[
         int | None, typer.Option(help=f"Validate on α every N units. {_default('val_every')}")
     ] = None,
@@ -230,7 +237,7 @@ def train_cmd(
         "seed": seed, "ensemble": ensemble, "max_epochs": max_epochs, "mode": mode,
         "dropout": dropout, "linear_path": linear_path, "learn_init": learn_init, "ema": ema,
         "window": window, "batch": batch, "burn_in": burn_in, "val_every": val_every,
-        "val_unit": val_unit, "patience": patience,
+        "val_unit": val_unit, "stop_on": stop_on, "patience": patience,
         "min_delta": min_delta, "lr": lr, "weight_decay": weight_decay, "grad_clip": grad_clip,
         "lr_drop": lr_drop, "lr_drops": lr_drops,
         "threads": threads,

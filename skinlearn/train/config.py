@@ -34,6 +34,7 @@ from skinlearn.config import bounded, check_ranges
 Mode = Literal["tbptt", "matlab"]
 ValUnit = Literal["epoch", "iteration"]
 Init = Literal["matlab", "torch"]
+StopOn = Literal["alpha", "alpha+beta"]
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,13 @@ class TrainConfig:
             session-start state in mid-motion, which teaches the model a start-up it never
             sees in use. Ignored in MATLAB mode.
 
+        stop_on: what early stopping and the kept weights are judged on: "alpha" (the
+            paper's α split) or "alpha+beta" (the RMSE over α and β pooled). On the twin α is
+            as varied as β; on a chronological split of a short real recording it may be one
+            quiet stretch (juneduke chrono: α's angle spans 8° with a standard deviation of
+            0.67°, below the label noise), where the best α comes after 10 epochs of an
+            underfitted model and stopping there costs 20 % on test (docs/training.md). The
+            hidden size is then chosen on the same pooled RMSE.
         val_every: validate on α every this many ``val_unit``.
         val_unit: "epoch" (the paper's meaning in both modes) or "iteration" (MATLAB's literal
             counter; in TBPTT mode that stops early).
@@ -128,6 +136,7 @@ class TrainConfig:
     batch: int = 32
     burn_in: int = 256
 
+    stop_on: StopOn = "alpha"
     val_every: int = 10
     val_unit: ValUnit = "epoch"
     patience: int = 5
@@ -162,6 +171,8 @@ class TrainConfig:
             raise ValueError(f"init must be 'matlab' or 'torch', got {self.init!r}")
         if self.mode not in ("tbptt", "matlab"):
             raise ValueError(f"mode must be 'tbptt' or 'matlab', got {self.mode!r}")
+        if self.stop_on not in ("alpha", "alpha+beta"):
+            raise ValueError(f"stop_on must be 'alpha' or 'alpha+beta', got {self.stop_on!r}")
         if self.val_unit not in ("epoch", "iteration"):
             raise ValueError(f"val_unit must be 'epoch' or 'iteration', got {self.val_unit!r}")
 

@@ -161,6 +161,20 @@ def split_blocks(
     return out
 
 
+def scores(split: dict[str, list[Block]], preds: dict[str, list[np.ndarray]]) -> dict[str, Any]:
+    """RMSE in degrees on each split (``test_rmse_deg`` None without a test split) and on α
+    and β pooled (``alpha_beta_rmse_deg``, what ``stop_on="alpha+beta"`` judges)."""
+    rmse = {s: rmse_deg(split[s], preds[s]) for s in split}
+    pooled = rmse_deg(split["alpha"] + split["beta"], preds["alpha"] + preds["beta"])
+    return {
+        "alpha_rmse_deg": rmse["alpha"],
+        "beta_rmse_deg": rmse["beta"],
+        "alpha_beta_rmse_deg": pooled,
+        "test_rmse_deg": rmse["test"] if split["test"] else None,
+        "train_rmse_deg": rmse["train"],
+    }
+
+
 def init_like_matlab(model: CurvatureLSTM) -> None:
     """MATLAB's default initialisers (lstmLayer, fullyConnectedLayer): Glorot-uniform input
     weights, orthogonal recurrent weights (per gate), unit forget-gate bias, zero other biases;
@@ -178,6 +192,25 @@ def init_like_matlab(model: CurvatureLSTM) -> None:
         model.head.bias.zero_()
         if model.linear is not None:  # the linear path starts off
             model.linear.weight.zero_()
+
+
+def init_linear_path(model: CurvatureLSTM, train: list[Block], norm: Normalisation) -> None:
+    """Start a model with a linear path as the least-squares line through the valid train
+    rows, in normalised units: :math:`\\min_{v,b} \\sum_t (v^\\top z_t + b - y_t)^2`, with the
+    head's weights zero, so that training begins at the static linear fit and the LSTM learns
+    only what the history adds to it (a residual model). The LSTM's own weights keep their
+    initialisation; the head's gradient is not zero, so they start learning at once."""
+    assert model.linear is not None
+    x = np.concatenate([b.x[b.valid] for b in train]).astype(np.float64)
+    y = np.concatenate([b.y_rad[b.valid] for b in train])
+    z = (x - np.asarray(norm.mean)) / np.asarray(norm.std)
+    zy = (y - norm.target_mean) / norm.target_std
+    design = np.column_stack([z, np.ones(len(z))])
+    coef = np.linalg.lstsq(design, zy, rcond=None)[0]
+    with torch.no_grad():
+        model.linear.weight.copy_(torch.from_numpy(coef[None, :-1]))
+        model.head.weight.zero_()
+        model.head.bias.fill_(float(coef[-1]))
 
 
 def make_optimizer(model: CurvatureLSTM, cfg: TrainConfig, lr: float) -> torch.optim.Adam:
@@ -233,7 +266,8 @@ def _train(
     features = tuple(manifest.features)
     split = split_blocks(table, features, str(data), manifest.target)
     norm = fit_normalisation(split["train"], features)
-    alpha = pad(whole(split["alpha"]), norm)
+    stop_blocks = split["alpha"] + (split["beta"] if cfg.stop_on == "alpha+beta" else [])
+    alpha = pad(whole(stop_blocks), norm)  # what early stopping judges
     if cfg.mode == "matlab":
         pieces = whole(split["train"])
         per_group, window = len(pieces), None  # one batch, full-sequence BPTT
@@ -248,6 +282,8 @@ def _train(
     if cfg.init == "matlab":
         init_like_matlab(model)
     model.set_normalisation(norm)
+    if cfg.linear_path:
+        init_linear_path(model, split["train"], norm)
     model.h0.requires_grad_(cfg.learn_init)
     model.c0.requires_grad_(cfg.learn_init)
 
@@ -275,12 +311,8 @@ def _train(
 
     # ---- score ------------------------------------------------------------------------
     preds = {s: predict(model, bs) for s, bs in split.items()}
-    rmse = {s: rmse_deg(split[s], preds[s]) for s in split}
     metrics: dict[str, Any] = {
-        "alpha_rmse_deg": rmse["alpha"],
-        "beta_rmse_deg": rmse["beta"],
-        "test_rmse_deg": rmse["test"] if split["test"] else None,
-        "train_rmse_deg": rmse["train"],
+        **scores(split, preds),
         "iterations": run.iteration,
         "epochs": run.epoch,
         "iterations_per_epoch": run.status.iterations_per_epoch,
@@ -340,15 +372,11 @@ def ensemble(members: list[TrainResult]) -> TrainResult:
         preds, sigmas = {}, {}
         for s, bs in split.items():
             preds[s], sigmas[s] = predict_spread(model, bs)
-    rmse = {s: rmse_deg(split[s], preds[s]) for s in split}
     cover = {s: coverage(split[s], preds[s], sigmas[s]) for s in split if split[s]}
     m0 = first.metrics
     metrics: dict[str, Any] = {
         **m0,
-        "alpha_rmse_deg": rmse["alpha"],
-        "beta_rmse_deg": rmse["beta"],
-        "test_rmse_deg": rmse["test"] if split["test"] else None,
-        "train_rmse_deg": rmse["train"],
+        **scores(split, preds),
         # the members trained one after the other: their sums
         "iterations": sum(m.metrics["iterations"] for m in members),
         "epochs": sum(m.metrics["epochs"] for m in members),

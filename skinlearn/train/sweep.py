@@ -35,6 +35,16 @@ def label(cfg: TrainConfig) -> str:
     return f"H={cfg.hidden}" if cfg.ensemble == 1 else f"H={cfg.hidden} s{cfg.seed}"
 
 
+#: the metric that chooses among the candidates, by ``TrainConfig.stop_on``: the one early
+#: stopping did not see (β), or with pooled stopping the same pooled α + β
+SELECTION_KEY = {"alpha": "beta_rmse_deg", "alpha+beta": "alpha_beta_rmse_deg"}
+
+
+def selection_rmse(r: TrainResult) -> float:
+    """The RMSE (degrees) a candidate is chosen on (:data:`SELECTION_KEY`)."""
+    return float(r.metrics[SELECTION_KEY[r.config.stop_on]])
+
+
 @dataclass(frozen=True)
 class Failure:
     """A candidate that did not train: its hidden size, the error's line, where it ran."""
@@ -113,15 +123,14 @@ def fit(
         results.append(members[0] if k == 1 else ensemble(members))
     if not results:
         raise TrainError(f"every hidden size lost a member: {failed[0].error}")
-    chosen = min(results, key=lambda r: (r.metrics["beta_rmse_deg"], r.config.hidden))
+    chosen = min(results, key=lambda r: (selection_rmse(r), r.config.hidden))
     base = run_baselines(chosen.blocks, chosen.metrics["rate_hz"]) if baselines else []
     wall = time.perf_counter() - t0
     out = Path(out)
     for r in results:
         r.metrics["chosen_hidden"] = chosen.config.hidden
-        r.metrics["candidates"] = {
-            str(c.config.hidden): c.metrics["beta_rmse_deg"] for c in results
-        }
+        r.metrics["candidates"] = {str(c.config.hidden): selection_rmse(c) for c in results}
+        r.metrics["chosen_on"] = SELECTION_KEY[cfg.stop_on]
         r.metrics["failed_candidates"] = {
             str(f.hidden): {"error": f.error, "ran_on": f.where} for f in failed
         }
