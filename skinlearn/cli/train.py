@@ -137,6 +137,14 @@ def train_cmd(
             show_default=False,
         ),
     ] = None,
+    linear_init: Annotated[
+        str | None,
+        typer.Option(
+            help="Where the linear path starts: lstsq (the least-squares line, the LSTM "
+            "learns the residual), zero, or auto (the line if it beats the train mean on α "
+            f"and β). {_default('linear_init')}"
+        ),
+    ] = None,
     learn_init: Annotated[
         bool | None,
         typer.Option(
@@ -235,7 +243,8 @@ def train_cmd(
 
     given: dict[str, Any] = {
         "seed": seed, "ensemble": ensemble, "max_epochs": max_epochs, "mode": mode,
-        "dropout": dropout, "linear_path": linear_path, "learn_init": learn_init, "ema": ema,
+        "dropout": dropout, "linear_path": linear_path,
+        "linear_init": linear_init, "learn_init": learn_init, "ema": ema,
         "window": window, "batch": batch, "burn_in": burn_in, "val_every": val_every,
         "val_unit": val_unit, "stop_on": stop_on, "patience": patience,
         "min_delta": min_delta, "lr": lr, "weight_decay": weight_decay, "grad_clip": grad_clip,

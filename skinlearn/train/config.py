@@ -35,6 +35,7 @@ Mode = Literal["tbptt", "matlab"]
 ValUnit = Literal["epoch", "iteration"]
 Init = Literal["matlab", "torch"]
 StopOn = Literal["alpha", "alpha+beta"]
+LinearInit = Literal["auto", "zero", "lstsq"]
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,13 @@ class TrainConfig:
             ±1/√H), which trains far more slowly here.
         linear_path: add a linear map of the normalised inputs to the LSTM's output
             (:class:`skinlearn.train.model.CurvatureLSTM`); off: the paper's network.
+        linear_init: where the linear path starts. "lstsq": the least-squares line through
+            the valid train rows, the head's weights zero, so training starts at the static
+            linear fit and the LSTM learns the residual; "zero": the path off, learnt with the
+            rest; "auto" (default): the line if it predicts α and β pooled better than the
+            train rows' mean does, else zero — a start that validation scores worse than
+            knowing nothing extrapolates badly (juneduke cross: the line reads 12° on α).
+            Measured in docs/training.md ("Real data").
         learn_init: learn the state (h, c) a session starts from instead of starting from
             zero (MATLAB). From zero, the first outputs of every session are off by up to 20°
             for ~0.2 s; a deployed estimator starts from the learned state (it is part of the
@@ -122,6 +130,7 @@ class TrainConfig:
     dropout: float = 0.0
     init: Init = "matlab"
     linear_path: bool = False
+    linear_init: LinearInit = "auto"
     learn_init: bool = True
 
     lr: float = 2e-3
@@ -171,6 +180,10 @@ class TrainConfig:
             raise ValueError(f"init must be 'matlab' or 'torch', got {self.init!r}")
         if self.mode not in ("tbptt", "matlab"):
             raise ValueError(f"mode must be 'tbptt' or 'matlab', got {self.mode!r}")
+        if self.linear_init not in ("auto", "zero", "lstsq"):
+            raise ValueError(
+                f"linear_init must be 'auto', 'zero' or 'lstsq', got {self.linear_init!r}"
+            )
         if self.stop_on not in ("alpha", "alpha+beta"):
             raise ValueError(f"stop_on must be 'alpha' or 'alpha+beta', got {self.stop_on!r}")
         if self.val_unit not in ("epoch", "iteration"):

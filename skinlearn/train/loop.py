@@ -194,23 +194,50 @@ def init_like_matlab(model: CurvatureLSTM) -> None:
             model.linear.weight.zero_()
 
 
-def init_linear_path(model: CurvatureLSTM, train: list[Block], norm: Normalisation) -> None:
-    """Start a model with a linear path as the least-squares line through the valid train
-    rows, in normalised units: :math:`\\min_{v,b} \\sum_t (v^\\top z_t + b - y_t)^2`, with the
-    head's weights zero, so that training begins at the static linear fit and the LSTM learns
-    only what the history adds to it (a residual model). The LSTM's own weights keep their
-    initialisation; the head's gradient is not zero, so they start learning at once."""
-    assert model.linear is not None
+def least_squares_line(train: list[Block], norm: Normalisation) -> np.ndarray:
+    """The line through the valid train rows in normalised units: (v, b) minimising
+    :math:`\\sum_t (v^\\top z_t + b - y_t)^2` with z the normalised inputs and y the
+    normalised target; returns the F + 1 coefficients v, b."""
     x = np.concatenate([b.x[b.valid] for b in train]).astype(np.float64)
     y = np.concatenate([b.y_rad[b.valid] for b in train])
     z = (x - np.asarray(norm.mean)) / np.asarray(norm.std)
     zy = (y - norm.target_mean) / norm.target_std
     design = np.column_stack([z, np.ones(len(z))])
-    coef = np.linalg.lstsq(design, zy, rcond=None)[0]
-    with torch.no_grad():
-        model.linear.weight.copy_(torch.from_numpy(coef[None, :-1]))
-        model.head.weight.zero_()
-        model.head.bias.fill_(float(coef[-1]))
+    return np.asarray(np.linalg.lstsq(design, zy, rcond=None)[0])
+
+
+def line_beats_the_mean(coef: np.ndarray, val: list[Block], norm: Normalisation) -> bool:
+    """Whether the line ``coef`` (:func:`least_squares_line`) predicts the valid rows of
+    ``val`` with a smaller RMSE than the train rows' mean (``norm.target_mean``) does."""
+    x = np.concatenate([b.x[b.valid] for b in val]).astype(np.float64)
+    y = np.concatenate([b.y_rad[b.valid] for b in val])
+    z = (x - np.asarray(norm.mean)) / np.asarray(norm.std)
+    line = norm.target_mean + norm.target_std * (z @ coef[:-1] + coef[-1])
+    return bool(np.mean((line - y) ** 2) < np.mean((norm.target_mean - y) ** 2))
+
+
+def init_linear_path(
+    model: CurvatureLSTM,
+    split: dict[str, list[Block]],
+    norm: Normalisation,
+    how: str = "auto",
+) -> str:
+    """Start the linear path (``TrainConfig.linear_init``): "lstsq" sets it to the
+    least-squares line through the train rows and the head's weights to zero, so the model
+    starts as the static linear fit and the LSTM learns only what the history adds (a
+    residual model; the head's gradient is not zero, so the LSTM starts learning at once);
+    "zero" leaves it off (as :func:`init_like_matlab` set it); "auto" takes the line when it
+    predicts α and β pooled better than the train mean. Returns the start taken."""
+    assert model.linear is not None
+    coef = least_squares_line(split["train"], norm)
+    if how == "auto":
+        how = "lstsq" if line_beats_the_mean(coef, split["alpha"] + split["beta"], norm) else "zero"
+    if how == "lstsq":
+        with torch.no_grad():
+            model.linear.weight.copy_(torch.from_numpy(coef[None, :-1]))
+            model.head.weight.zero_()
+            model.head.bias.fill_(float(coef[-1]))
+    return how
 
 
 def make_optimizer(model: CurvatureLSTM, cfg: TrainConfig, lr: float) -> torch.optim.Adam:
@@ -282,8 +309,9 @@ def _train(
     if cfg.init == "matlab":
         init_like_matlab(model)
     model.set_normalisation(norm)
+    linear_start = None
     if cfg.linear_path:
-        init_linear_path(model, split["train"], norm)
+        linear_start = init_linear_path(model, split, norm, cfg.linear_init)
     model.h0.requires_grad_(cfg.learn_init)
     model.c0.requires_grad_(cfg.learn_init)
 
@@ -332,6 +360,7 @@ def _train(
         "inputs": [f for f in features if f in manifest.inputs],
         "target": manifest.target,
         "rows": {s: int(sum(len(b) - b.n_context for b in bs)) for s, bs in split.items()},
+        "linear_start": linear_start,  # "lstsq" or "zero" with a linear path
     }
     return TrainResult(
         config=cfg,
