@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?= -m 'not slow and not cluster'
 
-.PHONY: install test test-cluster lint demo bench acceptance clean js-deps firmware
+.PHONY: install test test-cluster lint demo realdata bench acceptance clean js-deps firmware
 
 install: $(STAMP)
 
@@ -50,7 +50,31 @@ DEMO_OUT := data/demo$(if $(filter rod,$(PLANT)),-rod,)
 demo: install
 	$(BIN)/skinlearn demo --out $(DEMO_OUT) --plant $(PLANT) $(if $(QUICK),--quick,) \
 	  $(if $(SEGMENTS),--segments $(SEGMENTS),) \
-	  $(if $(and $(filter rod,$(PLANT)),$(wildcard data/demo/report.json)),--beside data/demo/report.json,)
+	  $(if $(and $(filter rod,$(PLANT)),$(wildcard data/demo/report.json)),--beside data/demo/report.json,) \
+	  $(if $(REALDATA),--realdata $(RD_OUT)/models/jd-chrono --realdata $(RD_OUT)/models/jd-cross,)
+ifneq ($(REALDATA),)
+demo: realdata
+endif
+
+# The real juneduke arm-model recordings (docs/training.md "Real data"): import both splits,
+# train and score the configuration that wins there (about 20 min on 2 busy cores).
+RD_DIR ?= ../shared/realdata/juneduke-armmodel
+RD_OUT := data/realdata
+RD_IMPORT := --input 'bicep_volume:mL=BicepVolume*' --input 'tricep_volume:mL=TricepVolume*' \
+  --sensor 'bicep_optical:V=BicepOptical*' --sensor 'tricep_optical:V=TricepOptical*' \
+  --target 'curvature_rad:deg=Angle*' --map 't_s=Time*' --resample --rate 50 --max-gap-s 0.2 \
+  --overwrite
+RD_TRAIN := --hidden 10,20,30 --ensemble 5 --linear-path --weight-decay 1e-2 \
+  --stop-on alpha+beta --jobs 1
+realdata: install
+	$(BIN)/skinlearn dataset import $(RD_DIR)/DataSet1.mat $(RD_DIR)/DataSet2.mat $(RD_IMPORT) \
+	  --split 70/7.5/7.5/15 --out $(RD_OUT)/jd-chrono
+	$(BIN)/skinlearn dataset import $(RD_DIR)/DataSet1.mat $(RD_DIR)/DataSet2.mat $(RD_IMPORT) \
+	  --split 70/15/15 --test DataSet2 --out $(RD_OUT)/jd-cross
+	for s in chrono cross; do \
+	  $(BIN)/skinlearn train $(RD_OUT)/jd-$$s $(RD_TRAIN) --out $(RD_OUT)/models/jd-$$s && \
+	  $(BIN)/skinlearn evaluate $(RD_OUT)/models/jd-$$s $(RD_OUT)/jd-$$s || exit 1; \
+	done
 
 # Paper-scale acceptance checks (minutes): training figures of issue 6 and the like.
 acceptance: install js-deps $(CLUSTER_STAMP)

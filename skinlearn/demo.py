@@ -11,7 +11,10 @@ produced. ``quick`` shrinks every step
 (fewer, shorter sessions; one hidden size; short runs) for a smoke test of about a minute.
 ``plant = "rod"`` runs the same chain on the MuJoCo rod plant (``make demo PLANT=rod``) and adds
 the rod's shape against the PCC arc of the same tip angle; ``beside`` names an earlier run's
-``report.json`` (the PCC twin's) whose figures the report puts beside this run's.
+``report.json`` (the PCC twin's) whose figures the report puts beside this run's;
+``realdata`` names model folders trained on the real juneduke recordings (``make demo
+REALDATA=1`` trains them first with ``make realdata``, about 20 min on 2 busy cores, so not in
+every demo) whose table the report appends, saying it read them.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import json
 import math
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -45,6 +48,7 @@ from skinlearn.sim.plot import plot_rod_shapes
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.loop import Status
 from skinlearn.train.sweep import fit
+from skinlearn.train.table import model_table
 
 PAPER: dict[str, Any] = {
     "uni": {
@@ -157,10 +161,14 @@ def run_demo(
     segments: int = 1,
     plant: str = "pcc",
     beside: Path | None = None,
+    realdata: Sequence[Path] = (),
 ) -> Path:
     """Run the pipeline into ``out`` and return the report's path. ``say`` hears each step;
     ``progress(label, status)`` follows the training of each model ("uni H=30", …);
-    ``segments = 2`` adds the two-segment section."""
+    ``segments = 2`` adds the two-segment section; ``realdata``: model folders trained on
+    real recordings (``make realdata``) whose figures the report's real-data section puts
+    beside the twin's (read from their metrics, :func:`skinlearn.train.table.model_table`)."""
+    real = model_table(list(realdata)) if realdata else []  # refuse a bad folder before the run
     if segments not in (1, 2):
         raise ValueError(f"segments must be 1 or 2, got {segments}")
     out = Path(out)
@@ -253,7 +261,30 @@ def run_demo(
         say("rod shapes")
         plot_rod_shapes(rod_snapshots(TwinConfig(plant=plant_cfg)), out / "rod-shape.png")
     walls["total"] = time.monotonic() - t0
-    return write_report(out, plan, quick, data, cal_report, runs, walls, plant, earlier, seg_runs)
+    report = write_report(out, plan, quick, data, cal_report, runs, walls, plant, earlier,
+                          seg_runs)  # fmt: skip
+    if real:
+        add_real_data(report, list(realdata), real)
+    return report
+
+
+def add_real_data(report: Path, folders: list[Path], table: list[str]) -> None:
+    """Append the real-data section to ``report``: the table of :func:`model_table`, read
+    from ``folders`` (trained by ``make realdata``, not in this run: the report says so)."""
+    lines = [
+        "",
+        "## Real data (beside the twin's)",
+        "",
+        "Read from "
+        + ", ".join(f"`{f}`" for f in folders)
+        + ' (`make realdata`: the juneduke arm-model recordings, docs/training.md "Real '
+        'data"), not trained in this run. Test RMSE in degrees; each seed is one ensemble '
+        "member, scored alone.",
+        "",
+        *table,
+    ]
+    with report.open("a") as f:
+        f.write("\n".join(lines) + "\n")
 
 
 def rod_snapshots(

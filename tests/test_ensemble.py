@@ -195,6 +195,42 @@ def test_evaluate_reports_the_two_sigma_coverage(model_dir: Path) -> None:
     assert "rows with |error| ≤ 2σ̂" in text.stdout
 
 
+def test_the_report_table_carries_every_seed_and_the_choice(
+    model_dir: Path, tmp_path: Path
+) -> None:
+    """``model_table`` (the demo's real-data section) reads the model folder: the chosen
+    ensemble's test, each member's, their mean, the best candidate and the choice's distance
+    from it; ``add_real_data`` appends it to a report and says where it was read from."""
+    from skinlearn.demo import add_real_data
+    from skinlearn.train import TrainError
+    from skinlearn.train.table import model_table
+
+    m = load_metrics(model_dir)
+    lines = model_table([model_dir], ["small"])
+    row = next(line for line in lines if line.startswith("| small | ") and "member(s)" in line)
+    seeds = [r["test_rmse_deg"] for r in m["members"]]
+    assert f"**{m['test_rmse_deg']:.3f}** ({K} member(s))" in row
+    assert ", ".join(f"{x:.3f}" for x in seeds) in row
+    assert f"| {sum(seeds) / K:.3f} " in row
+    tests = {h: load_metrics(model_dir / "candidates" / f"h{h}")["test_rmse_deg"] for h in (8, 12)}
+    best = min(tests, key=lambda h: tests[h])
+    assert f"{tests[best]:.3f} (H = {best})" in row
+    assert f"{100 * (m['test_rmse_deg'] / tests[best] - 1):+.1f} %" in row
+    per_h = [
+        line
+        for line in lines
+        if line.startswith("| small | 8 |") or line.startswith("| small | 12 |")
+    ]
+    assert len(per_h) == 2
+    report = tmp_path / "report.md"
+    report.write_text("# twin\n")
+    add_real_data(report, [model_dir], lines)
+    text = report.read_text()
+    assert text.startswith("# twin\n") and f"Read from `{model_dir}`" in text and row in text
+    with pytest.raises(TrainError, match=r"metrics\.json: missing"):
+        model_table([tmp_path])
+
+
 @pytest.fixture(scope="module")
 def bundle(model_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     cal = twin_calibration().save(tmp_path_factory.mktemp("cal") / "calibration.json")

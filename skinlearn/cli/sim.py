@@ -151,6 +151,13 @@ def demo_cmd(
         Path | None,
         typer.Option(help="An earlier run's report.json to put beside this run's figures."),
     ] = None,
+    realdata: Annotated[
+        list[Path] | None,
+        typer.Option(
+            help="A model folder trained on real recordings (`make realdata`; repeat for "
+            "several) whose figures the report puts beside the twin's."
+        ),
+    ] = None,
 ) -> None:
     """The whole pipeline on the twin (record → dataset → train → calibrate → deploy → run)
     and a report with the paper's numbers beside ours."""
@@ -171,6 +178,7 @@ def demo_cmd(
                     plant=plant,
                     beside=beside,
                     segments=segments,
+                    realdata=realdata or (),
                 )
         except Interrupted as e:  # a session it was in vented and finished its file
             console_err.print(f"demo stopped by {e}")
