@@ -261,11 +261,10 @@ def run_demo(
         say("rod shapes")
         plot_rod_shapes(rod_snapshots(TwinConfig(plant=plant_cfg)), out / "rod-shape.png")
     walls["total"] = time.monotonic() - t0
-    report = write_report(out, plan, quick, data, cal_report, runs, walls, plant, earlier,
-                          seg_runs)  # fmt: skip
+    path = write_report(out, plan, quick, data, cal_report, runs, walls, plant, earlier, seg_runs)
     if real:
-        add_real_data(report, list(realdata), real)
-    return report
+        add_real_data(path, list(realdata), real)
+    return path
 
 
 def add_real_data(report: Path, folders: list[Path], table: list[str]) -> None:
