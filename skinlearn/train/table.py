@@ -49,7 +49,7 @@ def model_table(folders: list[Path], names: list[str] | None = None) -> list[str
     names = names or [f.name for f in folders]
     head = [
         "| dataset | rows train / α / β / test | static polynomial | lagged ridge | H chosen "
-        "(on) | chosen: test | its seeds | seed mean | worst seed vs best baseline | "
+        "(on) | chosen: test | its seeds | seed mean vs best baseline | worst seed | "
         "best candidate's test | chosen vs best | ±2σ̂ coverage, test |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -71,7 +71,9 @@ def model_table(folders: list[Path], names: list[str] | None = None) -> list[str
         cover = top.get("sigma_coverage_2", {}).get("test")
         static = base.get("static polynomial", {})
         narx = base.get("lagged ridge (NARX)", {})
-        on = str(top.get("chosen_on", "beta_rmse_deg")).removesuffix("_rmse_deg")
+        on = {"beta_rmse_deg": "β", "alpha_beta_rmse_deg": "α+β"}.get(
+            str(top.get("chosen_on", "beta_rmse_deg")), "β"
+        )
         rows.append(
             f"| {name} | {r['train']:,} / {r['alpha']:,} / {r['beta']:,} / {r['test']:,} | "
             f"{_f(static.get('test_rmse_deg'))} ({static.get('setting', '—')}) | "
