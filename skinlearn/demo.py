@@ -16,6 +16,9 @@ the rod's shape against the PCC arc of the same tip angle; ``beside`` names anot
 ``report.json`` (the PCC twin's) whose figures the report puts beside this run's; it is read
 when the report is written, so both runs can go side by side. On the rod it adds the rod under
 gravity (hanging and a level cantilever, with and without gravity in the law's model).
+``realdata`` names model folders trained on the real juneduke recordings (``make demo
+REALDATA=1`` trains them first with ``make realdata``, about 20 min on 2 busy cores, so not in
+every demo) whose table the report appends, saying it read them.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ import json
 import math
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -50,6 +53,7 @@ from skinlearn.sim.plot import plot_rod_shapes
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.loop import Status
 from skinlearn.train.sweep import fit
+from skinlearn.train.table import model_table
 
 PAPER: dict[str, Any] = {
     "uni": {
@@ -323,11 +327,16 @@ def run_demo(
     beside: Path | None = None,
     gravity: bool = True,
     run_s: float | None = None,
+    realdata: Sequence[Path] = (),
 ) -> Path:
     """Run the pipeline into ``out`` and return the report's path. ``say`` hears each step;
     ``progress(label, status)`` follows the training of each model ("uni H=30", …);
     ``segments = 2`` adds the two-segment section; ``gravity`` (on the rod) the rod under
-    gravity; ``run_s`` overrides the plan's seconds per closed-loop run."""
+    gravity; ``run_s`` overrides the plan's seconds per closed-loop run; ``realdata``: model
+    folders trained on real recordings (``make realdata``) whose figures the report's
+    real-data section puts beside the twin's (read from their metrics,
+    :func:`skinlearn.train.table.model_table`)."""
+    real = model_table(list(realdata)) if realdata else []  # refuse a bad folder before the run
     if segments not in (1, 2):
         raise ValueError(f"segments must be 1 or 2, got {segments}")
     out = Path(out)
@@ -437,7 +446,7 @@ def run_demo(
     walls["total"] = time.monotonic() - t0
     # Read last, so that the run it names may still be going when this one starts.
     earlier = _read_beside(beside)
-    return write_report(
+    path = write_report(
         out,
         plan,
         quick,
@@ -451,6 +460,28 @@ def run_demo(
         seg_est,
         grav_runs,
     )
+    if real:
+        add_real_data(path, list(realdata), real)
+    return path
+
+
+def add_real_data(report: Path, folders: list[Path], table: list[str]) -> None:
+    """Append the real-data section to ``report``: the table of :func:`model_table`, read
+    from ``folders`` (trained by ``make realdata``, not in this run: the report says so)."""
+    lines = [
+        "",
+        "## Real data (beside the twin's)",
+        "",
+        "Read from "
+        + ", ".join(f"`{f}`" for f in folders)
+        + ' (`make realdata`: the juneduke arm-model recordings, docs/training.md "Real '
+        'data"), not trained in this run. Test RMSE in degrees; each seed is one ensemble '
+        "member, scored alone.",
+        "",
+        *table,
+    ]
+    with report.open("a") as f:
+        f.write("\n".join(lines) + "\n")
 
 
 def rod_snapshots(

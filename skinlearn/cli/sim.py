@@ -173,6 +173,13 @@ def demo_cmd(
             "Seconds of each closed-loop run (default: the paper's 120, 40 with --quick).",
         ),
     ] = None,
+    realdata: Annotated[
+        list[Path] | None,
+        typer.Option(
+            help="A model folder trained on real recordings (`make realdata`; repeat for "
+            "several) whose figures the report puts beside the twin's."
+        ),
+    ] = None,
 ) -> None:
     """The whole pipeline on the twin (record → dataset → train → calibrate → deploy → run)
     and a report with the paper's numbers beside ours."""
@@ -195,6 +202,7 @@ def demo_cmd(
                     segments=segments,
                     gravity=gravity,
                     run_s=run_seconds,
+                    realdata=realdata or (),
                 )
         except Interrupted as e:  # a session it was in vented and finished its file
             console_err.print(f"demo stopped by {e}")

@@ -227,6 +227,14 @@ def train_cmd(
             show_default=False,
         ),
     ] = None,
+    linear_init: Annotated[
+        str | None,
+        typer.Option(
+            help="Where the linear path starts: lstsq (the least-squares line, the LSTM "
+            "learns the residual), zero, or auto (the line if it beats the train mean on α "
+            f"and β). {_default('linear_init')}"
+        ),
+    ] = None,
     learn_init: Annotated[
         bool | None,
         typer.Option(
@@ -247,6 +255,13 @@ def train_cmd(
     ] = None,
     burn_in: Annotated[
         int | None, typer.Option(help=f"TBPTT warm-up steps per piece. {_default('burn_in')}")
+    ] = None,
+    stop_on: Annotated[
+        str | None,
+        typer.Option(
+            help="What early stopping and the choice of hidden size judge: alpha (then the "
+            f"choice is on β) or alpha+beta (both on α and β pooled). {_default('stop_on')}"
+        ),
     ] = None,
     val_every: Annotated[
         int | None, typer.Option(help=f"Validate on α every N units. {_default('val_every')}")
@@ -326,9 +341,10 @@ def train_cmd(
 
     given: dict[str, Any] = {
         "ensemble": ensemble, "max_epochs": max_epochs, "mode": mode,
-        "dropout": dropout, "linear_path": linear_path, "learn_init": learn_init, "ema": ema,
+        "dropout": dropout, "linear_path": linear_path,
+        "linear_init": linear_init, "learn_init": learn_init, "ema": ema,
         "window": window, "batch": batch, "burn_in": burn_in, "val_every": val_every,
-        "val_unit": val_unit, "patience": patience,
+        "val_unit": val_unit, "stop_on": stop_on, "patience": patience,
         "min_delta": min_delta, "weight_decay": weight_decay, "grad_clip": grad_clip,
         "lr_drop": lr_drop, "lr_drops": lr_drops,
         "threads": threads,

@@ -163,6 +163,20 @@ def split_blocks(
     return out
 
 
+def scores(split: dict[str, list[Block]], preds: dict[str, list[np.ndarray]]) -> dict[str, Any]:
+    """RMSE in degrees on each split (``test_rmse_deg`` None without a test split) and on α
+    and β pooled (``alpha_beta_rmse_deg``, what ``stop_on="alpha+beta"`` judges)."""
+    rmse = {s: rmse_deg(split[s], preds[s]) for s in split}
+    pooled = rmse_deg(split["alpha"] + split["beta"], preds["alpha"] + preds["beta"])
+    return {
+        "alpha_rmse_deg": rmse["alpha"],
+        "beta_rmse_deg": rmse["beta"],
+        "alpha_beta_rmse_deg": pooled,
+        "test_rmse_deg": rmse["test"] if split["test"] else None,
+        "train_rmse_deg": rmse["train"],
+    }
+
+
 def init_like_matlab(model: CurvatureLSTM) -> None:
     """MATLAB's default initialisers (lstmLayer, fullyConnectedLayer): Glorot-uniform input
     weights, orthogonal recurrent weights (per gate), unit forget-gate bias, zero other biases;
@@ -180,6 +194,52 @@ def init_like_matlab(model: CurvatureLSTM) -> None:
         model.head.bias.zero_()
         if model.linear is not None:  # the linear path starts off
             model.linear.weight.zero_()
+
+
+def least_squares_line(train: list[Block], norm: Normalisation) -> np.ndarray:
+    """The line through the valid train rows in normalised units: (v, b) minimising
+    :math:`\\sum_t (v^\\top z_t + b - y_t)^2` with z the normalised inputs and y the
+    normalised target; returns the F + 1 coefficients v, b."""
+    x = np.concatenate([b.x[b.valid] for b in train]).astype(np.float64)
+    y = np.concatenate([b.y_rad[b.valid] for b in train])
+    z = (x - np.asarray(norm.mean)) / np.asarray(norm.std)
+    zy = (y - norm.target_mean) / norm.target_std
+    design = np.column_stack([z, np.ones(len(z))])
+    return np.asarray(np.linalg.lstsq(design, zy, rcond=None)[0])
+
+
+def line_beats_the_mean(coef: np.ndarray, val: list[Block], norm: Normalisation) -> bool:
+    """Whether the line ``coef`` (:func:`least_squares_line`) predicts the valid rows of
+    ``val`` with a smaller RMSE than the train rows' mean (``norm.target_mean``) does."""
+    x = np.concatenate([b.x[b.valid] for b in val]).astype(np.float64)
+    y = np.concatenate([b.y_rad[b.valid] for b in val])
+    z = (x - np.asarray(norm.mean)) / np.asarray(norm.std)
+    line = norm.target_mean + norm.target_std * (z @ coef[:-1] + coef[-1])
+    return bool(np.mean((line - y) ** 2) < np.mean((norm.target_mean - y) ** 2))
+
+
+def init_linear_path(
+    model: CurvatureLSTM,
+    split: dict[str, list[Block]],
+    norm: Normalisation,
+    how: str = "auto",
+) -> str:
+    """Start the linear path (``TrainConfig.linear_init``): "lstsq" sets it to the
+    least-squares line through the train rows and the head's weights to zero, so the model
+    starts as the static linear fit and the LSTM learns only what the history adds (a
+    residual model; the head's gradient is not zero, so the LSTM starts learning at once);
+    "zero" leaves it off (as :func:`init_like_matlab` set it); "auto" takes the line when it
+    predicts α and β pooled better than the train mean. Returns the start taken."""
+    assert model.linear is not None
+    coef = least_squares_line(split["train"], norm)
+    if how == "auto":
+        how = "lstsq" if line_beats_the_mean(coef, split["alpha"] + split["beta"], norm) else "zero"
+    if how == "lstsq":
+        with torch.no_grad():
+            model.linear.weight.copy_(torch.from_numpy(coef[None, :-1]))
+            model.head.weight.zero_()
+            model.head.bias.fill_(float(coef[-1]))
+    return how
 
 
 def make_optimizer(model: CurvatureLSTM, cfg: TrainConfig, lr: float) -> torch.optim.Adam:
@@ -262,7 +322,8 @@ def _train(
     outputs = len(target.split(","))
     split = split_blocks(table, features, str(data), target)
     norm = fit_normalisation(split["train"], features)
-    alpha = pad(whole(split["alpha"]), norm)
+    stop_blocks = split["alpha"] + (split["beta"] if cfg.stop_on == "alpha+beta" else [])
+    alpha = pad(whole(stop_blocks), norm)  # what early stopping judges
     if cfg.mode == "matlab":
         pieces = whole(split["train"])
         per_group, window = len(pieces), None  # one batch, full-sequence BPTT
@@ -277,6 +338,9 @@ def _train(
     if cfg.init == "matlab":
         init_like_matlab(model)
     model.set_normalisation(norm)
+    linear_start = None
+    if cfg.linear_path:
+        linear_start = init_linear_path(model, split, norm, cfg.linear_init)
     model.h0.requires_grad_(cfg.learn_init)
     model.c0.requires_grad_(cfg.learn_init)
 
@@ -304,12 +368,8 @@ def _train(
 
     # ---- score ------------------------------------------------------------------------
     preds = {s: predict(model, bs) for s, bs in split.items()}
-    rmse = {s: rmse_deg(split[s], preds[s]) for s in split}
     metrics: dict[str, Any] = {
-        "alpha_rmse_deg": rmse["alpha"],
-        "beta_rmse_deg": rmse["beta"],
-        "test_rmse_deg": rmse["test"] if split["test"] else None,
-        "train_rmse_deg": rmse["train"],
+        **scores(split, preds),
         "iterations": run.iteration,
         "epochs": run.epoch,
         "iterations_per_epoch": run.status.iterations_per_epoch,
@@ -330,6 +390,7 @@ def _train(
         "target": target,
         "rows": {s: int(sum(len(b) - b.n_context for b in bs)) for s, bs in split.items()},
         **per_output_rmse(split, preds, target),
+        "linear_start": linear_start,  # "lstsq" or "zero" with a linear path
     }
     return TrainResult(
         config=cfg,
@@ -391,15 +452,11 @@ def ensemble(members: list[TrainResult]) -> TrainResult:
         preds, sigmas = {}, {}
         for s, bs in split.items():
             preds[s], sigmas[s] = predict_spread(model, bs)
-    rmse = {s: rmse_deg(split[s], preds[s]) for s in split}
     cover = {s: coverage(split[s], preds[s], sigmas[s]) for s in split if split[s]}
     m0 = first.metrics
     metrics: dict[str, Any] = {
         **m0,
-        "alpha_rmse_deg": rmse["alpha"],
-        "beta_rmse_deg": rmse["beta"],
-        "test_rmse_deg": rmse["test"] if split["test"] else None,
-        "train_rmse_deg": rmse["train"],
+        **scores(split, preds),
         **per_output_rmse(split, preds, str(m0["target"])),
         # the members trained one after the other: their sums
         "iterations": sum(m.metrics["iterations"] for m in members),

@@ -9,10 +9,12 @@ dataset, hidden size, rate and seed at once). A candidate's result does not depe
 backend or on how many train at once: each is seeded alone and runs the same kernels with the
 same thread count (tested bit for bit).
 
-The choice, per dataset: a *setting* is a (hidden size, learning rate); its β RMSE is the mean
-over its seeds. The setting with the smallest mean β is chosen (ties: the smaller hidden size,
-then the smaller rate), and of its seeds the one with the smallest β is the model saved. With
-one seed and one rate that is the smallest β over the hidden sizes, ties to the smaller size.
+The choice, per dataset: a *setting* is a (hidden size, learning rate); its score is the mean
+over its seeds of the β RMSE (α and β pooled with ``stop_on = "alpha+beta"``:
+:data:`SELECTION_KEY`). The setting with the smallest mean is chosen (ties: the smaller hidden
+size, then the smaller rate), and of its seeds the one with the smallest score is the model
+saved. With one seed and one rate that is the smallest score over the hidden sizes, ties to
+the smaller size.
 A candidate that fails is reported (:attr:`FitReport.failed`, ``failed_candidates`` in
 metrics.json); a setting that lost a seed is chosen only when no setting has all of its seeds.
 :func:`fit` is the one-dataset sweep; it raises the first error when every candidate fails,
@@ -101,6 +103,16 @@ def label(cfg: TrainConfig, grid: Grid | None = None, dataset: str | None = None
     if cfg.ensemble > 1 or (grid is not None and len(grid.seed) > 1):
         parts.append(f"s{cfg.seed}")
     return " ".join(parts)
+
+
+#: the metric that chooses among the candidates, by ``TrainConfig.stop_on``: the one early
+#: stopping did not see (β), or with pooled stopping the same pooled α + β
+SELECTION_KEY = {"alpha": "beta_rmse_deg", "alpha+beta": "alpha_beta_rmse_deg"}
+
+
+def selection_rmse(r: TrainResult) -> float:
+    """The RMSE (degrees) a candidate is chosen on (:data:`SELECTION_KEY`)."""
+    return float(r.metrics[SELECTION_KEY[r.config.stop_on]])
 
 
 @dataclass(frozen=True)
@@ -355,13 +367,14 @@ def _choose(
         raise TrainError(f"every candidate lost a member: {failed[0].error}")
     trained = [s for s in settings.values() if s.runs]
     complete = [s for s in trained if not s.failed] or trained
+    key = SELECTION_KEY[results[0].config.stop_on]  # β, or α and β pooled (--stop-on alpha+beta)
 
-    def beta(s: Setting) -> float:
-        spread = s.spread("beta_rmse_deg")
+    def score(s: Setting) -> float:
+        spread = s.spread(key)
         return spread.mean if spread is not None else math.inf
 
-    best = min(complete, key=lambda s: (beta(s), s.hidden, s.lr))
-    chosen = min(best.runs, key=lambda r: (r.metrics["beta_rmse_deg"], r.config.seed))
+    best = min(complete, key=lambda s: (score(s), s.hidden, s.lr))
+    chosen = min(best.runs, key=lambda r: (selection_rmse(r), r.config.seed))
     base = run_baselines(chosen.blocks, chosen.metrics["rate_hz"]) if baselines else []
     targets = str(chosen.metrics["target"]).split(",")
     per_segment = []
@@ -375,7 +388,8 @@ def _choose(
         r.metrics["chosen_lr"] = chosen.config.lr
         r.metrics["chosen_seed"] = chosen.config.seed
         r.metrics["grid"] = grid.to_dict()
-        r.metrics["candidates"] = {grid.name(c.config): c.metrics["beta_rmse_deg"] for c in results}
+        r.metrics["candidates"] = {grid.name(c.config): selection_rmse(c) for c in results}
+        r.metrics["chosen_on"] = key
         r.metrics["failed_candidates"] = {
             f.name: {"error": f.error, "ran_on": f.where} for f in failed
         }
