@@ -220,6 +220,29 @@ def test_a_signal_while_the_file_is_being_created_still_finishes_it(
     assert src.summary()["vent"] == "acknowledged"
 
 
+
+def test_a_signal_between_the_header_and_the_first_tick_still_finishes_the_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SIGTERM after the file's header, while the engine freezes the heap for the ticks (on a
+    busy machine that takes a while): the session ends interrupted with its file finished."""
+    from skinlearn.record import session as engine
+
+    freeze = engine.frozen_heap
+
+    @contextlib.contextmanager
+    def signal_then_freeze() -> Iterator[None]:
+        os.kill(os.getpid(), signal.SIGTERM)
+        with freeze():
+            yield
+
+    monkeypatch.setattr(engine, "frozen_heap", signal_then_freeze)
+    out = tmp_path / "s.mcap"
+    st = record(SimRig(), generate(PatternConfig(duration_s=5.0, warmup=False)), out)
+    assert st.ended == "interrupted" and st.signal == "SIGTERM" and st.ticks == 0
+    src = read_session(out)
+    assert src.complete and src.summary()["ended"] == "interrupted"
+
 class _RebootingSkin(SimRig):
     """The twin whose skin board reboots at 1 s (seq and clock restart) and loses every 40th
     frame on the wire."""

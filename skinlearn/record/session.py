@@ -797,7 +797,6 @@ def run_session(
                     writer.tap = live.put
                 session.log = SessionLog(writer, threaded=rig.realtime)
                 session.stats.path = str(out)
-            signals.held = False
         except BaseException as e:
             with contextlib.suppress(RigError):
                 rig.close()  # vents
@@ -815,6 +814,7 @@ def run_session(
         with frozen_heap():
             session.signals = signals
             try:
+                signals.held = False  # held since the file's creation: nothing ends it unfinished
                 signals.raise_pending()  # one that came during the set-up
                 session.start()
                 last = 0.0
