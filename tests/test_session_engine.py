@@ -220,7 +220,6 @@ def test_a_signal_while_the_file_is_being_created_still_finishes_it(
     assert src.summary()["vent"] == "acknowledged"
 
 
-
 def test_a_signal_between_the_header_and_the_first_tick_still_finishes_the_file(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -242,6 +241,7 @@ def test_a_signal_between_the_header_and_the_first_tick_still_finishes_the_file(
     assert st.ended == "interrupted" and st.signal == "SIGTERM" and st.ticks == 0
     src = read_session(out)
     assert src.complete and src.summary()["ended"] == "interrupted"
+
 
 class _RebootingSkin(SimRig):
     """The twin whose skin board reboots at 1 s (seq and clock restart) and loses every 40th
