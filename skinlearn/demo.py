@@ -1,7 +1,8 @@
 """The whole job on the twin, end to end, and a report that puts the paper's numbers beside ours.
 
 record the uni set (8 × 150 s at 85 Hz) and the bi set (7 sessions, 30 min at 60 Hz) plus a
-test session of each → build both datasets → train with β selection over hidden sizes →
+test session of each → build both datasets → train both in one grid, β selection over hidden
+sizes 20, 30, 40 (around the paper's 30) →
 calibrate-pwm → deploy → run the paper's four trajectories → ``report.md`` with the figures.
 With ``segments = 2`` it adds two two-segment sections: the controller on a 2-segment twin, on
 a table and hanging, each of the paper's presets on both segments (phase-shifted) and the
@@ -52,7 +53,7 @@ from skinlearn.sim.config import PlantConfig, TwinConfig
 from skinlearn.sim.plot import plot_rod_shapes
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.loop import Status
-from skinlearn.train.sweep import fit
+from skinlearn.train.sweep import fit, sweep
 from skinlearn.train.table import model_table
 
 PAPER: dict[str, Any] = {
@@ -99,7 +100,7 @@ class DemoPlan:
             {"uni": 8, "bi": 7},
             {"uni": 150.0, "bi": 1800.0 / 7},
             {k: PAPER_RATE_HZ[k] for k in ("uni", "bi")},
-            (10, 20, 30, 40, 50),
+            (20, 30, 40),
             3000,
             120.0,
         )
@@ -378,19 +379,23 @@ def run_demo(
         )
         plot_session(out / "data" / kind, out / f"dataset-{kind}.png", None)
         walls[f"dataset {kind}"] = time.monotonic() - t
-        t = time.monotonic()
-        say(f"train {kind} (H = {', '.join(map(str, plan.hidden))})")
-        follow = _labelled(progress, kind) if progress is not None else None
-        report = fit(
-            out / "data" / kind,
-            out / "models" / kind,
-            TrainConfig(max_epochs=plan.max_epochs),
-            hidden=plan.hidden,
-            progress=follow,
-            jobs=0,
-        )
-        walls[f"train {kind}"] = time.monotonic() - t
-        data[kind] = {"counts": built.manifest.counts, "report": report}
+        data[kind] = {"counts": built.manifest.counts}
+    # both datasets' candidates in one grid: the pool stays busy until the last one ends
+    t = time.monotonic()
+    say(f"train uni and bi (H = {', '.join(map(str, plan.hidden))})")
+    swept = sweep(
+        [out / "data" / k for k in ("uni", "bi")],
+        [out / "models" / k for k in ("uni", "bi")],
+        TrainConfig(max_epochs=plan.max_epochs),
+        hidden=plan.hidden,
+        progress=progress,
+        jobs=0,
+    )
+    if swept.lost:
+        raise next(iter(swept.lost.values()))
+    for kind, report in zip(("uni", "bi"), swept.reports, strict=True):
+        data[kind]["report"] = report
+    walls["train"] = time.monotonic() - t
     t = time.monotonic()
     say("calibrate-pwm")
     cal_report, cal_stats = calibrate(

@@ -43,6 +43,24 @@ def test_a_failed_task_does_not_stop_the_others_in_the_pool() -> None:
         assert o.where["backend"] == "local" and o.where["pid"] != __import__("os").getpid()
 
 
+def test_the_largest_model_starts_first_and_outcomes_keep_the_given_order(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    started: list[int] = []
+    real = backends.train
+
+    def train(cfg, data, progress=None):  # type: ignore[no-untyped-def]
+        started.append(cfg.hidden)
+        return real(cfg, data, progress)
+
+    monkeypatch.setattr(backends, "train", train)
+    tasks = [Task(f"H={h}", replace(CFG, hidden=h), small()) for h in (4, 8, 6)]
+    outcomes = run(tasks, jobs=1)
+    assert started == [8, 6, 4]
+    assert [o.task.key for o in outcomes] == ["H=4", "H=8", "H=6"]
+    assert [o.result.config.hidden for o in outcomes if o.result] == [4, 8, 6]
+
+
 @pytest.fixture
 def h6_fails(monkeypatch: pytest.MonkeyPatch) -> None:
     """Candidate H = 6 fails in this process (as a worker's error would come back)."""

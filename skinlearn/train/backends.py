@@ -94,7 +94,8 @@ def run(
     address: str | None = None,
     finished: Finished | None = None,
 ) -> list[Outcome]:
-    """Train every task on its dataset folder; one outcome per task, in order.
+    """Train every task on its dataset folder, the largest hidden size first; one outcome per
+    task, in the order given.
     ``progress(key, status)`` follows training; its last call for a task that trained has
     ``status.done``. ``finished(outcome)`` is called once per task as soon as it is over,
     trained or failed."""
@@ -106,12 +107,19 @@ def run(
         raise TrainError(f"an address ({address}) is for the ray backend only")
     if not tasks:
         return []
+    # the biggest models first (longest-processing-time order): the last to start is a short one
+    order = sorted(range(len(tasks)), key=lambda i: -tasks[i].cfg.hidden)
+    first = [tasks[i] for i in order]
     if backend == "ray":
-        return _run_ray(list(tasks), progress, finished, jobs, address)
-    jobs = min(len(tasks), jobs or usable_cpus())
-    if jobs == 1:
-        return [_run_here(t, progress, finished) for t in tasks]
-    return _run_pool(list(tasks), progress, finished, jobs)
+        done = _run_ray(first, progress, finished, jobs, address)
+    elif (jobs := min(len(tasks), jobs or usable_cpus())) == 1:
+        done = [_run_here(t, progress, finished) for t in first]
+    else:
+        done = _run_pool(first, progress, finished, jobs)
+    outcomes: list[Outcome | None] = [None] * len(tasks)
+    for i, o in zip(order, done, strict=True):
+        outcomes[i] = o
+    return [o for o in outcomes if o is not None]
 
 
 def usable_cpus() -> int:
