@@ -13,7 +13,7 @@ overhead over the pool (goal, issue 17: ≤ 10 % for a 5-candidate sweep), the s
 machine speed (wall time per second of training inside the candidates), and whether every
 run trained the same candidates (β, iterations) and chose the same model.
 
-    .venv/bin/python bench/sweep_backend.py --max-epochs 30      # paper-scale uni, H = 10…50
+    .venv/bin/python bench/sweep_backend.py --max-epochs 100     # paper-scale uni, H = 10…50
     .venv/bin/python bench/sweep_backend.py --data data/NAME --hidden 20,30 --rounds 2
 """
 
