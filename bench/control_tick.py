@@ -17,9 +17,10 @@ In one run:
    command, bookkeeping and queuing the log (MCAP written by the log's thread): back to back,
    and paced in real time at 85 Hz
    (with the pre-warm; thread CPU time beside the wall time shows what preemption adds), and
-   the same with the live view on (``--live``: a ``LiveServer`` on 127.0.0.1 with one client,
-   npm ``@foxglove/ws-protocol`` from ``tests/js``, subscribed to every channel), with the
-   ratio of the two p99s (issue 17's goal: within 10 %); and on a 3-segment twin with the
+   the same with the live view on and off in ``--live-rounds`` interleaved pairs (``--live``: a
+   ``LiveServer`` on 127.0.0.1 with one client, npm ``@foxglove/ws-protocol`` from
+   ``tests/js``, subscribed to every channel), with the ratio of the p99s over all their ticks
+   (issue 17's goal: within 10 %); and on a 3-segment twin with the
    3-segment law (issue 16's goal: p99 ≤ 0.5 ms at n = 3): one LSTM with three outputs (one
    ONNX call a tick, what ``skinlearn deploy`` writes for a 3-segment dataset), then three
    single-output LSTMs side by side (``PerSegment``, three calls) as a second row;
@@ -54,6 +55,7 @@ import tempfile
 import time
 import warnings
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -231,7 +233,7 @@ def tick_compute(
     spin_s: float,
     segments: int = 1,
     live: bool = False,
-) -> dict[str, float]:
+) -> dict[str, Any]:
     cfg = ControllerConfig(warmup=False, spin_s=spin_s).with_geometry((0.124,) * segments, "table")
     rig = SimRig(TwinConfig(segments=segments), realtime=realtime)
     ref = tabulate(parse_trajectory("uni-high", segments), 85.0, seconds, cfg.curvature_limit_rad)
@@ -276,7 +278,33 @@ def tick_compute(
         "cpu_p99": pct(cpu, 99),
         "late": float(st.late_ticks),
         "received": float(received),
+        "samples": comp,
     }
+
+
+def live_ratio(est: OnnxEstimator, folder: Path, args: argparse.Namespace) -> None:
+    """Tick compute in real time at 85 Hz with and without the live view (one client
+    subscribed to everything), ``--live-rounds`` pairs of 20 s runs in the order off, on,
+    on, off, …, so a drift of the machine's speed weighs on both alike; the p99 of all ticks
+    of each side, their ratio (issue 17's goal: ≤ 1.10) and each pair's ratio."""
+    print(f"\n2b. tick compute with and without --live, {args.live_rounds} pairs of 20 s, µs")
+    print(f"{'run':18s} {'ticks':>6s} {'p50':>7s} {'p99':>7s}  messages")
+    kept: dict[bool, list[np.ndarray]] = {False: [], True: []}
+    pairs = []
+    for r in range(args.live_rounds):
+        this: dict[bool, float] = {}
+        for live in (False, True) if r % 2 == 0 else (True, False):
+            res = tick_compute(est, folder, 20.0, True, args.rt_priority, args.spin, 1, live)
+            kept[live].append(res["samples"])
+            this[live] = res["p99"]
+            got = f"{res['received']:.0f}" if live else ""
+            print(f"{'live' if live else 'off':4s} (pair {r + 1}){'':5s} {res['ticks']:6.0f} "
+                  f"{res['p50']:7.1f} {res['p99']:7.1f}  {got}")  # fmt: skip
+        pairs.append(this[True] / this[False])
+    on, off = (pct(np.concatenate(kept[v]), 99) for v in (True, False))
+    print(f"tick p99 over every tick, --live {on:.1f} µs, without {off:.1f} µs: ratio "
+          f"{on / off:.3f} (goal ≤ 1.10); each pair's ratio "
+          f"{', '.join(f'{p:.3f}' for p in pairs)}")  # fmt: skip
 
 
 def has_live_client() -> bool:
@@ -319,6 +347,9 @@ def main() -> None:
     parser.add_argument("--only-step", action="store_true", help="sections 1 and 1b only")
     parser.add_argument("--skip-emulator", action="store_true")
     parser.add_argument("--only-emulator", action="store_true")
+    parser.add_argument(
+        "--live-rounds", type=int, default=3, help="pairs of 20 s runs with and without --live"
+    )
     parser.add_argument("--keep", type=Path, help="copy the emulator session's MCAP here")
     parser.add_argument(
         "--watchdog-ticks",
@@ -327,6 +358,8 @@ def main() -> None:
         "stalls for 20-30 ms about once a minute on a loaded 2-CPU machine)",
     )
     args = parser.parse_args()
+    if not 0 <= args.live_rounds <= 20:
+        raise SystemExit("--live-rounds: expected 0 … 20")
     print(
         f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs; "
         f"spin {args.spin * 1e3:g} ms, rt priority {args.rt_priority}"
@@ -368,10 +401,6 @@ def main() -> None:
         per_segment = PerSegment([OnnxEstimator(folder / "lstm2.onnx") for _ in range(3)])
         modes = [("twin, back to back", False, 120.0, 1, est, False),
                  ("twin, real time 85 Hz", True, 20.0, 1, est, False)]  # fmt: skip
-        if has_live_client():
-            modes.append(("  the same, --live, 1 client", True, 20.0, 1, est, True))
-        else:
-            print("(no live run: needs foxglove-sdk, node and tests/js/node_modules)")
         modes += [("n=3, back to back", False, 60.0, 3, three, False),
                   ("n=3, real time 85 Hz", True, 20.0, 3, three, False),
                   ("n=3 PerSegment, back to back", False, 60.0, 3, per_segment, False),
@@ -384,9 +413,12 @@ def main() -> None:
             got = f"  (the client got {r['received']:.0f} messages)" if live else ""
             print(f"{label:30s} {r['ticks']:6.0f} {r['p50']:7.1f} {r['p99']:7.1f} "
                   f"{r['max']:8.1f} {r['cpu_p50']:8.1f} {r['cpu_p99']:8.1f}{got}")  # fmt: skip
-        if (1, True, True) in p99:
-            ratio = p99[1, True, True] / p99[1, True, False]
-            print(f"tick p99 with --live / without: {ratio:.3f} (goal ≤ 1.10)")
+        if args.only_emulator or args.live_rounds == 0:
+            pass
+        elif has_live_client():
+            live_ratio(est, folder, args)
+        else:
+            print("(no live run: needs foxglove-sdk, node and tests/js/node_modules)")
         if (3, True, False) in p99:
             n3 = [p99[3, False, False], p99[3, True, False]]
             back, real = n3[0] / p99[1, False, False], n3[1] / p99[1, True, False]

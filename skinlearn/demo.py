@@ -2,7 +2,8 @@
 
 record the uni set (8 × 150 s at 85 Hz) and the bi set (7 sessions, 30 min at 60 Hz) plus a
 test session of each → build both datasets → train both in one grid, β selection over hidden
-sizes 20, 30, 40 (around the paper's 30) →
+sizes 20 and 30 (the paper's 30 and the next smaller; the full sweep is ``skinlearn train
+--hidden 10,20,30,40,50``) →
 calibrate-pwm → deploy → run the paper's four trajectories → ``report.md`` with the figures.
 With ``segments = 2`` it adds two two-segment sections: the controller on a 2-segment twin, on
 a table and hanging, each of the paper's presets on both segments (phase-shifted) and the
@@ -100,7 +101,7 @@ class DemoPlan:
             {"uni": 8, "bi": 7},
             {"uni": 150.0, "bi": 1800.0 / 7},
             {k: PAPER_RATE_HZ[k] for k in ("uni", "bi")},
-            (20, 30, 40),
+            (20, 30),
             3000,
             120.0,
         )

@@ -4,8 +4,11 @@ candidate as trained alone and chooses by the mean β over seeds, and the ray ba
 one-line errors (tests/test_train_ray.py runs Ray itself)."""
 
 import json
+import math
 import os
+import signal
 import statistics
+import subprocess
 import sys
 import time
 from dataclasses import replace
@@ -13,7 +16,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from installed_cli import error_line, skinlearn
+from installed_cli import SKINLEARN, error_line, skinlearn
 from ray_cluster import free_port
 from twin_data import small
 from typer.testing import CliRunner
@@ -289,3 +292,35 @@ def test_grids_that_repeat_or_overlap_are_refused(tmp_path: Path) -> None:
     proc = skinlearn("train", small(), small(), "--jobs", "1", *FAST)
     assert proc.returncode == 1 and "the dataset is given twice" in error_line(proc)
     assert not (tmp_path / "m").exists()
+
+
+def test_a_sweep_cut_short_keeps_the_candidates_that_finished(tmp_path: Path) -> None:
+    """SIGTERM to the installed command while the second of three candidates trains: exit
+    143, one line naming what was saved, the first candidate's folder complete, no choice."""
+    out = tmp_path / "m"
+    slow = ["--max-epochs", "400", "--val-every", "1", "--patience", "1000", "--batch", "4",
+            "--window", "64"]  # fmt: skip
+    proc = subprocess.Popen(
+        [str(SKINLEARN), "train", str(small()), "--hidden", "4,6,8", "--jobs", "1",
+         "--out", str(out), "--no-baselines", *slow],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    first = out / "candidates" / "h8"  # the largest trains first
+    deadline = time.monotonic() + 300
+    while not (first / "metrics.json").exists() and proc.poll() is None:
+        assert time.monotonic() < deadline, "no candidate finished in 300 s"
+        time.sleep(0.05)
+    time.sleep(0.5)  # metrics.json is the folder's last file; the sweep notes it right after
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    lines = err.strip().splitlines()
+    assert lines[-1].startswith("interrupted (SIGTERM): 1 of 3 candidates had finished"), err
+    assert str(first) in lines[-1] and "no model was chosen" in lines[-1]
+    assert "Traceback" not in err
+    for name in ("weights.pt", "config.json", "normalisation.json", "metrics.json"):
+        assert (first / name).exists(), name
+    metrics = json.loads((first / "metrics.json").read_text())
+    assert metrics["iterations"] > 0 and math.isfinite(metrics["beta_rmse_deg"])
+    assert not (out / "metrics.json").exists()  # nothing chosen
+    assert not (out / "candidates" / "h4").exists()

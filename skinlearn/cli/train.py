@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import fields, replace
@@ -331,8 +332,9 @@ def train_cmd(
 ) -> None:
     """Train the curvature LSTM on a dataset and save it in models/NAME/: one candidate per
     hidden size × learning rate × seed (× dataset), the best by β kept."""
+    from skinlearn.record.session import Interrupted, stop_signals
     from skinlearn.train.backends import describe
-    from skinlearn.train.sweep import Grid, label, sweep
+    from skinlearn.train.sweep import Grid, SweepInterrupted, label, sweep
 
     old = deprecated(data_alias, "--data DATA", "a positional DATA")
     datasets = [*([old] if old is not None else []), *(data or [])]
@@ -377,21 +379,36 @@ def train_cmd(
     members = [replace(c, seed=c.seed + i) for c in grid.configs(cfg) for i in range(k)]
     width = max(len(label(m, grid, t)) for m in members for t in tags)
     runs = len(members) * len(datasets)
-    with training_progress(console_err if as_json else console, runs, max(9, width)) as show:
-        result = sweep(
-            datasets,
-            outs,
-            cfg,
-            sizes,
-            progress=show,
-            baselines=baselines,
-            jobs=jobs,
-            backend=cast("BackendName", backend),
-            address=address,
-            seeds=seeds,
-            lrs=rates,
-            failed=show.failed,
-        )
+    try:
+        with (
+            stop_signals(),
+            training_progress(console_err if as_json else console, runs, max(9, width)) as show,
+        ):
+            result = sweep(
+                datasets,
+                outs,
+                cfg,
+                sizes,
+                progress=show,
+                baselines=baselines,
+                jobs=jobs,
+                backend=cast("BackendName", backend),
+                address=address,
+                seeds=seeds,
+                lrs=rates,
+                failed=show.failed,
+            )
+    except SweepInterrupted as e:
+        cause = e.__cause__
+        signum = cause.signum if isinstance(cause, Interrupted) else signal.SIGINT
+        where = ", ".join(str(p) for p in e.saved) if e.saved else "none"
+        console_err.print(
+            escape(f"interrupted ({signal.Signals(signum).name}): {len(e.saved)} of "
+                   f"{e.candidates} candidates had finished and are saved ({where}); no "
+                   "model was chosen"),
+            style="red", highlight=False,
+        )  # fmt: skip
+        raise typer.Exit(128 + signum) from None
     if as_json:
         summaries = [fit_summary(r) for r in result.reports]
         if len(datasets) == 1 and summaries:

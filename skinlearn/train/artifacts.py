@@ -76,12 +76,6 @@ def save(folder: str | Path, result: TrainResult) -> Path:
             f"iteration {bad_loss + 1}"
         )
     folder.mkdir(parents=True, exist_ok=True)
-    dataset = Path(result.metrics["dataset"]).resolve()
-    metrics = {
-        **result.metrics,
-        "dataset": str(dataset),
-        "dataset_from_model": os.path.relpath(dataset, folder.resolve()),
-    }
     torch.save(model.state_dict(), folder / WEIGHTS)
     torch.save(result.last_state, folder / LAST)
     config = {
@@ -92,7 +86,6 @@ def save(folder: str | Path, result: TrainResult) -> Path:
     }
     (folder / CONFIG).write_text(json.dumps(config, indent=2) + "\n")
     (folder / NORMALISATION).write_text(result.normalisation.to_json() + "\n")
-    (folder / METRICS).write_text(json.dumps(json_safe(metrics), indent=2) + "\n")
     runs = result.members or [result]
     history: dict[str, Any] = {
         "validations": [asdict(v) for v in result.history],
@@ -125,7 +118,19 @@ def save(folder: str | Path, result: TrainResult) -> Path:
         units=result.metrics.get("units"),
         inputs=result.metrics.get("inputs"),
     )
+    write_metrics(folder, result)  # last: a folder with metrics.json is complete
     return folder
+
+
+def write_metrics(folder: Path, result: TrainResult) -> None:
+    """metrics.json alone (:func:`save` writes it with the rest)."""
+    dataset = Path(result.metrics["dataset"]).resolve()
+    metrics = {
+        **result.metrics,
+        "dataset": str(dataset),
+        "dataset_from_model": os.path.relpath(dataset, folder.resolve()),
+    }
+    (folder / METRICS).write_text(json.dumps(json_safe(metrics), indent=2) + "\n")
 
 
 def model_shape(model: Estimator) -> dict[str, Any]:

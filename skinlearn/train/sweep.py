@@ -35,6 +35,7 @@ import math
 import re
 import statistics
 import time
+from collections import defaultdict
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -200,6 +201,15 @@ class FitReport:
         return self.grid.name(r.config) if self.grid is not None else str(r.config.hidden)
 
 
+class SweepInterrupted(KeyboardInterrupt):
+    """A sweep cut short (Ctrl-C, SIGTERM): the candidates that had finished are saved in
+    ``saved`` (their ``candidates/h<name>`` folders) out of ``candidates``; nothing chosen."""
+
+    def __init__(self, saved: list[Path], candidates: int) -> None:
+        super().__init__(f"{len(saved)} of {candidates} candidates saved")
+        self.saved, self.candidates = saved, candidates
+
+
 @dataclass
 class SweepReport:
     """A sweep over several datasets: one report per dataset that trained, the first error
@@ -296,12 +306,14 @@ def sweep(
         raise TrainError(f"the grid has {trainings} trainings, more than {MAX_TRAININGS}")
     t0 = time.perf_counter()
     tag = (lambda d: d.name) if len(datasets) > 1 else (lambda d: None)
-    tasks = [
-        Task(key=label(m, grid, tag(d)), cfg=m, data=Path(d))
-        for d in datasets
-        for c in configs
-        for m in [replace(c, seed=c.seed + i) for i in range(k)]
-    ]
+    tasks, place = [], {}
+    for j, d in enumerate(datasets):
+        for c in configs:
+            for m in [replace(c, seed=c.seed + i) for i in range(k)]:
+                tasks.append(Task(key=label(m, grid, tag(d)), cfg=m, data=Path(d)))
+                place[tasks[-1].key] = (j, grid.name(c))
+    arrived: dict[tuple[int, str], list[Outcome]] = defaultdict(list)
+    saved: set[Path] = set()
 
     def report(key: Hashable, status: Status) -> None:
         assert progress is not None and isinstance(key, str)
@@ -310,9 +322,25 @@ def sweep(
     def finished(o: Outcome) -> None:
         if failed is not None and o.error is not None:
             failed(str(o.task.key), describe(o.error))
+        # a candidate is saved as soon as its last member is in: a sweep cut short keeps it
+        j, name = place[o.task.key]
+        group = arrived[j, name]
+        group.append(o)
+        if len(configs) > 1 and len(group) == k and all(m.ok for m in group):
+            runs = sorted((m.result for m in group if m.result is not None),
+                          key=lambda r: r.config.seed)  # fmt: skip
+            folder = Path(outs[j]) / "candidates" / f"h{name}"
+            try:
+                artifacts.save(folder, runs[0] if k == 1 else ensemble(runs))
+            except (TrainError, ValueError):
+                return  # not saved: the choice below meets the same error and reports it
+            saved.add(folder)
 
-    outcomes = run(tasks, progress and report, backend=backend, jobs=jobs, address=address,
-                   finished=finished)  # fmt: skip
+    try:
+        outcomes = run(tasks, progress and report, backend=backend, jobs=jobs,
+                       address=address, finished=finished)  # fmt: skip
+    except KeyboardInterrupt as e:
+        raise SweepInterrupted(sorted(saved), len(datasets) * len(configs)) from e
     per_data = len(configs) * k
     reports: list[FitReport] = []
     lost: dict[Path, BaseException] = {}
@@ -325,9 +353,10 @@ def sweep(
             continue
         groups = [mine[i : i + k] for i in range(0, len(mine), k)]
         try:
-            reports.append(
-                _choose(groups, grid, Path(d), Path(outs[j]), baselines, backend, t0, progress)
+            chosen = _choose(
+                groups, grid, Path(d), Path(outs[j]), baselines, backend, t0, progress, saved
             )
+            reports.append(chosen)
         except TrainError as e:  # every candidate lost an ensemble member
             lost[Path(d)] = e
     return SweepReport(reports, lost, time.perf_counter() - t0, backend)
@@ -342,9 +371,11 @@ def _choose(
     backend: BackendName,
     t0: float,
     progress: Progress | None,
+    saved: set[Path],
 ) -> FitReport:
     """One dataset's candidates (each a list of its ensemble members' outcomes): the
-    settings, the choice, the baselines, the saved folders."""
+    settings, the choice, the baselines, the saved folders (a candidate's folder in
+    ``saved`` gets its final metrics.json only)."""
     results: list[TrainResult] = []
     failed: list[Failure] = []
     settings = {(h, lr): Setting(h, lr) for h in grid.hidden for lr in grid.lr}
@@ -401,7 +432,11 @@ def _choose(
         r.metrics["fit_wall_s"] = wall
     if len(groups) > 1:
         for r in results:
-            artifacts.save(out / "candidates" / f"h{grid.name(r.config)}", r)
+            folder = out / "candidates" / f"h{grid.name(r.config)}"
+            if folder in saved:
+                artifacts.write_metrics(folder, r)
+            else:
+                artifacts.save(folder, r)
     artifacts.save(out, chosen)
     return FitReport(out=out, candidates=results, chosen=chosen, baselines=base, wall_s=wall,
                      failed=failed, backend=backend, grid=grid,
