@@ -130,6 +130,35 @@ def test_hanging_segment_under_its_own_weight() -> None:
 
 
 @pytest.mark.parametrize("n", [1, 2, 3])
+@pytest.mark.parametrize("mount", ["table", "hanging", "tilt"])
+def test_gravity_is_linear_in_m_g_l(n: int, mount: str) -> None:
+    """G(q) = Γ(q)·β with β_i = m_i·|g|·L_i (the calibration's gravity parameters), at random
+    states; Γ is upper triangular (a segment's weight loads it and the ones below it)."""
+    chain, theta = _chain(n, mount), _theta(n)
+    m_l2 = pcc.split(theta)[0]
+    g = math.hypot(*chain.gravity)
+    beta = [m / L * g for m, L in zip(m_l2, LENGTHS, strict=False)]
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        q = _state(rng, n)[0]
+        gam = np.array(chain.gravity_regressor(q))
+        assert np.allclose(np.tril(gam, -1), 0.0)
+        assert gam @ beta == pytest.approx(pcc.gravity(chain, theta, q), rel=1e-12, abs=1e-15)
+
+
+def test_hanging_gravity_regressor_closed_form() -> None:
+    """One hanging segment: Γ = −c′ₓ(q) = q/12 − q³/180 + …, its weight a stiffness β/12."""
+    chain = Chain((0.2,), gravity_in_base("hanging"))
+    for q in (1e-3, 0.05, 0.7, -1.3):
+        (gam,) = chain.gravity_regressor([q])
+        if abs(q) < 0.1:  # the closed form cancels here; its series
+            assert gam[0] == pytest.approx(q / 12 - q**3 / 180, rel=1e-5)
+        else:
+            cpx = (q * math.sin(q) + 2 * math.cos(q) - 2) / q**3
+            assert gam[0] == pytest.approx(-cpx, rel=1e-9)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
 @pytest.mark.parametrize("mount", ["table", "tilt"])
 def test_energy_is_conserved_without_damping_or_torque(n: int, mount: str) -> None:
     """With D = 0 and τ = 0, M q̈ = −C q̇ − K q − G conserves kinetic + elastic + gravitational

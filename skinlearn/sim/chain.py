@@ -334,6 +334,29 @@ class Chain:
                 out[k] -= w * (row[k][0] * gx + row[k][1] * gy)
         return out
 
+    def gravity_regressor(self, q: Sequence[float]) -> list[list[float]]:
+        r""":math:`\Gamma(q)` (dimensionless, n × n) with :math:`G(q) = \Gamma(q)\,\beta`,
+        linear in the gravity parameters :math:`\beta_i = m_i\,|g|\,L_i` (Nm):
+
+        .. math::  \Gamma_{ki}(q) = -\hat J_{ik}(q)\cdot\hat g \quad (k \le i), \qquad
+            \Gamma_{ki} = 0 \ (k > i)
+
+        (:math:`\hat g = g/|g|`, from :math:`G = -\sum_i m_iL_i\,\hat J_i^\top g`). Only the
+        segments' length ratios enter. One segment hanging: :math:`\Gamma = -c_x'(q)
+        = q/12 - q^3/180 + \dots`, so its own weight stiffens it by :math:`\beta/12` near
+        straight. All zeros on a table."""
+        n = self.n
+        out = [[0.0] * n for _ in range(n)]
+        gx, gy = self.gravity
+        g = math.hypot(gx, gy)
+        if g == 0.0:
+            return out
+        ux, uy = gx / g, gy / g
+        for i, row in enumerate(self.jacobians(q, [0.0] * n).j):
+            for k in range(i + 1):
+                out[k][i] = -(row[k][0] * ux + row[k][1] * uy)
+        return out
+
     def mass_regressor(
         self,
         q: Sequence[float],
