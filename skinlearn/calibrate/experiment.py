@@ -25,6 +25,7 @@ import numpy as np
 
 from skinlearn.config import bounded, check_ranges
 from skinlearn.record.session import Tick
+from skinlearn.sim.chain import gravity_in_base
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,13 @@ class CalibrationConfig:
         step_torque_nm: the identification step (the paper: a unit torque), capped at
             ``step_fraction`` of each compartment's calibrated range.
         step_hold_s: how long the step (and the vent after it) lasts.
+        mounting / tilt_rad: "table" (the default: no gravity in the bending plane), "hanging"
+            or "tilt" (plane vertical, base tangent ``tilt_rad`` from straight down), as in
+            the twin and the controller; off the table the fit identifies the segments'
+            gravity parameters m·g·L where the data hold them and takes G(q) out of every
+            level's torque (:mod:`skinlearn.calibrate.gravity`).
+        lengths_m: the segments' lengths, base to tip (only their ratios enter G's shape);
+            empty: all the same length.
     """
 
     compartments: tuple[str, ...] = ("A", "B")
@@ -67,8 +75,14 @@ class CalibrationConfig:
     step_torque_nm: float = bounded(1.0, 0.0, 100.0, "Nm", open_lo=True)
     step_fraction: float = 0.8
     step_hold_s: float = 3.0
+    mounting: str = "table"
+    tilt_rad: float = bounded(0.0, -2 * math.pi, 2 * math.pi, "rad")
+    lengths_m: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
+        gravity_in_base(self.mounting, self.tilt_rad)  # names a bad mounting
+        if any(not 0 < x <= 10 for x in self.lengths_m):
+            raise ValueError(f"lengths_m must be lengths within (0, 10] m, got {self.lengths_m}")
         if self.levels < 4:
             raise ValueError(f"need at least 4 levels for a cubic fit, got {self.levels}")
         check_ranges(self)
@@ -163,7 +177,9 @@ class StepExperiment:
             self._detector.add(t_s, obs.curvature_rad)
         done, settled = False, False
         if kind in ("rest", "step_rest"):
-            at_rest = self._detector.steady() and abs(self._detector.mean()) < cfg.rest_rad
+            # tilted, the vented robot sags under its weight: rest is steady, not straight
+            straight = abs(self._detector.mean()) < cfg.rest_rad or cfg.mounting == "tilt"
+            at_rest = self._detector.steady() and straight
             done, settled = elapsed >= cfg.min_settle_s and at_rest, at_rest
             done = done or elapsed >= cfg.settle_s
         elif kind == "level":

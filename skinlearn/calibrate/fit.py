@@ -43,9 +43,9 @@ import numpy as np
 from numpy.polynomial import Polynomial
 from scipy.optimize import least_squares
 
-from skinlearn.calibrate import CalibrationError
+from skinlearn.calibrate import CalibrationError, gravity
 from skinlearn.calibrate.experiment import CalibrationConfig
-from skinlearn.calibrate.pwm_map import Calibration, CompartmentMap, Estimate
+from skinlearn.calibrate.pwm_map import Calibration, CompartmentMap, Estimate, GravityFit
 from skinlearn.record.inspect import SessionFile
 
 
@@ -73,12 +73,22 @@ class FitReport:
 
 
 def fit_compartment(
-    levels: list[Level], cfg: CalibrationConfig, name: str, warn: list[str]
+    levels: list[Level],
+    cfg: CalibrationConfig,
+    name: str,
+    warn: list[str],
+    torques: list[float] | None = None,
 ) -> tuple[CompartmentMap, list[bool], float]:
-    """Fit one compartment's torque → duty cubic and its inverse from its levels."""
-    levels = sorted(levels, key=lambda lv: lv.duty)
+    """Fit one compartment's torque → duty cubic and its inverse from its levels; each
+    level's torque magnitude is ``torques`` (gravity taken out, :mod:`.gravity`) where
+    given, else :math:`K_{nom}|\theta|`."""
+    order = sorted(range(len(levels)), key=lambda i: levels[i].duty)
+    levels = [levels[i] for i in order]
     duty = np.array([lv.duty for lv in levels])
-    torque = np.array([cfg.k_nominal_nm_per_rad * abs(lv.theta_rad) for lv in levels])
+    if torques is None:
+        torque = np.array([cfg.k_nominal_nm_per_rad * abs(lv.theta_rad) for lv in levels])
+    else:
+        torque = np.array([torques[i] for i in order])
     for lv in levels:
         if not lv.settled:
             warn.append(
@@ -159,8 +169,10 @@ def step_response(
     tau_fill: float,
     tau_vent: float,
     theta0: float,
+    load: np.ndarray | None = None,
 ) -> np.ndarray:
-    """θ(t) of the model in the module docstring, integrated exactly per sample interval."""
+    """θ(t) of the model in the module docstring, integrated exactly per sample interval;
+    ``load`` (Nm per sample, gravity's :math:`G_s(q(t))`) opposes the torque."""
     theta = np.empty_like(t)
     a, th = 0.0, theta0
     t_prev = t[0]
@@ -172,7 +184,7 @@ def step_response(
             # actuator: exact first-order over dt
             target, tau_a = (1.0, tau_fill) if on else (0.0, tau_vent)
             a_new = target + (a - target) * math.exp(-dt / tau_a)
-            torque = tau_cmd * 0.5 * (a + a_new)
+            torque = tau_cmd * 0.5 * (a + a_new) - (load[i] if load is not None else 0.0)
             th_ss = torque / k
             th = th_ss + (th - th_ss) * math.exp(-dt * k / d)
             a = a_new
@@ -181,14 +193,20 @@ def step_response(
 
 
 def fit_step(
-    t: np.ndarray, theta: np.ndarray, t_on: float, t_off: float, tau_cmd: float
+    t: np.ndarray,
+    theta: np.ndarray,
+    t_on: float,
+    t_off: float,
+    tau_cmd: float,
+    load: np.ndarray | None = None,
 ) -> dict[str, float]:
-    """Least-squares K, D and the actuator lags from one step's rise and fall."""
+    """Least-squares K, D and the actuator lags from one step's rise and fall (``load``:
+    gravity's torque on the segment at each sample, :func:`step_response`)."""
     theta0 = float(np.median(theta[t < t_on])) if np.any(t < t_on) else 0.0
 
     def residual(x: np.ndarray) -> np.ndarray:
         k, d, tf, tv = x
-        return step_response(t, t_on, t_off, tau_cmd, k, d, tf, tv, theta0) - theta
+        return step_response(t, t_on, t_off, tau_cmd, k, d, tf, tv, theta0, load) - theta
 
     x0 = np.array([1.0, 0.2, 0.1, 0.1])
     res = least_squares(
@@ -258,21 +276,45 @@ def fit_session(src: SessionFile, cfg: CalibrationConfig) -> FitReport:
     t0_ns = ticks[0][2]["scheduled_ns"]
     t_curv, curv = _curvature_series(src, t0_ns)
     warn: list[str] = [f"{e['compartment']}: {e['message']}" for e in _events(src, "calib_warn")]
+    segment = int(src.session_metadata().get("calibration_segment", 1))
+    off_table = cfg.mounting != "table"
+    if off_table:  # every segment's own curvature: the vented ones carry gravity's signal
+        t_curv, q_all = gravity.segment_series(src, t0_ns, t_curv, curv)
+        curv = q_all[:, segment - 1]
     levels: dict[str, list[Level]] = {}
+    level_q: dict[str, list[list[float]]] = {}
     for e in _events(src, "calib_level"):
         sel = (t_curv > e["t_end_s"] - e["window_s"]) & (t_curv <= e["t_end_s"])
         theta = float(np.mean(curv[sel])) if sel.any() else math.nan
         levels.setdefault(e["compartment"], []).append(Level(e["duty"], theta, e["settled"]))
+        if off_table:
+            q_mean = q_all[sel].mean(axis=0) if sel.any() else np.full(q_all.shape[1], math.nan)
+            level_q.setdefault(e["compartment"], []).append(q_mean.tolist())
     if not levels:
         raise CalibrationError(f"{src.path}: no calibration levels (not a calibrate-pwm session)")
+    grav: GravityFit | None = None
+    torques: dict[str, list[float]] = {}
+    if off_table:
+        chain = gravity.chain_of(cfg, q_all.shape[1])
+        steady = [q for qs in level_q.values() for q in qs if all(map(math.isfinite, q))]
+        beta, beta_std = gravity.identify(chain, segment - 1, steady, cfg.k_nominal_nm_per_rad)
+        grav = GravityFit(cfg.mounting, cfg.tilt_rad, tuple(beta), tuple(beta_std))
+        for name, qs in level_q.items():
+            g = gravity.load(chain, segment - 1, beta, np.array(qs))
+            sign = 1.0 if name == "A" else -1.0
+            torques[name] = [
+                sign * (cfg.k_nominal_nm_per_rad * lv.theta_rad + gi)
+                for lv, gi in zip(levels[name], g, strict=True)
+            ]
     maps, used, trip = {}, {}, {}
     for name, lv in sorted(levels.items()):
-        maps[name], used[name], trip[name] = fit_compartment(lv, cfg, name, warn)
+        maps[name], used[name], trip[name] = fit_compartment(
+            lv, cfg, name, warn, torques.get(name)
+        )
     steps: dict[str, dict[str, float]] = {}
     starts = {e["compartment"]: e for e in _events(src, "calib_step_start")}
     vents = {e["compartment"]: e for e in _events(src, "calib_vent_end")}
     ends = {e["compartment"]: e for e in _events(src, "calib_step_end")}
-    segment = int(src.session_metadata().get("calibration_segment", 1))
     truth = _truth_torque(src, t0_ns, segment)
     for name, start in starts.items():
         if name not in ends or name not in vents or name not in maps:
@@ -282,12 +324,15 @@ def fit_session(src: SessionFile, cfg: CalibrationConfig) -> FitReport:
         duty = start["duty"]
         tau_cmd = maps[name].torque(max(duty))
         sign = 1.0 if name == "A" else -1.0
-        fit = fit_step(t_curv[sel], sign * curv[sel], t_on, t_off, tau_cmd)
+        load = None
+        if grav is not None:  # gravity opposes A's torque as it does +θ: in A's direction
+            load = sign * gravity.load(chain, segment - 1, grav.mgl_nm, q_all[sel])
+        fit = fit_step(t_curv[sel], sign * curv[sel], t_on, t_off, tau_cmd, load)
         if truth is not None:
             tt, tq = truth
             on = (tt > t_on + 0.6 * (t_off - t_on)) & (tt < t_off)
             true_tau = abs(float(np.mean(tq[on])))
-            f2 = fit_step(t_curv[sel], sign * curv[sel], t_on, t_off, true_tau)
+            f2 = fit_step(t_curv[sel], sign * curv[sel], t_on, t_off, true_tau, load)
             fit |= {"K_true_torque": f2["K"], "D_true_torque": f2["D"], "true_torque_nm": true_tau}
         steps[name] = fit
     if steps:
@@ -315,6 +360,7 @@ def fit_session(src: SessionFile, cfg: CalibrationConfig) -> FitReport:
         k_nominal_nm_per_rad=cfg.k_nominal_nm_per_rad,
         max_duty=float(meta.get("rig", {}).get("max_duty", 1.0)),
         actuator_tau_s=tau_a,
+        gravity=grav,
         info={
             "source": str(src.path),
             "rig": meta.get("rig", {}),

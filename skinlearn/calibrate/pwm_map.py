@@ -128,6 +128,44 @@ class Estimate:
 
 
 @dataclass(frozen=True)
+class GravityFit:
+    """Gravity as the calibration found it (:mod:`skinlearn.calibrate.gravity`), for a robot
+    that does not lie on a table.
+
+    Attributes:
+        mounting / tilt_rad: as the experiment was told ("hanging", "tilt").
+        mgl_nm: per segment, base to tip, :math:`\beta_i = m_i\,|g|\,L_i` (Nm, the
+            calibration's torque units); NaN (``null`` in the file) where this session's
+            data do not identify it.
+        mgl_std_nm: their standard deviations.
+    """
+
+    mounting: str
+    tilt_rad: float
+    mgl_nm: tuple[float, ...]
+    mgl_std_nm: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if self.mounting not in ("hanging", "tilt"):
+            raise ValueError(f"gravity.mounting must be hanging or tilt, got {self.mounting!r}")
+        _number("gravity.tilt_rad", self.tilt_rad)
+        if not 1 <= len(self.mgl_nm) <= 8 or len(self.mgl_std_nm) != len(self.mgl_nm):
+            raise ValueError("gravity.mgl_nm and mgl_std_nm need one value per segment (1–8)")
+        for i, (v, e) in enumerate(zip(self.mgl_nm, self.mgl_std_nm, strict=True)):
+            if not (math.isnan(_number(f"gravity.mgl_nm[{i}]", v, True)) or 0 < v <= 100):
+                raise ValueError(f"gravity.mgl_nm[{i}] must be within (0, 100] Nm, got {v}")
+            if not (math.isnan(_number(f"gravity.mgl_std_nm[{i}]", e, True)) or e >= 0):
+                raise ValueError(f"gravity.mgl_std_nm[{i}] must be >= 0, got {e}")
+
+    def mass_l2(self, segment: int, length_m: float, g: float) -> float:
+        """:math:`m_iL_i^2 = \beta_i L_i/|g|` (kg·m²) of ``segment`` (0-based; NaN where
+        not identified): the controller's Θ̂(0) mass term."""
+        if segment >= len(self.mgl_nm):
+            return math.nan
+        return self.mgl_nm[segment] * length_m / g
+
+
+@dataclass(frozen=True)
 class Calibration:
     """``calibration.json``: both compartments' maps, K and D, and where they came from."""
 
@@ -139,6 +177,7 @@ class Calibration:
     actuator_tau_s: float = math.nan
     info: dict[str, Any] = field(default_factory=dict)
     version: int = 1
+    gravity: GravityFit | None = None
 
     def __post_init__(self) -> None:
         if set(self.compartments) != {"A", "B"}:
@@ -239,11 +278,30 @@ class Calibration:
                 actuator_tau_s=_null_to_nan(data.get("actuator_tau_s")),
                 info=data.get("info", {}),
                 version=data.get("version", 1),
+                gravity=_gravity(data.get("gravity")),
             )
         except KeyError as e:
             raise ConfigError(f"{where}: not a skinlearn calibration (missing {e})") from e
         except (TypeError, ValueError) as e:
             raise ConfigError(f"{where}: {e}") from e
+
+
+def _gravity(v: Any) -> GravityFit | None:
+    if v is None:
+        return None
+    if not isinstance(v, dict):
+        raise ValueError(f"gravity must be an object, got {v!r}")
+    try:
+        return GravityFit(
+            mounting=v["mounting"],
+            tilt_rad=v.get("tilt_rad", 0.0),
+            mgl_nm=tuple(_null_to_nan(x) for x in _tuple(v["mgl_nm"], "gravity.mgl_nm")),
+            mgl_std_nm=tuple(
+                _null_to_nan(x) for x in _tuple(v["mgl_std_nm"], "gravity.mgl_std_nm")
+            ),
+        )
+    except KeyError as e:
+        raise ValueError(f"gravity is missing {e}") from e
 
 
 class _Token(str):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 import warnings
 from dataclasses import replace
@@ -73,11 +74,25 @@ def calibrate_cmd(
     plot_out: Annotated[
         Path | None, typer.Option(help="PNG path (default: --calibration's, as .png).")
     ] = None,
+    mounting: Annotated[
+        str | None,
+        typer.Option(
+            help="table, hanging or tilt: off a table the fit identifies gravity "
+            "(default: the twin's; table on hardware)."
+        ),
+    ] = None,
+    tilt: Annotated[
+        float | None,
+        typer.Option(
+            help="With --mounting tilt: the base tangent's angle from straight down, degrees."
+        ),
+    ] = None,
     overwrite: OverwriteOpt = False,
     live: LiveOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """Step through PWM levels, fit torque → PWM cubics, and identify K and D."""
+    """Step through PWM levels, fit torque → PWM cubics, and identify K and D (and, off a
+    table, the gravity parameters m·g·L)."""
     from skinlearn.calibrate import report as rep
     from skinlearn.calibrate.fit import fit_session
     from skinlearn.calibrate.run import calibrate
@@ -116,6 +131,7 @@ def calibrate_cmd(
             stored = src.session_metadata().get("calibration_config")
             if isinstance(stored, dict):  # refit with the settings the session was run with
                 stored["compartments"] = tuple(stored["compartments"])
+                stored["lengths_m"] = tuple(stored.get("lengths_m", ()))
                 cfg = replace(CalibrationConfig(), **stored)
             report = fit_session(src, cfg)
         else:
@@ -123,14 +139,7 @@ def calibrate_cmd(
                 out or Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-calib.mcap", overwrite
             )
             rig_cfg, meta = session_rig(rig, skin_port, valve_port, natnet_server, seed, live)
-            tw = rig_cfg.twin
-            if rig_cfg.kind == "sim" and tw.segments > 1 and tw.mounting != "table":
-                raise typer.BadParameter(
-                    f"a {rig_cfg.twin.mounting} robot of {rig_cfg.twin.segments} segments: "
-                    "calibrate-pwm neither identifies nor compensates gravity; calibrate "
-                    'it on a table (mounting = "table")',
-                    param_hint="'--rig'",
-                )
+            cfg = _mounted(cfg, rig_cfg, mounting, tilt)
             the_rig = open_rig(rig_cfg)
             n_seg = max(1, len(the_rig.info.compartments) // 2)
             if n_seg > 1:
@@ -158,6 +167,28 @@ def calibrate_cmd(
     console.print(escape(f"wrote {' and '.join(written)} ({time.perf_counter() - t0:.1f} s)"))
     if as_json:
         print_json({**dataclasses.asdict(report), "session": mcap, "wrote": written})
+
+
+def _mounted(
+    cfg: CalibrationConfig, rig_cfg: Any, mounting: str | None, tilt: float | None
+) -> CalibrationConfig:
+    """``cfg`` told how the robot is mounted: ``--mounting``/``--tilt`` (degrees), else the
+    twin's mounting and segment lengths; a hardware rig lies on a table unless told."""
+    changes: dict[str, Any] = {}
+    if rig_cfg.kind == "sim":
+        tw = rig_cfg.twin
+        changes = {"mounting": tw.mounting, "tilt_rad": tw.tilt_rad,
+                   "lengths_m": (tw.segment.length_m,) * tw.segments}  # fmt: skip
+    if mounting is not None:
+        changes["mounting"] = mounting
+    if tilt is not None:
+        if not math.isfinite(tilt) or abs(tilt) > 360:
+            raise typer.BadParameter(f"{tilt} is not within [-360, 360]", param_hint="'--tilt'")
+        changes["tilt_rad"] = math.radians(tilt)
+    try:
+        return replace(cfg, **changes)
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="'--mounting'") from e
 
 
 def segment_path(path: Path, segment: int) -> Path:
