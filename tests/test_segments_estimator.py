@@ -232,7 +232,7 @@ def test_record_build_train_deploy_run_on_a_two_segment_twin(tmp_path: Path) -> 
 def test_calibrate_pwm_calibrates_every_segment_against_the_twins_k_and_d(tmp_path: Path) -> None:
     """On a 2-segment twin lying on a table: one session and one calibration per segment,
     each segment's K and D (against the twin's true torque) within the single-segment test's
-    bounds of the twin's own; hanging is refused with one line (gravity is not handled)."""
+    bounds of the twin's own (hanging: tests/test_calibrate_gravity.py)."""
     rig = tmp_path / "twin2.toml"
     rig.write_text('kind = "sim"\n\n[twin]\nsegments = 2\n')
     p = skinlearn("calibrate-pwm", "--rig", rig, "--out", tmp_path / "cal.mcap",
@@ -248,13 +248,6 @@ def test_calibrate_pwm_calibrates_every_segment_against_the_twins_k_and_d(tmp_pa
         for step in seg["step_fits"].values():
             assert step["K_true_torque"] == pytest.approx(true.stiffness_nm_per_rad, rel=0.03)
             assert step["D_true_torque"] == pytest.approx(true.damping_nms_per_rad, rel=0.10)
-    hanging = tmp_path / "hanging.toml"
-    hanging.write_text('kind = "sim"\n\n[twin]\nsegments = 2\nmounting = "hanging"\n')
-    p = skinlearn("calibrate-pwm", "--rig", hanging, "--out", tmp_path / "h.mcap",
-                  "--calibration", tmp_path / "h.json")  # fmt: skip
-    assert p.returncode == 2 and "neither identifies nor compensates gravity" in " ".join(
-        p.stderr.split()
-    )
 
 
 # -- the hardware config -------------------------------------------------------------------------

@@ -129,7 +129,7 @@ class Estimate:
 
 @dataclass(frozen=True)
 class GravityFit:
-    """Gravity as the calibration found it (:mod:`skinlearn.calibrate.gravity`), for a robot
+    r"""Gravity as the calibration found it (:mod:`skinlearn.calibrate.gravity`), for a robot
     that does not lie on a table.
 
     Attributes:
@@ -158,7 +158,7 @@ class GravityFit:
                 raise ValueError(f"gravity.mgl_std_nm[{i}] must be >= 0, got {e}")
 
     def mass_l2(self, segment: int, length_m: float, g: float) -> float:
-        """:math:`m_iL_i^2 = \beta_i L_i/|g|` (kg·m²) of ``segment`` (0-based; NaN where
+        r""":math:`m_iL_i^2 = \beta_i L_i/|g|` (kg·m²) of ``segment`` (0-based; NaN where
         not identified): the controller's Θ̂(0) mass term."""
         if segment >= len(self.mgl_nm):
             return math.nan

@@ -125,6 +125,28 @@ def _calibrations(calibration: Calibration | Sequence[Calibration], n: int) -> l
     return cals
 
 
+def initial_theta(cfg: ControllerConfig, cals: Sequence[Calibration]) -> tuple[float, ...]:
+    """Θ̂(0), (m·L², K, D) per segment: ``cfg.theta0`` for every segment, except that off a
+    table each segment's m·L² starts from the gravity parameter m·g·L a calibration
+    identified for it (:class:`~skinlearn.calibrate.pwm_map.GravityFit`: β·L/|g|; the first
+    calibration that holds it), so that the gravity column starts from it."""
+    n = cfg.n_segments
+    theta = list(cfg.theta0) * n
+    gx, gy = cfg.chain().gravity
+    g = math.hypot(gx, gy)
+    if g == 0.0:
+        return tuple(theta)
+    for i in range(n):
+        for cal in cals:
+            grav = cal.gravity
+            if grav is not None and grav.mounting == cfg.mounting:
+                m_l2 = grav.mass_l2(i, cfg.lengths_m[i], g)
+                if math.isfinite(m_l2):
+                    theta[3 * i] = m_l2
+                    break
+    return tuple(theta)
+
+
 def _per_segment_sigma(sigma: float | Sequence[float] | None, n: int) -> tuple[float, ...] | None:
     """The estimator's σ̂ (rad) as one value per segment: None without one; a single value (a
     single-target ensemble) stands for every segment."""
@@ -174,7 +196,7 @@ class ControlPolicy(Policy):
         self.rate_hz = rate_hz
         self.dt_s = 1.0 / rate_hz
         self.law = SlotineLi.from_config(cfg, [c.torque_range_nm for c in cals])
-        self.state: AdaptiveState = self.law.initial_state(cfg.theta0)
+        self.state: AdaptiveState = self.law.initial_state(initial_theta(cfg, cals))
         self.duty_for_torque = [TorqueToDuty(c) for c in cals]
         self.filters = [
             FilteredDerivative(cfg.qdot_cutoff_hz, self.dt_s, cfg.qdot_filter_order)
