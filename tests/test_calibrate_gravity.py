@@ -37,7 +37,8 @@ def test_vented_segment_statics_identify_the_distal_weight_exactly() -> None:
     for q1 in np.linspace(-1.2, 1.2, 9):
 
         def row2(q2: float, q1: float = float(q1)) -> float:
-            return k * q2 + sum(g * b for g, b in zip(chain.gravity_regressor([q1, q2])[1], beta))
+            gam = chain.gravity_regressor([q1, q2])[1]
+            return k * q2 + sum(g * b for g, b in zip(gam, beta, strict=True))
 
         states.append([float(q1), brentq(row2, -1.0, 1.0, xtol=1e-15)])
     assert max(abs(q[1]) for q in states) > math.radians(1)  # gravity bends the vented one

@@ -308,9 +308,7 @@ def fit_session(src: SessionFile, cfg: CalibrationConfig) -> FitReport:
             ]
     maps, used, trip = {}, {}, {}
     for name, lv in sorted(levels.items()):
-        maps[name], used[name], trip[name] = fit_compartment(
-            lv, cfg, name, warn, torques.get(name)
-        )
+        maps[name], used[name], trip[name] = fit_compartment(lv, cfg, name, warn, torques.get(name))
     steps: dict[str, dict[str, float]] = {}
     starts = {e["compartment"]: e for e in _events(src, "calib_step_start")}
     vents = {e["compartment"]: e for e in _events(src, "calib_vent_end")}

@@ -10,11 +10,11 @@ a segment's weight loads it and every segment below it). In segment :math:`s`'s 
 other segment is vented, :math:`\tau_k = 0` for :math:`k \ne s`, so each vented row is an
 equation without the unknown actuator torque:
 
-.. math::  \sum_i \Gamma_{ki}(q_j)\,\beta_i = -K_{nom}\,q_{k,j} \qquad (k \ne s, \text{ every level } j)
+.. math::  \sum_i \Gamma_{ki}(q_j)\,\beta_i = -K_{nom}\,q_{k,j}
 
-in the calibration's torque units (:math:`K_k = K_{nom}`, the convention that makes the
-level torques :math:`K_{nom}\theta_{ss}` on a table). Linear least squares over every level
-gives the :math:`\beta_i` these rows see, with their standard deviations from the residual;
+for every vented :math:`k \ne s` and every level :math:`j`, in the calibration's torque
+units (:math:`K_k = K_{nom}`, the convention that makes the level torques
+:math:`K_{nom}\theta_{ss}` on a table). Linear least squares over every level gives the :math:`\beta_i` these rows see, with their standard deviations from the residual;
 a :math:`\beta_i` whose column is absent or whose std exceeds ``IDENTIFIED_STD_FRACTION`` of
 it is *not identified* (NaN) and the fit is repeated without it. What that leaves out is a
 segment's weight acting on itself alone, :math:`\Gamma_{ii}\beta_i`: hanging it is
@@ -67,13 +67,14 @@ def segment_series(
     bodies = [str(b) for b in rig.get("bodies") or ()]
     if len(bodies) <= 2:
         return t_curv, curv[:, None]
-    normal = tuple(float(x) for x in rig.get("normal_in_base") or (0.0, 0.0, 1.0))
+    nx, ny, nz = (float(x) for x in rig.get("normal_in_base") or (0.0, 0.0, 1.0))
     times, rows = [], []
     for log, _, frame in src.decoded("/mocap"):
         seen = {b["name"]: b for b in frame["bodies"] if b.get("valid")}
         if not all(b in seen and None not in seen[b]["orientation"] for b in bodies):
             continue
-        q = segment_curvatures([tuple(seen[b]["orientation"]) for b in bodies], normal)  # type: ignore[misc]
+        quats = [tuple(seen[b]["orientation"]) for b in bodies]
+        q = segment_curvatures(quats, (nx, ny, nz))
         if all(math.isfinite(x) for x in q):
             times.append((log - (frame.get("latency_s") or 0.0) * 1e9 - t0_ns) * 1e-9)
             rows.append(q)
