@@ -14,8 +14,9 @@ equation without the unknown actuator torque:
 
 for every vented :math:`k \ne s` and every level :math:`j`, in the calibration's torque
 units (:math:`K_k = K_{nom}`, the convention that makes the level torques
-:math:`K_{nom}\theta_{ss}` on a table). Linear least squares over every level gives the :math:`\beta_i` these rows see, with their standard deviations from the residual;
-a :math:`\beta_i` whose column is absent or whose std exceeds ``IDENTIFIED_STD_FRACTION`` of
+:math:`K_{nom}\theta_{ss}` on a table). Linear least squares over every level gives the
+:math:`\beta_i` these rows see, with their standard deviations from the residual; a
+:math:`\beta_i` whose column is absent or whose std exceeds ``IDENTIFIED_STD_FRACTION`` of
 it is *not identified* (NaN) and the fit is repeated without it. What that leaves out is a
 segment's weight acting on itself alone, :math:`\Gamma_{ii}\beta_i`: hanging it is
 :math:`\beta_i(q_i/12 - q_i^3/180 + \dots)`, a stiffness :math:`\beta_i/12` that no steady
