@@ -2,13 +2,14 @@
 
 On a robot of n > 1 segments (2n compartments A1, B1, A2, B2, …) the experiment calibrates one
 segment a session (:class:`SegmentSlot`): its duties go to that segment's two compartments,
-every other compartment stays vented. The robot must lie on a table: there, with the other
+every other compartment stays vented. On a table, with the other
 segments vented, statics are K q = τ segment by segment (the PCC model's stiffness is
 diagonal and there is no gravity in the plane), so the others stay straight and the base→tip
 curvature the experiment reads is the calibrated segment's own at every steady level; the
 inertial coupling during the identification step is what the K, D test bounds. Hanging or
-tilted, gravity would load every level: neither identified nor compensated here (the CLI
-refuses such a twin; on hardware, calibrate the robot lying on a table).
+tilted (``CalibrationConfig.mounting``), gravity loads every level: the fit reads every
+segment's own curvature, identifies the gravity parameters m·g·L from the vented segments'
+statics and takes G(q) out of the levels and the step (:mod:`skinlearn.calibrate.gravity`).
 """
 
 from __future__ import annotations
