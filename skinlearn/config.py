@@ -193,15 +193,21 @@ def to_dict(obj: Any) -> dict[str, Any]:
     return result
 
 
-def load_toml(cls: type[T], path: str | Path, table: str | None = None) -> T:
-    """Load ``cls`` from a TOML file (optionally from one table of it)."""
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The tables of a TOML file; :class:`ConfigError` naming the file if it cannot be read."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except FileNotFoundError as e:
         raise ConfigError(f"{path}: no such file") from e
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML ({e})") from e
+
+
+def load_toml(cls: type[T], path: str | Path, table: str | None = None) -> T:
+    """Load ``cls`` from a TOML file (optionally from one table of it)."""
+    path = Path(path)
+    data = read_toml(path)
     where = str(path)
     if table is not None:
         where = f"{path}[{table}]"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import typer
 from rich.markup import escape
 from rich.table import Table
@@ -27,15 +29,22 @@ def doctor_cmd(
     valve_port: ValvePortOpt = None,
     natnet_server: NatNetOpt = None,
     as_json: JsonOpt = False,
+    move: Annotated[
+        bool,
+        typer.Option(
+            help="Step each segment's compartments in turn (the robot moves; about 3 s a "
+            "segment): each must bend its segment the right way and its skins must follow."
+        ),
+    ] = True,
 ) -> None:
-    """Check ports, firmware, the skin stream, the valve watchdog, NatNet and tracking.
-    Exits 1 when a check failed."""
+    """Check ports, firmware, the skin stream, the valve watchdog, NatNet and tracking, then
+    each segment's compartments and skins. Exits 1 when a check failed."""
     from skinlearn.rig.doctor import check_rig
 
     console = output_console(as_json)
     cfg = rig_config_from_options(rig, skin_port, valve_port, natnet_server)
     with console.status("checking the rig"):
-        checks = check_rig(cfg)
+        checks = check_rig(cfg, move=move)
     flags = bool(skin_port or valve_port or natnet_server)
     t = Table(title=escape(f"skinlearn doctor: {describe_rig(rig, cfg, flags)}"))
     t.add_column("")

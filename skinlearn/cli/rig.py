@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import Annotated
@@ -114,9 +115,16 @@ def emulate_cmd(
         )
         info.add_row(
             "rigid bodies",
-            f"{cfg.twin.mocap.base_body} (id {cfg.twin.mocap.base_id}), "
-            f"{cfg.twin.mocap.tip_body} (id {cfg.twin.mocap.tip_id})",
+            ", ".join(
+                f"{name} (id {i})"
+                for name, i in zip(em.twin.mocap.names, em.twin.mocap.ids, strict=True)
+            ),
         )
+        if cfg.twin.segments > 1:
+            info.add_row(
+                "segments",
+                f"{cfg.twin.segments}: compartments {', '.join(cfg.twin.compartments)}",
+            )
         info.add_row("rig config", f"{write_rig}  →  skinlearn record --rig {write_rig}")
         if specs:
             info.add_row("faults", escape(", ".join(specs)) + " (s after the host connects)")
@@ -135,10 +143,11 @@ def emulate_cmd(
                         live.console.print(escape(f"fault {specs[i]} {state} at {clock:.2f} s"))
                     shown = now
                     st, tw = em.stats, em.twin.state
+                    q = "  ".join(f"{math.degrees(v):6.1f}°" for v in tw.q_seg)
                     live.update(
                         f"t {time.monotonic() - t0:7.1f} s   skin frames {st.skin_frames_sent}   "
                         f"mocap frames {st.mocap_frames_sent}   duty {em.valve_board.duty}   "
-                        f"q {tw.q_rad * 57.29578:6.1f}°   watchdog trips {st.watchdog_trips}"
+                        f"q {q}   watchdog trips {st.watchdog_trips}"
                     )
                     time.sleep(0.25)
         except KeyboardInterrupt:

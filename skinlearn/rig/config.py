@@ -26,13 +26,21 @@ A rig TOML (human-written) looks like::
     # compartments A1, B1, A2, B2, …)
     # ring_bodies = ["base", "ring1", "tip"]
 
+    # or name each segment's parts, base to tip (docs/rig.md, "[[segments]]"):
+    # [[segments]]
+    # compartments = ["A1", "B1"]   # its valve channels: the one bending it positive first
+    # skins = ["A1", "B1"]          # its skin channels
+    # bodies = ["base", "ring1"]    # the rigid bodies on its base and tip rings
+
 Every key has a default; a file names only what differs. ``skinlearn rig config`` prints one.
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
-from typing import Literal
+from collections.abc import Sequence
+from typing import Any, Literal
 
 from skinlearn.config import bounded, check_ranges
 from skinlearn.rig.natnet.client import NatNetClientConfig
@@ -41,6 +49,7 @@ from skinlearn.rig.natnet.packets import (
     DEFAULT_DATA_PORT,
     DEFAULT_MULTICAST_GROUP,
 )
+from skinlearn.rig.serial.protocol import MAX_CHANNELS, max_rate_hz
 from skinlearn.sim.config import TwinConfig
 
 
@@ -104,6 +113,114 @@ class MocapLinkConfig:
 
 
 @dataclass(frozen=True)
+class RigSegment:
+    """What of the rig belongs to one segment of the robot (a ``[[segments]]`` table).
+
+    Attributes:
+        compartments: its two valve channels, by their ``[valves] compartments`` names: the
+            one that bends it toward positive curvature first (its A, then its B).
+        skins: the skin channels on it, by their ``[skin] channels`` names (any number).
+        bodies: the rigid bodies on its base ring and its tip ring; segment i + 1 starts at
+            segment i's tip body.
+    """
+
+    compartments: tuple[str, ...] = ()
+    skins: tuple[str, ...] = ()
+    bodies: tuple[str, ...] = ()
+
+
+def _twice(names: Sequence[str]) -> str | None:
+    """The first name that occurs twice in ``names``, or None."""
+    seen: set[str] = set()
+    for n in names:
+        if n in seen:
+            return n
+        seen.add(n)
+    return None
+
+
+def check_segments(
+    segments: Sequence[RigSegment],
+    compartments: Sequence[str],
+    channels: Sequence[str],
+    bodies: Sequence[str],
+) -> None:
+    """Raise ValueError naming the field (``segments[k]``, counted from 1 base to tip) unless
+    ``segments`` share out the valve ``compartments`` and skin ``channels`` of the boards,
+    each at most once, and name a chain of ring bodies equal to ``bodies`` (base → tip)."""
+    owner: dict[tuple[str, str], int] = {}
+    for k, seg in enumerate(segments, start=1):
+        for key, names in (("compartments", seg.compartments), ("skins", seg.skins)):
+            for name in names:
+                other = owner.setdefault((key, name), k)
+                if other != k or list(names).count(name) > 1:
+                    whose = "this segment" if other == k else f"segments[{other}]"
+                    raise ValueError(
+                        f"segments[{k}].{key}: {name!r} is used twice (also by {whose}); each "
+                        f"{'valve' if key == 'compartments' else 'skin'} channel belongs to "
+                        "one segment"
+                    )
+    used = [c for s in segments for c in s.compartments]
+    if len(used) > len(compartments):
+        raise ValueError(
+            f"segments name {len(used)} compartments but the valve board has "
+            f"{len(compartments)} (valves.compartments = [{', '.join(compartments)}])"
+        )
+    skins = [c for s in segments for c in s.skins]
+    if len(skins) > len(channels):
+        raise ValueError(
+            f"segments name {len(skins)} skins but the skin board reads {len(channels)} "
+            f"(skin.channels = [{', '.join(channels)}])"
+        )
+    for k, seg in enumerate(segments, start=1):
+        where = f"segments[{k}]"
+        if len(seg.compartments) != 2:
+            raise ValueError(
+                f"{where}.compartments must name 2 valve channels (its A, then its B), got "
+                f"{list(seg.compartments)}"
+            )
+        for key, names, board, table in (
+            ("compartments", seg.compartments, compartments, "valves.compartments"),
+            ("skins", seg.skins, channels, "skin.channels"),
+        ):
+            for name in names:
+                if name not in board:
+                    raise ValueError(
+                        f"{where}.{key}: {name!r} is not in {table} = [{', '.join(board)}]"
+                    )
+        if not seg.bodies:
+            raise ValueError(
+                f"{where}.bodies is missing: name the rigid bodies on its base and tip rings "
+                '(e.g. ["base", "ring1"])'
+            )
+        if len(seg.bodies) != 2 or not all(seg.bodies) or seg.bodies[0] == seg.bodies[1]:
+            raise ValueError(
+                f"{where}.bodies must name 2 distinct rigid bodies (its base ring, its tip "
+                f"ring), got {list(seg.bodies)}"
+            )
+        if k > 1 and seg.bodies[0] != segments[k - 2].bodies[1]:
+            raise ValueError(
+                f"{where}.bodies starts at {seg.bodies[0]!r}, but segments[{k - 1}] ends at "
+                f"{segments[k - 2].bodies[1]!r} (a segment starts on its predecessor's tip ring)"
+            )
+    chain = segment_chain(segments)
+    if len(set(chain)) != len(chain):
+        raise ValueError(f"segments' bodies name the ring {_twice(chain)!r} twice")
+    if tuple(bodies) != chain:
+        raise ValueError(
+            f"mocap's ring bodies [{', '.join(bodies)}] are not the segments' "
+            f"[{', '.join(chain)}]: name them once, in [[segments]] bodies"
+        )
+
+
+def segment_chain(segments: Sequence[RigSegment]) -> tuple[str, ...]:
+    """The ring bodies base → tip of a chain of segments."""
+    if not segments:
+        return ()
+    return (segments[0].bodies[0], *(s.bodies[-1] for s in segments))
+
+
+@dataclass(frozen=True)
 class RigConfig:
     """The whole rig. ``kind = "sim"`` uses ``twin`` (paced against the wall clock if
     ``realtime``); ``"hardware"`` the three links."""
@@ -114,14 +231,114 @@ class RigConfig:
     skin: SkinPortConfig = field(default_factory=SkinPortConfig)
     valves: ValvePortConfig = field(default_factory=ValvePortConfig)
     mocap: MocapLinkConfig = field(default_factory=MocapLinkConfig)
+    #: each segment's compartments, skins and ring bodies, base to tip (``[[segments]]``);
+    #: empty: derived from ``[valves]``, ``[skin]`` and ``[mocap]`` (:attr:`segment_map`)
+    segments: tuple[RigSegment, ...] = ()
     twin: TwinConfig = field(default_factory=TwinConfig)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.max_duty <= 1.0:
             raise ValueError(f"max_duty must be within (0, 1], got {self.max_duty}")
+        for key, names, most in (
+            ("valves.compartments", self.valves.compartments, MAX_CHANNELS),
+            ("skin.channels", self.skin.channels, MAX_CHANNELS),
+        ):
+            if not 1 <= len(names) <= most or not all(names):
+                raise ValueError(
+                    f"{key} must name 1 to {most} channels (the line protocol's limit), "
+                    f"got {len(names)}"
+                )
+            if (twice := _twice(names)) is not None:
+                raise ValueError(f"{key} names {twice!r} twice (one name per board channel)")
+        most_hz = max_rate_hz(len(self.skin.channels))
+        if self.kind == "hardware" and round(self.skin.rate_hz) > most_hz:
+            raise ValueError(
+                f"skin.rate_hz = {self.skin.rate_hz:g}: {len(self.skin.channels)} skin channels "
+                f"stream at most {most_hz} Hz at 115200 baud (docs/protocol.md, byte budget)"
+            )
+        if self.segments:
+            check_segments(
+                self.segments, self.valves.compartments, self.skin.channels, self.mocap.bodies
+            )
+            return
         n = len(self.mocap.bodies) - 1
         if self.kind == "hardware" and n > 1 and len(self.valves.compartments) != 2 * n:
             raise ValueError(
                 f"mocap.ring_bodies names {n} segments, so valves.compartments needs {2 * n} "
                 f"(A1, B1, …), got {len(self.valves.compartments)}"
             )
+
+    @property
+    def segment_map(self) -> tuple[RigSegment, ...]:
+        """Every segment's compartments, skins and ring bodies, base to tip: the
+        ``[[segments]]`` tables, else the ones the other tables imply (one segment with every
+        compartment and skin; n > 1 with ``ring_bodies``: compartments two by two, and each
+        skin named like a compartment on that compartment's segment)."""
+        if self.segments:
+            return self.segments
+        bodies = self.mocap.bodies
+        comps = self.valves.compartments
+        if len(bodies) == 2:
+            return (RigSegment(tuple(comps), tuple(self.skin.channels), tuple(bodies)),)
+        out = []
+        for i, pair in enumerate(itertools.pairwise(bodies)):
+            mine = tuple(comps[2 * i : 2 * i + 2])
+            skins = tuple(c for c in self.skin.channels if c in mine)
+            out.append(RigSegment(mine, skins, pair))
+        return tuple(out)
+
+    @property
+    def compartments(self) -> tuple[str, ...]:
+        """The compartments in the rig's PWM order: each segment's A and B, base to tip (the
+        valve board's own order, ``[valves] compartments``, without ``[[segments]]``)."""
+        if self.segments:
+            return tuple(c for s in self.segments for c in s.compartments)
+        return tuple(self.valves.compartments)
+
+    @property
+    def valve_channels(self) -> tuple[int, ...]:
+        """For each of :attr:`compartments`, its channel on the valve board."""
+        return tuple(self.valves.compartments.index(c) for c in self.compartments)
+
+
+def fill_from_segments(data: dict[str, Any], where: str) -> dict[str, Any]:
+    """A rig TOML's tables with ``[[segments]]``: the board lists and ring bodies the file
+    leaves out follow the segments (``[valves] compartments`` and ``[skin] channels`` their
+    names in order, ``[mocap] ring_bodies`` their chain); ``[mocap] base_body`` / ``tip_body``
+    named beside them must be the chain's ends. Raises ValueError naming ``where``."""
+    segments = data.get("segments")
+    if not isinstance(segments, list) or not segments or not all(
+        isinstance(s, dict) for s in segments
+    ):
+        return data  # no segments, or malformed: the typed loader says why
+
+    def names(key: str) -> list[Any]:
+        out = []
+        for s in segments:
+            v = s.get(key, [])
+            out += v if isinstance(v, list) else [v]
+        return out
+
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    for table, key, value in (
+        ("valves", "compartments", names("compartments")),
+        ("skin", "channels", names("skins")),
+    ):
+        section = out.setdefault(table, {})
+        if isinstance(section, dict) and key not in section and value:
+            section[key] = list(dict.fromkeys(value))  # a name twice: check_segments says so
+    mocap = out.setdefault("mocap", {})
+    first, last = segments[0].get("bodies"), segments[-1].get("bodies")
+    if isinstance(mocap, dict) and isinstance(first, list) and isinstance(last, list):
+        if first and last:
+            for key, end, want in (("base_body", "base", first[0]), ("tip_body", "tip", last[-1])):
+                if key in mocap and mocap[key] != want:
+                    raise ValueError(
+                        f"{where}.mocap.{key}: {mocap[key]!r}, but the segments' {end} ring "
+                        f"body is {want!r}: name the ring bodies once, in [[segments]] bodies"
+                    )
+        if "ring_bodies" not in mocap and all(
+            isinstance(s.get("bodies"), list) and s["bodies"] for s in segments
+        ):
+            mocap["ring_bodies"] = [first[0], *(s["bodies"][-1] for s in segments)]
+    return out

@@ -18,10 +18,10 @@ from typing import Literal
 import numpy as np
 
 from skinlearn.frames import MocapFrame
-from skinlearn.kinematics import curvature_from_poses
+from skinlearn.kinematics import curvature_from_poses, segment_curvatures
 from skinlearn.rig.base import RigError
 from skinlearn.rig.config import RigConfig
-from skinlearn.rig.hardware import IDENTIFY_TIMEOUT_S
+from skinlearn.rig.hardware import IDENTIFY_TIMEOUT_S, HardwareRig
 from skinlearn.rig.natnet.client import NatNetClient
 from skinlearn.rig.serial.link import BoardPort, SkinLink, ValveLink
 from skinlearn.rig.serial.protocol import (
@@ -54,6 +54,18 @@ FIRMWARE_FIX = "flash the firmware: `make firmware`, then upload (see docs/proto
 OTHER_BOARD_GRACE_S = 0.5  # once the other board has answered, how long to wait for this one
 
 BoardKind = Literal["skin", "valve"]
+
+MOVE_DUTY = 0.35
+"""The duty of the doctor's step on each compartment (a fraction of the PWM period; the rig's
+``max_duty`` lowers it): about 20° on the twin's segment, well short of its limits."""
+MOVE_S = 0.8
+"""How long each step lasts, and the vented pause after it (s): the segment's time constant
+D/K is about 0.2 s, the compartment's fill about 0.1 s."""
+MOVE_MIN_DEG = 2.0
+"""A step must bend its segment by at least this much (degrees) to count as a response."""
+SKIN_MIN_COUNTS = 4.0
+"""A skin must swing by at least this many ADC counts while its segment steps to be alive (the
+twin's skins give 2–3 counts per degree)."""
 
 
 def _probe(
@@ -103,9 +115,10 @@ def _probe(
 class Doctor:
     """Runs the checks of a hardware rig config; :attr:`checks` collects the results."""
 
-    def __init__(self, cfg: RigConfig, listen_s: float = 1.0) -> None:
+    def __init__(self, cfg: RigConfig, listen_s: float = 1.0, move: bool = True) -> None:
         self.cfg = cfg
         self.listen_s = listen_s
+        self.move = move
         self.checks: list[Check] = []
         self._answered: dict[str, dict[str, object]] = {}  # port role → what answered there
 
@@ -157,6 +170,8 @@ class Doctor:
                         part.close()
             if port is not None:
                 port.close()
+        if self.move and all(c.status != FAIL for c in self.checks):
+            self._segments()
         return self.checks
 
     def _skin(self, skin: SkinLink) -> None:
@@ -458,6 +473,22 @@ class Doctor:
             else "markers are occluded: check camera coverage of both rings, "
             "marker cleanliness, and Motive's rigid-body definitions",
         )
+        segments = self.cfg.segment_map
+        if len(segments) > 1:  # each segment's two ring bodies
+            for k, seg in enumerate(segments, start=1):
+                mine = [
+                    f for f in frames if all((b := f.body(name)) and b.valid for name in seg.bodies)
+                ]
+                share = len(mine) / len(frames)
+                self.add(
+                    f"segment {k} tracking",
+                    OK if share >= 0.95 else FAIL,
+                    f"{' and '.join(seg.bodies)} tracked in {share:.1%}",
+                    ""
+                    if share >= 0.95
+                    else f"markers are occluded on the rings of segment {k}: check the cameras' "
+                    "view of them and Motive's rigid-body definitions",
+                )
         if both:  # every segment's curvature (one: base to tip), each near 0 when vented
             last = both[-1]
             rings = [last.body(name) for name in m.bodies]
@@ -482,8 +513,142 @@ class Doctor:
             )
 
 
-def check_rig(cfg: RigConfig, listen_s: float = 1.0) -> list[Check]:
-    """Every check of ``cfg`` (a hardware rig; the twin needs none)."""
+    def _segments(self) -> None:
+        """Each segment in turn: a step of :data:`MOVE_DUTY` on each of its compartments for
+        :data:`MOVE_S`, the others vented, then a vented pause. Compartment A must bend its
+        segment positive, B negative, each by :data:`MOVE_MIN_DEG` or more and more than any
+        other segment; each of its skins must swing by :data:`SKIN_MIN_COUNTS` or more."""
+        segments = self.cfg.segment_map
+        many = len(segments) > 1
+        try:
+            rig = HardwareRig(self.cfg)
+            rig.connect()
+        except RigError as e:
+            self.add("segments" if many else "compartments", FAIL, str(e), PORT_FIX)
+            return
+        try:
+            comps = rig.info.compartments
+            normal = rig.info.normal_in_base
+            bodies = rig.info.ring_bodies
+            duty = min(MOVE_DUTY, rig.info.max_duty)
+
+            def listen(seconds: float, command: list[float]) -> tuple[np.ndarray, np.ndarray]:
+                """Hold ``command`` for ``seconds``: every segment's curvature (rad, one row a
+                mocap frame with every ring tracked) and the skin counts (one row a frame)."""
+                qs, adc = [], []
+                end = time.monotonic() + seconds
+                while time.monotonic() < end:
+                    rig.set_pwm(command)
+                    time.sleep(0.02)
+                    adc += [f.adc for f in rig.read_skin()]
+                    for f in rig.read_mocap():
+                        rings = [f.body(name) for name in bodies]
+                        if all(b is not None and b.valid for b in rings):
+                            qs.append(
+                                segment_curvatures([b.orientation for b in rings if b], normal)
+                            )
+                width = len(bodies) - 1
+                return (
+                    np.array(qs, dtype=float).reshape(-1, width),
+                    np.array(adc, dtype=float).reshape(-1, len(rig.info.skin_channels)),
+                )
+
+            vented = [0.0] * len(comps)
+            rest, _ = listen(MOVE_S, vented)
+            swings: list[np.ndarray] = []  # each segment's skin counts while it stepped
+            for k, seg in enumerate(segments, start=1):
+                name = f"segment {k} " if many else ""
+                found: list[str] = []
+                fix = ""
+                swing: list[np.ndarray] = []
+                for side, comp in zip((1, -1), seg.compartments, strict=True):
+                    command = list(vented)
+                    command[comps.index(comp)] = duty
+                    q, adc = listen(MOVE_S, command)
+                    back, adc_back = listen(MOVE_S, vented)
+                    swing += [adc, adc_back]
+                    if len(q) == 0 or len(rest) == 0:
+                        found.append(f"{comp}: no tracked frame")
+                        fix = fix or "the ring bodies were lost during the step: check tracking"
+                        continue
+                    dq = np.degrees(q[-max(1, len(q) // 8) :].mean(axis=0) - rest.mean(axis=0))
+                    rest = back if len(back) else rest
+                    found.append(f"{comp} {dq[k - 1]:+.1f}°")
+                    biggest = int(np.argmax(np.abs(dq))) + 1
+                    if abs(dq[biggest - 1]) < MOVE_MIN_DEG:
+                        fix = fix or (
+                            f"{comp} does not bend segment {k}: check the supply pressure, its "
+                            f"tube and valve driver (valve channel "
+                            f"{self.cfg.valves.compartments.index(comp)})"
+                        )
+                    elif biggest != k:
+                        fix = fix or (
+                            f"{comp} bends segment {biggest} ({dq[biggest - 1]:+.1f}°), not "
+                            f"segment {k}: its tube goes to another segment; fix the tubing or "
+                            "[[segments]] compartments"
+                        )
+                    elif side * dq[k - 1] < 0:
+                        fix = fix or (
+                            f"{comp} bends segment {k} the wrong way: list its compartments "
+                            "A (bending positive) first in [[segments]] compartments, or check "
+                            "[mocap] normal_in_base"
+                        )
+                self.add(
+                    f"{name}compartments",
+                    FAIL if fix else OK,
+                    ", ".join(found) + f" at {duty:.0%} duty",
+                    fix,
+                )
+                swings.append(np.concatenate(swing))
+            channels = rig.info.skin_channels
+            for k, seg in enumerate(segments, start=1):
+                self._skins(k, many, seg.skins, channels, swings)
+        except RigError as e:
+            self.add("segments" if many else "compartments", FAIL, str(e), PORT_FIX)
+        finally:
+            with contextlib.suppress(RigError):
+                rig.close()
+
+    def _skins(
+        self,
+        k: int,
+        many: bool,
+        skins: tuple[str, ...],
+        channels: tuple[str, ...],
+        swings: list[np.ndarray],
+    ) -> None:
+        """Segment ``k``'s skins (from 1) must each have swung by :data:`SKIN_MIN_COUNTS` or
+        more while it stepped, and more than while any other segment stepped (``swings``: the
+        counts during each segment's steps)."""
+        name = f"segment {k} skins" if many else "skins"
+        if not skins:
+            self.add(name, OK, "none on this segment ([[segments]] skins)")
+            return
+        if any(len(a) == 0 for a in swings):
+            self.add(name, FAIL, "no skin frame while the segments stepped", PORT_FIX)
+            return
+        span = {c: [float(np.ptp(a[:, channels.index(c)])) for a in swings] for c in skins}
+        found, fix = [], ""
+        for c, spans in span.items():
+            own = spans[k - 1]
+            found.append(f"{c} swung {own:.0f} counts")
+            most = int(np.argmax(spans)) + 1
+            if own < SKIN_MIN_COUNTS:
+                fix = fix or (
+                    f"skin {c} did not follow segment {k}: check its leads and divider "
+                    "(docs/hardware.md, wiring)"
+                )
+            elif most != k:
+                fix = fix or (
+                    f"skin {c} follows segment {most} ({spans[most - 1]:.0f} counts), not "
+                    f"segment {k}: name it in that segment's [[segments]] skins"
+                )
+        self.add(name, FAIL if fix else OK, ", ".join(found), fix)
+
+
+def check_rig(cfg: RigConfig, listen_s: float = 1.0, move: bool = True) -> list[Check]:
+    """Every check of ``cfg`` (a hardware rig; the twin needs none); ``move``: step each
+    segment's compartments (the robot moves)."""
     if cfg.kind != "hardware":
         return [Check("rig", OK, "the digital twin: nothing to check")]
-    return Doctor(cfg, listen_s).run()
+    return Doctor(cfg, listen_s, move).run()

@@ -2,8 +2,10 @@
 
 Two pseudo-terminals behave as the two boards — the same line protocol, the same firmware
 safety rules, via the board models of :mod:`skinlearn.rig.serial.boards` (clamp, vent at boot,
-200 ms watchdog) — and a NatNet server on 127.0.0.1 streams the base and tip rigid bodies at the
-twin's mocap rate. A host connects to it with the hardware rig (:mod:`skinlearn.rig.hardware`)
+200 ms watchdog) — and a NatNet server on 127.0.0.1 streams the rigid bodies on every ring
+(base, ring1 … tip) at the twin's mocap rate. A twin of n segments has 2n compartments on the
+valve board and its skins on the skin board, and the rig TOML it writes names each segment's
+(``[[segments]]``). A host connects to it with the hardware rig (:mod:`skinlearn.rig.hardware`)
 exactly as to the real thing, so the hardware path runs without hardware.
 
 One thread owns it all and runs every ``step_s``: feed the valve board what the host sent,
@@ -34,7 +36,13 @@ from typing import Any, Literal, Self, get_args
 
 from skinlearn.config import ConfigError, dumps_toml
 from skinlearn.rig.base import Closing
-from skinlearn.rig.config import MocapLinkConfig, RigConfig, SkinPortConfig, ValvePortConfig
+from skinlearn.rig.config import (
+    MocapLinkConfig,
+    RigConfig,
+    RigSegment,
+    SkinPortConfig,
+    ValvePortConfig,
+)
 from skinlearn.rig.natnet.packets import (
     DEFAULT_COMMAND_PORT,
     DEFAULT_DATA_PORT,
@@ -47,6 +55,7 @@ from skinlearn.rig.natnet.packets import (
 )
 from skinlearn.rig.natnet.server import NatNetServer, NatNetServerConfig
 from skinlearn.rig.serial.boards import CombinedBoardModel, SkinBoardModel, ValveBoardModel
+from skinlearn.rig.serial.protocol import max_rate_hz
 from skinlearn.rig.sim import twin_truth
 from skinlearn.sim.config import TwinConfig
 from skinlearn.sim.twin import make_twin
@@ -212,8 +221,17 @@ class EmulatedRig(Closing):
         self.cfg = cfg = cfg or EmulatorConfig()
         self.twin = make_twin(cfg.twin)
         board = cfg.twin.skin_board
+        most = max_rate_hz(len(board.channels))
+        if round(board.rate_hz) > most:
+            raise ConfigError(
+                f"twin skin_board.rate_hz = {board.rate_hz:g} Hz: a skin board of "
+                f"{len(board.channels)} channels streams at most {most} Hz at 115200 baud "
+                "(set [skin_board] rate_hz in the twin config)"
+            )
         self.skin_board = SkinBoardModel(channels=len(board.channels), rate_hz=round(board.rate_hz))
-        self.valve_board = ValveBoardModel(max_duty_permille=cfg.max_duty_permille)
+        self.valve_board = ValveBoardModel(
+            compartments=len(cfg.twin.compartments), max_duty_permille=cfg.max_duty_permille
+        )
         self.combined = (
             CombinedBoardModel(self.skin_board, self.valve_board) if cfg.combined else None
         )
@@ -232,9 +250,11 @@ class EmulatedRig(Closing):
                 multicast_ttl=0,
             ),
             model=ModelDef(
-                (
-                    RigidBodyDescription(m.base_body, m.base_id),
-                    RigidBodyDescription(m.tip_body, m.tip_id),
+                tuple(
+                    RigidBodyDescription(name, body_id)
+                    for name, body_id in zip(
+                        self.twin.mocap.names, self.twin.mocap.ids, strict=True
+                    )
                 )
             ),
         )
@@ -318,17 +338,33 @@ class EmulatedRig(Closing):
 
     # -- where to connect ---------------------------------------------------------------------
     def rig_config(self, max_duty: float = 1.0) -> RigConfig:
-        """The hardware rig config that connects to this emulator."""
-        m = self.cfg.twin.mocap
+        """The hardware rig config that connects to this emulator (with n > 1 segments, one
+        ``[[segments]]`` table each: its compartments, the skins on it, its ring bodies)."""
+        tw = self.cfg.twin
+        m = tw.mocap
+        channels = tuple(tw.skin_board.channels)
+        names = self.twin.mocap.names
+        segments: tuple[RigSegment, ...] = ()
+        if tw.segments > 1:
+            on = tw.skin_chambers
+            segments = tuple(
+                RigSegment(
+                    compartments=tw.compartments[2 * i : 2 * i + 2],
+                    skins=tuple(c for c in channels if on[c][0] == i),
+                    bodies=names[i : i + 2],
+                )
+                for i in range(tw.segments)
+            )
         return RigConfig(
             kind="hardware",
             max_duty=max_duty,
             skin=SkinPortConfig(
                 port=self.skin_pty.path,
-                rate_hz=self.cfg.twin.skin_board.rate_hz,
-                channels=tuple(self.cfg.twin.skin_board.channels),
+                rate_hz=tw.skin_board.rate_hz,
+                channels=channels,
             ),
-            valves=ValvePortConfig(port=self.valve_pty.path),
+            valves=ValvePortConfig(port=self.valve_pty.path, compartments=tw.compartments),
+            segments=segments,
             mocap=MocapLinkConfig(
                 server="127.0.0.1",
                 local="127.0.0.1",
@@ -337,6 +373,7 @@ class EmulatedRig(Closing):
                 data_port=self.cfg.data_port,
                 base_body=m.base_body,
                 tip_body=m.tip_body,
+                ring_bodies=names if tw.segments > 1 else (),
                 normal_in_base=self.twin.normal_in_base,
             ),
         )
@@ -385,7 +422,7 @@ class EmulatedRig(Closing):
         if tap is not None and tuple(duty) != self._tapped_duty:
             self._tapped_duty = tuple(duty)
             tap("duty", t_ns, self._tapped_duty)
-        self.twin.set_duty(duty[0], duty[1])
+        self.twin.set_duty(*duty)
         self.twin.advance(t_ns)
         twin, board = self.twin, self.skin_board
         if self.combined is None:

@@ -27,7 +27,7 @@ class HardwareRig(Rig):
         m = cfg.mocap
         self.info = RigInfo(
             kind="hardware",
-            compartments=tuple(cfg.valves.compartments),
+            compartments=cfg.compartments,
             skin_channels=tuple(cfg.skin.channels),
             base_body=m.bodies[0],
             tip_body=m.bodies[-1],
@@ -44,6 +44,25 @@ class HardwareRig(Rig):
         self.valves: ValveLink | None = None
         self.mocap: NatNetClient | None = None
         self._port: BoardPort | None = None
+        # the rig's PWM order (segment by segment) → the valve board's channels, where the
+        # [[segments]] tables order them differently or leave channels unused (held vented)
+        board = len(cfg.valves.compartments)
+        channels = cfg.valve_channels
+        self._to_board = None if channels == tuple(range(board)) else (channels, board)
+
+    def _board_order(self, duty: tuple[float, ...]) -> tuple[float, ...]:
+        if self._to_board is None:
+            return duty
+        channels, board = self._to_board
+        out = [0.0] * board
+        for d, ch in zip(duty, channels, strict=True):
+            out[ch] = d
+        return tuple(out)
+
+    def _rig_order(self, applied: tuple[float, ...]) -> tuple[float, ...]:
+        if self._to_board is None:
+            return applied
+        return tuple(applied[ch] for ch in self._to_board[0])
 
     def connect(self) -> None:
         cfg = self.cfg
@@ -128,11 +147,11 @@ class HardwareRig(Rig):
         return self.skin, self.valves, self.mocap
 
     def _send_pwm(self, duty: tuple[float, ...]) -> tuple[float, ...]:
-        return self._need()[1].set_duty(duty)
+        return self._rig_order(self._need()[1].set_duty(self._board_order(duty)))
 
     def vent(self) -> tuple[float, ...]:
         """Zero duty, waiting for the valve board's acknowledgement (what it applied)."""
-        return self._need()[1].vent(wait=True)
+        return self._rig_order(self._need()[1].vent(wait=True))
 
     def _read_skin(self) -> list[SkinFrame]:
         return self._need()[0].read()

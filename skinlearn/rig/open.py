@@ -5,9 +5,9 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
-from skinlearn.config import ConfigError, load_toml
+from skinlearn.config import ConfigError, from_dict, read_toml
 from skinlearn.rig.base import Rig
-from skinlearn.rig.config import RigConfig
+from skinlearn.rig.config import RigConfig, fill_from_segments
 
 
 def load_rig_config(spec: str | Path) -> RigConfig:
@@ -17,7 +17,12 @@ def load_rig_config(spec: str | Path) -> RigConfig:
     path = Path(spec)
     if path.suffix != ".toml":
         raise ConfigError(f"--rig {spec}: expected 'sim' or a rig .toml file")
-    return load_toml(RigConfig, path)
+    data = read_toml(path)
+    try:
+        data = fill_from_segments(data, str(path))
+    except ValueError as e:
+        raise ConfigError(str(e)) from e
+    return from_dict(RigConfig, data, str(path))
 
 
 def names_key(spec: str | Path, table: str, key: str) -> bool:
