@@ -13,13 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from installed_cli import SKINLEARN, error_line, skinlearn
 
 from skinlearn.config import ConfigError
 from skinlearn.data.table import read_dataset
 from skinlearn.rig.config import MocapLinkConfig, RigConfig, RigSegment, ValvePortConfig
 from skinlearn.rig.hardware import HardwareRig
 from skinlearn.rig.open import load_rig_config
-from installed_cli import SKINLEARN, error_line, skinlearn
 
 TWO = """kind = "hardware"
 

@@ -268,7 +268,7 @@ def test_a_hardware_rig_names_its_ring_bodies_and_two_compartments_per_segment(
     ok = tmp_path / "rig.toml"
     ok.write_text(
         'kind = "hardware"\n[valves]\ncompartments = ["A1", "B1", "A2", "B2"]\n'
-        '[skin]\nchannels = ["A1", "B1", "A2", "B2"]\n'
+        '[skin]\nrate_hz = 200\nchannels = ["A1", "B1", "A2", "B2"]\n'
         '[mocap]\nring_bodies = ["base", "ring1", "tip"]\n'
     )
     info = HardwareRig(load_rig_config(ok)).info

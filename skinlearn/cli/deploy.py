@@ -15,8 +15,13 @@ from skinlearn.cli.common import console
 def deploy_cmd(
     model: Annotated[Path, typer.Argument(help="A model folder written by 'skinlearn train'.")],
     calibration: Annotated[
-        Path, typer.Option(help="calibration.json from 'skinlearn calibrate-pwm'.")
-    ] = Path("calibration.json"),
+        list[Path] | None,
+        typer.Option(
+            help="calibration.json from 'skinlearn calibrate-pwm' (default calibration.json); "
+            "for a model of n segments repeat it once per segment, base to tip "
+            "(calibrate-pwm's calibration-seg1.json …), or give one for all.",
+        ),
+    ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Bundle folder (default: MODEL-bundle beside MODEL).")
     ] = None,
@@ -30,12 +35,14 @@ def deploy_cmd(
 
     # the two small files first: a bad one is named before torch and onnx are even loaded
     ctl = ControllerConfig.load(controller) if controller is not None else None
-    Calibration.load(calibration)
+    calibrations = calibration or [Path("calibration.json")]
+    for c in calibrations:
+        Calibration.load(c)
     from skinlearn.deploy.export import PARITY_TOLERANCE_RAD, deploy
 
     target = out or model.parent / f"{model.name}-bundle"
     with console.status(f"exporting {model} and checking parity"):
-        rep = deploy(model, calibration, target, ctl)
+        rep = deploy(model, calibrations, target, ctl)
     t = Table(title=f"bundle {rep.bundle}")
     t.add_column("quantity")
     t.add_column("value", justify="right")
@@ -50,6 +57,6 @@ def deploy_cmd(
     t.add_row("parity inputs", rep.parity_inputs)
     test = "— (no test split)" if rep.test_rmse_deg is None else f"{rep.test_rmse_deg:.3f}°"
     t.add_row("test RMSE (training)", test)
-    t.add_row("files", "model.onnx, calibration.json, controller.toml")
+    t.add_row("files", ", ".join(("model.onnx", *rep.calibrations, "controller.toml")))
     console.print(t)
     console.print(escape(f"run it: skinlearn run {rep.bundle} --trajectory uni-low"))

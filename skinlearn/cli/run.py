@@ -288,7 +288,7 @@ def run_cmd(
             result = run_trajectory(
                 the_rig,
                 b.estimator,
-                b.calibration,
+                b.calibrations,
                 traj,
                 cfg,
                 duration_s=duration,

@@ -678,6 +678,7 @@ def evaluate_cmd(
             png,
             units=saved.get("units"),
             inputs=saved.get("inputs"),
+            targets=str(saved.get("target", "")).split(",") if saved.get("target") else None,
             title=f"{model.name} on {data.name}: session {ev.blocks[0].session}",
         )
     if as_json:

@@ -4,10 +4,13 @@
 
     BUNDLE/
       model.onnx        single-step stateful estimator (see skinlearn.control.estimator)
-      calibration.json  torque → PWM map (skinlearn.calibrate.pwm_map.Calibration)
+      calibration.json  torque → PWM map (skinlearn.calibrate.pwm_map.Calibration): the
+                        robot's, or segment 1's of an n-segment robot
+      calibration-2.json … calibration-n.json   segments 2 … n's own (n segments, when each
+                        segment has its own calibration)
       controller.toml   ControllerConfig (skinlearn.control.config)
 
-:func:`load_bundle` checks all three and names the file at fault in every error.
+:func:`load_bundle` checks them all and names the file at fault in every error.
 """
 
 from __future__ import annotations
@@ -25,6 +28,13 @@ CALIBRATION_FILE = "calibration.json"
 CONTROLLER_FILE = "controller.toml"
 
 
+def calibration_file(segment: int) -> str:
+    """The bundle's (and a run's attachment's) name of segment ``segment``'s calibration,
+    counted from 1: ``calibration.json`` for the first (or the only one), then
+    ``calibration-2.json`` …"""
+    return CALIBRATION_FILE if segment == 1 else f"calibration-{segment}.json"
+
+
 class BundleError(ConfigError):
     """A bundle folder is missing a file or holds a bad one; the message names it."""
 
@@ -33,8 +43,14 @@ class BundleError(ConfigError):
 class Bundle:
     path: Path
     estimator: OnnxEstimator
-    calibration: Calibration
+    calibrations: tuple[Calibration, ...]
+    """One for every segment, or one per segment base to tip."""
     controller: ControllerConfig
+
+    @property
+    def calibration(self) -> Calibration:
+        """The first (the only one, on a robot of one segment or with one calibration)."""
+        return self.calibrations[0]
 
     @property
     def rate_hz(self) -> float:
@@ -59,7 +75,9 @@ def load_bundle(folder: str | Path) -> Bundle:
         )
     try:
         controller = ControllerConfig.load(folder / CONTROLLER_FILE)
-        calibration = Calibration.load(folder / CALIBRATION_FILE)
+        calibrations = [Calibration.load(folder / CALIBRATION_FILE)]
+        while (folder / (name := calibration_file(len(calibrations) + 1))).is_file():
+            calibrations.append(Calibration.load(folder / name))
         estimator = OnnxEstimator(folder / MODEL_FILE)
     except BundleError:
         raise
@@ -72,4 +90,11 @@ def load_bundle(folder: str | Path) -> Bundle:
             f"{folder / CONTROLLER_FILE}: rate_hz = {controller.rate_hz:g} differs from the "
             f"model's {estimator.rate_hz:g} Hz (the estimator only works at its own rate)"
         )
-    return Bundle(folder, estimator, calibration, controller)
+    n = estimator.outputs
+    if len(calibrations) not in (1, n):
+        raise BundleError(
+            f"{folder}: {len(calibrations)} calibrations for a model of {n} segment(s): "
+            f"hold one for every segment or one per segment ({calibration_file(1)} … "
+            f"{calibration_file(n)})"
+        )
+    return Bundle(folder, estimator, tuple(calibrations), controller)

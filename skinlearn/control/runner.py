@@ -43,6 +43,7 @@ from skinlearn.calibrate.pwm_map import Calibration
 from skinlearn.control import schema as cschema
 from skinlearn.control.actuation import TorqueToDuty
 from skinlearn.control.adaptive import AdaptiveState, Reference, SlotineLi
+from skinlearn.control.bundle import calibration_file
 from skinlearn.control.config import ControllerConfig
 from skinlearn.control.estimator import Estimator, prewarm
 from skinlearn.control.filters import FilteredDerivative
@@ -612,7 +613,7 @@ def run_trajectory(
     meta = {"trajectory": trajectory.name, **(metadata or {})}
     cals = policy.calibrations
     attachments = {
-        ("calibration.json" if i == 0 else f"calibration-{i + 1}.json"): (
+        calibration_file(i + 1): (
             "application/json",
             c.to_json().encode(),
         )

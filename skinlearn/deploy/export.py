@@ -25,9 +25,11 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import tempfile
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -40,7 +42,7 @@ from torch import nn
 from skinlearn import __version__
 from skinlearn.calibrate.pwm_map import Calibration
 from skinlearn.config import ConfigError, dumps_toml, json_safe
-from skinlearn.control.bundle import CALIBRATION_FILE, CONTROLLER_FILE, MODEL_FILE
+from skinlearn.control.bundle import CONTROLLER_FILE, MODEL_FILE, calibration_file
 from skinlearn.control.config import ControllerConfig
 from skinlearn.control.estimator import OnnxEstimator
 from skinlearn.data.schema import MANIFEST_FILE, TARGET, default_unit, manifest_hash
@@ -146,6 +148,7 @@ class DeployReport:
     rate_hz: float
     members: int = 1
     outputs: int = 1
+    calibrations: tuple[str, ...] = (calibration_file(1),)  # the bundle's calibration files
 
 
 def export_onnx(model: Estimator, path: Path, metadata: dict[str, str]) -> onnx.ModelProto:
@@ -291,11 +294,15 @@ def _worst(a: np.ndarray, b: np.ndarray) -> float:
 
 def deploy(
     model_dir: str | Path,
-    calibration: str | Path,
+    calibration: str | Path | Sequence[str | Path],
     out: str | Path,
     controller: ControllerConfig | None = None,
 ) -> DeployReport:
     """Export ``model_dir``'s best model, check it, and write the bundle folder ``out``.
+
+    ``calibration``: one ``calibration.json`` for every segment, or (a model of n outputs) one
+    per segment, base to tip (``calibrate-pwm``'s ``-seg1`` … ``-seg<n>`` files), bundled as
+    ``calibration.json``, ``calibration-2.json`` … (:func:`calibration_file`).
 
     The bundle is written into a temporary folder beside ``out`` and renamed into place only
     when every check passed; a failed deploy leaves no bundle behind (and an earlier bundle at
@@ -303,7 +310,18 @@ def deploy(
     model_dir, out = Path(model_dir), Path(out)
     model, config = load_model(model_dir)
     metrics = load_metrics(model_dir)
-    Calibration.load(calibration)  # a bad file fails here, before any work, named
+    cal_files = (
+        [Path(calibration)]
+        if isinstance(calibration, str | Path)
+        else [Path(c) for c in calibration]
+    )
+    for c in cal_files:
+        Calibration.load(c)  # a bad file fails here, before any work, named
+    if len(cal_files) not in (1, model.n_outputs):
+        raise DeployError(
+            f"--calibration: {len(cal_files)} files for a model of {model.n_outputs} "
+            "segments: give one for every segment, or one per segment base to tip"
+        )
     features = tuple(config["features"])
     rate = metrics.get("rate_hz")
     if isinstance(rate, bool) or not isinstance(rate, int | float) or not 1 <= rate <= 1000:
@@ -348,7 +366,8 @@ def deploy(
                 f"{model_dir}: the ONNX model differs from the torch model by {worst:.2e} rad "
                 f"on {label} (tolerance {PARITY_TOLERANCE_RAD:g}); no bundle written"
             )
-        shutil.copyfile(calibration, partial / CALIBRATION_FILE)
+        for i, c in enumerate(cal_files, start=1):
+            shutil.copyfile(c, partial / calibration_file(i))
         ctl = replace(controller or ControllerConfig(), rate_hz=rate)
         (partial / CONTROLLER_FILE).write_text(
             f"# Controller settings for {model_dir.name}; see docs/control.md.\n" + dumps_toml(ctl)
@@ -368,15 +387,19 @@ def deploy(
         rate,
         getattr(model, "size", 1),
         model.n_outputs,
+        tuple(calibration_file(i) for i in range(1, len(cal_files) + 1)),
     )
 
 
-BUNDLE_FILES = (MODEL_FILE, CALIBRATION_FILE, CONTROLLER_FILE)
+BUNDLE_FILES = (MODEL_FILE, calibration_file(1), CONTROLLER_FILE)
 
 
 def _is_bundle(folder: Path) -> bool:
     """An earlier bundle (or an empty folder) that a new deploy may replace."""
-    return folder.is_dir() and all(p.name in BUNDLE_FILES for p in folder.iterdir())
+    return folder.is_dir() and all(
+        p.name in BUNDLE_FILES or re.fullmatch(r"calibration-[1-9][0-9]*\.json", p.name)
+        for p in folder.iterdir()
+    )
 
 
 def _move_into_place(partial: Path, out: Path) -> None:

@@ -38,8 +38,8 @@ Every key has a default; a file names only what differs. ``skinlearn rig config`
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from skinlearn.config import bounded, check_ranges
@@ -307,8 +307,10 @@ def fill_from_segments(data: dict[str, Any], where: str) -> dict[str, Any]:
     names in order, ``[mocap] ring_bodies`` their chain); ``[mocap] base_body`` / ``tip_body``
     named beside them must be the chain's ends. Raises ValueError naming ``where``."""
     segments = data.get("segments")
-    if not isinstance(segments, list) or not segments or not all(
-        isinstance(s, dict) for s in segments
+    if (
+        not isinstance(segments, list)
+        or not segments
+        or not all(isinstance(s, dict) for s in segments)
     ):
         return data  # no segments, or malformed: the typed loader says why
 

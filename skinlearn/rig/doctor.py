@@ -512,7 +512,6 @@ class Doctor:
                 "rigid bodies with the robot straight, or check [mocap] normal_in_base",
             )
 
-
     def _segments(self) -> None:
         """Each segment in turn: a step of :data:`MOVE_DUTY` on each of its compartments for
         :data:`MOVE_S`, the others vented, then a vented pause. Compartment A must bend its

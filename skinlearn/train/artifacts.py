@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from skinlearn.config import json_safe
-from skinlearn.data.schema import default_unit
+from skinlearn.data.schema import TARGET, default_unit
 from skinlearn.train import TrainError
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.data import Block, Normalisation
@@ -124,6 +124,7 @@ def save(folder: str | Path, result: TrainResult) -> Path:
         extra_label=base.name if base is not None else None,
         units=result.metrics.get("units"),
         inputs=result.metrics.get("inputs"),
+        targets=str(result.metrics.get("target", TARGET)).split(","),
     )
     return folder
 
@@ -265,11 +266,14 @@ def plot_prediction(
     extra_label: str | None = None,
     units: dict[str, str] | None = None,
     inputs: Sequence[str] | None = None,
+    targets: Sequence[str] | None = None,
 ) -> Path:
     """(a) sensor signals, (b) actuation inputs (``inputs``; default the ``pwm_*`` features),
     (c) prediction vs ground truth, against time, each signal labelled with its unit
     (``units``, default by name: :func:`skinlearn.data.schema.default_unit`); the block's
-    unscored context is left out."""
+    unscored context is left out. A model of several outputs shows each beside its truth,
+    labelled by its target's name (``targets``, e.g. ``curvature_rad1``; default ``output i``)
+    with its own RMSE."""
     k = block.n_context
     block = replace(
         block, t_s=block.t_s[k:], x=block.x[k:], y_rad=block.y_rad[k:], valid=block.valid[k:]
@@ -289,13 +293,28 @@ def plot_prediction(
         shown = sorted({unit[f] for f in features if (f in is_input) == kind})
         ax.set_ylabel(", ".join(shown) or "—")
         ax.set_title(label if shown else f"{label}: none", fontsize=9, loc="left")
-    truth = np.degrees(block.y_rad)
-    axes[2].plot(t, truth, color="k", lw=1.0, label="motion capture")
-    if extra is not None:
-        axes[2].plot(t, np.degrees(extra), color="C7", lw=0.7, label=extra_label or "baseline")
-    err = pred_rad[block.valid] - block.y_rad[block.valid]
-    rmse = math.degrees(float(np.sqrt(np.mean(err**2)))) if len(err) else math.nan
-    axes[2].plot(t, np.degrees(pred_rad), color="C3", lw=0.9, label=f"LSTM (RMSE {rmse:.2f}°)")
+    truth = block.y_rad.reshape(len(t), -1)
+    pred = np.asarray(pred_rad).reshape(len(t), -1)
+    base = extra.reshape(len(t), -1) if extra is not None else None
+    n = truth.shape[1]
+    names = list(targets) if targets is not None and len(targets) == n else None
+    for j in range(n):
+        # one output: black truth, red LSTM, as in the paper's figures; several: one colour
+        # per output, its truth solid and thin, its estimate dashed, each named by its target
+        name = (names[j] if names else f"output {j + 1}") if n > 1 else ""
+        tag = f"{name}: " if name else ""
+        colour = f"C{j}" if n > 1 else None
+        axes[2].plot(t, np.degrees(truth[:, j]), color=colour or "k", lw=1.0,
+                     label=f"{tag}motion capture")  # fmt: skip
+        if base is not None:
+            axes[2].plot(t, np.degrees(base[:, j]), color=colour or "C7", lw=0.7, alpha=0.6,
+                         ls=":", label=f"{tag}{extra_label or 'baseline'}")  # fmt: skip
+        ok = block.valid & np.isfinite(truth[:, j])
+        err = pred[ok, j] - truth[ok, j]
+        rmse = math.degrees(float(np.sqrt(np.mean(err**2)))) if len(err) else math.nan
+        axes[2].plot(t, np.degrees(pred[:, j]), color=colour or "C3", lw=0.9,
+                     ls="--" if n > 1 else "-",
+                     label=f"{tag}LSTM (RMSE {rmse:.2f}°)")  # fmt: skip
     axes[2].set_ylabel("degree of curvature (°)")
     axes[2].set_xlabel("time (s)")
     axes[2].set_title("(c) prediction from the learned model", fontsize=9, loc="left")
