@@ -132,6 +132,16 @@ def test_valve_firmware_boots_vented_in_simavr(tmp_path: Path) -> None:
     assert lines == [ValveBoardModel().boot(0)]
 
 
+@pytest.mark.parametrize("count", [1, 4, 6])
+def test_valve_firmware_drives_the_compartments_of_its_build(tmp_path: Path, count: int) -> None:
+    """VALVE_COUNT=4 (two segments) and 6 (three; Timer3's compare units too) build and boot
+    naming their count, byte for byte as the model of that board; 1 builds without valve 1's
+    compare interrupt."""
+    elf = build("valve_board", tmp_path / "build-mega", f"VALVE_COUNT={count}")
+    lines = run_simavr(elf, "atmega2560", lines=1)
+    assert lines == [ValveBoardModel(compartments=count).boot(0)]
+
+
 def test_combined_firmware_in_simavr(tmp_path: Path) -> None:
     elf = build("valve_board", tmp_path / "build-mega-combined", "COMBINED=1")
     lines = run_simavr(elf, "atmega2560", lines=52)
