@@ -192,9 +192,11 @@ def test_two_segment_rig_doctor_record_and_dataset(
     res = skinlearn("dataset", "build", out, "--out", data, "--split", "70/15/15")
     assert res.returncode == 0, res.stdout + res.stderr
     table, _ = read_dataset(data)
+    valid = table["valid"].to_numpy(dtype=bool)
+    assert len(table) > 300 and valid.mean() > 0.95  # 8 s at 60 Hz, mocap on nearly every tick
     for k in (1, 2):
-        q = table[f"curvature_rad{k}"].to_numpy(dtype=float)
-        assert np.isfinite(q).all() and len(q) > 300
+        q = table[f"curvature_rad{k}"].to_numpy(dtype=float)[valid]
+        assert np.isfinite(q).all() and np.abs(q).max() < math.radians(120), k
         assert np.ptp(q) > math.radians(10), k  # the segment moved under its own pattern
     assert {f"skin_{c}" for c in ("a1", "b1", "a2", "b2")} <= set(table.columns)
     assert {f"pwm_{c}" for c in ("a1", "b1", "a2", "b2")} <= set(table.columns)
@@ -206,3 +208,21 @@ def test_cli_refuses_a_compartment_named_twice(tmp_path: Path) -> None:
     for command in (("doctor",), ("record", "--duration", "1")):
         line = error_line(skinlearn(*command, "--rig", path, cwd=tmp_path))
         assert str(path) in line and "segments[2].compartments" in line, line
+
+
+def test_doctor_names_a_valve_board_built_for_another_count() -> None:
+    """A config of 4 compartments against a board of 2: the valve check fails naming the
+    firmware option, and the robot is not moved (the segment checks need every check)."""
+    from dataclasses import replace
+
+    from skinlearn.rig.doctor import check_rig
+    from skinlearn.rig.emulate import EmulatedRig, EmulatorConfig
+
+    with EmulatedRig(EmulatorConfig(command_port=0, multicast=False)) as em:
+        cfg = em.rig_config()
+        cfg = replace(cfg, valves=replace(cfg.valves, compartments=("A1", "B1", "A2", "B2")))
+        checks = {c.name: c for c in check_rig(cfg, listen_s=0.3)}
+    valve = checks["valve board"]
+    assert valve.status == "fail" and "2 compartments" in valve.detail
+    assert "VALVE_COUNT=4" in valve.fix
+    assert "compartments" not in checks and "skins" not in checks

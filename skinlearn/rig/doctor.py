@@ -321,6 +321,17 @@ class Doctor:
                     FIRMWARE_FIX + "; check the baud rate (115200)",
                 )
             return None
+        want = len(self.cfg.valves.compartments)
+        if probed.compartments != want:
+            self.add(
+                "valve board",
+                FAIL,
+                f"firmware {probed.firmware}, {probed.compartments} compartments",
+                f"the rig config maps {want} ({', '.join(self.cfg.valves.compartments)}): fix "
+                "[valves] compartments ([[segments]]) or rebuild the valve firmware with "
+                f"VALVE_COUNT={want} (docs/protocol.md §4)",
+            )
+            return None
         valves = ValveLink(
             port,
             compartments=len(self.cfg.valves.compartments),
