@@ -155,3 +155,42 @@ def test_an_error_stops_the_running_candidates(tmp_path: Path) -> None:
 def test_negative_jobs_is_refused(tmp_path: Path) -> None:
     with pytest.raises(TrainError, match="jobs must be >= 0"):
         fit(small(), tmp_path / "m", CFG, hidden=(4, 8), jobs=-1)
+
+
+def test_prediction_png_names_each_output_by_its_target(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A model of two outputs: panel (c) shows each output beside its truth, labelled by its
+    target's name, each with its own RMSE (here a constant error of 1° and 3°)."""
+    import math
+
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from skinlearn.train.data import Block
+
+    shown = []
+    monkeypatch.setattr(plt, "close", lambda fig=None: shown.append(fig))
+    t = np.arange(200) / 60.0
+    truth = np.stack([0.3 * np.sin(t), -0.2 * np.cos(t)], axis=1)
+    block = Block("s1", "test", t, np.zeros((200, 2), np.float32), truth, np.ones(200, bool))
+    pred = truth + np.radians([1.0, 3.0])
+    png = artifacts.plot_prediction(
+        block, pred, ("pwm_a1", "skin_a1"), tmp_path / "p.png",
+        targets=("curvature_rad1", "curvature_rad2"),
+    )  # fmt: skip
+    assert png.stat().st_size > 0
+    labels = shown[0].axes[2].get_legend_handles_labels()[1]
+    assert labels == [
+        "curvature_rad1: motion capture",
+        "curvature_rad1: LSTM (RMSE 1.00°)",
+        "curvature_rad2: motion capture",
+        "curvature_rad2: LSTM (RMSE 3.00°)",
+    ]
+    shown.clear()
+    one = replace(block, y_rad=truth[:, 0])
+    artifacts.plot_prediction(one, pred[:, 0], ("pwm_a1", "skin_a1"), tmp_path / "q.png")
+    assert shown[0].axes[2].get_legend_handles_labels()[1] == [
+        "motion capture",
+        f"LSTM (RMSE {math.degrees(math.radians(1.0)):.2f}°)",
+    ]

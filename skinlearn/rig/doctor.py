@@ -353,7 +353,11 @@ class Doctor:
         # trip is what this check waits for, so the link does not warn about it.
         valves.expect_trips = True
         before = valves.stats.watchdog_trips
-        valves.set_duty([0.0] * len(self.cfg.valves.compartments), wait=True, timeout_s=1.0)
+        try:
+            valves.set_duty([0.0] * len(self.cfg.valves.compartments), wait=True, timeout_s=1.0)
+        except RigError as e:
+            self.add("valve watchdog", FAIL, str(e), FIRMWARE_FIX)
+            return valves
         sent = time.monotonic()
         while valves.stats.watchdog_trips == before and time.monotonic() < sent + 0.6:
             time.sleep(0.005)
