@@ -247,6 +247,8 @@ class SegmentEstimate:
     report: Any
     parity_rad: float
     runs: dict[tuple[str, str], RunResult]
+    #: the plant they ran on: "pcc" or "rod"
+    plant: str = "pcc"
 
 
 def run_segments_estimated(
@@ -255,13 +257,20 @@ def run_segments_estimated(
     plan: DemoPlan,
     say: Callable[[str], None] = print,
     progress: Callable[[str, Status], None] | None = None,
+    plant: PlantConfig | None = None,
 ) -> SegmentEstimate:
-    """The two-segment section closed on a skin estimator: ``plan.seg_sessions`` bi
+    """The two-segment section closed on a skin estimator, on a 2-segment twin of ``plant``
+    (the PCC chain by default, or a 2-segment rod): ``plan.seg_sessions`` bi
     sessions of ``plan.seg_duration_s`` per mounting (one pattern per segment,
     :func:`generate_segments`) plus a test session on the table, one dataset (both
     segments' curvatures as targets), one model with two outputs (H = 30; the per-segment
     models beside it), one ONNX step, and every run of ``SEGMENT_RUNS`` × ``MOUNTINGS``
     closed on it with the bundle's warm-up."""
+    plant = plant or PlantConfig()
+
+    def twin(seed: int, mounting: str) -> SimRig:
+        return SimRig(TwinConfig(seed=seed, segments=2, mounting=mounting, plant=plant))  # type: ignore[arg-type]
+
     paths = []
     count = plan.seg_sessions
     for m, mounting in enumerate(MOUNTINGS):
@@ -271,7 +280,7 @@ def run_segments_estimated(
             name = f"n2-{mounting}-{'test-' if test else ''}s{seed}"
             path = out / "raw" / f"{name}.mcap"
             say(f"record {name}")
-            rig = SimRig(TwinConfig(seed=seed, segments=2, mounting=mounting))  # type: ignore[arg-type]
+            rig = twin(seed, mounting)
             pattern = PatternConfig(kind="bi", duration_s=plan.seg_duration_s, seed=seed)
             session = SessionConfig(rate_hz=85.0)
             stopped_by_signal(record(rig, generate_segments(pattern, 2), path, session))
@@ -298,14 +307,14 @@ def run_segments_estimated(
     bundle = load_bundle(out / "bundles" / "n2")
     runs = {}
     for mounting in MOUNTINGS:
-        twin_cfg = TwinConfig(seed=700, segments=2, mounting=mounting)  # type: ignore[arg-type]
-        cfg = bundle.controller.with_geometry((twin_cfg.segment.length_m,) * 2, mounting)
+        length_m = TwinConfig().segment.length_m
+        cfg = bundle.controller.with_geometry((length_m,) * 2, mounting)
         for name in SEGMENT_RUNS:
             say(f"run 2 segments on the estimator, {mounting}, {name}")
             stem = f"n2est-{mounting}-{name}"
             bundle.estimator.reset()
             runs[mounting, name] = run_trajectory(
-                SimRig(twin_cfg),
+                twin(700, mounting),
                 bundle.estimator,
                 bundle.calibration,
                 parse_trajectory(name, 2),
@@ -315,7 +324,7 @@ def run_segments_estimated(
                 figures=out / "runs" / stem,
             )
             stopped_by_signal(runs[mounting, name].session)
-    return SegmentEstimate(built.manifest.counts, report, dep.parity_max_rad, runs)
+    return SegmentEstimate(built.manifest.counts, report, dep.parity_max_rad, runs, plant.kind)
 
 
 def run_demo(
@@ -438,7 +447,7 @@ def run_demo(
         seg_runs = run_segments(out, cal_report.calibration, plan.run_s, say, plant_cfg)
         walls["2 segments"] = time.monotonic() - t
         t = time.monotonic()
-        seg_est = run_segments_estimated(out, cal_path, plan, say, progress)
+        seg_est = run_segments_estimated(out, cal_path, plan, say, progress, plant_cfg)
         walls["2 segments on the estimator"] = time.monotonic() - t
     grav_runs: dict[tuple[str, str, str], RunResult] = {}
     if plant == "rod" and gravity:
@@ -576,7 +585,8 @@ def estimated_section(est: SegmentEstimate, run_s: float) -> list[str]:
         "",
         "## Two segments (closed on one skin estimator with two outputs)",
         "",
-        f"A 2-segment bi set on the twin (one pattern per segment, both mountings): "
+        f"A 2-segment bi set on {'the rod plant' if est.plant == 'rod' else 'the twin'} "
+        "(one pattern per segment, both mountings): "
         f"{sum(c.values()):,} points (train {c.get('train', 0):,}, α {c.get('alpha', 0):,}, "
         f"β {c.get('beta', 0):,}, test {c.get('test', 0):,}); one LSTM, H = "
         f"{est.report.chosen.config.hidden}, eight inputs (four duties, four skins) and two "

@@ -315,3 +315,30 @@ def test_the_demo_section_puts_each_segment_beside_the_papers_figures() -> None:
     assert "| hanging | uni-low | 4.35° / 2.78° | 2.00° / 1.50° | 3.00° / 2.50° |" in text
     assert "| table | s-bend | — |" in text and "| yes |" in text
     assert "parity 3.0e-07 rad" in text and "17 points" in text
+
+
+@pytest.mark.slow
+def test_the_demo_estimator_section_records_and_runs_on_the_demos_plant(tmp_path: Path) -> None:
+    """On the rod (``make demo PLANT=rod SEGMENTS=2``) every session of the section, recorded
+    or closed-loop, comes from a 2-segment rod, and the report says so; small plan."""
+    from mcap.reader import make_reader
+
+    from skinlearn.demo import DemoPlan, estimated_section, run_segments_estimated
+    from skinlearn.sim.config import PlantConfig
+
+    plan = DemoPlan({}, {}, {}, (30,), 2, 2.0, seg_sessions=1, seg_duration_s=12.0)
+    cal = twin_calibration().save(tmp_path / "calibration.json")
+    est = run_segments_estimated(
+        tmp_path, cal, plan, say=lambda m: None, plant=PlantConfig(kind="rod")
+    )
+    files = sorted((tmp_path / "raw").glob("*.mcap")) + sorted((tmp_path / "runs").glob("*.mcap"))
+    assert len(files) == 3 + 2 * 5
+    for path in files:
+        with open(path, "rb") as f:
+            meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+        assert "rod plant, 2 segment(s)" in meta["session"]["rig"], path.name
+    assert est.plant == "rod" and len(est.runs) == 10
+    assert all(
+        math.isfinite(s.rmse_tracking_mocap_deg) for r in est.runs.values() for s in r.segments
+    )
+    assert "A 2-segment bi set on the rod plant" in "\n".join(estimated_section(est, 2.0))

@@ -56,7 +56,8 @@ class SimRig(Rig):
             skin_rate_hz=c.skin_board.rate_hz,
             mocap_rate_hz=c.mocap.rate_hz,
             max_duty=max_duty,
-            description=f"digital twin, seed {c.seed}",
+            description=f"digital twin, {c.plant.kind} plant, {c.segments} segment(s), "
+            f"seed {c.seed}",
         )
         self._now_ns = 0
         self.duty: tuple[float, ...] = (0.0,) * len(c.compartments)
