@@ -545,9 +545,9 @@ def segments_section(seg_runs: dict[tuple[str, str], RunResult], run_s: float) -
         "",
         f"A 2-segment twin (each segment the one above), {run_s:g} s per run at 85 Hz, each "
         "preset on both segments (segment 2 a quarter period later) and the s-bend; the loop "
-        "is closed on the ring bodies' motion capture (no skin estimator yet for n segments), "
-        "so only tracking is compared with the paper's single-segment figures. Hanging, the "
-        "model carries gravity; Θ̂ starts from the nominal mass (docs/control.md).",
+        "is closed on the ring bodies' motion capture (the law alone, without an estimator's "
+        "error), so only tracking is compared with the paper's single-segment figures. Hanging, "
+        "the model carries gravity; Θ̂ starts from the nominal mass (docs/control.md).",
         "",
         "| mounting | trajectory | paper (1 segment) | segment 1 | segment 2 | saturated "
         "| Θ̂ m·L² range (seg 1, seg 2) |",
