@@ -422,9 +422,11 @@ def main() -> None:
         if (3, True, False) in p99:
             n3 = [p99[3, False, False], p99[3, True, False]]
             back, real = n3[0] / p99[1, False, False], n3[1] / p99[1, True, False]
+            verdict = "met" if n3[1] <= 500 else "NOT met"
             print(
                 f"n = 3 / n = 1 tick compute p99: back to back {back:.2f}×, real time {real:.2f}× "
-                f"(goal at n = 3: p99 ≤ 500 µs; {'met' if max(n3) <= 500 else 'NOT met'} here)"
+                f"(goal at n = 3, in real time: p99 ≤ 500 µs; {verdict} here; back to back the "
+                "twin runs on virtual time and the log compresses inline)"
             )
 
         if args.skip_emulator:
