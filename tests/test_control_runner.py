@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import time
 from pathlib import Path
@@ -18,6 +19,7 @@ from skinlearn.control.config import NOMINAL_THETA, ControllerConfig
 from skinlearn.control.runner import ControlPolicy, run_trajectory, session_config
 from skinlearn.control.schema import CONTROL
 from skinlearn.control.trajectory import PRESETS, tabulate
+from skinlearn.frames import SkinFrame
 from skinlearn.record.contract import ContractError
 from skinlearn.record.inspect import read_session
 from skinlearn.record.session import Session
@@ -315,14 +317,18 @@ def test_a_failing_log_is_a_fault_and_vents(
 @pytest.mark.parametrize(
     ("spin_s", "expected"),
     [
-        # asleep to the pre-warm, asleep to the deadline
-        (0.0, [("wait", -500_000), ("prewarm", -500_000), ("wait", 0)]),
+        # asleep to the pre-warm (the frames so far taken, then the warm-up), asleep to the
+        # deadline, the rest of the frames taken
+        (0.0, [("wait", -500_000), ("read", -500_000), ("prewarm", -500_000), ("wait", 0),
+               ("read", 0)]),
         # a spin shorter than the pre-warm lead: asleep to it, then busy
-        (0.0002, [("wait", -500_000), ("prewarm", -500_000), ("wait", -200_000), ("spin", 0)]),
+        (0.0002, [("wait", -500_000), ("read", -500_000), ("prewarm", -500_000),
+                  ("wait", -200_000), ("spin", 0), ("read", 0)]),
         # a longer one: busy from 1 ms before the deadline, through the pre-warm
-        (0.001, [("wait", -1_000_000), ("spin", -500_000), ("prewarm", -500_000), ("spin", 0)]),
+        (0.001, [("wait", -1_000_000), ("spin", -500_000), ("read", -500_000),
+                 ("prewarm", -500_000), ("spin", 0), ("read", 0)]),
     ],
-)
+)  # fmt: skip
 def test_tick_sleeps_prewarms_and_spins_in_order(
     spin_s: float, expected: list[tuple[str, int]]
 ) -> None:
@@ -336,6 +342,10 @@ def test_tick_sleeps_prewarms_and_spins_in_order(
         def spin_until(self, t_ns: int) -> None:
             calls.append(("spin", t_ns))
             super().wait_until(t_ns)
+
+        def _read_skin(self) -> list[SkinFrame]:
+            calls.append(("read", self.t))
+            return super()._read_skin()
 
     rig = Recording()
     cfg = ControllerConfig(warmup=False, prewarm_lead_s=0.0005, spin_s=spin_s)
@@ -353,6 +363,37 @@ def test_tick_sleeps_prewarms_and_spins_in_order(
     deadline = loop.t0_ns + round(loop.period_ns)
     got = [(kind, t - deadline) for kind, t in calls]
     assert got == expected
+
+
+def test_a_real_time_session_collects_garbage_between_ticks_only(tmp_path: Path) -> None:
+    """On a real-time rig the collector does not start on its own during the session (it
+    would pause a tick); the young generations are collected once after every tick, and the
+    collector is back on afterwards. A rig on virtual time keeps the automatic collector."""
+    seen: list[bool] = []
+    young: list[int] = []
+
+    def note(phase: str, info: dict[str, int]) -> None:
+        if phase == "start" and info["generation"] == 1:
+            young.append(1)
+
+    class WallClock(FakeRig):
+        realtime = True
+
+    est = ScriptedEstimator(lambda k: (seen.append(gc.isenabled()), 0.0)[1])
+    assert gc.isenabled()
+    gc.callbacks.append(note)
+    try:
+        run_trajectory(WallClock(), est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
+                       duration_s=0.5, out=tmp_path / "rt.mcap")  # fmt: skip
+    finally:
+        gc.callbacks.remove(note)
+    assert gc.isenabled()
+    assert len(seen) == 42 and not any(seen)  # round(0.5 s × 85 Hz) ticks
+    assert len(young) >= 42
+    seen.clear()
+    run_trajectory(FakeRig(), est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
+                   duration_s=0.5, out=tmp_path / "virtual.mcap")  # fmt: skip
+    assert len(seen) == 42 and all(seen)
 
 
 def test_a_rig_that_cannot_connect_leaves_no_file(tmp_path: Path) -> None:

@@ -5,15 +5,12 @@ installed commands; the configs refused with one line."""
 from __future__ import annotations
 
 import math
-import signal
-import subprocess
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
-from installed_cli import SKINLEARN, error_line, skinlearn
+from installed_cli import emulated_rig, error_line, skinlearn
 
 from skinlearn.config import ConfigError
 from skinlearn.data.table import read_dataset
@@ -141,29 +138,8 @@ def two_segment_emulator(tmp_path: Path) -> Iterator[Path]:
     limit being 242 Hz); yields the rig TOML it writes."""
     twin = tmp_path / "twin.toml"
     twin.write_text("segments = 2\n\n[skin_board]\nrate_hz = 200\n")
-    rig = tmp_path / "rig.toml"
-    log = tmp_path / "emulator.log"
-    em = subprocess.Popen(
-        [str(SKINLEARN), "rig", "emulate", "--config", str(twin), "--command-port", "0",
-         "--unicast", "--write-rig", str(rig), "--duration", "300"],
-        stdout=log.open("wb"), stderr=subprocess.STDOUT, cwd=tmp_path,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # xdist ignores it
-    )  # fmt: skip
-    try:
-        deadline = time.monotonic() + 120
-        while not rig.exists():
-            assert em.poll() is None, log.read_text()
-            assert time.monotonic() < deadline, "the emulator did not start"
-            time.sleep(0.1)
+    with emulated_rig(tmp_path, "--config", twin, "--duration", "300") as rig:
         yield rig
-    finally:
-        em.send_signal(signal.SIGINT)
-        try:
-            em.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            em.kill()
-            em.wait()
-    assert em.returncode == 0, log.read_text()
 
 
 def test_two_segment_rig_doctor_record_and_dataset(

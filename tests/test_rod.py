@@ -5,15 +5,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import signal
-import subprocess
-import time
 from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
-from installed_cli import SKINLEARN, error_line, skinlearn
+from installed_cli import emulated_rig, error_line, skinlearn
 from stand_ins import twin_calibration
 
 from skinlearn.config import ConfigError, from_dict
@@ -442,20 +439,7 @@ def test_rig_emulate_and_doctor_on_the_rod_plant(tmp_path: Path) -> None:
     curvature line shows the rod is what answers."""
     twin = tmp_path / "twin.toml"
     twin.write_text('[plant]\nkind = "rod"\ntip_load_n = [0.0, 1.0]\n')
-    rig = tmp_path / "rig.toml"
-    log = (tmp_path / "emulator.log").open("wb")
-    em = subprocess.Popen(
-        [str(SKINLEARN), "rig", "emulate", "--config", str(twin), "--command-port", "0",
-         "--unicast", "--write-rig", str(rig), "--duration", "120"],
-        stdout=log, stderr=subprocess.STDOUT, cwd=tmp_path,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # xdist ignores it
-    )  # fmt: skip
-    try:
-        deadline = time.monotonic() + 120
-        while not rig.exists():
-            assert em.poll() is None, (tmp_path / "emulator.log").read_text()
-            assert time.monotonic() < deadline, "the emulator did not start"
-            time.sleep(0.1)
+    with emulated_rig(tmp_path, "--config", twin, "--duration", "120") as rig:
         res = skinlearn("doctor", "--rig", rig)
         assert res.returncode == 0, res.stdout + res.stderr
         assert "the rig is ready" in res.stdout
@@ -464,14 +448,6 @@ def test_rig_emulate_and_doctor_on_the_rod_plant(tmp_path: Path) -> None:
         bend = math.degrees(1.0 * L**2 / (2 * EI))
         dead_band = math.degrees(0.004 / K)  # friction F holds it short by up to F/K
         assert bend - dead_band - 0.2 <= q_deg <= bend + 0.1, line  # measured in-process 3.14°
-    finally:
-        em.send_signal(signal.SIGINT)
-        try:
-            em.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            em.kill()
-            em.wait()
-    assert em.returncode == 0, (tmp_path / "emulator.log").read_text()
 
 
 def test_demo_gravity_section_reports_each_run_and_the_measured_sag() -> None:

@@ -230,9 +230,9 @@ def test_a_signal_between_the_header_and_the_first_tick_still_finishes_the_file(
     freeze = engine.frozen_heap
 
     @contextlib.contextmanager
-    def signal_then_freeze() -> Iterator[None]:
+    def signal_then_freeze(between_ticks: bool = False) -> Iterator[None]:
         os.kill(os.getpid(), signal.SIGTERM)
-        with freeze():
+        with freeze(between_ticks):
             yield
 
     monkeypatch.setattr(engine, "frozen_heap", signal_then_freeze)

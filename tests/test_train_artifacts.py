@@ -13,7 +13,7 @@ from skinlearn.data.schema import DatasetError, manifest_hash
 from skinlearn.train import TrainError, artifacts
 from skinlearn.train.config import TrainConfig
 from skinlearn.train.evaluate import evaluate
-from skinlearn.train.loop import Status
+from skinlearn.train.loop import Status, TrainResult
 from skinlearn.train.score import predict
 from skinlearn.train.sweep import FitReport, fit
 
@@ -131,6 +131,33 @@ def test_parallel_ensemble_gives_the_sequential_ensemble(tmp_path: Path) -> None
     assert two.chosen.metrics["beta_rmse_deg"] == one.chosen.metrics["beta_rmse_deg"]
     for k, v in one.chosen.model.state_dict().items():
         assert torch.equal(v, two.chosen.model.state_dict()[k]), k
+
+
+def test_each_ensemble_candidate_is_combined_once_and_its_early_folder_is_the_final_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A sweep of ensembles saves each candidate as its last member comes in; the choice
+    afterwards takes that combined model as it is (one ``ensemble`` call per candidate) and
+    only rewrites its metrics.json, whose weights are those of the chosen folder."""
+    from skinlearn.train import sweep as sweep_module
+
+    calls: list[int] = []
+    combine = sweep_module.ensemble
+
+    def counted(members: list[TrainResult]) -> TrainResult:
+        calls.append(members[0].config.hidden)
+        return combine(members)
+
+    monkeypatch.setattr(sweep_module, "ensemble", counted)
+    cfg = replace(CFG, ensemble=2, max_epochs=2)
+    rep = fit(small(), tmp_path / "m", cfg, hidden=(4, 8), baselines=False)
+    assert sorted(calls) == [4, 8]
+    chosen = rep.chosen.config.hidden
+    saved = torch.load(tmp_path / "m" / "candidates" / f"h{chosen}" / artifacts.WEIGHTS)
+    for k, v in rep.chosen.model.state_dict().items():
+        assert torch.equal(v, saved[k]), k
+    doc = json.loads((tmp_path / "m" / "candidates" / "h4" / "metrics.json").read_text())
+    assert doc["chosen_hidden"] == chosen and doc["ensemble"] == 2
 
 
 def test_a_failing_candidate_in_a_worker_raises_its_error(tmp_path: Path) -> None:

@@ -90,11 +90,13 @@ class ControllerConfig:
             trip it.
 
     Timing:
-        prewarm_lead_s: 0.0005 — this long before each tick, run the tick's computations
-            once on the previous inputs and throw the results away (the law is pure, the
-            estimator's state is not advanced), so that the tick itself runs with warmer
-            caches. Measured here: the first ONNX step after an 11 ms sleep takes ~0.3–0.45
-            ms, ~0.07–0.15 ms after the pre-warm. 0 turns it off.
+        prewarm_lead_s: 0.0005 — this long before each tick, take the frames that have
+            arrived by then (they are the tick's; the deadline takes the rest) and run the
+            tick's computations once on the previous inputs, throwing the results away (the
+            law is pure, the estimator's state is not advanced), so that the tick itself has
+            less to take in and runs with warmer caches. Measured here: the first ONNX step
+            after an 11 ms sleep takes ~0.1–0.45 ms, ~0.07 ms after the pre-warm. 0 turns it
+            off.
         spin_s: 0.0 — busy-wait this long before each deadline instead of sleeping (from
             before the pre-warm if it is longer than ``prewarm_lead_s``); the loop yields to
             the process's other threads on every turn. On a PC with a core to spare for the

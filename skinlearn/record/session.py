@@ -50,7 +50,7 @@ from skinlearn import __version__
 from skinlearn.config import bounded, check_ranges
 from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.kinematics import curvature_from_poses
-from skinlearn.realtime import frozen_heap
+from skinlearn.realtime import collect_young, frozen_heap
 from skinlearn.record import schema
 from skinlearn.record.patterns import PAPER_RATE_HZ
 from skinlearn.record.writer import SessionWriter
@@ -80,7 +80,8 @@ class SessionConfig:
             curvature (for a policy that closes its loop on motion capture; None: no wait).
         late_threshold_s: a tick that starts more than this after its time is late.
         flush_interval_s: wall-time bound on what a crash (kill -9) can lose.
-        prewarm_lead_s: call the policy's ``prewarm`` this long before each deadline.
+        prewarm_lead_s: this long before each deadline, take the frames that have arrived
+            (the tick's own, ahead of it) and call the policy's ``prewarm``.
         spin_s: busy-wait (``Rig.spin_until``) the last ``spin_s`` before each deadline.
         notes: the operator's notes, stored in the file.
     """
@@ -546,6 +547,7 @@ class Session:
         if self.prewarm_ns and rig.now_ns() < scheduled - self.prewarm_ns:
             self._wait(scheduled - self.prewarm_ns, scheduled)
             if rig.now_ns() <= scheduled - self.prewarm_ns // 2:  # never into the deadline
+                self._intake()  # the frames here by now are this tick's: taken ahead of it
                 policy.prewarm()
         self._wait(scheduled, scheduled)
         c0, cpu0 = time.perf_counter_ns(), time.thread_time_ns()
@@ -811,7 +813,7 @@ def run_session(
             raise
         st = session.stats
         failure: RigError | None = None
-        with frozen_heap():
+        with frozen_heap(between_ticks=rig.realtime):
             session.signals = signals
             try:
                 signals.held = False  # held since the file's creation: nothing ends it unfinished
@@ -821,6 +823,8 @@ def run_session(
                 for k in range(st.planned_ticks):
                     if not session.tick(k):
                         break
+                    if rig.realtime:
+                        collect_young()  # after the tick, not inside one
                     if on_progress is not None and time.monotonic() - last >= progress_interval_s:
                         last = time.monotonic()
                         on_progress(session)

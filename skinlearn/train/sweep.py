@@ -313,7 +313,7 @@ def sweep(
                 tasks.append(Task(key=label(m, grid, tag(d)), cfg=m, data=Path(d)))
                 place[tasks[-1].key] = (j, grid.name(c))
     arrived: dict[tuple[int, str], list[Outcome]] = defaultdict(list)
-    saved: set[Path] = set()
+    built: list[dict[str, TrainResult]] = [{} for _ in datasets]  # candidates saved early
 
     def report(key: Hashable, status: Status) -> None:
         assert progress is not None and isinstance(key, str)
@@ -322,6 +322,8 @@ def sweep(
     def finished(o: Outcome) -> None:
         if failed is not None and o.error is not None:
             failed(str(o.task.key), describe(o.error))
+        if o.result is not None:
+            o.result.metrics["ran_on"] = o.where
         # a candidate is saved as soon as its last member is in: a sweep cut short keeps it
         j, name = place[o.task.key]
         group = arrived[j, name]
@@ -329,17 +331,19 @@ def sweep(
         if len(configs) > 1 and len(group) == k and all(m.ok for m in group):
             runs = sorted((m.result for m in group if m.result is not None),
                           key=lambda r: r.config.seed)  # fmt: skip
-            folder = Path(outs[j]) / "candidates" / f"h{name}"
+            result = runs[0] if k == 1 else ensemble(runs)
             try:
-                artifacts.save(folder, runs[0] if k == 1 else ensemble(runs))
+                artifacts.save(candidate_folder(Path(outs[j]), name), result)
             except (TrainError, ValueError):
                 return  # not saved: the choice below meets the same error and reports it
-            saved.add(folder)
+            built[j][name] = result
 
     try:
         outcomes = run(tasks, progress and report, backend=backend, jobs=jobs,
                        address=address, finished=finished)  # fmt: skip
     except KeyboardInterrupt as e:
+        saved = [candidate_folder(Path(outs[j]), name) for j in range(len(datasets))
+                 for name in built[j]]  # fmt: skip
         raise SweepInterrupted(sorted(saved), len(datasets) * len(configs)) from e
     per_data = len(configs) * k
     reports: list[FitReport] = []
@@ -354,12 +358,17 @@ def sweep(
         groups = [mine[i : i + k] for i in range(0, len(mine), k)]
         try:
             chosen = _choose(
-                groups, grid, Path(d), Path(outs[j]), baselines, backend, t0, progress, saved
+                groups, grid, Path(d), Path(outs[j]), baselines, backend, t0, progress, built[j]
             )
             reports.append(chosen)
         except TrainError as e:  # every candidate lost an ensemble member
             lost[Path(d)] = e
     return SweepReport(reports, lost, time.perf_counter() - t0, backend)
+
+
+def candidate_folder(out: Path, name: str) -> Path:
+    """Where a sweep keeps the candidate ``name`` (:meth:`Grid.name`) of a fit into ``out``."""
+    return out / "candidates" / f"h{name}"
 
 
 def _choose(
@@ -371,11 +380,12 @@ def _choose(
     backend: BackendName,
     t0: float,
     progress: Progress | None,
-    saved: set[Path],
+    built: dict[str, TrainResult],
 ) -> FitReport:
     """One dataset's candidates (each a list of its ensemble members' outcomes): the
-    settings, the choice, the baselines, the saved folders (a candidate's folder in
-    ``saved`` gets its final metrics.json only)."""
+    settings, the choice, the baselines, the saved folders (a candidate already in
+    ``built``, by name, was saved as it finished: its folder gets its final metrics.json
+    only)."""
     results: list[TrainResult] = []
     failed: list[Failure] = []
     settings = {(h, lr): Setting(h, lr) for h in grid.hidden for lr in grid.lr}
@@ -388,12 +398,12 @@ def _choose(
                                           describe(bad.error), bad.where))  # fmt: skip
             failed.append(setting.failed[-1])
             continue
-        for o in group:
-            assert o.result is not None
-            o.result.metrics["ran_on"] = o.where
-        members = [o.result for o in group if o.result is not None]
-        results.append(members[0] if len(members) == 1 else ensemble(members))
-        setting.runs.append(results[-1])
+        result = built.get(grid.name(first))
+        if result is None:
+            members = [o.result for o in group if o.result is not None]
+            result = members[0] if len(members) == 1 else ensemble(members)
+        results.append(result)
+        setting.runs.append(result)
     if not results:
         raise TrainError(f"every candidate lost a member: {failed[0].error}")
     trained = [s for s in settings.values() if s.runs]
@@ -432,11 +442,11 @@ def _choose(
         r.metrics["fit_wall_s"] = wall
     if len(groups) > 1:
         for r in results:
-            folder = out / "candidates" / f"h{grid.name(r.config)}"
-            if folder in saved:
-                artifacts.write_metrics(folder, r)
+            name = grid.name(r.config)
+            if name in built:
+                artifacts.write_metrics(candidate_folder(out, name), r)
             else:
-                artifacts.save(folder, r)
+                artifacts.save(candidate_folder(out, name), r)
     artifacts.save(out, chosen)
     return FitReport(out=out, candidates=results, chosen=chosen, baselines=base, wall_s=wall,
                      failed=failed, backend=backend, grid=grid,
