@@ -37,8 +37,13 @@ def frozen_heap(between_ticks: bool = False) -> Iterator[None]:
         gc.unfreeze()
 
 
+FULL_EVERY = 100
+"""Every this many calls, :func:`collect_young` collects generation 2 as well."""
+
+
 def collect_young() -> None:
     """Collect generations 0 and 1: what was made since the last call (a few hundred objects a
-    tick, tens of µs). What survives moves to generation 2, which waits for the block's end
-    (after a 60 s run against the emulated rig: 358 objects there, none of them garbage)."""
-    gc.collect(1)
+    tick, tens of µs). What survives moves to generation 2, collected every
+    :data:`FULL_EVERY` calls: it holds only what was promoted since the freeze (after a 60 s
+    run against the emulated rig, 358 objects, none of them garbage)."""
+    gc.collect(2 if gc.get_count()[2] >= FULL_EVERY else 1)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import gc
 import math
+import os
+import signal
 import time
 from pathlib import Path
 
@@ -22,7 +24,7 @@ from skinlearn.control.trajectory import PRESETS, tabulate
 from skinlearn.frames import SkinFrame
 from skinlearn.record.contract import ContractError
 from skinlearn.record.inspect import read_session
-from skinlearn.record.session import Session
+from skinlearn.record.session import Session, SessionFault
 from skinlearn.rig.base import RigError
 from skinlearn.rig.sim import SimRig
 
@@ -394,6 +396,46 @@ def test_a_real_time_session_collects_garbage_between_ticks_only(tmp_path: Path)
     run_trajectory(FakeRig(), est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
                    duration_s=0.5, out=tmp_path / "virtual.mcap")  # fmt: skip
     assert len(seen) == 42 and all(seen)
+
+    class Stops(WallClock):  # the skin stream stops: a fault ends the session
+        def __init__(self) -> None:
+            super().__init__(skin_stops_ns=100_000_000)
+
+    with pytest.raises(SessionFault):
+        run_trajectory(Stops(), est, CAL, PRESETS["uni-low"], ControllerConfig(warmup=False),
+                       duration_s=0.5, out=tmp_path / "fault.mcap")  # fmt: skip
+    assert gc.isenabled()
+
+
+def test_frames_taken_ahead_of_a_deadline_reach_the_file_when_a_signal_ends_the_tick(
+    tmp_path: Path,
+) -> None:
+    """The frames taken at the pre-warm are the tick's: SIGTERM between the pre-warm and the
+    deadline ends the session, and every frame the rig handed over is in the file."""
+
+    class SignalBeforeADeadline(FakeRig):
+        realtime = True
+        taken = 0
+
+        def _read_skin(self) -> list[SkinFrame]:
+            frames = super()._read_skin()
+            self.taken += len(frames)
+            self.just_read = bool(frames)
+            return frames
+
+        def wait_until(self, t_ns: int) -> None:
+            ahead = t_ns - self.t == 500_000  # from the pre-warm to the deadline
+            if ahead and getattr(self, "just_read", False) and len(self.commands) > 5:
+                os.kill(os.getpid(), signal.SIGTERM)
+            super().wait_until(t_ns)
+
+    rig = SignalBeforeADeadline()
+    out = tmp_path / "sig.mcap"
+    r = run_trajectory(rig, ScriptedEstimator(lambda k: 0.0), CAL, PRESETS["uni-low"],
+                       ControllerConfig(warmup=False), duration_s=2.0, out=out)  # fmt: skip
+    assert r.session.ended == "interrupted" and r.session.signal == "SIGTERM"
+    assert 0 < r.session.ticks < 20
+    assert rig.taken > 0 and len(read_session(out).decoded("/skin")) == rig.taken
 
 
 def test_a_rig_that_cannot_connect_leaves_no_file(tmp_path: Path) -> None:

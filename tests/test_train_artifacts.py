@@ -1,6 +1,7 @@
 """models/NAME/: every artifact written, weights load with weights_only=True, round trip."""
 
 import json
+import shutil
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -15,7 +16,7 @@ from skinlearn.train.config import TrainConfig
 from skinlearn.train.evaluate import evaluate
 from skinlearn.train.loop import Status, TrainResult
 from skinlearn.train.score import predict
-from skinlearn.train.sweep import FitReport, fit
+from skinlearn.train.sweep import FitReport, fit, sweep
 
 CFG = TrainConfig(hidden=8, window=64, batch=6, max_epochs=5, val_every=1, patience=50)
 
@@ -158,6 +159,24 @@ def test_each_ensemble_candidate_is_combined_once_and_its_early_folder_is_the_fi
         assert torch.equal(v, saved[k]), k
     doc = json.loads((tmp_path / "m" / "candidates" / "h4" / "metrics.json").read_text())
     assert doc["chosen_hidden"] == chosen and doc["ensemble"] == 2
+
+
+def test_datasets_with_one_folder_name_are_told_apart_and_one_given_twice_is_refused(
+    tmp_path: Path,
+) -> None:
+    """Two datasets both called ``uni`` (in different folders) are two sets of candidates,
+    each keyed by its path; the same dataset twice is a mistake, said in one line."""
+    for where in ("a", "b"):
+        shutil.copytree(small(), tmp_path / where / "uni")
+    data = [tmp_path / "a" / "uni", tmp_path / "b" / "uni"]
+    seen: set[str] = set()
+    cfg = replace(CFG, max_epochs=1)
+    rep = sweep(data, [tmp_path / "ma", tmp_path / "mb"], cfg, hidden=(4, 8), baselines=False,
+                progress=lambda label, s: seen.add(label))  # fmt: skip
+    assert len(seen) == 4 and all(str(tmp_path) in label for label in seen), seen
+    assert [r.out for r in rep.reports] == [tmp_path / "ma", tmp_path / "mb"]
+    with pytest.raises(TrainError, match="uni: the dataset is given twice"):
+        sweep([data[0], data[0]], [tmp_path / "x", tmp_path / "y"], cfg, hidden=(4,))
 
 
 def test_a_failing_candidate_in_a_worker_raises_its_error(tmp_path: Path) -> None:

@@ -5,9 +5,10 @@
 drift-free schedule, frame intake, the skin watchdog, logging, signals, the vent). A tick of
 the policy, in this order:
 
-0. *before its deadline* (``prewarm_lead_s``, 0.5 ms): run the estimator, the law and the
-   torque map once on the previous inputs and discard the results — the law is pure and the
-   estimator's state is not advanced — so that the tick runs with warmer caches;
+0. *before its deadline* (``prewarm_lead_s``, 0.5 ms), after the engine has taken the frames
+   that are already here: run the estimator, the law and the torque map once on the previous
+   inputs and discard the results — the law is pure and the estimator's state is not
+   advanced — so that the tick runs with warmer caches;
 1. estimate: the model gets the features of the train/deploy contract
    (:func:`skinlearn.record.contract.features`: the newest skin frame's ADC counts and the duty
    *in force*, the command of the previous tick) → q̂; q̂̇ = q̇_d + the filtered derivative of

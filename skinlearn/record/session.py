@@ -404,9 +404,9 @@ STOP_SIGNALS = tuple(
 class StopSignals:
     """SIGINT, SIGTERM and SIGHUP as :class:`Interrupted` in the session's thread.
 
-    A signal that lands while ``held`` (from a tick's command to the end of its bookkeeping:
-    what was sent must reach the log) is raised when the tick is done; once ``shielded`` (the
-    clean-up, which must finish) it is ignored."""
+    A signal that lands while ``held`` (while frames are taken, and from a tick's command to
+    the end of its bookkeeping: what was read or sent must reach the log) is raised once that
+    is done; once ``shielded`` (the clean-up, which must finish) it is ignored."""
 
     def __init__(self) -> None:
         self.held = False
@@ -639,7 +639,17 @@ class Session:
             self.rig.wait_until(t_ns)
 
     def _intake(self) -> None:
-        """Take every frame that arrived; each mocap frame gets its curvature."""
+        """Take every frame that arrived; each mocap frame gets its curvature. A signal waits
+        until they are the tick's (``held``): no frame is read and then dropped."""
+        sig = self.signals
+        sig.held = True
+        try:
+            self._take_frames()
+        finally:
+            sig.held = False
+        sig.raise_pending()
+
+    def _take_frames(self) -> None:
         tk, rig = self.tick_state, self.rig
         skins = rig.read_skin()
         if skins:

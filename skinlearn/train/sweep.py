@@ -305,12 +305,19 @@ def sweep(
     if trainings > MAX_TRAININGS:
         raise TrainError(f"the grid has {trainings} trainings, more than {MAX_TRAININGS}")
     t0 = time.perf_counter()
-    tag = (lambda d: d.name) if len(datasets) > 1 else (lambda d: None)
+    names = [d.name for d in full]
+
+    def tag(d: Path) -> str | None:
+        """The dataset in a task's key: by its folder name, by its path where two are alike."""
+        if len(datasets) == 1:
+            return None
+        return d.name if len(set(names)) == len(names) else str(d)
+
     tasks, place = [], {}
     for j, d in enumerate(datasets):
         for c in configs:
             for m in [replace(c, seed=c.seed + i) for i in range(k)]:
-                tasks.append(Task(key=label(m, grid, tag(d)), cfg=m, data=Path(d)))
+                tasks.append(Task(key=label(m, grid, tag(Path(d))), cfg=m, data=Path(d)))
                 place[tasks[-1].key] = (j, grid.name(c))
     arrived: dict[tuple[int, str], list[Outcome]] = defaultdict(list)
     built: list[dict[str, TrainResult]] = [{} for _ in datasets]  # candidates saved early
@@ -331,8 +338,8 @@ def sweep(
         if len(configs) > 1 and len(group) == k and all(m.ok for m in group):
             runs = sorted((m.result for m in group if m.result is not None),
                           key=lambda r: r.config.seed)  # fmt: skip
-            result = runs[0] if k == 1 else ensemble(runs)
             try:
+                result = runs[0] if k == 1 else ensemble(runs)
                 artifacts.save(candidate_folder(Path(outs[j]), name), result)
             except (TrainError, ValueError):
                 return  # not saved: the choice below meets the same error and reports it
