@@ -317,7 +317,7 @@ def sweep(
     for j, d in enumerate(datasets):
         for c in configs:
             for m in [replace(c, seed=c.seed + i) for i in range(k)]:
-                tasks.append(Task(key=label(m, grid, tag(Path(d))), cfg=m, data=Path(d)))
+                tasks.append(Task(key=label(m, grid, tag(full[j])), cfg=m, data=Path(d)))
                 place[tasks[-1].key] = (j, grid.name(c))
     arrived: dict[tuple[int, str], list[Outcome]] = defaultdict(list)
     built: list[dict[str, TrainResult]] = [{} for _ in datasets]  # candidates saved early
