@@ -124,35 +124,34 @@ class ControllerConfig:
         warmup_interval_s: 5.0.
     """
 
-    lambda_per_s: float = 3.2
+    lambda_per_s: float = bounded(3.2, 0.0, 1e3, "1/s", open_lo=True)
     gamma: Triple = (1.2, 1.2, 1.2)
-    kd: float = 0.8
+    kd: float = bounded(0.8, 0.0, 1e3, "Nms/rad")
     theta0: Triple = (0.6, 0.1, 0.1)
     projection: bool = True
     theta_min: Triple = (1e-4, 0.05, 0.01)
     theta_max: Triple = (1.0, 5.0, 1.0)
-    sigma: float = 0.05
+    sigma: float = bounded(0.05, 0.0, 1e3, "1")
     sigma_anchor: Triple = NOMINAL_THETA
-    dead_zone_rad_s: float = 0.0
+    dead_zone_rad_s: float = bounded(0.0, 0.0, 1e3, "rad/s")
     freeze_when_saturated: bool = True
-    qdot_cutoff_hz: float = 0.5
-    qdot_filter_order: int = 2
+    qdot_cutoff_hz: float = bounded(0.5, 0.0, 1e3, "Hz", open_lo=True)
+    qdot_filter_order: int = bounded(2, 1, 2)
     qdot_of: Literal["error", "estimate"] = "error"
-    max_duty: float = 1.0
-    curvature_limit_rad: float = math.radians(70.0)
+    max_duty: float = bounded(1.0, 0.0, 1.0, open_lo=True)
+    curvature_limit_rad: float = bounded(math.radians(70.0), 0.0, math.pi, "rad", open_lo=True)
     sigma_limit_rad: float = bounded(math.radians(5.0), 0.0, math.pi, "rad", open_lo=True)
-    watchdog_ticks: int = 2
-    prewarm_lead_s: float = 0.0005
-    spin_s: float = 0.0
+    watchdog_ticks: int = bounded(2, 1, 1000, "ticks")
+    prewarm_lead_s: float = bounded(0.0005, 0.0, 1.0, "s")
+    spin_s: float = bounded(0.0, 0.0, 1.0, "s")
     lengths_m: tuple[float, ...] = (0.124,)
     mounting: Literal["table", "hanging", "tilt"] = "table"
     tilt_rad: float = 0.0
-    rate_hz: float | None = None
+    rate_hz: float | None = bounded(None, 1.0, 1000.0, "Hz")
     warmup: bool = True
-    warmup_interval_s: float = 5.0
+    warmup_interval_s: float = bounded(5.0, 0.0, 600.0, "s", open_lo=True)
 
     def __post_init__(self) -> None:
-        check_ranges(self)
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if f.type == "Triple" and (not isinstance(value, tuple) or len(value) != 3):
@@ -160,8 +159,7 @@ class ControllerConfig:
             for v in value if isinstance(value, tuple) else (value,):
                 if isinstance(v, float) and not math.isfinite(v):
                     raise ValueError(f"{f.name} must be finite, got {value}")
-        if self.lambda_per_s <= 0 or self.kd < 0:
-            raise ValueError("lambda_per_s must be > 0 and kd >= 0")
+        check_ranges(self)
         if any(g < 0 for g in self.gamma):
             raise ValueError("gamma must be >= 0")
         if any(lo > hi for lo, hi in zip(self.theta_min, self.theta_max, strict=True)):
@@ -176,24 +174,8 @@ class ControllerConfig:
                 f"theta0 {self.theta0} lies outside the projection bounds "
                 f"[{self.theta_min}, {self.theta_max}]"
             )
-        if self.sigma < 0 or self.dead_zone_rad_s < 0:
-            raise ValueError("sigma and dead_zone_rad_s must be >= 0")
-        if self.qdot_cutoff_hz <= 0 or self.qdot_filter_order not in (1, 2):
-            raise ValueError("qdot_cutoff_hz must be > 0 and qdot_filter_order 1 or 2")
         if self.qdot_of not in ("error", "estimate"):
             raise ValueError("qdot_of must be 'error' or 'estimate'")
-        if not 0 < self.max_duty <= 1:
-            raise ValueError("max_duty must be within (0, 1]")
-        if not 0 < self.curvature_limit_rad < math.pi:
-            raise ValueError("curvature_limit_rad must be within (0, π)")
-        if self.watchdog_ticks < 1:
-            raise ValueError("watchdog_ticks must be >= 1")
-        if self.prewarm_lead_s < 0 or self.spin_s < 0:
-            raise ValueError("prewarm_lead_s and spin_s must be >= 0")
-        if self.rate_hz is not None and not 1 <= self.rate_hz <= 1000:
-            raise ValueError("rate_hz must be within [1, 1000]")
-        if self.warmup_interval_s <= 0:
-            raise ValueError("warmup_interval_s must be > 0")
         if not 1 <= len(self.lengths_m) <= 8 or any(not 0 < x <= 10 for x in self.lengths_m):
             raise ValueError("lengths_m must hold 1 to 8 lengths within (0, 10] m")
         gravity_in_base(self.mounting, self.tilt_rad)  # names a bad mounting
