@@ -364,77 +364,45 @@ class ControlPolicy(Policy):
         return duty
 
     def after(self, tick: Tick, sent: tuple[float, ...]) -> Callable[[], list[Message]]:
+        """Record the tick; return the function that builds its ``/control`` message on the
+        log's thread, from the tick's values as they are now (the state and the reference are
+        immutable)."""
         q_true = self._record(tick, sent)
-        # The tick's values, as they are now; the message is built and encoded on the log's
-        # thread (the state and the reference are immutable).
-        values = (
-            tick.k,
-            tick.k - self.n_warm,
-            tick.now_ns,
-            tick.scheduled_ns,
-            tick.late_ns,
-            tick.command_ns,
-            self.state,
-            self._ref,
-            self._q_hat,
-            self._qd_hat,
-            self._mocap_q_valid,
-            q_true,
-            self._tau,
-            self._saturated,
-            sent,
-            self._sigma,
-        )
-        return lambda: self._message(*values)
+        j, k, now, scheduled = tick.k, tick.k - self.n_warm, tick.now_ns, tick.scheduled_ns
+        late_ns, command_ns, st, ref = tick.late_ns, tick.command_ns, self.state, self._ref
+        q_hat, qd_hat, q_mocap, tau = self._q_hat, self._qd_hat, self._mocap_q_valid, self._tau
+        saturated, sigma, n_seg, dt = self._saturated, self._sigma, self.n_seg, self.dt_s
 
-    def _message(
-        self,
-        j: int,
-        k: int,
-        now: int,
-        scheduled: int,
-        late_ns: int,
-        command_ns: int,
-        st: AdaptiveState,
-        ref: Reference,
-        q_hat: tuple[float, ...],
-        qd_hat: tuple[float, ...],
-        q_mocap: tuple[float, ...] | None,
-        q_true: tuple[float, ...],
-        tau: tuple[float, ...],
-        saturated: tuple[bool, ...],
-        sent: tuple[float, ...],
-        sigma: tuple[float, ...] | None,
-    ) -> list[Message]:
-        """The tick's ``/control`` message (on the log's thread)."""
-        tracking = k >= 0
-        n_seg = self.n_seg
-        none: list[float | None] = [math.nan] * n_seg
-        msg = cschema.ControlMsg(
-            tick=j,
-            phase="track" if tracking else "warmup",
-            t_s=k * self.dt_s,
-            q_ref_rad=list(ref.q) if tracking else [0.0] * n_seg,
-            qd_ref_rad_s=list(ref.qd),
-            qdd_ref_rad_s2=list(ref.qdd),
-            q_hat_rad=list(q_hat),
-            qd_hat_rad_s=list(qd_hat),
-            q_mocap_rad=list[float | None](q_mocap) if q_mocap is not None else none,
-            q_true_rad=list(q_true),
-            q_err_rad=list[float | None](st.q_err) if tracking else none,
-            s_rad_s=list[float | None](st.s) if tracking else none,
-            tau_nm=list(tau),
-            tau_model_nm=list[float | None](st.tau_model) if tracking else none,
-            saturated=any(saturated),
-            duty=list(sent),
-            theta=list(st.theta),
-            adapting=st.adapting if tracking else False,
-            projected=st.projected if tracking else False,
-            late_us=late_ns * 1e-3,
-            command_us=command_ns * 1e-3,
-            sigma_hat_rad=list[float | None](sigma) if sigma is not None else none,
-        )
-        return [(cschema.CONTROL.name, now, cschema.CONTROL.encode(msg), scheduled)]
+        def message() -> list[Message]:
+            tracking = k >= 0
+            none: list[float | None] = [math.nan] * n_seg
+            msg = cschema.ControlMsg(
+                tick=j,
+                phase="track" if tracking else "warmup",
+                t_s=k * dt,
+                q_ref_rad=list(ref.q) if tracking else [0.0] * n_seg,
+                qd_ref_rad_s=list(ref.qd),
+                qdd_ref_rad_s2=list(ref.qdd),
+                q_hat_rad=list(q_hat),
+                qd_hat_rad_s=list(qd_hat),
+                q_mocap_rad=list[float | None](q_mocap) if q_mocap is not None else none,
+                q_true_rad=list(q_true),
+                q_err_rad=list[float | None](st.q_err) if tracking else none,
+                s_rad_s=list[float | None](st.s) if tracking else none,
+                tau_nm=list(tau),
+                tau_model_nm=list[float | None](st.tau_model) if tracking else none,
+                saturated=any(saturated),
+                duty=list(sent),
+                theta=list(st.theta),
+                adapting=st.adapting if tracking else False,
+                projected=st.projected if tracking else False,
+                late_us=late_ns * 1e-3,
+                command_us=command_ns * 1e-3,
+                sigma_hat_rad=list[float | None](sigma) if sigma is not None else none,
+            )
+            return [(cschema.CONTROL.name, now, cschema.CONTROL.encode(msg), scheduled)]
+
+        return message
 
     def _record(self, tick: Tick, duty: tuple[float, ...]) -> tuple[float, ...]:
         truth = tick.truth
