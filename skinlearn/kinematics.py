@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from skinlearn.frames import Quat, Vec3
+from skinlearn.frames import MocapFrame, Quat, Vec3
 
 
 def quat_mul(a: Quat, b: Quat) -> Quat:
@@ -91,6 +91,17 @@ def curvature_from_poses(base: Quat, tip: Quat, normal_in_base: Vec3) -> float:
         normal_in_base: the bending-plane normal in the base body's frame, unit length.
     """
     return twist_angle(quat_mul(quat_conj(base), tip), normal_in_base)
+
+
+def frame_curvature(
+    frame: MocapFrame, base_body: str, tip_body: str, normal_in_base: Vec3, previous: float
+) -> tuple[float, bool]:
+    """(θ, valid) of one mocap frame: θ from the base and tip bodies' poses when both are
+    tracked, else ``previous`` (the last valid value, NaN before the first) and False."""
+    base, tip = frame.body(base_body), frame.body(tip_body)
+    if base is None or tip is None or not (base.valid and tip.valid):
+        return previous, False
+    return curvature_from_poses(base.orientation, tip.orientation, normal_in_base), True
 
 
 def pcc_tip_position(q: float, length_m: float) -> Vec3:

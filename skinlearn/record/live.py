@@ -32,7 +32,7 @@ from typing import Any
 
 from skinlearn.config import ConfigError
 from skinlearn.frames import Quat, Vec3
-from skinlearn.kinematics import curvature_from_poses, quat_conj, quat_from_axis_angle, rotate
+from skinlearn.kinematics import frame_curvature, quat_conj, quat_from_axis_angle, rotate
 from skinlearn.record import schema
 from skinlearn.rig.base import RigError, RigInfo
 
@@ -469,9 +469,9 @@ class DeviceFeed:
     TOPICS = (schema.SKIN, schema.PWM, schema.MOCAP, schema.CURVATURE, schema.TRUTH)
 
     def __init__(self, live: LiveServer, info: RigInfo) -> None:
-        from skinlearn.record.session import _messages  # the engine's one encoding of a frame
+        from skinlearn.record.session import TickLog, _messages  # the engine's one encoding
 
-        self._expand = _messages
+        self._expand, self._record = _messages, TickLog
         self.live, self.info = live, info
         self.bodies = (info.base_body, info.tip_body)
         self._curvature = math.nan
@@ -484,15 +484,10 @@ class DeviceFeed:
         if kind == "skin":
             put(schema.SKIN.name, what.host_time_ns, schema.encode_skin(what))
         elif kind == "mocap":
-            base, tip = what.body(self.bodies[0]), what.body(self.bodies[1])
-            valid = base is not None and tip is not None and base.valid and tip.valid
-            if valid and base is not None and tip is not None:
-                self._curvature = curvature_from_poses(
-                    base.orientation, tip.orientation, self.info.normal_in_base
-                )
-            payload: tuple[Any, ...] = (-1, 0, t_ns, 0, [], [(what, self._curvature, valid)],
-                                        self.bodies, None, -1, -1, None, [], None)  # fmt: skip
-            for topic, t, data, _ in self._expand(payload):
+            (base, tip), normal = self.bodies, self.info.normal_in_base
+            self._curvature, valid = frame_curvature(what, base, tip, normal, self._curvature)
+            mocaps = [(what, self._curvature, valid)]
+            for topic, t, data, _ in self._expand(self._record(-1, t_ns, [], mocaps, self.bodies)):
                 put(topic, t, data)
         elif kind == "duty":
             put(schema.PWM.name, t_ns, schema.encode_pwm(self._duties, what))

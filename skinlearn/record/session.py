@@ -42,14 +42,14 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from skinlearn import __version__
 from skinlearn.config import bounded, check_ranges
 from skinlearn.frames import MocapFrame, SkinFrame
-from skinlearn.kinematics import curvature_from_poses
+from skinlearn.kinematics import frame_curvature
 from skinlearn.realtime import collect_young, frozen_heap
 from skinlearn.record import schema
 from skinlearn.record.patterns import PAPER_RATE_HZ
@@ -347,12 +347,32 @@ class SessionLog:
                 self.error = e
 
 
-def _messages(p: tuple[Any, ...]) -> Iterator[Message]:
+class TickLog(NamedTuple):
+    """What a tick hands the log: its frames and events, and — where it sent a command — the
+    duty sent, its schedule and the newest frames it had read (``sent`` None: frames taken
+    without a command, before tick 0 or at a tick cut short)."""
+
+    k: int
+    now: int
+    skins: list[SkinFrame]
+    mocaps: list[tuple[MocapFrame, float, bool]]
+    bodies: tuple[str, str]
+    events: list[tuple[str, str]] | tuple[()] = ()
+    sent: tuple[float, ...] | None = None
+    scheduled: int = 0
+    late: int = 0
+    skin_seq: int = -1
+    frame: int = -1
+    truth: dict[str, Any] | None = None
+    extra: Callable[[], list[Message]] | None = None
+
+
+def _messages(p: TickLog) -> Iterator[Message]:
     """A tick's messages, one at a time: its raw frames, each mocap frame's poses and
     curvature, the duty it sent (/pwm), the tick itself (/tick), the twin's truth, its events,
     the policy's extras. A generator, so that the log's thread can yield the GIL between any
     two messages (:data:`_HOLD_GIL_NS`): a real-time tick never waits for a whole batch."""
-    k, scheduled, now, late, skins, mocaps, bodies, sent, skin_seq, frame, truth, events, extra = p
+    k, now, skins, mocaps, bodies, events, sent, scheduled, late, skin_seq, frame, truth, extra = p
     for f in skins:
         yield (schema.SKIN.name, f.host_time_ns, schema.encode_skin(f), f.device_time_us * 1000)
     for m, q, valid in mocaps:
@@ -596,22 +616,9 @@ class Session:
             h = self.health
             log.put(
                 _messages,
-                (
-                    k,
-                    scheduled,
-                    now,
-                    tk.late_ns,
-                    tk.skins,
-                    tk.mocaps,
-                    self._bodies,
-                    sent,
-                    h.last_skin_seq,
-                    h.last_mocap_frame,
-                    tk.truth,
-                    tk.events,
-                    extra,
-                ),
-            )
+                TickLog(k, now, tk.skins, tk.mocaps, self._bodies, tk.events, sent, scheduled,
+                        tk.late_ns, h.last_skin_seq, h.last_mocap_frame, tk.truth, extra),
+            )  # fmt: skip
             tk.skins, tk.mocaps, tk.events = [], [], []
         else:
             tk.skins.clear()
@@ -655,14 +662,9 @@ class Session:
         if skins:
             tk.skins.extend(skins)
             tk.skin = skins[-1]
-        base_name, tip_name = self._bodies
+        (base, tip), normal = self._bodies, self._normal
         for m in rig.read_mocap():
-            base, tip = m.body(base_name), m.body(tip_name)
-            valid = base is not None and tip is not None and base.valid and tip.valid
-            if valid and base is not None and tip is not None:
-                self._curvature = curvature_from_poses(
-                    base.orientation, tip.orientation, self._normal
-                )
+            self._curvature, valid = frame_curvature(m, base, tip, normal, self._curvature)
             tk.mocaps.append((m, self._curvature, valid))
             tk.curvature_rad, tk.curvature_valid = self._curvature, valid
 
@@ -695,22 +697,7 @@ class Session:
         tk = self.tick_state
         if self.log is not None and (tk.skins or tk.mocaps or tk.events):
             self.log.put(
-                _messages,
-                (
-                    tk.k,
-                    0,
-                    tk.now_ns,
-                    0,
-                    tk.skins,
-                    tk.mocaps,
-                    self._bodies,
-                    None,
-                    -1,
-                    -1,
-                    None,
-                    tk.events,
-                    None,
-                ),
+                _messages, TickLog(tk.k, tk.now_ns, tk.skins, tk.mocaps, self._bodies, tk.events)
             )
             tk.skins, tk.mocaps, tk.events = [], [], []
 
