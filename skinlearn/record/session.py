@@ -52,7 +52,7 @@ from skinlearn.frames import MocapFrame, SkinFrame
 from skinlearn.kinematics import frame_curvature
 from skinlearn.realtime import collect_young, frozen_heap
 from skinlearn.record import schema
-from skinlearn.record.patterns import PAPER_RATE_HZ
+from skinlearn.record.patterns import MAX_DURATION_S, PAPER_RATE_HZ
 from skinlearn.record.writer import SessionWriter
 from skinlearn.rig.base import DeviceLost, Rig, RigError
 
@@ -61,8 +61,6 @@ if TYPE_CHECKING:
 
 Message = tuple[str, int, bytes, int | None]
 """(topic, log_time_ns, data, publish_time_ns)."""
-
-MAX_DURATION_S = 24 * 3600.0  # one session at most a day long
 
 
 @dataclass(frozen=True)
