@@ -32,15 +32,6 @@ Theta = tuple[float, ...]
 Regressor = tuple[tuple[float, ...], ...]
 """Y: one row per segment, three columns per segment."""
 
-PARAMETER_NAMES = ("m_l2", "stiffness", "damping")
-
-
-def parameter_names(n: int) -> list[str]:
-    """``m_l2``, ``stiffness``, ``damping`` for one segment; ``m_l2_1`` … for n."""
-    if n == 1:
-        return list(PARAMETER_NAMES)
-    return [f"{p}_{i + 1}" for i in range(n) for p in PARAMETER_NAMES]
-
 
 def split(theta: Sequence[float]) -> tuple[list[float], list[float], list[float]]:
     """(m·L², K, D), each per segment, from Θ."""
