@@ -45,22 +45,21 @@ from skinlearn.rig.natnet.packets import (
     DEFAULT_DATA_PORT,
     DEFAULT_MULTICAST_GROUP,
     Connect,
+    EchoRequest,
     EchoResponse,
     Empty,
+    FrameOfData,
     Message,
     MessageId,
     ModelDef,
     NatNetDecodeError,
     NatNetVersion,
+    Request,
     Response,
     ServerInfo,
     UnknownMessageError,
-    build_connect,
-    build_echo_request,
-    build_empty,
-    build_request,
     decode_packet,
-    parse_frame,
+    encode_packet,
     split_packet,
     to_mocap_frame,
 )
@@ -226,7 +225,7 @@ class NatNetClient(Closing):
     def _handshake(self) -> None:
         cfg = self.config
         hello = Connect(cfg.client_name, _CLIENT_VERSION, _CLIENT_NATNET)
-        info = self._transact(build_connect(hello), (ServerInfo,), "CONNECT")
+        info = self._transact(hello, (ServerInfo,), "CONNECT")
         assert isinstance(info, ServerInfo)
         with self._lock:
             self.server_info = info
@@ -237,14 +236,13 @@ class NatNetClient(Closing):
         if rate is not None:
             with contextlib.suppress(NatNetDecodeError):
                 self.frame_rate_hz = rate.as_float()
-        model = self._transact(build_empty(MessageId.REQUEST_MODELDEF), (ModelDef,), "MODELDEF")
+        model = self._transact(Empty(MessageId.REQUEST_MODELDEF), (ModelDef,), "MODELDEF")
         assert isinstance(model, ModelDef)
         self._set_model(model)
         if cfg.multicast:
             self._join_multicast(info)
         else:
-            self._send(build_empty(MessageId.KEEPALIVE))
-            self._count(keepalives=1)
+            self._send_keepalive()
         with self._lock:
             self._last_frame_ns = time.monotonic_ns()
 
@@ -280,7 +278,7 @@ class NatNetClient(Closing):
         """Stop receiving and release the sockets (sends DISCONNECT in unicast). Safe twice."""
         if self._cmd is not None and not self.config.multicast and self.server_info is not None:
             with contextlib.suppress(DeviceLost):
-                self._send(build_empty(MessageId.DISCONNECT))
+                self._send(Empty(MessageId.DISCONNECT))
         self._stop.set()
         self._wake()
         if self._thread is not None:
@@ -336,13 +334,13 @@ class NatNetClient(Closing):
 
     def request(self, command: str) -> Response | None:
         """Send a REQUEST and wait for its RESPONSE (None if the server does not know it)."""
-        reply = self._transact(build_request(command), (Response, Empty), f"REQUEST {command!r}")
+        reply = self._transact(Request(command), (Response, Empty), f"REQUEST {command!r}")
         return reply if isinstance(reply, Response) else None
 
     def echo(self) -> tuple[float, int]:
         """ECHOREQUEST round trip: (round-trip time in seconds, server clock in ticks)."""
         t0 = time.monotonic_ns()
-        reply = self._transact(build_echo_request(t0), (EchoResponse,), "ECHOREQUEST")
+        reply = self._transact(EchoRequest(t0), (EchoResponse,), "ECHOREQUEST")
         assert isinstance(reply, EchoResponse)
         return (time.monotonic_ns() - t0) / 1e9, reply.server_ticks
 
@@ -353,25 +351,29 @@ class NatNetClient(Closing):
             self.model = model
             self._names = model.rigid_body_names()
 
-    def _send(self, packet: bytes) -> None:
+    def _send(self, msg: Message) -> None:
         if self._cmd is None:
             raise DeviceLost(self.server, "not connected")
         try:
-            self._cmd.sendto(packet, (self._server_ip, self.config.command_port))
+            self._cmd.sendto(encode_packet(msg), (self._server_ip, self.config.command_port))
         except OSError as e:
             raise DeviceLost(self.server, f"cannot send to the server: {e}") from e
+
+    def _send_keepalive(self) -> None:
+        self._send(Empty(MessageId.KEEPALIVE))
+        self._count(keepalives=1)
 
     def _wake(self) -> None:
         if self._wake_w is not None:
             with contextlib.suppress(OSError):
                 self._wake_w.send(b"x")
 
-    def _transact(self, packet: bytes, want: tuple[type, ...], what: str) -> Message:
-        """Send ``packet`` until an answer of a type in ``want`` arrives (``retries`` tries)."""
+    def _transact(self, msg: Message, want: tuple[type, ...], what: str) -> Message:
+        """Send ``msg`` until an answer of a type in ``want`` arrives (``retries`` tries)."""
         with self._transact_lock:
-            return self._transact_locked(packet, want, what)
+            return self._transact_locked(msg, want, what)
 
-    def _transact_locked(self, packet: bytes, want: tuple[type, ...], what: str) -> Message:
+    def _transact_locked(self, msg: Message, want: tuple[type, ...], what: str) -> Message:
         cfg = self.config
         while True:  # forget answers to earlier requests
             try:
@@ -379,7 +381,7 @@ class NatNetClient(Closing):
             except queue.Empty:
                 break
         for _ in range(max(1, cfg.retries)):
-            self._send(packet)
+            self._send(msg)
             deadline = time.monotonic() + cfg.reply_timeout_s
             while (left := deadline - time.monotonic()) > 0:
                 try:
@@ -401,26 +403,21 @@ class NatNetClient(Closing):
         next_keepalive = time.monotonic() + self.config.keepalive_interval_s
         try:
             while not self._stop.is_set():
-                socks = self._socks
+                unicast = not self.config.multicast and self.server_info is not None
                 timeout = 0.5
-                if not self.config.multicast and self.server_info is not None:
+                if unicast:
                     timeout = max(0.0, min(timeout, next_keepalive - time.monotonic()))
-                readable, _, _ = select.select(socks, [], [], timeout)
+                readable, _, _ = select.select(self._socks, [], [], timeout)
                 for s in readable:
                     if s is self._wake_r:
                         with contextlib.suppress(OSError):
                             s.recv(4096)
                         continue
                     self._drain(s)
-                if (
-                    not self.config.multicast
-                    and self.server_info is not None
-                    and time.monotonic() >= next_keepalive
-                ):
+                if unicast and time.monotonic() >= next_keepalive:
                     next_keepalive = time.monotonic() + self.config.keepalive_interval_s
                     with contextlib.suppress(DeviceLost):
-                        self._send(build_empty(MessageId.KEEPALIVE))
-                        self._count(keepalives=1)
+                        self._send_keepalive()
         except Exception as e:
             if not self._stop.is_set():
                 with self._lock:
@@ -444,36 +441,25 @@ class NatNetClient(Closing):
         if not self.config.accept_any_source and addr[0] != self._server_ip:
             self._count(foreign=1, packets=1)
             return
-        try:
-            mid, payload = split_packet(data)
-        except NatNetDecodeError:
-            self._count(decode_errors=1, packets=1)
-            return
         version = self.version
-        if mid == MessageId.FRAMEOFDATA:
-            if version is None:
+        try:
+            if version is None and split_packet(data)[0] == MessageId.FRAMEOFDATA:
                 self._count(packets=1)  # a frame before SERVERINFO: layout unknown yet
                 return
-            try:
-                frame = parse_frame(payload, version)
-            except NatNetDecodeError:
-                self._count(decode_errors=1, packets=1)
-                return
-            info = self.server_info
-            with self._lock:
-                names = self._names
-            mocap = to_mocap_frame(frame, host_ns, names, info.clock_hz if info else None)
-            self._push(mocap)
-            if frame.models_changed:
-                self._maybe_refresh_model()
-            return
-        try:
             msg = decode_packet(data, version)
         except UnknownMessageError:
             self._count(unknown_ids=1, packets=1)
             return
         except NatNetDecodeError:
             self._count(decode_errors=1, packets=1)
+            return
+        if isinstance(msg, FrameOfData):
+            info = self.server_info
+            with self._lock:
+                names = self._names
+            self._push(to_mocap_frame(msg, host_ns, names, info.clock_hz if info else None))
+            if msg.models_changed:
+                self._maybe_refresh_model()
             return
         self._count(packets=1)
         if isinstance(msg, ModelDef):
@@ -516,4 +502,4 @@ class NatNetClient(Closing):
         self._last_modeldef_request = now
         # The answer arrives on this thread's socket and _handle applies it.
         with contextlib.suppress(DeviceLost):
-            self._send(build_empty(MessageId.REQUEST_MODELDEF))
+            self._send(Empty(MessageId.REQUEST_MODELDEF))

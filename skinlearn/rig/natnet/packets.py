@@ -127,10 +127,8 @@ _V0 = NatNetVersion(0)
 _HEADER = struct.Struct("<HH")
 _I32 = struct.Struct("<i")
 _F32 = struct.Struct("<f")
-_U64 = struct.Struct("<Q")
 _VERSIONS = struct.Struct("<4B4B")
 _SERVERINFO_V3 = struct.Struct("<QHB4s")  # clock Hz, data port, multicast flag, group address
-_ECHO_RESPONSE = struct.Struct("<QQ")
 
 TRACKING_VALID = 0x01  # rigid-body params bit 0
 FRAME_RECORDING = 0x01  # frame params bits
@@ -637,7 +635,26 @@ Version: TypeAlias = tuple[int, ...]
 _Row: TypeAlias = Callable[[tuple[Any, ...]], Any]
 
 
-class _Fixed:
+class _Codec:
+    """How a field is coded. ``min_bytes`` is the least an item takes (to check a count against
+    the bytes left); ``row`` is (struct, item maker) for items of a fixed size, read in bulk."""
+
+    min_size = 1
+
+    def min_bytes(self, v: Version) -> int:
+        return self.min_size
+
+    def row(self, v: Version) -> tuple[struct.Struct, _Row] | None:
+        return None
+
+    def read(self, r: _Reader, v: Version, what: str) -> Any:
+        raise NotImplementedError
+
+    def write(self, x: Any, v: Version) -> bytes:
+        raise NotImplementedError
+
+
+class _Fixed(_Codec):
     """A struct: one value (``"<i"``), a flat tuple (``"<3f"``) or, with ``nest``, a tuple of
     ``nest``-tuples (``"<12f"``, nest 3: four corners)."""
 
@@ -645,16 +662,8 @@ class _Fixed:
         self.st = struct.Struct(fmt)
         self.n = len(self.st.unpack(bytes(self.st.size)))
         self.nest = nest or (0 if self.n == 1 else 1)
-
-    def min_bytes(self, v: Version) -> int:
-        return self.st.size
-
-    def value(self, vals: tuple[Any, ...]) -> Any:
-        if self.nest == 0:
-            return vals[0]
-        if self.nest == 1:
-            return vals
-        return tuple(vals[i : i + self.nest] for i in range(0, len(vals), self.nest))
+        self.min_size = self.st.size
+        self.get = self.getter(0)
 
     def getter(self, i: int) -> _Row:
         """This field's value out of a run of fields where it starts at item ``i``."""
@@ -662,13 +671,13 @@ class _Fixed:
             return operator.itemgetter(i)
         if self.nest == 1:
             return operator.itemgetter(slice(i, i + self.n))
-        return lambda vals: self.value(vals[i : i + self.n])
+        return lambda vals: tuple(vals[j : j + self.nest] for j in range(i, i + self.n, self.nest))
 
-    def row(self, v: Version) -> tuple[struct.Struct, _Row] | None:
-        return self.st, self.getter(0)
+    def row(self, v: Version) -> tuple[struct.Struct, _Row]:
+        return self.st, self.get
 
     def read(self, r: _Reader, v: Version, what: str) -> Any:
-        return self.value(r.unpack(self.st, what))
+        return self.get(r.unpack(self.st, what))
 
     def write(self, x: Any, v: Version) -> bytes:
         if self.nest == 0:
@@ -676,23 +685,14 @@ class _Fixed:
         return self.st.pack(*(x if self.nest == 1 else (c for t in x for c in t)))
 
 
-class _CStr:
+class _CStr(_Codec):
     """A NUL-terminated UTF-8 string."""
-
-    def min_bytes(self, v: Version) -> int:
-        return 1
-
-    def row(self, v: Version) -> None:
-        return None
 
     def read(self, r: _Reader, v: Version, what: str) -> str:
         return r.cstr(what)
 
     def write(self, x: str, v: Version) -> bytes:
         return _cstr(x)
-
-
-_Codec: TypeAlias = "_Fixed | _CStr | _List | _Columns | _Record"
 
 
 def _items(r: _Reader, v: Version, codec: _Codec, n: int, what: str) -> tuple[Any, ...]:
@@ -706,7 +706,7 @@ def _items(r: _Reader, v: Version, codec: _Codec, n: int, what: str) -> tuple[An
     return tuple(map(make, r.array(st, n, what)))
 
 
-class _List:
+class _List(_Codec):
     """An i32 count, then the items. A frame section (``section``) also has, from NatNet 4.1,
     an i32 byte size after the count, which must agree with what the items take."""
 
@@ -715,9 +715,6 @@ class _List:
 
     def min_bytes(self, v: Version) -> int:
         return 8 if self.section and v >= (4, 1) else 4
-
-    def row(self, v: Version) -> None:
-        return None
 
     def read(self, r: _Reader, v: Version, what: str = "") -> tuple[Any, ...]:
         item_min = self.item.min_bytes(v)
@@ -756,21 +753,21 @@ def _f(name: str, codec: str | _Codec, since: Version = (0,), until: Version = (
     return _F(name, _Fixed(codec) if isinstance(codec, str) else codec, since, until)
 
 
-class _Columns:
+def _active(fields: Sequence[_F], v: Version) -> list[_F]:
+    return [f for f in fields if f.since <= v < f.until]
+
+
+class _Columns(_Codec):
     """An i32 count, then one array per field (all the first fields, then all the second...),
     zipped into ``cls`` records: how NatNet lays out the markers of a rigid body."""
+
+    min_size = 4
 
     def __init__(self, cls: type, what: str, *fields: _F) -> None:
         self.cls, self.what, self.fields = cls, what, fields
 
-    def min_bytes(self, v: Version) -> int:
-        return 4
-
-    def row(self, v: Version) -> None:
-        return None
-
     def read(self, r: _Reader, v: Version, what: str = "") -> tuple[Any, ...]:
-        fields = [f for f in self.fields if f.since <= v < f.until]
+        fields = _active(self.fields, v)
         n = r.count(sum(f.codec.min_bytes(v) for f in fields), self.what)
         columns = [_items(r, v, f.codec, n, f"{self.what} {f.name}") for f in fields]
         names = [f.name for f in fields]
@@ -779,69 +776,65 @@ class _Columns:
         )
 
     def write(self, items: Sequence[Any], v: Version) -> bytes:
-        fields = [f for f in self.fields if f.since <= v < f.until]
+        fields = _active(self.fields, v)
         columns = (f.codec.write(getattr(x, f.name), v) for f in fields for x in items)
         return _I32.pack(len(items)) + b"".join(columns)
 
 
-class _Record:
+class _Plan(NamedTuple):
+    """A record compiled for one version. ``steps``: (struct, [(name, getter)]) for a run of
+    fixed-size fields, (None, field) for any other field; ``row`` when the record is one run."""
+
+    steps: list[tuple[struct.Struct | None, Any]]
+    row: tuple[struct.Struct, _Row] | None
+    min_bytes: int
+
+
+class _Record(_Codec):
     """Fields one after the other, into ``cls``. Runs of fixed-size fields are read with one
     struct (compiled per version), and a record of fixed-size fields only is read in bulk."""
 
     def __init__(self, cls: type, what: str, *fields: _F) -> None:
         self.cls, self.what, self.fields = cls, what, fields
-        self._plans: dict[Version, list[tuple[struct.Struct | None, Any]]] = {}
-        self._rows: dict[Version, tuple[struct.Struct, _Row] | None] = {}
-        self._min_bytes: dict[Version, int] = {}
+        self._plans: dict[Version, _Plan] = {}
 
-    def _plan(self, v: Version) -> list[tuple[struct.Struct | None, Any]]:
-        """Steps: (struct, [(name, getter)]) for a run of fixed-size fields,
-        (None, field) for any other field."""
+    def plan(self, v: Version) -> _Plan:
         if v in self._plans:
             return self._plans[v]
-        plan: list[tuple[struct.Struct | None, Any]] = []
+        fields = _active(self.fields, v)
+        steps: list[tuple[struct.Struct | None, Any]] = []
         run: list[tuple[str, _Row]] = []
-        items = 0
-        fmt = "<"
-        for f in self.fields:
-            if not f.since <= v < f.until:
-                continue
+        fmt, items = "<", 0
+        for f in fields:
             if isinstance(f.codec, _Fixed):
                 run.append((f.name, f.codec.getter(items)))
                 items += f.codec.n
                 fmt += f.codec.st.format.lstrip("<")
                 continue
             if run:
-                plan.append((struct.Struct(fmt), run))
+                steps.append((struct.Struct(fmt), run))
             run, fmt, items = [], "<", 0
-            plan.append((None, f))
+            steps.append((None, f))
         if run:
-            plan.append((struct.Struct(fmt), run))
-        if len(plan) == 1 and plan[0][0] is not None:  # read in bulk, built positionally
-            names = [name for name, _ in plan[0][1]]
-            assert names == [f.name for f in dataclasses.fields(self.cls)][: len(names)]
-        self._plans[v] = plan
+            steps.append((struct.Struct(fmt), run))
+        row: tuple[struct.Struct, _Row] | None = None
+        if len(steps) == 1 and (st := steps[0][0]) is not None:  # read in bulk, positionally
+            run = steps[0][1]
+            assert [n for n, _ in run] == [f.name for f in dataclasses.fields(self.cls)][: len(run)]
+            cls, getters = self.cls, [get for _, get in run]
+            row = (st, lambda vals: cls(*[g(vals) for g in getters]))
+        plan = self._plans[v] = _Plan(steps, row, sum(f.codec.min_bytes(v) for f in fields))
         return plan
 
     def min_bytes(self, v: Version) -> int:
-        if v not in self._min_bytes:
-            active = (f for f in self.fields if f.since <= v < f.until)
-            self._min_bytes[v] = sum(f.codec.min_bytes(v) for f in active)
-        return self._min_bytes[v]
+        return self.plan(v).min_bytes
 
     def row(self, v: Version) -> tuple[struct.Struct, _Row] | None:
-        if v not in self._rows:
-            plan, cls = self._plan(v), self.cls
-            st, run = plan[0] if len(plan) == 1 else (None, [])
-            getters = [get for _, get in run]
-            self._rows[v] = (
-                None if st is None else (st, lambda vals: cls(*[g(vals) for g in getters]))
-            )
-        return self._rows[v]
+        return self.plan(v).row
 
     def read(self, r: _Reader, v: Version, what: str = "") -> Any:
         kw: dict[str, Any] = {}
-        for st, step in self._plan(v):
+        for st, step in self.plan(v).steps:
             if st is None:
                 kw[step.name] = step.codec.read(r, v, f"{self.what} {step.name}")
             else:
@@ -852,16 +845,15 @@ class _Record:
 
     def write(self, x: Any, v: Version) -> bytes:
         out = []
-        for f in self.fields:
-            if f.since <= v < f.until:
-                value = getattr(x, f.name)
-                try:
-                    out.append(f.codec.write(value, v))
-                except struct.error as e:
-                    raise ValueError(
-                        f"the {self.what}'s {f.name} cannot be written for NatNet "
-                        f"{'.'.join(map(str, v))}: {e} (got {value!r:.80})"
-                    ) from None
+        for f in _active(self.fields, v):
+            value = getattr(x, f.name)
+            try:
+                out.append(f.codec.write(value, v))
+            except struct.error as e:
+                raise ValueError(
+                    f"the {self.what}'s {f.name} cannot be written for NatNet "
+                    f"{'.'.join(map(str, v))}: {e} (got {value!r:.80})"
+                ) from None
         return b"".join(out)
 
 
@@ -1098,74 +1090,57 @@ def _text(raw: bytes) -> str:
     return raw.split(b"\x00", 1)[0].decode("utf-8", "replace")
 
 
-def parse_connect(payload: bytes, discovery: bool = False) -> Connect:
+def _hello(payload: bytes) -> tuple[str, NatNetVersion, NatNetVersion]:
+    """The start of CONNECT and SERVERINFO: 256-byte name, app version, NatNet version."""
+    v = _VERSIONS.unpack_from(payload, NAME_FIELD_BYTES)
+    return _text(payload[:NAME_FIELD_BYTES]), NatNetVersion(*v[:4]), NatNetVersion(*v[4:])
+
+
+def _parse_connect(payload: bytes, discovery: bool = False) -> Connect:
     """CONNECT/DISCOVERY payload: 256-byte name, app version, NatNet version, then optionally
     (NatNet 4) a subscribed-only flag and a requested bitstream version. Shorter payloads
     (old clients send "Ping" or nothing) give what they carry."""
-    name = _text(payload[:NAME_FIELD_BYTES])
     if len(payload) < NAME_FIELD_BYTES + 8:
-        return Connect(app_name=name, discovery=discovery)
-    v = _VERSIONS.unpack_from(payload, NAME_FIELD_BYTES)
+        return Connect(app_name=_text(payload[:NAME_FIELD_BYTES]), discovery=discovery)
     opt = payload[NAME_FIELD_BYTES + 8 : NAME_FIELD_BYTES + 13]
     return Connect(
-        app_name=name,
-        app_version=NatNetVersion(*v[:4]),
-        natnet_version=NatNetVersion(*v[4:]),
+        *_hello(payload),
         subscribed_only=bool(opt[0]) if len(opt) == 5 else None,
         requested_version=NatNetVersion(*opt[1:]) if len(opt) == 5 else None,
         discovery=discovery,
     )
 
 
-def parse_server_info(payload: bytes) -> ServerInfo:
+def _parse_server_info(payload: bytes) -> ServerInfo:
     """SERVERINFO payload: 256-byte name, app version, NatNet version, then (3.0+) clock
     frequency u64, data port u16, multicast flag u8, multicast address (4 bytes)."""
-    if len(payload) < NAME_FIELD_BYTES + 8:
-        raise NatNetDecodeError(
-            f"truncated SERVERINFO: needs {NAME_FIELD_BYTES + 8} bytes, got {len(payload)}"
-        )
-    name = _text(payload[:NAME_FIELD_BYTES])
-    v = _VERSIONS.unpack_from(payload, NAME_FIELD_BYTES)
-    app_version, natnet_version = NatNetVersion(*v[:4]), NatNetVersion(*v[4:])
     extra = NAME_FIELD_BYTES + 8
+    if len(payload) < extra:
+        raise NatNetDecodeError(f"truncated SERVERINFO: needs {extra} bytes, got {len(payload)}")
+    hello = _hello(payload)
     if len(payload) < extra + _SERVERINFO_V3.size:
-        if natnet_version >= (3, 0) and len(payload) > extra:
+        if hello[2] >= (3, 0) and len(payload) > extra:
             raise NatNetDecodeError(
-                f"truncated SERVERINFO for NatNet {natnet_version}: {len(payload)} bytes"
+                f"truncated SERVERINFO for NatNet {hello[2]}: {len(payload)} bytes"
             )
-        return ServerInfo(name, app_version, natnet_version)
+        return ServerInfo(*hello)
     clock_hz, port, flag, group = _SERVERINFO_V3.unpack_from(payload, extra)
-    return ServerInfo(
-        name, app_version, natnet_version, clock_hz, port, bool(flag), socket.inet_ntoa(group)
-    )
+    return ServerInfo(*hello, clock_hz, port, bool(flag), socket.inet_ntoa(group))
 
 
-def parse_request(payload: bytes) -> Request:
-    """REQUEST payload: a command string up to its NUL."""
-    return Request(_text(payload))
-
-
-def parse_echo_request(payload: bytes) -> EchoRequest:
-    if len(payload) < 8:
-        raise NatNetDecodeError(f"ECHOREQUEST carries 8 bytes, got {len(payload)}")
-    return EchoRequest(_U64.unpack_from(payload)[0])
-
-
-def parse_echo_response(payload: bytes) -> EchoResponse:
-    if len(payload) < 16:
-        raise NatNetDecodeError(f"ECHORESPONSE carries 16 bytes, got {len(payload)}")
-    return EchoResponse(*_ECHO_RESPONSE.unpack_from(payload))
-
-
+_ECHO_REQUEST = _Record(EchoRequest, "ECHOREQUEST", _f("client_time", "<Q"))
+_ECHO_RESPONSE = _Record(
+    EchoResponse, "ECHORESPONSE", _f("client_time", "<Q"), _f("server_ticks", "<Q")
+)
 _PARSERS: dict[MessageId, Callable[[bytes], Message]] = {
-    MessageId.SERVERINFO: parse_server_info,
-    MessageId.CONNECT: parse_connect,
-    MessageId.DISCOVERY: lambda payload: parse_connect(payload, discovery=True),
-    MessageId.REQUEST: parse_request,
+    MessageId.SERVERINFO: _parse_server_info,
+    MessageId.CONNECT: _parse_connect,
+    MessageId.DISCOVERY: lambda payload: _parse_connect(payload, discovery=True),
+    MessageId.REQUEST: lambda payload: Request(_text(payload)),
     MessageId.RESPONSE: Response,
     MessageId.MESSAGESTRING: lambda payload: MessageString(_text(payload)),
-    MessageId.ECHOREQUEST: parse_echo_request,
-    MessageId.ECHORESPONSE: parse_echo_response,
+    MessageId.ECHOREQUEST: lambda payload: _ECHO_REQUEST.read(_Reader(payload), _V0),
+    MessageId.ECHORESPONSE: lambda payload: _ECHO_RESPONSE.read(_Reader(payload), _V0),
 }
 
 
@@ -1226,13 +1201,6 @@ def build_packet(message_id: int, payload: bytes = b"") -> bytes:
     return _HEADER.pack(message_id, len(payload)) + payload
 
 
-def _name_field(name: str) -> bytes:
-    raw = name.encode("utf-8")
-    if len(raw) >= NAME_FIELD_BYTES or b"\x00" in raw:
-        raise ValueError(f"name must be under {NAME_FIELD_BYTES} UTF-8 bytes without NUL")
-    return raw.ljust(NAME_FIELD_BYTES, b"\x00")
-
-
 def _cstr(text: str) -> bytes:
     raw = text.encode("utf-8")
     if b"\x00" in raw:
@@ -1240,53 +1208,33 @@ def _cstr(text: str) -> bytes:
     return raw + b"\x00"
 
 
-def _hello(name: str, app_version: NatNetVersion, natnet_version: NatNetVersion) -> bytes:
+def _hello_field(msg: Connect | ServerInfo) -> bytes:
     """The start of CONNECT and SERVERINFO: the name field and the two versions."""
-    return _name_field(name) + bytes(NatNetVersion(*app_version) + NatNetVersion(*natnet_version))
+    raw = msg.app_name.encode("utf-8")
+    if len(raw) >= NAME_FIELD_BYTES or b"\x00" in raw:
+        raise ValueError(f"name must be under {NAME_FIELD_BYTES} UTF-8 bytes without NUL")
+    versions = NatNetVersion(*msg.app_version) + NatNetVersion(*msg.natnet_version)
+    return raw.ljust(NAME_FIELD_BYTES, b"\x00") + bytes(versions)
 
 
-def build_connect(msg: Connect) -> bytes:
-    """CONNECT (or DISCOVERY) packet."""
-    payload = _hello(msg.app_name, msg.app_version, msg.natnet_version)
-    if msg.requested_version is not None or msg.subscribed_only is not None:
-        payload += bytes([bool(msg.subscribed_only)])
-        payload += bytes(NatNetVersion(*(msg.requested_version or (0,))))
-    return build_packet(MessageId.DISCOVERY if msg.discovery else MessageId.CONNECT, payload)
+def _connect_payload(msg: Connect) -> bytes:
+    """CONNECT/DISCOVERY: the NatNet 4 options are written when either is set."""
+    if msg.requested_version is None and msg.subscribed_only is None:
+        return _hello_field(msg)
+    requested = NatNetVersion(*(msg.requested_version or (0,)))
+    return _hello_field(msg) + bytes([bool(msg.subscribed_only), *requested])
 
 
-def build_server_info(info: ServerInfo) -> bytes:
-    """SERVERINFO packet; the 3.0+ fields are written when ``clock_hz`` is set."""
-    payload = _hello(info.app_name, info.app_version, info.natnet_version)
-    if info.clock_hz is not None:
-        payload += _SERVERINFO_V3.pack(
-            info.clock_hz,
-            DEFAULT_DATA_PORT if info.data_port is None else info.data_port,
-            bool(info.multicast),
-            socket.inet_aton(info.multicast_group or DEFAULT_MULTICAST_GROUP),
-        )
-    return build_packet(MessageId.SERVERINFO, payload)
-
-
-def build_request(command: str) -> bytes:
-    """REQUEST packet for a text command, e.g. "FrameRate"."""
-    return build_packet(MessageId.REQUEST, _cstr(command))
-
-
-def build_response(response: Response) -> bytes:
-    return build_packet(MessageId.RESPONSE, response.payload)
-
-
-def build_echo_request(client_time: int) -> bytes:
-    return build_packet(MessageId.ECHOREQUEST, _U64.pack(client_time))
-
-
-def build_echo_response(client_time: int, server_ticks: int) -> bytes:
-    return build_packet(MessageId.ECHORESPONSE, _ECHO_RESPONSE.pack(client_time, server_ticks))
-
-
-def build_empty(message_id: MessageId) -> bytes:
-    """A payload-less packet: KEEPALIVE, REQUEST_MODELDEF, DISCONNECT, ..."""
-    return build_packet(message_id)
+def _server_info_payload(info: ServerInfo) -> bytes:
+    """SERVERINFO: the 3.0+ fields are written when ``clock_hz`` is set."""
+    if info.clock_hz is None:
+        return _hello_field(info)
+    return _hello_field(info) + _SERVERINFO_V3.pack(
+        info.clock_hz,
+        DEFAULT_DATA_PORT if info.data_port is None else info.data_port,
+        bool(info.multicast),
+        socket.inet_aton(info.multicast_group or DEFAULT_MULTICAST_GROUP),
+    )
 
 
 def build_frame(frame: FrameOfData, version: NatNetVersion) -> bytes:
@@ -1329,20 +1277,21 @@ def encode_packet(msg: Message, version: NatNetVersion | None = None) -> bytes:
         case ModelDef():
             return build_modeldef(msg, _need_version(version, MessageId.MODELDEF))
         case Connect():
-            return build_connect(msg)
+            mid = MessageId.DISCOVERY if msg.discovery else MessageId.CONNECT
+            return build_packet(mid, _connect_payload(msg))
         case ServerInfo():
-            return build_server_info(msg)
+            return build_packet(MessageId.SERVERINFO, _server_info_payload(msg))
         case Request():
-            return build_request(msg.command)
+            return build_packet(MessageId.REQUEST, _cstr(msg.command))
         case Response():
-            return build_response(msg)
+            return build_packet(MessageId.RESPONSE, msg.payload)
         case MessageString():
             return build_packet(MessageId.MESSAGESTRING, _cstr(msg.text))
         case EchoRequest():
-            return build_echo_request(msg.client_time)
+            return build_packet(MessageId.ECHOREQUEST, _ECHO_REQUEST.write(msg, _V0))
         case EchoResponse():
-            return build_echo_response(msg.client_time, msg.server_ticks)
-    return build_empty(msg.message_id)
+            return build_packet(MessageId.ECHORESPONSE, _ECHO_RESPONSE.write(msg, _V0))
+    return build_packet(msg.message_id)  # Empty
 
 
 # --- host-side records -------------------------------------------------------------------------

@@ -34,31 +34,32 @@ from skinlearn.rig.natnet.packets import (
     DEFAULT_COMMAND_PORT,
     DEFAULT_DATA_PORT,
     DEFAULT_MULTICAST_GROUP,
+    Connect,
+    EchoRequest,
+    EchoResponse,
+    Empty,
     FrameOfData,
     LabeledMarker,
+    Message,
     MessageId,
     ModelDef,
     NatNetDecodeError,
     NatNetVersion,
+    Request,
     Response,
     RigidBodyData,
     ServerInfo,
-    build_echo_response,
-    build_empty,
+    UnknownMessageError,
     build_frame,
     build_modeldef,
-    build_response,
-    build_server_info,
-    parse_echo_request,
-    parse_request,
-    parse_server_info,
+    decode_packet,
+    encode_packet,
     split_packet,
 )
 from skinlearn.rig.natnet.pcap import read_udp
 
 RequestHandler = Callable[[str], Response | None]
 
-_KNOWN_IDS = frozenset(int(m) for m in MessageId)
 _DEFAULT_APP_VERSION = NatNetVersion(0, 1)
 _DEFAULT_NATNET_VERSION = NatNetVersion(4, 1)
 
@@ -329,51 +330,50 @@ class NatNetServer(Closing):
         except Exception as e:  # keep the error for debugging; the thread ends
             self._error = e
 
-    def _send_to(self, packet: bytes, addr: tuple[str, int]) -> None:
+    def _send_to(self, packet: bytes | Message, addr: tuple[str, int]) -> None:
         if self._cmd is not None:
             with contextlib.suppress(OSError):
-                self._cmd.sendto(packet, addr)
+                self._cmd.sendto(
+                    packet if isinstance(packet, bytes) else encode_packet(packet), addr
+                )
+
+    def _count(self, stat: str) -> None:
+        with self._lock:
+            setattr(self._stats, stat, getattr(self._stats, stat) + 1)
 
     def _handle(self, data: bytes, addr: tuple[str, int]) -> None:
         try:
-            mid, payload = split_packet(data)
-        except NatNetDecodeError:
-            with self._lock:
-                self._stats.decode_errors += 1
+            mid = split_packet(data)[0]
+            self._count("requests")
+            # what a client sends needs no version; a frame or MODELDEF sent here is ignored
+            msg = (
+                None if mid in (MessageId.FRAMEOFDATA, MessageId.MODELDEF) else decode_packet(data)
+            )
+        except UnknownMessageError:
+            self._count("unknown_ids")
             return
-        with self._lock:
-            self._stats.requests += 1
-        if mid in (MessageId.CONNECT, MessageId.DISCOVERY):
-            self._send_to(build_server_info(self.server_info()), addr)
-        elif mid == MessageId.REQUEST:
-            response = self._answer(parse_request(payload).command)
-            if response is None:
-                self._send_to(build_empty(MessageId.UNRECOGNIZED_REQUEST), addr)
-            else:
-                self._send_to(build_response(response), addr)
-        elif mid == MessageId.REQUEST_MODELDEF:
-            self._send_to(self._modeldef_packet, addr)
-        elif mid == MessageId.REQUEST_FRAMEOFDATA:
-            if self._last_frame_packet is not None:
+        except NatNetDecodeError:
+            self._count("decode_errors")
+            return
+        match msg:
+            case Connect():
+                self._send_to(self.server_info(), addr)
+            case Request():
+                response = self._answer(msg.command)
+                self._send_to(response or Empty(MessageId.UNRECOGNIZED_REQUEST), addr)
+            case EchoRequest():
+                self._send_to(EchoResponse(msg.client_time, self.ticks()), addr)
+            case Empty(message_id=MessageId.REQUEST_MODELDEF):
+                self._send_to(self._modeldef_packet, addr)
+            case Empty(message_id=MessageId.REQUEST_FRAMEOFDATA) if self._last_frame_packet:
                 self._send_to(self._last_frame_packet, addr)
-        elif mid == MessageId.ECHOREQUEST:
-            try:
-                echo = parse_echo_request(payload)
-            except NatNetDecodeError:
+            case Empty(message_id=MessageId.KEEPALIVE):
                 with self._lock:
-                    self._stats.decode_errors += 1
-                return
-            self._send_to(build_echo_response(echo.client_time, self.ticks()), addr)
-        elif mid == MessageId.KEEPALIVE:
-            with self._lock:
-                self._clients[addr] = time.monotonic()
-                self._lock.notify_all()
-        elif mid == MessageId.DISCONNECT:
-            with self._lock:
-                self._clients.pop(addr, None)
-        elif mid not in _KNOWN_IDS:
-            with self._lock:
-                self._stats.unknown_ids += 1
+                    self._clients[addr] = time.monotonic()
+                    self._lock.notify_all()
+            case Empty(message_id=MessageId.DISCONNECT):
+                with self._lock:
+                    self._clients.pop(addr, None)
 
     def _answer(self, command: str) -> Response | None:
         if self._request_handler is not None:
@@ -392,7 +392,7 @@ class NatNetServer(Closing):
             for a in gone:
                 del self._clients[a]
         for a in gone:
-            self._send_to(build_empty(MessageId.DISCONNECTBYTIMEOUT), a)
+            self._send_to(Empty(MessageId.DISCONNECTBYTIMEOUT), a)
 
 
 # --- captured sessions -------------------------------------------------------------------------
@@ -440,32 +440,34 @@ def load_session(source: str | os.PathLike[str] | BinaryIO) -> CapturedSession:
             continue
         try:
             mid, payload = split_packet(d.payload)
+            # frames and MODELDEF are kept as bytes: they need no decoding here
+            msg = (
+                None
+                if mid in (MessageId.FRAMEOFDATA, MessageId.MODELDEF)
+                else decode_packet(d.payload)
+            )
         except NatNetDecodeError:
             continue
-        if mid == MessageId.SERVERINFO and session.server_info is None:
-            try:
-                session.server_info = parse_server_info(payload)
-            except NatNetDecodeError:
-                continue
-            session.server = d.src
-            server_host = d.src[0]
-        elif mid == MessageId.REQUEST:
-            pending_request[d.src] = parse_request(payload).command
-        elif mid == MessageId.RESPONSE and d.src[0] == (server_host or d.src[0]):
+        packet = bytes(d.payload[: 4 + len(payload)])
+        if isinstance(msg, ServerInfo) and session.server_info is None:
+            session.server_info, session.server, server_host = msg, d.src, d.src[0]
+        elif isinstance(msg, Request):
+            pending_request[d.src] = msg.command
+        elif isinstance(msg, Response) and d.src[0] == (server_host or d.src[0]):
             command = pending_request.pop(d.dst, "")
             if command.strip().lower() == "framerate" and len(payload) == 4:
-                rate = Response(payload).as_float()
+                rate = msg.as_float()
                 if math.isfinite(rate) and rate > 0:
                     session.frame_rate_hz = rate
         elif mid == MessageId.MODELDEF and session.modeldef_packet is None:
             if server_host is None or d.src[0] == server_host:
-                session.modeldef_packet = bytes(d.payload[: 4 + len(payload)])
+                session.modeldef_packet = packet
         elif mid == MessageId.FRAMEOFDATA:
             if server_host is None:
                 server_host = d.src[0]
                 session.server = session.server or d.src
             if d.src[0] == server_host:
-                session.frames.append((d.time_ns, bytes(d.payload[: 4 + len(payload)])))
+                session.frames.append((d.time_ns, packet))
     return session
 
 
