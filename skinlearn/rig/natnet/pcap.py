@@ -73,12 +73,13 @@ _ETH_IPV6 = 0x86DD
 _ETH_VLAN = (0x8100, 0x88A8, 0x9100)
 _IPPROTO_UDP = 17
 
-_PCAPNG_SHB = 0x0A0D0D0A
+_PCAPNG_SHB = b"\x0a\x0d\x0d\x0a"  # the same bytes in either byte order
 _PCAPNG_IDB = 0x00000001
 _PCAPNG_PB = 0x00000002  # obsolete Packet Block
 _PCAPNG_SPB = 0x00000003
 _PCAPNG_EPB = 0x00000006
-_BYTE_ORDER_MAGIC = 0x1A2B3C4D
+_BYTE_ORDERS = {b"\x4d\x3c\x2b\x1a": "<", b"\x1a\x2b\x3c\x4d": ">"}  # section header magic
+_PCAP_MAGICS = {0xA1B2C3D4: 1_000, 0xA1B23C4D: 1}  # classic pcap: ns per timestamp fraction
 
 _MAX_PENDING_FRAGMENTS = 256  # datagrams under reassembly before the oldest is dropped
 
@@ -86,14 +87,11 @@ _MAX_PENDING_FRAGMENTS = 256  # datagrams under reassembly before the oldest is 
 @dataclass(slots=True)
 class _Interface:
     link_type: int
-    ts_unit_num: int = 1  # a timestamp unit is ts_unit_num / ts_unit_den seconds
-    ts_unit_den: int = 1_000_000
+    ts_per_s: int = 1_000_000  # timestamp units per second (if_tsresol)
     ts_offset_s: int = 0
 
     def to_ns(self, ticks: int) -> int:
-        return (ticks * self.ts_unit_num * 1_000_000_000) // self.ts_unit_den + (
-            self.ts_offset_s * 1_000_000_000
-        )
+        return (ticks * 1_000_000_000) // self.ts_per_s + self.ts_offset_s * 1_000_000_000
 
 
 @dataclass(slots=True)
@@ -152,10 +150,7 @@ def _read_stream(f: BinaryIO) -> Iterator[UdpDatagram]:
     if len(head) < 4:
         raise PcapError("file too short for a capture")
     reasm = _Reassembler()
-    if struct.unpack("<I", head)[0] == _PCAPNG_SHB:
-        packets = _pcapng_packets(f, head)
-    else:
-        packets = _pcap_packets(f, head)
+    packets = _pcapng_packets(f, head) if head == _PCAPNG_SHB else _pcap_packets(f, head)
     for link_type, time_ns, data, orig_len in packets:
         dgram = _udp_from_link(link_type, time_ns, data, orig_len, reasm)
         if dgram is not None:
@@ -176,40 +171,25 @@ def _pcapng_packets(f: BinaryIO, head: bytes) -> Iterator[tuple[int, int, bytes,
     """(link type, time ns, captured bytes, original length) per packet block."""
     interfaces: list[_Interface] = []
     endian = "<"
-    block_type_raw: bytes | None = head
-    while True:
-        if block_type_raw is None:
-            block_type_raw = f.read(4)
-            if not block_type_raw:
-                return
-            if len(block_type_raw) < 4:
-                raise PcapError("truncated pcapng block header")
-        length_raw = _read_exact(f, 4, "pcapng block length")
-        if struct.unpack("<I", block_type_raw)[0] == _PCAPNG_SHB:
-            # A new section: its byte-order magic sets the endianness of what follows.
-            magic_raw = _read_exact(f, 4, "pcapng section header")
-            if struct.unpack("<I", magic_raw)[0] == _BYTE_ORDER_MAGIC:
-                endian = "<"
-            elif struct.unpack(">I", magic_raw)[0] == _BYTE_ORDER_MAGIC:
-                endian = ">"
-            else:
+    raw_type = head
+    while raw_type:
+        if len(raw_type) < 4:
+            raise PcapError("truncated pcapng block header")
+        raw_len = _read_exact(f, 4, "pcapng block length")
+        rest = b""
+        if raw_type == _PCAPNG_SHB:  # a new section: its byte-order magic sets the endianness
+            rest = _read_exact(f, 4, "pcapng section header")
+            if rest not in _BYTE_ORDERS:
                 raise PcapError("bad pcapng byte-order magic")
-            total = struct.unpack(endian + "I", length_raw)[0]
-            if total < 28 or total % 4:
-                raise PcapError(f"bad pcapng section header length {total}")
-            _read_exact(f, total - 12, "pcapng section header")
-            interfaces = []
-            block_type_raw = None
-            continue
-        block_type = struct.unpack(endian + "I", block_type_raw)[0]
-        total = struct.unpack(endian + "I", length_raw)[0]
-        if total < 12 or total % 4:
+            endian, interfaces = _BYTE_ORDERS[rest], []
+        block_type, total = struct.unpack(endian + "II", raw_type + raw_len)
+        if total < (28 if rest else 12) or total % 4:
             raise PcapError(f"bad pcapng block length {total} (block type {block_type:#x})")
-        body = _read_exact(f, total - 12, "pcapng block body")
-        trailer = _read_exact(f, 4, "pcapng block trailer")
+        rest += _read_exact(f, total - 8 - len(rest), "pcapng block body")
+        body, trailer = rest[:-4], rest[-4:]
         if struct.unpack(endian + "I", trailer)[0] != total:
             raise PcapError("pcapng block trailer does not match its length")
-        block_type_raw = None
+        raw_type = f.read(4)
 
         if block_type == _PCAPNG_IDB:
             interfaces.append(_parse_idb(body, endian))
@@ -253,12 +233,9 @@ def _parse_idb(body: bytes, endian: str) -> _Interface:
         pos += (length + 3) & ~3
         if code == 0:  # opt_endofopt
             break
-        if code == 9 and length >= 1:  # if_tsresol
+        if code == 9 and length >= 1:  # if_tsresol: a negative power of 2 or of 10
             r = value[0]
-            if r & 0x80:
-                iface.ts_unit_num, iface.ts_unit_den = 1, 1 << (r & 0x7F)
-            else:
-                iface.ts_unit_num, iface.ts_unit_den = 1, 10**r
+            iface.ts_per_s = 1 << (r & 0x7F) if r & 0x80 else 10**r
         elif code == 14 and length == 8:  # if_tsoffset, seconds
             iface.ts_offset_s = struct.unpack(endian + "q", value)[0]
     return iface
@@ -268,15 +245,10 @@ def _parse_idb(body: bytes, endian: str) -> _Interface:
 
 
 def _pcap_packets(f: BinaryIO, head: bytes) -> Iterator[tuple[int, int, bytes, int]]:
-    magic_le = struct.unpack("<I", head)[0]
-    magic_be = struct.unpack(">I", head)[0]
-    if magic_le in (0xA1B2C3D4, 0xA1B23C4D):
-        endian, magic = "<", magic_le
-    elif magic_be in (0xA1B2C3D4, 0xA1B23C4D):
-        endian, magic = ">", magic_be
-    else:
+    endian = next((e for e in "<>" if struct.unpack(e + "I", head)[0] in _PCAP_MAGICS), None)
+    if endian is None:
         raise PcapError("not a pcap or pcapng file (unknown magic number)")
-    frac_den = 1_000_000_000 if magic == 0xA1B23C4D else 1_000_000
+    frac_ns = _PCAP_MAGICS[struct.unpack(endian + "I", head)[0]]
     rest = _read_exact(f, 20, "pcap file header")
     _vmaj, _vmin, _zone, _sigfigs, _snaplen, network = struct.unpack(endian + "HHiIII", rest)
     link_type = network & 0x0FFFFFFF  # the top bits may carry FCS information
@@ -289,8 +261,7 @@ def _pcap_packets(f: BinaryIO, head: bytes) -> Iterator[tuple[int, int, bytes, i
             raise PcapError("truncated pcap record header")
         ts_s, ts_frac, cap_len, orig_len = record.unpack(hdr)
         data = _read_exact(f, cap_len, "pcap record")
-        time_ns = ts_s * 1_000_000_000 + ts_frac * (1_000_000_000 // frac_den)
-        yield link_type, time_ns, data, orig_len
+        yield link_type, ts_s * 1_000_000_000 + ts_frac * frac_ns, data, orig_len
 
 
 # --- link, network and transport layers --------------------------------------------------------
