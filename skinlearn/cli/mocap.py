@@ -11,7 +11,7 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich import box
@@ -27,8 +27,6 @@ from skinlearn.cli.common import (
     WATCH_S,
     console,
     console_err,
-    deprecated,
-    hidden_alias,
     number,
 )
 from skinlearn.config import Range
@@ -128,9 +126,7 @@ class _ListenState:
             if not math.isnan(f.latency_s):
                 self.latencies_s.append(f.latency_s)
             for b in f.bodies:
-                st = self.bodies.get(b.id)
-                if st is None:
-                    st = self.bodies[b.id] = _BodyState(b)
+                st = self.bodies.setdefault(b.id, _BodyState(b))
                 st.body = b
                 st.frames += 1
                 st.valid_frames += int(b.valid)
@@ -138,9 +134,7 @@ class _ListenState:
 
     def rate_hz(self, window_s: float = 1.0) -> float:
         """Frames per second over the last ``window_s`` seconds of arrivals."""
-        if len(self.arrivals_ns) < 2:
-            return math.nan
-        newest = self.arrivals_ns[-1]
+        newest = self.arrivals_ns[-1] if self.arrivals_ns else 0
         recent = [t for t in self.arrivals_ns if newest - t <= window_s * 1e9]
         if len(recent) < 2 or recent[-1] == recent[0]:
             return math.nan
@@ -155,10 +149,14 @@ def _fmt(v: float, digits: int = 4) -> str:
     return "—" if math.isnan(v) else f"{v:.{digits}f}"
 
 
-def _bodies_table(state: _ListenState, names: dict[int, str]) -> Table:
-    table = Table(
-        box=box.SIMPLE_HEAD, show_edge=False, padding=(0, 1), pad_edge=False, collapse_padding=True
+def _compact_table(**kwargs: Any) -> Table:
+    return Table(
+        box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False, collapse_padding=True, **kwargs
     )
+
+
+def _bodies_table(state: _ListenState, names: dict[int, str]) -> Table:
+    table = _compact_table()
     table.add_column("ID", justify="right", no_wrap=True)
     table.add_column("Name", max_width=20, overflow="ellipsis")
     for col in ("x m", "y m", "z m", "qx", "qy", "qz", "qw"):
@@ -220,14 +218,7 @@ def _summary(client: NatNetClient, state: _ListenState, stats: ClientStats) -> G
             "Motive latency mean / min / max (ms)",
             f"{statistics.fmean(lat) * 1e3:.2f} / {min(lat) * 1e3:.2f} / {max(lat) * 1e3:.2f}",
         )
-    per_body = Table(
-        title="Rigid bodies",
-        title_justify="left",
-        box=box.SIMPLE_HEAD,
-        show_edge=False,
-        pad_edge=False,
-        collapse_padding=True,
-    )
+    per_body = _compact_table(title="Rigid bodies", title_justify="left")
     for col in ("ID", "Name", "frames", "tracked %", "last x y z (m)", "last qx qy qz qw"):
         per_body.add_column(col, no_wrap=col.startswith("last"))
     names = client.body_names
@@ -248,7 +239,6 @@ def _summary(client: NatNetClient, state: _ListenState, stats: ClientStats) -> G
 @app.command()
 def listen(
     server: ServerOpt = "127.0.0.1",
-    server_alias: Annotated[str | None, hidden_alias("--server")] = None,
     local: Annotated[
         str | None,
         typer.Option(
@@ -275,10 +265,9 @@ def listen(
     A table refreshed a few times a second shows each rigid body's id, name, position (m),
     orientation quaternion and tracking state; a summary follows at the end.
     """
-    server = deprecated(server_alias, "--server", "--natnet-server") or server
     cfg = NatNetClientConfig(
         server_address=server,
-        local_address=local or ("127.0.0.1" if _is_loopback(server) else "0.0.0.0"),
+        local_address=local,  # None: 127.0.0.1 for a loopback server, else any
         multicast=multicast,
         multicast_group=group,
         command_port=command_port,
@@ -340,7 +329,6 @@ def replay(
         ),
     ] = True,
     local: Annotated[str, typer.Option(help=f"{LocalHelp} to serve on.")] = "127.0.0.1",
-    bind_alias: Annotated[str | None, hidden_alias("--bind")] = None,
     command_port: Annotated[
         int, number(SERVER_PORT, "The command port to serve on (0: any free one).")
     ] = DEFAULT_COMMAND_PORT,
@@ -359,7 +347,6 @@ def replay(
     The capture's own SERVERINFO and MODELDEF answer the handshake; its frames are then sent
     as they were captured, with their original inter-arrival times.
     """
-    bind = deprecated(bind_alias, "--bind", "--local") or local
     version = parse_version(natnet_version)
     if not file.exists():
         raise _fail(f"no such file: {file}")
@@ -375,13 +362,13 @@ def replay(
         session.server_info = ServerInfo("Motive", NatNetVersion(0), version)
     info = session.server_info
     base = NatNetServerConfig(
-        bind_address=bind,
+        bind_address=local,
         command_port=command_port,
         data_port=data_port or info.data_port or DEFAULT_DATA_PORT,
         multicast=multicast,
         multicast_group=group or info.multicast_group or DEFAULT_MULTICAST_GROUP,
-        multicast_interface=bind if bind != "0.0.0.0" else "127.0.0.1",
-        multicast_ttl=0 if _is_loopback(bind) else 1,
+        multicast_interface=local if local != "0.0.0.0" else "127.0.0.1",
+        multicast_ttl=0 if _is_loopback(local) else 1,
         unicast=True,
     )
     server = session_server(session, base)

@@ -369,35 +369,31 @@ class NatNetClient(Closing):
                 self._wake_w.send(b"x")
 
     def _transact(self, msg: Message, want: tuple[type, ...], what: str) -> Message:
-        """Send ``msg`` until an answer of a type in ``want`` arrives (``retries`` tries)."""
+        """Send ``msg`` until an answer of a type in ``want`` arrives (``retries`` tries), one
+        exchange at a time."""
+        tries = max(1, self.config.retries)
         with self._transact_lock:
-            return self._transact_locked(msg, want, what)
-
-    def _transact_locked(self, msg: Message, want: tuple[type, ...], what: str) -> Message:
-        cfg = self.config
-        while True:  # forget answers to earlier requests
-            try:
-                self._replies.get_nowait()
-            except queue.Empty:
-                break
-        for _ in range(max(1, cfg.retries)):
-            self._send(msg)
-            deadline = time.monotonic() + cfg.reply_timeout_s
-            while (left := deadline - time.monotonic()) > 0:
+            while True:  # forget answers to earlier requests
                 try:
-                    reply = self._replies.get(timeout=left)
+                    self._replies.get_nowait()
                 except queue.Empty:
                     break
-                if isinstance(reply, want) and (
-                    not isinstance(reply, Empty)
-                    or reply.message_id == MessageId.UNRECOGNIZED_REQUEST
-                ):
-                    return reply
-            if self._error is not None:
-                break
-        raise DeviceLost(
-            self.server, f"no answer to {what} after {max(1, cfg.retries)} tries"
-        ) from self._error
+            for _ in range(tries):
+                self._send(msg)
+                deadline = time.monotonic() + self.config.reply_timeout_s
+                while (left := deadline - time.monotonic()) > 0:
+                    try:
+                        reply = self._replies.get(timeout=left)
+                    except queue.Empty:
+                        break
+                    if isinstance(reply, want) and (
+                        not isinstance(reply, Empty)
+                        or reply.message_id == MessageId.UNRECOGNIZED_REQUEST
+                    ):
+                        return reply
+                if self._error is not None:
+                    break
+        raise DeviceLost(self.server, f"no answer to {what} after {tries} tries") from self._error
 
     def _run(self) -> None:
         next_keepalive = time.monotonic() + self.config.keepalive_interval_s

@@ -18,6 +18,7 @@ the handshake, and its frames are sent byte for byte with their original inter-a
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import os
 import select
@@ -288,24 +289,18 @@ class NatNetServer(Closing):
     def send_packet(self, packet: bytes) -> int:
         """Stream a ready-made FRAMEOFDATA packet (header included) as it is."""
         cfg = self.config
-        sent = 0
         self._last_frame_packet = packet
+        destinations = []
         if self._mcast is not None:
-            try:
-                self._mcast.sendto(packet, (cfg.multicast_group, cfg.data_port))
+            destinations.append((self._mcast, (cfg.multicast_group, cfg.data_port)))
+        if cfg.unicast and self._cmd is not None:
+            destinations += [(self._cmd, addr) for addr in self.unicast_clients()]
+        sent = 0
+        for sock, addr in destinations:
+            with contextlib.suppress(OSError):  # a full send buffer drops it, as UDP would
+                sock.sendto(packet, addr)
                 sent += 1
-            except OSError:
-                pass  # a full send buffer drops the frame, as UDP would
-        cmd = self._cmd
-        if cfg.unicast and cmd is not None:
-            for addr in self.unicast_clients():
-                try:
-                    cmd.sendto(packet, addr)
-                    sent += 1
-                except OSError:
-                    pass
-        with self._lock:
-            self._stats.frames_sent += 1
+        self._count("frames_sent")
         return sent
 
     # --- command channel -----------------------------------------------------------------------
@@ -322,20 +317,17 @@ class NatNetServer(Closing):
                 while True:
                     try:
                         data, addr = cmd.recvfrom(65536)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    except OSError:
-                        break  # e.g. ICMP port unreachable from a client that went away
+                    except OSError:  # nothing left, or e.g. ICMP port unreachable from a
+                        break  # client that went away
                     self._handle(data, addr)
         except Exception as e:  # keep the error for debugging; the thread ends
             self._error = e
 
-    def _send_to(self, packet: bytes | Message, addr: tuple[str, int]) -> None:
+    def _send_to(self, msg: bytes | Message, addr: tuple[str, int]) -> None:
+        packet = msg if isinstance(msg, bytes) else encode_packet(msg)
         if self._cmd is not None:
             with contextlib.suppress(OSError):
-                self._cmd.sendto(
-                    packet if isinstance(packet, bytes) else encode_packet(packet), addr
-                )
+                self._cmd.sendto(packet, addr)
 
     def _count(self, stat: str) -> None:
         with self._lock:
@@ -345,10 +337,9 @@ class NatNetServer(Closing):
         try:
             mid = split_packet(data)[0]
             self._count("requests")
-            # what a client sends needs no version; a frame or MODELDEF sent here is ignored
-            msg = (
-                None if mid in (MessageId.FRAMEOFDATA, MessageId.MODELDEF) else decode_packet(data)
-            )
+            if mid in (MessageId.FRAMEOFDATA, MessageId.MODELDEF):
+                return  # a server's message: nothing to answer
+            msg = decode_packet(data)  # what a client sends needs no version
         except UnknownMessageError:
             self._count("unknown_ids")
             return
@@ -420,8 +411,7 @@ class CapturedSession:
         """The captured "FrameRate" answer, else 1 / the median frame inter-arrival time."""
         if self.frame_rate_hz:
             return self.frame_rate_hz
-        gaps = [b[0] - a[0] for a, b in zip(self.frames, self.frames[1:], strict=False)]
-        gaps = [g for g in gaps if g > 0]
+        gaps = [b[0] - a[0] for a, b in itertools.pairwise(self.frames) if b[0] > a[0]]
         return 1e9 / statistics.median(gaps) if gaps else None
 
 
@@ -440,12 +430,8 @@ def load_session(source: str | os.PathLike[str] | BinaryIO) -> CapturedSession:
             continue
         try:
             mid, payload = split_packet(d.payload)
-            # frames and MODELDEF are kept as bytes: they need no decoding here
-            msg = (
-                None
-                if mid in (MessageId.FRAMEOFDATA, MessageId.MODELDEF)
-                else decode_packet(d.payload)
-            )
+            as_bytes = mid in (MessageId.FRAMEOFDATA, MessageId.MODELDEF)  # kept, not decoded
+            msg = None if as_bytes else decode_packet(d.payload)
         except NatNetDecodeError:
             continue
         packet = bytes(d.payload[: 4 + len(payload)])
