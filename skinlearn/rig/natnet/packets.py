@@ -49,6 +49,7 @@ timestamps in ticks of the server's clock (frequency in SERVERINFO, ticks per se
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import operator
 import socket
@@ -782,17 +783,16 @@ class _Columns(_Codec):
 
 
 class _Plan(NamedTuple):
-    """A record compiled for one version. ``steps``: (struct, [(name, getter)]) for a run of
-    fixed-size fields, (None, field) for any other field; ``row`` when the record is one run."""
+    """A record compiled for one version: (name, codec, what) per field, and (struct, maker)
+    when they all have a fixed size, so the record is one struct (a list, one iter_unpack)."""
 
-    steps: list[tuple[struct.Struct | None, Any]]
+    fields: list[tuple[str, _Codec, str]]
     row: tuple[struct.Struct, _Row] | None
     min_bytes: int
 
 
 class _Record(_Codec):
-    """Fields one after the other, into ``cls``. Runs of fixed-size fields are read with one
-    struct (compiled per version), and a record of fixed-size fields only is read in bulk."""
+    """Fields one after the other, into ``cls``."""
 
     def __init__(self, cls: type, what: str, *fields: _F) -> None:
         self.cls, self.what, self.fields = cls, what, fields
@@ -802,27 +802,18 @@ class _Record(_Codec):
         if v in self._plans:
             return self._plans[v]
         fields = _active(self.fields, v)
-        steps: list[tuple[struct.Struct | None, Any]] = []
-        run: list[tuple[str, _Row]] = []
-        fmt, items = "<", 0
-        for f in fields:
-            if isinstance(f.codec, _Fixed):
-                run.append((f.name, f.codec.getter(items)))
-                items += f.codec.n
-                fmt += f.codec.st.format.lstrip("<")
-                continue
-            if run:
-                steps.append((struct.Struct(fmt), run))
-            run, fmt, items = [], "<", 0
-            steps.append((None, f))
-        if run:
-            steps.append((struct.Struct(fmt), run))
         row: tuple[struct.Struct, _Row] | None = None
-        if len(steps) == 1 and (st := steps[0][0]) is not None:  # read in bulk, positionally
-            run = steps[0][1]
-            assert [n for n, _ in run] == [f.name for f in dataclasses.fields(self.cls)][: len(run)]
-            cls, getters = self.cls, [get for _, get in run]
+        codecs = [f.codec for f in fields if isinstance(f.codec, _Fixed)]
+        if len(codecs) == len(fields):  # built positionally: the fields lead the dataclass
+            assert [f.name for f in fields] == [f.name for f in dataclasses.fields(self.cls)][
+                : len(fields)
+            ]
+            starts = itertools.accumulate((c.n for c in codecs), initial=0)
+            getters = [c.getter(i) for c, i in zip(codecs, starts, strict=False)]
+            st = struct.Struct("<" + "".join(c.st.format.lstrip("<") for c in codecs))
+            cls = self.cls
             row = (st, lambda vals: cls(*[g(vals) for g in getters]))
+        steps = [(f.name, f.codec, f"{self.what} {f.name}") for f in fields]
         plan = self._plans[v] = _Plan(steps, row, sum(f.codec.min_bytes(v) for f in fields))
         return plan
 
@@ -833,15 +824,10 @@ class _Record(_Codec):
         return self.plan(v).row
 
     def read(self, r: _Reader, v: Version, what: str = "") -> Any:
-        kw: dict[str, Any] = {}
-        for st, step in self.plan(v).steps:
-            if st is None:
-                kw[step.name] = step.codec.read(r, v, f"{self.what} {step.name}")
-            else:
-                vals = r.unpack(st, self.what)
-                for name, get in step:
-                    kw[name] = get(vals)
-        return self.cls(**kw)
+        fields, row, _ = self.plan(v)
+        if row is not None:
+            return row[1](r.unpack(row[0], self.what))
+        return self.cls(**{name: codec.read(r, v, what) for name, codec, what in fields})
 
     def write(self, x: Any, v: Version) -> bytes:
         out = []
