@@ -468,17 +468,14 @@ class NatNetClient(Closing):
             s = self._stats
             s.packets += 1
             s.frames += 1
-            if self._last_number is not None:
-                unwrapped = unwrap_u32(self._last_number, mocap.frame_number)
-                step = unwrapped - self._last_number
-                if step > 1:
-                    s.gaps += 1
-                    s.missed_frames += step - 1
-                elif step <= 0:
-                    s.out_of_order += 1
-                self._last_number = unwrapped
-            else:
-                self._last_number = mocap.frame_number
+            last = self._last_number
+            self._last_number = unwrap_u32(last, mocap.frame_number)
+            step = 1 if last is None else self._last_number - last
+            if step > 1:
+                s.gaps += 1
+                s.missed_frames += step - 1
+            elif step <= 0:
+                s.out_of_order += 1
             if len(self._frames) >= self.config.max_queued_frames:
                 self._frames.popleft()
                 s.dropped += 1

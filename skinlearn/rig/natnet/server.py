@@ -478,17 +478,11 @@ def replay_session(
     stop = stop or threading.Event()
     sent = 0
     frames = session.frames
-    if not frames:
-        return 0
-    while not stop.is_set():
-        t0_capture = frames[0][0]
+    while frames and not stop.is_set():
         t0 = time.monotonic_ns()
         for i, (t_capture, packet) in enumerate(frames):
-            due = t0 + round((t_capture - t0_capture) / rate_scale)
-            delay_s = (due - time.monotonic_ns()) / 1e9
-            if delay_s > 0 and stop.wait(delay_s):
-                return sent
-            if stop.is_set():
+            due = t0 + round((t_capture - frames[0][0]) / rate_scale)
+            if stop.wait(max(0.0, (due - time.monotonic_ns()) / 1e9)):
                 return sent
             server.send_packet(packet)
             sent += 1
