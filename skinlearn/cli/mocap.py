@@ -192,11 +192,8 @@ def _header(client: NatNetClient, state: _ListenState) -> Text:
 
 
 def _summary(client: NatNetClient, state: _ListenState, stats: ClientStats) -> Group:
-    span_s = (
-        (state.arrivals_ns[-1] - state.first_ns) / 1e9
-        if state.first_ns is not None and state.arrivals_ns
-        else 0.0
-    )
+    first_ns = state.first_ns
+    span_s = 0.0 if first_ns is None else (state.arrivals_ns[-1] - first_ns) / 1e9
     rate = (state.frames - 1) / span_s if span_s > 0 else math.nan
     lat = list(state.latencies_s)
     t = Table(title="Summary", title_justify="left", show_header=False)

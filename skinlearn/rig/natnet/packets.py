@@ -213,19 +213,20 @@ class Response:
 
     def as_float(self) -> float:
         """The payload as a float32 (e.g. the frame rate in Hz)."""
-        if len(self.payload) != 4:
-            raise NatNetDecodeError(f"a float response has 4 bytes, got {len(self.payload)}")
-        return float(_F32.unpack(self.payload)[0])
+        return float(self._four_bytes(_F32, "a float"))
 
     def as_int(self) -> int:
         """The payload as an i32 result code."""
-        if len(self.payload) != 4:
-            raise NatNetDecodeError(f"an int response has 4 bytes, got {len(self.payload)}")
-        return int(_I32.unpack(self.payload)[0])
+        return int(self._four_bytes(_I32, "an int"))
 
     def as_text(self) -> str:
         """The payload as a string, up to its first NUL."""
-        return self.payload.split(b"\x00", 1)[0].decode("utf-8", "replace")
+        return _text(self.payload)
+
+    def _four_bytes(self, st: struct.Struct, kind: str) -> Any:
+        if len(self.payload) != 4:
+            raise NatNetDecodeError(f"{kind} response has 4 bytes, got {len(self.payload)}")
+        return st.unpack(self.payload)[0]
 
 
 @dataclass(frozen=True, slots=True)
@@ -495,9 +496,7 @@ class FrameOfData:
         marker_sets, other_markers, rigid_bodies, skeletons, assets, labeled_markers,
             force_plates, devices: the frame's sections (empty when absent in the version).
         latency: NatNet before 3.0 only (0.0 from 3.0): the float the SDK calls "software
-            latency". It is not a delay: real Motive 1.6–1.9 streams put the frame's timestamp
-            in seconds there (equal to ``timestamp_s``); older servers' use of it is not
-            documented. Kept as sent, never read as a latency.
+            latency", kept as sent; not a delay (see the module docstring).
         timecode / timecode_subframe: SMPTE timecode (hh mm ss ff packed in bytes) and subframe.
         timestamp_s: the server's timestamp of the frame, seconds (f32 on the wire in 2.6, f64
             from 2.7); None for NatNet before 2.6, whose frames have no timestamp field.
@@ -1307,9 +1306,8 @@ def to_mocap_frame(
     - ``timestamp_s``: the frame's timestamp field (NatNet 2.6+); NaN when the frame has none
       (before 2.6) or sent a non-finite one.
     - ``latency_s``: Motive's system latency, (transmit − mid-exposure) / ``clock_hz`` seconds,
-      from the high-resolution ticks (NatNet 3.0+); NaN when they or the clock are missing.
-      The pre-3.0 "latency" float is never used: it is not a delay (Motive 1.6–1.9 put the
-      frame timestamp in it), so a 2.x frame has NaN latency rather than a wrong one.
+      from the high-resolution ticks (NatNet 3.0+); NaN when they or the clock are missing,
+      so a 2.x frame, whose "latency" float is not a delay, has NaN rather than a wrong one.
     """
     names = names or {}
     bodies = tuple(
