@@ -366,7 +366,6 @@ def replay(
         multicast_group=group or info.multicast_group or DEFAULT_MULTICAST_GROUP,
         multicast_interface=local if local != "0.0.0.0" else "127.0.0.1",
         multicast_ttl=0 if _is_loopback(local) else 1,
-        unicast=True,
     )
     server = session_server(session, base)
     cfg = server.config
