@@ -18,6 +18,7 @@ the handshake, and its frames are sent byte for byte with their original inter-a
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import os
 import select
@@ -34,31 +35,32 @@ from skinlearn.rig.natnet.packets import (
     DEFAULT_COMMAND_PORT,
     DEFAULT_DATA_PORT,
     DEFAULT_MULTICAST_GROUP,
+    Connect,
+    EchoRequest,
+    EchoResponse,
+    Empty,
     FrameOfData,
     LabeledMarker,
+    Message,
     MessageId,
     ModelDef,
     NatNetDecodeError,
     NatNetVersion,
+    Request,
     Response,
     RigidBodyData,
     ServerInfo,
-    build_echo_response,
-    build_empty,
+    UnknownMessageError,
     build_frame,
     build_modeldef,
-    build_response,
-    build_server_info,
-    parse_echo_request,
-    parse_request,
-    parse_server_info,
+    decode_packet,
+    encode_packet,
     split_packet,
 )
 from skinlearn.rig.natnet.pcap import read_udp
 
 RequestHandler = Callable[[str], Response | None]
 
-_KNOWN_IDS = frozenset(int(m) for m in MessageId)
 _DEFAULT_APP_VERSION = NatNetVersion(0, 1)
 _DEFAULT_NATNET_VERSION = NatNetVersion(4, 1)
 
@@ -287,24 +289,18 @@ class NatNetServer(Closing):
     def send_packet(self, packet: bytes) -> int:
         """Stream a ready-made FRAMEOFDATA packet (header included) as it is."""
         cfg = self.config
-        sent = 0
         self._last_frame_packet = packet
+        destinations = []
         if self._mcast is not None:
-            try:
-                self._mcast.sendto(packet, (cfg.multicast_group, cfg.data_port))
+            destinations.append((self._mcast, (cfg.multicast_group, cfg.data_port)))
+        if cfg.unicast and self._cmd is not None:
+            destinations += [(self._cmd, addr) for addr in self.unicast_clients()]
+        sent = 0
+        for sock, addr in destinations:
+            with contextlib.suppress(OSError):  # a full send buffer drops it, as UDP would
+                sock.sendto(packet, addr)
                 sent += 1
-            except OSError:
-                pass  # a full send buffer drops the frame, as UDP would
-        cmd = self._cmd
-        if cfg.unicast and cmd is not None:
-            for addr in self.unicast_clients():
-                try:
-                    cmd.sendto(packet, addr)
-                    sent += 1
-                except OSError:
-                    pass
-        with self._lock:
-            self._stats.frames_sent += 1
+        self._count("frames_sent")
         return sent
 
     # --- command channel -----------------------------------------------------------------------
@@ -321,59 +317,54 @@ class NatNetServer(Closing):
                 while True:
                     try:
                         data, addr = cmd.recvfrom(65536)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    except OSError:
-                        break  # e.g. ICMP port unreachable from a client that went away
+                    except OSError:  # nothing left, or e.g. ICMP port unreachable from a
+                        break  # client that went away
                     self._handle(data, addr)
         except Exception as e:  # keep the error for debugging; the thread ends
             self._error = e
 
-    def _send_to(self, packet: bytes, addr: tuple[str, int]) -> None:
+    def _send_to(self, msg: bytes | Message, addr: tuple[str, int]) -> None:
+        packet = msg if isinstance(msg, bytes) else encode_packet(msg)
         if self._cmd is not None:
             with contextlib.suppress(OSError):
                 self._cmd.sendto(packet, addr)
 
+    def _count(self, stat: str) -> None:
+        with self._lock:
+            setattr(self._stats, stat, getattr(self._stats, stat) + 1)
+
     def _handle(self, data: bytes, addr: tuple[str, int]) -> None:
         try:
-            mid, payload = split_packet(data)
-        except NatNetDecodeError:
-            with self._lock:
-                self._stats.decode_errors += 1
+            mid = split_packet(data)[0]
+            self._count("requests")
+            if mid in (MessageId.FRAMEOFDATA, MessageId.MODELDEF):
+                return  # a server's message: nothing to answer
+            msg = decode_packet(data)  # what a client sends needs no version
+        except UnknownMessageError:
+            self._count("unknown_ids")
             return
-        with self._lock:
-            self._stats.requests += 1
-        if mid in (MessageId.CONNECT, MessageId.DISCOVERY):
-            self._send_to(build_server_info(self.server_info()), addr)
-        elif mid == MessageId.REQUEST:
-            response = self._answer(parse_request(payload).command)
-            if response is None:
-                self._send_to(build_empty(MessageId.UNRECOGNIZED_REQUEST), addr)
-            else:
-                self._send_to(build_response(response), addr)
-        elif mid == MessageId.REQUEST_MODELDEF:
-            self._send_to(self._modeldef_packet, addr)
-        elif mid == MessageId.REQUEST_FRAMEOFDATA:
-            if self._last_frame_packet is not None:
+        except NatNetDecodeError:
+            self._count("decode_errors")
+            return
+        match msg:
+            case Connect():
+                self._send_to(self.server_info(), addr)
+            case Request():
+                response = self._answer(msg.command)
+                self._send_to(response or Empty(MessageId.UNRECOGNIZED_REQUEST), addr)
+            case EchoRequest():
+                self._send_to(EchoResponse(msg.client_time, self.ticks()), addr)
+            case Empty(message_id=MessageId.REQUEST_MODELDEF):
+                self._send_to(self._modeldef_packet, addr)
+            case Empty(message_id=MessageId.REQUEST_FRAMEOFDATA) if self._last_frame_packet:
                 self._send_to(self._last_frame_packet, addr)
-        elif mid == MessageId.ECHOREQUEST:
-            try:
-                echo = parse_echo_request(payload)
-            except NatNetDecodeError:
+            case Empty(message_id=MessageId.KEEPALIVE):
                 with self._lock:
-                    self._stats.decode_errors += 1
-                return
-            self._send_to(build_echo_response(echo.client_time, self.ticks()), addr)
-        elif mid == MessageId.KEEPALIVE:
-            with self._lock:
-                self._clients[addr] = time.monotonic()
-                self._lock.notify_all()
-        elif mid == MessageId.DISCONNECT:
-            with self._lock:
-                self._clients.pop(addr, None)
-        elif mid not in _KNOWN_IDS:
-            with self._lock:
-                self._stats.unknown_ids += 1
+                    self._clients[addr] = time.monotonic()
+                    self._lock.notify_all()
+            case Empty(message_id=MessageId.DISCONNECT):
+                with self._lock:
+                    self._clients.pop(addr, None)
 
     def _answer(self, command: str) -> Response | None:
         if self._request_handler is not None:
@@ -392,7 +383,7 @@ class NatNetServer(Closing):
             for a in gone:
                 del self._clients[a]
         for a in gone:
-            self._send_to(build_empty(MessageId.DISCONNECTBYTIMEOUT), a)
+            self._send_to(Empty(MessageId.DISCONNECTBYTIMEOUT), a)
 
 
 # --- captured sessions -------------------------------------------------------------------------
@@ -420,8 +411,7 @@ class CapturedSession:
         """The captured "FrameRate" answer, else 1 / the median frame inter-arrival time."""
         if self.frame_rate_hz:
             return self.frame_rate_hz
-        gaps = [b[0] - a[0] for a, b in zip(self.frames, self.frames[1:], strict=False)]
-        gaps = [g for g in gaps if g > 0]
+        gaps = [b[0] - a[0] for a, b in itertools.pairwise(self.frames) if b[0] > a[0]]
         return 1e9 / statistics.median(gaps) if gaps else None
 
 
@@ -440,32 +430,30 @@ def load_session(source: str | os.PathLike[str] | BinaryIO) -> CapturedSession:
             continue
         try:
             mid, payload = split_packet(d.payload)
+            as_bytes = mid in (MessageId.FRAMEOFDATA, MessageId.MODELDEF)  # kept, not decoded
+            msg = None if as_bytes else decode_packet(d.payload)
         except NatNetDecodeError:
             continue
-        if mid == MessageId.SERVERINFO and session.server_info is None:
-            try:
-                session.server_info = parse_server_info(payload)
-            except NatNetDecodeError:
-                continue
-            session.server = d.src
-            server_host = d.src[0]
-        elif mid == MessageId.REQUEST:
-            pending_request[d.src] = parse_request(payload).command
-        elif mid == MessageId.RESPONSE and d.src[0] == (server_host or d.src[0]):
+        packet = bytes(d.payload[: 4 + len(payload)])
+        if isinstance(msg, ServerInfo) and session.server_info is None:
+            session.server_info, session.server, server_host = msg, d.src, d.src[0]
+        elif isinstance(msg, Request):
+            pending_request[d.src] = msg.command
+        elif isinstance(msg, Response) and d.src[0] == (server_host or d.src[0]):
             command = pending_request.pop(d.dst, "")
             if command.strip().lower() == "framerate" and len(payload) == 4:
-                rate = Response(payload).as_float()
+                rate = msg.as_float()
                 if math.isfinite(rate) and rate > 0:
                     session.frame_rate_hz = rate
         elif mid == MessageId.MODELDEF and session.modeldef_packet is None:
             if server_host is None or d.src[0] == server_host:
-                session.modeldef_packet = bytes(d.payload[: 4 + len(payload)])
+                session.modeldef_packet = packet
         elif mid == MessageId.FRAMEOFDATA:
             if server_host is None:
                 server_host = d.src[0]
                 session.server = session.server or d.src
             if d.src[0] == server_host:
-                session.frames.append((d.time_ns, bytes(d.payload[: 4 + len(payload)])))
+                session.frames.append((d.time_ns, packet))
     return session
 
 
@@ -490,17 +478,11 @@ def replay_session(
     stop = stop or threading.Event()
     sent = 0
     frames = session.frames
-    if not frames:
-        return 0
-    while not stop.is_set():
-        t0_capture = frames[0][0]
+    while frames and not stop.is_set():
         t0 = time.monotonic_ns()
         for i, (t_capture, packet) in enumerate(frames):
-            due = t0 + round((t_capture - t0_capture) / rate_scale)
-            delay_s = (due - time.monotonic_ns()) / 1e9
-            if delay_s > 0 and stop.wait(delay_s):
-                return sent
-            if stop.is_set():
+            due = t0 + round((t_capture - frames[0][0]) / rate_scale)
+            if stop.wait(max(0.0, (due - time.monotonic_ns()) / 1e9)):
                 return sent
             server.send_packet(packet)
             sent += 1
