@@ -16,7 +16,7 @@ from skinlearn.data.build import (
     BuildSettings,
     assign_splits,
     build_dataset,
-    parse_split,
+    parse_split_arg,
     split_blocks,
     split_totals,
 )
@@ -33,7 +33,7 @@ def test_paper_totals() -> None:
     assert split_totals(107_090) == (74_962, 16_064, 16_064)
     # 0.15 × 115,410 = 17,311.5 exactly: half up, and no binary rounding of 0.15 in the way
     assert split_totals(115_410, (0.7, 0.15, 0.15)) == split_totals(
-        115_410, parse_split("70/15/15")
+        115_410, parse_split_arg("70/15/15")[0]
     )
 
 
@@ -56,12 +56,12 @@ def test_largest_remainder_gets_the_extra_ticks() -> None:
 
 
 def test_custom_fractions() -> None:
-    assert split_totals(1000, parse_split("80/10/10")) == (800, 100, 100)
-    assert split_totals(1000, parse_split("0.6/0.3/0.1")) == (600, 300, 100)
+    assert split_totals(1000, parse_split_arg("80/10/10")[0]) == (800, 100, 100)
+    assert split_totals(1000, parse_split_arg("0.6/0.3/0.1")[0]) == (600, 300, 100)
     assert split_totals(7, (0.7, 0.3, 0.0)) == (5, 2, 0)
     for bad in ("70/15", "70/20/20", "0/50/50", "a/b/c", "-10/60/50"):
         with pytest.raises(BuildError):
-            parse_split(bad)
+            parse_split_arg(bad)
 
 
 @given(

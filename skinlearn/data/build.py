@@ -1,44 +1,34 @@
 """Build a training table from session files: decode, align on the tick timeline, split.
 
-Three stages, each a pure function, joined by :func:`build_dataset`:
+Three stages, each a pure function, joined by :func:`build_dataset` (each rule and the
+reasoning behind it: ``docs/dataset.md``):
 
-1. **Decode** (:func:`read_streams`). The file is read once into memory and walked by the
-   session-file reader (:mod:`skinlearn.record.reader`: chunks decompressed and CRC-checked;
-   a damaged record skipped and reading resumed at the next valid one; a truncated file
-   yields every complete chunk). Only messages on the build's channels
-   (:data:`BUILD_TOPICS`) are kept, recognised by channel id without being decoded. Each
-   topic's JSON payloads are then decoded in bulk: all-integer topics (``/tick``, ``/skin``)
-   by one numpy parse once their layout is checked (:func:`parse_int_objects`), the others
-   by one ``json.loads`` over a joined array. What was skipped or cut short is reported
-   (``SessionStreams.problem``, a warning each); an empty file, a file that is not MCAP and
-   a file without ticks, skin or motion capture raise :class:`BuildError`.
-2. **Align** (:func:`align_session`), vectorised with ``numpy.searchsorted`` — one row per
-   control tick (``/tick``):
+1. **Decode** (:func:`read_streams`): the file is read once into memory and walked by the
+   session-file reader (:mod:`skinlearn.record.reader`: a damaged record is skipped and
+   reading resumed at the next valid one, a truncated file yields every complete chunk);
+   only the messages on :data:`BUILD_TOPICS` are kept, recognised by channel id, and each
+   topic is decoded in bulk (the all-integer ``/tick`` and ``/skin`` by one numpy parse,
+   :func:`parse_int_objects`; the others by one ``json.loads`` over a joined array). An
+   empty file, a file that is not MCAP and a file without ticks, skin or motion capture
+   raise :class:`BuildError`; what was skipped or cut short is a warning each.
+2. **Align** (:func:`align_session`, vectorised with ``numpy.searchsorted``): one row per
+   ``/tick`` after the warm-up (the ``warmup_end`` event, else the session metadata's
+   ``warmup_end_s``); ticks that had read no skin frame yet are dropped.
 
    - ``t_s``: the tick's *scheduled* time since the session's first tick, s;
-   - ``pwm_<c>`` per compartment c, ``skin_<s>`` per skin channel s (any number; the
-     manifest's ``channels`` name them with their units): the train/deploy contract
-     (:mod:`skinlearn.record.contract`, the same rule the controller feeds its model by): the
-     duty in force when the tick's sensors were read — tick k−1's ``/pwm`` command (0 before
-     any) — and the skin frame the tick read — the one ``/tick``'s ``skin_seq`` names — in ADC
-     counts, mapped by the ``/skin`` channel's ``channels`` metadata. Where that command or
-     frame was lost with a damaged record, the newest earlier one stands in and the row is
-     invalid;
-   - ``curvature_rad``: ``/curvature`` linearly interpolated to the tick's ``log_time`` from
-     the bracketing *valid* frames, each placed at its pose time ``log_time − latency_s``.
-     Where there is no bracket, or the brackets are more than ``max_gap_s`` apart (a tracking
-     loss or a stalled stream), the row is invalid and its curvature NaN;
-   - ``valid``: false where the curvature is missing as above, the tick's skin frame is more
-     than ``max_skin_age_s`` older than the tick, or an input was lost as above.
-
-   Ticks before the warm-up ends (the ``warmup_end`` event, else the session metadata's
-   ``warmup_end_s``) are dropped, and so are ticks that had read no skin frame yet.
-3. **Split** (:func:`split_blocks`, :func:`assign_splits`): within each session contiguous
-   train → α → β blocks; the α and β totals are exactly round(f·N) over the N ticks of all
-   non-test sessions (half up, exact decimal arithmetic), shared out per session by largest
-   remainder; sessions named in ``test`` are held out whole as ``split="test"``.
-
-See ``docs/dataset.md`` for the reasoning behind each rule.
+   - ``pwm_<c>``, ``skin_<s>``: the train/deploy contract (:mod:`skinlearn.record.contract`):
+     tick k−1's ``/pwm`` duty (0 before any) and the ``/skin`` frame ``/tick``'s
+     ``skin_seq`` names, in ADC counts, mapped by the ``/skin`` channel's ``channels``
+     metadata; one lost with a damaged record is replaced by the newest earlier one, and
+     the row is invalid;
+   - ``curvature_rad``: the valid ``/curvature`` frames, each at its pose time
+     ``log_time − latency_s``, linearly interpolated to the tick's ``log_time``; NaN and
+     invalid where no frames bracket it or the brackets are more than ``max_gap_s`` apart;
+   - ``valid``: false as above, or where the skin frame is more than ``max_skin_age_s``
+     older than the tick.
+3. **Split** (:func:`assign_splits`): within each session contiguous train → α → β blocks
+   with exact totals (:func:`split_blocks`), or a chronological hold-out
+   (:func:`chronological_labels`); sessions named in ``test`` are held out whole.
 """
 
 from __future__ import annotations
@@ -192,8 +182,6 @@ class SessionStreams:
     problem: str
     ending: str
     damage: list[Damage]
-    metadata: dict[str, dict[str, str]]
-    channel_metadata: dict[str, dict[str, str]]
     rate_hz: float
     warmup_end_s: float
     skin_channels: tuple[str, ...]
@@ -246,7 +234,7 @@ class SessionReport:
     messages: int
     decoded: int
     duration_s: float
-    splits: dict[str, int] = field(default_factory=dict)
+    splits: dict[str, int] = field(default_factory=dict, init=False)
 
     @property
     def invalid(self) -> int:
@@ -360,61 +348,44 @@ def _payloads(raw: McapRead, topic: str) -> tuple[np.ndarray, list[bytes]]:
     return (s.log_ns, s.data) if s is not None else (np.zeros(0, np.int64), [])
 
 
-def _decode_fields(topic: str, raw: McapRead, names: Sequence[str], where: str) -> list[Any]:
-    """The named fields of every message on ``topic``: numpy columns from
-    :func:`parse_int_objects` where it applies, else lists from one bulk ``json.loads``."""
+def _decode_fields(topic: str, raw: McapRead, where: str, **dtypes: Any) -> list[np.ndarray]:
+    """The named fields of every message on ``topic``, each an array of its dtype (``list``:
+    a float64 matrix, one row per message): from :func:`parse_int_objects` where it applies,
+    else from one bulk ``json.loads`` (a JSON null becomes NaN in a float field)."""
     items = _payloads(raw, topic)[1]
     parsed = parse_int_objects(items)
-    if parsed is None:
-        return _fields(topic, _bulk_json(topic, items, where), names, where)
-    table, layout = parsed
-    out = []
-    for name in names:
-        if name not in layout:
-            raise BuildError(
-                f"{where}: {topic} messages lack the field {name!r} (not a skinlearn session?)"
-            )
-        columns, is_list = layout[name]
-        out.append(table[:, columns] if is_list else table[:, columns.start])
-    return out
-
-
-def _fields(
-    topic: str, values: list[dict[str, Any]], names: Sequence[str], where: str
-) -> list[list[Any]]:
     try:
-        return [[v[name] for v in values] for name in names]
+        if parsed is None:
+            values = _bulk_json(topic, items, where)
+            columns: list[Any] = [[v[name] for v in values] for name in dtypes]
+        else:
+            table, layout = parsed
+            where_in = [layout[name] for name in dtypes]  # (columns, is a list)
+            columns = [table[:, c] if is_list else table[:, c.start] for c, is_list in where_in]
     except (KeyError, TypeError) as e:
         raise BuildError(
             f"{where}: {topic} messages lack the field {e} (not a skinlearn session?)"
         ) from e
+    return [
+        _matrix(topic, column, name, where) if dtype is list else np.asarray(column, dtype)
+        for column, (name, dtype) in zip(columns, dtypes.items(), strict=True)
+    ]
 
 
-def _matrix(topic: str, rows: list[Any], width_name: str, where: str) -> np.ndarray:
+def _matrix(topic: str, rows: Any, name: str, where: str) -> np.ndarray:
+    if not len(rows):
+        return np.zeros((0, 0))
     try:
         arr = np.asarray(rows, dtype=np.float64)
     except (ValueError, TypeError) as e:
-        raise BuildError(f"{where}: {topic} messages have {width_name} of different lengths") from e
+        raise BuildError(f"{where}: {topic} messages have {name} lists of different lengths") from e
     if arr.ndim != 2:
-        raise BuildError(f"{where}: {topic} {width_name} is not a list of numbers")
+        raise BuildError(f"{where}: {topic} {name} is not a list of numbers")
     return arr
-
-
-def _int_array(values: list[Any]) -> np.ndarray:
-    return np.asarray(values, dtype=np.int64).reshape(-1)
 
 
 def _names(value: str | None) -> tuple[str, ...]:
     return tuple(x.strip() for x in value.split(",") if x.strip()) if value else ()
-
-
-def _json_or(value: str | None, default: Any) -> Any:
-    if value is None:
-        return default
-    try:
-        return json.loads(value)
-    except json.JSONDecodeError:
-        return value
 
 
 def read_streams(path: str | Path) -> SessionStreams:
@@ -446,34 +417,33 @@ def decode_streams(raw: McapRead, path: Path, sha256: str) -> SessionStreams:
     """Turn the undecoded messages of the build's topics into arrays, checking what a build
     needs."""
     where = str(path)
-    problem = "; ".join(raw.problems)
     stopped = f" (reading stopped: {raw.ending})" if raw.ending else ""
     if not raw.streams:
         raise BuildError(f"{where}: no skinlearn channels could be read{stopped}")
     notes: list[str] = []
-    counts = {t: len(_payloads(raw, t)[0]) for t in BUILD_TOPICS}
+    log_ns = {t: _payloads(raw, t)[0] for t in BUILD_TOPICS}
     channel_metadata = raw.channel_metadata()
     for topic, what in (
         (rec.TICK.name, "no ticks (/tick)"),
         (rec.SKIN.name, "no skin frames (/skin)"),
         (rec.CURVATURE.name, "no motion capture (/curvature): there is no ground truth"),
     ):
-        if counts.get(topic, 0) == 0:
+        if not len(log_ns[topic]):
             raise BuildError(f"{where}: {what}{stopped}")
 
+    i64, f64 = np.int64, np.float64
     tick, sched, tick_skin_seq = _decode_fields(
-        rec.TICK.name, raw, ("tick", "scheduled_ns", "skin_seq"), where
+        rec.TICK.name, raw, where, tick=i64, scheduled_ns=i64, skin_seq=i64
     )
-    pwm_tick, duty = _decode_fields(rec.PWM.name, raw, ("tick", "duty"), where)
-    skin_seq, adc = _decode_fields(rec.SKIN.name, raw, ("seq", "adc"), where)
-    q, valid, latency = _decode_fields(
-        rec.CURVATURE.name, raw, ("curvature_rad", "valid", "latency_s"), where
+    pwm_tick, pwm_duty = _decode_fields(rec.PWM.name, raw, where, tick=i64, duty=list)
+    skin_seq, skin_adc = _decode_fields(rec.SKIN.name, raw, where, seq=i64, adc=list)
+    q, valid, lat = _decode_fields(
+        rec.CURVATURE.name, raw, where, curvature_rad=f64, valid=bool, latency_s=f64
     )
-    event_ns, event_data = _payloads(raw, rec.EVENTS.name)
-    events = _bulk_json(rec.EVENTS.name, event_data, where)
+    events = _bulk_json(rec.EVENTS.name, _payloads(raw, rec.EVENTS.name)[1], where)
 
-    session_md = raw.metadata.get("session", {})
-    rig = _json_or(session_md.get("rig"), {})
+    session_md = raw.session_metadata()
+    rig = session_md.get("rig")
     rig = rig if isinstance(rig, dict) else {}
     skin_channels = _names(channel_metadata.get(rec.SKIN.name, {}).get("channels")) or tuple(
         rig.get("skin_channels", ())
@@ -481,7 +451,6 @@ def decode_streams(raw: McapRead, path: Path, sha256: str) -> SessionStreams:
     compartments = _names(channel_metadata.get(rec.PWM.name, {}).get("compartments")) or tuple(
         rig.get("compartments", ())
     )
-    skin_adc = _matrix(rec.SKIN.name, adc, "ADC lists", where)
     if not skin_channels:
         raise BuildError(
             f"{where}: the /skin channel does not say which skin each ADC channel reads"
@@ -491,7 +460,6 @@ def decode_streams(raw: McapRead, path: Path, sha256: str) -> SessionStreams:
             f"{where}: /skin frames hold {skin_adc.shape[1]} ADC values but the channel names "
             f"{len(skin_channels)} skins ({', '.join(skin_channels)})"
         )
-    pwm_duty = _matrix(rec.PWM.name, duty, "duty lists", where) if len(duty) else np.zeros((0, 0))
     if not compartments:
         compartments = ("A", "B")[: pwm_duty.shape[1]] if pwm_duty.size else ("A", "B")
         notes.append("no compartment names in the file: assumed " + ",".join(compartments))
@@ -503,16 +471,13 @@ def decode_streams(raw: McapRead, path: Path, sha256: str) -> SessionStreams:
     if not pwm_duty.size:
         pwm_duty = np.zeros((0, len(compartments)))
 
-    tick_arr = _int_array(tick)
-    sched_arr = _int_array(sched)
     rate = _float_or_nan(session_md.get("rate_hz"))
     if not math.isfinite(rate) or rate <= 0:
-        if len(sched_arr) < 2:
+        if len(sched) < 2:
             raise BuildError(f"{where}: no rate_hz in the session metadata and too few ticks")
-        rate = 1e9 / float(np.median(np.diff(sched_arr)))
+        rate = 1e9 / float(np.median(np.diff(sched)))
         notes.append(f"no rate_hz in the session metadata: {rate:.4g} Hz from the tick times")
     warmup = _float_or_nan(session_md.get("warmup_end_s"))
-    lat = np.asarray(latency, dtype=np.float64)
     no_latency = int(np.isnan(lat).sum())
     if no_latency:
         notes.append(f"{no_latency} mocap frames without latency_s: taken as 0")
@@ -522,35 +487,33 @@ def decode_streams(raw: McapRead, path: Path, sha256: str) -> SessionStreams:
         session=path.stem,
         sha256=sha256,
         complete=raw.complete,
-        problem=problem,
+        problem="; ".join(raw.problems),
         ending=raw.ending,
         damage=raw.damage,
-        metadata=raw.metadata,
-        channel_metadata=channel_metadata,
         rate_hz=rate,
         warmup_end_s=warmup if math.isfinite(warmup) else 0.0,
         skin_channels=skin_channels,
         compartments=compartments,
-        tick=tick_arr,
-        tick_log_ns=np.asarray(_payloads(raw, rec.TICK.name)[0], dtype=np.int64),
-        tick_scheduled_ns=sched_arr,
-        tick_skin_seq=_int_array(tick_skin_seq),
-        pwm_tick=_int_array(pwm_tick),
+        tick=tick,
+        tick_log_ns=log_ns[rec.TICK.name],
+        tick_scheduled_ns=sched,
+        tick_skin_seq=tick_skin_seq,
+        pwm_tick=pwm_tick,
         pwm_duty=pwm_duty,
-        skin_log_ns=np.asarray(_payloads(raw, rec.SKIN.name)[0], dtype=np.int64),
-        skin_seq=_int_array(skin_seq),
+        skin_log_ns=log_ns[rec.SKIN.name],
+        skin_seq=skin_seq,
         skin_adc=skin_adc,
-        curv_log_ns=np.asarray(_payloads(raw, rec.CURVATURE.name)[0], dtype=np.int64),
-        curv_rad=np.asarray(q, dtype=np.float64),  # null (None) becomes NaN
-        curv_valid=np.asarray(valid, dtype=bool),
+        curv_log_ns=log_ns[rec.CURVATURE.name],
+        curv_rad=q,
+        curv_valid=valid,
         curv_latency_s=np.nan_to_num(lat, nan=0.0),
         events=[
             (t, str(e.get("kind", "")), str(e.get("message", "")))
-            for t, e in zip(event_ns.tolist(), events, strict=True)
+            for t, e in zip(log_ns[rec.EVENTS.name].tolist(), events, strict=True)
             if isinstance(e, dict)
         ],
         messages=raw.messages,
-        decoded=sum(counts.values()),
+        decoded=sum(map(len, log_ns.values())),
         chunks=raw.chunks,
         notes=notes,
         **seg,
@@ -608,10 +571,10 @@ def segment_curvatures_np(quats: np.ndarray, normal_in_base: np.ndarray) -> np.n
     return 2.0 * np.arctan2(s * (v @ normal_in_base), s * w)
 
 
-def _float_or_nan(value: str | None) -> float:
+def _float_or_nan(value: Any) -> float:
     try:
-        return float(value) if value is not None else math.nan
-    except ValueError:
+        return float(value)
+    except (TypeError, ValueError):
         return math.nan
 
 
@@ -654,19 +617,6 @@ def interpolate_valid(
     return out, ok | exact
 
 
-@dataclass
-class AlignedSession:
-    """One session's rows (without ``session`` and ``split``) and what was dropped."""
-
-    table: pd.DataFrame
-    ticks_read: int
-    warmup_dropped: int
-    no_skin_dropped: int
-    invalid_mocap: int
-    invalid_skin: int
-    invalid_lost: int = 0
-
-
 def warmup_end_ns(s: SessionStreams) -> int | None:
     """The log time at which the warm-up ended, or None if the session has none."""
     ends = [t for t, kind, _ in s.events if kind == "warmup_end"]
@@ -681,8 +631,25 @@ def warmup_end_ns(s: SessionStreams) -> int | None:
     return None
 
 
-def align_session(s: SessionStreams, cfg: BuildSettings) -> AlignedSession:
-    """One row per tick of ``s`` after the warm-up, aligned as the module docstring says."""
+def _at_pose_times(
+    t_ns: np.ndarray,
+    s_log_ns: np.ndarray,
+    latency_s: np.ndarray,
+    ok: np.ndarray,
+    value: np.ndarray,
+    max_gap_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`interpolate_valid` of the frames where ``ok``, each at its pose time (log time
+    − latency)."""
+    pose_ns = s_log_ns[ok] - np.round(latency_s[ok] * 1e9).astype(np.int64)
+    pose_ns, v = _sorted_by(pose_ns, value[ok])
+    return interpolate_valid(t_ns, pose_ns, v, round(max_gap_s * 1e9))
+
+
+def align_session(s: SessionStreams, cfg: BuildSettings) -> tuple[pd.DataFrame, dict[str, int]]:
+    """One row per tick of ``s`` after the warm-up, aligned as the module docstring says
+    (without ``session`` and ``split``), and what was dropped (:class:`SessionReport`'s
+    counts)."""
     tick, log_ns, sched_ns, skin_seq = _sorted_by(
         s.tick, s.tick_log_ns, s.tick_scheduled_ns, s.tick_skin_seq
     )
@@ -702,24 +669,19 @@ def align_session(s: SessionStreams, cfg: BuildSettings) -> AlignedSession:
     skin_ns = s.skin_log_ns[np.maximum(k, 0)]
     stale = has_skin & (log_ns - skin_ns > round(cfg.max_skin_age_s * 1e9))
 
-    # Curvature: valid frames at their pose time, interpolated to when the tick ran.
+    # Curvature: valid frames at their pose time, interpolated to when the tick ran; every
+    # segment's (n > 1 segments) the same way from the ring bodies' frames.
     ok = s.curv_valid & np.isfinite(s.curv_rad)
-    pose_ns = s.curv_log_ns[ok] - np.round(s.curv_latency_s[ok] * 1e9).astype(np.int64)
-    pose_ns, q_ok = _sorted_by(pose_ns, s.curv_rad[ok])
-    q, covered = interpolate_valid(log_ns, pose_ns, q_ok, round(cfg.max_gap_s * 1e9))
-
-    # Every segment's curvature (n > 1 segments), the same way from the ring bodies' frames.
+    q, covered = _at_pose_times(
+        log_ns, s.curv_log_ns, s.curv_latency_s, ok, s.curv_rad, cfg.max_gap_s
+    )
     seg_q = []
-    if s.segments:
-        ok = s.seg_valid
-        seg_pose = s.seg_log_ns[ok] - np.round(s.seg_latency_s[ok] * 1e9).astype(np.int64)
-        order = np.argsort(seg_pose, kind="stable")
-        for i in range(s.segments):
-            qi, cov_i = interpolate_valid(
-                log_ns, seg_pose[order], s.seg_rad[ok, i][order], round(cfg.max_gap_s * 1e9)
-            )
-            seg_q.append(qi)
-            covered &= cov_i
+    for i in range(s.segments):
+        qi, cov_i = _at_pose_times(
+            log_ns, s.seg_log_ns, s.seg_latency_s, s.seg_valid, s.seg_rad[:, i], cfg.max_gap_s
+        )
+        seg_q.append(qi)
+        covered &= cov_i
 
     keep = np.ones(len(tick), dtype=bool)
     end = warmup_end_ns(s) if cfg.drop_warmup else None
@@ -743,15 +705,14 @@ def align_session(s: SessionStreams, cfg: BuildSettings) -> AlignedSession:
     for i, qi in enumerate(seg_q):
         cols[segment_target(i)] = np.where(v, qi[keep], np.nan)
     cols["valid"] = v
-    return AlignedSession(
-        table=pd.DataFrame(cols),
-        ticks_read=len(tick),
-        warmup_dropped=warmup_dropped,
-        no_skin_dropped=int(no_skin.sum()),
-        invalid_mocap=int((keep & ~covered).sum()),
-        invalid_skin=int((keep & covered & stale & ~lost).sum()),
-        invalid_lost=int((keep & covered & lost).sum()),
-    )
+    return pd.DataFrame(cols), {
+        "ticks_read": len(tick),
+        "warmup_dropped": warmup_dropped,
+        "no_skin_dropped": int(no_skin.sum()),
+        "invalid_mocap": int((keep & ~covered).sum()),
+        "invalid_skin": int((keep & covered & stale & ~lost).sum()),
+        "invalid_lost": int((keep & covered & lost).sum()),
+    }
 
 
 def _newest_before(frame_ns: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
@@ -770,6 +731,11 @@ def _exact(x: float) -> Fraction:
     return Fraction(Decimal(repr(x)))
 
 
+def _share(f: float, n: int) -> int:
+    """round(f·n), computed exactly and rounded half up."""
+    return math.floor(_exact(f) * n + Fraction(1, 2))
+
+
 def check_fractions(fractions: Sequence[float], test_last: float = 0.0) -> SplitFractions:
     """Check (train, α, β) shares: three numbers ≥ 0, training > 0, summing to 1 — or, with a
     chronological hold-out of ``test_last`` (a share of the whole), to 1 − ``test_last``."""
@@ -785,14 +751,6 @@ def check_fractions(fractions: Sequence[float], test_last: float = 0.0) -> Split
         shares = [*f, test_last] if test_last else list(f)
         raise BuildError(f"split shares must sum to 1 (100 %), got {shares}")
     return f[0], f[1], f[2]
-
-
-def parse_split(text: str) -> SplitFractions:
-    """``70/15/15`` (percent) or ``0.7/0.15/0.15`` → (0.7, 0.15, 0.15)."""
-    fractions, test_last = parse_split_arg(text)
-    if test_last:
-        raise BuildError(f"split {text!r}: expected TRAIN/ALPHA/BETA, e.g. 70/15/15")
-    return fractions
 
 
 def parse_split_arg(text: str) -> tuple[SplitFractions, float]:
@@ -829,49 +787,43 @@ def chronological_labels(
     rounded half up, exactly, over the N rows in all (training takes what rounding leaves)."""
     f = check_fractions(fractions, test_last)
     n = sum(lengths)
-    test = _round_half_up(_exact(test_last) * n)
-    alpha = _round_half_up(_exact(f[1]) * n)
-    beta = _round_half_up(_exact(f[2]) * n)
+    alpha, beta, test = (_share(x, n) for x in (f[1], f[2], test_last))
     train = n - test - alpha - beta
     if train <= 0:
         raise BuildError(f"no training rows left of {n} with split {[*f, test_last]}")
-    timeline = np.repeat(
-        np.array(["train", "alpha", "beta", "test"], dtype=object), [train, alpha, beta, test]
-    )
+    timeline = _labels([train, alpha, beta, test])
     edges = np.cumsum([0, *lengths])
     return [timeline[a:b] for a, b in itertools.pairwise(edges)]
 
 
-def _round_half_up(x: Fraction) -> int:
-    return math.floor(x + Fraction(1, 2))
+def _labels(counts: Sequence[int]) -> np.ndarray:
+    """A split column: ``counts[i]`` rows of each of :data:`SPLITS` in turn."""
+    return np.repeat(np.array(SPLITS[: len(counts)], dtype=object), counts)
 
 
 def split_totals(n: int, fractions: Sequence[float] = (0.70, 0.15, 0.15)) -> tuple[int, int, int]:
     """(train, α, β) tick counts of ``n`` ticks: α = round(f_α·n), β = round(f_β·n) (half up,
     exact), training the rest. The paper's 115,410 → (80,786, 17,312, 17,312)."""
     f = check_fractions(fractions)
-    alpha = _round_half_up(_exact(f[1]) * n)
-    beta = _round_half_up(_exact(f[2]) * n)
+    alpha, beta = _share(f[1], n), _share(f[2], n)
     return n - alpha - beta, alpha, beta
 
 
 def _largest_remainder(
     quotas: Sequence[Fraction], total: int, capacity: Sequence[int]
 ) -> list[int]:
+    """``total`` shared out: floor(quota) each (at most its capacity), then one more each to
+    the largest remainders (ties to the earlier), round after round while any is left."""
     counts = [min(math.floor(q), c) for q, c in zip(quotas, capacity, strict=True)]
     order = sorted(range(len(quotas)), key=lambda i: (-(quotas[i] - math.floor(quotas[i])), i))
     missing = total - sum(counts)
     while missing > 0:
-        progressed = False
-        for i in order:
-            if missing == 0:
-                break
-            if counts[i] < capacity[i]:
-                counts[i] += 1
-                missing -= 1
-                progressed = True
-        if not progressed:
+        room = [i for i in order if counts[i] < capacity[i]][:missing]
+        if not room:
             raise BuildError(f"cannot place {total} ticks in sessions of {list(capacity)}")
+        for i in room:
+            counts[i] += 1
+        missing -= len(room)
     return counts
 
 
@@ -894,11 +846,6 @@ def split_blocks(
     return [(n - a - b, a, b) for n, a, b in zip(lengths, alpha, beta, strict=True)]
 
 
-def split_labels(train: int, alpha: int, beta: int) -> np.ndarray:
-    """The split column of one session: ``train`` rows, then ``alpha``, then ``beta``."""
-    return np.repeat(np.array(["train", "alpha", "beta"], dtype=object), [train, alpha, beta])
-
-
 def assign_splits(
     tables: Sequence[pd.DataFrame],
     is_test: Sequence[bool],
@@ -912,7 +859,7 @@ def assign_splits(
     if test_last:
         labels = iter(chronological_labels(lengths, fractions, test_last))
     else:
-        labels = (split_labels(*b) for b in split_blocks(lengths, fractions))
+        labels = (_labels(b) for b in split_blocks(lengths, fractions))
     return [
         np.full(len(t), "test", dtype=object) if test else next(labels)
         for t, test in zip(tables, is_test, strict=True)
@@ -920,7 +867,7 @@ def assign_splits(
 
 
 def match_test(
-    sessions: Sequence[tuple[str, Path | None]],
+    sessions: Sequence[tuple[str, Path]],
     test: Iterable[str],
     values: Sequence[str | None] | None = None,
 ) -> list[bool]:
@@ -932,9 +879,7 @@ def match_test(
         hits = [
             i
             for i, ((sid, path), value) in enumerate(zip(sessions, values, strict=True))
-            if name in (sid, value)
-            or (path is not None and (name == path.name or name == path.stem))
-            or (path is not None and _same_path(name, path))
+            if name in (sid, value, path.name, path.stem) or _same_path(name, path)
         ]
         if not hits:
             known = ", ".join(sid for sid, _ in sessions)
@@ -989,10 +934,10 @@ def choose_features(
     table: pd.DataFrame,
     choice: FeatureChoice,
     where: str,
-    inputs: Sequence[str] = ("pwm_a", "pwm_b"),
-    sensors: Sequence[str] = ("skin_a", "skin_b"),
+    channels: Sequence[Channel],
 ) -> tuple[str, ...]:
-    """The manifest's feature names, model-input order: inputs, then sensors.
+    """The manifest's feature names of the ``channels``, model-input order: inputs, then
+    sensors.
 
     - ``all``: every input and sensor channel;
     - ``auto``: for the two-compartment, two-skin layout (``pwm_a``, ``pwm_b``, ``skin_a``,
@@ -1002,6 +947,8 @@ def choose_features(
     - ``uni`` (pwm_a, skin_a), ``bi`` (all four): the paper's two models;
     - ``a,b,c``: those channels, in that order.
     """
+    inputs = [c.name for c in channels if c.kind == "input"]
+    sensors = [c.name for c in channels if c.kind == "sensor"]
     present = [*inputs, *sensors]
     if choice in ("uni", "bi"):
         want = FEATURES_UNI if choice == "uni" else FEATURES_BI
@@ -1089,14 +1036,6 @@ def _check_compatible(streams: Sequence[SessionStreams]) -> None:
                 )
 
 
-def _warn(message: str, sink: list[str], on_warning: Callable[[str], None] | None) -> None:
-    sink.append(message)
-    if on_warning is None:
-        warnings.warn(message, DatasetWarning, stacklevel=3)
-    else:
-        on_warning(message)
-
-
 def finish_table(
     tables: Sequence[pd.DataFrame],
     sessions: Sequence[str],
@@ -1141,6 +1080,13 @@ def build_dataset(
     is_test = match_test([(p.stem, p) for p in files], cfg.test)
     warn_list: list[str] = []
 
+    def warn(message: str) -> None:
+        warn_list.append(message)
+        if on_warning is None:
+            warnings.warn(message, DatasetWarning, stacklevel=3)
+        else:
+            on_warning(message)
+
     t0 = time.perf_counter()
     streams: list[SessionStreams] = []
     by_hash: dict[str, Path] = {}
@@ -1151,18 +1097,14 @@ def build_dataset(
         by_hash[s.sha256] = p
         first_ns = int(s.tick_log_ns.min()) if len(s.tick_log_ns) else 0
         for d in s.damage:
-            _warn(
-                f"{p}: {d.describe(first_ns)}; read on from the next record", warn_list, on_warning
-            )
+            warn(f"{p}: {d.describe(first_ns)}; read on from the next record")
         if not s.complete:
-            _warn(
+            warn(
                 f"{p}: not finished ({s.ending}); using its {s.chunks} complete chunks "
-                f"({len(s.tick)} ticks)",
-                warn_list,
-                on_warning,
+                f"({len(s.tick)} ticks)"
             )
         for note in s.notes:
-            _warn(f"{p}: {note}", warn_list, on_warning)
+            warn(f"{p}: {note}")
         streams.append(s)
         if on_file is not None:
             on_file(i + 1, len(files), p)
@@ -1173,50 +1115,41 @@ def build_dataset(
     for s, test in zip(streams, is_test, strict=True):
         if not (s.curv_valid & np.isfinite(s.curv_rad)).any():
             raise BuildError(f"{s.path}: no valid motion-capture frame (tracking lost throughout)")
-        a = align_session(s, cfg)
-        rows = len(a.table)
-        report = SessionReport(
+        aligned, counts = align_session(s, cfg)
+        rows = len(aligned)
+        r = SessionReport(
             session=s.session,
             path=str(s.path),
             sha256=s.sha256,
             complete=s.complete,
             problem=s.problem,
-            ticks_read=a.ticks_read,
-            warmup_dropped=a.warmup_dropped,
-            no_skin_dropped=a.no_skin_dropped,
             rows=rows,
-            invalid_mocap=a.invalid_mocap,
-            invalid_skin=a.invalid_skin,
-            invalid_lost=a.invalid_lost,
             messages=s.messages,
             decoded=s.decoded,
             duration_s=rows / s.rate_hz,
+            **counts,
         )
-        reports.append(report)
-        if a.invalid_lost:
-            _warn(
-                f"{s.path}: {a.invalid_lost} ticks whose skin frame or previous command was lost "
-                "with a damaged record are invalid",
-                warn_list,
-                on_warning,
+        reports.append(r)
+        if r.invalid_lost:
+            warn(
+                f"{s.path}: {r.invalid_lost} ticks whose skin frame or previous command was lost "
+                "with a damaged record are invalid"
             )
         if rows == 0:
-            _warn(f"{s.path}: no ticks after the warm-up; session left out", warn_list, on_warning)
+            warn(f"{s.path}: no ticks after the warm-up; session left out")
             continue
-        bad = a.invalid_mocap + a.invalid_skin + a.invalid_lost
-        if bad > 0.2 * rows:
-            _warn(
-                f"{s.path}: {bad} of {rows} ticks ({100 * bad / rows:.0f} %) have no ground truth",
-                warn_list,
-                on_warning,
+        if r.invalid > 0.2 * rows:
+            warn(
+                f"{s.path}: {r.invalid} of {rows} ticks ({100 * r.invalid / rows:.0f} %) have "
+                "no ground truth"
             )
-        tables.append(a.table)
+        tables.append(aligned)
         kept_test.append(test)
         kept_ids.append(s.session)
     if not tables:
         raise BuildError("no ticks left to build a dataset from")
     if all(kept_test):
-        _warn("every session is held out for test: no training data", warn_list, on_warning)
+        warn("every session is held out for test: no training data")
     table = finish_table(tables, kept_ids, kept_test, cfg.fractions, cfg.test_last)
     for r in reports:
         sub = table.loc[table["session"] == r.session]
@@ -1226,13 +1159,10 @@ def build_dataset(
     counts, invalid_by_split = split_counts(table)
     n_seg = streams[0].segments
     channels = recording_channels(streams[0].compartments, streams[0].skin_channels, n_seg)
-    inputs = [c.name for c in channels if c.kind == "input"]
-    sensors = [c.name for c in channels if c.kind == "sensor"]
-    features = choose_features(table, cfg.features, str(out), inputs, sensors)
     manifest = Manifest(
         name=cfg.name or out.name,
         rate_hz=streams[0].rate_hz,
-        features=features,
+        features=choose_features(table, cfg.features, str(out), channels),
         target=",".join(segment_target(i) for i in range(n_seg)) if n_seg else TARGET,
         channels=channels,
         counts=counts,

@@ -707,9 +707,7 @@ def import_tables(
     channels = tuple(
         Channel(cm.name, cm.kind, cm.stored_unit, f"{cm.field} [{cm.unit}]") for cm in maps
     )
-    inputs = [c.name for c in channels if c.kind == "input"]
-    sensors = [c.name for c in channels if c.kind == "sensor"]
-    features = choose_features(table, cfg.features, str(out), inputs, sensors)
+    features = choose_features(table, cfg.features, str(out), channels)
     unused = [cm for cm in maps if cm.kind != "target" and cm.name not in features]
     if unused:
         if cfg.features == "auto":
