@@ -30,6 +30,7 @@ from skinlearn.cli.common import (
     print_json,
 )
 from skinlearn.config import Range
+from skinlearn.data.schema import Manifest
 
 app = typer.Typer(
     help="Build, import and inspect training datasets (data/NAME/ticks.parquet + manifest).",
@@ -39,7 +40,11 @@ app = typer.Typer(
 Out = Annotated[Path, typer.Option("--out", help="Dataset folder to write, e.g. data/uni.")]
 Test = Annotated[
     list[str] | None,
-    typer.Option("--test", help="Hold out a whole session as the test set (id, file or path)."),
+    typer.Option(
+        "--test",
+        help="Hold out a whole session as the test set (session id, file or path; for an "
+        "import also the session column's value).",
+    ),
 ]
 Split = Annotated[
     str,
@@ -104,6 +109,11 @@ class _LazyProgress:
         if self.progress is not None:
             self.progress.stop()
             self.progress = None
+
+
+def _features(m: Manifest) -> str:
+    """The model inputs with their units: ``pwm_a [duty], skin_a [ADC counts]``."""
+    return ", ".join(f"{f} [{m.channel(f).unit}]" for f in m.features)
 
 
 def _split_summary(splits: dict[str, int]) -> str:
@@ -179,13 +189,7 @@ def build_cmd(
         f"decoded {result.decoded:,} messages on the build's topics ({result.messages:,} in the "
         f"files) in {result.decode_s:.2f} s: {rate:,.0f} msg/s; whole build {result.total_s:.2f} s"
     )
-    units = m.units()
-    console.print(
-        escape(
-            f"features {', '.join(f'{f} [{units[f]}]' for f in m.features)} at "
-            f"{m.rate_hz:g} Hz; wrote {result.folder}"
-        )
-    )
+    console.print(escape(f"features {_features(m)} at {m.rate_hz:g} Hz; wrote {result.folder}"))
 
 
 @app.command("info")
@@ -216,8 +220,7 @@ def info_cmd(
     console.print(
         escape(
             f"invalid {info.invalid:,} ({100 * info.invalid_fraction:.2f} %); features "
-            + ", ".join(f"{f} [{m.channel(f).unit}]" for f in m.features)
-            + f"; target {m.target}"
+            f"{_features(m)}; target {m.target}"
         ),
         highlight=False,
     )
@@ -301,22 +304,8 @@ def import_cmd(
     targets: Annotated[
         list[str] | None, _channel_option("target", "curvature_rad:deg=Angle")
     ] = None,
-    test: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--test",
-            help="Hold out a whole session as the test set (session id, file, or the "
-            "session column's value).",
-        ),
-    ] = None,
-    split: Annotated[
-        str,
-        typer.Option(
-            "--split",
-            help="Train/alpha/beta shares in percent, e.g. 70/15/15; or train/alpha/beta/test "
-            "of the whole recording in time order, e.g. 70/7.5/7.5/15 (the last 15 % test).",
-        ),
-    ] = "70/15/15",
+    test: Test = None,
+    split: Split = "70/15/15",
     resample: Annotated[
         bool, typer.Option("--resample", help="Interpolate irregular timestamps onto --rate.")
     ] = False,
@@ -335,7 +324,7 @@ def import_cmd(
     overwrite: Overwrite = False,
 ) -> None:
     """Bring recordings a lab already has into the dataset format, split like a build."""
-    from skinlearn.data.build import parse_split_arg, split_counts
+    from skinlearn.data.build import parse_split_arg
     from skinlearn.data.importer import ImportSettings, import_tables, parse_channel, parse_map
 
     fractions, test_last = parse_split_arg(split)
@@ -364,15 +353,12 @@ def import_cmd(
         _warn(w)
     for sid, note in result.resampled.items():
         console.print(escape(f"{sid}: {note}"), highlight=False)
-    counts, invalid = split_counts(result.table)
-    console.print(_counts_table(counts, invalid, rate))
     m = result.manifest
-    units = m.units()
+    console.print(_counts_table(m.counts, m.settings["invalid_by_split"], m.rate_hz))
     console.print(
         escape(
-            f"imported {len(m.sources)} session(s); features "
-            f"{', '.join(f'{f} [{units[f]}]' for f in m.features)}, target {m.target} [rad] at "
-            f"{m.rate_hz:g} Hz; wrote {result.folder}"
+            f"imported {len(m.sources)} session(s); features {_features(m)}, target {m.target} "
+            f"[rad] at {m.rate_hz:g} Hz; wrote {result.folder}"
         ),
         highlight=False,
     )

@@ -95,17 +95,13 @@ class DatasetWarning(UserWarning):
 
 
 @dataclass(frozen=True)
-class BuildSettings:
-    """How to build a dataset.
+class SplitSettings:
+    """How a build or an import splits, names and writes its dataset.
 
     Attributes:
-        max_gap_s: the longest interval (s, between pose times) across which the curvature is
-            interpolated; ticks inside a longer gap between valid frames are invalid.
-        max_skin_age_s: a tick whose newest skin frame is older than this (s) is invalid.
         fractions: (train, α, β) shares of the non-test ticks; each ≥ 0, summing to 1.
         test: sessions held out whole as ``split="test"``, by session id (file stem), file
-            name or path.
-        drop_warmup: drop the ticks of the warm-up cycles.
+            name or path (or an import's session column's value).
         test_last: a chronological hold-out: the last share of the whole recording (the
             non-test sessions in order) is ``split="test"``, and ``fractions`` are shares of
             the whole too, summing to 1 − ``test_last`` (see :func:`chronological_labels`).
@@ -116,23 +112,39 @@ class BuildSettings:
         overwrite: replace an existing dataset in the output folder.
     """
 
-    max_gap_s: float = 0.1
-    max_skin_age_s: float = 0.1
     fractions: SplitFractions = (0.70, 0.15, 0.15)
     test: tuple[str, ...] = ()
     test_last: float = 0.0
-    drop_warmup: bool = True
     features: FeatureChoice = "auto"
     name: str = ""
     overwrite: bool = False
+
+    def __post_init__(self) -> None:
+        check_fractions(self.fractions, self.test_last)
+        check_feature_choice(self.features)
+
+
+@dataclass(frozen=True)
+class BuildSettings(SplitSettings):
+    """How to build a dataset (and split it: :class:`SplitSettings`).
+
+    Attributes:
+        max_gap_s: the longest interval (s, between pose times) across which the curvature is
+            interpolated; ticks inside a longer gap between valid frames are invalid.
+        max_skin_age_s: a tick whose newest skin frame is older than this (s) is invalid.
+        drop_warmup: drop the ticks of the warm-up cycles.
+    """
+
+    max_gap_s: float = 0.1
+    max_skin_age_s: float = 0.1
+    drop_warmup: bool = True
 
     def __post_init__(self) -> None:
         if not self.max_gap_s > 0:
             raise BuildError(f"max_gap_s must be > 0 s, got {self.max_gap_s}")
         if not self.max_skin_age_s > 0:
             raise BuildError(f"max_skin_age_s must be > 0 s, got {self.max_skin_age_s}")
-        check_fractions(self.fractions, self.test_last)
-        check_feature_choice(self.features)
+        super().__post_init__()
 
     def alignment(self) -> dict[str, Any]:
         """The alignment rules and thresholds, as stored in the manifest."""

@@ -1,42 +1,20 @@
 """Import recordings a lab already has — CSV, Parquet or MATLAB ``.mat`` tables — as datasets.
 
-Each dataset channel is mapped to a source field, with its unit:
+Every rule with its reason: ``docs/dataset.md`` (importing a lab's old recordings). Each
+dataset channel is mapped to a source field with its unit: ``--input``, ``--sensor`` and
+``--target NAME:UNIT=FIELD`` (:func:`parse_channel`; a target is an angle in ``rad`` or
+``deg``, stored in rad; an input in ``duty`` is divided by ``pwm_scale`` and must lie in
+[0, 1]), or ``--map`` with a recording's own names (:func:`parse_map`: ``pwm_X``,
+``skin_X``, ``curvature_rad``/``curvature_deg`` and the optional ``t_s``, ``session``,
+``valid``). A field is a CSV or Parquet column, a ``.mat`` variable ``NAME``, struct field
+``S.FIELD`` (or ``FIELD`` in a file of one struct) or matrix column ``M(:,K)`` (1-based), or
+a shell-style pattern matching exactly one of them in each file.
 
-- ``--input NAME:UNIT=FIELD`` — an actuation input (a duty, a pressure in kPa, a pumped
-  volume in mL …; none for a sensor-only recording). Unit ``duty`` is a PWM duty: divided by
-  ``pwm_scale`` and checked to lie in [0, 1];
-- ``--sensor NAME:UNIT=FIELD`` — a sensor channel (any number: V, ADC counts, Ω …);
-- ``--target NAME:UNIT=FIELD`` — a ground truth, an angle in ``rad`` or ``deg`` (stored in
-  rad); the first is the one a model is trained on;
-- ``--map`` for the recording's own names: ``pwm_X`` (input, duty), ``skin_X`` (sensor, ADC
-  counts), ``curvature_rad`` / ``curvature_deg`` (the target ``curvature_rad``), and the
-  optional ``t_s`` (time, s), ``session`` (rows with the same value form one session; otherwise
-  each file is one session) and ``valid`` (non-zero or true where the ground truth is good; a
-  NaN target is always invalid).
-
-Source fields: CSV and Parquet columns by header; in a ``.mat`` file (MATLAB v7 or older,
-read with ``scipy.io.loadmat``) a vector variable ``NAME``, a field of a struct ``S.FIELD``
-(or ``FIELD`` alone when the file holds one struct; struct arrays from ``table2struct`` work
-too), or a column of a matrix ``M(:,K)`` (1-based, as in MATLAB). A field may be a pattern
-(``Angle*``, ``Time?``: shell-style, matching exactly one field of each file), so that files
-naming the same quantity differently (``Time`` and ``Time2``) import in one command.
-
-Time: without ``t_s`` row i is at i / rate_hz. With it, the times must increase; they must
-also step at ``rate_hz`` (median within 2 %), unless ``resample`` is set: then every channel
-is linearly interpolated onto the grid t₀ + k / rate_hz (a rate more than twice the
-timestamps' median rate is refused: it would invent samples). A grid time inside a gap
-between samples longer than ``max_gap_s`` is never interpolated across: its inputs and
-sensors hold the last sample before the gap (what a deployed estimator would read during a
-dropout), its target is NaN and the row invalid. The target is interpolated between valid
-samples only.
-
-Checks: inputs and sensors must be finite numbers everywhere and no mapped field may hold an
-infinity (the first bad value is named by field and row); a target mapped as rad must stay
-within ±2π (larger values are degrees), a field whose name says ``deg`` cannot be mapped as
-rad nor one that says ``rad`` as deg, and a target in deg spanning less than ±2π° gets a
-warning (radians?). The imported table is split like a built one (``--split``, ``--test``
-by session id, file name or the session column's value; see
-:func:`skinlearn.data.build.parse_split_arg` for the chronological hold-out).
+Time: row i is at i / rate_hz, or at the mapped ``t_s``, which must increase and step at
+``rate_hz`` (median within 2 %) unless ``resample`` interpolates onto that grid
+(:func:`resample`; never across a gap longer than ``max_gap_s``). Inputs and sensors must be
+finite everywhere; targets are checked against their unit (:func:`check_target_unit`). The
+table is split like a built one (:func:`skinlearn.data.build.assign_splits`).
 """
 
 from __future__ import annotations
@@ -57,10 +35,7 @@ import pandas as pd
 
 from skinlearn.data.build import (
     BuildSettings,
-    FeatureChoice,
-    SplitFractions,
-    check_feature_choice,
-    check_fractions,
+    SplitSettings,
     choose_features,
     finish_table,
     interpolate_valid,
@@ -88,7 +63,7 @@ META_MAP = ("t_s", "session", "valid")
 CURVATURE_MAP = ("curvature_rad", "curvature_deg")
 TARGET_UNITS = ("rad", "deg")
 SUFFIXES = {".csv": "csv", ".tsv": "csv", ".txt": "csv", ".parquet": "parquet", ".pq": "parquet"}
-SUFFIXES[".mat"] = "mat"
+SUFFIXES |= {".mat": "mat"}
 #: The longest interval between samples interpolated across when resampling (s): the build's.
 MAX_GAP_S = BuildSettings.max_gap_s
 _SAYS_DEG = re.compile(r"(?<![a-z])(deg|degree|degrees)(?![a-z])|deg$|^deg")
@@ -194,40 +169,26 @@ def _did_you_mean(name: str, choices: Iterable[str]) -> str:
 
 
 @dataclass(frozen=True)
-class ImportSettings:
-    """How to import tables.
+class ImportSettings(SplitSettings):
+    """How to import tables (and split them: :class:`~skinlearn.data.build.SplitSettings`).
 
     Attributes:
         mapping: ``--map``: a recording's column name (or t_s, session, valid) → source field.
         rate_hz: the rows' sampling rate, or the rate to resample to, Hz.
         channels: ``--input``/``--sensor``/``--target`` channels (:class:`ChannelMap`).
-        fractions: (train, α, β) shares of the non-test ticks (or of the whole, with
-            ``test_last``).
-        test_last: the last share of the whole recording held out as test (0: none).
-        test: sessions held out whole as ``split="test"`` (session id, file name or path, or
-            the session column's value).
         pwm_scale: the source's full-scale PWM value (1 for a duty, 100 for %, 255 for 8-bit).
         drop_first_s: seconds dropped at the start of each session (e.g. a warm-up), s.
         resample: interpolate irregular timestamps onto the ``rate_hz`` grid.
         max_gap_s: the longest interval between samples interpolated across, s.
-        features: ``auto``, ``uni``, ``bi``, ``all`` or a list (as for a build).
-        name: the dataset's name (default: the output folder's name).
-        overwrite: replace an existing dataset in the output folder.
     """
 
     mapping: dict[str, str] = field(default_factory=dict)
     rate_hz: float = 0.0
     channels: tuple[ChannelMap, ...] = ()
-    fractions: SplitFractions = (0.70, 0.15, 0.15)
-    test_last: float = 0.0
-    test: tuple[str, ...] = ()
     pwm_scale: float = 1.0
     drop_first_s: float = 0.0
     resample: bool = False
     max_gap_s: float = MAX_GAP_S
-    features: FeatureChoice = "auto"
-    name: str = ""
-    overwrite: bool = False
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
@@ -238,9 +199,8 @@ class ImportSettings:
             raise ImportTableError(f"--drop-first-s must be >= 0, got {self.drop_first_s}")
         if not (math.isfinite(self.max_gap_s) and self.max_gap_s > 0):
             raise ImportTableError(f"--max-gap-s must be > 0 s, got {self.max_gap_s}")
-        check_fractions(self.fractions, self.test_last)
+        super().__post_init__()
         check_mapping(self.mapping)
-        check_feature_choice(self.features)
         maps = self.channel_maps()
         names = [c.name for c in maps]
         twice = sorted({n for n in names if names.count(n) > 1})
@@ -294,17 +254,20 @@ class _Source:
     def __init__(self, path: Path, kind: str, fields: dict[str, Any], hint: str = "") -> None:
         self.path, self.kind, self.fields, self.hint = path, kind, fields, hint
 
+    @property
+    def names(self) -> list[str]:
+        return [n for n in self.fields if not n.startswith("__")]
+
     def resolve(self, name: str, column: str) -> str:
         """The field a pattern (``Time*``) names in this file: exactly one must match."""
         if not any(ch in name for ch in "*?[") or name in self.fields:
             return name
-        names = [n for n in self.fields if not n.startswith("__")]
-        hits = fnmatch.filter(names, name)
+        hits = fnmatch.filter(self.names, name)
         if len(hits) != 1:
             raise ImportTableError(
                 f"{self.path}: pattern {name!r} for {column} matches "
                 f"{', '.join(hits) if hits else 'no field'}: it must match exactly one "
-                f"(fields: {', '.join(names) or 'none'})"
+                f"(fields: {', '.join(self.names) or 'none'})"
             )
         return hits[0]
 
@@ -321,10 +284,9 @@ class _Source:
                     f"{self.path}: {m.group(1)} has shape {arr.shape}: no column {k} for {column}"
                 )
             return arr[:, k - 1]
-        names = [n for n in self.fields if not n.startswith("__")]
         raise ImportTableError(
-            f"{self.path}: no field {name!r} for {column}{_did_you_mean(name, names)}; "
-            f"fields: {', '.join(names) or 'none'}{self.hint}"
+            f"{self.path}: no field {name!r} for {column}{_did_you_mean(name, self.names)}; "
+            f"fields: {', '.join(self.names) or 'none'}{self.hint}"
         )
 
 
@@ -461,15 +423,11 @@ def check_target_unit(src: _Source, cm: ChannelMap, values: np.ndarray, warn: li
     finite = values[np.isfinite(values)]
     peak = float(np.max(np.abs(finite))) if len(finite) else 0.0
     fix = f"{cm.name}:{'deg' if cm.unit == 'rad' else 'rad'}={cm.field}"
-    if cm.unit == "rad" and _SAYS_DEG.search(field_name):
+    says, other = (_SAYS_DEG, "degrees") if cm.unit == "rad" else (_SAYS_RAD, "radians")
+    if says.search(field_name):
         raise ImportTableError(
-            f"{src.path}: field {cm.field!r} ({cm.name}) is mapped as rad but its name says "
-            f"degrees; map it as {fix}"
-        )
-    if cm.unit == "deg" and _SAYS_RAD.search(field_name):
-        raise ImportTableError(
-            f"{src.path}: field {cm.field!r} ({cm.name}) is mapped as deg but its name says "
-            f"radians; map it as {fix}"
+            f"{src.path}: field {cm.field!r} ({cm.name}) is mapped as {cm.unit} but its name "
+            f"says {other}; map it as {fix}"
         )
     if cm.unit == "rad" and peak > 2 * math.pi:
         i = int(np.nanargmax(np.abs(values)))
@@ -561,11 +519,7 @@ def source_parts(src: _Source, cfg: ImportSettings, warn: list[str]) -> list[_Pa
             valid &= np.nan_to_num(_numeric(src, m["valid"], "valid", True), nan=0.0) != 0
     t_all = _numeric(src, m["t_s"], "t_s", allow_nan=False) if "t_s" in m else None
     session = src.get(m["session"], "session").astype(str) if "session" in m else None
-    n = {k: len(v) for k, v in cols.items()}
-    if t_all is not None:
-        n["t_s"] = len(t_all)
-    if session is not None:
-        n["session"] = len(session)
+    n = {k: len(v) for k, v in {**cols, "t_s": t_all, "session": session}.items() if v is not None}
     if len(set(n.values())) > 1:
         raise ImportTableError(f"{src.path}: mapped fields differ in length: {n}")
     rows = len(valid)
