@@ -77,38 +77,32 @@ def _warn(message: str) -> None:
     console_err.print(f"[yellow]warning:[/] {escape(message)}", highlight=False)
 
 
-class _LazyProgress:
+class _LazyProgress(Progress):
     """A progress bar over files that appears only once a build has run for a while."""
 
     def __init__(self, after_s: float = 1.0) -> None:
+        super().__init__(
+            TextColumn("decoding"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.description}"),
+            TimeElapsedColumn(),
+            console=console_err,
+            transient=True,
+        )
         self.after_s = after_s
         self.t0 = time.perf_counter()
-        self.progress: Progress | None = None
-        self.task = TaskID(0)
+        self.files: TaskID | None = None
 
     def __call__(self, done: int, total: int, path: Path) -> None:
-        if self.progress is None:
+        if self.files is None:
             if time.perf_counter() - self.t0 < self.after_s or done >= total:
                 return
-            self.progress = Progress(
-                TextColumn("decoding"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TextColumn("{task.description}"),
-                TimeElapsedColumn(),
-                console=console_err,
-                transient=True,
-            )
-            self.progress.start()
-            self.task = self.progress.add_task(path.name, total=total)
-        self.progress.update(self.task, completed=done, description=path.name)
+            self.start()
+            self.files = self.add_task(path.name, total=total)
+        self.update(self.files, completed=done, description=path.name)
         if done >= total:
             self.stop()
-
-    def stop(self) -> None:
-        if self.progress is not None:
-            self.progress.stop()
-            self.progress = None
 
 
 def _features(m: Manifest) -> str:
@@ -120,10 +114,16 @@ def _split_summary(splits: dict[str, int]) -> str:
     return " ".join(f"{SPLIT_NAMES[s]} {splits[s]}" for s in SPLIT_NAMES if splits.get(s))
 
 
+def _table(title: str, *columns: str, left: tuple[str, ...] = ("session", "splits")) -> Table:
+    """A table with these columns, the ``left`` ones left-aligned and the others right."""
+    table = Table(title=title)
+    for col in columns:
+        table.add_column(col, justify="left" if col in left else "right")
+    return table
+
+
 def _counts_table(counts: dict[str, int], invalid: dict[str, int], rate_hz: float) -> Table:
-    table = Table(title="splits")
-    for col in ("split", "ticks", "invalid", "duration"):
-        table.add_column(col, justify="left" if col == "split" else "right")
+    table = _table("splits", "split", "ticks", "invalid", "duration", left=("split",))
     for s, label in SPLIT_NAMES.items():
         n = counts.get(s, 0)
         table.add_row(label, f"{n:,}", f"{invalid.get(s, 0):,}", f"{n / rate_hz:,.1f} s")
@@ -169,9 +169,8 @@ def build_cmd(
         result = build_dataset(files, out, settings, on_file=progress, on_warning=_warn)
     finally:
         progress.stop()
-    table = Table(title=f"dataset {result.manifest.name}")
-    for col in ("session", "ticks read", "warm-up", "rows", "invalid", "splits"):
-        table.add_column(col, justify="left" if col in ("session", "splits") else "right")
+    cols = ("session", "ticks read", "warm-up", "rows", "invalid", "splits")
+    table = _table(f"dataset {result.manifest.name}", *cols)
     for r in result.sessions:
         table.add_row(
             r.session + ("" if r.complete else " [yellow](truncated)[/]"),
@@ -232,9 +231,7 @@ def info_cmd(
             m.rate_hz,
         )
     )
-    sessions = Table(title="sessions")
-    for col in ("session", "ticks", "duration", "span", "invalid", "splits"):
-        sessions.add_column(col, justify="left" if col in ("session", "splits") else "right")
+    sessions = _table("sessions", "session", "ticks", "duration", "span", "invalid", "splits")
     for s in info.sessions:
         sessions.add_row(
             s.session,
@@ -245,9 +242,8 @@ def info_cmd(
             _split_summary(s.splits),
         )
     console.print(sessions)
-    ranges = Table(title="channels")
-    for col in ("channel", "kind", "min", "max", "unit", "source", "missing"):
-        ranges.add_column(col, justify="right" if col in ("min", "max", "missing") else "left")
+    cols = ("channel", "kind", "min", "max", "unit", "source", "missing")
+    ranges = _table("channels", *cols, left=("channel", "kind", "unit", "source"))
     for r in info.ranges:
         c = m.channel(r.column)
         if r.missing == info.rows and c.kind != "target":

@@ -20,6 +20,7 @@ table is split like a built one (:func:`skinlearn.data.build.assign_splits`).
 from __future__ import annotations
 
 import csv
+import dataclasses
 import difflib
 import fnmatch
 import hashlib
@@ -448,6 +449,7 @@ class _Part:
     """One session of one source: its rows (``t_s``, channels, ``valid``)."""
 
     sid: str
+    path: Path
     value: str | None  # the session column's value
     rows: pd.DataFrame
     note: str = ""
@@ -492,10 +494,9 @@ def source_parts(src: _Source, cfg: ImportSettings, warn: list[str]) -> list[_Pa
     """The sessions of one source (see the module docstring)."""
     m = cfg.mapping
     maps = cfg.channel_maps()
-    raw = {cm.name: _numeric(src, cm.field, cm.name, cm.kind == "target") for cm in maps}
     cols: dict[str, np.ndarray] = {}
     for cm in maps:
-        values = raw[cm.name]
+        values = _numeric(src, cm.field, cm.name, cm.kind == "target")
         if cm.kind == "target":
             check_target_unit(src, cm, values, warn)
             values = np.radians(values) if cm.unit == "deg" else values
@@ -530,14 +531,8 @@ def source_parts(src: _Source, cfg: ImportSettings, warn: list[str]) -> list[_Pa
         groups = [(src.path.stem, None, np.arange(rows))]
     else:
         _, first = np.unique(session, return_index=True)
-        groups = [
-            (
-                f"{src.path.stem}-{session[i]}",
-                str(session[i]),
-                np.flatnonzero(session == session[i]),
-            )
-            for i in sorted(first)
-        ]
+        labels = [str(session[i]) for i in sorted(first)]
+        groups = [(f"{src.path.stem}-{v}", v, np.flatnonzero(session == v)) for v in labels]
     out = []
     for sid, value, idx in groups:
         part = {k: v[idx] for k, v in cols.items()}
@@ -561,7 +556,7 @@ def source_parts(src: _Source, cfg: ImportSettings, warn: list[str]) -> list[_Pa
                 f"({100 * bad / len(df):.0f} %) have no ground truth{hint}"
             )
         if len(df):
-            out.append(_Part(sid, value, df, note))
+            out.append(_Part(sid, src.path, value, df, note))
         else:
             warn.append(f"{src.path}: session {sid}: no rows after --drop-first-s")
     return out
@@ -636,7 +631,7 @@ def import_tables(
     if not paths:
         raise ImportTableError("no files given")
     warn: list[str] = []
-    sessions: list[tuple[_Part, Path]] = []
+    sessions: list[_Part] = []
     digests: dict[Path, str] = {}
     fields: dict[str, dict[str, str]] = {}
     maps = cfg.channel_maps()
@@ -645,18 +640,15 @@ def import_tables(
         digests[p] = hashlib.sha256(p.read_bytes()).hexdigest()
         fields[str(p)] = {cm.name: src.resolve(cm.field, cm.name) for cm in maps}
         for part in source_parts(src, cfg, warn):
-            if any(part.sid == s.sid for s, _ in sessions):
+            if any(part.sid == s.sid for s in sessions):
                 raise ImportTableError(f"two sessions named {part.sid!r} (rename one of the files)")
-            sessions.append((part, p))
+            sessions.append(part)
     if not sessions:
         raise ImportTableError("no rows left to import")
-    is_test = match_test(
-        [(s.sid, p) for s, p in sessions], cfg.test, [s.value for s, _ in sessions]
-    )
-    table = finish_table(
-        [s.rows for s, _ in sessions], [s.sid for s, _ in sessions], is_test, cfg.fractions,
-        cfg.test_last,
-    )  # fmt: skip
+    sids = [s.sid for s in sessions]
+    is_test = match_test([(s.sid, s.path) for s in sessions], cfg.test, [s.value for s in sessions])
+    rows = [s.rows for s in sessions]
+    table = finish_table(rows, sids, is_test, cfg.fractions, cfg.test_last)
     counts, invalid_by_split = split_counts(table)
     channels = tuple(
         Channel(cm.name, cm.kind, cm.stored_unit, f"{cm.field} [{cm.unit}]") for cm in maps
@@ -673,7 +665,7 @@ def import_tables(
             f"{', '.join(f'{c.name} ({c.field})' for c in unused)}: mapped and kept in the "
             f"table, but not a model input ({why}; features {', '.join(features)})"
         )
-    resampled = {s.sid: s.note for s, _ in sessions if s.note}
+    resampled = {s.sid: s.note for s in sessions if s.note}
     manifest = Manifest(
         name=cfg.name or out.name,
         rate_hz=cfg.rate_hz,
@@ -683,22 +675,18 @@ def import_tables(
         counts=counts,
         invalid=int((~table["valid"]).sum()),
         sources=tuple(
-            SourceFile(path=str(p), sha256=digests[p], session=s.sid, ticks=len(s.rows))
-            for s, p in sessions
+            SourceFile(str(s.path), digests[s.path], s.sid, len(s.rows)) for s in sessions
         ),
         settings={
             "builder": "skinlearn.data.importer",
             "map": dict(cfg.mapping),
-            "channels": [
-                {"name": cm.name, "kind": cm.kind, "field": cm.field, "unit": cm.unit}
-                for cm in maps
-            ],
+            "channels": [dataclasses.asdict(cm) for cm in maps],
             "fields": fields,
             "pwm_scale": cfg.pwm_scale,
             "drop_first_s": cfg.drop_first_s,
             "fractions": list(cfg.fractions),
             "test_last": cfg.test_last,
-            "test_sessions": [s.sid for (s, _), t in zip(sessions, is_test, strict=True) if t],
+            "test_sessions": [sid for sid, t in zip(sids, is_test, strict=True) if t],
             "invalid_by_split": invalid_by_split,
             "time": (
                 f"resampled to {cfg.rate_hz:g} Hz (linear; gaps > {cfg.max_gap_s:g} s invalid)"

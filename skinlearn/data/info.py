@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from skinlearn.data.schema import SPLITS, DatasetError, Manifest, manifest_hash
 from skinlearn.data.table import read_dataset
@@ -73,20 +72,14 @@ class DatasetInfo:
 
 def _range(values: np.ndarray, column: str, unit: str) -> ColumnRange:
     finite = values[np.isfinite(values)]
-    missing = len(values) - len(finite)
-    if not len(finite):
-        return ColumnRange(column, unit, math.nan, math.nan, missing)
-    return ColumnRange(column, unit, float(finite.min()), float(finite.max()), missing)
+    low, high = (float(finite.min()), float(finite.max())) if len(finite) else (math.nan,) * 2
+    return ColumnRange(column, unit, low, high, len(values) - len(finite))
 
 
 def dataset_info(folder: str | Path) -> DatasetInfo:
     """Counts, durations, ranges and the invalid fraction of a dataset folder."""
     folder = Path(folder)
     table, manifest = read_dataset(folder)
-    return summarise(table, manifest, folder)
-
-
-def summarise(table: pd.DataFrame, manifest: Manifest, folder: Path) -> DatasetInfo:
     rate = manifest.rate_hz
     invalid = ~table["valid"].to_numpy(bool)
     info = DatasetInfo(
