@@ -494,9 +494,10 @@ def source_parts(src: _Source, cfg: ImportSettings, warn: list[str]) -> list[_Pa
     """The sessions of one source (see the module docstring)."""
     m = cfg.mapping
     maps = cfg.channel_maps()
+    raw = {cm.name: _numeric(src, cm.field, cm.name, cm.kind == "target") for cm in maps}
     cols: dict[str, np.ndarray] = {}
-    for cm in maps:
-        values = _numeric(src, cm.field, cm.name, cm.kind == "target")
+    for cm in maps:  # each field is read (and checked) before any is converted
+        values = raw[cm.name]
         if cm.kind == "target":
             check_target_unit(src, cm, values, warn)
             values = np.radians(values) if cm.unit == "deg" else values
