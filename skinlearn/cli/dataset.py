@@ -246,13 +246,10 @@ def info_cmd(
     ranges = _table("channels", *cols, left=("channel", "kind", "unit", "source"))
     for r in info.ranges:
         c = m.channel(r.column)
+        figures = (f"{r.low:.4g}", f"{r.high:.4g}", f"{r.missing:,}")
         if r.missing == info.rows and c.kind != "target":
-            ranges.add_row(r.column, c.kind, "–", "–", r.unit, escape(c.source), "absent")
-            continue
-        ranges.add_row(
-            r.column, c.kind, f"{r.low:.4g}", f"{r.high:.4g}", r.unit, escape(c.source),
-            f"{r.missing:,}",
-        )  # fmt: skip
+            figures = ("–", "–", "absent")
+        ranges.add_row(r.column, c.kind, *figures[:2], r.unit, escape(c.source), figures[2])
     console.print(ranges)
     png: Path | None = None
     if plot or plot_out is not None:

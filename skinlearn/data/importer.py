@@ -476,17 +476,15 @@ def resample(
     gap_ns = round(max_gap_s * 1e9)
     last = np.searchsorted(t_ns, grid_ns, side="right") - 1  # the sample at or before
     out: dict[str, np.ndarray] = {}
-    ok = valid.copy()
     covered = np.ones(n, dtype=bool)
     for name, v in columns.items():
         if name in targets:
-            keep = ok & np.isfinite(v)
+            keep = valid & np.isfinite(v)
             out[name], hit = interpolate_valid(grid_ns, t_ns[keep], v[keep], gap_ns)
-            covered &= hit
         else:
             y, hit = interpolate_valid(grid_ns, t_ns, v, gap_ns)
             out[name] = np.where(hit, y, v[last])
-            covered &= hit
+        covered &= hit
     return grid_ns * 1e-9, out, covered
 
 
@@ -615,10 +613,7 @@ def _timed(
 
 
 def _guess_scale(hi: float) -> str:
-    for scale in (100, 255, 1023, 4095, 65535):
-        if hi <= scale:
-            return str(scale)
-    return "MAX"
+    return next((str(scale) for scale in (100, 255, 1023, 4095, 65535) if hi <= scale), "MAX")
 
 
 def import_tables(
