@@ -64,7 +64,7 @@ META_MAP = ("t_s", "session", "valid")
 CURVATURE_MAP = ("curvature_rad", "curvature_deg")
 TARGET_UNITS = ("rad", "deg")
 SUFFIXES = {".csv": "csv", ".tsv": "csv", ".txt": "csv", ".parquet": "parquet", ".pq": "parquet"}
-SUFFIXES |= {".mat": "mat"}
+SUFFIXES[".mat"] = "mat"
 #: The longest interval between samples interpolated across when resampling (s): the build's.
 MAX_GAP_S = BuildSettings.max_gap_s
 _SAYS_DEG = re.compile(r"(?<![a-z])(deg|degree|degrees)(?![a-z])|deg$|^deg")
