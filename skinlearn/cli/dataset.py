@@ -30,6 +30,7 @@ from skinlearn.cli.common import (
     print_json,
 )
 from skinlearn.config import Range
+from skinlearn.data.schema import Manifest
 
 app = typer.Typer(
     help="Build, import and inspect training datasets (data/NAME/ticks.parquet + manifest).",
@@ -39,7 +40,11 @@ app = typer.Typer(
 Out = Annotated[Path, typer.Option("--out", help="Dataset folder to write, e.g. data/uni.")]
 Test = Annotated[
     list[str] | None,
-    typer.Option("--test", help="Hold out a whole session as the test set (id, file or path)."),
+    typer.Option(
+        "--test",
+        help="Hold out a whole session as the test set (session id, file or path; for an "
+        "import also the session column's value).",
+    ),
 ]
 Split = Annotated[
     str,
@@ -72,48 +77,53 @@ def _warn(message: str) -> None:
     console_err.print(f"[yellow]warning:[/] {escape(message)}", highlight=False)
 
 
-class _LazyProgress:
+class _LazyProgress(Progress):
     """A progress bar over files that appears only once a build has run for a while."""
 
     def __init__(self, after_s: float = 1.0) -> None:
+        super().__init__(
+            TextColumn("decoding"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.description}"),
+            TimeElapsedColumn(),
+            console=console_err,
+            transient=True,
+        )
         self.after_s = after_s
         self.t0 = time.perf_counter()
-        self.progress: Progress | None = None
-        self.task = TaskID(0)
+        self.files: TaskID | None = None
 
     def __call__(self, done: int, total: int, path: Path) -> None:
-        if self.progress is None:
+        if self.files is None:
             if time.perf_counter() - self.t0 < self.after_s or done >= total:
                 return
-            self.progress = Progress(
-                TextColumn("decoding"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TextColumn("{task.description}"),
-                TimeElapsedColumn(),
-                console=console_err,
-                transient=True,
-            )
-            self.progress.start()
-            self.task = self.progress.add_task(path.name, total=total)
-        self.progress.update(self.task, completed=done, description=path.name)
+            self.start()
+            self.files = self.add_task(path.name, total=total)
+        self.update(self.files, completed=done, description=path.name)
         if done >= total:
             self.stop()
 
-    def stop(self) -> None:
-        if self.progress is not None:
-            self.progress.stop()
-            self.progress = None
+
+def _features(m: Manifest) -> str:
+    """The model inputs with their units: ``pwm_a [duty], skin_a [ADC counts]``."""
+    return ", ".join(f"{f} [{m.channel(f).unit}]" for f in m.features)
 
 
 def _split_summary(splits: dict[str, int]) -> str:
     return " ".join(f"{SPLIT_NAMES[s]} {splits[s]}" for s in SPLIT_NAMES if splits.get(s))
 
 
+def _table(title: str, *columns: str, left: tuple[str, ...] = ("session", "splits")) -> Table:
+    """A table with these columns, the ``left`` ones left-aligned and the others right."""
+    table = Table(title=title)
+    for col in columns:
+        table.add_column(col, justify="left" if col in left else "right")
+    return table
+
+
 def _counts_table(counts: dict[str, int], invalid: dict[str, int], rate_hz: float) -> Table:
-    table = Table(title="splits")
-    for col in ("split", "ticks", "invalid", "duration"):
-        table.add_column(col, justify="left" if col == "split" else "right")
+    table = _table("splits", "split", "ticks", "invalid", "duration", left=("split",))
     for s, label in SPLIT_NAMES.items():
         n = counts.get(s, 0)
         table.add_row(label, f"{n:,}", f"{invalid.get(s, 0):,}", f"{n / rate_hz:,.1f} s")
@@ -159,9 +169,8 @@ def build_cmd(
         result = build_dataset(files, out, settings, on_file=progress, on_warning=_warn)
     finally:
         progress.stop()
-    table = Table(title=f"dataset {result.manifest.name}")
-    for col in ("session", "ticks read", "warm-up", "rows", "invalid", "splits"):
-        table.add_column(col, justify="left" if col in ("session", "splits") else "right")
+    cols = ("session", "ticks read", "warm-up", "rows", "invalid", "splits")
+    table = _table(f"dataset {result.manifest.name}", *cols)
     for r in result.sessions:
         table.add_row(
             r.session + ("" if r.complete else " [yellow](truncated)[/]"),
@@ -179,13 +188,7 @@ def build_cmd(
         f"decoded {result.decoded:,} messages on the build's topics ({result.messages:,} in the "
         f"files) in {result.decode_s:.2f} s: {rate:,.0f} msg/s; whole build {result.total_s:.2f} s"
     )
-    units = m.units()
-    console.print(
-        escape(
-            f"features {', '.join(f'{f} [{units[f]}]' for f in m.features)} at "
-            f"{m.rate_hz:g} Hz; wrote {result.folder}"
-        )
-    )
+    console.print(escape(f"features {_features(m)} at {m.rate_hz:g} Hz; wrote {result.folder}"))
 
 
 @app.command("info")
@@ -216,8 +219,7 @@ def info_cmd(
     console.print(
         escape(
             f"invalid {info.invalid:,} ({100 * info.invalid_fraction:.2f} %); features "
-            + ", ".join(f"{f} [{m.channel(f).unit}]" for f in m.features)
-            + f"; target {m.target}"
+            f"{_features(m)}; target {m.target}"
         ),
         highlight=False,
     )
@@ -229,9 +231,7 @@ def info_cmd(
             m.rate_hz,
         )
     )
-    sessions = Table(title="sessions")
-    for col in ("session", "ticks", "duration", "span", "invalid", "splits"):
-        sessions.add_column(col, justify="left" if col in ("session", "splits") else "right")
+    sessions = _table("sessions", "session", "ticks", "duration", "span", "invalid", "splits")
     for s in info.sessions:
         sessions.add_row(
             s.session,
@@ -242,18 +242,14 @@ def info_cmd(
             _split_summary(s.splits),
         )
     console.print(sessions)
-    ranges = Table(title="channels")
-    for col in ("channel", "kind", "min", "max", "unit", "source", "missing"):
-        ranges.add_column(col, justify="right" if col in ("min", "max", "missing") else "left")
+    cols = ("channel", "kind", "min", "max", "unit", "source", "missing")
+    ranges = _table("channels", *cols, left=("channel", "kind", "unit", "source"))
     for r in info.ranges:
         c = m.channel(r.column)
+        figures = (f"{r.low:.4g}", f"{r.high:.4g}", f"{r.missing:,}")
         if r.missing == info.rows and c.kind != "target":
-            ranges.add_row(r.column, c.kind, "–", "–", r.unit, escape(c.source), "absent")
-            continue
-        ranges.add_row(
-            r.column, c.kind, f"{r.low:.4g}", f"{r.high:.4g}", r.unit, escape(c.source),
-            f"{r.missing:,}",
-        )  # fmt: skip
+            figures = ("–", "–", "absent")
+        ranges.add_row(r.column, c.kind, *figures[:2], r.unit, escape(c.source), figures[2])
     console.print(ranges)
     png: Path | None = None
     if plot or plot_out is not None:
@@ -301,22 +297,8 @@ def import_cmd(
     targets: Annotated[
         list[str] | None, _channel_option("target", "curvature_rad:deg=Angle")
     ] = None,
-    test: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--test",
-            help="Hold out a whole session as the test set (session id, file, or the "
-            "session column's value).",
-        ),
-    ] = None,
-    split: Annotated[
-        str,
-        typer.Option(
-            "--split",
-            help="Train/alpha/beta shares in percent, e.g. 70/15/15; or train/alpha/beta/test "
-            "of the whole recording in time order, e.g. 70/7.5/7.5/15 (the last 15 % test).",
-        ),
-    ] = "70/15/15",
+    test: Test = None,
+    split: Split = "70/15/15",
     resample: Annotated[
         bool, typer.Option("--resample", help="Interpolate irregular timestamps onto --rate.")
     ] = False,
@@ -335,7 +317,7 @@ def import_cmd(
     overwrite: Overwrite = False,
 ) -> None:
     """Bring recordings a lab already has into the dataset format, split like a build."""
-    from skinlearn.data.build import parse_split_arg, split_counts
+    from skinlearn.data.build import parse_split_arg
     from skinlearn.data.importer import ImportSettings, import_tables, parse_channel, parse_map
 
     fractions, test_last = parse_split_arg(split)
@@ -364,15 +346,12 @@ def import_cmd(
         _warn(w)
     for sid, note in result.resampled.items():
         console.print(escape(f"{sid}: {note}"), highlight=False)
-    counts, invalid = split_counts(result.table)
-    console.print(_counts_table(counts, invalid, rate))
     m = result.manifest
-    units = m.units()
+    console.print(_counts_table(m.counts, m.settings["invalid_by_split"], m.rate_hz))
     console.print(
         escape(
-            f"imported {len(m.sources)} session(s); features "
-            f"{', '.join(f'{f} [{units[f]}]' for f in m.features)}, target {m.target} [rad] at "
-            f"{m.rate_hz:g} Hz; wrote {result.folder}"
+            f"imported {len(m.sources)} session(s); features {_features(m)}, target {m.target} "
+            f"[rad] at {m.rate_hz:g} Hz; wrote {result.folder}"
         ),
         highlight=False,
     )

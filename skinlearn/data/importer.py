@@ -1,47 +1,26 @@
 """Import recordings a lab already has — CSV, Parquet or MATLAB ``.mat`` tables — as datasets.
 
-Each dataset channel is mapped to a source field, with its unit:
+Every rule with its reason: ``docs/dataset.md`` (importing a lab's old recordings). Each
+dataset channel is mapped to a source field with its unit: ``--input``, ``--sensor`` and
+``--target NAME:UNIT=FIELD`` (:func:`parse_channel`; a target is an angle in ``rad`` or
+``deg``, stored in rad; an input in ``duty`` is divided by ``pwm_scale`` and must lie in
+[0, 1]), or ``--map`` with a recording's own names (:func:`parse_map`: ``pwm_X``,
+``skin_X``, ``curvature_rad``/``curvature_deg`` and the optional ``t_s``, ``session``,
+``valid``). A field is a CSV or Parquet column, a ``.mat`` variable ``NAME``, struct field
+``S.FIELD`` (or ``FIELD`` in a file of one struct) or matrix column ``M(:,K)`` (1-based), or
+a shell-style pattern matching exactly one of them in each file.
 
-- ``--input NAME:UNIT=FIELD`` — an actuation input (a duty, a pressure in kPa, a pumped
-  volume in mL …; none for a sensor-only recording). Unit ``duty`` is a PWM duty: divided by
-  ``pwm_scale`` and checked to lie in [0, 1];
-- ``--sensor NAME:UNIT=FIELD`` — a sensor channel (any number: V, ADC counts, Ω …);
-- ``--target NAME:UNIT=FIELD`` — a ground truth, an angle in ``rad`` or ``deg`` (stored in
-  rad); the first is the one a model is trained on;
-- ``--map`` for the recording's own names: ``pwm_X`` (input, duty), ``skin_X`` (sensor, ADC
-  counts), ``curvature_rad`` / ``curvature_deg`` (the target ``curvature_rad``), and the
-  optional ``t_s`` (time, s), ``session`` (rows with the same value form one session; otherwise
-  each file is one session) and ``valid`` (non-zero or true where the ground truth is good; a
-  NaN target is always invalid).
-
-Source fields: CSV and Parquet columns by header; in a ``.mat`` file (MATLAB v7 or older,
-read with ``scipy.io.loadmat``) a vector variable ``NAME``, a field of a struct ``S.FIELD``
-(or ``FIELD`` alone when the file holds one struct; struct arrays from ``table2struct`` work
-too), or a column of a matrix ``M(:,K)`` (1-based, as in MATLAB). A field may be a pattern
-(``Angle*``, ``Time?``: shell-style, matching exactly one field of each file), so that files
-naming the same quantity differently (``Time`` and ``Time2``) import in one command.
-
-Time: without ``t_s`` row i is at i / rate_hz. With it, the times must increase; they must
-also step at ``rate_hz`` (median within 2 %), unless ``resample`` is set: then every channel
-is linearly interpolated onto the grid t₀ + k / rate_hz (a rate more than twice the
-timestamps' median rate is refused: it would invent samples). A grid time inside a gap
-between samples longer than ``max_gap_s`` is never interpolated across: its inputs and
-sensors hold the last sample before the gap (what a deployed estimator would read during a
-dropout), its target is NaN and the row invalid. The target is interpolated between valid
-samples only.
-
-Checks: inputs and sensors must be finite numbers everywhere and no mapped field may hold an
-infinity (the first bad value is named by field and row); a target mapped as rad must stay
-within ±2π (larger values are degrees), a field whose name says ``deg`` cannot be mapped as
-rad nor one that says ``rad`` as deg, and a target in deg spanning less than ±2π° gets a
-warning (radians?). The imported table is split like a built one (``--split``, ``--test``
-by session id, file name or the session column's value; see
-:func:`skinlearn.data.build.parse_split_arg` for the chronological hold-out).
+Time: row i is at i / rate_hz, or at the mapped ``t_s``, which must increase and step at
+``rate_hz`` (median within 2 %) unless ``resample`` interpolates onto that grid
+(:func:`resample`; never across a gap longer than ``max_gap_s``). Inputs and sensors must be
+finite everywhere; targets are checked against their unit (:func:`check_target_unit`). The
+table is split like a built one (:func:`skinlearn.data.build.assign_splits`).
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import difflib
 import fnmatch
 import hashlib
@@ -57,10 +36,7 @@ import pandas as pd
 
 from skinlearn.data.build import (
     BuildSettings,
-    FeatureChoice,
-    SplitFractions,
-    check_feature_choice,
-    check_fractions,
+    SplitSettings,
     choose_features,
     finish_table,
     interpolate_valid,
@@ -194,40 +170,26 @@ def _did_you_mean(name: str, choices: Iterable[str]) -> str:
 
 
 @dataclass(frozen=True)
-class ImportSettings:
-    """How to import tables.
+class ImportSettings(SplitSettings):
+    """How to import tables (and split them: :class:`~skinlearn.data.build.SplitSettings`).
 
     Attributes:
         mapping: ``--map``: a recording's column name (or t_s, session, valid) → source field.
         rate_hz: the rows' sampling rate, or the rate to resample to, Hz.
         channels: ``--input``/``--sensor``/``--target`` channels (:class:`ChannelMap`).
-        fractions: (train, α, β) shares of the non-test ticks (or of the whole, with
-            ``test_last``).
-        test_last: the last share of the whole recording held out as test (0: none).
-        test: sessions held out whole as ``split="test"`` (session id, file name or path, or
-            the session column's value).
         pwm_scale: the source's full-scale PWM value (1 for a duty, 100 for %, 255 for 8-bit).
         drop_first_s: seconds dropped at the start of each session (e.g. a warm-up), s.
         resample: interpolate irregular timestamps onto the ``rate_hz`` grid.
         max_gap_s: the longest interval between samples interpolated across, s.
-        features: ``auto``, ``uni``, ``bi``, ``all`` or a list (as for a build).
-        name: the dataset's name (default: the output folder's name).
-        overwrite: replace an existing dataset in the output folder.
     """
 
     mapping: dict[str, str] = field(default_factory=dict)
     rate_hz: float = 0.0
     channels: tuple[ChannelMap, ...] = ()
-    fractions: SplitFractions = (0.70, 0.15, 0.15)
-    test_last: float = 0.0
-    test: tuple[str, ...] = ()
     pwm_scale: float = 1.0
     drop_first_s: float = 0.0
     resample: bool = False
     max_gap_s: float = MAX_GAP_S
-    features: FeatureChoice = "auto"
-    name: str = ""
-    overwrite: bool = False
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
@@ -238,9 +200,8 @@ class ImportSettings:
             raise ImportTableError(f"--drop-first-s must be >= 0, got {self.drop_first_s}")
         if not (math.isfinite(self.max_gap_s) and self.max_gap_s > 0):
             raise ImportTableError(f"--max-gap-s must be > 0 s, got {self.max_gap_s}")
-        check_fractions(self.fractions, self.test_last)
+        super().__post_init__()
         check_mapping(self.mapping)
-        check_feature_choice(self.features)
         maps = self.channel_maps()
         names = [c.name for c in maps]
         twice = sorted({n for n in names if names.count(n) > 1})
@@ -294,17 +255,20 @@ class _Source:
     def __init__(self, path: Path, kind: str, fields: dict[str, Any], hint: str = "") -> None:
         self.path, self.kind, self.fields, self.hint = path, kind, fields, hint
 
+    @property
+    def names(self) -> list[str]:
+        return [n for n in self.fields if not n.startswith("__")]
+
     def resolve(self, name: str, column: str) -> str:
         """The field a pattern (``Time*``) names in this file: exactly one must match."""
         if not any(ch in name for ch in "*?[") or name in self.fields:
             return name
-        names = [n for n in self.fields if not n.startswith("__")]
-        hits = fnmatch.filter(names, name)
+        hits = fnmatch.filter(self.names, name)
         if len(hits) != 1:
             raise ImportTableError(
                 f"{self.path}: pattern {name!r} for {column} matches "
                 f"{', '.join(hits) if hits else 'no field'}: it must match exactly one "
-                f"(fields: {', '.join(names) or 'none'})"
+                f"(fields: {', '.join(self.names) or 'none'})"
             )
         return hits[0]
 
@@ -321,10 +285,9 @@ class _Source:
                     f"{self.path}: {m.group(1)} has shape {arr.shape}: no column {k} for {column}"
                 )
             return arr[:, k - 1]
-        names = [n for n in self.fields if not n.startswith("__")]
         raise ImportTableError(
-            f"{self.path}: no field {name!r} for {column}{_did_you_mean(name, names)}; "
-            f"fields: {', '.join(names) or 'none'}{self.hint}"
+            f"{self.path}: no field {name!r} for {column}{_did_you_mean(name, self.names)}; "
+            f"fields: {', '.join(self.names) or 'none'}{self.hint}"
         )
 
 
@@ -461,15 +424,11 @@ def check_target_unit(src: _Source, cm: ChannelMap, values: np.ndarray, warn: li
     finite = values[np.isfinite(values)]
     peak = float(np.max(np.abs(finite))) if len(finite) else 0.0
     fix = f"{cm.name}:{'deg' if cm.unit == 'rad' else 'rad'}={cm.field}"
-    if cm.unit == "rad" and _SAYS_DEG.search(field_name):
+    says, other = (_SAYS_DEG, "degrees") if cm.unit == "rad" else (_SAYS_RAD, "radians")
+    if says.search(field_name):
         raise ImportTableError(
-            f"{src.path}: field {cm.field!r} ({cm.name}) is mapped as rad but its name says "
-            f"degrees; map it as {fix}"
-        )
-    if cm.unit == "deg" and _SAYS_RAD.search(field_name):
-        raise ImportTableError(
-            f"{src.path}: field {cm.field!r} ({cm.name}) is mapped as deg but its name says "
-            f"radians; map it as {fix}"
+            f"{src.path}: field {cm.field!r} ({cm.name}) is mapped as {cm.unit} but its name "
+            f"says {other}; map it as {fix}"
         )
     if cm.unit == "rad" and peak > 2 * math.pi:
         i = int(np.nanargmax(np.abs(values)))
@@ -490,6 +449,7 @@ class _Part:
     """One session of one source: its rows (``t_s``, channels, ``valid``)."""
 
     sid: str
+    path: Path
     value: str | None  # the session column's value
     rows: pd.DataFrame
     note: str = ""
@@ -516,17 +476,15 @@ def resample(
     gap_ns = round(max_gap_s * 1e9)
     last = np.searchsorted(t_ns, grid_ns, side="right") - 1  # the sample at or before
     out: dict[str, np.ndarray] = {}
-    ok = valid.copy()
     covered = np.ones(n, dtype=bool)
     for name, v in columns.items():
         if name in targets:
-            keep = ok & np.isfinite(v)
+            keep = valid & np.isfinite(v)
             out[name], hit = interpolate_valid(grid_ns, t_ns[keep], v[keep], gap_ns)
-            covered &= hit
         else:
             y, hit = interpolate_valid(grid_ns, t_ns, v, gap_ns)
             out[name] = np.where(hit, y, v[last])
-            covered &= hit
+        covered &= hit
     return grid_ns * 1e-9, out, covered
 
 
@@ -536,7 +494,7 @@ def source_parts(src: _Source, cfg: ImportSettings, warn: list[str]) -> list[_Pa
     maps = cfg.channel_maps()
     raw = {cm.name: _numeric(src, cm.field, cm.name, cm.kind == "target") for cm in maps}
     cols: dict[str, np.ndarray] = {}
-    for cm in maps:
+    for cm in maps:  # each field is read (and checked) before any is converted
         values = raw[cm.name]
         if cm.kind == "target":
             check_target_unit(src, cm, values, warn)
@@ -561,11 +519,7 @@ def source_parts(src: _Source, cfg: ImportSettings, warn: list[str]) -> list[_Pa
             valid &= np.nan_to_num(_numeric(src, m["valid"], "valid", True), nan=0.0) != 0
     t_all = _numeric(src, m["t_s"], "t_s", allow_nan=False) if "t_s" in m else None
     session = src.get(m["session"], "session").astype(str) if "session" in m else None
-    n = {k: len(v) for k, v in cols.items()}
-    if t_all is not None:
-        n["t_s"] = len(t_all)
-    if session is not None:
-        n["session"] = len(session)
+    n = {k: len(v) for k, v in {**cols, "t_s": t_all, "session": session}.items() if v is not None}
     if len(set(n.values())) > 1:
         raise ImportTableError(f"{src.path}: mapped fields differ in length: {n}")
     rows = len(valid)
@@ -576,14 +530,8 @@ def source_parts(src: _Source, cfg: ImportSettings, warn: list[str]) -> list[_Pa
         groups = [(src.path.stem, None, np.arange(rows))]
     else:
         _, first = np.unique(session, return_index=True)
-        groups = [
-            (
-                f"{src.path.stem}-{session[i]}",
-                str(session[i]),
-                np.flatnonzero(session == session[i]),
-            )
-            for i in sorted(first)
-        ]
+        labels = [str(session[i]) for i in sorted(first)]
+        groups = [(f"{src.path.stem}-{v}", v, np.flatnonzero(session == v)) for v in labels]
     out = []
     for sid, value, idx in groups:
         part = {k: v[idx] for k, v in cols.items()}
@@ -607,7 +555,7 @@ def source_parts(src: _Source, cfg: ImportSettings, warn: list[str]) -> list[_Pa
                 f"({100 * bad / len(df):.0f} %) have no ground truth{hint}"
             )
         if len(df):
-            out.append(_Part(sid, value, df, note))
+            out.append(_Part(sid, src.path, value, df, note))
         else:
             warn.append(f"{src.path}: session {sid}: no rows after --drop-first-s")
     return out
@@ -665,10 +613,7 @@ def _timed(
 
 
 def _guess_scale(hi: float) -> str:
-    for scale in (100, 255, 1023, 4095, 65535):
-        if hi <= scale:
-            return str(scale)
-    return "MAX"
+    return next((str(scale) for scale in (100, 255, 1023, 4095, 65535) if hi <= scale), "MAX")
 
 
 def import_tables(
@@ -682,7 +627,7 @@ def import_tables(
     if not paths:
         raise ImportTableError("no files given")
     warn: list[str] = []
-    sessions: list[tuple[_Part, Path]] = []
+    sessions: list[_Part] = []
     digests: dict[Path, str] = {}
     fields: dict[str, dict[str, str]] = {}
     maps = cfg.channel_maps()
@@ -691,25 +636,20 @@ def import_tables(
         digests[p] = hashlib.sha256(p.read_bytes()).hexdigest()
         fields[str(p)] = {cm.name: src.resolve(cm.field, cm.name) for cm in maps}
         for part in source_parts(src, cfg, warn):
-            if any(part.sid == s.sid for s, _ in sessions):
+            if any(part.sid == s.sid for s in sessions):
                 raise ImportTableError(f"two sessions named {part.sid!r} (rename one of the files)")
-            sessions.append((part, p))
+            sessions.append(part)
     if not sessions:
         raise ImportTableError("no rows left to import")
-    is_test = match_test(
-        [(s.sid, p) for s, p in sessions], cfg.test, [s.value for s, _ in sessions]
-    )
-    table = finish_table(
-        [s.rows for s, _ in sessions], [s.sid for s, _ in sessions], is_test, cfg.fractions,
-        cfg.test_last,
-    )  # fmt: skip
+    sids = [s.sid for s in sessions]
+    is_test = match_test([(s.sid, s.path) for s in sessions], cfg.test, [s.value for s in sessions])
+    rows = [s.rows for s in sessions]
+    table = finish_table(rows, sids, is_test, cfg.fractions, cfg.test_last)
     counts, invalid_by_split = split_counts(table)
     channels = tuple(
         Channel(cm.name, cm.kind, cm.stored_unit, f"{cm.field} [{cm.unit}]") for cm in maps
     )
-    inputs = [c.name for c in channels if c.kind == "input"]
-    sensors = [c.name for c in channels if c.kind == "sensor"]
-    features = choose_features(table, cfg.features, str(out), inputs, sensors)
+    features = choose_features(table, cfg.features, str(out), channels)
     unused = [cm for cm in maps if cm.kind != "target" and cm.name not in features]
     if unused:
         if cfg.features == "auto":
@@ -721,7 +661,7 @@ def import_tables(
             f"{', '.join(f'{c.name} ({c.field})' for c in unused)}: mapped and kept in the "
             f"table, but not a model input ({why}; features {', '.join(features)})"
         )
-    resampled = {s.sid: s.note for s, _ in sessions if s.note}
+    resampled = {s.sid: s.note for s in sessions if s.note}
     manifest = Manifest(
         name=cfg.name or out.name,
         rate_hz=cfg.rate_hz,
@@ -731,22 +671,18 @@ def import_tables(
         counts=counts,
         invalid=int((~table["valid"]).sum()),
         sources=tuple(
-            SourceFile(path=str(p), sha256=digests[p], session=s.sid, ticks=len(s.rows))
-            for s, p in sessions
+            SourceFile(str(s.path), digests[s.path], s.sid, len(s.rows)) for s in sessions
         ),
         settings={
             "builder": "skinlearn.data.importer",
             "map": dict(cfg.mapping),
-            "channels": [
-                {"name": cm.name, "kind": cm.kind, "field": cm.field, "unit": cm.unit}
-                for cm in maps
-            ],
+            "channels": [dataclasses.asdict(cm) for cm in maps],
             "fields": fields,
             "pwm_scale": cfg.pwm_scale,
             "drop_first_s": cfg.drop_first_s,
             "fractions": list(cfg.fractions),
             "test_last": cfg.test_last,
-            "test_sessions": [s.sid for (s, _), t in zip(sessions, is_test, strict=True) if t],
+            "test_sessions": [sid for sid, t in zip(sids, is_test, strict=True) if t],
             "invalid_by_split": invalid_by_split,
             "time": (
                 f"resampled to {cfg.rate_hz:g} Hz (linear; gaps > {cfg.max_gap_s:g} s invalid)"
