@@ -30,7 +30,10 @@ def test_partial_file_keeps_defaults(tmp_path: Path) -> None:
     [
         ("[segment]\nmas_kg = 0.2\n", r"twin.toml.segment: unknown key 'mas_kg'"),
         ("[segment]\nmass_kg = 'heavy'\n", r"twin.toml.segment.mass_kg: expected a number"),
-        ("[segment]\nmass_kg = -1.0\n", r"twin.toml.segment: mass_kg must be > 0"),
+        (
+            "[segment]\nmass_kg = -1.0\n",
+            r"twin.toml.segment: mass_kg must be a finite number in \(0, 100\] kg",
+        ),
         ("[mocap]\nmount_position_m = [1, 2]\n", r"mount_position_m: expected 3 values"),
         ("seed = 1.5\n", r"twin.toml.seed: expected an integer"),
         ("[segment\n", r"twin.toml: not valid TOML"),

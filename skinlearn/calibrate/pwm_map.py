@@ -201,14 +201,6 @@ class Calibration:
         saturated = mag > m.torque_max_nm
         return ((duty, 0.0) if name == "A" else (0.0, duty)), saturated
 
-    def torque_for_duty(self, duty_a: float, duty_b: float) -> float:
-        """Signed torque of a duty pair (one compartment at a time; A wins if both)."""
-        if duty_a > 0:
-            return self.compartments["A"].torque(duty_a)
-        if duty_b > 0:
-            return -self.compartments["B"].torque(duty_b)
-        return 0.0
-
     @property
     def torque_range_nm(self) -> tuple[float, float]:
         return (-self.compartments["B"].torque_max_nm, self.compartments["A"].torque_max_nm)

@@ -106,20 +106,7 @@ def _alt(shift: int) -> list[float]:
 # x then y), highest power first for Horner's rule. t_y, t'_x, t''_y, c_y, c'_x and c''_y are odd:
 # q times a series in q².
 _TX, _TY, _CX, _CY = _even(_alt(1)), _odd(_alt(2)), _even(_alt(2)), _odd(_alt(3))
-_ORDER = (
-    (_TX, 0),
-    (_TY, 0),
-    (_TX, 1),
-    (_TY, 1),
-    (_TX, 2),
-    (_TY, 2),
-    (_CX, 0),
-    (_CY, 0),
-    (_CX, 1),
-    (_CY, 1),
-    (_CX, 2),
-    (_CY, 2),
-)
+_ORDER = [(f, d) for pair in ((_TX, _TY), (_CX, _CY)) for d in range(3) for f in pair]
 _SERIES = tuple(tuple(f[d][k] for f, d in _ORDER) for k in reversed(range(_TERMS)))
 
 
@@ -210,30 +197,23 @@ class Chain:
     # -- kinematics --------------------------------------------------------------------------
     def rings(self, q: Sequence[float]) -> list[tuple[float, float, float]]:
         """(x, y, φ) of the base (0, 0, 0) and of each ring 1 … n in the base frame (m, rad)."""
-        out = [(0.0, 0.0, 0.0)]
-        x = y = phi = 0.0
-        for L, qi in zip(self.lengths_m, q, strict=True):
-            t = arc_functions(qi)[0]
-            cp, sp = math.cos(phi), math.sin(phi)
-            x += L * (cp * t[0] - sp * t[1])
-            y += L * (sp * t[0] + cp * t[1])
-            phi += qi
-            out.append((x, y, phi))
-        return out
+        return self._walk(q)[0]
 
     def centres(self, q: Sequence[float]) -> list[Vec2]:
         """The centre of mass of each segment in the base frame (m)."""
-        out = []
-        x = y = phi = 0.0
+        return self._walk(q)[1]
+
+    def _walk(self, q: Sequence[float]) -> tuple[list[tuple[float, float, float]], list[Vec2]]:
+        """The rings from base to tip (x, y, φ) and the segments' centres of mass."""
+        rings, centres = [(0.0, 0.0, 0.0)], []
         for L, qi in zip(self.lengths_m, q, strict=True):
+            x, y, phi = rings[-1]
             arc = arc_functions(qi)
-            t, c = arc[0], arc[3]
-            cp, sp = math.cos(phi), math.sin(phi)
-            out.append((x + L * (cp * c[0] - sp * c[1]), y + L * (sp * c[0] + cp * c[1])))
-            x += L * (cp * t[0] - sp * t[1])
-            y += L * (sp * t[0] + cp * t[1])
-            phi += qi
-        return out
+            (tx, ty), (cx, cy) = arc[0], arc[3]
+            co, si = math.cos(phi), math.sin(phi)
+            centres.append((x + L * (co * cx - si * cy), y + L * (si * cx + co * cy)))
+            rings.append((x + L * (co * tx - si * ty), y + L * (si * tx + co * ty), phi + qi))
+        return rings, centres
 
     def jacobians(self, q: Sequence[float], qd: Sequence[float]) -> Jacobians:
         """:math:`\\hat J`, :math:`\\dot{\\hat J}` and the shape values at ``(q, q̇)``."""
@@ -293,32 +273,35 @@ class Chain:
     # -- dynamics ----------------------------------------------------------------------------
     def mass_matrix(self, m_l2: Sequence[float], jac: Jacobians) -> list[list[float]]:
         """:math:`M(q)` (kg·m²) from ``m_l2`` = :math:`(m_iL_i^2)` and :meth:`jacobians`."""
-        n = self.n
-        out = [[0.0] * n for _ in range(n)]
-        for i in range(n):
-            out[i][i] = m_l2[i] * jac.f[i]
-        for i, row in enumerate(jac.j):  # mass i couples every pair (k, col) with k, col ≤ i
-            for k in range(i + 1):
-                for col in range(i + 1):
-                    if k == i and col == i:
-                        continue
-                    out[k][col] += m_l2[i] * (row[k][0] * row[col][0] + row[k][1] * row[col][1])
-        return out
+        return self._gram(m_l2, [m * f for m, f in zip(m_l2, jac.f, strict=True)], jac.j, jac.j)
 
     def coriolis(
         self, m_l2: Sequence[float], jac: Jacobians, qd: Sequence[float]
     ) -> list[list[float]]:
         """:math:`C(q, \\dot q)` (Nms/rad), the Christoffel factorisation."""
+        own = [0.5 * m * fp * v for m, fp, v in zip(m_l2, jac.fp, qd, strict=True)]
+        return self._gram(m_l2, own, jac.j, jac.jd)
+
+    def _gram(
+        self,
+        m_l2: Sequence[float],
+        own: Sequence[float],
+        left: Sequence[Sequence[Vec2]],
+        right: Sequence[Sequence[Vec2]],
+    ) -> list[list[float]]:
+        """:math:`\\sum_i \\Theta_{m,i}\\,\\hat J_i^\\top B_i` (``left`` = Ĵ, ``right`` = B: Ĵ for
+        M, its rate for C), mass i's own (i, i) term replaced by ``own[i]`` (the exact
+        single-segment value)."""
         n = self.n
         out = [[0.0] * n for _ in range(n)]
         for i in range(n):
-            out[i][i] = 0.5 * m_l2[i] * jac.fp[i] * qd[i]
-        for i, (row, row_d) in enumerate(zip(jac.j, jac.jd, strict=True)):
-            for k in range(i + 1):
+            out[i][i] = own[i]
+        for i, (row, other) in enumerate(zip(left, right, strict=True)):
+            for k in range(i + 1):  # mass i couples every pair (k, col) with k, col ≤ i
                 for col in range(i + 1):
                     if k == i and col == i:
                         continue
-                    out[k][col] += m_l2[i] * (row[k][0] * row_d[col][0] + row[k][1] * row_d[col][1])
+                    out[k][col] += m_l2[i] * (row[k][0] * other[col][0] + row[k][1] * other[col][1])
         return out
 
     def gravity_torque(self, m_l2: Sequence[float], jac: Jacobians) -> list[float]:

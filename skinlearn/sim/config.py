@@ -40,19 +40,15 @@ class SegmentConfig:
             slow time constant, stable for any step.
     """
 
-    length_m: float = 0.124
-    mass_kg: float = 0.130
-    stiffness_nm_per_rad: float = 1.05
-    damping_nms_per_rad: float = 0.21
-    friction_nm: float = 0.004
-    step_s: float = 0.001
+    length_m: float = bounded(0.124, 0.0, 10.0, "m", open_lo=True)
+    mass_kg: float = bounded(0.130, 0.0, 100.0, "kg", open_lo=True)
+    stiffness_nm_per_rad: float = bounded(1.05, 0.0, 1e4, "Nm/rad", open_lo=True)
+    damping_nms_per_rad: float = bounded(0.21, 0.0, 1e4, "Nms/rad")
+    friction_nm: float = bounded(0.004, 0.0, 100.0, "Nm")
+    step_s: float = bounded(0.001, 0.0, 1.0, "s", open_lo=True)
 
     def __post_init__(self) -> None:
-        for name in ("length_m", "mass_kg", "stiffness_nm_per_rad", "step_s"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be > 0")
-        if self.damping_nms_per_rad < 0 or self.friction_nm < 0:
-            raise ValueError("damping_nms_per_rad and friction_nm must be >= 0")
+        check_ranges(self)
 
 
 @dataclass(frozen=True)
@@ -87,16 +83,15 @@ class PneumaticsConfig:
     dead_zone_duty: float = 0.06
     saturation_duty: float = 0.92
     fill_exponent: float = 1.6
-    tau_fill_s: float = 0.12
-    tau_vent_s: float = 0.08
+    tau_fill_s: float = bounded(0.12, 0.0, 100.0, "s", open_lo=True)
+    tau_vent_s: float = bounded(0.08, 0.0, 100.0, "s", open_lo=True)
     torque_max_nm: tuple[float, float] = (1.15, 1.00)
     torque_linear_fraction: float = 0.6
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         if not 0 <= self.dead_zone_duty < self.saturation_duty <= 1:
             raise ValueError("need 0 <= dead_zone_duty < saturation_duty <= 1")
-        if self.tau_fill_s <= 0 or self.tau_vent_s <= 0:
-            raise ValueError("tau_fill_s and tau_vent_s must be > 0")
 
 
 @dataclass(frozen=True)
@@ -154,9 +149,9 @@ class SkinConfig:
     divider_ohm: float = 15_000.0
     full_scale_strain: float = 0.10
     relax_fraction: float = 0.10
-    relax_tau_s: float = 1.0
+    relax_tau_s: float = bounded(1.0, 0.0, 1e6, "s", open_lo=True)
     creep_fraction: float = 0.04
-    creep_tau_s: float = 100.0
+    creep_tau_s: float = bounded(100.0, 0.0, 1e6, "s", open_lo=True)
     hysteresis_widths: tuple[float, ...] = (0.05, 0.15, 0.30)
     hysteresis_weights: tuple[float, ...] = (0.10, 0.10, 0.05)
     first_cycle_gain: float = 0.08
@@ -164,10 +159,9 @@ class SkinConfig:
     drift_per_sqrt_hour: float = 0.002
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         if len(self.hysteresis_widths) != len(self.hysteresis_weights):
             raise ValueError("hysteresis_widths and hysteresis_weights need the same length")
-        if self.relax_tau_s <= 0 or self.creep_tau_s <= 0:
-            raise ValueError("relax_tau_s and creep_tau_s must be > 0")
         if self.chamber and not re.fullmatch(r"[AB][1-9]?", self.chamber):
             raise ValueError(
                 f"chamber must be A or B (A1, B1, … with n segments), got {self.chamber!r}"
@@ -213,7 +207,7 @@ class SkinBoardConfig:
             for ``TwinConfig.extra_skins``).
     """
 
-    rate_hz: float = 250.0
+    rate_hz: float = bounded(250.0, 0.0, 1e6, "Hz", open_lo=True)
     adc_noise_counts: float = 0.6
     latency_s: float = 0.003
     latency_jitter_s: float = 0.0005
@@ -222,8 +216,7 @@ class SkinBoardConfig:
     channels: tuple[str, ...] = ("A", "B")
 
     def __post_init__(self) -> None:
-        if self.rate_hz <= 0:
-            raise ValueError("rate_hz must be > 0")
+        check_ranges(self)
         if not 1 <= len(self.channels) <= MAX_SKINS or len(set(self.channels)) != len(
             self.channels
         ):
@@ -251,7 +244,7 @@ class MocapConfig:
             ``ring1`` … ``ring{n-1}`` (this prefix), ids after ``tip_id``.
     """
 
-    rate_hz: float = 120.0
+    rate_hz: float = bounded(120.0, 0.0, 1e6, "Hz", open_lo=True)
     position_noise_m: float = 0.0002
     orientation_noise_rad: float = 0.0015
     latency_s: float = 0.0055
@@ -268,8 +261,7 @@ class MocapConfig:
     ring_body: str = "ring"
 
     def __post_init__(self) -> None:
-        if self.rate_hz <= 0:
-            raise ValueError("rate_hz must be > 0")
+        check_ranges(self)
 
 
 def _check_finite(name: str, values: tuple[float, ...], limit: float) -> None:
@@ -460,7 +452,3 @@ class TwinConfig:
                 k = self.compartments.index(skin.over_chamber)
                 out[name] = (k // 2, k % 2)
         return out
-
-    @property
-    def nominal_period_ns(self) -> int:
-        return round(self.segment.step_s * 1e9)

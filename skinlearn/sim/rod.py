@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from skinlearn.config import ConfigError
+from skinlearn.config import ConfigError, Range
 from skinlearn.kinematics import quat_conj, rotate
 from skinlearn.sim.config import TwinConfig
 from skinlearn.sim.pneumatics import Pneumatics
@@ -99,13 +99,9 @@ class RodSegment:
 
     def __post_init__(self) -> None:
         for name in ("length_m", "mass_kg", "bending_stiffness_nm2"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+            Range(0.0, math.inf, open_lo=True).check(name, getattr(self, name))
         for name in ("retardation_s", "friction_nm"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+            Range(0.0, math.inf).check(name, getattr(self, name))
         if self.elements < 2:
             raise ValueError(f"elements must be >= 2, got {self.elements}")
         p = self.chamber_profile
@@ -178,11 +174,13 @@ class Rod:
                         "stiffness: unstable beyond)"
                     )
         self.length_m = sum(s.length_m for s in segments)
-        # Hinge positions, element lengths, per-hinge stiffness/damping/segment index.
+        # Hinge positions, element lengths, segment index; each segment's hinges [a, b).
         s_j, ds_j, seg_j = [], [], []
+        self._bounds: list[tuple[int, int]] = []
         start = 0.0
         for k, seg in enumerate(segments):
             ds = seg.length_m / seg.elements
+            self._bounds.append((len(s_j), len(s_j) + seg.elements))
             s_j += [start + (j + 0.5) * ds for j in range(seg.elements)]
             ds_j += [ds] * seg.elements
             seg_j += [k] * seg.elements
@@ -206,16 +204,7 @@ class Rod:
             raise AssertionError(f"ring sites {ring_sites} are not 0 … n − 1")
         self._n_seg = len(segments)
         self._friction_base = np.array([seg.friction_nm for seg in self.segments])
-        self._friction = self._friction_base * 1.0
-        self._has_friction = bool(self._friction.any())
-        self._bounds = [
-            (int(a), int(b))
-            for a, b in zip(
-                np.searchsorted(self._segment_of, np.arange(self._n_seg)),
-                np.searchsorted(self._segment_of, np.arange(self._n_seg), side="right"),
-                strict=True,
-            )
-        ]
+        self.set_friction_scale(1.0)
         self._stiffness = [s.bending_stiffness_nm2 / s.length_m for s in self.segments]
         self._hinge_bodies = [self.model.body(f"e{j}").id for j in range(len(self.hinge_s))]
         self._tip_force = np.zeros(2)
@@ -337,16 +326,12 @@ class Rod:
             ]
             lines.append("    </fixed>")
         lines += ["  </tendon>", "  <actuator>"]
-        lines += [
-            f'    <motor name="chamber{k}" tendon="chamber{k}" gear="1"/>'
+        lines += [  # ctrl: the chamber moments 0 … n − 1, then the friction forces
+            f'    <motor name="{motor}{k}" tendon="{tendon}{k}" gear="1"/>'
+            for motor, tendon in (("chamber", "chamber"), ("friction", "bend"))
             for k in range(len(self.segments))
         ]
-        lines += [
-            f'    <motor name="friction{k}" tendon="bend{k}" gear="1"/>'
-            for k in range(len(self.segments))
-        ]
-        lines += ["  </actuator>"]
-        lines.append("</mujoco>")
+        lines += ["  </actuator>", "</mujoco>"]
         return "\n".join(lines)
 
     # -- inputs ---------------------------------------------------------------------------
@@ -415,20 +400,11 @@ class Rod:
             self.friction_nm[k] = ctrl[n + k] = f
         mujoco.mj_step2(m, d)
 
-    @property
-    def time_s(self) -> float:
-        return float(self.data.time)
-
     # -- state ----------------------------------------------------------------------------
     @property
     def tip_angle(self) -> float:
         """:math:`q`: the tip's angle relative to the base (rad)."""
         return float(self.data.qpos.sum())
-
-    @property
-    def tip_rate(self) -> float:
-        r""":math:`\dot q` (rad/s)."""
-        return float(self.data.qvel.sum())
 
     def segment_angles(self) -> np.ndarray:
         """:math:`q_k` of each segment (rad): its tip's angle relative to its base."""

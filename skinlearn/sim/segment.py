@@ -45,8 +45,7 @@ def inertia_shape(q: float) -> float:
             + q2**4 / 335301120
             - q2**5 / 58118860800
         )
-    c, s = math.cos(q), math.sin(q)
-    return 2 * (q * q * c + q * q - 4 * q * s - 4 * c + 4) / q**6
+    return inertia_shape_closed(q)
 
 
 def inertia_shape_derivative(q: float) -> float:
@@ -54,12 +53,11 @@ def inertia_shape_derivative(q: float) -> float:
     if abs(q) < SERIES_SWITCH_RAD:
         q2 = q * q
         return q * (-1 / 360 + q2 / 8400 - q2**2 / 453600 + q2**3 / 41912640 - q2**4 / 5811886080)
-    c, s = math.cos(q), math.sin(q)
-    return 2 * (-(q**3) * s - 8 * q * q * c - 4 * q * q + 24 * q * s + 24 * c - 24) / q**7
+    return inertia_shape_derivative_closed(q)
 
 
 def inertia_shape_closed(q: float) -> float:
-    """The closed form of :math:`f(q)` at any :math:`q \\ne 0` (for tests and comparison)."""
+    """The closed form of :math:`f(q)` at any :math:`q \\ne 0` (loses precision near 0)."""
     c, s = math.cos(q), math.sin(q)
     return 2 * (q * q * c + q * q - 4 * q * s - 4 * c + 4) / q**6
 
