@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from skinlearn.calibrate.pwm_map import CompartmentMap
 from skinlearn.config import bounded, check_ranges
 from skinlearn.record.session import Tick
 from skinlearn.sim.chain import gravity_in_base
@@ -133,14 +134,15 @@ def _duty(compartment: str, level: float) -> tuple[float, float]:
 class StepExperiment:
     """The experiment as an :class:`~skinlearn.record.session.ActuationPolicy`.
 
-    ``fit_levels`` turns the measured levels of one compartment into a torque → duty
-    function for the identification step (the analysis refits from the file at the end).
+    ``fit_levels(compartment, levels)`` fits the measured (duty, curvature) levels of one
+    compartment into the map that commands its identification step (the analysis refits from
+    the file at the end).
     """
 
     def __init__(
         self,
         cfg: CalibrationConfig,
-        fit_levels: Callable[[list[tuple[float, float]]], Callable[[float], tuple[float, float]]],
+        fit_levels: Callable[[str, list[tuple[float, float]]], CompartmentMap],
     ) -> None:
         self.cfg = cfg
         self.duration_s = cfg.max_duration_s
@@ -209,8 +211,9 @@ class StepExperiment:
 
     def _start_phase(self, t_s: float, obs: Tick, kind: str, comp: str) -> None:
         if kind == "step":
-            to_duty = self._fit_levels(self.levels[comp])
-            self._step_duty[comp] = to_duty(self.cfg.step_torque_nm)
+            m = self._fit_levels(comp, self.levels[comp])
+            torque = min(self.cfg.step_torque_nm, self.cfg.step_fraction * m.torque_max_nm)
+            self._step_duty[comp] = _duty(comp, m.duty(torque))
             self._log(
                 obs, "calib_step_start", compartment=comp, t_s=t_s, duty=list(self._step_duty[comp])
             )

@@ -136,12 +136,7 @@ def fit_compartment(
             f"compartment {name}: the fitted torque → PWM cubic is not monotonic on "
             f"[0, {t_max:.3f}] Nm (noisy or non-monotonic levels: check the data, add levels)"
         )
-    # torque residual of the map at the measured points: invert p numerically (on a grid
-    # that extends past the range, so the end points are not clamped)
-    wide = np.linspace(0.0, 1.3 * t_max, 600)
-    wide = wide[: int(np.argmax(np.diff(p(wide)) <= 0)) or len(wide)]
-    t_hat = np.interp(u_fit, p(wide), wide)
-    resid = t_hat - t_fit
+    resid = map_torque(p, t_max, u_fit) - t_fit
     trip = g(p(grid)) - grid
     m = CompartmentMap(
         torque_to_duty=tuple(float(c) for c in p.coef),
@@ -157,6 +152,15 @@ def fit_compartment(
         ),
     )
     return m, used.tolist(), float(np.max(np.abs(trip)) / t_max)
+
+
+def map_torque(p: Polynomial, t_max: float, duty: np.ndarray) -> np.ndarray:
+    """The torque the map ``p`` (torque → duty) gives each ``duty``, inverted numerically on a
+    grid that extends past the range ``t_max`` (so the end points are not clamped); for the
+    map's torque residuals at the measured points."""
+    wide = np.linspace(0.0, 1.3 * t_max, 600)
+    wide = wide[: int(np.argmax(np.diff(p(wide)) <= 0)) or len(wide)]
+    return np.interp(duty, p(wide), wide)
 
 
 def step_response(
@@ -334,12 +338,7 @@ def fit_session(src: SessionFile, cfg: CalibrationConfig) -> FitReport:
             fit |= {"K_true_torque": f2["K"], "D_true_torque": f2["D"], "true_torque_nm": true_tau}
         steps[name] = fit
     if steps:
-        ks = np.array([s["K"] for s in steps.values()])
-        ds = np.array([s["D"] for s in steps.values()])
-        k_std = float(np.sqrt(np.mean([s["K_std"] ** 2 for s in steps.values()]) + ks.var()))
-        d_std = float(np.sqrt(np.mean([s["D_std"] ** 2 for s in steps.values()]) + ds.var()))
-        stiffness = Estimate(float(ks.mean()), k_std)
-        damping = Estimate(float(ds.mean()), d_std)
+        stiffness, damping = _pooled(steps, "K"), _pooled(steps, "D")
         tau_a = float(np.mean([s["tau_fill_s"] for s in steps.values()]))
     else:
         warn.append("no torque step in the file: K and D not identified (nominal K, D = nan)")
@@ -369,6 +368,13 @@ def fit_session(src: SessionFile, cfg: CalibrationConfig) -> FitReport:
         },
     )
     return FitReport(calibration, levels, used, trip, steps, warn)
+
+
+def _pooled(steps: dict[str, dict[str, float]], key: str) -> Estimate:
+    """The compartments' mean of ``key``; its std pools their fit stds and their spread."""
+    x = np.array([s[key] for s in steps.values()])
+    var = np.mean([s[f"{key}_std"] ** 2 for s in steps.values()]) + x.var()
+    return Estimate(float(x.mean()), float(np.sqrt(var)))
 
 
 def _complete(maps: dict[str, CompartmentMap]) -> dict[str, CompartmentMap]:

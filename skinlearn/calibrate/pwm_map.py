@@ -32,7 +32,7 @@ from typing import Any
 
 from numpy.polynomial import Polynomial
 
-from skinlearn.config import ConfigError, json_safe
+from skinlearn.config import ConfigError, Range, json_safe
 
 
 def _number(name: str, v: Any, unknown_ok: bool = False) -> float:
@@ -81,17 +81,13 @@ class CompartmentMap:
     def __post_init__(self) -> None:
         _coefficients("torque_to_duty", self.torque_to_duty)
         _coefficients("duty_to_torque", self.duty_to_torque)
-        if not _number("torque_max_nm", self.torque_max_nm) >= 0:
-            raise ValueError(f"torque_max_nm must be >= 0, got {self.torque_max_nm}")
-        if not 0 <= _number("dead_zone_duty", self.dead_zone_duty) <= 1:
-            raise ValueError(f"dead_zone_duty must be within [0, 1], got {self.dead_zone_duty}")
+        Range(0.0, 1.0).check("dead_zone_duty", self.dead_zone_duty)
         if not self.dead_zone_duty <= _number("duty_at_max", self.duty_at_max) <= 1:
             raise ValueError(
                 f"duty_at_max must be within [dead_zone_duty, 1], got {self.duty_at_max}"
             )
-        for name in ("residual_rms_nm", "residual_max_fraction"):
-            if not _number(name, getattr(self, name)) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("torque_max_nm", "residual_rms_nm", "residual_max_fraction"):
+            Range(0.0, math.inf).check(name, getattr(self, name))
         for i, level in enumerate(self.levels):
             if len(level) != 4 or not isinstance(level[3], bool):
                 raise ValueError(

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.polynomial import Polynomial
 from rich.table import Table
 
-from skinlearn.calibrate.fit import FitReport
+from skinlearn.calibrate.fit import FitReport, map_torque
 from skinlearn.calibrate.pwm_map import CompartmentMap
 
 
@@ -45,10 +45,7 @@ def plot(report: FitReport, out: str | Path) -> Path:
             label=f"{name}: cubic fit",
         )
         t_meas = lv[used, 1]
-        wide = np.linspace(0, 1.3 * m.torque_max_nm, 600)
-        duty_wide = Polynomial(m.torque_to_duty)(wide)
-        wide = wide[: int(np.argmax(np.diff(duty_wide) <= 0)) or len(wide)]
-        t_hat = np.interp(lv[used, 0], Polynomial(m.torque_to_duty)(wide), wide)
+        t_hat = map_torque(Polynomial(m.torque_to_duty), m.torque_max_nm, lv[used, 0])
         ax_r.plot(
             sign * t_meas, 100 * (t_hat - t_meas) / m.torque_max_nm, "o-", color=color, label=name
         )

@@ -14,6 +14,7 @@ statics and takes G(q) out of the levels and the step (:mod:`skinlearn.calibrate
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -27,36 +28,6 @@ from skinlearn.rig.base import Rig
 
 if TYPE_CHECKING:
     from skinlearn.record.live import LiveServer
-
-
-def _interim_map(
-    cfg: CalibrationConfig, name: str
-) -> Callable[[list[tuple[float, float]]], Callable[[float], tuple[float, float]]]:
-    """A map fitted to the live levels, to command the identification step."""
-
-    def fit(levels: list[tuple[float, float]]) -> Callable[[float], tuple[float, float]]:
-        m, _, _ = fit_compartment([Level(u, th, True) for u, th in levels], cfg, name, [])
-
-        def to_duty(torque_nm: float) -> tuple[float, float]:
-            u = m.duty(min(torque_nm, cfg.step_fraction * m.torque_max_nm))
-            return (u, 0.0) if name == "A" else (0.0, u)
-
-        return to_duty
-
-    return fit
-
-
-class _PerCompartment:
-    """Dispatches the interim fit by the compartment whose levels it gets."""
-
-    def __init__(self, cfg: CalibrationConfig) -> None:
-        self.cfg = cfg
-        self.experiment: StepExperiment | None = None
-
-    def __call__(self, levels: list[tuple[float, float]]) -> Callable[[float], tuple[float, float]]:
-        assert self.experiment is not None
-        name = next(c for c, lv in self.experiment.levels.items() if lv is levels)
-        return _interim_map(self.cfg, name)(levels)
 
 
 class SegmentSlot:
@@ -94,12 +65,12 @@ def calibrate(
     happens (:mod:`skinlearn.record.live`). On a rig of n > 1 segments it calibrates
     ``segment`` (0-based; :class:`SegmentSlot`), recorded as ``calibration_segment`` (1-based)
     in the session metadata."""
-    dispatch = _PerCompartment(cfg)
-    experiment = StepExperiment(cfg, dispatch)
-    dispatch.experiment = experiment
+    experiment = StepExperiment(  # an interim map from the live levels, for the step
+        cfg, lambda name, lv: fit_compartment([Level(*x, True) for x in lv], cfg, name, [])[0]
+    )
     segments = max(1, len(rig.info.compartments) // 2)
     actuation: StepExperiment | SegmentSlot = experiment
-    meta = {"calibration_config": _as_dict(cfg), **(session_metadata or {})}
+    meta = {"calibration_config": dataclasses.asdict(cfg), **(session_metadata or {})}
     if segments > 1:
         actuation = SegmentSlot(experiment, segment, segments)
         meta["calibration_segment"] = segment + 1
@@ -118,9 +89,3 @@ def calibrate(
         warnings.simplefilter("ignore")
         report = fit_session(read_session(out_mcap), cfg)
     return report, stats
-
-
-def _as_dict(cfg: CalibrationConfig) -> dict[str, Any]:
-    import dataclasses
-
-    return dataclasses.asdict(cfg)

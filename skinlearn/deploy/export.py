@@ -106,10 +106,8 @@ class EnsembleStep(nn.Module):
                 w_ih, w_hh, b_ih, b_hh = m.lstm.all_weights[0]
                 cols = slice(k * h_, (k + 1) * h_)
                 for g in range(4):
-                    rows, own = (
-                        slice((g * k_ + k) * h_, (g * k_ + k + 1) * h_),
-                        slice(g * h_, (g + 1) * h_),
-                    )
+                    rows = slice((g * k_ + k) * h_, (g * k_ + k + 1) * h_)
+                    own = slice(g * h_, (g + 1) * h_)
                     fused_ih[rows] = w_ih[own]
                     fused_hh[rows, cols] = w_hh[own]
                     fused_bih[rows] = b_ih[own]
@@ -155,7 +153,7 @@ def export_onnx(model: Estimator, path: Path, metadata: dict[str, str]) -> onnx.
     """Write the one-step model to ``path`` with ``metadata`` in metadata_props; check it."""
     model = model.eval()
     ensemble = isinstance(model, CurvatureEnsemble)
-    step = (EnsembleStep(model) if isinstance(model, CurvatureEnsemble) else OneStep(model)).eval()
+    step = (EnsembleStep(model) if ensemble else OneStep(model)).eval()
     h0, c0 = model.initial_state(1)
     x = torch.zeros(1, model.n_inputs)
     args = (x, h0[None].contiguous(), c0[None].contiguous())
@@ -331,6 +329,9 @@ def deploy(
         raise DeployError(f"{out}: exists and is not a bundle; choose another --out")
     h0, c0 = model.initial_state(1)
     test_rmse = metrics.get("test_rmse_deg")
+    scores = {
+        k: metrics[k] for k in ("alpha_rmse_deg", "beta_rmse_deg", "test_rmse_deg") if k in metrics
+    }
     meta = {
         "features": ",".join(features),
         "units": json.dumps({**feature_units(features, metrics), "y": "rad"}),
@@ -343,15 +344,7 @@ def deploy(
         "initial_c": json.dumps([float(v) for v in c0[0]]),
         "dataset": str(metrics.get("dataset_name", "")),
         "dataset_manifest_sha256": str(metrics.get("manifest_sha256", "")),
-        "metrics": json.dumps(
-            json_safe(
-                {
-                    k: metrics[k]
-                    for k in ("alpha_rmse_deg", "beta_rmse_deg", "test_rmse_deg")
-                    if k in metrics
-                }
-            )
-        ),
+        "metrics": json.dumps(json_safe(scores)),
         "producer": f"skinlearn {__version__}",
     }
     label, inputs = parity_session(model_dir, metrics, model, features)

@@ -350,14 +350,9 @@ class Chain:
         r"""The columns of :math:`Y` that multiply :math:`m_iL_i^2`: ``w[k][i]`` (row k, mass
         i), so that :math:`\sum_i w_{ki}\,m_iL_i^2 = (M\ddot q_r + C\dot q_r + G)_k`."""
         n = self.n
-        if not self.coupled:  # one segment on a table: f(q)q̈_r + ½f′(q)q̇q̇_r
-            x = q[0]
-            return [
-                [inertia_shape(x) * qdd_r[0] + 0.5 * inertia_shape_derivative(x) * qd[0] * qd_r[0]]
-            ]
         jac = self.jacobians(q, qd)
         w = [[0.0] * n for _ in range(n)]
-        for i in range(n):
+        for i in range(n):  # the single-segment f(q)q̈_r + ½f′(q)q̇q̇_r
             w[i][i] = jac.f[i] * qdd_r[i] + 0.5 * jac.fp[i] * qd[i] * qd_r[i]
         gx, gy = self.gravity
         for i, (row, row_d) in enumerate(zip(jac.j, jac.jd, strict=True)):

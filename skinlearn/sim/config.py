@@ -53,17 +53,8 @@ class SegmentConfig:
 
 @dataclass(frozen=True)
 class PneumaticsConfig:
-    """Two compartments fed by PWM-driven solenoid valves from one supply.
-
-    Steady pressure from duty :math:`u` (sources §5): effective duty
-    :math:`e = \\mathrm{clip}((u - u_0)/(u_1 - u_0), 0, 1)` with a dead zone below :math:`u_0`
-    (minimum valve on-time × 100 Hz) and saturation above :math:`u_1`;
-    :math:`p_{ss} = p_s (1 - (1 - e)^{\\gamma})`. Chamber pressure follows
-    :math:`\\dot p = (p_{ss} - p)/\\tau` with separate fill and vent time constants; a
-    compartment with zero duty vents. Torque of each compartment
-    :math:`\\tau_c(p) = \\tau_{max,c}(a x + (1 - a) x^2)`, :math:`x = p/p_s` (pleats unfold, the
-    effective area grows with pressure); net :math:`\\tau = \\tau_A(p_A) - \\tau_B(p_B)`,
-    positive toward compartment A.
+    """Two compartments fed by PWM-driven solenoid valves from one supply (sources §5); the
+    duty → pressure → torque model and its equations are :mod:`skinlearn.sim.pneumatics`'.
 
     Attributes:
         supply_kpa: 20 psi, the paper's supply.
@@ -96,24 +87,9 @@ class PneumaticsConfig:
 
 @dataclass(frozen=True)
 class SkinConfig:
-    """One stretchable piezoresistive skin strip (sources §4), read through a voltage divider.
-
-    Strain: :math:`\\varepsilon = \\varepsilon_0 + \\sigma\\,t\\,q/L + c_p\\,p/p_s`, the pre-stretch
-    plus bending (σ = +1 for the skin over compartment A, which is on the convex side when
-    q > 0) plus the inflation of the chamber under it. A compressed strip slackens: below zero
-    the strain is replaced by a softplus of width ``slack_width``, so the concave side barely
-    responds. History on that strain :math:`x` (each term a state of the model):
-
-    - viscoelastic overshoot: :math:`+a_r(x - \\bar x_{1s})`, ~10 % overshoot relaxing with
-      τ ≈ 1 s;
-    - creep: :math:`+a_c \\bar x_{100s}`, a slow rise under constant strain;
-    - hysteresis: a Prandtl–Ishlinskii sum of play operators :math:`\\sum w_i(P_{r_i}(x) - x)`,
-      a rate-independent loop (unloading reads higher than loading);
-    - first-cycle effect: a gain :math:`1 + a_m e^{-c/c_0}` where :math:`c` counts the
-      full-scale strain cycles the skin has completed (two warm-up cycles remove it);
-    - drift: a slow random walk of the base resistance.
-
-    Resistance :math:`R = R_0 g (1 + d)(1 + GF\\,y + \\beta y^2)`.
+    """One stretchable piezoresistive skin strip (sources §4), read through a voltage divider;
+    the strain → resistance model (slack, relaxation, creep, hysteresis, first-cycle effect,
+    drift) and its equations are :mod:`skinlearn.sim.skin`'s.
 
     Attributes (defaults and why):
         bend_sign: +1 for skin A, −1 for skin B.

@@ -45,20 +45,12 @@ def plot_session(trace: SessionTrace, out: str | Path, title: str = "") -> Path:
     ax.set_ylabel("curvature [deg]")
     ax.legend(loc="upper right", fontsize=8)
     ax = axes[1]
-    for i, name in enumerate(("A", "B")):
-        ax.plot(trace.tick_t, trace.tick_pressure_kpa[:, i], lw=1.0, label=f"pressure {name}")
-    ax.set_ylabel("pressure [kPa]")
     ax2 = ax.twinx()
     for i, name in enumerate(("A", "B")):
-        ax2.step(
-            trace.tick_t,
-            trace.tick_duty[:, i],
-            where="post",
-            lw=0.5,
-            alpha=0.5,
-            ls="--",
-            label=f"duty {name}",
-        )
+        ax.plot(trace.tick_t, trace.tick_pressure_kpa[:, i], lw=1.0, label=f"pressure {name}")
+        duty = trace.tick_duty[:, i]
+        ax2.step(trace.tick_t, duty, where="post", lw=0.5, alpha=0.5, ls="--", label=f"duty {name}")
+    ax.set_ylabel("pressure [kPa]")
     ax2.set_ylabel("PWM duty")
     ax2.set_ylim(-0.05, 1.05)
     ax.legend(loc="upper left", fontsize=8)

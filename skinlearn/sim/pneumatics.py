@@ -9,8 +9,11 @@ Per compartment (see :class:`skinlearn.sim.config.PneumaticsConfig`):
     \dot p = \frac{p_{ss} - p}{\tau}, \quad \tau = \tau_{fill} \text{ if } p_{ss} > p
     \text{ else } \tau_{vent}
 
-and the torque on the segment :math:`\tau = \tau_A(p_A) - \tau_B(p_B)` with
-:math:`\tau_c(p) = \tau_{max,c}\,(a x + (1 - a) x^2)`, :math:`x = p / p_s`. Pressures in kPa
+with a dead zone below :math:`u_0` (the valve's minimum on-time × 100 Hz) and saturation above
+:math:`u_1`; a compartment with zero duty vents. The torque on the segment, positive toward
+compartment A, is :math:`\tau = \tau_A(p_A) - \tau_B(p_B)` with
+:math:`\tau_c(p) = \tau_{max,c}\,(a x + (1 - a) x^2)`, :math:`x = p / p_s` (the pleats unfold:
+the effective area grows with pressure). Pressures in kPa
 (gauge), torque in Nm. The first-order step uses the exact exponential of the linear ODE over
 the step, so it is exact for a duty held constant over the step.
 """
@@ -54,22 +57,14 @@ class Pneumatics:
 
     def set_duty(self, duty_a: float, duty_b: float) -> None:
         self.duty = (duty_a, duty_b)
-        self._target = [
-            steady_pressure_kpa(duty_a, self.cfg),
-            steady_pressure_kpa(duty_b, self.cfg),
-        ]
+        self._target = [steady_pressure_kpa(u, self.cfg) for u in self.duty]
 
     def step(self) -> float:
         """Advance one step; return the net torque on the segment (Nm, positive toward A)."""
-        p = self.pressure_kpa
+        p, cfg = self.pressure_kpa, self.cfg
         for i in (0, 1):
             target = self._target[i]
             k = self._k_fill if target > p[i] else self._k_vent
             p[i] += (target - p[i]) * k
-        return self.torque_nm()
-
-    def torque_nm(self) -> float:
-        cfg = self.cfg
-        return compartment_torque_nm(
-            self.pressure_kpa[0], cfg.torque_max_nm[0], cfg
-        ) - compartment_torque_nm(self.pressure_kpa[1], cfg.torque_max_nm[1], cfg)
+        a, b = cfg.torque_max_nm
+        return compartment_torque_nm(p[0], a, cfg) - compartment_torque_nm(p[1], b, cfg)

@@ -18,7 +18,11 @@ Chain (see :class:`skinlearn.sim.config.SkinConfig` for every parameter and its 
 :math:`\bar x_\tau` is a first-order low-pass of :math:`x` with time constant τ, :math:`P_r` the
 play (backlash) operator of half-width r, :math:`c` the number of full-scale strain cycles
 completed (counted on unloading, :math:`\mathrm d c = \max(0, -\mathrm d x) / x_{fs}`: the
-first loading reads high, later ones less), :math:`d` a random walk. The model is
+first loading reads high, later ones less; the paper's two warm-up cycles remove it), :math:`d`
+a random walk of the base resistance. :math:`\sigma = +1` for the skin over compartment A
+(convex when q > 0); the softplus makes the concave, compressed side barely respond; the
+relaxation overshoots ~10 % and the hysteresis is a rate-independent Prandtl–Ishlinskii loop
+(unloading reads higher than loading). The model is
 updated at the skin board's sample times; its dynamics (τ ≥ 1 s, rate-independent
 hysteresis) are slow against any board rate above ~50 Hz.
 """
