@@ -85,25 +85,19 @@ def table(report: FitReport) -> Table:
         "round trip τ→PWM→τ max",
         lambda n, m: f"{100 * report.round_trip_max_fraction[n]:.2f} % of range",
     )
-    row("step fit K [Nm/rad]", lambda n, m: _step(report, n, "K"))
-    row("step fit D [Nms/rad]", lambda n, m: _step(report, n, "D"))
-    row(
-        "actuator fill / vent τ [s]",
-        lambda n, m: (
-            f"{report.step_fits[n]['tau_fill_s']:.3f} / {report.step_fits[n]['tau_vent_s']:.3f}"
-            if n in report.step_fits
-            else "—"
-        ),
+
+    def step_row(label: str, fmt: Callable[[dict[str, float]], str]) -> None:
+        row(label, lambda n, m: fmt(report.step_fits[n]) if n in report.step_fits else "—")
+
+    step_row("step fit K [Nm/rad]", lambda s: _with_std(s, "K"))
+    step_row("step fit D [Nms/rad]", lambda s: _with_std(s, "D"))
+    step_row(
+        "actuator fill / vent τ [s]", lambda s: f"{s['tau_fill_s']:.3f} / {s['tau_vent_s']:.3f}"
     )
     if any("K_true_torque" in s for s in report.step_fits.values()):
-        row(
+        step_row(
             "K, D against true torque",
-            lambda n, m: (
-                f"{report.step_fits[n]['K_true_torque']:.3f}, "
-                f"{report.step_fits[n]['D_true_torque']:.4f}"
-                if n in report.step_fits
-                else "—"
-            ),
+            lambda s: f"{s['K_true_torque']:.3f}, {s['D_true_torque']:.4f}",
         )
     k, d = cal.stiffness_nm_per_rad, cal.damping_nms_per_rad
     t.add_row("K (both) [Nm/rad]", f"{k.value:.4f} ± {k.std:.4f}", "")
@@ -111,9 +105,6 @@ def table(report: FitReport) -> Table:
     return t
 
 
-def _step(report: FitReport, name: str, key: str) -> str:
-    s = report.step_fits.get(name)
-    if s is None:
-        return "—"
+def _with_std(s: dict[str, float], key: str) -> str:
     std = s[f"{key}_std"]
     return f"{s[key]:.4f} ± {std:.4f}" if math.isfinite(std) else f"{s[key]:.4f}"

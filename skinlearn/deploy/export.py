@@ -153,7 +153,7 @@ def export_onnx(model: Estimator, path: Path, metadata: dict[str, str]) -> onnx.
     """Write the one-step model to ``path`` with ``metadata`` in metadata_props; check it."""
     model = model.eval()
     ensemble = isinstance(model, CurvatureEnsemble)
-    step = (EnsembleStep(model) if ensemble else OneStep(model)).eval()
+    step = (EnsembleStep(model) if isinstance(model, CurvatureEnsemble) else OneStep(model)).eval()
     h0, c0 = model.initial_state(1)
     x = torch.zeros(1, model.n_inputs)
     args = (x, h0[None].contiguous(), c0[None].contiguous())

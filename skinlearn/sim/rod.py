@@ -46,6 +46,7 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -174,13 +175,11 @@ class Rod:
                         "stiffness: unstable beyond)"
                     )
         self.length_m = sum(s.length_m for s in segments)
-        # Hinge positions, element lengths, segment index; each segment's hinges [a, b).
+        # Hinge positions, element lengths, per-hinge stiffness/damping/segment index.
         s_j, ds_j, seg_j = [], [], []
-        self._bounds: list[tuple[int, int]] = []
         start = 0.0
         for k, seg in enumerate(segments):
             ds = seg.length_m / seg.elements
-            self._bounds.append((len(s_j), len(s_j) + seg.elements))
             s_j += [start + (j + 0.5) * ds for j in range(seg.elements)]
             ds_j += [ds] * seg.elements
             seg_j += [k] * seg.elements
@@ -188,6 +187,8 @@ class Rod:
         self.hinge_s = np.array(s_j)
         self.element_s = np.array(ds_j)
         self._segment_of = np.array(seg_j)
+        ends = np.cumsum([0] + [seg.elements for seg in segments]).tolist()
+        self._bounds = list(itertools.pairwise(ends))  # each segment's hinges [a, b)
         self._starts = np.cumsum([0.0] + [s.length_m for s in segments])
         self.skin_spans = tuple((float(a), float(b)) for a, b in skins)
         for a, b in self.skin_spans:
@@ -536,37 +537,20 @@ class RodTwin(Twin):
         return out
 
     def advance(self, until_ns: int) -> None:
-        """Step the rod up to ``until_ns`` (to the last whole step), emitting device output for
-        every sample time passed."""
-        dt_ns, rod, ctrl, n = self.dt_ns, self.rod, self.rod.data.ctrl, self.n
-        skins = slice(n, n + self._n_skins)
-        rings = slice(n + self._n_skins, None)
-        next_skin, next_mocap = self._next_skin_ns(), self._next_mocap_ns()
-        while self.t_ns + dt_ns <= until_ns:
-            before, t_prev = self._sensed, self.t_ns
-            torque = [p.step() for p in self.pneumatics_seg]
-            if self._torque_override is not None:
-                torque = list(self._torque_override)
-            ctrl[:n] = torque
-            self.torque_seg = torque
-            rod.step()
-            self._sensed = after = self._read()
-            self.t_ns = t_now = t_prev + dt_ns
-            if next_skin <= t_now or next_mocap <= t_now:
-                change = after - before
-            while next_skin <= t_now:
-                a = (next_skin - t_prev) / dt_ns
-                self._emit_skin(next_skin, (before[skins] + change[skins] * a).tolist())
-                self._skin_k += 1
-                next_skin = self._next_skin_ns()
-            while next_mocap <= t_now:
-                a = (next_mocap - t_prev) / dt_ns
-                now = before + change * a
-                xy = now[rings].tolist()
-                self._emit_mocap(
-                    next_mocap, now[:n].tolist(), list(zip(xy[::2], xy[1::2], strict=True))
-                )
-                self._mocap_k += 1
-                next_mocap = self._next_mocap_ns()
-        self.q_seg = self._sensed[:n].tolist()
-        self.qd_seg = (rod.sense_matrix[:n] @ rod.data.qvel).tolist()
+        super().advance(until_ns)
+        self.q_seg = self._sensed[: self.n].tolist()
+        self.qd_seg = (self.rod.sense_matrix[: self.n] @ self.rod.data.qvel).tolist()
+
+    def _plant_step(self, torque: list[float]) -> np.ndarray:
+        self.rod.data.ctrl[: self.n] = torque
+        self.rod.step()
+        return self._read()
+
+    def _skin_bends(self, before: np.ndarray, after: np.ndarray, w: int) -> list[float]:
+        skins = slice(self.n, self.n + self._n_skins)
+        return (before[skins] + (after[skins] - before[skins]) * (w / self.dt_ns)).tolist()
+
+    def _mocap_pose(self, before: np.ndarray, after: np.ndarray, w: int) -> tuple[Any, ...]:
+        now = before + (after - before) * (w / self.dt_ns)
+        xy = now[self._n_sense :].tolist()
+        return now[: self.n].tolist(), list(zip(xy[::2], xy[1::2], strict=True))

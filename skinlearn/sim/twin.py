@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 from skinlearn.frames import U32, MocapFrame, SkinFrame
 from skinlearn.sim.chain import Chain, gravity_in_base
@@ -119,6 +120,8 @@ class Twin:
         self.t_ns = 0
         self.q_seg = [0.0] * n
         self.qd_seg = [0.0] * n
+        self._sensed: Any = self.q_seg  # what the last plant step returned
+        self._skin_segment = [self._chamber[name][0] for name in self.skins]
         self._torque_override: tuple[float, ...] | None = None
         self.torque_seg = [0.0] * n
         self._skin_period_ns = 1e9 / board.rate_hz
@@ -199,36 +202,44 @@ class Twin:
 
     # -- time -----------------------------------------------------------------------------
     def advance(self, until_ns: int) -> None:
-        """Step the physics up to ``until_ns`` (to the last whole step), emitting device
-        output for every sample time passed."""
-        dt_ns, dt_s = self.dt_ns, self.dt_s
-        m_l2, k, d, f = self._params
+        """Step the plant up to ``until_ns`` (to the last whole step), emitting device output
+        for every sample time passed: each sees what the plant step returned interpolated
+        linearly to its time."""
+        dt_ns, plant_step, pneumatics = self.dt_ns, self._plant_step, self.pneumatics_seg
         next_skin, next_mocap = self._next_skin_ns(), self._next_mocap_ns()
-        step, pneumatics = self.chain.step, self.pneumatics_seg
-        skin_segment = [self._chamber[name][0] for name in self.skins]
         while self.t_ns + dt_ns <= until_ns:
-            q_prev, t_prev = self.q_seg, self.t_ns
+            before, t_prev = self._sensed, self.t_ns
             torque = [p.step() for p in pneumatics]
             if self._torque_override is not None:
                 torque = list(self._torque_override)
             self.torque_seg = torque
-            self.q_seg, self.qd_seg = step(q_prev, self.qd_seg, torque, dt_s, m_l2, k, d, f)
+            self._sensed = after = plant_step(torque)
             self.t_ns = t_now = t_prev + dt_ns
-            q_now = self.q_seg
             while next_skin <= t_now:
-                w = next_skin - t_prev
-                q = [x + (y - x) * w / dt_ns for x, y in zip(q_prev, q_now, strict=True)]
-                self._emit_skin(next_skin, [self.skin_bend(q, i) for i in skin_segment])
+                self._emit_skin(next_skin, self._skin_bends(before, after, next_skin - t_prev))
                 self._skin_k += 1
                 next_skin = self._next_skin_ns()
             while next_mocap <= t_now:
-                w = next_mocap - t_prev
-                self._emit_mocap(
-                    next_mocap,
-                    [x + (y - x) * w / dt_ns for x, y in zip(q_prev, q_now, strict=True)],
-                )
+                self._emit_mocap(next_mocap, *self._mocap_pose(before, after, next_mocap - t_prev))
                 self._mocap_k += 1
                 next_mocap = self._next_mocap_ns()
+
+    # -- the PCC plant: the step returns q, the skins and the mocap see q ----------------------
+    def _plant_step(self, torque: list[float]) -> Any:
+        self.q_seg, self.qd_seg = self.chain.step(
+            self.q_seg, self.qd_seg, torque, self.dt_s, *self._params
+        )
+        return self.q_seg
+
+    def _q_at(self, before: Any, after: Any, w: int) -> list[float]:
+        return [x + (y - x) * w / self.dt_ns for x, y in zip(before, after, strict=True)]
+
+    def _skin_bends(self, before: Any, after: Any, w: int) -> list[float]:
+        q = self._q_at(before, after, w)
+        return [self.skin_bend(q, i) for i in self._skin_segment]
+
+    def _mocap_pose(self, before: Any, after: Any, w: int) -> tuple[Any, ...]:
+        return (self._q_at(before, after, w),)
 
     def skin_bend(self, q: list[float], segment: int) -> float:
         """The curvature a skin on ``segment`` responds to (rad): its own plus
