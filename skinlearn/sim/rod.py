@@ -295,9 +295,7 @@ class Rod:
                 f' conaffinity="{_OBSTACLE_TYPE}" condim="3"/>',
             ]
             k_seg = self._segment_of[j]
-            if k_seg + 1 < len(self.segments) and (
-                j + 1 == len(s) or self._segment_of[j + 1] != k_seg
-            ):
+            if j + 1 < len(s) and self._segment_of[j + 1] != k_seg:
                 # the ring between segments k and k + 1, on this element's link
                 ring = self._starts[k_seg + 1] - sj
                 lines.append(f'{indent}  <site name="ring{k_seg + 1}" pos="{_fmt(ring)} 0 0"/>')
