@@ -103,8 +103,8 @@ def fit_compartment(
         )
     first = int(np.argmax(active))
     used = active.copy()
-    # saturation: stop at the knee, where a level adds less than a third of the largest
-    # step between levels (the valves saturate; a cubic cannot follow the knee)
+    # saturation: stop at the knee, where a level adds less than saturation_gain_fraction of
+    # the largest step between levels (the valves saturate; a cubic cannot follow the knee)
     gains = np.diff(torque)
     peak_gain = gains[first:].max() if len(gains) > first else 0.0
     for i in range(first + 1, len(levels)):

@@ -53,7 +53,6 @@ import numpy as np
 from skinlearn.config import ConfigError, Range
 from skinlearn.kinematics import quat_conj, rotate
 from skinlearn.sim.config import TwinConfig
-from skinlearn.sim.pneumatics import Pneumatics
 from skinlearn.sim.twin import Twin
 
 try:
@@ -466,10 +465,6 @@ class RodTwin(Twin):
         super().__init__(cfg)
         cfg = self.cfg
         p, seg, n = cfg.plant, cfg.segment, cfg.segments
-        self.dt_ns = round(p.step_s * 1e9)
-        self.dt_s = self.dt_ns * 1e-9
-        self.pneumatics_seg = [Pneumatics(cfg.pneumatics, self.dt_s) for _ in range(n)]
-        self.pneumatics = self.pneumatics_seg[0]
         length = seg.length_m
         gravity = rotate(quat_conj(self.mocap.mount), (0.0, -p.gravity_m_s2, 0.0))
         # Skin footprints, in self.skins' order: a segment's A and B over that segment (arc

@@ -84,7 +84,8 @@ class Twin:
         seg, n = cfg.segment, cfg.segments
         self.n = n
         self._noise = noise = streams(cfg.seed, NOISE_STREAMS + _skin_streams(cfg))
-        self.dt_ns = round(seg.step_s * 1e9)
+        # the plant's step, which the pneumatics and sensors share
+        self.dt_ns = round((cfg.plant.step_s if cfg.plant.kind == "rod" else seg.step_s) * 1e9)
         self.dt_s = self.dt_ns * 1e-9
         self.m_l2 = seg.mass_kg * seg.length_m**2
         self.chain = Chain((seg.length_m,) * n, gravity_in_base(cfg.mounting, cfg.tilt_rad))
@@ -95,7 +96,6 @@ class Twin:
             [seg.friction_nm if cfg.mounting == "table" else 0.0] * n,  # ball transfers
         )
         self.pneumatics_seg = [Pneumatics(cfg.pneumatics, self.dt_s) for _ in range(n)]
-        self.pneumatics = self.pneumatics_seg[0]
         supply = cfg.pneumatics.supply_kpa
         # Skin name → (segment, chamber under it: 0 A, 1 B); segment 1's A and B keep the
         # single-segment noise streams, so one segment draws as before extras and segments.
