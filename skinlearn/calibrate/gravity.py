@@ -129,8 +129,5 @@ def load(chain: Chain, segment: int, beta: Sequence[float], q: np.ndarray) -> np
     known = [(i, b) for i, b in enumerate(beta) if math.isfinite(b)]
     if not known:
         return np.zeros(len(q))
-    out = np.empty(len(q))
-    for f, row in enumerate(q):
-        gam = chain.gravity_regressor(row.tolist())[segment]
-        out[f] = sum(gam[i] * b for i, b in known)
-    return out
+    gams = (chain.gravity_regressor(row.tolist())[segment] for row in q)
+    return np.array([sum(gam[i] * b for i, b in known) for gam in gams], dtype=float)
