@@ -40,34 +40,21 @@ class SegmentConfig:
             slow time constant, stable for any step.
     """
 
-    length_m: float = 0.124
-    mass_kg: float = 0.130
-    stiffness_nm_per_rad: float = 1.05
-    damping_nms_per_rad: float = 0.21
-    friction_nm: float = 0.004
-    step_s: float = 0.001
+    length_m: float = bounded(0.124, 0.0, 10.0, "m", open_lo=True)
+    mass_kg: float = bounded(0.130, 0.0, 100.0, "kg", open_lo=True)
+    stiffness_nm_per_rad: float = bounded(1.05, 0.0, 1e4, "Nm/rad", open_lo=True)
+    damping_nms_per_rad: float = bounded(0.21, 0.0, 1e4, "Nms/rad")
+    friction_nm: float = bounded(0.004, 0.0, 100.0, "Nm")
+    step_s: float = bounded(0.001, 0.0, 1.0, "s", open_lo=True)
 
     def __post_init__(self) -> None:
-        for name in ("length_m", "mass_kg", "stiffness_nm_per_rad", "step_s"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be > 0")
-        if self.damping_nms_per_rad < 0 or self.friction_nm < 0:
-            raise ValueError("damping_nms_per_rad and friction_nm must be >= 0")
+        check_ranges(self)
 
 
 @dataclass(frozen=True)
 class PneumaticsConfig:
-    """Two compartments fed by PWM-driven solenoid valves from one supply.
-
-    Steady pressure from duty :math:`u` (sources §5): effective duty
-    :math:`e = \\mathrm{clip}((u - u_0)/(u_1 - u_0), 0, 1)` with a dead zone below :math:`u_0`
-    (minimum valve on-time × 100 Hz) and saturation above :math:`u_1`;
-    :math:`p_{ss} = p_s (1 - (1 - e)^{\\gamma})`. Chamber pressure follows
-    :math:`\\dot p = (p_{ss} - p)/\\tau` with separate fill and vent time constants; a
-    compartment with zero duty vents. Torque of each compartment
-    :math:`\\tau_c(p) = \\tau_{max,c}(a x + (1 - a) x^2)`, :math:`x = p/p_s` (pleats unfold, the
-    effective area grows with pressure); net :math:`\\tau = \\tau_A(p_A) - \\tau_B(p_B)`,
-    positive toward compartment A.
+    """Two compartments fed by PWM-driven solenoid valves from one supply (sources §5); the
+    duty → pressure → torque model and its equations are :mod:`skinlearn.sim.pneumatics`'.
 
     Attributes:
         supply_kpa: 20 psi, the paper's supply.
@@ -87,38 +74,22 @@ class PneumaticsConfig:
     dead_zone_duty: float = 0.06
     saturation_duty: float = 0.92
     fill_exponent: float = 1.6
-    tau_fill_s: float = 0.12
-    tau_vent_s: float = 0.08
+    tau_fill_s: float = bounded(0.12, 0.0, 100.0, "s", open_lo=True)
+    tau_vent_s: float = bounded(0.08, 0.0, 100.0, "s", open_lo=True)
     torque_max_nm: tuple[float, float] = (1.15, 1.00)
     torque_linear_fraction: float = 0.6
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         if not 0 <= self.dead_zone_duty < self.saturation_duty <= 1:
             raise ValueError("need 0 <= dead_zone_duty < saturation_duty <= 1")
-        if self.tau_fill_s <= 0 or self.tau_vent_s <= 0:
-            raise ValueError("tau_fill_s and tau_vent_s must be > 0")
 
 
 @dataclass(frozen=True)
 class SkinConfig:
-    """One stretchable piezoresistive skin strip (sources §4), read through a voltage divider.
-
-    Strain: :math:`\\varepsilon = \\varepsilon_0 + \\sigma\\,t\\,q/L + c_p\\,p/p_s`, the pre-stretch
-    plus bending (σ = +1 for the skin over compartment A, which is on the convex side when
-    q > 0) plus the inflation of the chamber under it. A compressed strip slackens: below zero
-    the strain is replaced by a softplus of width ``slack_width``, so the concave side barely
-    responds. History on that strain :math:`x` (each term a state of the model):
-
-    - viscoelastic overshoot: :math:`+a_r(x - \\bar x_{1s})`, ~10 % overshoot relaxing with
-      τ ≈ 1 s;
-    - creep: :math:`+a_c \\bar x_{100s}`, a slow rise under constant strain;
-    - hysteresis: a Prandtl–Ishlinskii sum of play operators :math:`\\sum w_i(P_{r_i}(x) - x)`,
-      a rate-independent loop (unloading reads higher than loading);
-    - first-cycle effect: a gain :math:`1 + a_m e^{-c/c_0}` where :math:`c` counts the
-      full-scale strain cycles the skin has completed (two warm-up cycles remove it);
-    - drift: a slow random walk of the base resistance.
-
-    Resistance :math:`R = R_0 g (1 + d)(1 + GF\\,y + \\beta y^2)`.
+    """One stretchable piezoresistive skin strip (sources §4), read through a voltage divider;
+    the strain → resistance model (slack, relaxation, creep, hysteresis, first-cycle effect,
+    drift) and its equations are :mod:`skinlearn.sim.skin`'s.
 
     Attributes (defaults and why):
         bend_sign: +1 for skin A, −1 for skin B.
@@ -154,9 +125,9 @@ class SkinConfig:
     divider_ohm: float = 15_000.0
     full_scale_strain: float = 0.10
     relax_fraction: float = 0.10
-    relax_tau_s: float = 1.0
+    relax_tau_s: float = bounded(1.0, 0.0, 1e6, "s", open_lo=True)
     creep_fraction: float = 0.04
-    creep_tau_s: float = 100.0
+    creep_tau_s: float = bounded(100.0, 0.0, 1e6, "s", open_lo=True)
     hysteresis_widths: tuple[float, ...] = (0.05, 0.15, 0.30)
     hysteresis_weights: tuple[float, ...] = (0.10, 0.10, 0.05)
     first_cycle_gain: float = 0.08
@@ -164,10 +135,9 @@ class SkinConfig:
     drift_per_sqrt_hour: float = 0.002
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         if len(self.hysteresis_widths) != len(self.hysteresis_weights):
             raise ValueError("hysteresis_widths and hysteresis_weights need the same length")
-        if self.relax_tau_s <= 0 or self.creep_tau_s <= 0:
-            raise ValueError("relax_tau_s and creep_tau_s must be > 0")
         if self.chamber and not re.fullmatch(r"[AB][1-9]?", self.chamber):
             raise ValueError(
                 f"chamber must be A or B (A1, B1, … with n segments), got {self.chamber!r}"
@@ -213,7 +183,7 @@ class SkinBoardConfig:
             for ``TwinConfig.extra_skins``).
     """
 
-    rate_hz: float = 250.0
+    rate_hz: float = bounded(250.0, 0.0, 1e6, "Hz", open_lo=True)
     adc_noise_counts: float = 0.6
     latency_s: float = 0.003
     latency_jitter_s: float = 0.0005
@@ -222,8 +192,7 @@ class SkinBoardConfig:
     channels: tuple[str, ...] = ("A", "B")
 
     def __post_init__(self) -> None:
-        if self.rate_hz <= 0:
-            raise ValueError("rate_hz must be > 0")
+        check_ranges(self)
         if not 1 <= len(self.channels) <= MAX_SKINS or len(set(self.channels)) != len(
             self.channels
         ):
@@ -251,7 +220,7 @@ class MocapConfig:
             ``ring1`` … ``ring{n-1}`` (this prefix), ids after ``tip_id``.
     """
 
-    rate_hz: float = 120.0
+    rate_hz: float = bounded(120.0, 0.0, 1e6, "Hz", open_lo=True)
     position_noise_m: float = 0.0002
     orientation_noise_rad: float = 0.0015
     latency_s: float = 0.0055
@@ -268,8 +237,7 @@ class MocapConfig:
     ring_body: str = "ring"
 
     def __post_init__(self) -> None:
-        if self.rate_hz <= 0:
-            raise ValueError("rate_hz must be > 0")
+        check_ranges(self)
 
 
 def _check_finite(name: str, values: tuple[float, ...], limit: float) -> None:
@@ -460,7 +428,3 @@ class TwinConfig:
                 k = self.compartments.index(skin.over_chamber)
                 out[name] = (k // 2, k % 2)
         return out
-
-    @property
-    def nominal_period_ns(self) -> int:
-        return round(self.segment.step_s * 1e9)

@@ -46,13 +46,13 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from skinlearn.config import ConfigError
+from skinlearn.config import ConfigError, Range
 from skinlearn.kinematics import quat_conj, rotate
 from skinlearn.sim.config import TwinConfig
-from skinlearn.sim.pneumatics import Pneumatics
 from skinlearn.sim.twin import Twin
 
 try:
@@ -99,13 +99,9 @@ class RodSegment:
 
     def __post_init__(self) -> None:
         for name in ("length_m", "mass_kg", "bending_stiffness_nm2"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+            Range(0.0, math.inf, open_lo=True).check(name, getattr(self, name))
         for name in ("retardation_s", "friction_nm"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+            Range(0.0, math.inf).check(name, getattr(self, name))
         if self.elements < 2:
             raise ValueError(f"elements must be >= 2, got {self.elements}")
         p = self.chamber_profile
@@ -190,6 +186,8 @@ class Rod:
         self.hinge_s = np.array(s_j)
         self.element_s = np.array(ds_j)
         self._segment_of = np.array(seg_j)
+        ends = np.cumsum([0] + [seg.elements for seg in segments]).tolist()
+        self._bounds = list(itertools.pairwise(ends))  # each segment's hinges [a, b)
         self._starts = np.cumsum([0.0] + [s.length_m for s in segments])
         self.skin_spans = tuple((float(a), float(b)) for a, b in skins)
         for a, b in self.skin_spans:
@@ -206,16 +204,7 @@ class Rod:
             raise AssertionError(f"ring sites {ring_sites} are not 0 … n − 1")
         self._n_seg = len(segments)
         self._friction_base = np.array([seg.friction_nm for seg in self.segments])
-        self._friction = self._friction_base * 1.0
-        self._has_friction = bool(self._friction.any())
-        self._bounds = [
-            (int(a), int(b))
-            for a, b in zip(
-                np.searchsorted(self._segment_of, np.arange(self._n_seg)),
-                np.searchsorted(self._segment_of, np.arange(self._n_seg), side="right"),
-                strict=True,
-            )
-        ]
+        self.set_friction_scale(1.0)
         self._stiffness = [s.bending_stiffness_nm2 / s.length_m for s in self.segments]
         self._hinge_bodies = [self.model.body(f"e{j}").id for j in range(len(self.hinge_s))]
         self._tip_force = np.zeros(2)
@@ -305,9 +294,7 @@ class Rod:
                 f' conaffinity="{_OBSTACLE_TYPE}" condim="3"/>',
             ]
             k_seg = self._segment_of[j]
-            if k_seg + 1 < len(self.segments) and (
-                j + 1 == len(s) or self._segment_of[j + 1] != k_seg
-            ):
+            if j + 1 < len(s) and self._segment_of[j + 1] != k_seg:
                 # the ring between segments k and k + 1, on this element's link
                 ring = self._starts[k_seg + 1] - sj
                 lines.append(f'{indent}  <site name="ring{k_seg + 1}" pos="{_fmt(ring)} 0 0"/>')
@@ -337,16 +324,12 @@ class Rod:
             ]
             lines.append("    </fixed>")
         lines += ["  </tendon>", "  <actuator>"]
-        lines += [
-            f'    <motor name="chamber{k}" tendon="chamber{k}" gear="1"/>'
+        lines += [  # ctrl: the chamber moments 0 … n − 1, then the friction forces
+            f'    <motor name="{motor}{k}" tendon="{tendon}{k}" gear="1"/>'
+            for motor, tendon in (("chamber", "chamber"), ("friction", "bend"))
             for k in range(len(self.segments))
         ]
-        lines += [
-            f'    <motor name="friction{k}" tendon="bend{k}" gear="1"/>'
-            for k in range(len(self.segments))
-        ]
-        lines += ["  </actuator>"]
-        lines.append("</mujoco>")
+        lines += ["  </actuator>", "</mujoco>"]
         return "\n".join(lines)
 
     # -- inputs ---------------------------------------------------------------------------
@@ -415,20 +398,11 @@ class Rod:
             self.friction_nm[k] = ctrl[n + k] = f
         mujoco.mj_step2(m, d)
 
-    @property
-    def time_s(self) -> float:
-        return float(self.data.time)
-
     # -- state ----------------------------------------------------------------------------
     @property
     def tip_angle(self) -> float:
         """:math:`q`: the tip's angle relative to the base (rad)."""
         return float(self.data.qpos.sum())
-
-    @property
-    def tip_rate(self) -> float:
-        r""":math:`\dot q` (rad/s)."""
-        return float(self.data.qvel.sum())
 
     def segment_angles(self) -> np.ndarray:
         """:math:`q_k` of each segment (rad): its tip's angle relative to its base."""
@@ -491,10 +465,6 @@ class RodTwin(Twin):
         super().__init__(cfg)
         cfg = self.cfg
         p, seg, n = cfg.plant, cfg.segment, cfg.segments
-        self.dt_ns = round(p.step_s * 1e9)
-        self.dt_s = self.dt_ns * 1e-9
-        self.pneumatics_seg = [Pneumatics(cfg.pneumatics, self.dt_s) for _ in range(n)]
-        self.pneumatics = self.pneumatics_seg[0]
         length = seg.length_m
         gravity = rotate(quat_conj(self.mocap.mount), (0.0, -p.gravity_m_s2, 0.0))
         # Skin footprints, in self.skins' order: a segment's A and B over that segment (arc
@@ -560,37 +530,20 @@ class RodTwin(Twin):
         return out
 
     def advance(self, until_ns: int) -> None:
-        """Step the rod up to ``until_ns`` (to the last whole step), emitting device output for
-        every sample time passed."""
-        dt_ns, rod, ctrl, n = self.dt_ns, self.rod, self.rod.data.ctrl, self.n
-        skins = slice(n, n + self._n_skins)
-        rings = slice(n + self._n_skins, None)
-        next_skin, next_mocap = self._next_skin_ns(), self._next_mocap_ns()
-        while self.t_ns + dt_ns <= until_ns:
-            before, t_prev = self._sensed, self.t_ns
-            torque = [p.step() for p in self.pneumatics_seg]
-            if self._torque_override is not None:
-                torque = list(self._torque_override)
-            ctrl[:n] = torque
-            self.torque_seg = torque
-            rod.step()
-            self._sensed = after = self._read()
-            self.t_ns = t_now = t_prev + dt_ns
-            if next_skin <= t_now or next_mocap <= t_now:
-                change = after - before
-            while next_skin <= t_now:
-                a = (next_skin - t_prev) / dt_ns
-                self._emit_skin(next_skin, (before[skins] + change[skins] * a).tolist())
-                self._skin_k += 1
-                next_skin = self._next_skin_ns()
-            while next_mocap <= t_now:
-                a = (next_mocap - t_prev) / dt_ns
-                now = before + change * a
-                xy = now[rings].tolist()
-                self._emit_mocap(
-                    next_mocap, now[:n].tolist(), list(zip(xy[::2], xy[1::2], strict=True))
-                )
-                self._mocap_k += 1
-                next_mocap = self._next_mocap_ns()
-        self.q_seg = self._sensed[:n].tolist()
-        self.qd_seg = (rod.sense_matrix[:n] @ rod.data.qvel).tolist()
+        super().advance(until_ns)
+        self.q_seg = self._sensed[: self.n].tolist()
+        self.qd_seg = (self.rod.sense_matrix[: self.n] @ self.rod.data.qvel).tolist()
+
+    def _plant_step(self, torque: list[float]) -> np.ndarray:
+        self.rod.data.ctrl[: self.n] = torque
+        self.rod.step()
+        return self._read()
+
+    def _skin_bends(self, before: np.ndarray, after: np.ndarray, w: int) -> list[float]:
+        skins = slice(self.n, self.n + self._n_skins)
+        return (before[skins] + (after[skins] - before[skins]) * (w / self.dt_ns)).tolist()
+
+    def _mocap_pose(self, before: np.ndarray, after: np.ndarray, w: int) -> tuple[Any, ...]:
+        now = before + (after - before) * (w / self.dt_ns)
+        xy = now[self._n_sense :].tolist()
+        return now[: self.n].tolist(), list(zip(xy[::2], xy[1::2], strict=True))
