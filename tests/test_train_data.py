@@ -60,7 +60,7 @@ def test_pieces_cover_every_train_row_once() -> None:
         in_loss = sum(int(p.in_loss.sum()) for p in pieces)
         assert in_loss == sum(int(b.valid.sum()) for b in train)
         batch = pad(pieces, norm)
-        assert batch.samples == in_loss
+        assert int(batch.mask.sum()) == in_loss
         assert batch.x.shape[0] == len(pieces)
         # a block's first piece has no burn-in; the others start burn_in rows early
         lead = sorted(int(np.argmax(p.in_loss)) for p in pieces)

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any, Literal
+from typing import Any, Literal, get_args, get_type_hints
 
 from skinlearn.config import bounded, check_ranges
 
@@ -158,36 +158,25 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         check_ranges(self)
+        hints = get_type_hints(TrainConfig)
         for f in fields(self):
-            value = getattr(self, f.name)
+            value, choices = getattr(self, f.name), get_args(hints[f.name])  # a Literal's
             if isinstance(value, float) and not math.isfinite(value):
                 raise ValueError(f"{f.name} must be a finite number, got {value}")
+            if choices and value not in choices:
+                allowed = ", ".join(map(repr, choices))
+                raise ValueError(f"{f.name} must be one of {allowed}, got {value!r}")
         positive = ("hidden", "window", "batch", "val_every", "patience", "max_epochs", "threads")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not 0 <= self.dropout < 1:
-            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        for name in ("dropout", "min_delta", "ema"):
+            if not 0 <= getattr(self, name) < 1:
+                raise ValueError(f"{name} must be in [0, 1), got {getattr(self, name)}")
         if self.lr <= 0 or self.weight_decay < 0 or self.grad_clip < 0 or self.burn_in < 0:
             raise ValueError("need lr > 0 and weight_decay, grad_clip, burn_in >= 0")
-        if not 0 <= self.min_delta < 1:
-            raise ValueError(f"min_delta must be in [0, 1), got {self.min_delta}")
-        if not 0 <= self.ema < 1:
-            raise ValueError(f"ema must be in [0, 1), got {self.ema}")
         if not 0 < self.lr_drop <= 1 or self.lr_drops < 0:
             raise ValueError("need 0 < lr_drop <= 1 and lr_drops >= 0")
-        if self.init not in ("matlab", "torch"):
-            raise ValueError(f"init must be 'matlab' or 'torch', got {self.init!r}")
-        if self.mode not in ("tbptt", "matlab"):
-            raise ValueError(f"mode must be 'tbptt' or 'matlab', got {self.mode!r}")
-        if self.linear_init not in ("auto", "zero", "lstsq"):
-            raise ValueError(
-                f"linear_init must be 'auto', 'zero' or 'lstsq', got {self.linear_init!r}"
-            )
-        if self.stop_on not in ("alpha", "alpha+beta"):
-            raise ValueError(f"stop_on must be 'alpha' or 'alpha+beta', got {self.stop_on!r}")
-        if self.val_unit not in ("epoch", "iteration"):
-            raise ValueError(f"val_unit must be 'epoch' or 'iteration', got {self.val_unit!r}")
 
     @classmethod
     def paper(cls, **changes: Any) -> TrainConfig:

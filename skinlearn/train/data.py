@@ -20,6 +20,7 @@ import itertools
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -69,17 +70,10 @@ class Normalisation:
     @classmethod
     def from_json(cls, text: str) -> Normalisation:
         d = json.loads(text)
-
-        def target(v: float | list[float]) -> float | tuple[float, ...]:
-            return tuple(float(x) for x in v) if isinstance(v, list) else float(v)
-
-        return cls(
-            features=tuple(d["features"]),
-            mean=tuple(d["mean"]),
-            std=tuple(d["std"]),
-            target_mean=target(d["target_mean"]),
-            target_std=target(d["target_std"]),
-        )
+        back: dict[str, Any] = {
+            k: tuple(v) if isinstance(v, list) else float(v) for k, v in d.items()
+        }
+        return cls(**back)  # lists back to tuples
 
 
 def load(folder: str | Path) -> tuple[pd.DataFrame, Manifest]:
@@ -194,40 +188,34 @@ class Padded:
     mask: torch.Tensor
     session_start: torch.Tensor
 
-    @property
-    def samples(self) -> int:
-        return int(self.mask.sum().item())
-
 
 def pad(pieces: list[Piece], norm: Normalisation) -> Padded:
     """Stack pieces, padding with each piece's last input and mask 0."""
-    length = max(len(p.x) for p in pieces)
-    n_in = pieces[0].x.shape[1]
-    x = np.zeros((len(pieces), length, n_in), np.float32)
+    x = stack_inputs([p.x for p in pieces])
+    length = x.shape[1]
     outputs = pieces[0].y_rad.shape[1:]  # () for one output, (n,) for n
     z = np.zeros((len(pieces), length, *outputs), np.float32)
     m = np.zeros((len(pieces), length), np.float32)
     mean, std = np.asarray(norm.target_mean), np.asarray(norm.target_std)
     for i, p in enumerate(pieces):
         n = len(p.x)
-        x[i, :n], x[i, n:] = p.x, p.x[-1]
         finite = np.isfinite(p.y_rad) if not outputs else np.isfinite(p.y_rad).all(axis=1)
         ok = p.in_loss & finite
         rows = ok if not outputs else ok[:, None]
         z[i, :n] = np.where(rows, (np.nan_to_num(p.y_rad) - mean) / std, 0)
         m[i, :n] = ok
     starts = torch.tensor([p.session_start for p in pieces], dtype=torch.bool)
-    return Padded(torch.from_numpy(x), torch.from_numpy(z), torch.from_numpy(m), starts)
+    return Padded(x, torch.from_numpy(z), torch.from_numpy(m), starts)
 
 
-def stack_inputs(blocks_: list[Block]) -> torch.Tensor:
-    """Raw inputs of the blocks side by side, (S, L, F), padded on the right with each
-    block's last input (outputs past a block's end are ignored)."""
-    length = max(len(b) for b in blocks_)
-    x = np.empty((len(blocks_), length, blocks_[0].x.shape[1]), np.float32)
-    for i, b in enumerate(blocks_):
-        x[i, : len(b)], x[i, len(b) :] = b.x, b.x[-1]
-    return torch.from_numpy(x)
+def stack_inputs(xs: list[np.ndarray]) -> torch.Tensor:
+    """Raw inputs (T_i, F) side by side, (S, L, F), padded on the right with each one's last
+    row (outputs past a sequence's end are ignored)."""
+    length = max(len(x) for x in xs)
+    out = np.empty((len(xs), length, xs[0].shape[1]), np.float32)
+    for i, x in enumerate(xs):
+        out[i, : len(x)], out[i, len(x) :] = x, x[-1]
+    return torch.from_numpy(out)
 
 
 def whole(blocks_: list[Block]) -> list[Piece]:

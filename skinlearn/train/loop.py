@@ -132,12 +132,6 @@ class TrainResult:
     sigmas: dict[str, list[np.ndarray]] = field(default_factory=dict)  # an ensemble's σ̂, rad
 
 
-def seed_everything(seed: int) -> np.random.Generator:
-    """Seed torch (weights, dropout) and numpy (piece order)."""
-    torch.manual_seed(seed)
-    return np.random.default_rng(seed)
-
-
 SCORED = ("train", "alpha", "beta", "test")
 
 
@@ -196,13 +190,18 @@ def init_like_matlab(model: CurvatureLSTM) -> None:
             model.linear.weight.zero_()
 
 
+def _normalised_rows(bs: list[Block], norm: Normalisation) -> tuple[np.ndarray, np.ndarray]:
+    """The valid rows of ``bs``: normalised inputs z (N, F) and the target y (rad)."""
+    x = np.concatenate([b.x[b.valid] for b in bs]).astype(np.float64)
+    y = np.concatenate([b.y_rad[b.valid] for b in bs])
+    return (x - np.asarray(norm.mean)) / np.asarray(norm.std), y
+
+
 def least_squares_line(train: list[Block], norm: Normalisation) -> np.ndarray:
     """The line through the valid train rows in normalised units: (v, b) minimising
     :math:`\\sum_t (v^\\top z_t + b - y_t)^2` with z the normalised inputs and y the
     normalised target; returns the F + 1 coefficients v, b."""
-    x = np.concatenate([b.x[b.valid] for b in train]).astype(np.float64)
-    y = np.concatenate([b.y_rad[b.valid] for b in train])
-    z = (x - np.asarray(norm.mean)) / np.asarray(norm.std)
+    z, y = _normalised_rows(train, norm)
     zy = (y - norm.target_mean) / norm.target_std
     design = np.column_stack([z, np.ones(len(z))])
     return np.asarray(np.linalg.lstsq(design, zy, rcond=None)[0])
@@ -211,9 +210,7 @@ def least_squares_line(train: list[Block], norm: Normalisation) -> np.ndarray:
 def line_beats_the_mean(coef: np.ndarray, val: list[Block], norm: Normalisation) -> bool:
     """Whether the line ``coef`` (:func:`least_squares_line`) predicts the valid rows of
     ``val`` with a smaller RMSE than the train rows' mean (``norm.target_mean``) does."""
-    x = np.concatenate([b.x[b.valid] for b in val]).astype(np.float64)
-    y = np.concatenate([b.y_rad[b.valid] for b in val])
-    z = (x - np.asarray(norm.mean)) / np.asarray(norm.std)
+    z, y = _normalised_rows(val, norm)
     line = norm.target_mean + norm.target_std * (z @ coef[:-1] + coef[-1])
     return bool(np.mean((line - y) ** 2) < np.mean((norm.target_mean - y) ** 2))
 
@@ -257,6 +254,14 @@ def make_optimizer(model: CurvatureLSTM, cfg: TrainConfig, lr: float) -> torch.o
     )
 
 
+def masked_half_mse(pred: torch.Tensor, z: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+    """½ · the mean squared error over the rows of mask ``m`` (S, L) and, for n outputs
+    ((S, L, n) predictions), over every output."""
+    if pred.dim() == m.dim():
+        return 0.5 * ((pred - z) ** 2 * m).sum() / m.sum()
+    return 0.5 * ((pred - z) ** 2 * m[..., None]).sum() / (m.sum() * pred.shape[-1])
+
+
 @torch.no_grad()
 def alpha_rmse_deg(
     model: CurvatureLSTM, batch: Padded, target_std: float | tuple[float, ...]
@@ -264,22 +269,12 @@ def alpha_rmse_deg(
     """RMSE on α in degrees, full sequences from a zero state, dropout off (n outputs: over
     every output's errors in rad)."""
     model.eval()
-    z, _ = model.forward_z(batch.x)
+    err = model.forward_z(batch.x)[0] - batch.z
     model.train()
-    if not isinstance(target_std, tuple | list):
-        mse = float(((z - batch.z) ** 2 * batch.mask).sum() / batch.mask.sum())
-        return math.degrees(math.sqrt(mse) * target_std)
-    err = (z - batch.z) * torch.tensor(target_std, dtype=z.dtype)
-    mse = float((err**2 * batch.mask[..., None]).sum() / (batch.mask.sum() * err.shape[-1]))
-    return math.degrees(math.sqrt(mse))
-
-
-def masked_half_mse(pred: torch.Tensor, z: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
-    """½ · the mean squared error over the rows of mask ``m`` (S, L) and, for n outputs
-    ((S, L, n) predictions), over every output."""
-    if pred.dim() == m.dim():
-        return 0.5 * ((pred - z) ** 2 * m).sum() / m.sum()
-    return 0.5 * ((pred - z) ** 2 * m[..., None]).sum() / (m.sum() * pred.shape[-1])
+    if isinstance(target_std, tuple | list):  # each output in rad before pooling
+        err, target_std = err * torch.tensor(target_std, dtype=err.dtype), 1.0
+    mse = 2 * float(masked_half_mse(err, torch.zeros(()), batch.mask))
+    return math.degrees(math.sqrt(mse) * target_std)
 
 
 def train(
@@ -301,109 +296,99 @@ def train(
     Raises :class:`TrainError` as soon as the training loss is not finite (the model has
     diverged: nothing of it is worth keeping)."""
     with torch_settings(cfg.threads, deterministic=True):
-        return _train(cfg, data, progress, on_validate, features, target)
+        # ---- data ----------------------------------------------------------------------------
+        table, manifest = load(data)
+        features = tuple(features or manifest.features)
+        target = target or manifest.target
+        missing = [c for c in (*features, *target.split(",")) if c not in table.columns]
+        if missing:
+            raise TrainError(f"{data}: no column {', '.join(missing)} in the dataset")
+        outputs = len(target.split(","))
+        split = split_blocks(table, features, str(data), target)
+        norm = fit_normalisation(split["train"], features)
+        stop_blocks = split["alpha"] + (split["beta"] if cfg.stop_on == "alpha+beta" else [])
+        alpha = pad(whole(stop_blocks), norm)  # what early stopping judges
+        if cfg.mode == "matlab":
+            pieces = whole(split["train"])
+            per_group, window = len(pieces), None  # one batch, full-sequence BPTT
+        else:
+            pieces = cut_pieces(split["train"], cfg.batch, cfg.burn_in)
+            per_group, window = cfg.batch, cfg.window
+        fixed = [pad(pieces, norm)] if len(pieces) <= per_group else None  # one batch, every epoch
 
+        # ---- model ---------------------------------------------------------------------------
+        torch.manual_seed(cfg.seed)  # weights, dropout
+        rng = np.random.default_rng(cfg.seed)  # piece order
+        model = CurvatureLSTM(len(features), cfg.hidden, cfg.dropout, cfg.linear_path, outputs)
+        if cfg.init == "matlab":
+            init_like_matlab(model)
+        model.set_normalisation(norm)
+        linear_start = None
+        if cfg.linear_path:
+            linear_start = init_linear_path(model, split, norm, cfg.linear_init)
+        model.h0.requires_grad_(cfg.learn_init)
+        model.c0.requires_grad_(cfg.learn_init)
 
-def _train(
-    cfg: TrainConfig,
-    data: str | Path,
-    progress: Callable[[Status], None] | None,
-    on_validate: Callable[[CurvatureLSTM, Validation], bool | None] | None,
-    features_: tuple[str, ...] | None = None,
-    target_: str | None = None,
-) -> TrainResult:
-    # ---- data -------------------------------------------------------------------------
-    table, manifest = load(data)
-    features = tuple(features_ or manifest.features)
-    target = target_ or manifest.target
-    missing = [c for c in (*features, *target.split(",")) if c not in table.columns]
-    if missing:
-        raise TrainError(f"{data}: no column {', '.join(missing)} in the dataset")
-    outputs = len(target.split(","))
-    split = split_blocks(table, features, str(data), target)
-    norm = fit_normalisation(split["train"], features)
-    stop_blocks = split["alpha"] + (split["beta"] if cfg.stop_on == "alpha+beta" else [])
-    alpha = pad(whole(stop_blocks), norm)  # what early stopping judges
-    if cfg.mode == "matlab":
-        pieces = whole(split["train"])
-        per_group, window = len(pieces), None  # one batch, full-sequence BPTT
-    else:
-        pieces = cut_pieces(split["train"], cfg.batch, cfg.burn_in)
-        per_group, window = cfg.batch, cfg.window
-    fixed = [pad(pieces, norm)] if len(pieces) <= per_group else None  # one batch, every epoch
+        # ---- loop ----------------------------------------------------------------------------
+        run = _Run(cfg, model, alpha, norm.target_std, progress, on_validate)
+        model.train()
+        while run.epoch < cfg.max_epochs and run.stop_reason is None:
+            state: State | None = None
+            groups = fixed or _shuffled_groups(pieces, per_group, rng, norm)
+            for group, a, b in _windows(groups, window):
+                if a == 0:
+                    state = _start_state(model, group)
+                assert state is not None
+                state = run.step(group.x[:, a:b], group.z[:, a:b], group.mask[:, a:b], state)
+                if run.stop_reason is not None:
+                    break
+            run.end_epoch()
+        if not run.history or run.history[-1].iteration != run.iteration:
+            run.validate(final=True)  # the last weights are always scored once
+        train_s = time.perf_counter() - run.t0 - run.callback_s
+        train_cpu_s = time.process_time() - run.cpu0
+        last_state = copy.deepcopy(run.scored.state_dict())
+        model.load_state_dict(run.best_state)
+        model.eval()
 
-    # ---- model ------------------------------------------------------------------------
-    rng = seed_everything(cfg.seed)
-    model = CurvatureLSTM(len(features), cfg.hidden, cfg.dropout, cfg.linear_path, outputs)
-    if cfg.init == "matlab":
-        init_like_matlab(model)
-    model.set_normalisation(norm)
-    linear_start = None
-    if cfg.linear_path:
-        linear_start = init_linear_path(model, split, norm, cfg.linear_init)
-    model.h0.requires_grad_(cfg.learn_init)
-    model.c0.requires_grad_(cfg.learn_init)
-
-    # ---- loop -------------------------------------------------------------------------
-    run = _Run(cfg, model, alpha, norm.target_std, progress, on_validate)
-    model.train()
-    while run.epoch < cfg.max_epochs and run.stop_reason is None:
-        state: State | None = None
-        groups = fixed or _shuffled_groups(pieces, per_group, rng, norm)
-        for group, a, b in _windows(groups, window):
-            if a == 0:
-                state = _start_state(model, group)
-            assert state is not None
-            state = run.step(group.x[:, a:b], group.z[:, a:b], group.mask[:, a:b], state)
-            if run.stop_reason is not None:
-                break
-        run.end_epoch()
-    if not run.history or run.history[-1].iteration != run.iteration:
-        run.validate(final=True)  # the last weights are always scored once
-    train_s = time.perf_counter() - run.t0 - run.callback_s
-    train_cpu_s = time.process_time() - run.cpu0
-    last_state = copy.deepcopy(run.scored.state_dict())
-    model.load_state_dict(run.best_state)
-    model.eval()
-
-    # ---- score ------------------------------------------------------------------------
-    preds = {s: predict(model, bs) for s, bs in split.items()}
-    metrics: dict[str, Any] = {
-        **scores(split, preds),
-        "iterations": run.iteration,
-        "epochs": run.epoch,
-        "iterations_per_epoch": run.status.iterations_per_epoch,
-        "best_iteration": run.best_iteration,
-        "best_epoch": run.best_epoch,
-        "validations": len(run.history),
-        "stopped": run.stop_reason or "max_epochs",
-        "train_wall_s": train_s,
-        "train_cpu_s": train_cpu_s,  # process CPU time, callbacks included
-        "samples_per_s": run.samples / train_s if train_s > 0 else math.nan,
-        "dataset": str(Path(data).resolve()),
-        "dataset_name": manifest.name,
-        "rate_hz": manifest.rate_hz,
-        "manifest_sha256": manifest_hash(data),
-        "features": list(features),
-        "units": manifest.units(features),
-        "inputs": [f for f in features if f in manifest.inputs],
-        "target": target,
-        "rows": {s: int(sum(len(b) - b.n_context for b in bs)) for s, bs in split.items()},
-        **per_output_rmse(split, preds, target),
-        "linear_start": linear_start,  # "lstsq" or "zero" with a linear path
-    }
-    return TrainResult(
-        config=cfg,
-        features=features,
-        normalisation=norm,
-        model=model,
-        last_state=last_state,
-        history=run.history,
-        losses=run.losses,
-        metrics=metrics,
-        predictions=preds,
-        blocks=split,
-    )
+        # ---- score ---------------------------------------------------------------------------
+        preds = {s: predict(model, bs) for s, bs in split.items()}
+        metrics: dict[str, Any] = {
+            **scores(split, preds),
+            "iterations": run.iteration,
+            "epochs": run.epoch,
+            "iterations_per_epoch": run.status.iterations_per_epoch,
+            "best_iteration": run.best_iteration,
+            "best_epoch": run.best_epoch,
+            "validations": len(run.history),
+            "stopped": run.stop_reason or "max_epochs",
+            "train_wall_s": train_s,
+            "train_cpu_s": train_cpu_s,  # process CPU time, callbacks included
+            "samples_per_s": run.samples / train_s if train_s > 0 else math.nan,
+            "dataset": str(Path(data).resolve()),
+            "dataset_name": manifest.name,
+            "rate_hz": manifest.rate_hz,
+            "manifest_sha256": manifest_hash(data),
+            "features": list(features),
+            "units": manifest.units(features),
+            "inputs": [f for f in features if f in manifest.inputs],
+            "target": target,
+            "rows": {s: int(sum(len(b) - b.n_context for b in bs)) for s, bs in split.items()},
+            **per_output_rmse(split, preds, target),
+            "linear_start": linear_start,  # "lstsq" or "zero" with a linear path
+        }
+        return TrainResult(
+            config=cfg,
+            features=features,
+            normalisation=norm,
+            model=model,
+            last_state=last_state,
+            history=run.history,
+            losses=run.losses,
+            metrics=metrics,
+            predictions=preds,
+            blocks=split,
+        )
 
 
 def per_output_rmse(
@@ -438,9 +423,6 @@ def ensemble(members: list[TrainResult]) -> TrainResult:
     assert all(isinstance(m, CurvatureLSTM) for m in models)
     with torch.no_grad():
         model = CurvatureEnsemble(cast(list[CurvatureLSTM], models)).eval()
-        last = CurvatureEnsemble([copy.deepcopy(m) for m in cast(list[CurvatureLSTM], models)])
-        for lm, m in zip(last.members, members, strict=True):
-            lm.load_state_dict(m.last_state)
         split = first.blocks
         mean, raw = predict_spread(model, split["alpha"])
         alpha = split["alpha"]
@@ -448,7 +430,10 @@ def ensemble(members: list[TrainResult]) -> TrainResult:
         spread = [torch.from_numpy(r[b.valid]) for b, r in zip(alpha, raw, strict=True)]
         scale = calibrate_sigma(torch.cat(err), torch.cat(spread))
         model.sigma_scale.fill_(scale)
-        last.sigma_scale.fill_(scale)
+        last = {"sigma_scale": model.sigma_scale.clone()}  # the members' last weights
+        last |= {
+            f"members.{i}.{k}": v for i, m in enumerate(members) for k, v in m.last_state.items()
+        }
         preds, sigmas = {}, {}
         for s, bs in split.items():
             preds[s], sigmas[s] = predict_spread(model, bs)
@@ -459,10 +444,10 @@ def ensemble(members: list[TrainResult]) -> TrainResult:
         **scores(split, preds),
         **per_output_rmse(split, preds, str(m0["target"])),
         # the members trained one after the other: their sums
-        "iterations": sum(m.metrics["iterations"] for m in members),
-        "epochs": sum(m.metrics["epochs"] for m in members),
-        "train_wall_s": sum(m.metrics["train_wall_s"] for m in members),
-        "train_cpu_s": sum(m.metrics["train_cpu_s"] for m in members),
+        **{
+            k: sum(m.metrics[k] for m in members)
+            for k in ("iterations", "epochs", "train_wall_s", "train_cpu_s")
+        },
         "samples_per_s": float(np.mean([m.metrics["samples_per_s"] for m in members])),
         "stopped": ",".join(sorted({m.metrics["stopped"] for m in members})),
         "best_iteration": None,
@@ -486,7 +471,7 @@ def ensemble(members: list[TrainResult]) -> TrainResult:
         features=first.features,
         normalisation=first.normalisation,
         model=model,
-        last_state=copy.deepcopy(last.state_dict()),
+        last_state=last,
         history=first.history,
         losses=first.losses,
         metrics=metrics,

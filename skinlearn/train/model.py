@@ -148,13 +148,12 @@ class CurvatureEnsemble(nn.Module):
         if len(members) < 2:
             raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
         first = members[0]
+
+        def shape(m: CurvatureLSTM) -> tuple[object, ...]:
+            return m.n_inputs, m.hidden, m.linear is None, m.n_outputs
+
         for m in members[1:]:
-            if (m.n_inputs, m.hidden, m.linear is None, m.n_outputs) != (
-                first.n_inputs,
-                first.hidden,
-                first.linear is None,
-                first.n_outputs,
-            ):
+            if shape(m) != shape(first):
                 raise ValueError(
                     "ensemble members must share n_inputs, hidden, linear_path and n_outputs"
                 )
@@ -182,30 +181,24 @@ class CurvatureEnsemble(nn.Module):
         """The members' shared input standard deviations (raw units)."""
         return self.lstms[0].in_std
 
-    def _member_states(self, state: State, dim: int) -> list[State]:
-        h, c = state
-        hs = h.split(self.member_hidden, dim=dim)
-        cs = c.split(self.member_hidden, dim=dim)
-        return list(zip(hs, cs, strict=True))
-
     def initial_state(self, batch: int = 1) -> State:
         """The members' initial states side by side, each (B, K·H)."""
-        states = [m.initial_state(batch) for m in self.lstms]
-        return torch.cat([s[0] for s in states], -1), torch.cat([s[1] for s in states], -1)
+        return _side_by_side([m.initial_state(batch) for m in self.lstms])
+
+    def _members(self, state: State) -> list[State]:
+        """Each member's part of a side-by-side ``state``."""
+        h, c = state
+        split = self.member_hidden
+        return list(zip(h.split(split, dim=-1), c.split(split, dim=-1), strict=True))
 
     def forward_members(
         self, x: torch.Tensor, state: State | None = None
     ) -> tuple[torch.Tensor, State]:
         """Raw inputs (B, T, F) → every member's curvature (B, T, K) in rad and the final
         state (each (1, B, K·H))."""
-        parts = self._member_states(state, -1) if state is not None else [None] * self.size
-        ys, hs, cs = [], [], []
-        for m, s in zip(self.lstms, parts, strict=True):
-            y, (h, c) = m(x, s)
-            ys.append(y)
-            hs.append(h)
-            cs.append(c)
-        return torch.stack(ys, -1), (torch.cat(hs, -1), torch.cat(cs, -1))
+        parts = self._members(state) if state is not None else [None] * self.size
+        runs = [m(x, s) for m, s in zip(self.lstms, parts, strict=True)]
+        return torch.stack([y for y, _ in runs], -1), _side_by_side([s for _, s in runs])
 
     def spread(self, ys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Members' outputs (…, K) → (mean, σ̂) in rad."""
@@ -222,20 +215,20 @@ class CurvatureEnsemble(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor, State]:
         """One tick: raw inputs (B, F), state each (B, K·H) → mean (B,), σ̂ (B,) in rad and
         the new state. Inference only."""
-        ys, hs, cs = [], [], []
-        for m, s in zip(self.lstms, self._member_states(state, -1), strict=True):
-            y, (h, c) = m.step(x, s)
-            ys.append(y)
-            hs.append(h)
-            cs.append(c)
-        mean, sigma = self.spread(torch.stack(ys, -1))
-        return mean, sigma, (torch.cat(hs, -1), torch.cat(cs, -1))
+        runs = [m.step(x, s) for m, s in zip(self.lstms, self._members(state), strict=True)]
+        mean, sigma = self.spread(torch.stack([y for y, _ in runs], -1))
+        return mean, sigma, _side_by_side([s for _, s in runs])
 
     @torch.no_grad()
     def step(self, x: torch.Tensor, state: State) -> tuple[torch.Tensor, State]:
         """One tick as :meth:`CurvatureLSTM.step`: the mean curvature (B,) and the new state."""
         mean, _, state = self.step_spread(x, state)
         return mean, state
+
+
+def _side_by_side(states: list[State]) -> State:
+    """The members' (h, c) concatenated along the hidden units."""
+    return torch.cat([h for h, _ in states], -1), torch.cat([c for _, c in states], -1)
 
 
 Estimator = CurvatureLSTM | CurvatureEnsemble

@@ -45,6 +45,11 @@ def rmse_deg(
     return math.degrees(float(np.sqrt(np.mean(e**2)))) if len(e) else math.nan
 
 
+def _per_block(y: torch.Tensor, blocks_: list[Block]) -> list[np.ndarray]:
+    """Padded outputs (S, L, …) back to one array per block."""
+    return [y[i, : len(b)].double().numpy() for i, b in enumerate(blocks_)]
+
+
 @torch.no_grad()
 def predict(model: Estimator, blocks_: list[Block]) -> list[np.ndarray]:
     """Full-sequence predictions (rad) per block, all blocks in one padded batch (an
@@ -53,9 +58,9 @@ def predict(model: Estimator, blocks_: list[Block]) -> list[np.ndarray]:
         return []
     was_training = model.training
     model.eval()
-    y, _ = model(stack_inputs(blocks_))
+    y, _ = model(stack_inputs([b.x for b in blocks_]))
     model.train(was_training)
-    return [y[i, : len(b)].double().numpy() for i, b in enumerate(blocks_)]
+    return _per_block(y, blocks_)
 
 
 @torch.no_grad()
@@ -66,12 +71,8 @@ def predict_spread(
     if not blocks_:
         return [], []
     model.eval()
-    ys, _ = model.forward_members(stack_inputs(blocks_))
-    mean, sigma = model.spread(ys)
-    return (
-        [mean[i, : len(b)].double().numpy() for i, b in enumerate(blocks_)],
-        [sigma[i, : len(b)].double().numpy() for i, b in enumerate(blocks_)],
-    )
+    mean, sigma = model.spread(model.forward_members(stack_inputs([b.x for b in blocks_]))[0])
+    return _per_block(mean, blocks_), _per_block(sigma, blocks_)
 
 
 @torch.no_grad()
@@ -82,7 +83,6 @@ def predict_steps(
     ensemble's σ̂ per tick (rad; None for a single model)."""
     model.eval()
     out, sigmas = [], []
-    spread = isinstance(model, CurvatureEnsemble)
     shape = () if model.n_outputs == 1 else (model.n_outputs,)
     for b in blocks_:
         state = model.initial_state(1)
@@ -97,7 +97,7 @@ def predict_steps(
             y[t] = q[0].numpy()
         out.append(y)
         sigmas.append(s)
-    return out, sigmas if spread else None
+    return out, sigmas if isinstance(model, CurvatureEnsemble) else None
 
 
 def coverage(blocks_: list[Block], preds: list[np.ndarray], sigmas: list[np.ndarray]) -> float:

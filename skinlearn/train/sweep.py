@@ -37,7 +37,7 @@ import statistics
 import time
 from collections import defaultdict
 from collections.abc import Callable, Hashable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -68,7 +68,7 @@ class Grid:
             if not values:
                 raise TrainError(f"no {what} given")
             if len(set(values)) != len(values):
-                raise TrainError(f"{what} repeat: {', '.join(map(fmt_lr, values))}")
+                raise TrainError(f"{what} repeat: {', '.join(f'{v:g}' for v in values)}")
 
     def configs(self, cfg: TrainConfig) -> list[TrainConfig]:
         """Every candidate's config, hidden size first, then rate, then seed."""
@@ -80,17 +80,13 @@ class Grid:
         rate and the seed where the grid has several: ``30``, ``30-lr0.003-s2``."""
         parts = [str(cfg.hidden)]
         if len(self.lr) > 1:
-            parts.append(f"lr{fmt_lr(cfg.lr)}")
+            parts.append(f"lr{cfg.lr:g}")
         if len(self.seed) > 1:
             parts.append(f"s{cfg.seed}")
         return "-".join(parts)
 
     def to_dict(self) -> dict[str, list[Any]]:
         return {"hidden": list(self.hidden), "lr": list(self.lr), "seed": list(self.seed)}
-
-
-def fmt_lr(v: float) -> str:
-    return f"{v:g}"
 
 
 def label(cfg: TrainConfig, grid: Grid | None = None, dataset: str | None = None) -> str:
@@ -100,7 +96,7 @@ def label(cfg: TrainConfig, grid: Grid | None = None, dataset: str | None = None
     parts = [] if dataset is None else [dataset]
     parts.append(f"H={cfg.hidden}")
     if grid is not None and len(grid.lr) > 1:
-        parts.append(f"lr={fmt_lr(cfg.lr)}")
+        parts.append(f"lr={cfg.lr:g}")
     if cfg.ensemble > 1 or (grid is not None and len(grid.seed) > 1):
         parts.append(f"s{cfg.seed}")
     return " ".join(parts)
@@ -136,8 +132,8 @@ class Spread:
 
     mean: float
     sd: float | None
-    low: float
-    high: float
+    min: float
+    max: float
     n: int
 
     @classmethod
@@ -169,13 +165,12 @@ class Setting:
             "lr": self.lr,
             "seeds": [r.config.seed for r in self.runs],
             "failed_seeds": [f.seed for f in self.failed],
-            **{s: _spread_dict(self.spread(s)) for s in (*SCORES, "iterations")},
+            **{s: _asdict(self.spread(s)) for s in (*SCORES, "iterations")},
         }
 
 
-def _spread_dict(s: Spread | None) -> dict[str, Any] | None:
-    return None if s is None else {"mean": s.mean, "sd": s.sd, "min": s.low, "max": s.high,
-                                   "n": s.n}  # fmt: skip
+def _asdict(s: Spread | None) -> dict[str, Any] | None:
+    return None if s is None else asdict(s)
 
 
 @dataclass
@@ -221,24 +216,10 @@ class SweepReport:
     backend: str
 
 
-def fit(
-    data: str | Path,
-    out: str | Path,
-    cfg: TrainConfig,
-    hidden: Sequence[int] | None = None,
-    progress: Progress | None = None,
-    baselines: bool = True,
-    jobs: int = 1,
-    backend: BackendName = "local",
-    address: str | None = None,
-    seeds: Sequence[int] | None = None,
-    lrs: Sequence[float] | None = None,
-    failed: Failed | None = None,
-) -> FitReport:
-    """The sweep of one dataset (:func:`sweep`); raises the first candidate's error when every
-    candidate failed (nothing is saved then)."""
-    result = sweep([Path(data)], [Path(out)], cfg, hidden, progress, baselines, jobs, backend,
-                   address, seeds, lrs, failed)  # fmt: skip
+def fit(data: str | Path, out: str | Path, cfg: TrainConfig, **options: Any) -> FitReport:
+    """The sweep of one dataset (:func:`sweep`, the same keyword ``options``); raises the
+    first candidate's error when every candidate failed (nothing is saved then)."""
+    result = sweep([Path(data)], [Path(out)], cfg, **options)
     if result.lost:
         raise next(iter(result.lost.values()))
     return result.reports[0]
@@ -430,23 +411,22 @@ def _choose(
         single = replace(chosen.config, ensemble=1)
         per_segment = fit_per_segment(data, out, single, tuple(targets), chosen.features, progress)
     wall = time.perf_counter() - t0
-    table = [s.to_dict() for s in settings.values()]
+    shared = {
+        "chosen_hidden": chosen.config.hidden,
+        "chosen_lr": chosen.config.lr,
+        "chosen_seed": chosen.config.seed,
+        "grid": grid.to_dict(),
+        "candidates": {grid.name(c.config): selection_rmse(c) for c in results},
+        "chosen_on": key,
+        "failed_candidates": {f.name: {"error": f.error, "ran_on": f.where} for f in failed},
+        "settings": [s.to_dict() for s in settings.values()],
+        "baselines": {b.name: b.to_dict() for b in base},
+        **({"per_segment_baseline": per_segment} if per_segment else {}),
+        "fit_wall_s": wall,
+    }
     for r in results:
-        r.metrics["chosen_hidden"] = chosen.config.hidden
-        r.metrics["chosen_lr"] = chosen.config.lr
-        r.metrics["chosen_seed"] = chosen.config.seed
-        r.metrics["grid"] = grid.to_dict()
-        r.metrics["candidates"] = {grid.name(c.config): selection_rmse(c) for c in results}
-        r.metrics["chosen_on"] = key
-        r.metrics["failed_candidates"] = {
-            f.name: {"error": f.error, "ran_on": f.where} for f in failed
-        }
-        r.metrics["settings"] = table
-        r.metrics["baselines"] = {b.name: b.to_dict() for b in base}
-        if per_segment:
-            r.metrics["per_segment_baseline"] = per_segment
+        r.metrics.update(shared)
         r.baselines = base
-        r.metrics["fit_wall_s"] = wall
     if len(groups) > 1:
         for r in results:
             name = grid.name(r.config)
