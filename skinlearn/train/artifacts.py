@@ -25,7 +25,7 @@ import json
 import math
 import os
 from collections.abc import Sequence
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -86,20 +86,13 @@ def save(folder: str | Path, result: TrainResult) -> Path:
     }
     (folder / CONFIG).write_text(json.dumps(config, indent=2) + "\n")
     (folder / NORMALISATION).write_text(result.normalisation.to_json() + "\n")
-    runs = result.members or [result]
-    history: dict[str, Any] = {
-        "validations": [asdict(v) for v in result.history],
-        "loss": result.losses,
-    }
+
+    def history_of(r: TrainResult) -> dict[str, Any]:
+        return {"validations": [asdict(v) for v in r.history], "loss": r.losses}
+
+    history = history_of(result)
     if result.members:  # every member's, in seed order (the top level repeats the first's)
-        history["members"] = [
-            {
-                "seed": r.config.seed,
-                "validations": [asdict(v) for v in r.history],
-                "loss": r.losses,
-            }
-            for r in runs
-        ]
+        history["members"] = [{"seed": r.config.seed, **history_of(r)} for r in result.members]
     (folder / HISTORY).write_text(json.dumps(json_safe(history)) + "\n")
     plot_loss(result, folder / LOSS_PNG)
     split = "test" if result.blocks.get("test") else "beta"
@@ -279,28 +272,23 @@ def plot_prediction(
     unscored context is left out. A model of several outputs shows each beside its truth,
     labelled by its target's name (``targets``, e.g. ``curvature_rad1``; default ``output i``)
     with its own RMSE."""
-    k = block.n_context
-    block = replace(
-        block, t_s=block.t_s[k:], x=block.x[k:], y_rad=block.y_rad[k:], valid=block.valid[k:]
-    )
-    pred_rad = pred_rad[k:]
-    extra = extra[k:] if extra is not None else None
+    k = block.n_context  # the unscored context is not shown
+    t, x, valid = block.t_s[k:], block.x[k:], block.valid[k:]
     plt = _pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True, constrained_layout=True)
-    t = block.t_s
     is_input = set(inputs) if inputs is not None else {f for f in features if f.startswith("pwm")}
     unit = {f: (units or {}).get(f) or default_unit(f) for f in features}
     for i, name in enumerate(features):
         ax = axes[1] if name in is_input else axes[0]
-        ax.plot(t, block.x[:, i], lw=0.8, label=f"{name} [{unit[name]}]")
+        ax.plot(t, x[:, i], lw=0.8, label=f"{name} [{unit[name]}]")
     for ax, kind, label in ((axes[0], False, "(a) sensor signals"),
                             (axes[1], True, "(b) actuation inputs")):  # fmt: skip
         shown = sorted({unit[f] for f in features if (f in is_input) == kind})
         ax.set_ylabel(", ".join(shown) or "—")
         ax.set_title(label if shown else f"{label}: none", fontsize=9, loc="left")
-    truth = block.y_rad.reshape(len(t), -1)
-    pred = np.asarray(pred_rad).reshape(len(t), -1)
-    base = extra.reshape(len(t), -1) if extra is not None else None
+    truth = block.y_rad[k:].reshape(len(t), -1)
+    pred = np.asarray(pred_rad)[k:].reshape(len(t), -1)
+    base = extra[k:].reshape(len(t), -1) if extra is not None else None
     n = truth.shape[1]
     names = list(targets) if targets is not None and len(targets) == n else None
     for j in range(n):
@@ -314,7 +302,7 @@ def plot_prediction(
         if base is not None:
             axes[2].plot(t, np.degrees(base[:, j]), color=colour or "C7", lw=0.7, alpha=0.6,
                          ls=":", label=f"{tag}{extra_label or 'baseline'}")  # fmt: skip
-        ok = block.valid & np.isfinite(truth[:, j])
+        ok = valid & np.isfinite(truth[:, j])
         err = pred[ok, j] - truth[ok, j]
         rmse = math.degrees(float(np.sqrt(np.mean(err**2)))) if len(err) else math.nan
         axes[2].plot(t, np.degrees(pred[:, j]), color=colour or "C3", lw=0.9,

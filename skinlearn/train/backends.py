@@ -116,10 +116,8 @@ def run(
         done = [_run_here(t, progress, finished) for t in first]
     else:
         done = _run_pool(first, progress, finished, jobs)
-    outcomes: list[Outcome | None] = [None] * len(tasks)
-    for i, o in zip(order, done, strict=True):
-        outcomes[i] = o
-    return [o for o in outcomes if o is not None]
+    by_task = dict(zip(order, done, strict=True))
+    return [by_task[i] for i in range(len(tasks))]
 
 
 def usable_cpus() -> int:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -38,6 +38,9 @@ MAX_FEATURES = 1000
 RIDGE_ALPHA = 1.0
 
 
+OUT_OF_DICT = ("name", "predictions")
+
+
 @dataclass(frozen=True)
 class BaselineResult:
     name: str
@@ -49,23 +52,14 @@ class BaselineResult:
     predictions: dict[str, list[np.ndarray]] = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "setting": self.setting,
-            "alpha_rmse_deg": self.alpha_rmse_deg,
-            "beta_rmse_deg": self.beta_rmse_deg,
-            "test_rmse_deg": self.test_rmse_deg,
-            "fit_s": self.fit_s,
-        }
+        """metrics.json's entry (keyed by the name; the predictions stay out)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in OUT_OF_DICT}
 
 
 def lag(x: np.ndarray, lags: tuple[int, ...]) -> np.ndarray:
     """(T, F) → (T, F·len(lags)): column block k holds x delayed by lags[k] rows (edge-padded)."""
-    out = []
-    for d in lags:
-        out.append(
-            x if d == 0 else np.concatenate([np.repeat(x[:1], min(d, len(x)), 0), x])[: len(x)]
-        )
-    return np.concatenate(out, axis=1)
+    rows = np.maximum(np.arange(len(x))[:, None] - np.asarray(lags), 0)  # (T, lags)
+    return np.concatenate([x[rows[:, k]] for k in range(len(lags))], axis=1)
 
 
 Transform = Callable[[np.ndarray], np.ndarray]
@@ -91,9 +85,10 @@ def fit_select(
     transform: Transform,
     n_inputs: int,
     degrees: tuple[int, ...],
-    describe: Callable[[int], str],
+    describe: str,
 ) -> BaselineResult:
-    """Fit one pipeline per degree on train, keep the one with the smallest β RMSE."""
+    """Fit one pipeline per degree on train, keep the one with the smallest β RMSE (its
+    ``setting``: ``describe`` with the degree put in)."""
     t0 = time.perf_counter()
     x_train, y_train = _design(split["train"], transform)
     best: tuple[float, int, Pipeline] | None = None
@@ -115,7 +110,7 @@ def fit_select(
     preds = {s: _predict(model, bs, transform) for s, bs in split.items() if bs}
     return BaselineResult(
         name=name,
-        setting=describe(degree),
+        setting=describe.format(degree),
         alpha_rmse_deg=rmse_deg(split["alpha"], preds["alpha"]),
         beta_rmse_deg=rmse_deg(split["beta"], preds["beta"]),
         test_rmse_deg=rmse_deg(split["test"], preds["test"]) if split.get("test") else None,
@@ -140,20 +135,10 @@ def run_baselines(split: dict[str, list[Block]], rate_hz: float) -> list[Baselin
     """Both baselines on the blocks of a dataset (keys train, alpha, beta and maybe test)."""
     n = split["train"][0].x.shape[1]
     lags = lag_rows(rate_hz)
-    static = fit_select(
-        "static polynomial",
-        split,
-        lambda x: x,
-        n,
-        STATIC_DEGREES,
-        lambda d: f"degree {d}",
-    )
-    narx = fit_select(
-        "lagged ridge (NARX)",
-        split,
-        lambda x: lag(x, lags),
-        n * len(lags),
-        NARX_DEGREES,
-        lambda d: f"degree {d}, {describe_lags(lags, rate_hz)}",
-    )
-    return [static, narx]
+    narx = f"degree {{}}, {describe_lags(lags, rate_hz)}"
+    return [
+        fit_select("static polynomial", split, lambda x: x, n, STATIC_DEGREES, "degree {}"),
+        fit_select(
+            "lagged ridge (NARX)", split, lambda x: lag(x, lags), n * len(lags), NARX_DEGREES, narx
+        ),
+    ]

@@ -106,11 +106,6 @@ def evaluate(
 ) -> Evaluation:
     """Score a saved model on a dataset, step by step with carried state (as deployed), and
     check it agrees with the full-sequence result."""
-    with torch_settings(threads=1):
-        return _evaluate(model_dir, data_dir, split, context)
-
-
-def _evaluate(model_dir: str | Path, data_dir: str | Path, split: str, context: str) -> Evaluation:
     model, saved = load_model(model_dir)
     table, manifest = load(data_dir)
     features = tuple(saved["features"])
@@ -122,8 +117,9 @@ def _evaluate(model_dir: str | Path, data_dir: str | Path, split: str, context: 
     split, chosen = score_blocks(table, features, split, manifest.target, context)
     if not chosen or sum(int(b.valid.sum()) for b in chosen) == 0:
         raise TrainError(f"{data_dir}: no valid rows in split {split!r} to score")
-    steps, sigmas = predict_steps(model, chosen)
-    full = predict(model, chosen)
+    with torch_settings(threads=1):
+        steps, sigmas = predict_steps(model, chosen)
+        full = predict(model, chosen)
     diff = max(float(np.max(np.abs(s - f))) for s, f in zip(steps, full, strict=True))
     diff_deg = math.degrees(diff)
     if diff_deg > AGREEMENT_DEG:
@@ -131,13 +127,10 @@ def _evaluate(model_dir: str | Path, data_dir: str | Path, split: str, context: 
             f"step-by-step and full-sequence predictions differ by {diff_deg:.2e}° "
             f"(> {AGREEMENT_DEG}°): the saved model is not self-consistent"
         )
-    per_session: dict[str, list[int]] = {}
-    for i, b in enumerate(chosen):
-        per_session.setdefault(b.session, []).append(i)
-    sessions = {
-        s: rmse_deg([chosen[i] for i in idx], [steps[i] for i in idx])
-        for s, idx in per_session.items()
-    }
+    sessions = {}  # in the order of their first block
+    for name in dict.fromkeys(b.session for b in chosen):
+        mine = [i for i, b in enumerate(chosen) if b.session == name]
+        sessions[name] = rmse_deg([chosen[i] for i in mine], [steps[i] for i in mine])
     cover = median = None
     if sigmas is not None:
         cover = coverage(chosen, steps, sigmas)

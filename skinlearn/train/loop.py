@@ -157,18 +157,33 @@ def split_blocks(
     return out
 
 
-def scores(split: dict[str, list[Block]], preds: dict[str, list[np.ndarray]]) -> dict[str, Any]:
+def scores(
+    split: dict[str, list[Block]], preds: dict[str, list[np.ndarray]], target: str
+) -> dict[str, Any]:
     """RMSE in degrees on each split (``test_rmse_deg`` None without a test split) and on α
-    and β pooled (``alpha_beta_rmse_deg``, what ``stop_on="alpha+beta"`` judges)."""
+    and β pooled (``alpha_beta_rmse_deg``, what ``stop_on="alpha+beta"`` judges). For a model
+    with n > 1 outputs also ``<split>_rmse_deg_per_output``: each output's RMSE per split,
+    keyed by its target (``curvature_rad1`` …)."""
     rmse = {s: rmse_deg(split[s], preds[s]) for s in split}
     pooled = rmse_deg(split["alpha"] + split["beta"], preds["alpha"] + preds["beta"])
-    return {
+    out: dict[str, Any] = {
         "alpha_rmse_deg": rmse["alpha"],
         "beta_rmse_deg": rmse["beta"],
         "alpha_beta_rmse_deg": pooled,
         "test_rmse_deg": rmse["test"] if split["test"] else None,
         "train_rmse_deg": rmse["train"],
     }
+    names = target.split(",")
+    for s, bs in split.items() if len(names) > 1 else ():
+        out[f"{s}_rmse_deg_per_output"] = (
+            {
+                name: rmse_deg(bs, [p[:, i] for p in preds[s]], [b.y_rad[:, i] for b in bs])
+                for i, name in enumerate(names)
+            }
+            if bs
+            else None
+        )
+    return out
 
 
 def init_like_matlab(model: CurvatureLSTM) -> None:
@@ -354,7 +369,7 @@ def train(
         # ---- score ---------------------------------------------------------------------------
         preds = {s: predict(model, bs) for s, bs in split.items()}
         metrics: dict[str, Any] = {
-            **scores(split, preds),
+            **scores(split, preds, target),
             "iterations": run.iteration,
             "epochs": run.epoch,
             "iterations_per_epoch": run.status.iterations_per_epoch,
@@ -374,7 +389,6 @@ def train(
             "inputs": [f for f in features if f in manifest.inputs],
             "target": target,
             "rows": {s: int(sum(len(b) - b.n_context for b in bs)) for s, bs in split.items()},
-            **per_output_rmse(split, preds, target),
             "linear_start": linear_start,  # "lstsq" or "zero" with a linear path
         }
         return TrainResult(
@@ -389,27 +403,6 @@ def train(
             predictions=preds,
             blocks=split,
         )
-
-
-def per_output_rmse(
-    split: dict[str, list[Block]], preds: dict[str, list[np.ndarray]], target: str
-) -> dict[str, Any]:
-    """For a model with n > 1 outputs, ``<split>_rmse_deg_per_output``: each output's RMSE
-    (degrees) per split, keyed by its target (``curvature_rad1`` …); {} for one output."""
-    names = target.split(",")
-    if len(names) == 1:
-        return {}
-    return {
-        f"{s}_rmse_deg_per_output": (
-            {
-                name: rmse_deg(bs, [p[:, i] for p in preds[s]], [b.y_rad[:, i] for b in bs])
-                for i, name in enumerate(names)
-            }
-            if bs
-            else None
-        )
-        for s, bs in split.items()
-    }
 
 
 def ensemble(members: list[TrainResult]) -> TrainResult:
@@ -441,8 +434,7 @@ def ensemble(members: list[TrainResult]) -> TrainResult:
     m0 = first.metrics
     metrics: dict[str, Any] = {
         **m0,
-        **scores(split, preds),
-        **per_output_rmse(split, preds, str(m0["target"])),
+        **scores(split, preds, str(m0["target"])),
         # the members trained one after the other: their sums
         **{
             k: sum(m.metrics[k] for m in members)

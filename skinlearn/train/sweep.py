@@ -36,12 +36,12 @@ import re
 import statistics
 import time
 from collections import defaultdict
-from collections.abc import Callable, Hashable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
-from skinlearn.train import TrainError, artifacts
+from skinlearn.train import TrainError, artifacts, backends
 from skinlearn.train.backends import BackendName, Outcome, Task, describe, run
 from skinlearn.train.baselines import BaselineResult, run_baselines
 from skinlearn.train.config import TrainConfig
@@ -248,12 +248,9 @@ def sweep(
     trained has ``status.done``; ``failed(label, error)`` hears of a run that failed as soon
     as it did. A candidate with a failed ensemble member is a failed candidate.
 
-    ``jobs``: how many runs train at once, each in its own process with ``cfg.threads`` torch
-    threads; 1 trains them one after the other in this process, 0 takes one per CPU this
-    process may use (the CLI's default). ``backend="ray"`` runs each as a Ray task: on a Ray
-    started here with ``jobs`` CPUs, or on the cluster at ``address``
-    (:mod:`skinlearn.train.backends`); one start of Ray for the whole grid. Each candidate's
-    metrics.json says where it ran (``ran_on``).
+    ``jobs``, ``backend`` and ``address`` say where the runs train, all in one call of
+    :func:`skinlearn.train.backends.run`. Each candidate's metrics.json says where it ran
+    (``ran_on``).
     """
     if len(datasets) != len(outs) or not datasets:
         raise TrainError("give one model folder per dataset")
@@ -303,10 +300,6 @@ def sweep(
     arrived: dict[tuple[int, str], list[Outcome]] = defaultdict(list)
     built: list[dict[str, TrainResult]] = [{} for _ in datasets]  # candidates saved early
 
-    def report(key: Hashable, status: Status) -> None:
-        assert progress is not None and isinstance(key, str)
-        progress(key, status)
-
     def finished(o: Outcome) -> None:
         if failed is not None and o.error is not None:
             failed(str(o.task.key), describe(o.error))
@@ -327,7 +320,8 @@ def sweep(
             built[j][name] = result
 
     try:
-        outcomes = run(tasks, progress and report, backend=backend, jobs=jobs,
+        report = cast(backends.Progress | None, progress)  # the tasks' keys are labels
+        outcomes = run(tasks, report, backend=backend, jobs=jobs,
                        address=address, finished=finished)  # fmt: skip
     except KeyboardInterrupt as e:
         saved = [candidate_folder(Path(outs[j]), name) for j in range(len(datasets))

@@ -7,22 +7,12 @@ recomputed, so a report that includes it says which folders it read.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
 
 from skinlearn.train import TrainError
-
-
-def _metrics(folder: Path) -> dict[str, Any]:
-    path = folder / "metrics.json"
-    try:
-        return dict(json.loads(path.read_text()))
-    except FileNotFoundError as e:
-        raise TrainError(f"{path}: missing (is {folder} a model from `skinlearn train`?)") from e
-    except (json.JSONDecodeError, TypeError) as e:
-        raise TrainError(f"{path}: not a metrics file ({e})") from e
+from skinlearn.train.artifacts import load_metrics
 
 
 def _f(x: float | None, digits: int = 3) -> str:
@@ -31,11 +21,11 @@ def _f(x: float | None, digits: int = 3) -> str:
 
 def candidates(folder: Path) -> dict[int, dict[str, Any]]:
     """Every hidden size's metrics (the chosen model's alone when there was one size)."""
-    top = _metrics(folder)
+    top = load_metrics(folder)
     sub = folder / "candidates"
     if not sub.is_dir():
         return {int(top["chosen_hidden"]): top}
-    return {int(p.name[1:]): _metrics(p) for p in sorted(sub.iterdir()) if p.name[:1] == "h"}
+    return {int(p.name[1:]): load_metrics(p) for p in sorted(sub.iterdir()) if p.name[:1] == "h"}
 
 
 def seeds_test(m: dict[str, Any]) -> list[float]:
@@ -56,7 +46,7 @@ def model_table(folders: list[Path], names: list[str] | None = None) -> list[str
     rows: list[str] = []
     detail: list[str] = []
     for folder, name in zip(folders, names, strict=True):
-        top = _metrics(folder)
+        top = load_metrics(folder)
         if top.get("test_rmse_deg") is None:
             raise TrainError(f"{folder / 'metrics.json'}: the model has no test split to report")
         cands = candidates(folder)
