@@ -13,6 +13,7 @@ from twin_data import small
 from skinlearn.data.schema import DatasetError, manifest_hash
 from skinlearn.train import TrainError, artifacts
 from skinlearn.train.config import TrainConfig
+from skinlearn.train.data import Normalisation
 from skinlearn.train.evaluate import evaluate
 from skinlearn.train.loop import Status, TrainResult
 from skinlearn.train.score import predict
@@ -57,8 +58,8 @@ def test_weights_load_with_weights_only_and_predict_the_same(saved: Saved) -> No
             assert abs(x - y).max() <= 1e-6  # float32 arithmetic, same weights
     assert config["features"] == ["pwm_a", "skin_a"]
     assert config["model"]["hidden"] == model.hidden == 8
-    assert artifacts.load_config(out) == CFG
-    assert artifacts.load_normalisation(out) == chosen.normalisation
+    assert TrainConfig(**config["train"]) == CFG
+    assert Normalisation.from_json((out / "normalisation.json").read_text()) == chosen.normalisation
     torch.testing.assert_close(model.in_mean, torch.tensor(chosen.normalisation.mean))
 
 

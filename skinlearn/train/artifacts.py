@@ -35,8 +35,7 @@ import torch
 from skinlearn.config import json_safe
 from skinlearn.data.schema import TARGET, default_unit
 from skinlearn.train import TrainError
-from skinlearn.train.config import TrainConfig
-from skinlearn.train.data import Block, Normalisation
+from skinlearn.train.data import Block
 from skinlearn.train.model import CurvatureEnsemble, CurvatureLSTM, Estimator
 
 if TYPE_CHECKING:
@@ -181,15 +180,6 @@ def load_model(folder: str | Path) -> tuple[Estimator, dict[str, Any]]:
         raise TrainError(f"{folder / WEIGHTS}: {bad} holds NaN or inf: not a usable model")
     model.eval()
     return model, config
-
-
-def load_config(folder: str | Path) -> TrainConfig:
-    config = json.loads((Path(folder) / CONFIG).read_text())
-    return TrainConfig(**config["train"])
-
-
-def load_normalisation(folder: str | Path) -> Normalisation:
-    return Normalisation.from_json((Path(folder) / NORMALISATION).read_text())
 
 
 def load_metrics(folder: str | Path) -> dict[str, Any]:

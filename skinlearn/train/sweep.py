@@ -3,11 +3,8 @@ rates × seeds, the baselines, the choice.
 
 :func:`sweep` trains one candidate per point of the grid (:func:`skinlearn.train.loop.train`)
 — with ``ensemble`` K > 1, K members per point from seeds ``seed … seed + K − 1``, combined by
-:func:`skinlearn.train.loop.ensemble` — all in one call to one of the backends of
-:mod:`skinlearn.train.backends` (this process, a pool of local processes, or Ray: every
-dataset, hidden size, rate and seed at once). A candidate's result does not depend on the
-backend or on how many train at once: each is seeded alone and runs the same kernels with the
-same thread count (tested bit for bit).
+:func:`skinlearn.train.loop.ensemble` — all in one call of
+:func:`skinlearn.train.backends.run` (a result does not depend on the backend).
 
 The choice, per dataset: a *setting* is a (hidden size, learning rate); its score is the mean
 over its seeds of the β RMSE (α and β pooled with ``stop_on = "alpha+beta"``:
@@ -21,10 +18,8 @@ metrics.json); a setting that lost a seed is chosen only when no setting has all
 :func:`sweep` reports such a dataset as lost and keeps the others.
 
 For a dataset with n > 1 targets (an n-segment recording: one model with n outputs), the
-baselines also hold the per-segment alternative (:func:`fit_per_segment`): n single-output
-LSTMs of the chosen hidden size, segment i's reading only its own channels (``pwm_a<i>``,
-``skin_a<i>`` …) for its ``curvature_rad<i>``, saved in ``out/per-segment/s<i>`` and scored
-in metrics.json's ``per_segment_baseline`` beside the n-output model's
+baselines also hold the per-segment alternative (:func:`fit_per_segment`), scored in
+metrics.json's ``per_segment_baseline`` beside the n-output model's
 ``<split>_rmse_deg_per_output``.
 """
 
