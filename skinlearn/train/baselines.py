@@ -83,7 +83,6 @@ def fit_select(
     name: str,
     split: dict[str, list[Block]],
     transform: Transform,
-    n_inputs: int,
     degrees: tuple[int, ...],
     describe: str,
 ) -> BaselineResult:
@@ -93,7 +92,7 @@ def fit_select(
     x_train, y_train = _design(split["train"], transform)
     best: tuple[float, int, Pipeline] | None = None
     for degree in degrees:
-        if degree > 1 and n_poly_features(n_inputs, degree) > MAX_FEATURES:
+        if degree > 1 and n_poly_features(x_train.shape[1], degree) > MAX_FEATURES:
             continue
         model = make_pipeline(
             StandardScaler(),
@@ -133,12 +132,9 @@ def describe_lags(lags: tuple[int, ...], rate_hz: float) -> str:
 
 def run_baselines(split: dict[str, list[Block]], rate_hz: float) -> list[BaselineResult]:
     """Both baselines on the blocks of a dataset (keys train, alpha, beta and maybe test)."""
-    n = split["train"][0].x.shape[1]
     lags = lag_rows(rate_hz)
     narx = f"degree {{}}, {describe_lags(lags, rate_hz)}"
     return [
-        fit_select("static polynomial", split, lambda x: x, n, STATIC_DEGREES, "degree {}"),
-        fit_select(
-            "lagged ridge (NARX)", split, lambda x: lag(x, lags), n * len(lags), NARX_DEGREES, narx
-        ),
+        fit_select("static polynomial", split, lambda x: x, STATIC_DEGREES, "degree {}"),
+        fit_select("lagged ridge (NARX)", split, lambda x: lag(x, lags), NARX_DEGREES, narx),
     ]

@@ -179,8 +179,7 @@ class Padded:
 
     ``x``: (S, L, F) raw inputs (the model normalises); ``z``: (S, L) normalised targets
     ((S, L, n) for n outputs; 0 where masked); ``mask``: (S, L) 1 where the row is in the
-    loss; ``session_start``: (S,)
-    whether each sequence begins a session.
+    loss; ``session_start``: (S,) whether each sequence begins a session.
     """
 
     x: torch.Tensor

@@ -133,6 +133,7 @@ class TrainResult:
 
 
 SCORED = ("train", "alpha", "beta", "test")
+EACH = (*(f"{s}_rmse_deg" for s in SCORED), "iterations", "stopped")  # an ensemble's, per member
 
 
 def split_blocks(
@@ -447,16 +448,7 @@ def ensemble(members: list[TrainResult]) -> TrainResult:
         "ensemble": len(members),
         "sigma_scale": scale,
         "sigma_coverage_2": cover,
-        "members": [
-            {
-                "seed": m.config.seed,
-                **{
-                    k: m.metrics[k]
-                    for k in (*(f"{s}_rmse_deg" for s in SCORED), "iterations", "stopped")
-                },
-            }
-            for m in members
-        ],
+        "members": [{"seed": m.config.seed, **{k: m.metrics[k] for k in EACH}} for m in members],
     }
     return TrainResult(
         config=replace(first.config, ensemble=len(members)),

@@ -168,17 +168,14 @@ class CurvatureEnsemble(nn.Module):
 
     @property
     def lstms(self) -> list[CurvatureLSTM]:
-        """The members, typed."""
         return cast(list[CurvatureLSTM], list(self.members))
 
     @property
-    def in_mean(self) -> torch.Tensor:
-        """The members' shared input means (raw units)."""
+    def in_mean(self) -> torch.Tensor:  # the members' shared normalisation, raw units
         return self.lstms[0].in_mean
 
     @property
     def in_std(self) -> torch.Tensor:
-        """The members' shared input standard deviations (raw units)."""
         return self.lstms[0].in_std
 
     def initial_state(self, batch: int = 1) -> State:
