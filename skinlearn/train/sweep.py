@@ -3,11 +3,8 @@ rates × seeds, the baselines, the choice.
 
 :func:`sweep` trains one candidate per point of the grid (:func:`skinlearn.train.loop.train`)
 — with ``ensemble`` K > 1, K members per point from seeds ``seed … seed + K − 1``, combined by
-:func:`skinlearn.train.loop.ensemble` — all in one call to one of the backends of
-:mod:`skinlearn.train.backends` (this process, a pool of local processes, or Ray: every
-dataset, hidden size, rate and seed at once). A candidate's result does not depend on the
-backend or on how many train at once: each is seeded alone and runs the same kernels with the
-same thread count (tested bit for bit).
+:func:`skinlearn.train.loop.ensemble` — all in one call of
+:func:`skinlearn.train.backends.run` (a result does not depend on the backend).
 
 The choice, per dataset: a *setting* is a (hidden size, learning rate); its score is the mean
 over its seeds of the β RMSE (α and β pooled with ``stop_on = "alpha+beta"``:
@@ -21,10 +18,8 @@ metrics.json); a setting that lost a seed is chosen only when no setting has all
 :func:`sweep` reports such a dataset as lost and keeps the others.
 
 For a dataset with n > 1 targets (an n-segment recording: one model with n outputs), the
-baselines also hold the per-segment alternative (:func:`fit_per_segment`): n single-output
-LSTMs of the chosen hidden size, segment i's reading only its own channels (``pwm_a<i>``,
-``skin_a<i>`` …) for its ``curvature_rad<i>``, saved in ``out/per-segment/s<i>`` and scored
-in metrics.json's ``per_segment_baseline`` beside the n-output model's
+baselines also hold the per-segment alternative (:func:`fit_per_segment`), scored in
+metrics.json's ``per_segment_baseline`` beside the n-output model's
 ``<split>_rmse_deg_per_output``.
 """
 
@@ -36,12 +31,12 @@ import re
 import statistics
 import time
 from collections import defaultdict
-from collections.abc import Callable, Hashable, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
-from skinlearn.train import TrainError, artifacts
+from skinlearn.train import TrainError, artifacts, backends
 from skinlearn.train.backends import BackendName, Outcome, Task, describe, run
 from skinlearn.train.baselines import BaselineResult, run_baselines
 from skinlearn.train.config import TrainConfig
@@ -68,7 +63,7 @@ class Grid:
             if not values:
                 raise TrainError(f"no {what} given")
             if len(set(values)) != len(values):
-                raise TrainError(f"{what} repeat: {', '.join(map(fmt_lr, values))}")
+                raise TrainError(f"{what} repeat: {', '.join(f'{v:g}' for v in values)}")
 
     def configs(self, cfg: TrainConfig) -> list[TrainConfig]:
         """Every candidate's config, hidden size first, then rate, then seed."""
@@ -80,17 +75,13 @@ class Grid:
         rate and the seed where the grid has several: ``30``, ``30-lr0.003-s2``."""
         parts = [str(cfg.hidden)]
         if len(self.lr) > 1:
-            parts.append(f"lr{fmt_lr(cfg.lr)}")
+            parts.append(f"lr{cfg.lr:g}")
         if len(self.seed) > 1:
             parts.append(f"s{cfg.seed}")
         return "-".join(parts)
 
     def to_dict(self) -> dict[str, list[Any]]:
         return {"hidden": list(self.hidden), "lr": list(self.lr), "seed": list(self.seed)}
-
-
-def fmt_lr(v: float) -> str:
-    return f"{v:g}"
 
 
 def label(cfg: TrainConfig, grid: Grid | None = None, dataset: str | None = None) -> str:
@@ -100,7 +91,7 @@ def label(cfg: TrainConfig, grid: Grid | None = None, dataset: str | None = None
     parts = [] if dataset is None else [dataset]
     parts.append(f"H={cfg.hidden}")
     if grid is not None and len(grid.lr) > 1:
-        parts.append(f"lr={fmt_lr(cfg.lr)}")
+        parts.append(f"lr={cfg.lr:g}")
     if cfg.ensemble > 1 or (grid is not None and len(grid.seed) > 1):
         parts.append(f"s{cfg.seed}")
     return " ".join(parts)
@@ -136,8 +127,8 @@ class Spread:
 
     mean: float
     sd: float | None
-    low: float
-    high: float
+    min: float
+    max: float
     n: int
 
     @classmethod
@@ -169,13 +160,12 @@ class Setting:
             "lr": self.lr,
             "seeds": [r.config.seed for r in self.runs],
             "failed_seeds": [f.seed for f in self.failed],
-            **{s: _spread_dict(self.spread(s)) for s in (*SCORES, "iterations")},
+            **{s: _asdict(self.spread(s)) for s in (*SCORES, "iterations")},
         }
 
 
-def _spread_dict(s: Spread | None) -> dict[str, Any] | None:
-    return None if s is None else {"mean": s.mean, "sd": s.sd, "min": s.low, "max": s.high,
-                                   "n": s.n}  # fmt: skip
+def _asdict(s: Spread | None) -> dict[str, Any] | None:
+    return None if s is None else asdict(s)
 
 
 @dataclass
@@ -221,24 +211,10 @@ class SweepReport:
     backend: str
 
 
-def fit(
-    data: str | Path,
-    out: str | Path,
-    cfg: TrainConfig,
-    hidden: Sequence[int] | None = None,
-    progress: Progress | None = None,
-    baselines: bool = True,
-    jobs: int = 1,
-    backend: BackendName = "local",
-    address: str | None = None,
-    seeds: Sequence[int] | None = None,
-    lrs: Sequence[float] | None = None,
-    failed: Failed | None = None,
-) -> FitReport:
-    """The sweep of one dataset (:func:`sweep`); raises the first candidate's error when every
-    candidate failed (nothing is saved then)."""
-    result = sweep([Path(data)], [Path(out)], cfg, hidden, progress, baselines, jobs, backend,
-                   address, seeds, lrs, failed)  # fmt: skip
+def fit(data: str | Path, out: str | Path, cfg: TrainConfig, **options: Any) -> FitReport:
+    """The sweep of one dataset (:func:`sweep`, the same keyword ``options``); raises the
+    first candidate's error when every candidate failed (nothing is saved then)."""
+    result = sweep([Path(data)], [Path(out)], cfg, **options)
     if result.lost:
         raise next(iter(result.lost.values()))
     return result.reports[0]
@@ -267,12 +243,9 @@ def sweep(
     trained has ``status.done``; ``failed(label, error)`` hears of a run that failed as soon
     as it did. A candidate with a failed ensemble member is a failed candidate.
 
-    ``jobs``: how many runs train at once, each in its own process with ``cfg.threads`` torch
-    threads; 1 trains them one after the other in this process, 0 takes one per CPU this
-    process may use (the CLI's default). ``backend="ray"`` runs each as a Ray task: on a Ray
-    started here with ``jobs`` CPUs, or on the cluster at ``address``
-    (:mod:`skinlearn.train.backends`); one start of Ray for the whole grid. Each candidate's
-    metrics.json says where it ran (``ran_on``).
+    ``jobs``, ``backend`` and ``address`` say where the runs train, all in one call of
+    :func:`skinlearn.train.backends.run`. Each candidate's metrics.json says where it ran
+    (``ran_on``).
     """
     if len(datasets) != len(outs) or not datasets:
         raise TrainError("give one model folder per dataset")
@@ -322,10 +295,6 @@ def sweep(
     arrived: dict[tuple[int, str], list[Outcome]] = defaultdict(list)
     built: list[dict[str, TrainResult]] = [{} for _ in datasets]  # candidates saved early
 
-    def report(key: Hashable, status: Status) -> None:
-        assert progress is not None and isinstance(key, str)
-        progress(key, status)
-
     def finished(o: Outcome) -> None:
         if failed is not None and o.error is not None:
             failed(str(o.task.key), describe(o.error))
@@ -346,7 +315,8 @@ def sweep(
             built[j][name] = result
 
     try:
-        outcomes = run(tasks, progress and report, backend=backend, jobs=jobs,
+        report = cast(backends.Progress | None, progress)  # the tasks' keys are labels
+        outcomes = run(tasks, report, backend=backend, jobs=jobs,
                        address=address, finished=finished)  # fmt: skip
     except KeyboardInterrupt as e:
         saved = [candidate_folder(Path(outs[j]), name) for j in range(len(datasets))
@@ -430,23 +400,22 @@ def _choose(
         single = replace(chosen.config, ensemble=1)
         per_segment = fit_per_segment(data, out, single, tuple(targets), chosen.features, progress)
     wall = time.perf_counter() - t0
-    table = [s.to_dict() for s in settings.values()]
+    shared = {
+        "chosen_hidden": chosen.config.hidden,
+        "chosen_lr": chosen.config.lr,
+        "chosen_seed": chosen.config.seed,
+        "grid": grid.to_dict(),
+        "candidates": {grid.name(c.config): selection_rmse(c) for c in results},
+        "chosen_on": key,
+        "failed_candidates": {f.name: {"error": f.error, "ran_on": f.where} for f in failed},
+        "settings": [s.to_dict() for s in settings.values()],
+        "baselines": {b.name: b.to_dict() for b in base},
+        **({"per_segment_baseline": per_segment} if per_segment else {}),
+        "fit_wall_s": wall,
+    }
     for r in results:
-        r.metrics["chosen_hidden"] = chosen.config.hidden
-        r.metrics["chosen_lr"] = chosen.config.lr
-        r.metrics["chosen_seed"] = chosen.config.seed
-        r.metrics["grid"] = grid.to_dict()
-        r.metrics["candidates"] = {grid.name(c.config): selection_rmse(c) for c in results}
-        r.metrics["chosen_on"] = key
-        r.metrics["failed_candidates"] = {
-            f.name: {"error": f.error, "ran_on": f.where} for f in failed
-        }
-        r.metrics["settings"] = table
-        r.metrics["baselines"] = {b.name: b.to_dict() for b in base}
-        if per_segment:
-            r.metrics["per_segment_baseline"] = per_segment
+        r.metrics.update(shared)
         r.baselines = base
-        r.metrics["fit_wall_s"] = wall
     if len(groups) > 1:
         for r in results:
             name = grid.name(r.config)
