@@ -122,41 +122,39 @@ class Doctor:
         self.checks: list[Check] = []
         self._answered: dict[str, dict[str, object]] = {}  # port role → what answered there
 
-    def add(self, name: str, status: str, detail: str, fix: str = "") -> bool:
-        self.checks.append(Check(name, status, detail, fix))
-        return status in (OK, WARN)
+    def add(self, name: str, status: str | bool, detail: str, fix: str = "") -> bool:
+        """Record a check; ``status`` True / False stands for OK / FAIL, and a check that
+        passed keeps no ``fix``. Returns whether it did not fail."""
+        if isinstance(status, bool):
+            status = OK if status else FAIL
+        self.checks.append(Check(name, status, detail, "" if status == OK else fix))
+        return status != FAIL
+
+    def _open(self, role: BoardKind, note: str = "") -> BoardPort | None:
+        c = self.cfg.skin if role == "skin" else self.cfg.valves
+        try:
+            port = BoardPort(c.port, baudrate=c.baud)
+        except RigError as e:
+            self.add(f"{role} port", FAIL, str(e), PORT_FIX)
+            return None
+        self.add(f"{role} port", OK, f"{c.port} open at {c.baud} baud{note}")
+        return port
 
     def run(self) -> list[Check]:
         cfg = self.cfg
-        port: BoardPort | None = None
+        combined = cfg.skin.port == cfg.valves.port
+        port = self._open("skin", " (combined board)" if combined else "")
         skin = valves = None
         try:
-            combined = cfg.skin.port == cfg.valves.port
-            try:
-                port = BoardPort(cfg.skin.port, baudrate=cfg.skin.baud)
-                self.add(
-                    "skin port",
-                    OK,
-                    f"{cfg.skin.port} open at {cfg.skin.baud} baud"
-                    + (" (combined board)" if combined else ""),
-                )
-            except RigError as e:
-                self.add("skin port", FAIL, str(e), PORT_FIX)
             if port is not None:
                 skin = SkinLink(port)
                 self._skin(skin)
-            vport = port if combined else None
-            if not combined:
-                try:
-                    vport = BoardPort(cfg.valves.port, baudrate=cfg.valves.baud)
-                    self.add("valve port", OK, f"{cfg.valves.port} open at {cfg.valves.baud} baud")
-                except RigError as e:
-                    self.add("valve port", FAIL, str(e), PORT_FIX)
+            vport = port if combined else self._open("valve")
             if vport is not None:
                 try:
                     valves = self._valves(vport)
                 finally:
-                    if not combined:
+                    if not combined:  # this port's checks are done: vent, release it
                         if valves is not None:
                             with contextlib.suppress(RigError):
                                 valves.close()
@@ -174,44 +172,47 @@ class Doctor:
             self._segments()
         return self.checks
 
+    def _identify(self, port: BoardPort, want: BoardKind) -> SkinIdentity | ValveIdentity | None:
+        """The ``want`` board's identity on ``port`` if it answers and speaks this protocol;
+        else None, with the failed check (no answer, the other board, an old protocol)."""
+        check = f"{want} board"
+        try:
+            seen = _probe(port, want)
+        except RigError as e:
+            self.add(check, FAIL, f"no answer to identify: {e}", PORT_FIX)
+            return None
+        self._answered[want] = seen
+        ident = seen.get(want)
+        other: BoardKind = "valve" if want == "skin" else "skin"
+        if isinstance(ident, SkinIdentity | ValveIdentity):
+            if ident.protocol == PROTOCOL_VERSION:
+                return ident
+            self.add(
+                check, FAIL, f"protocol {ident.protocol}, expected {PROTOCOL_VERSION}", FIRMWARE_FIX
+            )
+        elif other in seen or (want == "valve" and "frames" in seen):
+            self._wrong_board(check, other, seen)
+        else:
+            self.add(
+                check,
+                FAIL,
+                f"no answer to identify on {port.name} within {IDENTIFY_TIMEOUT_S:g} s",
+                FIRMWARE_FIX + "; check the baud rate (115200)",
+            )
+        return None
+
     def _skin(self, skin: SkinLink) -> None:
         cfg = self.cfg.skin
-        try:
-            seen = _probe(skin.port, "skin")
-        except RigError as e:
-            self.add("skin board", FAIL, f"no answer to identify: {e}", PORT_FIX)
-            return
-        self._answered["skin"] = seen
-        ident = seen.get("skin")
+        ident = self._identify(skin.port, "skin")
         if not isinstance(ident, SkinIdentity):
-            if isinstance(seen.get("valve"), ValveIdentity):
-                self._wrong_board("skin board", "valve", seen)
-            else:
-                self.add(
-                    "skin board",
-                    FAIL,
-                    f"no answer to identify on {skin.port.name} within {IDENTIFY_TIMEOUT_S:g} s",
-                    FIRMWARE_FIX + "; check the baud rate (115200)",
-                )
-            return
-        if ident.protocol != PROTOCOL_VERSION:
-            self.add(
-                "skin board",
-                FAIL,
-                f"protocol {ident.protocol}, expected {PROTOCOL_VERSION}",
-                FIRMWARE_FIX,
-            )
             return
         good = ident.channels == len(cfg.channels)
         self.add(
             "skin board",
-            OK if good else FAIL,
+            good,
             f"firmware {ident.firmware}, {ident.channels} channels, {ident.rate_hz} Hz",
-            ""
-            if good
-            else f"the rig config maps {len(cfg.channels)} channels "
-            f"({', '.join(cfg.channels)}): fix [skin] channels or the firmware's "
-            "SKIN_CHANNELS",
+            f"the rig config maps {len(cfg.channels)} channels ({', '.join(cfg.channels)}): "
+            "fix [skin] channels or the firmware's SKIN_CHANNELS",
         )
         if not good:
             return
@@ -224,41 +225,30 @@ class Doctor:
         frames = skin.read()
         rate = len(frames) / self.listen_s
         gaps = skin.stats.gaps
-        ok = abs(rate - cfg.rate_hz) <= 0.05 * cfg.rate_hz and gaps == 0
         self.add(
             "skin stream",
-            OK if ok else FAIL,
+            abs(rate - cfg.rate_hz) <= 0.05 * cfg.rate_hz and gaps == 0,
             f"{rate:.0f} frames/s (configured {cfg.rate_hz:g}), {gaps} sequence gaps",
-            ""
-            if ok
-            else "frames are lost: check the cable, use a shorter USB lead, lower [skin] rate_hz",
+            "frames are lost: check the cable, use a shorter USB lead, lower [skin] rate_hz",
         )
-        if frames:
-            adc = np.array([f.adc for f in frames])
-            stuck = [
-                cfg.channels[i]
-                for i in range(adc.shape[1])
-                if adc[:, i].max() <= 5 or adc[:, i].min() >= 1018
-            ]
-            if stuck:
-                self.add(
-                    "skin signals",
-                    WARN,
-                    f"skin {', '.join(stuck)} reads at a rail "
-                    f"(min {adc.min(axis=0).tolist()}, max {adc.max(axis=0).tolist()})",
-                    "a divider is open or shorted: check the skin's leads and the fixed "
-                    "resistor (docs: wiring)",
-                )
-            else:
-                self.add(
-                    "skin signals",
-                    OK,
-                    "mean counts "
-                    + ", ".join(
-                        f"{ch} {v:.0f}"
-                        for ch, v in zip(cfg.channels, adc.mean(axis=0), strict=True)
-                    ),
-                )
+        if not frames:
+            return
+        adc = np.array([f.adc for f in frames])
+        lo, hi = adc.min(axis=0), adc.max(axis=0)
+        stuck = [ch for ch, a, b in zip(cfg.channels, lo, hi, strict=True) if b <= 5 or a >= 1018]
+        if stuck:
+            self.add(
+                "skin signals",
+                WARN,
+                f"skin {', '.join(stuck)} reads at a rail (min {lo.tolist()}, max {hi.tolist()})",
+                "a divider is open or shorted: check the skin's leads and the fixed "
+                "resistor (docs: wiring)",
+            )
+        else:
+            means = zip(cfg.channels, adc.mean(axis=0), strict=True)
+            self.add(
+                "skin signals", OK, "mean counts " + ", ".join(f"{c} {v:.0f}" for c, v in means)
+            )
 
     def _wrong_board(self, check: str, found: BoardKind, seen: dict[str, object]) -> None:
         """The other board answered where ``check``'s board was expected; when both ports
@@ -285,12 +275,7 @@ class Doctor:
         else:
             fix = f"{port} is the {found} board's port: set {key} (or {flag}) to the {check}'s port"
         self.add(check, FAIL, detail, fix)
-        other_seen = self._answered.get("skin" if check == "valve board" else "valve", {})
-        if (
-            not combined
-            and check == "valve board"
-            and isinstance(other_seen.get("valve"), ValveIdentity)
-        ):
+        if not combined and check == "valve board" and "valve" in self._answered.get("skin", {}):
             swapped = (
                 f"the ports look swapped: the skin board is on {cfg.valves.port} and the "
                 f"valve board on {cfg.skin.port}; exchange [skin] port and [valves] port "
@@ -303,40 +288,22 @@ class Doctor:
     def _valves(self, port: BoardPort) -> ValveLink | None:
         """The valve checks on ``port``; the link to the board if one answered (the caller
         closes it, which vents)."""
-        try:
-            seen = _probe(port, "valve")
-        except RigError as e:
-            self.add("valve board", FAIL, f"no answer to identify: {e}", PORT_FIX)
-            return None
-        self._answered["valve"] = seen
-        probed = seen.get("valve")
+        probed = self._identify(port, "valve")
         if not isinstance(probed, ValveIdentity):
-            if isinstance(seen.get("skin"), SkinIdentity) or "frames" in seen:
-                self._wrong_board("valve board", "skin", seen)
-            else:
-                self.add(
-                    "valve board",
-                    FAIL,
-                    f"no answer to identify on {port.name} within {IDENTIFY_TIMEOUT_S:g} s",
-                    FIRMWARE_FIX + "; check the baud rate (115200)",
-                )
             return None
-        want = len(self.cfg.valves.compartments)
-        if probed.compartments != want:
+        names = self.cfg.valves.compartments
+        if probed.compartments != len(names):
             self.add(
                 "valve board",
                 FAIL,
                 f"firmware {probed.firmware}, {probed.compartments} compartments",
-                f"the rig config maps {want} ({', '.join(self.cfg.valves.compartments)}): fix "
+                f"the rig config maps {len(names)} ({', '.join(names)}): fix "
                 "[valves] compartments ([[segments]]) or rebuild the valve firmware with "
-                f"VALVE_COUNT={want} (docs/protocol.md §4)",
+                f"VALVE_COUNT={len(names)} (docs/protocol.md §4)",
             )
             return None
         valves = ValveLink(
-            port,
-            compartments=len(self.cfg.valves.compartments),
-            max_duty=self.cfg.max_duty,
-            keepalive_s=0.0,
+            port, compartments=len(names), max_duty=self.cfg.max_duty, keepalive_s=0.0
         )
         try:
             ident = valves.identify(timeout_s=IDENTIFY_TIMEOUT_S)
@@ -354,7 +321,7 @@ class Doctor:
         valves.expect_trips = True
         before = valves.stats.watchdog_trips
         try:
-            valves.set_duty([0.0] * len(self.cfg.valves.compartments), wait=True, timeout_s=1.0)
+            valves.set_duty([0.0] * len(names), wait=True, timeout_s=1.0)
         except RigError as e:
             self.add("valve watchdog", FAIL, str(e), FIRMWARE_FIX)
             return valves
@@ -366,12 +333,12 @@ class Doctor:
         valves.expect_trips = False
         self.add(
             "valve watchdog",
-            OK if tripped else FAIL,
+            tripped,
             f"tripped on purpose, as expected: vented on its own {after_ms:.0f} ms after the "
             "last command (the firmware's watchdog: 200 ms)"
             if tripped
             else "the board did not report a watchdog trip within 0.6 s",
-            "" if tripped else "reflash the valve firmware; do not run the robot until this passes",
+            "reflash the valve firmware; do not run the robot until this passes",
         )
         return valves
 
@@ -407,10 +374,7 @@ class Doctor:
             f"{info.app_name} {'.'.join(map(str, info.app_version[:2]))}, NatNet "
             f"{v.major}.{v.minor}, {client.frame_rate_hz or 0:g} Hz, "
             f"{'multicast' if m.multicast else 'unicast'}",
-            ""
-            if supported
-            else "tested with NatNet 3.0–4.1: set Motive's streaming "
-            "'Bitstream Version' to 3.0 or 4.1",
+            "tested with NatNet 3.0–4.1: set Motive's streaming 'Bitstream Version' to 3.0 or 4.1",
         )
         names = set(client.body_names.values())
         missing = [b for b in m.bodies if b not in names]
@@ -475,35 +439,30 @@ class Doctor:
                 self._silent_fix(),
             )
             return
-        both = [f for f in frames if all((b := f.body(name)) and b.valid for name in m.bodies)]
+
+        def tracked(bodies: tuple[str, ...]) -> list[MocapFrame]:
+            return [f for f in frames if all((b := f.body(name)) and b.valid for name in bodies)]
+
+        both = tracked(m.bodies)
         share = len(both) / len(frames)
-        ok = share >= 0.95
         which = "base and tip" if len(m.bodies) == 2 else f"all {len(m.bodies)} ring bodies"
         self.add(
             "tracking",
-            OK if ok else FAIL,
+            share >= 0.95,
             f"{len(frames)} frames, {which} tracked in {share:.1%}{latency}",
-            ""
-            if ok
-            else "markers are occluded: check camera coverage of both rings, "
+            "markers are occluded: check camera coverage of both rings, "
             "marker cleanliness, and Motive's rigid-body definitions",
         )
         segments = self.cfg.segment_map
-        if len(segments) > 1:  # each segment's two ring bodies
-            for k, seg in enumerate(segments, start=1):
-                mine = [
-                    f for f in frames if all((b := f.body(name)) and b.valid for name in seg.bodies)
-                ]
-                share = len(mine) / len(frames)
-                self.add(
-                    f"segment {k} tracking",
-                    OK if share >= 0.95 else FAIL,
-                    f"{' and '.join(seg.bodies)} tracked in {share:.1%}",
-                    ""
-                    if share >= 0.95
-                    else f"markers are occluded on the rings of segment {k}: check the cameras' "
-                    "view of them and Motive's rigid-body definitions",
-                )
+        for k, seg in enumerate(segments if len(segments) > 1 else (), start=1):
+            share = len(tracked(seg.bodies)) / len(frames)
+            self.add(
+                f"segment {k} tracking",
+                share >= 0.95,
+                f"{' and '.join(seg.bodies)} tracked in {share:.1%}",
+                f"markers are occluded on the rings of segment {k}: check the cameras' "
+                "view of them and Motive's rigid-body definitions",
+            )
         if both:  # every segment's curvature (one: base to tip), each near 0 when vented
             last = both[-1]
             rings = [last.body(name) for name in m.bodies]
@@ -512,18 +471,15 @@ class Doctor:
                 for a, b in itertools.pairwise(rings)
                 if a is not None and b is not None
             ]
-            straight = all(abs(q) < 10 for q in qs)
             now = ", ".join(
                 f"{q:.1f}°" if len(qs) == 1 else f"segment {i} {q:.1f}°"
                 for i, q in enumerate(qs, start=1)
             )
             self.add(
                 "curvature",
-                OK if straight else WARN,
+                OK if all(abs(q) < 10 for q in qs) else WARN,
                 f"{now} now",
-                ""
-                if straight
-                else "a vented robot should be near 0°: redefine the "
+                "a vented robot should be near 0°: redefine the "
                 "rigid bodies with the robot straight, or check [mocap] normal_in_base",
             )
 

@@ -209,7 +209,6 @@ class _Pty:
 class EmulatorStats:
     skin_frames_sent: int = 0
     mocap_frames_sent: int = 0
-    valve_commands: int = 0
     watchdog_trips: int = 0
     skin_lines_dropped: int = 0
 

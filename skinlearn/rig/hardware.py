@@ -67,20 +67,15 @@ class HardwareRig(Rig):
     def connect(self) -> None:
         cfg = self.cfg
         try:
-            if cfg.skin.port == cfg.valves.port:
+            if cfg.skin.port == cfg.valves.port:  # a combined board: one port, both links
                 self._port = BoardPort(cfg.skin.port, baudrate=cfg.skin.baud)
-                self.skin = SkinLink(self._port)
-                self.valves = ValveLink(
-                    self._port, compartments=len(cfg.valves.compartments), max_duty=cfg.max_duty
-                )
-            else:
-                self.skin = SkinLink(cfg.skin.port, baudrate=cfg.skin.baud)
-                self.valves = ValveLink(
-                    cfg.valves.port,
-                    baudrate=cfg.valves.baud,
-                    compartments=len(cfg.valves.compartments),
-                    max_duty=cfg.max_duty,
-                )
+            self.skin = SkinLink(self._port or cfg.skin.port, baudrate=cfg.skin.baud)
+            self.valves = ValveLink(
+                self._port or cfg.valves.port,
+                baudrate=cfg.valves.baud,
+                compartments=len(cfg.valves.compartments),
+                max_duty=cfg.max_duty,
+            )
             self.valves.identify(timeout_s=IDENTIFY_TIMEOUT_S)
             self.valves.vent()
             ident = self.skin.identify(timeout_s=IDENTIFY_TIMEOUT_S)

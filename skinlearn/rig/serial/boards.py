@@ -92,7 +92,6 @@ class SkinBoardModel:
         self.channels = channels
         self.boot_rate_hz = rate_hz
         self.firmware = firmware
-        self._decoder = LineDecoder(max_line=BOARD_MAX_LINE)
         self._reset(0)
 
     def _reset(self, now_us: int) -> None:

@@ -29,6 +29,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 import serial
 
@@ -244,17 +245,55 @@ class BoardPort(Closing):
             self.cond.notify_all()
 
 
-def _own_port(port: str | BoardPort | serial.SerialBase, baudrate: int) -> tuple[BoardPort, bool]:
-    if isinstance(port, BoardPort):
-        return port, False
-    return BoardPort(port, baudrate=baudrate), True
+_Identity = TypeVar("_Identity", SkinIdentity, ValveIdentity)
 
 
-def _check_protocol(name: str, protocol: int) -> None:
-    if protocol != PROTOCOL_VERSION:
-        raise RigError(
-            name, f"board speaks protocol {protocol}, this host speaks {PROTOCOL_VERSION}"
-        )
+class _BoardLink(Closing, Generic[_Identity]):
+    """What both links share: a port (their own, or a shared :class:`BoardPort` they leave
+    open), the board's last identity and its refusals of the commands a link sends."""
+
+    def __init__(self, port: str | BoardPort | serial.SerialBase, baudrate: int) -> None:
+        self._owns_port = not isinstance(port, BoardPort)
+        self.port = BoardPort(port, baudrate=baudrate) if not isinstance(port, BoardPort) else port
+        self.name = self.port.name
+        self.identity: _Identity | None = None
+        self._identities = 0
+        self._naks: list[Nak] = []
+
+    def _command(
+        self, msg: Message, accept: Callable[[_Identity], bool], timeout_s: float, board: str
+    ) -> _Identity:
+        """Send ``msg`` until the board refuses it or answers with an identity ``accept``s;
+        check that identity's protocol version and return it."""
+        with self.port.cond:
+            seen, naks = self._identities, len(self._naks)
+
+        def done() -> bool:
+            if any(n.msg_type == msg.TYPE for n in self._naks[naks:]):
+                return True
+            return self._identities > seen and self.identity is not None and accept(self.identity)
+
+        self.port.request(encode(msg), done, timeout_s=timeout_s, what=f"{msg.TYPE} ({board})")
+        with self.port.cond:
+            refused = [n for n in self._naks[naks:] if n.msg_type == msg.TYPE]
+            identity = self.identity
+        if refused:
+            raise RigError(self.name, f"{board} board refused {msg.TYPE}: {refused[0].reason}")
+        assert identity is not None
+        if identity.protocol != PROTOCOL_VERSION:
+            raise RigError(
+                self.name,
+                f"board speaks protocol {identity.protocol}, this host speaks {PROTOCOL_VERSION}",
+            )
+        return identity
+
+    _on_message: Listener  # each link's handler of its board's messages
+
+    def close(self) -> None:
+        """Stop listening; closes the port if this link opened it. Safe to call twice."""
+        self.port.remove_listener(self._on_message)
+        if self._owns_port:
+            self.port.close()
 
 
 # --- skin ------------------------------------------------------------------------------------
@@ -286,7 +325,7 @@ class SkinLinkStats:
         return self.decoder.errors
 
 
-class SkinLink(Closing):
+class SkinLink(_BoardLink[SkinIdentity]):
     """The skin board's stream as :class:`~skinlearn.frames.SkinFrame` s.
 
     Args:
@@ -306,15 +345,11 @@ class SkinLink(Closing):
         baudrate: int = BAUD,
         max_buffered: int = 2500,
     ) -> None:
-        self.port, self._owns_port = _own_port(port, baudrate)
-        self.name = self.port.name
-        self.identity: SkinIdentity | None = None
+        super().__init__(port, baudrate)
         self.health = StreamHealth()  # of every frame received, read or dropped
         self._frames: deque[SkinFrame] = deque()
         self._max_buffered = max_buffered
         self._dropped = 0
-        self._naks: list[Nak] = []
-        self._identities = 0
         self.port.add_listener(self._on_message)
 
     def _on_message(self, msg: Message, host_time_ns: int) -> None:
@@ -359,51 +394,26 @@ class SkinLink(Closing):
                 self.port.stats(),
             )
 
-    def _command(
-        self, msg: Message, accept: Callable[[SkinIdentity], bool], timeout_s: float
-    ) -> SkinIdentity:
-        with self.port.cond:
-            seen, naks = self._identities, len(self._naks)
-
-        def done() -> bool:
-            if any(n.msg_type == msg.TYPE for n in self._naks[naks:]):
-                return True
-            return self._identities > seen and self.identity is not None and accept(self.identity)
-
-        self.port.request(encode(msg), done, timeout_s=timeout_s, what=f"{msg.TYPE} (skin)")
-        with self.port.cond:
-            refused = [n for n in self._naks[naks:] if n.msg_type == msg.TYPE]
-            identity = self.identity
-        if refused:
-            raise RigError(self.name, f"skin board refused {msg.TYPE}: {refused[0].reason}")
-        assert identity is not None
-        _check_protocol(self.name, identity.protocol)
-        return identity
-
     def identify(self, timeout_s: float = 1.0) -> SkinIdentity:
         """Ask the board what it is (``I``); retries every 0.25 s within ``timeout_s`` s.
 
         Allow ~2 s after opening a real Arduino: opening the port resets it.
         """
-        return self._command(Identify(), lambda ident: True, timeout_s)
+        return self._command(Identify(), lambda ident: True, timeout_s, "skin")
 
     def set_rate(self, rate_hz: int, timeout_s: float = 1.0) -> SkinIdentity:
         """Set the frame rate in Hz (``R``). Raises :class:`RigError` if the board refuses."""
-        return self._command(SetRate(rate_hz), lambda ident: ident.rate_hz == rate_hz, timeout_s)
+        return self._command(
+            SetRate(rate_hz), lambda ident: ident.rate_hz == rate_hz, timeout_s, "skin"
+        )
 
     def start(self, timeout_s: float = 1.0) -> SkinIdentity:
         """Start streaming (``G``)."""
-        return self._command(StartStream(), lambda ident: ident.streaming, timeout_s)
+        return self._command(StartStream(), lambda ident: ident.streaming, timeout_s, "skin")
 
     def stop(self, timeout_s: float = 1.0) -> SkinIdentity:
         """Stop streaming (``H``); frames already on the way still arrive."""
-        return self._command(StopStream(), lambda ident: not ident.streaming, timeout_s)
-
-    def close(self) -> None:
-        """Stop listening; closes the port if this link opened it. Safe to call twice."""
-        self.port.remove_listener(self._on_message)
-        if self._owns_port:
-            self.port.close()
+        return self._command(StopStream(), lambda ident: not ident.streaming, timeout_s, "skin")
 
 
 # --- valves ----------------------------------------------------------------------------------
@@ -430,7 +440,7 @@ class ValveLinkStats:
     decoder: DecoderStats
 
 
-class ValveLink(Closing):
+class ValveLink(_BoardLink[ValveIdentity]):
     """PWM duties for the valve board, with acknowledgements and a keep-alive.
 
     Args:
@@ -459,17 +469,13 @@ class ValveLink(Closing):
         ack_timeout_s: float = 1.0,
         baudrate: int = BAUD,
     ) -> None:
-        self.port, self._owns_port = _own_port(port, baudrate)
-        self.name = self.port.name
+        super().__init__(port, baudrate)
         self.compartments = compartments
         self.max_duty = max_duty
         self.keepalive_s = keepalive_s
         self.ack_timeout_s = ack_timeout_s
-        self.identity: ValveIdentity | None = None
-        self._identities = 0
         self._applied: tuple[float, ...] | None = None
         self._last_ack: DutyAck | None = None
-        self._naks: list[Nak] = []
         self._acks = 0
         self._trips = 0
         self._commands = 0
@@ -526,17 +532,7 @@ class ValveLink(Closing):
         Checks the protocol version and the compartment count, and lowers :attr:`max_duty`
         to the board's ceiling.
         """
-        with self.port.cond:
-            seen = self._identities
-        self.port.request(
-            encode(Identify()),
-            lambda: self._identities > seen,
-            timeout_s=timeout_s,
-            what="I (valve)",
-        )
-        identity = self.identity
-        assert identity is not None
-        _check_protocol(self.name, identity.protocol)
+        identity = self._command(Identify(), lambda ident: True, timeout_s, "valve")
         if identity.compartments != self.compartments:
             raise RigError(
                 self.name,
@@ -644,6 +640,4 @@ class ValveLink(Closing):
         self._stop.set()
         if self._keepalive is not None:
             self._keepalive.join(timeout=1.0)
-        self.port.remove_listener(self._on_message)
-        if self._owns_port:
-            self.port.close()
+        super().close()

@@ -386,40 +386,18 @@ def _parse(msg_type: str, f: list[str]) -> Message:
     return cls(*values)
 
 
-def type_letter(body: bytes) -> str:
-    """The type of a line body (what follows ``$``): its first byte if A–Z, else ``?``."""
-    return chr(body[0]) if body and 0x41 <= body[0] <= 0x5A else "?"
+def decode_line(line: bytes) -> Message:
+    """Decode one whole line (``$`` to ``\\n``; the line end, ``\\n`` or ``\\r\\n``, is optional).
 
-
-def decode_body(body: bytes) -> Message:
-    """Decode the bytes between ``$`` and ``*`` (the checksum already checked).
-
-    Raises:
-        MalformedLine: the body does not match the grammar.
-    """
-    msg_type = type_letter(body)
-    try:
-        text = body.decode("ascii")
-        if not text.isprintable() or (len(text) > 1 and text[1] != ","):
-            raise ValueError("the type is one letter followed by ',' or the end")
-        fields = text[2:].split(",") if len(text) > 1 else []
-        return _parse(text[:1], fields)
-    except (ValueError, UnicodeDecodeError) as e:
-        raise MalformedLine(f"bad {msg_type!r} line {body!r}: {e}", msg_type) from None
-
-
-def split_line(line: bytes) -> bytes:
-    """Check a whole line's framing and CRC and return its body (between ``$`` and ``*``).
-
-    ``line`` may end with ``\\n`` or ``\\r\\n``.
+    >>> decode_line(b'$S,0001,000003E8,200,3FF*14C9\\n')
+    SkinData(seq=1, device_time_us=1000, adc=(512, 1023))
 
     Raises:
         ChecksumError: no ``$`` at the start, no ``*HHHH`` at the end, or a CRC mismatch.
+        MalformedLine: the CRC is valid but the body (between ``$`` and ``*``) does not match
+            the grammar.
     """
-    if line.endswith(b"\n"):
-        line = line[:-1]
-    if line.endswith(b"\r"):
-        line = line[:-1]
+    line = line.removesuffix(b"\n").removesuffix(b"\r")
     if len(line) < 6 or line[:1] != b"$" or line[-5:-4] != b"*":
         raise ChecksumError(f"no $...*HHHH framing in {line!r}")
     body, trailer = line[1:-5], line[-4:]
@@ -429,20 +407,14 @@ def split_line(line: bytes) -> bytes:
         raise ChecksumError(f"bad checksum field {trailer!r}") from None
     if crc16(body) != sent:
         raise ChecksumError(f"checksum mismatch in {line!r}: computed {crc16(body):04X}")
-    return body
-
-
-def decode_line(line: bytes) -> Message:
-    """Decode one whole line (``$`` to ``\\n``; the line end is optional).
-
-    >>> decode_line(b'$S,0001,000003E8,200,3FF*14C9\\n')
-    SkinData(seq=1, device_time_us=1000, adc=(512, 1023))
-
-    Raises:
-        ChecksumError: bad framing or CRC.
-        MalformedLine: the CRC is valid but the body does not match the grammar.
-    """
-    return decode_body(split_line(line))
+    msg_type = chr(body[0]) if body and 0x41 <= body[0] <= 0x5A else "?"  # A-Z, else '?'
+    try:
+        text = body.decode("ascii")
+        if not text.isprintable() or (len(text) > 1 and text[1] != ","):
+            raise ValueError("the type is one letter followed by ',' or the end")
+        return _parse(text[:1], text[2:].split(",") if len(text) > 1 else [])
+    except (ValueError, UnicodeDecodeError) as e:
+        raise MalformedLine(f"bad {msg_type!r} line {body!r}: {e}", msg_type) from None
 
 
 RejectKind = Literal["checksum", "malformed", "truncated", "overlong"]
