@@ -131,12 +131,7 @@ class RigSegment:
 
 def _twice(names: Sequence[str]) -> str | None:
     """The first name that occurs twice in ``names``, or None."""
-    seen: set[str] = set()
-    for n in names:
-        if n in seen:
-            return n
-        seen.add(n)
-    return None
+    return next((n for i, n in enumerate(names) if n in names[:i]), None)
 
 
 def check_segments(

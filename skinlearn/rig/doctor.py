@@ -19,7 +19,7 @@ import numpy as np
 
 from skinlearn.frames import MocapFrame
 from skinlearn.kinematics import curvature_from_poses, segment_curvatures
-from skinlearn.rig.base import RigError
+from skinlearn.rig.base import DeviceLost, RigError
 from skinlearn.rig.config import RigConfig
 from skinlearn.rig.hardware import IDENTIFY_TIMEOUT_S, HardwareRig
 from skinlearn.rig.natnet.client import NatNetClient
@@ -79,34 +79,29 @@ def _probe(
     True when skin frames arrived (a skin board streams from boot). Raises :class:`RigError`
     if the port is lost meanwhile."""
     seen: dict[str, object] = {}
+    other_since: list[float] = []  # when the other kind of board was first seen
 
     def listen(msg: Message, host_time_ns: int) -> None:
-        if isinstance(msg, SkinIdentity):
-            seen.setdefault("skin", msg)
-        elif isinstance(msg, ValveIdentity):
-            seen.setdefault("valve", msg)
+        if isinstance(msg, SkinIdentity | ValveIdentity):
+            seen.setdefault("skin" if isinstance(msg, SkinIdentity) else "valve", msg)
         elif isinstance(msg, SkinData):
             seen["frames"] = True
 
-    def other() -> bool:
-        return bool(set(seen) - {want, "frames"}) or (want != "skin" and "frames" in seen)
+    def done() -> bool:
+        if want in seen:
+            return True
+        if not (set(seen) - {want, "frames"} or (want != "skin" and "frames" in seen)):
+            return False
+        other_since[:] = other_since or [time.monotonic()]
+        return time.monotonic() - other_since[0] >= OTHER_BOARD_GRACE_S
 
     port.add_listener(listen)
     try:
-        deadline = time.monotonic() + timeout_s
-        other_since: float | None = None
-        while True:
-            port.write(encode(Identify()))
-            with port.cond:
-                port.cond.wait_for(lambda: want in seen or port.lost is not None, 0.25)
-            port.check()
-            now = time.monotonic()
-            if want in seen or now >= deadline:
-                break
-            if other():
-                other_since = now if other_since is None else other_since
-                if now - other_since >= OTHER_BOARD_GRACE_S:
-                    break
+        port.request(encode(Identify()), done, timeout_s=timeout_s, what="identify")
+    except DeviceLost:
+        raise
+    except RigError:
+        pass  # no answer within timeout_s: what did answer is in ``seen``
     finally:
         port.remove_listener(listen)
     return dict(seen)
@@ -396,7 +391,7 @@ class Doctor:
         except RigError as e:
             self.add("mocap stream", FAIL, str(e), self._silent_fix())
             return
-        self._tracking(frames, self._latency(frames))
+        self._tracking(frames)
 
     def _silent_fix(self) -> str:
         """How to fix a NatNet server that answers commands but whose frames never arrive."""
@@ -419,11 +414,7 @@ class Doctor:
             "is live and streaming"
         )
 
-    def _latency(self, frames: list[MocapFrame]) -> str:
-        lat = [f.latency_s for f in frames if math.isfinite(f.latency_s)]
-        return f", Motive latency {1e3 * float(np.median(lat)):.1f} ms" if lat else ""
-
-    def _tracking(self, frames: list[MocapFrame], latency: str) -> None:
+    def _tracking(self, frames: list[MocapFrame]) -> None:
         m = self.cfg.mocap
         if not frames:
             self.add(
@@ -445,6 +436,8 @@ class Doctor:
 
         both = tracked(m.bodies)
         share = len(both) / len(frames)
+        lat = [f.latency_s for f in frames if math.isfinite(f.latency_s)]
+        latency = f", Motive latency {1e3 * float(np.median(lat)):.1f} ms" if lat else ""
         which = "base and tip" if len(m.bodies) == 2 else f"all {len(m.bodies)} ring bodies"
         self.add(
             "tracking",
@@ -490,13 +483,9 @@ class Doctor:
         other segment; each of its skins must swing by :data:`SKIN_MIN_COUNTS` or more."""
         segments = self.cfg.segment_map
         many = len(segments) > 1
+        rig = HardwareRig(self.cfg)
         try:
-            rig = HardwareRig(self.cfg)
             rig.connect()
-        except RigError as e:
-            self.add("segments" if many else "compartments", FAIL, str(e), PORT_FIX)
-            return
-        try:
             comps = rig.info.compartments
             normal = rig.info.normal_in_base
             bodies = rig.info.ring_bodies
@@ -564,10 +553,7 @@ class Doctor:
                             "[mocap] normal_in_base"
                         )
                 self.add(
-                    f"{name}compartments",
-                    FAIL if fix else OK,
-                    ", ".join(found) + f" at {duty:.0%} duty",
-                    fix,
+                    f"{name}compartments", not fix, ", ".join(found) + f" at {duty:.0%} duty", fix
                 )
                 swings.append(np.concatenate(swing))
             channels = rig.info.skin_channels
@@ -613,7 +599,7 @@ class Doctor:
                     f"skin {c} follows segment {most} ({spans[most - 1]:.0f} counts), not "
                     f"segment {k}: name it in that segment's [[segments]] skins"
                 )
-        self.add(name, FAIL if fix else OK, ", ".join(found), fix)
+        self.add(name, not fix, ", ".join(found), fix)
 
 
 def check_rig(cfg: RigConfig, listen_s: float = 1.0, move: bool = True) -> list[Check]:

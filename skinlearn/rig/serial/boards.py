@@ -1,15 +1,10 @@
 """Pure-Python models of the two boards' firmware, byte-compatible with it.
 
 Each model is a state machine driven by the caller with the board's clock in microseconds
-(``now_us``, the firmware's ``micros()``); it does no I/O and never sleeps. Bytes in, bytes out:
-
-- :class:`SkinBoardModel` — ``firmware/skin_board``: streams ``S`` frames at its rate,
-  answers ``I``/``R``/``G``/``H``.
-- :class:`ValveBoardModel` — ``firmware/valve_board``: applies ``P`` duties clamped to its
-  maximum, acknowledges each with what it applied, vents at boot and 200 ms after the last
-  valid ``P`` (watchdog).
-- :class:`CombinedBoardModel` — the valve firmware built with ``-DSKINLEARN_COMBINED``: one
-  board doing both.
+(``now_us``, the firmware's ``micros()``); it does no I/O and never sleeps: bytes in, bytes
+out. :class:`SkinBoardModel` mirrors ``firmware/skin_board``, :class:`ValveBoardModel`
+``firmware/valve_board``, :class:`CombinedBoardModel` the valve firmware built with
+``-DSKINLEARN_COMBINED``.
 
 Lines with a bad checksum, truncated or overlong lines are dropped silently, as the firmware
 does; a line with a valid checksum that the board cannot use gets an ``N`` reply.
@@ -287,12 +282,9 @@ class CombinedBoardModel:
         """Bytes from the host arriving at ``now_us``; returns the board's replies."""
         out = [self.valve.tick(now_us)]
         for item in self._decoder.feed_all(data):
-            if isinstance(item, Identify):
-                out += [self.skin.handle(item, now_us), self.valve.handle(item, now_us)]
-            elif isinstance(item, SetDuty):
-                out.append(self.valve.handle(item, now_us))
-            elif isinstance(item, SetRate | StartStream | StopStream):
-                out.append(self.skin.handle(item, now_us))
-            else:
+            mine = "" if isinstance(item, Rejected) else item.TYPE
+            parts = [p for p in (self.skin, self.valve) if mine and mine in p.COMMANDS]
+            out += [p.handle(item, now_us) for p in parts]  # I: both, skin first
+            if not parts:
                 out.append(_refuse(item, SkinBoardModel.COMMANDS + ValveBoardModel.COMMANDS))
         return b"".join(out)

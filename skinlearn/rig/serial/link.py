@@ -1,13 +1,7 @@
 """Host links to the two boards over pyserial: any ``serial_for_url`` URL or device path.
 
-- :class:`BoardPort` owns one port: a reader thread stamps every chunk it receives with
-  ``time.monotonic_ns()``, decodes it with a :class:`~skinlearn.rig.serial.protocol.LineDecoder`
-  and hands the messages to listeners.
-- :class:`SkinLink` turns ``S`` lines into :class:`~skinlearn.frames.SkinFrame` s and
-  counts lost frames and board resets.
-- :class:`ValveLink` sends duties, tracks acknowledgements and keeps the board's 200 ms
-  watchdog fed while the host is alive but idle.
-
+:class:`BoardPort` owns one port (a reader thread stamps every chunk with
+``time.monotonic_ns()`` and decodes it); :class:`SkinLink` and :class:`ValveLink` listen to it.
 A combined board (one board doing both) is one :class:`BoardPort` shared by a
 :class:`SkinLink` and a :class:`ValveLink`::
 
