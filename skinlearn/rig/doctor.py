@@ -136,33 +136,21 @@ class Doctor:
         return port
 
     def run(self) -> list[Check]:
-        cfg = self.cfg
-        combined = cfg.skin.port == cfg.valves.port
-        port = self._open("skin", " (combined board)" if combined else "")
-        skin = valves = None
-        try:
+        combined = self.cfg.skin.port == self.cfg.valves.port
+        with contextlib.ExitStack() as opened:  # closed newest first, whatever happens
+            port = self._open("skin", " (combined board)" if combined else "")
             if port is not None:
-                skin = SkinLink(port)
-                self._skin(skin)
+                opened.callback(port.close)
+                self._skin(opened.enter_context(SkinLink(port)))
             vport = port if combined else self._open("valve")
             if vport is not None:
-                try:
+                with contextlib.ExitStack() as valve_side:  # done with the valves: vent
+                    if not combined:
+                        valve_side.callback(vport.close)
                     valves = self._valves(vport)
-                finally:
-                    if not combined:  # this port's checks are done: vent, release it
-                        if valves is not None:
-                            with contextlib.suppress(RigError):
-                                valves.close()
-                        vport.close()
-                        valves = None
+                    if valves is not None:
+                        valve_side.enter_context(valves)
             self._mocap()
-        finally:
-            for part in (valves, skin):
-                if part is not None:
-                    with contextlib.suppress(RigError):
-                        part.close()
-            if port is not None:
-                port.close()
         if self.move and all(c.status != FAIL for c in self.checks):
             self._segments()
         return self.checks
