@@ -279,19 +279,18 @@ class EmulatedRig(Closing):
         self._tapped_duty: tuple[float, ...] = ()
 
     # -- life cycle ---------------------------------------------------------------------------
-    def start(self) -> EmulatedRig:
+    def start(self) -> Self:
         # everything allocated so far (modules, the twin) is long-lived: keep the cyclic
         # garbage collector from re-scanning it (skinlearn.realtime), as frozen_heap does
         gc.collect()
         gc.freeze()
         self.server.start()
-        self._t0_ns = time.monotonic_ns()
-        now_us = 0
+        self._t0_ns = time.monotonic_ns()  # the boards boot at 0 µs on their clocks
         if self.combined is not None:
-            self.skin_pty.write(self.combined.boot(now_us))
+            self.skin_pty.write(self.combined.boot(0))
         else:
-            self.skin_pty.write(self.skin_board.boot(now_us))
-            self.valve_pty.write(self.valve_board.boot(now_us))
+            self.skin_pty.write(self.skin_board.boot(0))
+            self.valve_pty.write(self.valve_board.boot(0))
         self._thread = threading.Thread(target=self._run, name="rig-emulator", daemon=True)
         self._thread.start()
         return self
@@ -306,8 +305,7 @@ class EmulatedRig(Closing):
         self.valve_pty.close()
 
     def __enter__(self) -> Self:
-        self.start()
-        return self
+        return self.start()
 
     def check(self) -> None:
         """Re-raise an error of the emulator's thread."""
@@ -411,10 +409,7 @@ class EmulatedRig(Closing):
         data = self.valve_pty.read()
         if data and self._host_t0_ns is None:
             self._host_t0_ns = t_ns
-        if data:
-            self.valve_pty.write(valve.feed(data, now_us))
-        else:
-            self.valve_pty.write(valve.tick(now_us))
+        self.valve_pty.write(valve.feed(data, now_us) if data else valve.tick(now_us))
         self.stats.watchdog_trips = self.valve_board.trips
         duty = self.valve_board.duty
         tap = self.tap

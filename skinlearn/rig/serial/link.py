@@ -558,15 +558,17 @@ class ValveLink(_BoardLink[ValveIdentity]):
                 f"[0, {self.max_duty:g}], got {list(duty)}"
             )
         permille = duty_to_permille(duty)
-        self._check_alive()
+        self.port.check()
+        since = self._unacked_since_ns
+        if since is not None and time.monotonic_ns() - since > self.ack_timeout_s * 1e9:
+            raise DeviceLost(
+                self.name, f"valve board has not acknowledged for {self.ack_timeout_s:g} s"
+            )
         with self._send_lock:
-            self._tag = (self._tag + 1) & 0xFFFF
-            tag = self._tag
+            self._tag = tag = (self._tag + 1) & 0xFFFF
             self._line = encode(SetDuty(tag, permille))
             self._commands += 1
-            with self.port.cond:
-                naks = len(self._naks)
-            self._send(self._line)
+            naks = self._send(self._line)
         if self._keepalive is None and self.keepalive_s > 0:
             self._keepalive = threading.Thread(
                 target=self._keep_alive, name=f"valve-keepalive {self.name}", daemon=True
@@ -595,23 +597,17 @@ class ValveLink(_BoardLink[ValveIdentity]):
         """Command zero duty on every compartment (see :meth:`set_duty`)."""
         return self.set_duty([0.0] * self.compartments, wait=wait, timeout_s=timeout_s)
 
-    def _check_alive(self) -> None:
-        self.port.check()
-        since = self._unacked_since_ns
-        if since is not None and time.monotonic_ns() - since > self.ack_timeout_s * 1e9:
-            raise DeviceLost(
-                self.name, f"valve board has not acknowledged for {self.ack_timeout_s:g} s"
-            )
-
-    def _send(self, line: bytes) -> None:
-        """Write a command line (call with ``_send_lock`` held)."""
+    def _send(self, line: bytes) -> int:
+        """Write a command line (call with ``_send_lock`` held); returns the refusals so far."""
         now = time.monotonic_ns()
         with self.port.cond:
             if self._unacked_since_ns is None:
                 self._unacked_since_ns = now
             self._sent += 1
+            naks = len(self._naks)
         self._last_sent_ns = now
         self.port.write(line)
+        return naks
 
     def _keep_alive(self) -> None:
         period_ns = int(self.keepalive_s * 1e9)
