@@ -198,7 +198,7 @@ def check_segments(
                 f"{where}.bodies starts at {seg.bodies[0]!r}, but segments[{k - 1}] ends at "
                 f"{segments[k - 2].bodies[1]!r} (a segment starts on its predecessor's tip ring)"
             )
-    chain = segment_chain(segments)
+    chain = (segments[0].bodies[0], *(s.bodies[-1] for s in segments))  # ring bodies base → tip
     if len(set(chain)) != len(chain):
         raise ValueError(f"segments' bodies name the ring {_twice(chain)!r} twice")
     if tuple(bodies) != chain:
@@ -206,13 +206,6 @@ def check_segments(
             f"mocap's ring bodies [{', '.join(bodies)}] are not the segments' "
             f"[{', '.join(chain)}]: name them once, in [[segments]] bodies"
         )
-
-
-def segment_chain(segments: Sequence[RigSegment]) -> tuple[str, ...]:
-    """The ring bodies base → tip of a chain of segments."""
-    if not segments:
-        return ()
-    return (segments[0].bodies[0], *(s.bodies[-1] for s in segments))
 
 
 @dataclass(frozen=True)

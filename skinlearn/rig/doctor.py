@@ -114,16 +114,16 @@ class Doctor:
         self.cfg = cfg
         self.listen_s = listen_s
         self.move = move
+        self.combined = cfg.skin.port == cfg.valves.port  # one board doing both
         self.checks: list[Check] = []
         self._answered: dict[str, dict[str, object]] = {}  # port role → what answered there
 
-    def add(self, name: str, status: str | bool, detail: str, fix: str = "") -> bool:
+    def add(self, name: str, status: str | bool, detail: str, fix: str = "") -> None:
         """Record a check; ``status`` True / False stands for OK / FAIL, and a check that
-        passed keeps no ``fix``. Returns whether it did not fail."""
+        passed keeps no ``fix``."""
         if isinstance(status, bool):
             status = OK if status else FAIL
         self.checks.append(Check(name, status, detail, "" if status == OK else fix))
-        return status != FAIL
 
     def _open(self, role: BoardKind, note: str = "") -> BoardPort | None:
         c = self.cfg.skin if role == "skin" else self.cfg.valves
@@ -136,16 +136,15 @@ class Doctor:
         return port
 
     def run(self) -> list[Check]:
-        combined = self.cfg.skin.port == self.cfg.valves.port
         with contextlib.ExitStack() as opened:  # closed newest first, whatever happens
-            port = self._open("skin", " (combined board)" if combined else "")
+            port = self._open("skin", " (combined board)" if self.combined else "")
             if port is not None:
                 opened.callback(port.close)
                 self._skin(opened.enter_context(SkinLink(port)))
-            vport = port if combined else self._open("valve")
+            vport = port if self.combined else self._open("valve")
             if vport is not None:
                 with contextlib.ExitStack() as valve_side:  # done with the valves: vent
-                    if not combined:
+                    if not self.combined:
                         valve_side.callback(vport.close)
                     valves = self._valves(vport)
                     if valves is not None:
@@ -174,7 +173,7 @@ class Doctor:
                 check, FAIL, f"protocol {ident.protocol}, expected {PROTOCOL_VERSION}", FIRMWARE_FIX
             )
         elif other in seen or (want == "valve" and "frames" in seen):
-            self._wrong_board(check, other, seen)
+            self._wrong_board(want, other, seen)
         else:
             self.add(
                 check,
@@ -233,32 +232,30 @@ class Doctor:
                 "skin signals", OK, "mean counts " + ", ".join(f"{c} {v:.0f}" for c, v in means)
             )
 
-    def _wrong_board(self, check: str, found: BoardKind, seen: dict[str, object]) -> None:
-        """The other board answered where ``check``'s board was expected; when both ports
+    def _wrong_board(self, want: BoardKind, found: BoardKind, seen: dict[str, object]) -> None:
+        """The ``found`` board answered where the ``want`` board was expected; when both ports
         hold the other board, the ports are swapped and both checks say so."""
-        cfg = self.cfg
-        combined = cfg.skin.port == cfg.valves.port
+        cfg, check = self.cfg, f"{want} board"
         ident = seen.get(found)
         firmware = (
             f" (firmware {ident.firmware})"
             if isinstance(ident, SkinIdentity | ValveIdentity)
             else " (its frames)"
         )
-        if check == "skin board":
-            port, key, flag = cfg.skin.port, "[skin] port", "--skin-port"
-        else:
-            port, key, flag = cfg.valves.port, "[valves] port", "--valve-port"
+        port = (cfg.skin if want == "skin" else cfg.valves).port
+        key = "[skin] port" if want == "skin" else "[valves] port"
         detail = f"the {found} board answers on {port}{firmware}, not the {check}"
-        if combined:
+        if self.combined:
             fix = (
                 f"this board is only the {found} board: flash the combined build "
                 "(`make -C firmware/valve_board COMBINED=1`), or give the other board its "
                 "own port in [skin] port / [valves] port"
             )
         else:
+            flag = f"--{want}-port"
             fix = f"{port} is the {found} board's port: set {key} (or {flag}) to the {check}'s port"
         self.add(check, FAIL, detail, fix)
-        if not combined and check == "valve board" and "valve" in self._answered.get("skin", {}):
+        if not self.combined and want == "valve" and "valve" in self._answered.get("skin", {}):
             swapped = (
                 f"the ports look swapped: the skin board is on {cfg.valves.port} and the "
                 f"valve board on {cfg.skin.port}; exchange [skin] port and [valves] port "

@@ -71,22 +71,15 @@ class SkinBoardModel:
     Args:
         channels: ADC channels per frame (``SKIN_CHANNELS``, default 2).
         rate_hz: frame rate at boot, in Hz.
-        firmware: the version string reported in ``V``.
     """
 
     COMMANDS = "IRGH"
 
-    def __init__(
-        self,
-        channels: int = 2,
-        rate_hz: int = DEFAULT_RATE_HZ,
-        firmware: str = FIRMWARE_VERSION,
-    ) -> None:
+    def __init__(self, channels: int = 2, rate_hz: int = DEFAULT_RATE_HZ) -> None:
         if not 1 <= rate_hz <= max_rate_hz(channels):
             raise ValueError(f"rate_hz must be in [1, {max_rate_hz(channels)}], got {rate_hz}")
         self.channels = channels
         self.boot_rate_hz = rate_hz
-        self.firmware = firmware
         self._reset(0)
 
     def _reset(self, now_us: int) -> None:
@@ -104,7 +97,7 @@ class SkinBoardModel:
     def identity(self) -> SkinIdentity:
         """The ``V,SKIN`` message for the current state."""
         return SkinIdentity(
-            PROTOCOL_VERSION, self.firmware, self.channels, self.rate_hz, self.streaming
+            PROTOCOL_VERSION, FIRMWARE_VERSION, self.channels, self.rate_hz, self.streaming
         )
 
     def boot(self, now_us: int) -> bytes:
@@ -169,31 +162,23 @@ class ValveBoardModel:
     - at boot every compartment is vented (duty 0);
     - every ``P`` duty is clamped to ``max_duty_permille`` and the ``A`` reply carries the
       clamped values, i.e. what is applied;
-    - ``watchdog_us`` after the last valid ``P`` every compartment is vented and a ``T`` line
+    - :data:`WATCHDOG_US` after the last valid ``P`` every compartment is vented and a ``T`` line
       is sent (once per silence).
 
     Args:
         compartments: duties per ``P`` (2: A and B).
         max_duty_permille: duty ceiling, per mille (``VALVE_MAX_DUTY``).
-        watchdog_us: silence after which the board vents, in µs.
-        firmware: the version string reported in ``V``.
     """
 
     COMMANDS = "IP"
 
     def __init__(
-        self,
-        compartments: int = 2,
-        max_duty_permille: int = DEFAULT_MAX_DUTY_PERMILLE,
-        watchdog_us: int = WATCHDOG_US,
-        firmware: str = FIRMWARE_VERSION,
+        self, compartments: int = 2, max_duty_permille: int = DEFAULT_MAX_DUTY_PERMILLE
     ) -> None:
         if not 0 <= max_duty_permille <= DUTY_FULL_SCALE:
             raise ValueError(f"max_duty_permille must be in [0, 1000], got {max_duty_permille}")
         self.compartments = compartments
         self.max_duty_permille = max_duty_permille
-        self.watchdog_us = watchdog_us
-        self.firmware = firmware
         self._reset()
 
     def _reset(self) -> None:
@@ -211,7 +196,7 @@ class ValveBoardModel:
     def identity(self) -> ValveIdentity:
         """The ``V,VALVE`` message."""
         return ValveIdentity(
-            PROTOCOL_VERSION, self.firmware, self.compartments, self.max_duty_permille
+            PROTOCOL_VERSION, FIRMWARE_VERSION, self.compartments, self.max_duty_permille
         )
 
     def boot(self, now_us: int) -> bytes:
@@ -221,7 +206,7 @@ class ValveBoardModel:
 
     def tick(self, now_us: int) -> bytes:
         """The watchdog check at ``now_us``: a ``T`` line if it vented now, else b""."""
-        if self._armed and now_us - self._last_command_us >= self.watchdog_us:
+        if self._armed and now_us - self._last_command_us >= WATCHDOG_US:
             self._armed = False
             self.duty_permille = (0,) * self.compartments
             self.trips = (self.trips + 1) & 0xFFFF
