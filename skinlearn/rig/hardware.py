@@ -109,9 +109,8 @@ class HardwareRig(Rig):
 
     def close(self) -> None:
         errors: list[Exception] = []
-        for part in (self.valves, self.skin, self.mocap):  # valves first: vent
-            if part is None:
-                continue
+        parts = (self.valves, self.skin, self.mocap)  # valves first: vent
+        for part in [p for p in parts if p is not None]:
             try:
                 part.close()
             except Exception as e:  # close every part whatever happens to one

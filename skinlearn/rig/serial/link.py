@@ -100,15 +100,10 @@ class BoardPort(Closing):
         self._listeners: list[Listener] = []
         self._write_lock = threading.Lock()
         self._stop = threading.Event()
-        self._lost: str | None = None
+        self.lost: str | None = None  # why the port was lost, None while it works
         self._thread: threading.Thread | None = None
 
     # --- state -------------------------------------------------------------------------------
-
-    @property
-    def lost(self) -> str | None:
-        """Why the port was lost, or None while it works."""
-        return self._lost
 
     @property
     def closed(self) -> bool:
@@ -116,8 +111,8 @@ class BoardPort(Closing):
 
     def check(self) -> None:
         """Raise :class:`DeviceLost` if the port is gone, :class:`RigError` if closed."""
-        if self._lost is not None:
-            raise DeviceLost(self.name, f"serial port lost: {self._lost}")
+        if self.lost is not None:
+            raise DeviceLost(self.name, f"serial port lost: {self.lost}")
         if self._stop.is_set():
             raise RigError(self.name, "port is closed")
 
@@ -166,8 +161,8 @@ class BoardPort(Closing):
 
     def _set_lost(self, reason: str) -> None:
         with self.cond:
-            if self._lost is None:
-                self._lost = reason
+            if self.lost is None:
+                self.lost = reason
                 log.error("%s: serial port lost: %s", self.name, reason)
             self.cond.notify_all()
 
@@ -215,7 +210,7 @@ class BoardPort(Closing):
             self.write(line)
             wait_s = min(retry_s, deadline - time.monotonic())
             with self.cond:
-                self.cond.wait_for(lambda: done() or self._lost is not None, max(0.0, wait_s))
+                self.cond.wait_for(lambda: done() or self.lost is not None, max(0.0, wait_s))
                 if done():
                     return
             self.check()
@@ -468,7 +463,7 @@ class ValveLink(_BoardLink[ValveIdentity]):
         self.max_duty = max_duty
         self.keepalive_s = keepalive_s
         self.ack_timeout_s = ack_timeout_s
-        self._applied: tuple[float, ...] | None = None
+        self.applied: tuple[float, ...] | None = None  # what the board last applied, if known
         self._last_ack: DutyAck | None = None
         self._acks = 0
         self._trips = 0
@@ -489,12 +484,12 @@ class ValveLink(_BoardLink[ValveIdentity]):
             case DutyAck():
                 self._acks += 1
                 self._last_ack = msg
-                self._applied = permille_to_duty(msg.duty_permille)
+                self.applied = permille_to_duty(msg.duty_permille)
                 if msg.tag == self._tag:
                     self._unacked_since_ns = None
             case WatchdogTrip():
                 self._trips += 1
-                self._applied = (0.0,) * self.compartments
+                self.applied = (0.0,) * self.compartments
                 level = logging.DEBUG if self.expect_trips else logging.WARNING
                 log.log(level, "%s: valve board watchdog vented (trip %d)", self.name, msg.count)
             case ValveIdentity():
@@ -502,11 +497,6 @@ class ValveLink(_BoardLink[ValveIdentity]):
                 self._identities += 1
             case Nak(msg_type="I" | "P"):
                 self._naks.append(msg)
-
-    @property
-    def applied(self) -> tuple[float, ...] | None:
-        """The duties the board last reported applying (fractions), None before any."""
-        return self._applied
 
     @property
     def stats(self) -> ValveLinkStats:
