@@ -1,38 +1,8 @@
 """Rig configuration: which rig, and for real hardware its ports, rates and mocap stream.
 
-A rig TOML (human-written) looks like::
-
-    kind = "hardware"         # or "sim" (the digital twin; then a [twin] table may follow)
-    max_duty = 0.9            # PWM clamp on the host; the valve firmware clamps on its own too
-
-    [skin]
-    port = "/dev/ttyACM0"     # any pyserial URL: COM3, socket://host:port, loop://
-    baud = 115200
-    rate_hz = 250
-    channels = ["A", "B"]     # the skin each ADC channel reads, in the board's order
-
-    [valves]
-    port = "/dev/ttyACM1"     # the same port as [skin] for a combined board
-    baud = 115200
-
-    [mocap]
-    server = "192.168.1.10"   # the Motive PC
-    local = "0.0.0.0"         # the local interface address to receive on
-    multicast = true
-    base_body = "base"        # Motive rigid-body names on the segment's end rings
-    tip_body = "tip"
-    normal_in_base = [0.0, 1.0, 0.0]  # bending-plane normal in the base body's frame
-    # n > 1 segments: the bodies on every ring, base to tip (then [valves] has 2n
-    # compartments A1, B1, A2, B2, …)
-    # ring_bodies = ["base", "ring1", "tip"]
-
-    # or name each segment's parts, base to tip (docs/rig.md, "[[segments]]"):
-    # [[segments]]
-    # compartments = ["A1", "B1"]   # its valve channels: the one bending it positive first
-    # skins = ["A1", "B1"]          # its skin channels
-    # bodies = ["base", "ring1"]    # the rigid bodies on its base and tip rings
-
-Every key has a default; a file names only what differs. ``skinlearn rig config`` prints one.
+A rig TOML is human-written; every key has a default, so a file names only what differs.
+docs/rig.md is the reference (each key, its default and bounds, the ``[[segments]]`` tables of
+a robot of n > 1 segments); ``skinlearn rig config`` prints a file with every key.
 """
 
 from __future__ import annotations

@@ -1,8 +1,5 @@
-"""Serial links to the skin board and the valve board (docs/protocol.md).
-
-- :mod:`~skinlearn.rig.serial.protocol`: the line protocol, pure encode/decode.
-- :mod:`~skinlearn.rig.serial.link`: :class:`SkinLink`, :class:`ValveLink` over pyserial.
-- :mod:`~skinlearn.rig.serial.boards`: pure models of the two boards' firmware.
+"""Serial links to the skin board and the valve board (docs/protocol.md): the line protocol
+(:mod:`.protocol`), the links over pyserial (:mod:`.link`), the firmware's models (:mod:`.boards`).
 """
 
 from skinlearn.rig.serial.boards import CombinedBoardModel, SkinBoardModel, ValveBoardModel

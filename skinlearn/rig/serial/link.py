@@ -336,8 +336,7 @@ class SkinLink(_BoardLink[SkinIdentity]):
     ) -> None:
         super().__init__(port, baudrate)
         self.health = StreamHealth()  # of every frame received, read or dropped
-        self._frames: deque[SkinFrame] = deque()
-        self._max_buffered = max_buffered
+        self._frames: deque[SkinFrame] = deque(maxlen=max_buffered)
         self._dropped = 0
         self.port.add_listener(self._on_message)
 
@@ -347,9 +346,8 @@ class SkinLink(_BoardLink[SkinIdentity]):
                 status = self.health.skin(msg.seq, msg.device_time_us, host_time_ns)
                 if status == "reset":
                     log.warning("%s: skin board reset (seq %d)", self.name, msg.seq)
-                if len(self._frames) >= self._max_buffered:
-                    self._frames.popleft()
-                    self._dropped += 1
+                if len(self._frames) == self._frames.maxlen:
+                    self._dropped += 1  # the append below drops the oldest
                 self._frames.append(SkinFrame(msg.seq, msg.device_time_us, msg.adc, host_time_ns))
             case SkinIdentity():
                 self.identity = msg
