@@ -273,11 +273,8 @@ def fill_from_segments(data: dict[str, Any], where: str) -> dict[str, Any]:
         return data  # no segments, or malformed: the typed loader says why
 
     def names(key: str) -> list[Any]:
-        out = []
-        for s in segments:
-            v = s.get(key, [])
-            out += v if isinstance(v, list) else [v]
-        return out
+        values = [s.get(key, []) for s in segments]
+        return [n for v in values for n in (v if isinstance(v, list) else [v])]
 
     out = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
     for table, key, value in (

@@ -127,9 +127,9 @@ def parse_fault(text: str) -> Fault:
         raise fail("a duration must be > 0")
     if duration is not None and kind.endswith("vanish"):
         raise fail("a vanished port does not come back: drop ':DURATION'")
-    value: float | None = None
+    value = {"skin-drop": 1.0, "slow-board": float(SLOW_BOARD_HZ)}.get(kind)  # the defaults
     if eq:
-        if kind not in ("skin-drop", "slow-board"):
+        if value is None:
             raise fail(f"{kind} takes no value")
         try:
             value = float(raw_value)
@@ -139,10 +139,6 @@ def parse_fault(text: str) -> Fault:
             raise fail(f"skin-drop's fraction {raw_value} must be in (0, 1]")
         if kind == "slow-board" and not (value.is_integer() and 1 <= value <= 1000):
             raise fail(f"slow-board's rate {raw_value} must be a whole number of Hz in [1, 1000]")
-    elif kind == "skin-drop":
-        value = 1.0
-    elif kind == "slow-board":
-        value = float(SLOW_BOARD_HZ)
     return Fault(kind, at_s, duration, value)
 
 
@@ -236,26 +232,19 @@ class EmulatedRig(Closing):
         )
         self.skin_pty = _Pty()
         self.valve_pty = self.skin_pty if cfg.combined else _Pty()
-        m = cfg.twin.mocap
+        bodies = zip(self.twin.mocap.names, self.twin.mocap.ids, strict=True)
         self.server = NatNetServer(
             NatNetServerConfig(
                 app_name="skinlearn emulator",
                 natnet_version=NatNetVersion.parse(cfg.natnet_version),
-                frame_rate_hz=m.rate_hz,
+                frame_rate_hz=cfg.twin.mocap.rate_hz,
                 command_port=cfg.command_port,
                 data_port=cfg.data_port,
                 multicast=cfg.multicast,
                 multicast_group=cfg.multicast_group,
                 multicast_ttl=0,
             ),
-            model=ModelDef(
-                tuple(
-                    RigidBodyDescription(name, body_id)
-                    for name, body_id in zip(
-                        self.twin.mocap.names, self.twin.mocap.ids, strict=True
-                    )
-                )
-            ),
+            model=ModelDef(tuple(RigidBodyDescription(name, i) for name, i in bodies)),
         )
         for f in cfg.faults:
             if f.kind == "slow-board" and (f.value or 0) >= self.skin_board.rate_hz:
