@@ -282,19 +282,14 @@ class Doctor:
                 f"VALVE_COUNT={len(names)} (docs/protocol.md §4)",
             )
             return None
-        valves = ValveLink(
-            port, compartments=len(names), max_duty=self.cfg.max_duty, keepalive_s=0.0
-        )
-        try:
-            ident = valves.identify(timeout_s=IDENTIFY_TIMEOUT_S)
-        except RigError as e:
-            self.add("valve board", FAIL, str(e), FIRMWARE_FIX)
-            return valves
         self.add(
             "valve board",
             OK,
-            f"firmware {ident.firmware}, {ident.compartments} "
-            f"compartments, clamps at {ident.max_duty_permille / 10:.0f} %",
+            f"firmware {probed.firmware}, {probed.compartments} "
+            f"compartments, clamps at {probed.max_duty_permille / 10:.0f} %",
+        )
+        valves = ValveLink(
+            port, compartments=len(names), max_duty=self.cfg.max_duty, keepalive_s=0.0
         )
         # The watchdog: one vent command, then silence; the board must trip on its own. The
         # trip is what this check waits for, so the link does not warn about it.
