@@ -19,7 +19,7 @@ import numpy as np
 
 from skinlearn.frames import MocapFrame
 from skinlearn.kinematics import curvature_from_poses, segment_curvatures
-from skinlearn.rig.base import RigError
+from skinlearn.rig.base import DeviceLost, RigError
 from skinlearn.rig.config import RigConfig
 from skinlearn.rig.hardware import IDENTIFY_TIMEOUT_S, HardwareRig
 from skinlearn.rig.natnet.client import NatNetClient
@@ -79,34 +79,29 @@ def _probe(
     True when skin frames arrived (a skin board streams from boot). Raises :class:`RigError`
     if the port is lost meanwhile."""
     seen: dict[str, object] = {}
+    other_since: list[float] = []  # when the other kind of board was first seen
 
     def listen(msg: Message, host_time_ns: int) -> None:
-        if isinstance(msg, SkinIdentity):
-            seen.setdefault("skin", msg)
-        elif isinstance(msg, ValveIdentity):
-            seen.setdefault("valve", msg)
+        if isinstance(msg, SkinIdentity | ValveIdentity):
+            seen.setdefault("skin" if isinstance(msg, SkinIdentity) else "valve", msg)
         elif isinstance(msg, SkinData):
             seen["frames"] = True
 
-    def other() -> bool:
-        return bool(set(seen) - {want, "frames"}) or (want != "skin" and "frames" in seen)
+    def done() -> bool:
+        if want in seen:
+            return True
+        if not (set(seen) - {want, "frames"} or (want != "skin" and "frames" in seen)):
+            return False
+        other_since[:] = other_since or [time.monotonic()]
+        return time.monotonic() - other_since[0] >= OTHER_BOARD_GRACE_S
 
     port.add_listener(listen)
     try:
-        deadline = time.monotonic() + timeout_s
-        other_since: float | None = None
-        while True:
-            port.write(encode(Identify()))
-            with port.cond:
-                port.cond.wait_for(lambda: want in seen or port.lost is not None, 0.25)
-            port.check()
-            now = time.monotonic()
-            if want in seen or now >= deadline:
-                break
-            if other():
-                other_since = now if other_since is None else other_since
-                if now - other_since >= OTHER_BOARD_GRACE_S:
-                    break
+        port.request(encode(Identify()), done, timeout_s=timeout_s, what="identify")
+    except DeviceLost:
+        raise
+    except RigError:
+        pass  # no answer within timeout_s: what did answer is in ``seen``
     finally:
         port.remove_listener(listen)
     return dict(seen)
@@ -119,99 +114,87 @@ class Doctor:
         self.cfg = cfg
         self.listen_s = listen_s
         self.move = move
+        self.combined = cfg.skin.port == cfg.valves.port  # one board doing both
         self.checks: list[Check] = []
         self._answered: dict[str, dict[str, object]] = {}  # port role → what answered there
 
-    def add(self, name: str, status: str, detail: str, fix: str = "") -> bool:
-        self.checks.append(Check(name, status, detail, fix))
-        return status in (OK, WARN)
+    def add(self, name: str, status: str | bool, detail: str, fix: str = "") -> None:
+        """Record a check; ``status`` True / False stands for OK / FAIL, and a check that
+        passed keeps no ``fix``."""
+        if isinstance(status, bool):
+            status = OK if status else FAIL
+        self.checks.append(Check(name, status, detail, "" if status == OK else fix))
+
+    def _open(self, role: BoardKind, note: str = "") -> BoardPort | None:
+        c = self.cfg.skin if role == "skin" else self.cfg.valves
+        try:
+            port = BoardPort(c.port, baudrate=c.baud)
+        except RigError as e:
+            self.add(f"{role} port", FAIL, str(e), PORT_FIX)
+            return None
+        self.add(f"{role} port", OK, f"{c.port} open at {c.baud} baud{note}")
+        return port
 
     def run(self) -> list[Check]:
-        cfg = self.cfg
-        port: BoardPort | None = None
-        skin = valves = None
-        try:
-            combined = cfg.skin.port == cfg.valves.port
-            try:
-                port = BoardPort(cfg.skin.port, baudrate=cfg.skin.baud)
-                self.add(
-                    "skin port",
-                    OK,
-                    f"{cfg.skin.port} open at {cfg.skin.baud} baud"
-                    + (" (combined board)" if combined else ""),
-                )
-            except RigError as e:
-                self.add("skin port", FAIL, str(e), PORT_FIX)
+        with contextlib.ExitStack() as opened:  # closed newest first, whatever happens
+            port = self._open("skin", " (combined board)" if self.combined else "")
             if port is not None:
-                skin = SkinLink(port)
-                self._skin(skin)
-            vport = port if combined else None
-            if not combined:
-                try:
-                    vport = BoardPort(cfg.valves.port, baudrate=cfg.valves.baud)
-                    self.add("valve port", OK, f"{cfg.valves.port} open at {cfg.valves.baud} baud")
-                except RigError as e:
-                    self.add("valve port", FAIL, str(e), PORT_FIX)
+                opened.callback(port.close)
+                self._skin(opened.enter_context(SkinLink(port)))
+            vport = port if self.combined else self._open("valve")
             if vport is not None:
-                try:
+                with contextlib.ExitStack() as valve_side:  # done with the valves: vent
+                    if not self.combined:
+                        valve_side.callback(vport.close)
                     valves = self._valves(vport)
-                finally:
-                    if not combined:
-                        if valves is not None:
-                            with contextlib.suppress(RigError):
-                                valves.close()
-                        vport.close()
-                        valves = None
+                    if valves is not None:
+                        valve_side.enter_context(valves)
             self._mocap()
-        finally:
-            for part in (valves, skin):
-                if part is not None:
-                    with contextlib.suppress(RigError):
-                        part.close()
-            if port is not None:
-                port.close()
         if self.move and all(c.status != FAIL for c in self.checks):
             self._segments()
         return self.checks
 
+    def _identify(self, port: BoardPort, want: BoardKind) -> SkinIdentity | ValveIdentity | None:
+        """The ``want`` board's identity on ``port`` if it answers and speaks this protocol;
+        else None, with the failed check (no answer, the other board, an old protocol)."""
+        check = f"{want} board"
+        try:
+            seen = _probe(port, want)
+        except RigError as e:
+            self.add(check, FAIL, f"no answer to identify: {e}", PORT_FIX)
+            return None
+        self._answered[want] = seen
+        ident = seen.get(want)
+        other: BoardKind = "valve" if want == "skin" else "skin"
+        if isinstance(ident, SkinIdentity | ValveIdentity):
+            if ident.protocol == PROTOCOL_VERSION:
+                return ident
+            self.add(
+                check, FAIL, f"protocol {ident.protocol}, expected {PROTOCOL_VERSION}", FIRMWARE_FIX
+            )
+        elif other in seen or (want == "valve" and "frames" in seen):
+            self._wrong_board(want, other, seen)
+        else:
+            self.add(
+                check,
+                FAIL,
+                f"no answer to identify on {port.name} within {IDENTIFY_TIMEOUT_S:g} s",
+                FIRMWARE_FIX + "; check the baud rate (115200)",
+            )
+        return None
+
     def _skin(self, skin: SkinLink) -> None:
         cfg = self.cfg.skin
-        try:
-            seen = _probe(skin.port, "skin")
-        except RigError as e:
-            self.add("skin board", FAIL, f"no answer to identify: {e}", PORT_FIX)
-            return
-        self._answered["skin"] = seen
-        ident = seen.get("skin")
+        ident = self._identify(skin.port, "skin")
         if not isinstance(ident, SkinIdentity):
-            if isinstance(seen.get("valve"), ValveIdentity):
-                self._wrong_board("skin board", "valve", seen)
-            else:
-                self.add(
-                    "skin board",
-                    FAIL,
-                    f"no answer to identify on {skin.port.name} within {IDENTIFY_TIMEOUT_S:g} s",
-                    FIRMWARE_FIX + "; check the baud rate (115200)",
-                )
-            return
-        if ident.protocol != PROTOCOL_VERSION:
-            self.add(
-                "skin board",
-                FAIL,
-                f"protocol {ident.protocol}, expected {PROTOCOL_VERSION}",
-                FIRMWARE_FIX,
-            )
             return
         good = ident.channels == len(cfg.channels)
         self.add(
             "skin board",
-            OK if good else FAIL,
+            good,
             f"firmware {ident.firmware}, {ident.channels} channels, {ident.rate_hz} Hz",
-            ""
-            if good
-            else f"the rig config maps {len(cfg.channels)} channels "
-            f"({', '.join(cfg.channels)}): fix [skin] channels or the firmware's "
-            "SKIN_CHANNELS",
+            f"the rig config maps {len(cfg.channels)} channels ({', '.join(cfg.channels)}): "
+            "fix [skin] channels or the firmware's SKIN_CHANNELS",
         )
         if not good:
             return
@@ -224,73 +207,55 @@ class Doctor:
         frames = skin.read()
         rate = len(frames) / self.listen_s
         gaps = skin.stats.gaps
-        ok = abs(rate - cfg.rate_hz) <= 0.05 * cfg.rate_hz and gaps == 0
         self.add(
             "skin stream",
-            OK if ok else FAIL,
+            abs(rate - cfg.rate_hz) <= 0.05 * cfg.rate_hz and gaps == 0,
             f"{rate:.0f} frames/s (configured {cfg.rate_hz:g}), {gaps} sequence gaps",
-            ""
-            if ok
-            else "frames are lost: check the cable, use a shorter USB lead, lower [skin] rate_hz",
+            "frames are lost: check the cable, use a shorter USB lead, lower [skin] rate_hz",
         )
-        if frames:
-            adc = np.array([f.adc for f in frames])
-            stuck = [
-                cfg.channels[i]
-                for i in range(adc.shape[1])
-                if adc[:, i].max() <= 5 or adc[:, i].min() >= 1018
-            ]
-            if stuck:
-                self.add(
-                    "skin signals",
-                    WARN,
-                    f"skin {', '.join(stuck)} reads at a rail "
-                    f"(min {adc.min(axis=0).tolist()}, max {adc.max(axis=0).tolist()})",
-                    "a divider is open or shorted: check the skin's leads and the fixed "
-                    "resistor (docs: wiring)",
-                )
-            else:
-                self.add(
-                    "skin signals",
-                    OK,
-                    "mean counts "
-                    + ", ".join(
-                        f"{ch} {v:.0f}"
-                        for ch, v in zip(cfg.channels, adc.mean(axis=0), strict=True)
-                    ),
-                )
+        if not frames:
+            return
+        adc = np.array([f.adc for f in frames])
+        lo, hi = adc.min(axis=0), adc.max(axis=0)
+        stuck = [ch for ch, a, b in zip(cfg.channels, lo, hi, strict=True) if b <= 5 or a >= 1018]
+        if stuck:
+            self.add(
+                "skin signals",
+                WARN,
+                f"skin {', '.join(stuck)} reads at a rail (min {lo.tolist()}, max {hi.tolist()})",
+                "a divider is open or shorted: check the skin's leads and the fixed "
+                "resistor (docs: wiring)",
+            )
+        else:
+            means = zip(cfg.channels, adc.mean(axis=0), strict=True)
+            self.add(
+                "skin signals", OK, "mean counts " + ", ".join(f"{c} {v:.0f}" for c, v in means)
+            )
 
-    def _wrong_board(self, check: str, found: BoardKind, seen: dict[str, object]) -> None:
-        """The other board answered where ``check``'s board was expected; when both ports
+    def _wrong_board(self, want: BoardKind, found: BoardKind, seen: dict[str, object]) -> None:
+        """The ``found`` board answered where the ``want`` board was expected; when both ports
         hold the other board, the ports are swapped and both checks say so."""
-        cfg = self.cfg
-        combined = cfg.skin.port == cfg.valves.port
+        cfg, check = self.cfg, f"{want} board"
         ident = seen.get(found)
         firmware = (
             f" (firmware {ident.firmware})"
             if isinstance(ident, SkinIdentity | ValveIdentity)
             else " (its frames)"
         )
-        if check == "skin board":
-            port, key, flag = cfg.skin.port, "[skin] port", "--skin-port"
-        else:
-            port, key, flag = cfg.valves.port, "[valves] port", "--valve-port"
+        port = (cfg.skin if want == "skin" else cfg.valves).port
+        key = "[skin] port" if want == "skin" else "[valves] port"
         detail = f"the {found} board answers on {port}{firmware}, not the {check}"
-        if combined:
+        if self.combined:
             fix = (
                 f"this board is only the {found} board: flash the combined build "
                 "(`make -C firmware/valve_board COMBINED=1`), or give the other board its "
                 "own port in [skin] port / [valves] port"
             )
         else:
+            flag = f"--{want}-port"
             fix = f"{port} is the {found} board's port: set {key} (or {flag}) to the {check}'s port"
         self.add(check, FAIL, detail, fix)
-        other_seen = self._answered.get("skin" if check == "valve board" else "valve", {})
-        if (
-            not combined
-            and check == "valve board"
-            and isinstance(other_seen.get("valve"), ValveIdentity)
-        ):
+        if not self.combined and want == "valve" and "valve" in self._answered.get("skin", {}):
             swapped = (
                 f"the ports look swapped: the skin board is on {cfg.valves.port} and the "
                 f"valve board on {cfg.skin.port}; exchange [skin] port and [valves] port "
@@ -303,58 +268,35 @@ class Doctor:
     def _valves(self, port: BoardPort) -> ValveLink | None:
         """The valve checks on ``port``; the link to the board if one answered (the caller
         closes it, which vents)."""
-        try:
-            seen = _probe(port, "valve")
-        except RigError as e:
-            self.add("valve board", FAIL, f"no answer to identify: {e}", PORT_FIX)
-            return None
-        self._answered["valve"] = seen
-        probed = seen.get("valve")
+        probed = self._identify(port, "valve")
         if not isinstance(probed, ValveIdentity):
-            if isinstance(seen.get("skin"), SkinIdentity) or "frames" in seen:
-                self._wrong_board("valve board", "skin", seen)
-            else:
-                self.add(
-                    "valve board",
-                    FAIL,
-                    f"no answer to identify on {port.name} within {IDENTIFY_TIMEOUT_S:g} s",
-                    FIRMWARE_FIX + "; check the baud rate (115200)",
-                )
             return None
-        want = len(self.cfg.valves.compartments)
-        if probed.compartments != want:
+        names = self.cfg.valves.compartments
+        if probed.compartments != len(names):
             self.add(
                 "valve board",
                 FAIL,
                 f"firmware {probed.firmware}, {probed.compartments} compartments",
-                f"the rig config maps {want} ({', '.join(self.cfg.valves.compartments)}): fix "
+                f"the rig config maps {len(names)} ({', '.join(names)}): fix "
                 "[valves] compartments ([[segments]]) or rebuild the valve firmware with "
-                f"VALVE_COUNT={want} (docs/protocol.md §4)",
+                f"VALVE_COUNT={len(names)} (docs/protocol.md §4)",
             )
             return None
-        valves = ValveLink(
-            port,
-            compartments=len(self.cfg.valves.compartments),
-            max_duty=self.cfg.max_duty,
-            keepalive_s=0.0,
-        )
-        try:
-            ident = valves.identify(timeout_s=IDENTIFY_TIMEOUT_S)
-        except RigError as e:
-            self.add("valve board", FAIL, str(e), FIRMWARE_FIX)
-            return valves
         self.add(
             "valve board",
             OK,
-            f"firmware {ident.firmware}, {ident.compartments} "
-            f"compartments, clamps at {ident.max_duty_permille / 10:.0f} %",
+            f"firmware {probed.firmware}, {probed.compartments} "
+            f"compartments, clamps at {probed.max_duty_permille / 10:.0f} %",
+        )
+        valves = ValveLink(
+            port, compartments=len(names), max_duty=self.cfg.max_duty, keepalive_s=0.0
         )
         # The watchdog: one vent command, then silence; the board must trip on its own. The
         # trip is what this check waits for, so the link does not warn about it.
         valves.expect_trips = True
         before = valves.stats.watchdog_trips
         try:
-            valves.set_duty([0.0] * len(self.cfg.valves.compartments), wait=True, timeout_s=1.0)
+            valves.set_duty([0.0] * len(names), wait=True, timeout_s=1.0)
         except RigError as e:
             self.add("valve watchdog", FAIL, str(e), FIRMWARE_FIX)
             return valves
@@ -366,12 +308,12 @@ class Doctor:
         valves.expect_trips = False
         self.add(
             "valve watchdog",
-            OK if tripped else FAIL,
+            tripped,
             f"tripped on purpose, as expected: vented on its own {after_ms:.0f} ms after the "
             "last command (the firmware's watchdog: 200 ms)"
             if tripped
             else "the board did not report a watchdog trip within 0.6 s",
-            "" if tripped else "reflash the valve firmware; do not run the robot until this passes",
+            "reflash the valve firmware; do not run the robot until this passes",
         )
         return valves
 
@@ -407,10 +349,7 @@ class Doctor:
             f"{info.app_name} {'.'.join(map(str, info.app_version[:2]))}, NatNet "
             f"{v.major}.{v.minor}, {client.frame_rate_hz or 0:g} Hz, "
             f"{'multicast' if m.multicast else 'unicast'}",
-            ""
-            if supported
-            else "tested with NatNet 3.0–4.1: set Motive's streaming "
-            "'Bitstream Version' to 3.0 or 4.1",
+            "tested with NatNet 3.0–4.1: set Motive's streaming 'Bitstream Version' to 3.0 or 4.1",
         )
         names = set(client.body_names.values())
         missing = [b for b in m.bodies if b not in names]
@@ -432,7 +371,7 @@ class Doctor:
         except RigError as e:
             self.add("mocap stream", FAIL, str(e), self._silent_fix())
             return
-        self._tracking(frames, self._latency(frames))
+        self._tracking(frames)
 
     def _silent_fix(self) -> str:
         """How to fix a NatNet server that answers commands but whose frames never arrive."""
@@ -455,11 +394,7 @@ class Doctor:
             "is live and streaming"
         )
 
-    def _latency(self, frames: list[MocapFrame]) -> str:
-        lat = [f.latency_s for f in frames if math.isfinite(f.latency_s)]
-        return f", Motive latency {1e3 * float(np.median(lat)):.1f} ms" if lat else ""
-
-    def _tracking(self, frames: list[MocapFrame], latency: str) -> None:
+    def _tracking(self, frames: list[MocapFrame]) -> None:
         m = self.cfg.mocap
         if not frames:
             self.add(
@@ -475,35 +410,32 @@ class Doctor:
                 self._silent_fix(),
             )
             return
-        both = [f for f in frames if all((b := f.body(name)) and b.valid for name in m.bodies)]
+
+        def tracked(bodies: tuple[str, ...]) -> list[MocapFrame]:
+            return [f for f in frames if all((b := f.body(name)) and b.valid for name in bodies)]
+
+        both = tracked(m.bodies)
         share = len(both) / len(frames)
-        ok = share >= 0.95
+        lat = [f.latency_s for f in frames if math.isfinite(f.latency_s)]
+        latency = f", Motive latency {1e3 * float(np.median(lat)):.1f} ms" if lat else ""
         which = "base and tip" if len(m.bodies) == 2 else f"all {len(m.bodies)} ring bodies"
         self.add(
             "tracking",
-            OK if ok else FAIL,
+            share >= 0.95,
             f"{len(frames)} frames, {which} tracked in {share:.1%}{latency}",
-            ""
-            if ok
-            else "markers are occluded: check camera coverage of both rings, "
+            "markers are occluded: check camera coverage of both rings, "
             "marker cleanliness, and Motive's rigid-body definitions",
         )
         segments = self.cfg.segment_map
-        if len(segments) > 1:  # each segment's two ring bodies
-            for k, seg in enumerate(segments, start=1):
-                mine = [
-                    f for f in frames if all((b := f.body(name)) and b.valid for name in seg.bodies)
-                ]
-                share = len(mine) / len(frames)
-                self.add(
-                    f"segment {k} tracking",
-                    OK if share >= 0.95 else FAIL,
-                    f"{' and '.join(seg.bodies)} tracked in {share:.1%}",
-                    ""
-                    if share >= 0.95
-                    else f"markers are occluded on the rings of segment {k}: check the cameras' "
-                    "view of them and Motive's rigid-body definitions",
-                )
+        for k, seg in enumerate(segments if len(segments) > 1 else (), start=1):
+            share = len(tracked(seg.bodies)) / len(frames)
+            self.add(
+                f"segment {k} tracking",
+                share >= 0.95,
+                f"{' and '.join(seg.bodies)} tracked in {share:.1%}",
+                f"markers are occluded on the rings of segment {k}: check the cameras' "
+                "view of them and Motive's rigid-body definitions",
+            )
         if both:  # every segment's curvature (one: base to tip), each near 0 when vented
             last = both[-1]
             rings = [last.body(name) for name in m.bodies]
@@ -512,18 +444,15 @@ class Doctor:
                 for a, b in itertools.pairwise(rings)
                 if a is not None and b is not None
             ]
-            straight = all(abs(q) < 10 for q in qs)
             now = ", ".join(
                 f"{q:.1f}°" if len(qs) == 1 else f"segment {i} {q:.1f}°"
                 for i, q in enumerate(qs, start=1)
             )
             self.add(
                 "curvature",
-                OK if straight else WARN,
+                OK if all(abs(q) < 10 for q in qs) else WARN,
                 f"{now} now",
-                ""
-                if straight
-                else "a vented robot should be near 0°: redefine the "
+                "a vented robot should be near 0°: redefine the "
                 "rigid bodies with the robot straight, or check [mocap] normal_in_base",
             )
 
@@ -534,13 +463,9 @@ class Doctor:
         other segment; each of its skins must swing by :data:`SKIN_MIN_COUNTS` or more."""
         segments = self.cfg.segment_map
         many = len(segments) > 1
+        rig = HardwareRig(self.cfg)
         try:
-            rig = HardwareRig(self.cfg)
             rig.connect()
-        except RigError as e:
-            self.add("segments" if many else "compartments", FAIL, str(e), PORT_FIX)
-            return
-        try:
             comps = rig.info.compartments
             normal = rig.info.normal_in_base
             bodies = rig.info.ring_bodies
@@ -608,10 +533,7 @@ class Doctor:
                             "[mocap] normal_in_base"
                         )
                 self.add(
-                    f"{name}compartments",
-                    FAIL if fix else OK,
-                    ", ".join(found) + f" at {duty:.0%} duty",
-                    fix,
+                    f"{name}compartments", not fix, ", ".join(found) + f" at {duty:.0%} duty", fix
                 )
                 swings.append(np.concatenate(swing))
             channels = rig.info.skin_channels
@@ -657,7 +579,7 @@ class Doctor:
                     f"skin {c} follows segment {most} ({spans[most - 1]:.0f} counts), not "
                     f"segment {k}: name it in that segment's [[segments]] skins"
                 )
-        self.add(name, FAIL if fix else OK, ", ".join(found), fix)
+        self.add(name, not fix, ", ".join(found), fix)
 
 
 def check_rig(cfg: RigConfig, listen_s: float = 1.0, move: bool = True) -> list[Check]:

@@ -1,15 +1,10 @@
 """Pure-Python models of the two boards' firmware, byte-compatible with it.
 
 Each model is a state machine driven by the caller with the board's clock in microseconds
-(``now_us``, the firmware's ``micros()``); it does no I/O and never sleeps. Bytes in, bytes out:
-
-- :class:`SkinBoardModel` — ``firmware/skin_board``: streams ``S`` frames at its rate,
-  answers ``I``/``R``/``G``/``H``.
-- :class:`ValveBoardModel` — ``firmware/valve_board``: applies ``P`` duties clamped to its
-  maximum, acknowledges each with what it applied, vents at boot and 200 ms after the last
-  valid ``P`` (watchdog).
-- :class:`CombinedBoardModel` — the valve firmware built with ``-DSKINLEARN_COMBINED``: one
-  board doing both.
+(``now_us``, the firmware's ``micros()``); it does no I/O and never sleeps: bytes in, bytes
+out. :class:`SkinBoardModel` mirrors ``firmware/skin_board``, :class:`ValveBoardModel`
+``firmware/valve_board``, :class:`CombinedBoardModel` the valve firmware built with
+``-DSKINLEARN_COMBINED``.
 
 Lines with a bad checksum, truncated or overlong lines are dropped silently, as the firmware
 does; a line with a valid checksum that the board cannot use gets an ``N`` reply.
@@ -76,23 +71,15 @@ class SkinBoardModel:
     Args:
         channels: ADC channels per frame (``SKIN_CHANNELS``, default 2).
         rate_hz: frame rate at boot, in Hz.
-        firmware: the version string reported in ``V``.
     """
 
     COMMANDS = "IRGH"
 
-    def __init__(
-        self,
-        channels: int = 2,
-        rate_hz: int = DEFAULT_RATE_HZ,
-        firmware: str = FIRMWARE_VERSION,
-    ) -> None:
+    def __init__(self, channels: int = 2, rate_hz: int = DEFAULT_RATE_HZ) -> None:
         if not 1 <= rate_hz <= max_rate_hz(channels):
             raise ValueError(f"rate_hz must be in [1, {max_rate_hz(channels)}], got {rate_hz}")
         self.channels = channels
         self.boot_rate_hz = rate_hz
-        self.firmware = firmware
-        self._decoder = LineDecoder(max_line=BOARD_MAX_LINE)
         self._reset(0)
 
     def _reset(self, now_us: int) -> None:
@@ -110,7 +97,7 @@ class SkinBoardModel:
     def identity(self) -> SkinIdentity:
         """The ``V,SKIN`` message for the current state."""
         return SkinIdentity(
-            PROTOCOL_VERSION, self.firmware, self.channels, self.rate_hz, self.streaming
+            PROTOCOL_VERSION, FIRMWARE_VERSION, self.channels, self.rate_hz, self.streaming
         )
 
     def boot(self, now_us: int) -> bytes:
@@ -175,31 +162,23 @@ class ValveBoardModel:
     - at boot every compartment is vented (duty 0);
     - every ``P`` duty is clamped to ``max_duty_permille`` and the ``A`` reply carries the
       clamped values, i.e. what is applied;
-    - ``watchdog_us`` after the last valid ``P`` every compartment is vented and a ``T`` line
+    - :data:`WATCHDOG_US` after the last valid ``P`` every compartment is vented and a ``T`` line
       is sent (once per silence).
 
     Args:
         compartments: duties per ``P`` (2: A and B).
         max_duty_permille: duty ceiling, per mille (``VALVE_MAX_DUTY``).
-        watchdog_us: silence after which the board vents, in µs.
-        firmware: the version string reported in ``V``.
     """
 
     COMMANDS = "IP"
 
     def __init__(
-        self,
-        compartments: int = 2,
-        max_duty_permille: int = DEFAULT_MAX_DUTY_PERMILLE,
-        watchdog_us: int = WATCHDOG_US,
-        firmware: str = FIRMWARE_VERSION,
+        self, compartments: int = 2, max_duty_permille: int = DEFAULT_MAX_DUTY_PERMILLE
     ) -> None:
         if not 0 <= max_duty_permille <= DUTY_FULL_SCALE:
             raise ValueError(f"max_duty_permille must be in [0, 1000], got {max_duty_permille}")
         self.compartments = compartments
         self.max_duty_permille = max_duty_permille
-        self.watchdog_us = watchdog_us
-        self.firmware = firmware
         self._reset()
 
     def _reset(self) -> None:
@@ -217,7 +196,7 @@ class ValveBoardModel:
     def identity(self) -> ValveIdentity:
         """The ``V,VALVE`` message."""
         return ValveIdentity(
-            PROTOCOL_VERSION, self.firmware, self.compartments, self.max_duty_permille
+            PROTOCOL_VERSION, FIRMWARE_VERSION, self.compartments, self.max_duty_permille
         )
 
     def boot(self, now_us: int) -> bytes:
@@ -227,7 +206,7 @@ class ValveBoardModel:
 
     def tick(self, now_us: int) -> bytes:
         """The watchdog check at ``now_us``: a ``T`` line if it vented now, else b""."""
-        if self._armed and now_us - self._last_command_us >= self.watchdog_us:
+        if self._armed and now_us - self._last_command_us >= WATCHDOG_US:
             self._armed = False
             self.duty_permille = (0,) * self.compartments
             self.trips = (self.trips + 1) & 0xFFFF
@@ -288,12 +267,9 @@ class CombinedBoardModel:
         """Bytes from the host arriving at ``now_us``; returns the board's replies."""
         out = [self.valve.tick(now_us)]
         for item in self._decoder.feed_all(data):
-            if isinstance(item, Identify):
-                out += [self.skin.handle(item, now_us), self.valve.handle(item, now_us)]
-            elif isinstance(item, SetDuty):
-                out.append(self.valve.handle(item, now_us))
-            elif isinstance(item, SetRate | StartStream | StopStream):
-                out.append(self.skin.handle(item, now_us))
-            else:
+            mine = "" if isinstance(item, Rejected) else item.TYPE
+            parts = [p for p in (self.skin, self.valve) if mine and mine in p.COMMANDS]
+            out += [p.handle(item, now_us) for p in parts]  # I: both, skin first
+            if not parts:
                 out.append(_refuse(item, SkinBoardModel.COMMANDS + ValveBoardModel.COMMANDS))
         return b"".join(out)

@@ -1,13 +1,7 @@
 """Host links to the two boards over pyserial: any ``serial_for_url`` URL or device path.
 
-- :class:`BoardPort` owns one port: a reader thread stamps every chunk it receives with
-  ``time.monotonic_ns()``, decodes it with a :class:`~skinlearn.rig.serial.protocol.LineDecoder`
-  and hands the messages to listeners.
-- :class:`SkinLink` turns ``S`` lines into :class:`~skinlearn.frames.SkinFrame` s and
-  counts lost frames and board resets.
-- :class:`ValveLink` sends duties, tracks acknowledgements and keeps the board's 200 ms
-  watchdog fed while the host is alive but idle.
-
+:class:`BoardPort` owns one port (a reader thread stamps every chunk with
+``time.monotonic_ns()`` and decodes it); :class:`SkinLink` and :class:`ValveLink` listen to it.
 A combined board (one board doing both) is one :class:`BoardPort` shared by a
 :class:`SkinLink` and a :class:`ValveLink`::
 
@@ -29,6 +23,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 import serial
 
@@ -105,15 +100,10 @@ class BoardPort(Closing):
         self._listeners: list[Listener] = []
         self._write_lock = threading.Lock()
         self._stop = threading.Event()
-        self._lost: str | None = None
+        self.lost: str | None = None  # why the port was lost, None while it works
         self._thread: threading.Thread | None = None
 
     # --- state -------------------------------------------------------------------------------
-
-    @property
-    def lost(self) -> str | None:
-        """Why the port was lost, or None while it works."""
-        return self._lost
 
     @property
     def closed(self) -> bool:
@@ -121,8 +111,8 @@ class BoardPort(Closing):
 
     def check(self) -> None:
         """Raise :class:`DeviceLost` if the port is gone, :class:`RigError` if closed."""
-        if self._lost is not None:
-            raise DeviceLost(self.name, f"serial port lost: {self._lost}")
+        if self.lost is not None:
+            raise DeviceLost(self.name, f"serial port lost: {self.lost}")
         if self._stop.is_set():
             raise RigError(self.name, "port is closed")
 
@@ -171,8 +161,8 @@ class BoardPort(Closing):
 
     def _set_lost(self, reason: str) -> None:
         with self.cond:
-            if self._lost is None:
-                self._lost = reason
+            if self.lost is None:
+                self.lost = reason
                 log.error("%s: serial port lost: %s", self.name, reason)
             self.cond.notify_all()
 
@@ -220,7 +210,7 @@ class BoardPort(Closing):
             self.write(line)
             wait_s = min(retry_s, deadline - time.monotonic())
             with self.cond:
-                self.cond.wait_for(lambda: done() or self._lost is not None, max(0.0, wait_s))
+                self.cond.wait_for(lambda: done() or self.lost is not None, max(0.0, wait_s))
                 if done():
                     return
             self.check()
@@ -244,17 +234,55 @@ class BoardPort(Closing):
             self.cond.notify_all()
 
 
-def _own_port(port: str | BoardPort | serial.SerialBase, baudrate: int) -> tuple[BoardPort, bool]:
-    if isinstance(port, BoardPort):
-        return port, False
-    return BoardPort(port, baudrate=baudrate), True
+_Identity = TypeVar("_Identity", SkinIdentity, ValveIdentity)
 
 
-def _check_protocol(name: str, protocol: int) -> None:
-    if protocol != PROTOCOL_VERSION:
-        raise RigError(
-            name, f"board speaks protocol {protocol}, this host speaks {PROTOCOL_VERSION}"
-        )
+class _BoardLink(Closing, Generic[_Identity]):
+    """What both links share: a port (their own, or a shared :class:`BoardPort` they leave
+    open), the board's last identity and its refusals of the commands a link sends."""
+
+    def __init__(self, port: str | BoardPort | serial.SerialBase, baudrate: int) -> None:
+        self._owns_port = not isinstance(port, BoardPort)
+        self.port = BoardPort(port, baudrate=baudrate) if not isinstance(port, BoardPort) else port
+        self.name = self.port.name
+        self.identity: _Identity | None = None
+        self._identities = 0
+        self._naks: list[Nak] = []
+
+    def _command(
+        self, msg: Message, accept: Callable[[_Identity], bool], timeout_s: float, board: str
+    ) -> _Identity:
+        """Send ``msg`` until the board refuses it or answers with an identity ``accept``s;
+        check that identity's protocol version and return it."""
+        with self.port.cond:
+            seen, naks = self._identities, len(self._naks)
+
+        def done() -> bool:
+            if any(n.msg_type == msg.TYPE for n in self._naks[naks:]):
+                return True
+            return self._identities > seen and self.identity is not None and accept(self.identity)
+
+        self.port.request(encode(msg), done, timeout_s=timeout_s, what=f"{msg.TYPE} ({board})")
+        with self.port.cond:
+            refused = [n for n in self._naks[naks:] if n.msg_type == msg.TYPE]
+            identity = self.identity
+        if refused:
+            raise RigError(self.name, f"{board} board refused {msg.TYPE}: {refused[0].reason}")
+        assert identity is not None
+        if identity.protocol != PROTOCOL_VERSION:
+            raise RigError(
+                self.name,
+                f"board speaks protocol {identity.protocol}, this host speaks {PROTOCOL_VERSION}",
+            )
+        return identity
+
+    _on_message: Listener  # each link's handler of its board's messages
+
+    def close(self) -> None:
+        """Stop listening; closes the port if this link opened it. Safe to call twice."""
+        self.port.remove_listener(self._on_message)
+        if self._owns_port:
+            self.port.close()
 
 
 # --- skin ------------------------------------------------------------------------------------
@@ -286,7 +314,7 @@ class SkinLinkStats:
         return self.decoder.errors
 
 
-class SkinLink(Closing):
+class SkinLink(_BoardLink[SkinIdentity]):
     """The skin board's stream as :class:`~skinlearn.frames.SkinFrame` s.
 
     Args:
@@ -306,15 +334,10 @@ class SkinLink(Closing):
         baudrate: int = BAUD,
         max_buffered: int = 2500,
     ) -> None:
-        self.port, self._owns_port = _own_port(port, baudrate)
-        self.name = self.port.name
-        self.identity: SkinIdentity | None = None
+        super().__init__(port, baudrate)
         self.health = StreamHealth()  # of every frame received, read or dropped
-        self._frames: deque[SkinFrame] = deque()
-        self._max_buffered = max_buffered
+        self._frames: deque[SkinFrame] = deque(maxlen=max_buffered)
         self._dropped = 0
-        self._naks: list[Nak] = []
-        self._identities = 0
         self.port.add_listener(self._on_message)
 
     def _on_message(self, msg: Message, host_time_ns: int) -> None:
@@ -323,9 +346,8 @@ class SkinLink(Closing):
                 status = self.health.skin(msg.seq, msg.device_time_us, host_time_ns)
                 if status == "reset":
                     log.warning("%s: skin board reset (seq %d)", self.name, msg.seq)
-                if len(self._frames) >= self._max_buffered:
-                    self._frames.popleft()
-                    self._dropped += 1
+                if len(self._frames) == self._frames.maxlen:
+                    self._dropped += 1  # the append below drops the oldest
                 self._frames.append(SkinFrame(msg.seq, msg.device_time_us, msg.adc, host_time_ns))
             case SkinIdentity():
                 self.identity = msg
@@ -359,51 +381,26 @@ class SkinLink(Closing):
                 self.port.stats(),
             )
 
-    def _command(
-        self, msg: Message, accept: Callable[[SkinIdentity], bool], timeout_s: float
-    ) -> SkinIdentity:
-        with self.port.cond:
-            seen, naks = self._identities, len(self._naks)
-
-        def done() -> bool:
-            if any(n.msg_type == msg.TYPE for n in self._naks[naks:]):
-                return True
-            return self._identities > seen and self.identity is not None and accept(self.identity)
-
-        self.port.request(encode(msg), done, timeout_s=timeout_s, what=f"{msg.TYPE} (skin)")
-        with self.port.cond:
-            refused = [n for n in self._naks[naks:] if n.msg_type == msg.TYPE]
-            identity = self.identity
-        if refused:
-            raise RigError(self.name, f"skin board refused {msg.TYPE}: {refused[0].reason}")
-        assert identity is not None
-        _check_protocol(self.name, identity.protocol)
-        return identity
-
     def identify(self, timeout_s: float = 1.0) -> SkinIdentity:
         """Ask the board what it is (``I``); retries every 0.25 s within ``timeout_s`` s.
 
         Allow ~2 s after opening a real Arduino: opening the port resets it.
         """
-        return self._command(Identify(), lambda ident: True, timeout_s)
+        return self._command(Identify(), lambda ident: True, timeout_s, "skin")
 
     def set_rate(self, rate_hz: int, timeout_s: float = 1.0) -> SkinIdentity:
         """Set the frame rate in Hz (``R``). Raises :class:`RigError` if the board refuses."""
-        return self._command(SetRate(rate_hz), lambda ident: ident.rate_hz == rate_hz, timeout_s)
+        return self._command(
+            SetRate(rate_hz), lambda ident: ident.rate_hz == rate_hz, timeout_s, "skin"
+        )
 
     def start(self, timeout_s: float = 1.0) -> SkinIdentity:
         """Start streaming (``G``)."""
-        return self._command(StartStream(), lambda ident: ident.streaming, timeout_s)
+        return self._command(StartStream(), lambda ident: ident.streaming, timeout_s, "skin")
 
     def stop(self, timeout_s: float = 1.0) -> SkinIdentity:
         """Stop streaming (``H``); frames already on the way still arrive."""
-        return self._command(StopStream(), lambda ident: not ident.streaming, timeout_s)
-
-    def close(self) -> None:
-        """Stop listening; closes the port if this link opened it. Safe to call twice."""
-        self.port.remove_listener(self._on_message)
-        if self._owns_port:
-            self.port.close()
+        return self._command(StopStream(), lambda ident: not ident.streaming, timeout_s, "skin")
 
 
 # --- valves ----------------------------------------------------------------------------------
@@ -430,7 +427,7 @@ class ValveLinkStats:
     decoder: DecoderStats
 
 
-class ValveLink(Closing):
+class ValveLink(_BoardLink[ValveIdentity]):
     """PWM duties for the valve board, with acknowledgements and a keep-alive.
 
     Args:
@@ -459,17 +456,13 @@ class ValveLink(Closing):
         ack_timeout_s: float = 1.0,
         baudrate: int = BAUD,
     ) -> None:
-        self.port, self._owns_port = _own_port(port, baudrate)
-        self.name = self.port.name
+        super().__init__(port, baudrate)
         self.compartments = compartments
         self.max_duty = max_duty
         self.keepalive_s = keepalive_s
         self.ack_timeout_s = ack_timeout_s
-        self.identity: ValveIdentity | None = None
-        self._identities = 0
-        self._applied: tuple[float, ...] | None = None
+        self.applied: tuple[float, ...] | None = None  # what the board last applied, if known
         self._last_ack: DutyAck | None = None
-        self._naks: list[Nak] = []
         self._acks = 0
         self._trips = 0
         self._commands = 0
@@ -489,12 +482,12 @@ class ValveLink(Closing):
             case DutyAck():
                 self._acks += 1
                 self._last_ack = msg
-                self._applied = permille_to_duty(msg.duty_permille)
+                self.applied = permille_to_duty(msg.duty_permille)
                 if msg.tag == self._tag:
                     self._unacked_since_ns = None
             case WatchdogTrip():
                 self._trips += 1
-                self._applied = (0.0,) * self.compartments
+                self.applied = (0.0,) * self.compartments
                 level = logging.DEBUG if self.expect_trips else logging.WARNING
                 log.log(level, "%s: valve board watchdog vented (trip %d)", self.name, msg.count)
             case ValveIdentity():
@@ -502,11 +495,6 @@ class ValveLink(Closing):
                 self._identities += 1
             case Nak(msg_type="I" | "P"):
                 self._naks.append(msg)
-
-    @property
-    def applied(self) -> tuple[float, ...] | None:
-        """The duties the board last reported applying (fractions), None before any."""
-        return self._applied
 
     @property
     def stats(self) -> ValveLinkStats:
@@ -526,17 +514,7 @@ class ValveLink(Closing):
         Checks the protocol version and the compartment count, and lowers :attr:`max_duty`
         to the board's ceiling.
         """
-        with self.port.cond:
-            seen = self._identities
-        self.port.request(
-            encode(Identify()),
-            lambda: self._identities > seen,
-            timeout_s=timeout_s,
-            what="I (valve)",
-        )
-        identity = self.identity
-        assert identity is not None
-        _check_protocol(self.name, identity.protocol)
+        identity = self._command(Identify(), lambda ident: True, timeout_s, "valve")
         if identity.compartments != self.compartments:
             raise RigError(
                 self.name,
@@ -568,15 +546,17 @@ class ValveLink(Closing):
                 f"[0, {self.max_duty:g}], got {list(duty)}"
             )
         permille = duty_to_permille(duty)
-        self._check_alive()
+        self.port.check()
+        since = self._unacked_since_ns
+        if since is not None and time.monotonic_ns() - since > self.ack_timeout_s * 1e9:
+            raise DeviceLost(
+                self.name, f"valve board has not acknowledged for {self.ack_timeout_s:g} s"
+            )
         with self._send_lock:
-            self._tag = (self._tag + 1) & 0xFFFF
-            tag = self._tag
+            self._tag = tag = (self._tag + 1) & 0xFFFF
             self._line = encode(SetDuty(tag, permille))
             self._commands += 1
-            with self.port.cond:
-                naks = len(self._naks)
-            self._send(self._line)
+            naks = self._send(self._line)
         if self._keepalive is None and self.keepalive_s > 0:
             self._keepalive = threading.Thread(
                 target=self._keep_alive, name=f"valve-keepalive {self.name}", daemon=True
@@ -605,23 +585,17 @@ class ValveLink(Closing):
         """Command zero duty on every compartment (see :meth:`set_duty`)."""
         return self.set_duty([0.0] * self.compartments, wait=wait, timeout_s=timeout_s)
 
-    def _check_alive(self) -> None:
-        self.port.check()
-        since = self._unacked_since_ns
-        if since is not None and time.monotonic_ns() - since > self.ack_timeout_s * 1e9:
-            raise DeviceLost(
-                self.name, f"valve board has not acknowledged for {self.ack_timeout_s:g} s"
-            )
-
-    def _send(self, line: bytes) -> None:
-        """Write a command line (call with ``_send_lock`` held)."""
+    def _send(self, line: bytes) -> int:
+        """Write a command line (call with ``_send_lock`` held); returns the refusals so far."""
         now = time.monotonic_ns()
         with self.port.cond:
             if self._unacked_since_ns is None:
                 self._unacked_since_ns = now
             self._sent += 1
+            naks = len(self._naks)
         self._last_sent_ns = now
         self.port.write(line)
+        return naks
 
     def _keep_alive(self) -> None:
         period_ns = int(self.keepalive_s * 1e9)
@@ -644,6 +618,4 @@ class ValveLink(Closing):
         self._stop.set()
         if self._keepalive is not None:
             self._keepalive.join(timeout=1.0)
-        self.port.remove_listener(self._on_message)
-        if self._owns_port:
-            self.port.close()
+        super().close()
