@@ -236,7 +236,7 @@ def _run_case(
         args = ["record", "--rig", str(toml), "--no-warmup", "--duration", str(SESSION_S)]
     else:
         args = ["run", str(bundle), "--rig", str(toml), "--trajectory", "uni-high",
-                "--no-warmup", "--no-figures", "--duration", str(SESSION_S)]  # fmt: skip
+                "--no-warmup", "--no-plot", "--duration", str(SESSION_S)]  # fmt: skip
     env = {**os.environ, "COLUMNS": "200", "NO_COLOR": "1"}
     killed_at_ns = 0
     try:

@@ -7,13 +7,14 @@ import dataclasses
 import json
 import math
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
 
 from skinlearn.calibrate import CalibrationError
 from skinlearn.config import ConfigError, Range, field_range, json_safe
@@ -74,6 +75,18 @@ def field_number(cls: type, name: str, help: str, *names: str, **kwargs: Any) ->
 SERVER_PORT = Range(0, 65535)  # a port to serve on; 0 lets the system pick a free one
 CLIENT_PORT = Range(1, 65535)  # a port to connect to
 WATCH_S = Range(0.0, 24 * 3600.0, "s", open_lo=True)  # how long to watch or serve a stream
+
+MountingOpt = Annotated[
+    Literal["table", "hanging", "tilt"] | None,
+    typer.Option(help="How the robot is mounted (default: the twin's; table on hardware)."),
+]
+TiltOpt = Annotated[
+    float | None,
+    number(
+        Range(-360.0, 360.0, "°"),
+        "With --mounting tilt: the base tangent's angle from straight down (180: standing).",
+    ),
+]
 
 
 TWIN_SEED_HELP = "the twin (default: twin.seed of the rig TOML, 0 for --rig sim)"
@@ -143,6 +156,18 @@ def print_json(obj: Any) -> None:
     JSON."""
     sys.stdout.write(json.dumps(json_safe(obj), allow_nan=False) + "\n")
     sys.stdout.flush()
+
+
+def kv_table(title: str, rows: Iterable[Sequence[str]] = (), *more: str) -> Table:
+    """A table of quantities and their values (and ``more`` right-aligned columns: a row may
+    leave them blank)."""
+    t = Table(title=title)
+    t.add_column("quantity")
+    for column in ("value", *more):
+        t.add_column(column, justify="right")
+    for row in rows:
+        t.add_row(*row)
+    return t
 
 
 def output_console(as_json: bool) -> Console:

@@ -25,6 +25,7 @@ from skinlearn.cli.common import (
     console,
     console_err,
     field_number,
+    kv_table,
     live_server,
     print_json,
     session_progress,
@@ -85,22 +86,23 @@ def _schedule(
 
 
 def stats_table(stats: SessionStats, title: str) -> Table:
-    t = Table(title=escape(title))
-    t.add_column("quantity")
-    t.add_column("value", justify="right")
-    t.add_row("ended", escape(stats.ended + (f": {stats.fault}" if stats.fault else "")))
-    t.add_row("ticks", f"{stats.ticks} of {stats.planned_ticks}")
-    t.add_row("duration", f"{stats.elapsed_s:.2f} s (wall {stats.wall_s:.1f} s)")
-    t.add_row("achieved rate", f"{stats.achieved_rate_hz:.3f} Hz")
-    t.add_row("late ticks (> 2 ms)", f"{stats.late_ticks}")
-    t.add_row("tick lateness p99 / max", f"{stats.late_p99_ms:.3f} / {stats.late_max_ms:.3f} ms")
-    t.add_row("skin frames", f"{stats.skin_frames}")
-    t.add_row("skin frames lost", f"{stats.skin_lost} (board resets: {stats.skin_resets})")
-    t.add_row("mocap frames", f"{stats.mocap_frames} (gaps: {stats.mocap_gaps})")
-    t.add_row("mocap tracking lost", f"{stats.mocap_tracking_lost} frames")
-    t.add_row("messages written", f"{stats.messages}")
-    t.add_row("vent", escape(stats.vent))
-    return t
+    return kv_table(
+        escape(title),
+        [
+            ("ended", escape(stats.ended + (f": {stats.fault}" if stats.fault else ""))),
+            ("ticks", f"{stats.ticks} of {stats.planned_ticks}"),
+            ("duration", f"{stats.elapsed_s:.2f} s (wall {stats.wall_s:.1f} s)"),
+            ("achieved rate", f"{stats.achieved_rate_hz:.3f} Hz"),
+            ("late ticks (> 2 ms)", f"{stats.late_ticks}"),
+            ("tick lateness p99 / max", f"{stats.late_p99_ms:.3f} / {stats.late_max_ms:.3f} ms"),
+            ("skin frames", f"{stats.skin_frames}"),
+            ("skin frames lost", f"{stats.skin_lost} (board resets: {stats.skin_resets})"),
+            ("mocap frames", f"{stats.mocap_frames} (gaps: {stats.mocap_gaps})"),
+            ("mocap tracking lost", f"{stats.mocap_tracking_lost} frames"),
+            ("messages written", f"{stats.messages}"),
+            ("vent", escape(stats.vent)),
+        ],
+    )
 
 
 def record_cmd(
@@ -271,14 +273,14 @@ def inspect_cmd(
         figures = (s["messages"], f"{s['rate_hz']:.2f}", f"{s['span_s']:.2f}", s["sequence_gaps"])
         t.add_row(topic, s["schema"], *map(str, figures))
     console.print(t)
-    st = Table(title="session")
-    st.add_column("quantity")
-    st.add_column("value", justify="right")
-    st.add_row("duration (ticks)", f"{r['duration_s']:.2f} s")
-    st.add_row("skin frames lost (sequence)", str(r["skin_frames_lost"]))
     lost, n = r["mocap_tracking_lost"], r["mocap_frames"]
-    st.add_row("mocap frames with tracking lost", f"{lost} ({lost / n if n else math.nan:.2%})")
-    st.add_row("events", escape(", ".join(r["events"])) or "none")
+    rows = [
+        ("duration (ticks)", f"{r['duration_s']:.2f} s"),
+        ("skin frames lost (sequence)", str(r["skin_frames_lost"])),
+        ("mocap frames with tracking lost", f"{lost} ({lost / n if n else math.nan:.2%})"),
+        ("events", escape(", ".join(r["events"])) or "none"),
+    ]
+    st = kv_table("session", rows)
     for key, value in r["metadata"].items():
         st.add_row(key, escape(str(value)))
     if r["summary"]:

@@ -20,7 +20,6 @@ from skinlearn.cli.common import (
     OverwriteOpt,
     check_out,
     console,
-    deprecated,
     field_number,
     live_server,
     number,
@@ -54,7 +53,6 @@ def emulate_cmd(
             "--multicast/--unicast", help="Also stream multicast on 127.0.0.1, or unicast only."
         ),
     ] = E.multicast,
-    no_multicast_alias: Annotated[bool, typer.Option("--no-multicast", hidden=True)] = False,
     write_rig: Annotated[
         Path, typer.Option(help="Write a rig TOML that connects to this emulator (replaced).")
     ] = Path("emulated-rig.toml"),
@@ -79,8 +77,6 @@ def emulate_cmd(
 
     from skinlearn.rig.emulate import EmulatedRig, parse_fault
 
-    if deprecated(True if no_multicast_alias else None, "--no-multicast", "--unicast"):
-        multicast = False
     parse_version(natnet_version)
     if write_rig.is_dir():
         raise typer.BadParameter(f"{write_rig} is a folder", param_hint="'--write-rig'")

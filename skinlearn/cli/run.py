@@ -26,7 +26,7 @@ from skinlearn.cli.common import (
     TwinSeedOpt,
     ValvePortOpt,
     check_out,
-    deprecated,
+    kv_table,
     live_server,
     number,
     output_console,
@@ -63,61 +63,39 @@ def progress_figures(loop: ControlPolicy, j: int) -> str:
 
 def result_table(r: RunResult, title: str) -> Table:
     s = r.session
-    t = Table(title=title)
-    t.add_column("quantity")
-    t.add_column("value", justify="right")
-    t.add_column("paper", justify="right")
     paper = PAPER_RMSE_DEG.get(r.trajectory)
-    t.add_row("ended", escape(s.ended + (f": {s.fault}" if s.fault else "")), "")
-    t.add_row("trajectory", r.trajectory, "")
-    t.add_row(
-        "ticks",
-        f"{s.ticks} of {s.planned_ticks} ({r.warmup_ticks} warm-up) at {r.rate_hz:g} Hz",
-        "",
-    )
-    t.add_row(
-        "tracking RMSE (mocap)",
-        _deg(r.rmse_tracking_mocap_deg),
-        f"{paper[0]:.2f}°" if paper else "",
-    )
-    t.add_row(
-        "estimation RMSE (mocap)",
-        _deg(r.rmse_estimation_mocap_deg),
-        f"{paper[1]:.2f}°" if paper else "",
-    )
+    pt, pe = (f"{x:.2f}°" for x in paper) if paper else ("", "")  # the paper's figures
+    t = kv_table(title, (), "paper")
+    t.add_row("ended", escape(s.ended + (f": {s.fault}" if s.fault else "")))
+    t.add_row("trajectory", r.trajectory)
+    ticks = f"{s.ticks} of {s.planned_ticks} ({r.warmup_ticks} warm-up) at {r.rate_hz:g} Hz"
+    t.add_row("ticks", ticks)
+    t.add_row("tracking RMSE (mocap)", _deg(r.rmse_tracking_mocap_deg), pt)
+    t.add_row("estimation RMSE (mocap)", _deg(r.rmse_estimation_mocap_deg), pe)
     if math.isfinite(r.rmse_tracking_truth_deg):
-        t.add_row("tracking RMSE (twin truth)", _deg(r.rmse_tracking_truth_deg), "")
-        t.add_row("estimation RMSE (twin truth)", _deg(r.rmse_estimation_truth_deg), "")
-    t.add_row("max |tracking error| (mocap)", _deg(r.max_abs_tracking_error_deg), "")
+        t.add_row("tracking RMSE (twin truth)", _deg(r.rmse_tracking_truth_deg))
+        t.add_row("estimation RMSE (twin truth)", _deg(r.rmse_estimation_truth_deg))
+    t.add_row("max |tracking error| (mocap)", _deg(r.max_abs_tracking_error_deg))
     if len(r.segments) > 1:
         for i, seg in enumerate(r.segments, start=1):
             t.add_row(
                 f"segment {i}: tracking / estimation RMSE (mocap)",
                 f"{_deg(seg.rmse_tracking_mocap_deg)} / {_deg(seg.rmse_estimation_mocap_deg)}",
-                f"{paper[0]:.2f}° / {paper[1]:.2f}°" if paper else "",
+                f"{pt} / {pe}" if paper else "",
             )
     per = "[m·L², K, D]" + (" per segment" if len(r.segments) > 1 else "")
-    t.add_row(f"Θ̂ final {per}", ", ".join(f"{x:.4g}" for x in r.theta_final), "")
-    t.add_row(
-        "Θ̂ range",
-        ", ".join(f"{a:.3g}…{b:.3g}" for a, b in zip(r.theta_min, r.theta_max, strict=True)),
-        "",
-    )
-    t.add_row("torque saturated", f"{100 * r.saturated_fraction:.1f} % of ticks", "")
-    t.add_row(
-        "late ticks (> 2 ms)",
-        f"{s.late_ticks} (p99 {s.late_p99_ms:.3f} ms, max {s.late_max_ms:.3f} ms)",
-        "",
-    )
-    t.add_row(
-        "tick compute p50 / p99 / max",
-        f"{s.compute_p50_ms:.3f} / {s.compute_p99_ms:.3f} / {s.compute_max_ms:.3f} ms",
-        "",
-    )
-    t.add_row("tick thread CPU p99", f"{s.cpu_p99_ms:.3f} ms", "")
-    t.add_row("longest skin silence", f"{s.max_skin_silence_ms:.1f} ms", "")
-    t.add_row("frames", f"skin {s.skin_frames}, mocap {s.mocap_frames}", "")
-    t.add_row("vent", escape(s.vent), "")
+    t.add_row(f"Θ̂ final {per}", ", ".join(f"{x:.4g}" for x in r.theta_final))
+    ranges = zip(r.theta_min, r.theta_max, strict=True)
+    t.add_row("Θ̂ range", ", ".join(f"{a:.3g}…{b:.3g}" for a, b in ranges))
+    t.add_row("torque saturated", f"{100 * r.saturated_fraction:.1f} % of ticks")
+    late = f"{s.late_ticks} (p99 {s.late_p99_ms:.3f} ms, max {s.late_max_ms:.3f} ms)"
+    t.add_row("late ticks (> 2 ms)", late)
+    compute = f"{s.compute_p50_ms:.3f} / {s.compute_p99_ms:.3f} / {s.compute_max_ms:.3f} ms"
+    t.add_row("tick compute p50 / p99 / max", compute)
+    t.add_row("tick thread CPU p99", f"{s.cpu_p99_ms:.3f} ms")
+    t.add_row("longest skin silence", f"{s.max_skin_silence_ms:.1f} ms")
+    t.add_row("frames", f"skin {s.skin_frames}, mocap {s.mocap_frames}")
+    t.add_row("vent", escape(s.vent))
     return t
 
 
@@ -178,9 +156,6 @@ def run_cmd(
         Path | None,
         typer.Option(help="Path prefix of the PNGs (default: --out without its suffix)."),
     ] = None,
-    figures_alias: Annotated[
-        bool | None, typer.Option("--figures/--no-figures", hidden=True)
-    ] = None,
     controller: Annotated[
         Path | None, typer.Option(help="A controller TOML to use instead of the bundle's.")
     ] = None,
@@ -213,8 +188,6 @@ def run_cmd(
     as_json: JsonOpt = False,
 ) -> None:
     """Track a degree-of-curvature trajectory: skins → ONNX estimate → adaptive control → PWM."""
-    if deprecated(figures_alias, "--figures/--no-figures", "--plot/--no-plot") is not None:
-        plot = bool(figures_alias)
     console = output_console(as_json)
     if out is not None:
         check_out(out, overwrite)

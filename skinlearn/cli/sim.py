@@ -15,7 +15,9 @@ from rich.table import Table
 
 from skinlearn.cli.common import (
     JsonOpt,
+    MountingOpt,
     OverwriteOpt,
+    TiltOpt,
     check_out,
     console,
     console_err,
@@ -23,7 +25,7 @@ from skinlearn.cli.common import (
     number,
 )
 from skinlearn.config import ConfigError, Range, dumps_toml, load_toml
-from skinlearn.record.patterns import PatternConfig, generate
+from skinlearn.record.patterns import PatternConfig, PatternKind, generate
 from skinlearn.record.session import Interrupted, SessionConfig, stop_signals
 from skinlearn.sim.config import TwinConfig
 
@@ -48,7 +50,7 @@ def run_cmd(
     duration: Annotated[
         float, number(SIM_DURATION, "Seconds of pattern after the warm-up.")
     ] = 60.0,
-    pattern: Annotated[str, typer.Option(help="uni, bi or steps.")] = "bi",
+    pattern: Annotated[PatternKind, typer.Option(help="The actuation pattern.")] = "bi",
     rate: Annotated[
         float, field_number(SessionConfig, "rate_hz", "Control rate in Hz.")
     ] = SessionConfig.rate_hz,
@@ -76,15 +78,13 @@ def run_cmd(
     from skinlearn.rig.sim import SimRig
     from skinlearn.sim.plot import plot_session
 
-    if pattern not in ("uni", "bi", "steps"):
-        raise typer.BadParameter("expected uni, bi or steps", param_hint="'--pattern'")
     if out is None:
         out = Path("data") / f"twin-{datetime.now():%Y%m%d-%H%M%S}.png"
     check_out(out, overwrite)
     twin_cfg = load_twin_config(config, seed)  # without --seed, the config's seed stays
     pattern_seed = 0 if seed is None else seed
     schedule = generate(
-        PatternConfig(kind=pattern, duration_s=duration, seed=pattern_seed, warmup=warmup)  # type: ignore[arg-type]
+        PatternConfig(kind=pattern, duration_s=duration, seed=pattern_seed, warmup=warmup)
     )
     mcap = out.with_suffix(".mcap")
     t0 = time.perf_counter()
@@ -235,17 +235,8 @@ def control_cmd(
             show_default=False,
         ),
     ] = None,
-    mounting: Annotated[
-        str | None,
-        typer.Option(help="table, hanging or tilt (default: the --config's, table)."),
-    ] = None,
-    tilt: Annotated[
-        float | None,
-        typer.Option(
-            help="With --mounting tilt: the base tangent's angle from straight down, "
-            "in degrees (180: standing)."
-        ),
-    ] = None,
+    mounting: MountingOpt = None,
+    tilt: TiltOpt = None,
     duration: Annotated[float, number(SIM_DURATION, "Seconds of tracking.")] = 120.0,
     rate: Annotated[float, field_number(SessionConfig, "rate_hz", "Control rate in Hz.")] = 85.0,
     seed: Annotated[
@@ -283,12 +274,8 @@ def control_cmd(
     if segments is not None:
         changes["segments"] = segments
     if mounting is not None:
-        if mounting not in ("table", "hanging", "tilt"):
-            raise typer.BadParameter("expected table, hanging or tilt", param_hint="'--mounting'")
         changes["mounting"] = mounting
     if tilt is not None:
-        if not math.isfinite(tilt) or abs(tilt) > 360:
-            raise typer.BadParameter(f"{tilt} is not within [-360, 360]", param_hint="'--tilt'")
         changes["tilt_rad"] = math.radians(tilt)
     if changes:
         try:

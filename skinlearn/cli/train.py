@@ -9,7 +9,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import fields, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, cast
+from typing import TYPE_CHECKING, Annotated, Any, Literal, cast
 
 import typer
 from rich.console import Console
@@ -23,8 +23,7 @@ from skinlearn.cli.common import (
     check_out,
     console,
     console_err,
-    deprecated,
-    hidden_alias,
+    kv_table,
     print_json,
 )
 from skinlearn.train import TrainError
@@ -37,20 +36,28 @@ if TYPE_CHECKING:  # the loop imports torch: only when a command trains
     from skinlearn.train.sweep import FitReport, Spread, SweepReport
 
 D = TrainConfig()  # every default below comes from here
+# the options that set the TrainConfig field of their name (None: the recipe's value)
+TUNED = {f.name for f in fields(TrainConfig)} - {"hidden", "seed", "lr"}
 
 
-def _default(name: str) -> str:
-    return f"(default {getattr(D, name)})"
+def _tuned(name: str, help: str, *decls: str, **kwargs: Any) -> Any:
+    return typer.Option(*decls, help=f"{help} (default {getattr(D, name)})", **kwargs)
+
+
+def _parse_list(text: str, kind: type, example: str, flag: str) -> list[Any]:
+    """A comma list of ``kind`` (``expected EXAMPLE`` when it holds none or a bad one)."""
+    try:
+        values = [kind(p) for p in text.replace(" ", "").split(",") if p]
+    except ValueError:
+        values = []
+    if not values:
+        raise typer.BadParameter(f"expected {example}", param_hint=flag)
+    return values
 
 
 def parse_hidden(text: str) -> list[int]:
-    try:
-        sizes = [int(p) for p in text.replace(" ", "").split(",") if p]
-    except ValueError as e:
-        raise typer.BadParameter(
-            "expected integers like 30 or 10,20,30", param_hint="--hidden"
-        ) from e
-    if not sizes or min(sizes) < 1:
+    sizes = _parse_list(text, int, "integers like 30 or 10,20,30", "--hidden")
+    if min(sizes) < 1:
         raise typer.BadParameter("expected positive integers", param_hint="--hidden")
     return sizes
 
@@ -82,19 +89,19 @@ def parse_seeds(text: str) -> list[int]:
 
 def parse_lrs(text: str) -> list[float]:
     """``--lr``: ``2e-3`` or a list ``1e-3,3e-3`` (each checked by :class:`TrainConfig`)."""
-    try:
-        rates = [float(p) for p in text.replace(" ", "").split(",") if p]
-    except ValueError as e:
-        raise typer.BadParameter(
-            "expected numbers like 2e-3 or 1e-3,3e-3", param_hint="--lr"
-        ) from e
-    if not rates:
-        raise typer.BadParameter("expected numbers like 2e-3 or 1e-3,3e-3", param_hint="--lr")
-    return rates
+    return _parse_list(text, float, "numbers like 2e-3 or 1e-3,3e-3", "--lr")
 
 
 def _fmt(v: float | None, digits: int = 3) -> str:
     return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
+
+
+SPLITS = ("alpha", "beta", "test")
+
+
+def _scores(row: dict[str, Any]) -> list[str]:
+    """The α, β and test RMSE cells of a table row."""
+    return [_fmt(row.get(f"{s}_rmse_deg")) for s in SPLITS]
 
 
 class _Bars:
@@ -173,7 +180,6 @@ def train_cmd(
             show_default=False,
         ),
     ] = None,
-    data_alias: Annotated[Path | None, hidden_alias("--data")] = None,
     hidden: Annotated[
         str,
         typer.Option(
@@ -190,20 +196,22 @@ def train_cmd(
     ] = None,
     seed: Annotated[
         str | None,
-        typer.Option(
-            help="Random seed; a list (0,1,2) or range (0-4) trains each and reports the "
-            f"mean ± SD over seeds. {_default('seed')}"
+        _tuned(
+            "seed",
+            "Random seed; a list (0,1,2) or range (0-4) trains each and reports the mean ± SD "
+            "over seeds.",
         ),
     ] = None,
     ensemble: Annotated[
         int | None,
-        typer.Option(
-            help="Members of a seed ensemble per hidden size (seeds SEED … SEED+K−1), "
-            f"averaged; its spread gives σ̂. {_default('ensemble')}"
+        _tuned(
+            "ensemble",
+            "Members of a seed ensemble per hidden size (seeds SEED … SEED+K−1), averaged; its "
+            "spread gives σ̂.",
         ),
     ] = None,
     max_epochs: Annotated[
-        int | None, typer.Option(help=f"Limit on passes over the data. {_default('max_epochs')}")
+        int | None, _tuned("max_epochs", "Limit on passes over the data.")
     ] = None,
     paper: Annotated[
         bool,
@@ -214,96 +222,68 @@ def train_cmd(
             "still apply.",
         ),
     ] = False,
-    mode: Annotated[
-        str | None, typer.Option(help=f"tbptt or matlab (whole sequences). {_default('mode')}")
-    ] = None,
-    dropout: Annotated[
-        float | None, typer.Option(help=f"Input dropout (paper 0.1). {_default('dropout')}")
-    ] = None,
+    mode: Annotated[str | None, _tuned("mode", "tbptt or matlab (whole sequences).")] = None,
+    dropout: Annotated[float | None, _tuned("dropout", "Input dropout (paper 0.1).")] = None,
     linear_path: Annotated[
         bool | None,
-        typer.Option(
+        _tuned(
+            "linear_path",
+            "Add a linear map of the inputs to the LSTM's output.",
             "--linear-path/--no-linear-path",
-            help=f"Add a linear map of the inputs to the LSTM's output. {_default('linear_path')}",
             show_default=False,
         ),
     ] = None,
     linear_init: Annotated[
         str | None,
-        typer.Option(
-            help="Where the linear path starts: lstsq (the least-squares line, the LSTM "
-            "learns the residual), zero, or auto (the line if it beats the train mean on α "
-            f"and β). {_default('linear_init')}"
+        _tuned(
+            "linear_init",
+            "Where the linear path starts: lstsq (the least-squares line, the LSTM learns the "
+            "residual), zero, or auto (the line if it beats the train mean on α and β).",
         ),
     ] = None,
     learn_init: Annotated[
         bool | None,
-        typer.Option(
+        _tuned(
+            "learn_init",
+            "Learn the session-start state, or start from zero (MATLAB).",
             "--learn-init/--zero-init",
-            help="Learn the session-start state, or start from zero (MATLAB). "
-            f"{_default('learn_init')}",
             show_default=False,
         ),
     ] = None,
-    ema: Annotated[
-        float | None, typer.Option(help=f"Weight-average decay, 0 off. {_default('ema')}")
-    ] = None,
-    window: Annotated[
-        int | None, typer.Option(help=f"TBPTT steps per iteration. {_default('window')}")
-    ] = None,
-    batch: Annotated[
-        int | None, typer.Option(help=f"TBPTT pieces side by side. {_default('batch')}")
-    ] = None,
-    burn_in: Annotated[
-        int | None, typer.Option(help=f"TBPTT warm-up steps per piece. {_default('burn_in')}")
-    ] = None,
+    ema: Annotated[float | None, _tuned("ema", "Weight-average decay, 0 off.")] = None,
+    window: Annotated[int | None, _tuned("window", "TBPTT steps per iteration.")] = None,
+    batch: Annotated[int | None, _tuned("batch", "TBPTT pieces side by side.")] = None,
+    burn_in: Annotated[int | None, _tuned("burn_in", "TBPTT warm-up steps per piece.")] = None,
     stop_on: Annotated[
         str | None,
-        typer.Option(
-            help="What early stopping and the choice of hidden size judge: alpha (then the "
-            f"choice is on β) or alpha+beta (both on α and β pooled). {_default('stop_on')}"
+        _tuned(
+            "stop_on",
+            "What early stopping and the choice of hidden size judge: alpha (then the choice "
+            "is on β) or alpha+beta (both on α and β pooled).",
         ),
     ] = None,
-    val_every: Annotated[
-        int | None, typer.Option(help=f"Validate on α every N units. {_default('val_every')}")
-    ] = None,
-    val_unit: Annotated[
-        str | None, typer.Option(help=f"epoch or iteration. {_default('val_unit')}")
-    ] = None,
+    val_every: Annotated[int | None, _tuned("val_every", "Validate on α every N units.")] = None,
+    val_unit: Annotated[str | None, _tuned("val_unit", "epoch or iteration.")] = None,
     patience: Annotated[
-        int | None,
-        typer.Option(
-            help=f"Validations in a row not better before stopping. {_default('patience')}"
-        ),
+        int | None, _tuned("patience", "Validations in a row not better before stopping.")
     ] = None,
     min_delta: Annotated[
-        float | None,
-        typer.Option(help=f"Relative α gain that resets patience. {_default('min_delta')}"),
+        float | None, _tuned("min_delta", "Relative α gain that resets patience.")
     ] = None,
     lr: Annotated[
-        str | None,
-        typer.Option(
-            help=f"Adam learning rate; a comma list (1e-3,3e-3) trains each. {_default('lr')}"
-        ),
+        str | None, _tuned("lr", "Adam learning rate; a comma list (1e-3,3e-3) trains each.")
     ] = None,
     weight_decay: Annotated[
-        float | None,
-        typer.Option(help=f"L2 regularisation (coupled, weights only). {_default('weight_decay')}"),
+        float | None, _tuned("weight_decay", "L2 regularisation (coupled, weights only).")
     ] = None,
     grad_clip: Annotated[
-        float | None,
-        typer.Option(help=f"Clip the gradient norm to this, 0 off. {_default('grad_clip')}"),
+        float | None, _tuned("grad_clip", "Clip the gradient norm to this, 0 off.")
     ] = None,
     lr_drop: Annotated[
-        float | None,
-        typer.Option(help=f"Factor on the rate when patience runs out. {_default('lr_drop')}"),
+        float | None, _tuned("lr_drop", "Factor on the rate when patience runs out.")
     ] = None,
-    lr_drops: Annotated[
-        int | None, typer.Option(help=f"Rate drops before stopping. {_default('lr_drops')}")
-    ] = None,
-    threads: Annotated[
-        int | None, typer.Option(help=f"torch threads. {_default('threads')}")
-    ] = None,
+    lr_drops: Annotated[int | None, _tuned("lr_drops", "Rate drops before stopping.")] = None,
+    threads: Annotated[int | None, _tuned("threads", "torch threads.")] = None,
     jobs: Annotated[
         int,
         typer.Option(
@@ -332,27 +312,14 @@ def train_cmd(
 ) -> None:
     """Train the curvature LSTM on a dataset and save it in models/NAME/: one candidate per
     hidden size × learning rate × seed (× dataset), the best by β kept."""
+    given = {k: v for k, v in locals().items() if k in TUNED and v is not None}
     from skinlearn.record.session import Interrupted, stop_signals
     from skinlearn.train.backends import describe
     from skinlearn.train.sweep import Grid, SweepInterrupted, label, sweep
 
-    old = deprecated(data_alias, "--data DATA", "a positional DATA")
-    datasets = [*([old] if old is not None else []), *(data or [])]
+    datasets = data or []
     if not datasets:
         raise typer.BadParameter("give the dataset folder", param_hint="'DATA'")
-
-    given: dict[str, Any] = {
-        "ensemble": ensemble, "max_epochs": max_epochs, "mode": mode,
-        "dropout": dropout, "linear_path": linear_path,
-        "linear_init": linear_init, "learn_init": learn_init, "ema": ema,
-        "window": window, "batch": batch, "burn_in": burn_in, "val_every": val_every,
-        "val_unit": val_unit, "stop_on": stop_on, "patience": patience,
-        "min_delta": min_delta, "weight_decay": weight_decay, "grad_clip": grad_clip,
-        "lr_drop": lr_drop, "lr_drops": lr_drops,
-        "threads": threads,
-    }  # fmt: skip
-    names = {f.name for f in fields(TrainConfig)}
-    assert set(given) <= names
     sizes = parse_hidden(hidden)
     seeds = parse_seeds(seed) if seed is not None else None
     rates = parse_lrs(lr) if lr is not None else None
@@ -362,7 +329,7 @@ def train_cmd(
         raise typer.BadParameter("needs --backend ray", param_hint="--address")
     try:
         start = TrainConfig.paper() if paper else D
-        cfg = replace(start, hidden=sizes[0], **{k: v for k, v in given.items() if v is not None})
+        cfg = replace(start, hidden=sizes[0], **given)
         cfg = replace(cfg, seed=(seeds or [cfg.seed])[0])
         for rate in rates or []:
             replace(cfg, lr=rate)  # checks every rate
@@ -532,22 +499,12 @@ def print_fit(report: FitReport, data: Path) -> None:
         m = r.metrics
         mark = " ← chosen" if r is chosen and len(report.candidates) > 1 else ""
         for member in m.get("members", []):
-            add_row(
-                "  member",
-                f"H={r.config.hidden} seed {member['seed']}",
-                _fmt(member["alpha_rmse_deg"]),
-                _fmt(member["beta_rmse_deg"]),
-                _fmt(member["test_rmse_deg"]),
-                str(member["iterations"]),
-                "",
-                "",
-            )
+            setting = f"H={r.config.hidden} seed {member['seed']}"
+            add_row("  member", setting, *_scores(member), str(member["iterations"]), "", "")
         add_row(
             "LSTM" if k == 1 else f"LSTM × {k} (mean)",
             f"{point(r.config)}{mark}",
-            _fmt(m["alpha_rmse_deg"]),
-            _fmt(m["beta_rmse_deg"]),
-            _fmt(m["test_rmse_deg"]),
+            *_scores(m),
             str(m["iterations"]),
             f"{m['train_wall_s']:.1f}",
             ran_on(m["ran_on"]),
@@ -555,36 +512,16 @@ def print_fit(report: FitReport, data: Path) -> None:
     for f in report.failed:
         add_row("LSTM", f"{point(f)} failed", "—", "—", "—", "—", "—", ran_on(f.where))
     for b in report.baselines:
-        add_row(
-            b.name,
-            b.setting,
-            _fmt(b.alpha_rmse_deg),
-            _fmt(b.beta_rmse_deg),
-            _fmt(b.test_rmse_deg),
-            "—",
-            f"{b.fit_s:.1f}",
-            "here",
-        )
+        add_row(b.name, b.setting, *_scores(b.to_dict()), "—", f"{b.fit_s:.1f}", "here")
     m = chosen.metrics
-    per_output = {s: m.get(f"{s}_rmse_deg_per_output") or {} for s in ("alpha", "beta", "test")}
+    per_output = {s: m.get(f"{s}_rmse_deg_per_output") or {} for s in SPLITS}
     for i, name in enumerate(per_output["beta"]):  # n outputs: each segment's share
-        add_row(
-            f"  output {i + 1}",
-            name,
-            *(_fmt(per_output[s].get(name)) for s in ("alpha", "beta", "test")),
-            "", "", "",
-        )  # fmt: skip
+        cells = (_fmt(per_output[s].get(name)) for s in SPLITS)
+        add_row(f"  output {i + 1}", name, *cells, "", "", "")
     for row in m.get("per_segment_baseline", []):
-        add_row(
-            f"LSTM segment {row['segment']} alone",
-            f"{row['target']} from {', '.join(row['features'])}",
-            _fmt(row["alpha_rmse_deg"]),
-            _fmt(row["beta_rmse_deg"]),
-            _fmt(row["test_rmse_deg"]),
-            "—",
-            f"{row['train_wall_s']:.1f}",
-            "here",
-        )
+        setting = f"{row['target']} from {', '.join(row['features'])}"
+        alone = f"LSTM segment {row['segment']} alone"
+        add_row(alone, setting, *_scores(row), "—", f"{row['train_wall_s']:.1f}", "here")
     console.print(table)
     if seeds:
         print_settings(report)
@@ -649,13 +586,11 @@ def evaluate_cmd(
     model: Annotated[Path, typer.Argument(help="Model folder (models/NAME).")],
     data: Annotated[Path, typer.Argument(help="Dataset folder to score (data/TEST).")],
     split: Annotated[
-        str,
-        typer.Option(
-            help="auto (the test split if any, else all), all, train, alpha, beta or test."
-        ),
+        Literal["auto", "all", "train", "alpha", "beta", "test"],
+        typer.Option(help="auto: the test split if any, else all."),
     ] = "auto",
     context: Annotated[
-        str,
+        Literal["session", "none"],
         typer.Option(
             help="session (run each held-out block from its session's start, the earlier "
             "rows unscored, as deployed) or none (from the initial state at the block's start)."
@@ -674,16 +609,10 @@ def evaluate_cmd(
     from skinlearn.train.artifacts import plot_prediction
     from skinlearn.train.evaluate import evaluate
 
-    if split not in ("auto", "all", "train", "alpha", "beta", "test"):
-        raise typer.BadParameter(
-            "expected auto, all, train, alpha, beta or test", param_hint="--split"
-        )
     png = None
     if plot or plot_out is not None:
         png = plot_out or model / f"prediction-{data.name}.png"
         check_out(png, overwrite, "'--plot-out'")
-    if context not in ("session", "none"):
-        raise typer.BadParameter("expected session or none", param_hint="--context")
     ev = evaluate(model, data, split, context)
     if png is not None:
         features = tuple(json.loads((model / "config.json").read_text())["features"])
@@ -699,25 +628,8 @@ def evaluate_cmd(
             title=f"{model.name} on {data.name}: session {ev.blocks[0].session}",
         )
     if as_json:
-        print_json(
-            {
-                "model": ev.model,
-                "data": ev.data,
-                "split": ev.split,
-                "rows": ev.rows,
-                "valid_rows": ev.valid_rows,
-                "rmse_deg": ev.rmse_deg,
-                "full_sequence_rmse_deg": ev.full_sequence_rmse_deg,
-                "max_difference_deg": ev.max_difference_deg,
-                "sessions": ev.sessions,
-                "context": ev.context,
-                "context_rows": ev.context_rows,
-                "members": ev.members,
-                "sigma_coverage_2": ev.sigma_coverage_2,
-                "sigma_median_deg": ev.sigma_median_deg,
-                "plot": None if png is None else str(png),
-            }
-        )
+        shown = (f.name for f in fields(ev) if f.name not in ("blocks", "predictions"))
+        print_json({k: getattr(ev, k) for k in shown} | {"plot": None if png is None else str(png)})
         return
     print_evaluation(ev)
     if png is not None:
@@ -725,13 +637,15 @@ def evaluate_cmd(
 
 
 def print_evaluation(ev: Evaluation) -> None:
-    table = Table(title=f"{ev.model} on {ev.data} ({ev.split})")
-    table.add_column("quantity")
-    table.add_column("value", justify="right")
-    table.add_row("RMSE, step by step (as deployed)", f"{ev.rmse_deg:.4f}°")
-    table.add_row("RMSE, full sequence", f"{ev.full_sequence_rmse_deg:.4f}°")
-    table.add_row("largest step/full difference", f"{ev.max_difference_deg:.1e}°")
-    table.add_row("rows scored (valid / all)", f"{ev.valid_rows} / {ev.rows}")
+    table = kv_table(
+        f"{ev.model} on {ev.data} ({ev.split})",
+        [
+            ("RMSE, step by step (as deployed)", f"{ev.rmse_deg:.4f}°"),
+            ("RMSE, full sequence", f"{ev.full_sequence_rmse_deg:.4f}°"),
+            ("largest step/full difference", f"{ev.max_difference_deg:.1e}°"),
+            ("rows scored (valid / all)", f"{ev.valid_rows} / {ev.rows}"),
+        ],
+    )
     if ev.sigma_coverage_2 is not None and ev.sigma_median_deg is not None:
         table.add_row(f"ensemble of {ev.members}: median σ̂", f"{ev.sigma_median_deg:.4f}°")
         table.add_row("  rows with |error| ≤ 2σ̂", f"{100 * ev.sigma_coverage_2:.1f} %")
