@@ -3,24 +3,15 @@
 record the uni set (8 × 150 s at 85 Hz) and the bi set (7 sessions, 30 min at 60 Hz) plus a
 test session of each → build both datasets → train both in one grid, β selection over hidden
 sizes 20 and 30 (the paper's 30 and the next smaller; the full sweep is ``skinlearn train
---hidden 10,20,30,40,50``) →
-calibrate-pwm → deploy → run the paper's four trajectories → ``report.md`` with the figures.
-With ``segments = 2`` it adds two two-segment sections: the controller on a 2-segment twin, on
-a table and hanging, each of the paper's presets on both segments (phase-shifted) and the
-s-bend, its loop closed on motion capture; then the same runs closed on ONE skin estimator
-with two outputs (:func:`run_segments_estimated`: record a 2-segment bi set on both mountings
-→ dataset with ``curvature_rad1,curvature_rad2`` → train, with the per-segment single-output
-models as the baseline → deploy one ONNX step → run). Every number in the report is read
-from what this run produced. ``quick`` shrinks every step
-(fewer, shorter sessions; one hidden size; short runs) for a smoke test of about a minute.
-``plant = "rod"`` runs the same chain on the MuJoCo rod plant (``make demo PLANT=rod``) and adds
-the rod's shape against the PCC arc of the same tip angle; ``beside`` names another run's
-``report.json`` (the PCC twin's) whose figures the report puts beside this run's; it is read
-when the report is written, so both runs can go side by side. On the rod it adds the rod under
-gravity (hanging and a level cantilever, with and without gravity in the law's model).
-``realdata`` names model folders trained on the real juneduke recordings (``make demo
-REALDATA=1`` trains them first with ``make realdata``, about 20 min on 2 busy cores, so not in
-every demo) whose table the report appends, saying it read them.
+--hidden 10,20,30,40,50``) → calibrate-pwm → deploy → run the paper's four trajectories →
+``report.md`` with the figures; every number in it is read from what this run produced.
+``quick`` shrinks every step (fewer, shorter sessions; one hidden size; short runs) for a smoke
+test of about a minute. :func:`run_demo`'s options add sections: two segments
+(:func:`run_segments`, :func:`run_segments_estimated`), the MuJoCo rod plant (``make demo
+PLANT=rod``: the rod's shape beside the PCC arc of the same tip angle; the rod under gravity,
+:func:`run_gravity`), another run's figures beside this run's (``beside``), and models trained
+on the real juneduke recordings (``realdata``; ``make demo REALDATA=1`` trains them first with
+``make realdata``, about 20 min on 2 busy cores, so not in every demo).
 """
 
 from __future__ import annotations
@@ -30,7 +21,8 @@ import json
 import math
 import signal
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,7 +35,7 @@ from skinlearn.control.bundle import load_bundle
 from skinlearn.control.config import ControllerConfig
 from skinlearn.control.estimator import MocapFeedback
 from skinlearn.control.runner import RunResult, run_trajectory
-from skinlearn.control.trajectory import parse_trajectory
+from skinlearn.control.trajectory import PAPER_RMSE_DEG, parse_trajectory
 from skinlearn.data.build import BuildSettings, build_dataset
 from skinlearn.data.info import plot_session
 from skinlearn.deploy.export import deploy
@@ -57,29 +49,10 @@ from skinlearn.train.loop import Status
 from skinlearn.train.sweep import fit, sweep
 from skinlearn.train.table import model_table
 
+# The paper's datasets (points per split) and test RMSE (°); its runs: PAPER_RMSE_DEG.
 PAPER: dict[str, Any] = {
-    "uni": {
-        "points": 115_410,
-        "train": 80_786,
-        "alpha": 17_312,
-        "beta": 17_312,
-        "H": 30,
-        "test_rmse": 0.86,
-    },
-    "bi": {
-        "points": 107_090,
-        "train": 74_962,
-        "alpha": 16_064,
-        "beta": 16_064,
-        "H": 30,
-        "test_rmse": 1.95,
-    },
-    "runs": {
-        "uni-low": (4.35, 2.78),
-        "uni-high": (4.09, 2.27),
-        "bi-low": (5.05, 3.79),
-        "bi-high": (5.10, 3.73),
-    },
+    "uni": {"points": 115_410, "train": 80_786, "alpha": 17_312, "beta": 17_312, "test_rmse": 0.86},
+    "bi": {"points": 107_090, "train": 74_962, "alpha": 16_064, "beta": 16_064, "test_rmse": 1.95},
 }
 
 
@@ -131,6 +104,36 @@ def stopped_by_signal(stats: SessionStats) -> None:
         raise Interrupted(signal.Signals[stats.signal])
 
 
+def _record(out: Path, name: str, rig: SimRig, actuation: Any, rate_hz: float) -> Path:
+    """One of the demo's sessions, into ``out/raw/NAME.mcap``."""
+    path = out / "raw" / f"{name}.mcap"
+    stopped_by_signal(record(rig, actuation, path, SessionConfig(rate_hz=rate_hz)))
+    return path
+
+
+def _run(out: Path, stem: str, rig: SimRig, *loop: Any, run_s: float, **kw: Any) -> RunResult:
+    """One closed-loop run (``run_trajectory``'s estimator, calibration, trajectory and
+    controller) into ``out/runs/STEM.mcap`` and its figures ``out/runs/STEM-*.png``."""
+    res = run_trajectory(
+        rig,
+        *loop,
+        duration_s=run_s,
+        out=out / "runs" / f"{stem}.mcap",
+        figures=out / "runs" / stem,
+        **kw,
+    )
+    stopped_by_signal(res.session)
+    return res
+
+
+@contextmanager
+def _timed(walls: dict[str, float], step: str) -> Iterator[None]:
+    """``walls[step]``: the wall time of the ``with`` block, s."""
+    t = time.monotonic()
+    yield
+    walls[step] = time.monotonic() - t
+
+
 SEGMENT_RUNS = ("uni-low", "uni-high", "bi-low", "bi-high", "s-bend")
 MOUNTINGS = ("table", "hanging")
 # The rod with gravity in its bending plane: hanging (base tangent down) and the horizontal
@@ -163,19 +166,11 @@ def run_segments(
         )
         for name in SEGMENT_RUNS:
             say(f"run 2 segments, {mounting}, {name}")
-            stem = f"n2-{mounting}-{name}"
-            runs[mounting, name] = run_trajectory(
-                SimRig(twin_cfg),
-                MocapFeedback(2),
-                calibration,
-                parse_trajectory(name, 2),
-                cfg,
-                duration_s=run_s,
-                rate_hz=85.0,
-                out=out / "runs" / f"{stem}.mcap",
-                figures=out / "runs" / stem,
+            loop = (MocapFeedback(2), calibration, parse_trajectory(name, 2), cfg)
+            rig = SimRig(twin_cfg)
+            runs[mounting, name] = _run(
+                out, f"n2-{mounting}-{name}", rig, *loop, run_s=run_s, rate_hz=85.0
             )
-            stopped_by_signal(runs[mounting, name].session)
     return runs
 
 
@@ -221,17 +216,8 @@ def run_gravity(
                 for law, cfg in laws.items():
                     say(f"run {name} on the rod, {where}, law {law}")
                     stem = f"rod-{mounting}-{name}-{'g' if law != 'PCC' else 'pcc'}"
-                    runs[where, name, law] = run_trajectory(
-                        SimRig(twin_cfg),
-                        bundle.estimator,
-                        bundle.calibration,
-                        parse_trajectory(name),
-                        cfg,
-                        duration_s=run_s,
-                        out=out / "runs" / f"{stem}.mcap",
-                        figures=out / "runs" / stem,
-                    )
-                    stopped_by_signal(runs[where, name, law].session)
+                    loop = (bundle.estimator, bundle.calibration, parse_trajectory(name), cfg)
+                    runs[where, name, law] = _run(out, stem, SimRig(twin_cfg), *loop, run_s=run_s)
     return runs
 
 
@@ -275,22 +261,18 @@ def run_segments_estimated(
     paths = []
     count = plan.seg_sessions
     for m, mounting in enumerate(MOUNTINGS):
-        for i in range(count + (1 if m == 0 else 0)):
+        for i in range(count + (1 if m == 0 else 0)):  # and a test session on the table
             seed = 801 + 10 * m + i
-            test = i == count
-            name = f"n2-{mounting}-{'test-' if test else ''}s{seed}"
-            path = out / "raw" / f"{name}.mcap"
+            name = f"n2-{mounting}-{'test-' if i == count else ''}s{seed}"
             say(f"record {name}")
-            rig = twin(seed, mounting)
             pattern = PatternConfig(kind="bi", duration_s=plan.seg_duration_s, seed=seed)
-            session = SessionConfig(rate_hz=85.0)
-            stopped_by_signal(record(rig, generate_segments(pattern, 2), path, session))
-            paths.append((path, test))
+            actuation = generate_segments(pattern, 2)
+            paths.append(_record(out, name, twin(seed, mounting), actuation, 85.0))
     say("dataset build n2")
     built = build_dataset(
-        [p for p, _ in paths],
+        paths,
         out / "data" / "n2",
-        BuildSettings(test=tuple(p.stem for p, t in paths if t), overwrite=True),
+        BuildSettings(test=tuple(p.stem for p in paths if "-test-" in p.stem), overwrite=True),
         on_warning=lambda w: None,
     )
     say("train n2 (one model, 2 outputs; per-segment models beside it)")
@@ -312,19 +294,12 @@ def run_segments_estimated(
         cfg = bundle.controller.with_geometry((length_m,) * 2, mounting)
         for name in SEGMENT_RUNS:
             say(f"run 2 segments on the estimator, {mounting}, {name}")
-            stem = f"n2est-{mounting}-{name}"
             bundle.estimator.reset()
-            runs[mounting, name] = run_trajectory(
-                twin(700, mounting),
-                bundle.estimator,
-                bundle.calibration,
-                parse_trajectory(name, 2),
-                cfg,
-                duration_s=plan.run_s,
-                out=out / "runs" / f"{stem}.mcap",
-                figures=out / "runs" / stem,
+            loop = (bundle.estimator, bundle.calibration, parse_trajectory(name, 2), cfg)
+            rig = twin(700, mounting)
+            runs[mounting, name] = _run(
+                out, f"n2est-{mounting}-{name}", rig, *loop, run_s=plan.run_s
             )
-            stopped_by_signal(runs[mounting, name].session)
     return SegmentEstimate(built.manifest.counts, report, dep.parity_max_rad, runs, plant.kind)
 
 
@@ -342,8 +317,9 @@ def run_demo(
 ) -> Path:
     """Run the pipeline into ``out`` and return the report's path. ``say`` hears each step;
     ``progress(label, status)`` follows the training of each model ("uni H=30", …);
-    ``segments = 2`` adds the two-segment section; ``gravity`` (on the rod) the rod under
-    gravity; ``run_s`` overrides the plan's seconds per closed-loop run; ``realdata``: model
+    ``segments = 2`` adds the two-segment section; ``plant``: "pcc" or "rod"; ``gravity`` (on
+    the rod) the rod under gravity; ``beside``: another run's ``report.json`` (the PCC twin's),
+    read when the report is written, so both runs can go side by side; ``run_s`` overrides the plan's seconds per closed-loop run; ``realdata``: model
     folders trained on real recordings (``make realdata``) whose figures the report's
     real-data section puts beside the twin's (read from their metrics,
     :func:`skinlearn.train.table.model_table`)."""
@@ -367,94 +343,72 @@ def run_demo(
     walls: dict[str, float] = {}
     data: dict[str, dict[str, Any]] = {}
     for kind, seed0 in (("uni", 1), ("bi", 101)):
-        t = time.monotonic()
         paths = []
-        for i in range(plan.sessions[kind] + 1):
-            seed = seed0 + i
-            name = f"{kind}-s{seed}" if i < plan.sessions[kind] else f"{kind}-test-s{seed}"
-            path = out / "raw" / f"{name}.mcap"
-            say(f"record {name}")
-            pattern = PatternConfig(kind=kind, duration_s=plan.duration_s[kind], seed=seed)  # type: ignore[arg-type]
-            session = SessionConfig(rate_hz=plan.rate_hz[kind])
-            stopped_by_signal(record(twin(seed), generate(pattern), path, session))
-            paths.append(path)
-        walls[f"record {kind}"] = time.monotonic() - t
-        t = time.monotonic()
-        say(f"dataset build {kind}")
-        built = build_dataset(
-            paths,
-            out / "data" / kind,
-            BuildSettings(test=(paths[-1].stem,), features=kind, overwrite=True),
-            on_warning=lambda w: None,
-        )
-        plot_session(out / "data" / kind, out / f"dataset-{kind}.png", None)
-        walls[f"dataset {kind}"] = time.monotonic() - t
+        with _timed(walls, f"record {kind}"):
+            for i in range(plan.sessions[kind] + 1):  # the last: the test session
+                seed = seed0 + i
+                name = f"{kind}-s{seed}" if i < plan.sessions[kind] else f"{kind}-test-s{seed}"
+                say(f"record {name}")
+                pattern = PatternConfig(kind=kind, duration_s=plan.duration_s[kind], seed=seed)  # type: ignore[arg-type]
+                paths.append(_record(out, name, twin(seed), generate(pattern), plan.rate_hz[kind]))
+        with _timed(walls, f"dataset {kind}"):
+            say(f"dataset build {kind}")
+            built = build_dataset(
+                paths,
+                out / "data" / kind,
+                BuildSettings(test=(paths[-1].stem,), features=kind, overwrite=True),
+                on_warning=lambda w: None,
+            )
+            plot_session(out / "data" / kind, out / f"dataset-{kind}.png", None)
         data[kind] = {"counts": built.manifest.counts}
     # both datasets' candidates in one grid: the pool stays busy until the last one ends
-    t = time.monotonic()
-    say(f"train uni and bi (H = {', '.join(map(str, plan.hidden))})")
-    swept = sweep(
-        [out / "data" / k for k in ("uni", "bi")],
-        [out / "models" / k for k in ("uni", "bi")],
-        TrainConfig(max_epochs=plan.max_epochs),
-        hidden=plan.hidden,
-        progress=progress,
-        jobs=0,
-    )
-    if swept.lost:
-        raise next(iter(swept.lost.values()))
-    for kind, report in zip(("uni", "bi"), swept.reports, strict=True):
-        data[kind]["report"] = report
-    walls["train"] = time.monotonic() - t
-    t = time.monotonic()
-    say("calibrate-pwm")
-    cal_report, cal_stats = calibrate(
-        twin(900), CalibrationConfig(), out / "raw" / "calibration.mcap"
-    )
-    stopped_by_signal(cal_stats)
-    if cal_report is None:
-        raise RuntimeError(f"the calibration session ended {cal_stats.ended}")
-    cal_path = cal_report.calibration.save(out / "calibration.json")
-    plot_calibration(cal_report, out / "calibration.png")
-    walls["calibrate-pwm"] = time.monotonic() - t
+    with _timed(walls, "train"):
+        say(f"train uni and bi (H = {', '.join(map(str, plan.hidden))})")
+        swept = sweep(
+            [out / "data" / k for k in ("uni", "bi")],
+            [out / "models" / k for k in ("uni", "bi")],
+            TrainConfig(max_epochs=plan.max_epochs),
+            hidden=plan.hidden,
+            progress=progress,
+            jobs=0,
+        )
+        if swept.lost:
+            raise next(iter(swept.lost.values()))
+        for kind, report in zip(("uni", "bi"), swept.reports, strict=True):
+            data[kind]["report"] = report
+    with _timed(walls, "calibrate-pwm"):
+        say("calibrate-pwm")
+        cal_report, cal_stats = calibrate(
+            twin(900), CalibrationConfig(), out / "raw" / "calibration.mcap"
+        )
+        stopped_by_signal(cal_stats)
+        if cal_report is None:
+            raise RuntimeError(f"the calibration session ended {cal_stats.ended}")
+        cal_path = cal_report.calibration.save(out / "calibration.json")
+        plot_calibration(cal_report, out / "calibration.png")
     runs = {}
     bundles = {}
     for kind in ("uni", "bi"):
-        t = time.monotonic()
-        say(f"deploy {kind}")
-        dep = deploy(out / "models" / kind, cal_path, out / "bundles" / kind)
-        data[kind]["parity"] = dep.parity_max_rad
-        bundles[kind] = bundle = load_bundle(out / "bundles" / kind)
-        for level in ("low", "high"):
-            name = f"{kind}-{level}"
-            say(f"run {name}")
-            res = run_trajectory(
-                twin(500),
-                bundle.estimator,
-                bundle.calibration,
-                parse_trajectory(name),
-                bundle.controller,
-                duration_s=plan.run_s,
-                out=out / "runs" / f"{name}.mcap",
-                figures=out / "runs" / name,
-            )
-            stopped_by_signal(res.session)
-            runs[name] = res
-        walls[f"deploy + run {kind}"] = time.monotonic() - t
+        with _timed(walls, f"deploy + run {kind}"):
+            say(f"deploy {kind}")
+            dep = deploy(out / "models" / kind, cal_path, out / "bundles" / kind)
+            data[kind]["parity"] = dep.parity_max_rad
+            bundles[kind] = b = load_bundle(out / "bundles" / kind)
+            for name in (f"{kind}-low", f"{kind}-high"):
+                say(f"run {name}")
+                loop = (b.estimator, b.calibration, parse_trajectory(name), b.controller)
+                runs[name] = _run(out, name, twin(500), *loop, run_s=plan.run_s)
     seg_runs: dict[tuple[str, str], RunResult] = {}
     seg_est: SegmentEstimate | None = None
     if segments == 2:
-        t = time.monotonic()
-        seg_runs = run_segments(out, cal_report.calibration, plan.run_s, say, plant_cfg)
-        walls["2 segments"] = time.monotonic() - t
-        t = time.monotonic()
-        seg_est = run_segments_estimated(out, cal_path, plan, say, progress, plant_cfg)
-        walls["2 segments on the estimator"] = time.monotonic() - t
+        with _timed(walls, "2 segments"):
+            seg_runs = run_segments(out, cal_report.calibration, plan.run_s, say, plant_cfg)
+        with _timed(walls, "2 segments on the estimator"):
+            seg_est = run_segments_estimated(out, cal_path, plan, say, progress, plant_cfg)
     grav_runs: dict[tuple[str, str, str], RunResult] = {}
     if plant == "rod" and gravity:
-        t = time.monotonic()
-        grav_runs = run_gravity(out, bundles, plan.run_s, say)
-        walls["rod under gravity"] = time.monotonic() - t
+        with _timed(walls, "rod under gravity"):
+            grav_runs = run_gravity(out, bundles, plan.run_s, say)
     if plant == "rod":
         say("rod shapes")
         plot_rod_shapes(rod_snapshots(TwinConfig(plant=plant_cfg)), out / "rod-shape.png")
@@ -555,20 +509,14 @@ def segments_section(seg_runs: dict[tuple[str, str], RunResult], run_s: float) -
         "|---|---|---|---|---|---|---|",
     ]
     for (mounting, name), r in seg_runs.items():
-        paper = PAPER["runs"].get(name)
+        paper = PAPER_RMSE_DEG.get(name)
         s1, s2 = r.segments
         lines.append(
             f"| {mounting} | {name} | {f'{paper[0]}°' if paper else '—'} | "
             f"{_f(s1.rmse_tracking_mocap_deg)}° | {_f(s2.rmse_tracking_mocap_deg)}° | "
-            f"{100 * r.saturated_fraction:.1f} % | "
-            f"{r.theta_min[0]:.2g}…{r.theta_max[0]:.2g}, {r.theta_min[3]:.2g}…"
-            f"{r.theta_max[3]:.2g} |"
+            f"{100 * r.saturated_fraction:.1f} % | {_masses(r)} |"
         )
-    lines += [""] + [
-        f"![{m} {n}](runs/n2-{m}-{n}-seg1-tracking.png) "
-        f"![{m} {n}](runs/n2-{m}-{n}-seg2-tracking.png)"
-        for m, n in seg_runs
-    ]
+    lines += ["", *_segment_figures("n2", seg_runs)]
     return lines
 
 
@@ -615,7 +563,7 @@ def estimated_section(est: SegmentEstimate, run_s: float) -> list[str]:
         "|---|---|---|---|---|---|---|---|",
     ]
     for (mounting, name), r in est.runs.items():
-        paper = PAPER["runs"].get(name)
+        paper = PAPER_RMSE_DEG.get(name)
         cells = " | ".join(
             f"{_f(s.rmse_tracking_mocap_deg)}° / {_f(s.rmse_estimation_mocap_deg)}°"
             for s in r.segments
@@ -623,15 +571,10 @@ def estimated_section(est: SegmentEstimate, run_s: float) -> list[str]:
         bounded = all(math.isfinite(x) for x in (*r.theta_min, *r.theta_max))
         lines.append(
             f"| {mounting} | {name} | {f'{paper[0]}° / {paper[1]}°' if paper else '—'} | "
-            f"{cells} | {100 * r.saturated_fraction:.1f} % | "
-            f"{r.theta_min[0]:.2g}…{r.theta_max[0]:.2g}, {r.theta_min[3]:.2g}…"
-            f"{r.theta_max[3]:.2g} | {'yes' if bounded else 'NO'} |"
+            f"{cells} | {100 * r.saturated_fraction:.1f} % | {_masses(r)} | "
+            f"{'yes' if bounded else 'NO'} |"
         )
-    lines += [""] + [
-        f"![{m} {n}](runs/n2est-{m}-{n}-seg1-tracking.png) "
-        f"![{m} {n}](runs/n2est-{m}-{n}-seg2-tracking.png)"
-        for m, n in est.runs
-    ]
+    lines += ["", *_segment_figures("n2est", est.runs)]
     return lines
 
 
@@ -662,7 +605,7 @@ def gravity_section(grav_runs: dict[tuple[str, str, str], RunResult], run_s: flo
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for (where, name, law), r in grav_runs.items():
-        pt, pe = PAPER["runs"][name]
+        pt, pe = PAPER_RMSE_DEG[name]
         lines.append(
             f"| {where} | {name} | {pt}° / {pe}° | {law} | {_f(r.rmse_tracking_mocap_deg)}° | "
             f"{_f(r.rmse_estimation_mocap_deg)}° | {100 * r.saturated_fraction:.1f} % | "
@@ -674,6 +617,31 @@ def gravity_section(grav_runs: dict[tuple[str, str, str], RunResult], run_s: flo
 
 def _mount_of(where: str) -> tuple[str, float]:
     return next((m, t) for m, t in GRAVITY_MOUNTS if _mount_label(m, t) == where)
+
+
+def _rmse(r: RunResult) -> dict[str, float]:
+    """A run's tracking and estimation RMSE against motion capture, for report.json."""
+    return {
+        "tracking_deg": r.rmse_tracking_mocap_deg,
+        "estimation_deg": r.rmse_estimation_mocap_deg,
+    }
+
+
+def _theta(r: RunResult) -> dict[str, list[float]]:
+    return {"theta_min": list(r.theta_min), "theta_max": list(r.theta_max)}
+
+
+def _masses(r: RunResult) -> str:
+    """The m·L² range of each of two segments' Θ̂ (a report cell)."""
+    return ", ".join(f"{r.theta_min[i]:.2g}…{r.theta_max[i]:.2g}" for i in (0, 3))
+
+
+def _segment_figures(prefix: str, runs: Iterable[tuple[str, str]]) -> list[str]:
+    """Both segments' tracking figures of each (mounting, trajectory) run."""
+    return [
+        " ".join(f"![{m} {n}](runs/{prefix}-{m}-{n}-seg{i}-tracking.png)" for i in (1, 2))
+        for m, n in runs
+    ]
 
 
 def write_report(
@@ -800,7 +768,7 @@ def write_report(
         + (" earlier run |" if earlier else ""),
         "|---|---|---|---|---|" + ("---|---|" if earlier else ""),
     ]
-    for name, (pt, pe) in PAPER["runs"].items():
+    for name, (pt, pe) in PAPER_RMSE_DEG.items():
         r, e = runs[name], earlier.get("runs", {}).get(name, {})
         then_t = f" {_f(e.get('tracking_deg', math.nan))}° |" if earlier else ""
         then_e = f" {_f(e.get('estimation_deg', math.nan))}° |" if earlier else ""
@@ -847,13 +815,7 @@ def write_report(
                     "stiffness_nm_per_rad": cal_report.calibration.stiffness_nm_per_rad.value,
                     "damping_nms_per_rad": cal_report.calibration.damping_nms_per_rad.value,
                 },
-                "runs": {
-                    n: {
-                        "tracking_deg": r.rmse_tracking_mocap_deg,
-                        "estimation_deg": r.rmse_estimation_mocap_deg,
-                    }
-                    for n, r in runs.items()
-                },
+                "runs": {n: _rmse(r) for n, r in runs.items()},
                 "segments": {
                     f"{m}/{n}": [s.rmse_tracking_mocap_deg for s in r.segments]
                     for (m, n), r in (seg_runs or {}).items()
@@ -862,19 +824,12 @@ def write_report(
                     f"{m}/{n}": {
                         "tracking_deg": [s.rmse_tracking_mocap_deg for s in r.segments],
                         "estimation_deg": [s.rmse_estimation_mocap_deg for s in r.segments],
-                        "theta_min": list(r.theta_min),
-                        "theta_max": list(r.theta_max),
+                        **_theta(r),
                     }
                     for (m, n), r in (seg_est.runs if seg_est else {}).items()
                 },
                 "gravity": {
-                    f"{w}/{n}/{law}": {
-                        "tracking_deg": r.rmse_tracking_mocap_deg,
-                        "estimation_deg": r.rmse_estimation_mocap_deg,
-                        "saturated": r.saturated_fraction,
-                        "theta_min": list(r.theta_min),
-                        "theta_max": list(r.theta_max),
-                    }
+                    f"{w}/{n}/{law}": {**_rmse(r), "saturated": r.saturated_fraction, **_theta(r)}
                     for (w, n, law), r in (grav_runs or {}).items()
                 },
             },

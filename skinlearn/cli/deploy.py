@@ -7,9 +7,8 @@ from typing import Annotated
 
 import typer
 from rich.markup import escape
-from rich.table import Table
 
-from skinlearn.cli.common import console
+from skinlearn.cli.common import console, kv_table
 
 
 def deploy_cmd(
@@ -43,20 +42,20 @@ def deploy_cmd(
     target = out or model.parent / f"{model.name}-bundle"
     with console.status(f"exporting {model} and checking parity"):
         rep = deploy(model, calibrations, target, ctl)
-    t = Table(title=f"bundle {rep.bundle}")
-    t.add_column("quantity")
-    t.add_column("value", justify="right")
-    t.add_row("features", ", ".join(rep.features))
-    t.add_row("hidden size", str(rep.hidden))
-    t.add_row("rate", f"{rep.rate_hz:g} Hz")
-    t.add_row(
-        "parity, torch vs onnxruntime",
-        f"{rep.parity_max_rad:.2e} rad max over {rep.parity_steps} steps "
-        f"(limit {PARITY_TOLERANCE_RAD:g})",
-    )
-    t.add_row("parity inputs", rep.parity_inputs)
     test = "— (no test split)" if rep.test_rmse_deg is None else f"{rep.test_rmse_deg:.3f}°"
-    t.add_row("test RMSE (training)", test)
-    t.add_row("files", ", ".join(("model.onnx", *rep.calibrations, "controller.toml")))
+    parity = (
+        f"{rep.parity_max_rad:.2e} rad max over {rep.parity_steps} steps "
+        f"(limit {PARITY_TOLERANCE_RAD:g})"
+    )
+    rows = [
+        ("features", ", ".join(rep.features)),
+        ("hidden size", str(rep.hidden)),
+        ("rate", f"{rep.rate_hz:g} Hz"),
+        ("parity, torch vs onnxruntime", parity),
+        ("parity inputs", rep.parity_inputs),
+        ("test RMSE (training)", test),
+        ("files", ", ".join(("model.onnx", *rep.calibrations, "controller.toml"))),
+    ]
+    t = kv_table(f"bundle {rep.bundle}", rows)
     console.print(t)
     console.print(escape(f"run it: skinlearn run {rep.bundle} --trajectory uni-low"))

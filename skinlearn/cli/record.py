@@ -48,15 +48,21 @@ from skinlearn.rig.open import open_rig
 P = PatternConfig  # the defaults and ranges of the pattern flags
 
 
+# record's pattern options and the PatternConfig field each sets
+PATTERN_OPTIONS = {
+    "level_min": "level_min",
+    "level_max": "level_max",
+    "hold_min": "hold_min_s",
+    "hold_max": "hold_max_s",
+    "switch_min": "rate_min_hz",
+    "switch_max": "rate_max_hz",
+    "levels": "levels",
+}
 # PatternConfig's fields as record's options name them
-FLAGS = {
-    "duration_s": "--duration",
-    "level_min": "--level-min",
-    "level_max": "--level-max",
-    "hold_min_s": "--hold-min",
-    "hold_max_s": "--hold-max",
-    "rate_min_hz": "--switch-min",
-    "rate_max_hz": "--switch-max",
+FLAGS = {"duration_s": "--duration"} | {
+    field: "--" + option.replace("_", "-")
+    for option, field in PATTERN_OPTIONS.items()
+    if option != field
 }
 
 
@@ -170,20 +176,10 @@ def record_cmd(
     live: LiveOpt = None,
 ) -> None:
     """Record a random-actuation session (the paper's training data) into one MCAP file."""
+    given = locals()  # the options
+    params = {field: given[option] for option, field in PATTERN_OPTIONS.items()}
     pattern_seed = 0 if seed is None else seed
-    schedule, pattern_meta = _schedule(
-        pattern,
-        duration,
-        pattern_seed,
-        warmup,
-        level_min=level_min,
-        level_max=level_max,
-        hold_min_s=hold_min,
-        hold_max_s=hold_max,
-        rate_min_hz=switch_min,
-        rate_max_hz=switch_max,
-        levels=levels,
-    )
+    schedule, pattern_meta = _schedule(pattern, duration, pattern_seed, warmup, **params)
     rate_hz = rate if rate is not None else PAPER_RATE_HZ.get(pattern, SessionConfig.rate_hz)
     rig_cfg, rig_meta = session_rig(rig, skin_port, valve_port, natnet_server, seed, live)
     if out is None:

@@ -9,7 +9,7 @@ import dataclasses
 import math
 from datetime import datetime
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -99,23 +99,46 @@ def result_table(r: RunResult, title: str) -> Table:
     return t
 
 
-def report_run(
+def track(
     console: Console,
-    r: RunResult,
     title: str,
     as_json: bool,
-    out: Path | None = None,
+    live: str | None,
+    *loop: Any,
     json_extra: dict[str, object] | None = None,
+    **run: Any,
 ) -> None:
-    """Print a run's :func:`result_table` (and with ``--json`` its figures, after
-    ``json_extra``). With ``out``, the run that ended without a fault: the files it wrote,
-    how an interruption vented, and its exit code (``typer.Exit`` when non-zero)."""
+    """``run_trajectory(*loop, **run)`` with its progress bar (and live view) on ``console``,
+    then its :func:`result_table` (with ``--json`` its figures, after ``json_extra``; of a
+    fault too, then raised), the files it wrote, how an interruption vented, and its exit code
+    (``typer.Exit`` when non-zero)."""
+    with live_server(live, console) as server, session_progress(console) as progress:
+        task = progress.add_task("run", total=None, phase="starting", figures="")
+
+        def show(loop: ControlPolicy) -> None:
+            j = loop.ticks_done - 1
+            if j < 0:
+                return
+            progress.update(
+                task,
+                total=loop.n_ticks,
+                completed=loop.ticks_done,
+                phase="warm-up" if j < loop.n_warm else "tracking",
+                figures=progress_figures(loop, j),
+            )
+
+        try:
+            r = run_trajectory(*loop, on_progress=show, live=server, **run)
+        except SessionFault as e:
+            progress.stop()
+            console.print(result_table(e.result, f"{title} (fault)"))
+            if as_json:
+                print_json(e.result.as_dict())
+            raise
     console.print(result_table(r, title))
     if as_json:
         print_json({**(json_extra or {}), **r.as_dict()})
-    if out is None:
-        return
-    for f in (str(out), *r.figures):
+    for f in (str(run["out"]), *r.figures):
         console.print(escape(f"wrote {f}"))
     if r.session.ended == "interrupted":
         console.print(f"interrupted by {r.session.signal}: vent {r.session.vent}")
@@ -242,39 +265,17 @@ def run_cmd(
         f"running {traj.name} at {b.rate_hz:g} Hz on "
         f"{the_rig.info.description or the_rig.info.kind} → {out}"
     )
-    with live_server(live, console) as server, session_progress(console) as progress:
-        task = progress.add_task("run", total=None, phase="starting", figures="")
-
-        def show(loop: ControlPolicy) -> None:
-            j = loop.ticks_done - 1
-            if j < 0:
-                return
-            progress.update(
-                task,
-                total=loop.n_ticks,
-                completed=loop.ticks_done,
-                phase="warm-up" if j < loop.n_warm else "tracking",
-                figures=progress_figures(loop, j),
-            )
-
-        try:
-            result = run_trajectory(
-                the_rig,
-                b.estimator,
-                b.calibrations,
-                traj,
-                cfg,
-                duration_s=duration,
-                rate_hz=b.rate_hz,
-                out=out,
-                figures=prefix,
-                metadata=meta,
-                on_progress=show,
-                rt_priority=rt_priority,
-                live=server,
-            )
-        except SessionFault as e:
-            progress.stop()
-            report_run(console, e.result, f"run {out.name} (fault)", as_json)
-            raise
-    report_run(console, result, f"run {out.name}", as_json, out)
+    loop = (the_rig, b.estimator, b.calibrations, traj, cfg)
+    track(
+        console,
+        f"run {out.name}",
+        as_json,
+        live,
+        *loop,
+        duration_s=duration,
+        rate_hz=b.rate_hz,
+        out=out,
+        figures=prefix,
+        metadata=meta,
+        rt_priority=rt_priority,
+    )

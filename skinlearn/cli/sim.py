@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
 from typing import Annotated
@@ -11,7 +12,6 @@ from typing import Annotated
 import numpy as np
 import typer
 from rich.markup import escape
-from rich.table import Table
 
 from skinlearn.cli.common import (
     JsonOpt,
@@ -22,6 +22,7 @@ from skinlearn.cli.common import (
     console,
     console_err,
     field_number,
+    kv_table,
     number,
 )
 from skinlearn.config import ConfigError, Range, dumps_toml, load_toml
@@ -38,11 +39,7 @@ app = typer.Typer(help="Run and inspect the digital twin of the rig.", no_args_i
 
 def load_twin_config(path: Path | None, seed: int | None) -> TwinConfig:
     cfg = load_toml(TwinConfig, path) if path is not None else TwinConfig()
-    if seed is not None:
-        from dataclasses import replace
-
-        cfg = replace(cfg, seed=seed)
-    return cfg
+    return cfg if seed is None else replace(cfg, seed=seed)
 
 
 @app.command("run")
@@ -98,26 +95,20 @@ def run_cmd(
         title=f"twin session: {pattern}, pattern seed {pattern_seed}, twin seed {twin_cfg.seed}",
     )
     valid = ~np.isnan(trace.mocap_q)
-    table = Table(title="twin session")
-    table.add_column("quantity")
-    table.add_column("value", justify="right")
-    table.add_row(
-        "simulated",
-        f"{schedule.duration_s:.1f} s in {wall:.2f} s wall "
-        f"({schedule.duration_s / wall:.0f}× real time)",
-    )
-    table.add_row("ticks", f"{len(trace.tick_t)} at {rate:g} Hz")
-    table.add_row("skin frames", f"{len(trace.skin_t)}")
-    table.add_row("mocap frames", f"{len(trace.mocap_t)} ({(~valid).sum()} with tracking lost)")
-    table.add_row(
-        "curvature range",
-        f"{math.degrees(trace.tick_q.min()):.1f}° … {math.degrees(trace.tick_q.max()):.1f}°",
-    )
+    degrees = (f"{math.degrees(q):.1f}°" for q in (trace.tick_q.min(), trace.tick_q.max()))
+    sim_s = schedule.duration_s
+    speed = f"{sim_s:.1f} s in {wall:.2f} s wall ({sim_s / wall:.0f}× real time)"
+    rows = [
+        ("simulated", speed),
+        ("ticks", f"{len(trace.tick_t)} at {rate:g} Hz"),
+        ("skin frames", f"{len(trace.skin_t)}"),
+        ("mocap frames", f"{len(trace.mocap_t)} ({(~valid).sum()} with tracking lost)"),
+        ("curvature range", " … ".join(degrees)),
+    ]
     for i, ch in enumerate(trace.skin_channels):
-        table.add_row(
-            f"skin {ch} range",
-            f"{trace.skin_adc[:, i].min()} … {trace.skin_adc[:, i].max()} counts",
-        )
+        adc = trace.skin_adc[:, i]
+        rows.append((f"skin {ch} range", f"{adc.min()} … {adc.max()} counts"))
+    table = kv_table("twin session", rows)
     console.print(table)
     console.print(f"wrote {escape(str(path))} and {escape(str(mcap))}")
 
@@ -256,16 +247,12 @@ def control_cmd(
 ) -> None:
     """Close the adaptive controller's loop on the twin with motion capture as the estimate:
     n segments, on a table, hanging or tilted, no estimator needed."""
-    import dataclasses
-
     from skinlearn.calibrate.pwm_map import Calibration
     from skinlearn.cli.common import output_console
-    from skinlearn.cli.run import report_run
+    from skinlearn.cli.run import track
     from skinlearn.control.config import ControllerConfig
     from skinlearn.control.estimator import MocapFeedback
-    from skinlearn.control.runner import run_trajectory
     from skinlearn.control.trajectory import PRESETS, SHAPES, parse_trajectory
-    from skinlearn.record.session import SessionFault
     from skinlearn.rig.sim import SimRig
 
     shown = output_console(as_json)
@@ -279,7 +266,7 @@ def control_cmd(
         changes["tilt_rad"] = math.radians(tilt)
     if changes:
         try:
-            twin_cfg = dataclasses.replace(twin_cfg, **changes)  # type: ignore[arg-type]
+            twin_cfg = replace(twin_cfg, **changes)  # type: ignore[arg-type]
         except ValueError as e:  # the flags against the --config (a rod plant, say)
             flags = "/".join(f"'--{k.removesuffix('_rad').replace('_', '-')}'" for k in changes)
             raise typer.BadParameter(str(e), param_hint=flags) from e
@@ -297,25 +284,20 @@ def control_cmd(
         stem = trajectory if trajectory in (*PRESETS, *SHAPES) else "custom"
         out = Path("data/runs") / f"{datetime.now():%Y%m%d-%H%M%S}-sim-{stem}.mcap"
     check_out(out, overwrite)
-    rig = SimRig(twin_cfg)
     shown.print(f"controlling {n} segment(s), {twin_cfg.mounting}, {traj.name} on mocap → {out}")
     meta = {"trajectory_spec": trajectory, "feedback": "mocap", "twin_toml": dumps_toml(twin_cfg)}
-    try:
-        with shown.status(f"simulating {duration:g} s of tracking"):
-            result = run_trajectory(
-                rig,
-                MocapFeedback(n),
-                cals,
-                traj,
-                ctl,
-                duration_s=duration,
-                rate_hz=rate,
-                out=out,
-                figures=out.with_suffix("") if plot else None,
-                metadata=meta,
-            )
-    except SessionFault as e:
-        report_run(shown, e.result, f"sim control {out.name} (fault)", as_json)
-        raise
     extra = {"path": str(out), "n_segments": n, "mounting": twin_cfg.mounting}
-    report_run(shown, result, f"sim control {out.name}", as_json, out, extra)
+    loop = (SimRig(twin_cfg), MocapFeedback(n), cals, traj, ctl)
+    track(
+        shown,
+        f"sim control {out.name}",
+        as_json,
+        None,
+        *loop,
+        json_extra=extra,
+        duration_s=duration,
+        rate_hz=rate,
+        out=out,
+        figures=out.with_suffix("") if plot else None,
+        metadata=meta,
+    )
