@@ -112,15 +112,11 @@ def _record(out: Path, name: str, rig: SimRig, actuation: Any, rate_hz: float) -
 
 
 def _run(out: Path, stem: str, rig: SimRig, *loop: Any, run_s: float, **kw: Any) -> RunResult:
-    """One closed-loop run (``run_trajectory``'s estimator, calibration, trajectory and
-    controller) into ``out/runs/STEM.mcap`` and its figures ``out/runs/STEM-*.png``."""
-    res = run_trajectory(
-        rig,
-        *loop,
-        duration_s=run_s,
-        out=out / "runs" / f"{stem}.mcap",
-        figures=out / "runs" / stem,
-        **kw,
+    """One closed-loop run (``loop``: ``run_trajectory``'s estimator, calibration, trajectory
+    and controller) into ``out/runs/STEM.mcap`` and its figures ``out/runs/STEM-*.png``."""
+    runs = out / "runs"
+    res = run_trajectory(  # type: ignore[misc]  # mypy cannot count loop's four arguments
+        rig, *loop, duration_s=run_s, out=runs / f"{stem}.mcap", figures=runs / stem, **kw
     )
     stopped_by_signal(res.session)
     return res
@@ -153,24 +149,34 @@ def run_segments(
     ``plant``: the PCC chain by default, or a 2-segment rod) at every mounting of
     ``MOUNTINGS``, motion capture as the estimate, ``run_s`` of tracking (no warm-up: the skins
     play no part), the single-segment calibration on each segment."""
+    loop = (MocapFeedback(2), calibration, ControllerConfig(warmup=False), run_s)
+    return _segment_runs(out, "n2", "", *loop, say, plant or PlantConfig(), rate_hz=85.0)
+
+
+def _segment_runs(
+    out: Path,
+    prefix: str,
+    what: str,
+    estimator: Any,
+    calibration: Any,
+    controller: ControllerConfig,
+    run_s: float,
+    say: Callable[[str], None],
+    plant: PlantConfig,
+    **kw: Any,
+) -> dict[tuple[str, str], RunResult]:
+    """Every run of ``SEGMENT_RUNS`` × ``MOUNTINGS`` on a 2-segment twin of ``plant`` closed on
+    ``estimator`` (reset before each), into ``out/runs/PREFIX-<mounting>-<trajectory>``."""
     runs = {}
     for mounting in MOUNTINGS:
-        twin_cfg = TwinConfig(
-            seed=700,
-            segments=2,
-            mounting=mounting,  # type: ignore[arg-type]
-            plant=plant or PlantConfig(),
-        )
-        cfg = ControllerConfig(warmup=False).with_geometry(
-            (twin_cfg.segment.length_m,) * 2, mounting
-        )
+        twin_cfg = TwinConfig(seed=700, segments=2, mounting=mounting, plant=plant)  # type: ignore[arg-type]
+        cfg = controller.with_geometry((twin_cfg.segment.length_m,) * 2, mounting)
         for name in SEGMENT_RUNS:
-            say(f"run 2 segments, {mounting}, {name}")
-            loop = (MocapFeedback(2), calibration, parse_trajectory(name, 2), cfg)
-            rig = SimRig(twin_cfg)
-            runs[mounting, name] = _run(
-                out, f"n2-{mounting}-{name}", rig, *loop, run_s=run_s, rate_hz=85.0
-            )
+            say(f"run 2 segments{what}, {mounting}, {name}")
+            estimator.reset()
+            loop = (estimator, calibration, parse_trajectory(name, 2), cfg)
+            stem = f"{prefix}-{mounting}-{name}"
+            runs[mounting, name] = _run(out, stem, SimRig(twin_cfg), *loop, run_s=run_s, **kw)
     return runs
 
 
@@ -287,19 +293,9 @@ def run_segments_estimated(
     )
     say("deploy n2")
     dep = deploy(out / "models" / "n2", calibration_path, out / "bundles" / "n2")
-    bundle = load_bundle(out / "bundles" / "n2")
-    runs = {}
-    for mounting in MOUNTINGS:
-        length_m = TwinConfig().segment.length_m
-        cfg = bundle.controller.with_geometry((length_m,) * 2, mounting)
-        for name in SEGMENT_RUNS:
-            say(f"run 2 segments on the estimator, {mounting}, {name}")
-            bundle.estimator.reset()
-            loop = (bundle.estimator, bundle.calibration, parse_trajectory(name, 2), cfg)
-            rig = twin(700, mounting)
-            runs[mounting, name] = _run(
-                out, f"n2est-{mounting}-{name}", rig, *loop, run_s=plan.run_s
-            )
+    b = load_bundle(out / "bundles" / "n2")
+    loop = (b.estimator, b.calibration, b.controller, plan.run_s)
+    runs = _segment_runs(out, "n2est", " on the estimator", *loop, say, plant)
     return SegmentEstimate(built.manifest.counts, report, dep.parity_max_rad, runs, plant.kind)
 
 
@@ -319,10 +315,10 @@ def run_demo(
     ``progress(label, status)`` follows the training of each model ("uni H=30", …);
     ``segments = 2`` adds the two-segment section; ``plant``: "pcc" or "rod"; ``gravity`` (on
     the rod) the rod under gravity; ``beside``: another run's ``report.json`` (the PCC twin's),
-    read when the report is written, so both runs can go side by side; ``run_s`` overrides the plan's seconds per closed-loop run; ``realdata``: model
-    folders trained on real recordings (``make realdata``) whose figures the report's
-    real-data section puts beside the twin's (read from their metrics,
-    :func:`skinlearn.train.table.model_table`)."""
+    read when the report is written, so both runs can go side by side; ``run_s`` overrides
+    the plan's seconds per closed-loop run; ``realdata``: model folders trained on real
+    recordings (``make realdata``) whose figures the report's real-data section puts beside
+    the twin's (read from their metrics, :func:`skinlearn.train.table.model_table`)."""
     real = model_table(list(realdata)) if realdata else []  # refuse a bad folder before the run
     if segments not in (1, 2):
         raise ValueError(f"segments must be 1 or 2, got {segments}")
@@ -586,7 +582,7 @@ def gravity_section(grav_runs: dict[tuple[str, str, str], RunResult], run_s: flo
     """The report's rod-under-gravity section: per mounting and trajectory, tracking and
     estimation RMSE of the PCC law without and with gravity in its model, saturation, Θ̂."""
     wheres = list(dict.fromkeys(w for w, _, _ in grav_runs))
-    sags = {w: rod_sag_deg(*_mount_of(w)) for w in wheres}
+    sags = {_mount_label(m, t): rod_sag_deg(m, t) for m, t in GRAVITY_MOUNTS}
     lines = [
         "",
         "## The rod under gravity",
@@ -613,10 +609,6 @@ def gravity_section(grav_runs: dict[tuple[str, str, str], RunResult], run_s: flo
             f"{r.theta_max[2]:.2f} |"
         )
     return lines
-
-
-def _mount_of(where: str) -> tuple[str, float]:
-    return next((m, t) for m, t in GRAVITY_MOUNTS if _mount_label(m, t) == where)
 
 
 def _rmse(r: RunResult) -> dict[str, float]:

@@ -14,7 +14,6 @@ from skinlearn.cli.common import KNOWN_ERRORS, console_err, live_argv
 
 app = typer.Typer(
     name="skinlearn",
-    help="Learned proprioception and adaptive curvature control for a soft robot.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,

@@ -119,13 +119,13 @@ def calibrate_cmd(
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the report carries them; printed below
         if from_file is not None:
+            t0 = time.perf_counter()
             src = read_session(from_file)
             stored = src.session_metadata().get("calibration_config")
             if isinstance(stored, dict):  # refit with the settings the session was run with
                 stored["compartments"] = tuple(stored["compartments"])
                 stored["lengths_m"] = tuple(stored.get("lengths_m", ()))
                 cfg = replace(CalibrationConfig(), **stored)
-            t0 = time.perf_counter()
             written = _save(fit_session(src, cfg), calibration, png, console, t0)
             if as_json:
                 print_json({**written, "session": None})

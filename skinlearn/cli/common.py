@@ -13,6 +13,7 @@ from typing import Annotated, Any, Literal
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -111,6 +112,22 @@ OverwriteOpt = Annotated[
     bool, typer.Option("--overwrite", help="Replace output files that already exist.")
 ]
 OverwritePngOpt = Annotated[bool, typer.Option("--overwrite", help="Replace the PNG if it exists.")]
+
+
+PrintOutOpt = Annotated[Path | None, typer.Option("--out", help="Write here instead of printing.")]
+TwinTomlOpt = Annotated[
+    Path | None,
+    typer.Option("--config", help="Twin config TOML (as 'skinlearn sim config' prints it)."),
+]
+
+
+def print_or_write(text: str, out: Path | None, overwrite: bool) -> None:
+    """``text`` on stdout, or into the file ``out`` (see :func:`check_out`)."""
+    if out is None:
+        typer.echo(text, nl=False)
+    else:
+        check_out(out, overwrite).write_text(text)
+        console.print(escape(f"wrote {out}"))
 
 
 def check_out(path: Path, overwrite: bool, flag: str = "'--out'") -> Path:

@@ -18,11 +18,13 @@ from skinlearn.cli.common import (
     WATCH_S,
     LiveOpt,
     OverwriteOpt,
-    check_out,
+    PrintOutOpt,
+    TwinTomlOpt,
     console,
     field_number,
     live_server,
     number,
+    print_or_write,
 )
 from skinlearn.cli.mocap import parse_version
 from skinlearn.cli.sim import load_twin_config
@@ -68,10 +70,7 @@ def emulate_cmd(
         ),
     ] = None,
     live_at: LiveOpt = None,
-    config: Annotated[
-        Path | None,
-        typer.Option(help='Twin config TOML (as `sim config` prints; e.g. [plant] kind = "rod").'),
-    ] = None,
+    config: TwinTomlOpt = None,
 ) -> None:
     """Run the twin in real time behind two pseudo-terminal boards and a NatNet server."""
 
@@ -153,7 +152,7 @@ def emulate_cmd(
 
 @app.command("config")
 def config_cmd(
-    out: Annotated[Path | None, typer.Option(help="Write here instead of printing.")] = None,
+    out: PrintOutOpt = None,
     hardware: Annotated[bool, typer.Option(help="A hardware rig (else the twin).")] = True,
     overwrite: OverwriteOpt = False,
 ) -> None:
@@ -162,8 +161,4 @@ def config_cmd(
     text = dumps_toml(cfg)
     if hardware:
         text = text.split("[twin]")[0].rstrip() + "\n"
-    if out is None:
-        typer.echo(text, nl=False)
-    else:
-        check_out(out, overwrite).write_text(text)
-        console.print(escape(f"wrote {out}"))
+    print_or_write(text, out, overwrite)

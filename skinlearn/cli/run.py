@@ -128,7 +128,8 @@ def track(
             )
 
         try:
-            r = run_trajectory(*loop, on_progress=show, live=server, **run)
+            # loop: run_trajectory's five positional arguments, which mypy cannot count
+            r = run_trajectory(*loop, on_progress=show, live=server, **run)  # type: ignore[misc]
         except SessionFault as e:
             progress.stop()
             console.print(result_table(e.result, f"{title} (fault)"))

@@ -17,13 +17,16 @@ from skinlearn.cli.common import (
     JsonOpt,
     MountingOpt,
     OverwriteOpt,
+    PrintOutOpt,
     TiltOpt,
+    TwinTomlOpt,
     check_out,
     console,
     console_err,
     field_number,
     kv_table,
     number,
+    print_or_write,
 )
 from skinlearn.config import ConfigError, Range, dumps_toml, load_toml
 from skinlearn.record.patterns import PatternConfig, PatternKind, generate
@@ -62,7 +65,7 @@ def run_cmd(
         ),
     ] = None,
     warmup: Annotated[bool, typer.Option(help="Two inflate/deflate cycles first.")] = True,
-    config: Annotated[Path | None, typer.Option(help="Twin config TOML.")] = None,
+    config: TwinTomlOpt = None,
     out: Annotated[
         Path | None, typer.Option(help="PNG to write (default: data/twin-<time>.png).")
     ] = None,
@@ -114,17 +117,9 @@ def run_cmd(
 
 
 @app.command("config")
-def config_cmd(
-    out: Annotated[Path | None, typer.Option(help="Write here instead of printing.")] = None,
-    overwrite: OverwriteOpt = False,
-) -> None:
+def config_cmd(out: PrintOutOpt = None, overwrite: OverwriteOpt = False) -> None:
     """Print the twin's default configuration as TOML (edit it and pass it to --config)."""
-    text = dumps_toml(TwinConfig())
-    if out is None:
-        typer.echo(text, nl=False)
-    else:
-        check_out(out, overwrite).write_text(text)
-        console.print(f"wrote {escape(str(out))}")
+    print_or_write(dumps_toml(TwinConfig()), out, overwrite)
 
 
 def demo_cmd(
@@ -233,7 +228,7 @@ def control_cmd(
     seed: Annotated[
         int | None, typer.Option(help="Twin seed (default: the --config's).", show_default=False)
     ] = None,
-    config: Annotated[Path | None, typer.Option(help="Twin config TOML.")] = None,
+    config: TwinTomlOpt = None,
     controller: Annotated[
         Path | None, typer.Option(help="A controller TOML (default: the robust defaults).")
     ] = None,
