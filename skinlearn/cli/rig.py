@@ -98,23 +98,14 @@ def emulate_cmd(
 
             em.tap = DeviceFeed(server, open_rig(em.rig_config()).info)
         em.write_rig_toml(write_rig)
+        udp = f"unicast, multicast {cfg.multicast_group}:{data_port}" if multicast else "unicast"
+        bodies = zip(em.twin.mocap.names, em.twin.mocap.ids, strict=True)
         info = Table(title="emulated rig", show_header=False)
         info.add_row("skin board", em.skin_pty.path)
         info.add_row("valve board", em.valve_pty.path + (" (combined)" if combined else ""))
-        info.add_row(
-            "NatNet server",
-            f"127.0.0.1:{em.server.command_port} (NatNet "
-            f"{natnet_version}, unicast"
-            + (f", multicast {cfg.multicast_group}:{data_port}" if multicast else "")
-            + ")",
-        )
-        info.add_row(
-            "rigid bodies",
-            ", ".join(
-                f"{name} (id {i})"
-                for name, i in zip(em.twin.mocap.names, em.twin.mocap.ids, strict=True)
-            ),
-        )
+        natnet = f"127.0.0.1:{em.server.command_port} (NatNet {natnet_version}, {udp})"
+        info.add_row("NatNet server", natnet)
+        info.add_row("rigid bodies", ", ".join(f"{name} (id {i})" for name, i in bodies))
         if cfg.twin.segments > 1:
             info.add_row(
                 "segments",
