@@ -18,12 +18,13 @@ from skinlearn.cli.common import (
     WATCH_S,
     LiveOpt,
     OverwriteOpt,
-    check_out,
+    PrintOutOpt,
+    TwinTomlOpt,
     console,
-    deprecated,
     field_number,
     live_server,
     number,
+    print_or_write,
 )
 from skinlearn.cli.mocap import parse_version
 from skinlearn.cli.sim import load_twin_config
@@ -54,7 +55,6 @@ def emulate_cmd(
             "--multicast/--unicast", help="Also stream multicast on 127.0.0.1, or unicast only."
         ),
     ] = E.multicast,
-    no_multicast_alias: Annotated[bool, typer.Option("--no-multicast", hidden=True)] = False,
     write_rig: Annotated[
         Path, typer.Option(help="Write a rig TOML that connects to this emulator (replaced).")
     ] = Path("emulated-rig.toml"),
@@ -70,17 +70,12 @@ def emulate_cmd(
         ),
     ] = None,
     live_at: LiveOpt = None,
-    config: Annotated[
-        Path | None,
-        typer.Option(help='Twin config TOML (as `sim config` prints; e.g. [plant] kind = "rod").'),
-    ] = None,
+    config: TwinTomlOpt = None,
 ) -> None:
     """Run the twin in real time behind two pseudo-terminal boards and a NatNet server."""
 
     from skinlearn.rig.emulate import EmulatedRig, parse_fault
 
-    if deprecated(True if no_multicast_alias else None, "--no-multicast", "--unicast"):
-        multicast = False
     parse_version(natnet_version)
     if write_rig.is_dir():
         raise typer.BadParameter(f"{write_rig} is a folder", param_hint="'--write-rig'")
@@ -103,23 +98,14 @@ def emulate_cmd(
 
             em.tap = DeviceFeed(server, open_rig(em.rig_config()).info)
         em.write_rig_toml(write_rig)
+        udp = f"unicast, multicast {cfg.multicast_group}:{data_port}" if multicast else "unicast"
+        bodies = zip(em.twin.mocap.names, em.twin.mocap.ids, strict=True)
         info = Table(title="emulated rig", show_header=False)
         info.add_row("skin board", em.skin_pty.path)
         info.add_row("valve board", em.valve_pty.path + (" (combined)" if combined else ""))
-        info.add_row(
-            "NatNet server",
-            f"127.0.0.1:{em.server.command_port} (NatNet "
-            f"{natnet_version}, unicast"
-            + (f", multicast {cfg.multicast_group}:{data_port}" if multicast else "")
-            + ")",
-        )
-        info.add_row(
-            "rigid bodies",
-            ", ".join(
-                f"{name} (id {i})"
-                for name, i in zip(em.twin.mocap.names, em.twin.mocap.ids, strict=True)
-            ),
-        )
+        natnet = f"127.0.0.1:{em.server.command_port} (NatNet {natnet_version}, {udp})"
+        info.add_row("NatNet server", natnet)
+        info.add_row("rigid bodies", ", ".join(f"{name} (id {i})" for name, i in bodies))
         if cfg.twin.segments > 1:
             info.add_row(
                 "segments",
@@ -157,7 +143,7 @@ def emulate_cmd(
 
 @app.command("config")
 def config_cmd(
-    out: Annotated[Path | None, typer.Option(help="Write here instead of printing.")] = None,
+    out: PrintOutOpt = None,
     hardware: Annotated[bool, typer.Option(help="A hardware rig (else the twin).")] = True,
     overwrite: OverwriteOpt = False,
 ) -> None:
@@ -166,8 +152,4 @@ def config_cmd(
     text = dumps_toml(cfg)
     if hardware:
         text = text.split("[twin]")[0].rstrip() + "\n"
-    if out is None:
-        typer.echo(text, nl=False)
-    else:
-        check_out(out, overwrite).write_text(text)
-        console.print(escape(f"wrote {out}"))
+    print_or_write(text, out, overwrite)

@@ -9,7 +9,7 @@ import dataclasses
 import math
 from datetime import datetime
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -26,7 +26,7 @@ from skinlearn.cli.common import (
     TwinSeedOpt,
     ValvePortOpt,
     check_out,
-    deprecated,
+    kv_table,
     live_server,
     number,
     output_console,
@@ -63,81 +63,83 @@ def progress_figures(loop: ControlPolicy, j: int) -> str:
 
 def result_table(r: RunResult, title: str) -> Table:
     s = r.session
-    t = Table(title=title)
-    t.add_column("quantity")
-    t.add_column("value", justify="right")
-    t.add_column("paper", justify="right")
     paper = PAPER_RMSE_DEG.get(r.trajectory)
-    t.add_row("ended", escape(s.ended + (f": {s.fault}" if s.fault else "")), "")
-    t.add_row("trajectory", r.trajectory, "")
-    t.add_row(
-        "ticks",
-        f"{s.ticks} of {s.planned_ticks} ({r.warmup_ticks} warm-up) at {r.rate_hz:g} Hz",
-        "",
-    )
-    t.add_row(
-        "tracking RMSE (mocap)",
-        _deg(r.rmse_tracking_mocap_deg),
-        f"{paper[0]:.2f}°" if paper else "",
-    )
-    t.add_row(
-        "estimation RMSE (mocap)",
-        _deg(r.rmse_estimation_mocap_deg),
-        f"{paper[1]:.2f}°" if paper else "",
-    )
+    pt, pe = (f"{x:.2f}°" for x in paper) if paper else ("", "")  # the paper's figures
+    t = kv_table(title, (), "paper")
+    t.add_row("ended", escape(s.ended + (f": {s.fault}" if s.fault else "")))
+    t.add_row("trajectory", r.trajectory)
+    ticks = f"{s.ticks} of {s.planned_ticks} ({r.warmup_ticks} warm-up) at {r.rate_hz:g} Hz"
+    t.add_row("ticks", ticks)
+    t.add_row("tracking RMSE (mocap)", _deg(r.rmse_tracking_mocap_deg), pt)
+    t.add_row("estimation RMSE (mocap)", _deg(r.rmse_estimation_mocap_deg), pe)
     if math.isfinite(r.rmse_tracking_truth_deg):
-        t.add_row("tracking RMSE (twin truth)", _deg(r.rmse_tracking_truth_deg), "")
-        t.add_row("estimation RMSE (twin truth)", _deg(r.rmse_estimation_truth_deg), "")
-    t.add_row("max |tracking error| (mocap)", _deg(r.max_abs_tracking_error_deg), "")
+        t.add_row("tracking RMSE (twin truth)", _deg(r.rmse_tracking_truth_deg))
+        t.add_row("estimation RMSE (twin truth)", _deg(r.rmse_estimation_truth_deg))
+    t.add_row("max |tracking error| (mocap)", _deg(r.max_abs_tracking_error_deg))
     if len(r.segments) > 1:
         for i, seg in enumerate(r.segments, start=1):
             t.add_row(
                 f"segment {i}: tracking / estimation RMSE (mocap)",
                 f"{_deg(seg.rmse_tracking_mocap_deg)} / {_deg(seg.rmse_estimation_mocap_deg)}",
-                f"{paper[0]:.2f}° / {paper[1]:.2f}°" if paper else "",
+                f"{pt} / {pe}" if paper else "",
             )
     per = "[m·L², K, D]" + (" per segment" if len(r.segments) > 1 else "")
-    t.add_row(f"Θ̂ final {per}", ", ".join(f"{x:.4g}" for x in r.theta_final), "")
-    t.add_row(
-        "Θ̂ range",
-        ", ".join(f"{a:.3g}…{b:.3g}" for a, b in zip(r.theta_min, r.theta_max, strict=True)),
-        "",
-    )
-    t.add_row("torque saturated", f"{100 * r.saturated_fraction:.1f} % of ticks", "")
-    t.add_row(
-        "late ticks (> 2 ms)",
-        f"{s.late_ticks} (p99 {s.late_p99_ms:.3f} ms, max {s.late_max_ms:.3f} ms)",
-        "",
-    )
-    t.add_row(
-        "tick compute p50 / p99 / max",
-        f"{s.compute_p50_ms:.3f} / {s.compute_p99_ms:.3f} / {s.compute_max_ms:.3f} ms",
-        "",
-    )
-    t.add_row("tick thread CPU p99", f"{s.cpu_p99_ms:.3f} ms", "")
-    t.add_row("longest skin silence", f"{s.max_skin_silence_ms:.1f} ms", "")
-    t.add_row("frames", f"skin {s.skin_frames}, mocap {s.mocap_frames}", "")
-    t.add_row("vent", escape(s.vent), "")
+    t.add_row(f"Θ̂ final {per}", ", ".join(f"{x:.4g}" for x in r.theta_final))
+    ranges = zip(r.theta_min, r.theta_max, strict=True)
+    t.add_row("Θ̂ range", ", ".join(f"{a:.3g}…{b:.3g}" for a, b in ranges))
+    t.add_row("torque saturated", f"{100 * r.saturated_fraction:.1f} % of ticks")
+    late = f"{s.late_ticks} (p99 {s.late_p99_ms:.3f} ms, max {s.late_max_ms:.3f} ms)"
+    t.add_row("late ticks (> 2 ms)", late)
+    compute = f"{s.compute_p50_ms:.3f} / {s.compute_p99_ms:.3f} / {s.compute_max_ms:.3f} ms"
+    t.add_row("tick compute p50 / p99 / max", compute)
+    t.add_row("tick thread CPU p99", f"{s.cpu_p99_ms:.3f} ms")
+    t.add_row("longest skin silence", f"{s.max_skin_silence_ms:.1f} ms")
+    t.add_row("frames", f"skin {s.skin_frames}, mocap {s.mocap_frames}")
+    t.add_row("vent", escape(s.vent))
     return t
 
 
-def report_run(
+def track(
     console: Console,
-    r: RunResult,
     title: str,
     as_json: bool,
-    out: Path | None = None,
+    live: str | None,
+    *loop: Any,
     json_extra: dict[str, object] | None = None,
+    **run: Any,
 ) -> None:
-    """Print a run's :func:`result_table` (and with ``--json`` its figures, after
-    ``json_extra``). With ``out``, the run that ended without a fault: the files it wrote,
-    how an interruption vented, and its exit code (``typer.Exit`` when non-zero)."""
+    """``run_trajectory(*loop, **run)`` with its progress bar (and live view) on ``console``,
+    then its :func:`result_table` (with ``--json`` its figures, after ``json_extra``; of a
+    fault too, then raised), the files it wrote, how an interruption vented, and its exit code
+    (``typer.Exit`` when non-zero)."""
+    with live_server(live, console) as server, session_progress(console) as progress:
+        task = progress.add_task("run", total=None, phase="starting", figures="")
+
+        def show(loop: ControlPolicy) -> None:
+            j = loop.ticks_done - 1
+            if j < 0:
+                return
+            progress.update(
+                task,
+                total=loop.n_ticks,
+                completed=loop.ticks_done,
+                phase="warm-up" if j < loop.n_warm else "tracking",
+                figures=progress_figures(loop, j),
+            )
+
+        try:
+            # loop: run_trajectory's five positional arguments, which mypy cannot count
+            r = run_trajectory(*loop, on_progress=show, live=server, **run)  # type: ignore[misc]
+        except SessionFault as e:
+            progress.stop()
+            console.print(result_table(e.result, f"{title} (fault)"))
+            if as_json:
+                print_json(e.result.as_dict())
+            raise
     console.print(result_table(r, title))
     if as_json:
         print_json({**(json_extra or {}), **r.as_dict()})
-    if out is None:
-        return
-    for f in (str(out), *r.figures):
+    for f in (str(run["out"]), *r.figures):
         console.print(escape(f"wrote {f}"))
     if r.session.ended == "interrupted":
         console.print(f"interrupted by {r.session.signal}: vent {r.session.vent}")
@@ -178,9 +180,6 @@ def run_cmd(
         Path | None,
         typer.Option(help="Path prefix of the PNGs (default: --out without its suffix)."),
     ] = None,
-    figures_alias: Annotated[
-        bool | None, typer.Option("--figures/--no-figures", hidden=True)
-    ] = None,
     controller: Annotated[
         Path | None, typer.Option(help="A controller TOML to use instead of the bundle's.")
     ] = None,
@@ -213,8 +212,6 @@ def run_cmd(
     as_json: JsonOpt = False,
 ) -> None:
     """Track a degree-of-curvature trajectory: skins → ONNX estimate → adaptive control → PWM."""
-    if deprecated(figures_alias, "--figures/--no-figures", "--plot/--no-plot") is not None:
-        plot = bool(figures_alias)
     console = output_console(as_json)
     if out is not None:
         check_out(out, overwrite)
@@ -269,39 +266,17 @@ def run_cmd(
         f"running {traj.name} at {b.rate_hz:g} Hz on "
         f"{the_rig.info.description or the_rig.info.kind} → {out}"
     )
-    with live_server(live, console) as server, session_progress(console) as progress:
-        task = progress.add_task("run", total=None, phase="starting", figures="")
-
-        def show(loop: ControlPolicy) -> None:
-            j = loop.ticks_done - 1
-            if j < 0:
-                return
-            progress.update(
-                task,
-                total=loop.n_ticks,
-                completed=loop.ticks_done,
-                phase="warm-up" if j < loop.n_warm else "tracking",
-                figures=progress_figures(loop, j),
-            )
-
-        try:
-            result = run_trajectory(
-                the_rig,
-                b.estimator,
-                b.calibrations,
-                traj,
-                cfg,
-                duration_s=duration,
-                rate_hz=b.rate_hz,
-                out=out,
-                figures=prefix,
-                metadata=meta,
-                on_progress=show,
-                rt_priority=rt_priority,
-                live=server,
-            )
-        except SessionFault as e:
-            progress.stop()
-            report_run(console, e.result, f"run {out.name} (fault)", as_json)
-            raise
-    report_run(console, result, f"run {out.name}", as_json, out)
+    loop = (the_rig, b.estimator, b.calibrations, traj, cfg)
+    track(
+        console,
+        f"run {out.name}",
+        as_json,
+        live,
+        *loop,
+        duration_s=duration,
+        rate_hz=b.rate_hz,
+        out=out,
+        figures=prefix,
+        metadata=meta,
+        rt_priority=rt_priority,
+    )

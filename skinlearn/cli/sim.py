@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
 from typing import Annotated
@@ -11,19 +12,24 @@ from typing import Annotated
 import numpy as np
 import typer
 from rich.markup import escape
-from rich.table import Table
 
 from skinlearn.cli.common import (
     JsonOpt,
+    MountingOpt,
     OverwriteOpt,
+    PrintOutOpt,
+    TiltOpt,
+    TwinTomlOpt,
     check_out,
     console,
     console_err,
     field_number,
+    kv_table,
     number,
+    print_or_write,
 )
 from skinlearn.config import ConfigError, Range, dumps_toml, load_toml
-from skinlearn.record.patterns import PatternConfig, generate
+from skinlearn.record.patterns import PatternConfig, PatternKind, generate
 from skinlearn.record.session import Interrupted, SessionConfig, stop_signals
 from skinlearn.sim.config import TwinConfig
 
@@ -36,11 +42,7 @@ app = typer.Typer(help="Run and inspect the digital twin of the rig.", no_args_i
 
 def load_twin_config(path: Path | None, seed: int | None) -> TwinConfig:
     cfg = load_toml(TwinConfig, path) if path is not None else TwinConfig()
-    if seed is not None:
-        from dataclasses import replace
-
-        cfg = replace(cfg, seed=seed)
-    return cfg
+    return cfg if seed is None else replace(cfg, seed=seed)
 
 
 @app.command("run")
@@ -48,7 +50,7 @@ def run_cmd(
     duration: Annotated[
         float, number(SIM_DURATION, "Seconds of pattern after the warm-up.")
     ] = 60.0,
-    pattern: Annotated[str, typer.Option(help="uni, bi or steps.")] = "bi",
+    pattern: Annotated[PatternKind, typer.Option(help="The actuation pattern.")] = "bi",
     rate: Annotated[
         float, field_number(SessionConfig, "rate_hz", "Control rate in Hz.")
     ] = SessionConfig.rate_hz,
@@ -63,7 +65,7 @@ def run_cmd(
         ),
     ] = None,
     warmup: Annotated[bool, typer.Option(help="Two inflate/deflate cycles first.")] = True,
-    config: Annotated[Path | None, typer.Option(help="Twin config TOML.")] = None,
+    config: TwinTomlOpt = None,
     out: Annotated[
         Path | None, typer.Option(help="PNG to write (default: data/twin-<time>.png).")
     ] = None,
@@ -76,15 +78,13 @@ def run_cmd(
     from skinlearn.rig.sim import SimRig
     from skinlearn.sim.plot import plot_session
 
-    if pattern not in ("uni", "bi", "steps"):
-        raise typer.BadParameter("expected uni, bi or steps", param_hint="'--pattern'")
     if out is None:
         out = Path("data") / f"twin-{datetime.now():%Y%m%d-%H%M%S}.png"
     check_out(out, overwrite)
     twin_cfg = load_twin_config(config, seed)  # without --seed, the config's seed stays
     pattern_seed = 0 if seed is None else seed
     schedule = generate(
-        PatternConfig(kind=pattern, duration_s=duration, seed=pattern_seed, warmup=warmup)  # type: ignore[arg-type]
+        PatternConfig(kind=pattern, duration_s=duration, seed=pattern_seed, warmup=warmup)
     )
     mcap = out.with_suffix(".mcap")
     t0 = time.perf_counter()
@@ -98,42 +98,28 @@ def run_cmd(
         title=f"twin session: {pattern}, pattern seed {pattern_seed}, twin seed {twin_cfg.seed}",
     )
     valid = ~np.isnan(trace.mocap_q)
-    table = Table(title="twin session")
-    table.add_column("quantity")
-    table.add_column("value", justify="right")
-    table.add_row(
-        "simulated",
-        f"{schedule.duration_s:.1f} s in {wall:.2f} s wall "
-        f"({schedule.duration_s / wall:.0f}× real time)",
-    )
-    table.add_row("ticks", f"{len(trace.tick_t)} at {rate:g} Hz")
-    table.add_row("skin frames", f"{len(trace.skin_t)}")
-    table.add_row("mocap frames", f"{len(trace.mocap_t)} ({(~valid).sum()} with tracking lost)")
-    table.add_row(
-        "curvature range",
-        f"{math.degrees(trace.tick_q.min()):.1f}° … {math.degrees(trace.tick_q.max()):.1f}°",
-    )
+    degrees = (f"{math.degrees(q):.1f}°" for q in (trace.tick_q.min(), trace.tick_q.max()))
+    sim_s = schedule.duration_s
+    speed = f"{sim_s:.1f} s in {wall:.2f} s wall ({sim_s / wall:.0f}× real time)"
+    rows = [
+        ("simulated", speed),
+        ("ticks", f"{len(trace.tick_t)} at {rate:g} Hz"),
+        ("skin frames", f"{len(trace.skin_t)}"),
+        ("mocap frames", f"{len(trace.mocap_t)} ({(~valid).sum()} with tracking lost)"),
+        ("curvature range", " … ".join(degrees)),
+    ]
     for i, ch in enumerate(trace.skin_channels):
-        table.add_row(
-            f"skin {ch} range",
-            f"{trace.skin_adc[:, i].min()} … {trace.skin_adc[:, i].max()} counts",
-        )
+        adc = trace.skin_adc[:, i]
+        rows.append((f"skin {ch} range", f"{adc.min()} … {adc.max()} counts"))
+    table = kv_table("twin session", rows)
     console.print(table)
     console.print(f"wrote {escape(str(path))} and {escape(str(mcap))}")
 
 
 @app.command("config")
-def config_cmd(
-    out: Annotated[Path | None, typer.Option(help="Write here instead of printing.")] = None,
-    overwrite: OverwriteOpt = False,
-) -> None:
+def config_cmd(out: PrintOutOpt = None, overwrite: OverwriteOpt = False) -> None:
     """Print the twin's default configuration as TOML (edit it and pass it to --config)."""
-    text = dumps_toml(TwinConfig())
-    if out is None:
-        typer.echo(text, nl=False)
-    else:
-        check_out(out, overwrite).write_text(text)
-        console.print(f"wrote {escape(str(out))}")
+    print_or_write(dumps_toml(TwinConfig()), out, overwrite)
 
 
 def demo_cmd(
@@ -235,23 +221,14 @@ def control_cmd(
             show_default=False,
         ),
     ] = None,
-    mounting: Annotated[
-        str | None,
-        typer.Option(help="table, hanging or tilt (default: the --config's, table)."),
-    ] = None,
-    tilt: Annotated[
-        float | None,
-        typer.Option(
-            help="With --mounting tilt: the base tangent's angle from straight down, "
-            "in degrees (180: standing)."
-        ),
-    ] = None,
+    mounting: MountingOpt = None,
+    tilt: TiltOpt = None,
     duration: Annotated[float, number(SIM_DURATION, "Seconds of tracking.")] = 120.0,
     rate: Annotated[float, field_number(SessionConfig, "rate_hz", "Control rate in Hz.")] = 85.0,
     seed: Annotated[
         int | None, typer.Option(help="Twin seed (default: the --config's).", show_default=False)
     ] = None,
-    config: Annotated[Path | None, typer.Option(help="Twin config TOML.")] = None,
+    config: TwinTomlOpt = None,
     controller: Annotated[
         Path | None, typer.Option(help="A controller TOML (default: the robust defaults).")
     ] = None,
@@ -265,16 +242,12 @@ def control_cmd(
 ) -> None:
     """Close the adaptive controller's loop on the twin with motion capture as the estimate:
     n segments, on a table, hanging or tilted, no estimator needed."""
-    import dataclasses
-
     from skinlearn.calibrate.pwm_map import Calibration
     from skinlearn.cli.common import output_console
-    from skinlearn.cli.run import report_run
+    from skinlearn.cli.run import track
     from skinlearn.control.config import ControllerConfig
     from skinlearn.control.estimator import MocapFeedback
-    from skinlearn.control.runner import run_trajectory
     from skinlearn.control.trajectory import PRESETS, SHAPES, parse_trajectory
-    from skinlearn.record.session import SessionFault
     from skinlearn.rig.sim import SimRig
 
     shown = output_console(as_json)
@@ -283,16 +256,12 @@ def control_cmd(
     if segments is not None:
         changes["segments"] = segments
     if mounting is not None:
-        if mounting not in ("table", "hanging", "tilt"):
-            raise typer.BadParameter("expected table, hanging or tilt", param_hint="'--mounting'")
         changes["mounting"] = mounting
     if tilt is not None:
-        if not math.isfinite(tilt) or abs(tilt) > 360:
-            raise typer.BadParameter(f"{tilt} is not within [-360, 360]", param_hint="'--tilt'")
         changes["tilt_rad"] = math.radians(tilt)
     if changes:
         try:
-            twin_cfg = dataclasses.replace(twin_cfg, **changes)  # type: ignore[arg-type]
+            twin_cfg = replace(twin_cfg, **changes)  # type: ignore[arg-type]
         except ValueError as e:  # the flags against the --config (a rod plant, say)
             flags = "/".join(f"'--{k.removesuffix('_rad').replace('_', '-')}'" for k in changes)
             raise typer.BadParameter(str(e), param_hint=flags) from e
@@ -310,25 +279,20 @@ def control_cmd(
         stem = trajectory if trajectory in (*PRESETS, *SHAPES) else "custom"
         out = Path("data/runs") / f"{datetime.now():%Y%m%d-%H%M%S}-sim-{stem}.mcap"
     check_out(out, overwrite)
-    rig = SimRig(twin_cfg)
     shown.print(f"controlling {n} segment(s), {twin_cfg.mounting}, {traj.name} on mocap → {out}")
     meta = {"trajectory_spec": trajectory, "feedback": "mocap", "twin_toml": dumps_toml(twin_cfg)}
-    try:
-        with shown.status(f"simulating {duration:g} s of tracking"):
-            result = run_trajectory(
-                rig,
-                MocapFeedback(n),
-                cals,
-                traj,
-                ctl,
-                duration_s=duration,
-                rate_hz=rate,
-                out=out,
-                figures=out.with_suffix("") if plot else None,
-                metadata=meta,
-            )
-    except SessionFault as e:
-        report_run(shown, e.result, f"sim control {out.name} (fault)", as_json)
-        raise
     extra = {"path": str(out), "n_segments": n, "mounting": twin_cfg.mounting}
-    report_run(shown, result, f"sim control {out.name}", as_json, out, extra)
+    loop = (SimRig(twin_cfg), MocapFeedback(n), cals, traj, ctl)
+    track(
+        shown,
+        f"sim control {out.name}",
+        as_json,
+        None,
+        *loop,
+        json_extra=extra,
+        duration_s=duration,
+        rate_hz=rate,
+        out=out,
+        figures=out.with_suffix("") if plot else None,
+        metadata=meta,
+    )
