@@ -141,22 +141,6 @@ def check_out(path: Path, overwrite: bool, flag: str = "'--out'") -> Path:
     return path
 
 
-# -- renamed flags ----------------------------------------------------------------------------
-
-
-def hidden_alias(name: str, help: str = "") -> Any:
-    """A hidden option keeping a renamed flag working (see :func:`deprecated`)."""
-    return typer.Option(name, hidden=True, help=help)
-
-
-def deprecated(old_value: Any, old: str, new: str) -> Any:
-    """``old_value`` of the renamed flag ``old`` (None when not given), with a warning on
-    stderr that names the new spelling ``new``."""
-    if old_value is not None:
-        console_err.print(f"[yellow]warning:[/] {old} is now {new}", highlight=False)
-    return old_value
-
-
 # -- machine-readable results ------------------------------------------------------------------
 
 JsonOpt = Annotated[
