@@ -279,6 +279,34 @@ def test_paper_config_has_no_robustification() -> None:
     assert s1.theta[1] < 0  # nothing keeps K̂ positive in the paper's law
 
 
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("curvature_limit_rad", math.pi),  # (0, π): a half turn is no limit
+        ("curvature_limit_rad", 0.0),
+        ("lambda_per_s", 0.0),
+        ("kd", -0.1),
+        ("kd", math.inf),
+        ("qdot_cutoff_hz", math.nan),
+        ("qdot_filter_order", 3),
+        ("watchdog_ticks", 0),
+        ("max_duty", 1.5),
+        ("rate_hz", 0.5),
+        ("warmup_interval_s", 0.0),
+    ],
+)
+def test_controller_config_refuses_values_outside_their_declared_ranges(
+    field: str, value: float
+) -> None:
+    with pytest.raises(ValueError, match=field):
+        ControllerConfig(**{field: value})  # type: ignore[arg-type]
+
+
+def test_controller_config_takes_values_inside_their_ranges() -> None:
+    c = ControllerConfig(curvature_limit_rad=3.1, kd=0.0, qdot_filter_order=1, rate_hz=60.0)
+    assert (c.curvature_limit_rad, c.kd, c.qdot_filter_order, c.rate_hz) == (3.1, 0.0, 1, 60.0)
+
+
 # -- the q̇ filter ---------------------------------------------------------------------------
 @pytest.mark.parametrize("order", [1, 2])
 def test_filtered_derivative_of_a_ramp_and_a_slow_sine(order: int) -> None:
