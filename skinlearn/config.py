@@ -30,25 +30,28 @@ def _num(v: float) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class Range:
-    """The documented bounds of a numeric setting: finite numbers in ``[lo, hi]`` (``(lo, hi]``
-    when ``open_lo``). NaN and ±inf are never inside. The command line reads its flags' bounds
-    from here (see :func:`field_range`), so a bound is written once, beside its default."""
+    """The documented bounds of a numeric setting: finite numbers in ``[lo, hi]`` (``(lo, …``
+    when ``open_lo``, ``…, hi)`` when ``open_hi``). NaN and ±inf are never inside. The command
+    line reads its flags' bounds from here (see :func:`field_range`), so a bound is written
+    once, beside its default."""
 
     lo: float
     hi: float
     unit: str = ""
     open_lo: bool = False
+    open_hi: bool = False
 
     def __contains__(self, value: object) -> bool:
         if isinstance(value, bool) or not isinstance(value, int | float):
             return False
-        if not math.isfinite(value) or value > self.hi:
+        if not math.isfinite(value) or value > self.hi or (self.open_hi and value == self.hi):
             return False
         return value > self.lo if self.open_lo else value >= self.lo
 
     def __str__(self) -> str:
         unit = f" {self.unit}" if self.unit else ""
-        return f"{'(' if self.open_lo else '['}{_num(self.lo)}, {_num(self.hi)}]{unit}"
+        lo, hi = "(["[not self.open_lo], ")]"[not self.open_hi]
+        return f"{lo}{_num(self.lo)}, {_num(self.hi)}{hi}{unit}"
 
     def check(self, name: str, value: float) -> None:
         """Raise ValueError naming ``name`` unless ``value`` is a finite number in range."""
@@ -56,9 +59,12 @@ class Range:
             raise ValueError(f"{name} must be a finite number in {self}, got {value!r}")
 
 
-def bounded(default: Any, lo: float, hi: float, unit: str = "", open_lo: bool = False) -> Any:
+def bounded(
+    default: Any, lo: float, hi: float, unit: str = "", open_lo: bool = False, open_hi: bool = False
+) -> Any:
     """A dataclass field with a default and a :class:`Range` (checked by :func:`check_ranges`)."""
-    return dataclasses.field(default=default, metadata={"range": Range(lo, hi, unit, open_lo)})
+    r = Range(lo, hi, unit, open_lo, open_hi)
+    return dataclasses.field(default=default, metadata={"range": r})
 
 
 def field_range(cls: type, name: str) -> Range:

@@ -303,6 +303,8 @@ def test_controller_config_refuses_values_outside_their_declared_ranges(
 
 
 def test_controller_config_takes_values_inside_their_ranges() -> None:
+    with pytest.raises(ValueError, match=r"in \(0, 3\.14159\) rad, got 3\.14159"):
+        ControllerConfig(curvature_limit_rad=math.pi)  # the range says it is open at π
     c = ControllerConfig(curvature_limit_rad=3.1, kd=0.0, qdot_filter_order=1, rate_hz=60.0)
     assert (c.curvature_limit_rad, c.kd, c.qdot_filter_order, c.rate_hz) == (3.1, 0.0, 1, 60.0)
 

@@ -140,8 +140,8 @@ class ControllerConfig:
     qdot_of: Literal["error", "estimate"] = "error"
     max_duty: float = bounded(1.0, 0.0, 1.0, open_lo=True)
     curvature_limit_rad: float = bounded(
-        math.radians(70.0), 0.0, math.nextafter(math.pi, 0.0), "rad", open_lo=True
-    )  # (0, π)
+        math.radians(70.0), 0.0, math.pi, "rad", open_lo=True, open_hi=True
+    )
     sigma_limit_rad: float = bounded(math.radians(5.0), 0.0, math.pi, "rad", open_lo=True)
     watchdog_ticks: int = bounded(2, 1, 1000, "ticks")
     prewarm_lead_s: float = bounded(0.0005, 0.0, 1.0, "s")
