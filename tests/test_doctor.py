@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import socket
 from dataclasses import replace
 from pathlib import Path
@@ -148,3 +149,31 @@ def test_cli_title_names_the_rig_and_fixes_keep_their_brackets(
     assert f"skin {cfg.skin.port}, valves {cfg.valves.port}, NatNet 127.0.0.1" in title
     # rich markup would swallow "[mocap]" and leave "set  base_body"
     assert "set [mocap] base_body and tip_body" in res.output
+
+
+def test_curvature_is_the_median_of_the_window_not_its_last_frame() -> None:
+    """Motive's orientation noise moves one frame's curvature by tenths of a degree (σ 0.12° on
+    the twin): the doctor reports the median of the tracked frames, so a last frame that is off
+    (here by 27°) does not set the figure."""
+    from skinlearn.frames import MocapFrame, RigidBody
+    from skinlearn.kinematics import quat_from_axis_angle
+    from skinlearn.rig.config import RigConfig
+    from skinlearn.rig.doctor import Doctor
+
+    cfg = RigConfig(kind="hardware")
+    m = cfg.mocap
+    ids = {m.base_body: 1, m.tip_body: 2}
+
+    def frame(k: int, q_deg: float) -> MocapFrame:
+        tip = quat_from_axis_angle(m.normal_in_base, math.radians(q_deg))
+        poses = {m.base_body: (0.0, 0.0, 0.0, 1.0), m.tip_body: tip}
+        bodies = tuple(RigidBody(ids[n], (0.0, 0.0, 0.0), poses[n], True, name=n) for n in m.bodies)
+        return MocapFrame(k, math.nan, math.nan, bodies, 0)
+
+    frames = [frame(k, 3.0 + 0.1 * (k % 3 - 1)) for k in range(9)] + [frame(9, 30.0)]
+    doctor = Doctor(cfg, move=False)
+    doctor._tracking(frames)
+    curvature = _by_name(doctor.checks)["curvature"]
+    assert curvature.status == "ok", curvature
+    assert abs(float(curvature.detail.split("° now")[0])) == pytest.approx(3.0, abs=0.05)
+    assert "(the median of 10 frames)" in curvature.detail

@@ -9,7 +9,6 @@ ones that depend on it.
 from __future__ import annotations
 
 import contextlib
-import itertools
 import math
 import time
 from dataclasses import dataclass
@@ -18,7 +17,7 @@ from typing import Literal
 import numpy as np
 
 from skinlearn.frames import MocapFrame
-from skinlearn.kinematics import curvature_from_poses, segment_curvatures
+from skinlearn.kinematics import segment_curvatures
 from skinlearn.rig.base import DeviceLost, RigError
 from skinlearn.rig.config import RigConfig
 from skinlearn.rig.hardware import IDENTIFY_TIMEOUT_S, HardwareRig
@@ -436,14 +435,14 @@ class Doctor:
                 f"markers are occluded on the rings of segment {k}: check the cameras' "
                 "view of them and Motive's rigid-body definitions",
             )
-        if both:  # every segment's curvature (one: base to tip), each near 0 when vented
-            last = both[-1]
-            rings = [last.body(name) for name in m.bodies]
-            qs = [
-                math.degrees(curvature_from_poses(a.orientation, b.orientation, m.normal_in_base))
-                for a, b in itertools.pairwise(rings)
-                if a is not None and b is not None
+        if both:  # each segment's curvature (one: base to tip), each near 0 when vented
+            n = m.normal_in_base
+            # the median over the window: one frame carries Motive's orientation noise
+            per_frame = [
+                segment_curvatures([b.orientation for name in m.bodies if (b := f.body(name))], n)
+                for f in both
             ]
+            qs = np.degrees(np.median(per_frame, axis=0)).tolist()
             now = ", ".join(
                 f"{q:.1f}°" if len(qs) == 1 else f"segment {i} {q:.1f}°"
                 for i, q in enumerate(qs, start=1)
@@ -451,7 +450,7 @@ class Doctor:
             self.add(
                 "curvature",
                 OK if all(abs(q) < 10 for q in qs) else WARN,
-                f"{now} now",
+                f"{now} now (the median of {len(both)} frames)",
                 "a vented robot should be near 0°: redefine the "
                 "rigid bodies with the robot straight, or check [mocap] normal_in_base",
             )
