@@ -30,7 +30,7 @@ from skinlearn.train.config import TrainConfig
 from skinlearn.train.data import blocks, load
 from skinlearn.train.loop import Validation, train
 from skinlearn.train.model import CurvatureLSTM
-from skinlearn.train.score import predict, rmse_deg
+from skinlearn.train.score import predict, rmse_deg, torch_settings
 
 Trace = list[tuple[float, int, float]]  # (train wall s, iteration, β RMSE)
 
@@ -50,6 +50,24 @@ def beta_tracker(
         return (target is not None and b <= target) or v.wall_s > budget_s
 
     return on_validate, trace
+
+
+def lstm_kernel_us(batch: int, steps: int, features: int, hidden: int, threads: int) -> float:
+    """This host's torch LSTM, forward and backward, in µs per sample-step at one batch shape:
+    what both trainers spend most of their time in, so a change of host shows here first."""
+    import torch
+
+    with torch_settings(threads, deterministic=True):
+        lstm = torch.nn.LSTM(features, hidden, batch_first=True)
+        x = torch.randn(batch, steps, features)
+        reps = max(2, 200_000 // (batch * steps))
+        best = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                lstm(x)[0].sum().backward()
+            best = min(best, (time.perf_counter() - t0) / reps)
+        return 1e6 * best / (batch * steps)
 
 
 def first_reaching(trace: Trace, target: float) -> tuple[float, int]:
@@ -77,6 +95,17 @@ def main() -> None:
 
     base = replace(TrainConfig(), hidden=args.hidden, seed=args.seed)
     print(f"dataset {data}; H = {args.hidden}; seed {args.seed}")
+    table, manifest = load(data)
+    features = len(manifest.features)
+    train_blocks = blocks(table, tuple(manifest.features), "train")
+    whole_batch, longest = len(train_blocks), max(len(b) for b in train_blocks)
+    k_win = lstm_kernel_us(base.batch, base.window, features, base.hidden, base.threads)
+    k_mat = lstm_kernel_us(whole_batch, longest, features, base.hidden, base.threads)
+    print(
+        f"this host's LSTM kernel, forward + backward, µs per sample-step: {k_win:.2f} at "
+        f"{base.batch} × {base.window} (tbptt), {k_mat:.2f} at {whole_batch} × {longest} "
+        f"(matlab): {k_mat / k_win:.2f}×"
+    )
 
     t0 = time.perf_counter()
     cb, w_trace = beta_tracker(data, None, math.inf)
