@@ -177,3 +177,22 @@ def test_curvature_is_the_median_of_the_window_not_its_last_frame() -> None:
     assert curvature.status == "ok", curvature
     assert abs(float(curvature.detail.split("° now")[0])) == pytest.approx(3.0, abs=0.05)
     assert "(the median of 10 frames)" in curvature.detail
+
+
+def test_skin_rate_is_counted_over_the_time_that_passed(
+    emulator: EmulatedRig, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A loaded host oversleeps the listen window (here by half): the frames that arrived are
+    divided by the time that passed, not by the window asked for (which read 375 frames/s)."""
+    import skinlearn.rig.doctor as doctor
+
+    sleep = doctor.time.sleep
+
+    def oversleep(seconds: float) -> None:
+        sleep(1.5 * seconds if seconds == 0.5 else seconds)
+
+    monkeypatch.setattr(doctor.time, "sleep", oversleep)
+    checks = _by_name(check_rig(emulator.rig_config(), listen_s=0.5, move=False))
+    stream = checks["skin stream"]
+    assert stream.status == "ok", stream
+    assert float(stream.detail.split(" frames/s")[0]) == pytest.approx(250, rel=0.05)

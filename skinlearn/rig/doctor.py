@@ -202,9 +202,10 @@ class Doctor:
         if not ident.streaming:
             skin.start()
         skin.read()
+        since = time.monotonic()
         time.sleep(self.listen_s)
         frames = skin.read()
-        rate = len(frames) / self.listen_s
+        rate = len(frames) / (time.monotonic() - since)  # a loaded host oversleeps
         gaps = skin.stats.gaps
         self.add(
             "skin stream",
