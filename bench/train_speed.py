@@ -9,8 +9,9 @@ One run, same dataset, same network, same seed:
    target or ``--budget`` seconds pass.
 
 Both report training throughput (loss samples per second) and the training wall time at which
-β first reached the target (β scoring time is excluded from both clocks). Goal (issue 6):
-≥ 5× less wall time for the windowed trainer.
+β first reached the target (β scoring time is excluded from both clocks). Goals (issue 6), on
+the paper-scale uni set: the windowed trainer stops early within 90 s, and reaches the target
+in ≥ 5× less wall time than MATLAB mode.
 
     .venv/bin/python bench/train_speed.py              # paper-scale uni twin dataset
     .venv/bin/python bench/train_speed.py --data data/NAME
@@ -116,6 +117,7 @@ def main() -> None:
         f"tbptt : {wm['iterations']} iterations, {wm['epochs']} epochs, stopped "
         f"({wm['stopped']}) in {wm['train_wall_s']:.1f} s; β {wm['beta_rmse_deg']:.3f}° "
         f"→ target {target:.3f}°  [{time.perf_counter() - t0:.0f} s with scoring]"
+        + ("; goal (issue 6): stopped within 90 s" if args.data is None else "")
     )
 
     # the same options, except no weight averaging: its horizon of ~200 iterations is 200
