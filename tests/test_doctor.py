@@ -183,7 +183,7 @@ def test_skin_rate_is_counted_over_the_time_that_passed(
     emulator: EmulatedRig, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """A loaded host oversleeps the listen window (here by half): the frames that arrived are
-    divided by the time that passed, not by the window asked for (which read 375 frames/s)."""
+    divided by the time that passed, not by the window asked for (which read 376 frames/s)."""
     import skinlearn.rig.doctor as doctor
 
     sleep = doctor.time.sleep
