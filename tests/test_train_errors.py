@@ -81,6 +81,19 @@ def test_bad_options() -> None:
         TrainConfig(window=0)
     with pytest.raises(ValueError, match="mode must be"):
         TrainConfig(mode="keras")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="linear_init must be one of 'auto', 'zero', 'lstsq'"):
+        TrainConfig(linear_init="ones")  # type: ignore[arg-type]
+
+
+def test_every_tuned_option_of_train_is_named_after_its_config_field() -> None:
+    """``skinlearn train`` hands TrainConfig the options whose names are its fields: an option
+    renamed away from its field would silently stop applying. Only ``init`` has no option of its
+    own (``--paper`` sets it)."""
+    import inspect
+
+    from skinlearn.cli.train import TUNED, train_cmd
+
+    assert TUNED - set(inspect.signature(train_cmd).parameters) == {"init"}
 
 
 # -- non-finite numbers (issue 13, defect 7), through the installed command ------------------

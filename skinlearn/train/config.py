@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any, Literal, get_args, get_type_hints
+from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 from skinlearn.config import bounded, check_ranges
 
@@ -158,12 +158,11 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         check_ranges(self)
-        hints = get_type_hints(TrainConfig)
         for f in fields(self):
-            value, choices = getattr(self, f.name), get_args(hints[f.name])  # a Literal's
+            value, choices = getattr(self, f.name), _CHOICES.get(f.name)
             if isinstance(value, float) and not math.isfinite(value):
                 raise ValueError(f"{f.name} must be a finite number, got {value}")
-            if choices and value not in choices:
+            if choices is not None and value not in choices:
                 allowed = ", ".join(map(repr, choices))
                 raise ValueError(f"{f.name} must be one of {allowed}, got {value!r}")
         positive = ("hidden", "window", "batch", "val_every", "patience", "max_epochs", "threads")
@@ -197,3 +196,11 @@ class TrainConfig:
             lr_drops=0,
         )
         return replace(paper, **changes)
+
+
+# each Literal field's allowed values (the other fields take any value of their type)
+_CHOICES = {
+    name: get_args(hint)
+    for name, hint in get_type_hints(TrainConfig).items()
+    if get_origin(hint) is Literal
+}
