@@ -27,6 +27,7 @@ import os
 import socket
 import struct
 from collections.abc import Iterator
+from contextlib import nullcontext
 from dataclasses import dataclass
 from typing import BinaryIO
 
@@ -138,23 +139,16 @@ def read_udp(source: str | os.PathLike[str] | BinaryIO) -> Iterator[UdpDatagram]
     whose headers the capture truncated, are skipped. Raises :class:`PcapError` for a file that
     is neither format or whose block structure is broken.
     """
-    if isinstance(source, str | os.PathLike):
-        with open(source, "rb") as f:
-            yield from _read_stream(f)
-    else:
-        yield from _read_stream(source)
-
-
-def _read_stream(f: BinaryIO) -> Iterator[UdpDatagram]:
-    head = f.read(4)
-    if len(head) < 4:
-        raise PcapError("file too short for a capture")
-    reasm = _Reassembler()
-    packets = _pcapng_packets(f, head) if head == _PCAPNG_SHB else _pcap_packets(f, head)
-    for link_type, time_ns, data, orig_len in packets:
-        dgram = _udp_from_link(link_type, time_ns, data, orig_len, reasm)
-        if dgram is not None:
-            yield dgram
+    with open(source, "rb") if isinstance(source, str | os.PathLike) else nullcontext(source) as f:
+        head = f.read(4)
+        if len(head) < 4:
+            raise PcapError("file too short for a capture")
+        reasm = _Reassembler()
+        packets = _pcapng_packets(f, head) if head == _PCAPNG_SHB else _pcap_packets(f, head)
+        for link_type, time_ns, data, orig_len in packets:
+            dgram = _udp_from_link(link_type, time_ns, data, orig_len, reasm)
+            if dgram is not None:
+                yield dgram
 
 
 def _read_exact(f: BinaryIO, n: int, what: str) -> bytes:
