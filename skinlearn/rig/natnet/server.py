@@ -367,14 +367,10 @@ class NatNetServer(Closing):
                     self._clients.pop(addr, None)
 
     def _answer(self, command: str) -> Response | None:
-        if self._request_handler is not None:
-            answer = self._request_handler(command)
-            if answer is not None:
-                return answer
-        name = command.split(",", 1)[0].strip().lower()
-        if name == "framerate":
-            return Response.of_float(self.config.frame_rate_hz)
-        return None
+        answer = None if self._request_handler is None else self._request_handler(command)
+        if answer is None and command.split(",", 1)[0].strip().lower() == "framerate":
+            answer = Response.of_float(self.config.frame_rate_hz)
+        return answer
 
     def _expire_clients(self) -> None:
         limit = time.monotonic() - self.config.unicast_timeout_s
