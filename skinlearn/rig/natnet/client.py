@@ -18,11 +18,9 @@ message ids, datagrams from other senders and frame-number gaps are counted
 ``silence_timeout_s`` makes :meth:`~NatNetClient.read` raise
 :class:`~skinlearn.rig.base.DeviceLost`.
 
-Latency: each frame's ``latency_s`` is Motive's own system latency, (transmit − mid-exposure) /
-clock frequency, from the frame's high-resolution ticks and SERVERINFO's clock (NatNet 3.0+);
-NaN before 3.0, whose "latency" float is not a delay. The host-side arrival time is
-``host_time_ns``; the two clocks are not synchronised. Bodies with NaN/inf numbers arrive
-untracked (see :func:`~skinlearn.rig.natnet.packets.to_mocap_frame`).
+Each frame's ``latency_s`` (Motive's own system latency from SERVERINFO's clock, NaN before
+NatNet 3.0) and its bodies' validity are as :func:`~skinlearn.rig.natnet.packets.to_mocap_frame`
+says; ``host_time_ns`` is the host-side arrival time, on a clock not synchronised with Motive's.
 """
 
 from __future__ import annotations
@@ -229,12 +227,9 @@ class NatNetClient(Closing):
         assert isinstance(info, ServerInfo)
         with self._lock:
             self.server_info = info
-        try:  # the frame rate is informative: a server that does not answer is still usable
-            rate = self.request("FrameRate")
-        except DeviceLost:
-            rate = None
-        if rate is not None:
-            with contextlib.suppress(NatNetDecodeError):
+        # the frame rate is informative: a server that does not answer is still usable
+        with contextlib.suppress(DeviceLost, NatNetDecodeError):
+            if (rate := self.request("FrameRate")) is not None:
                 self.frame_rate_hz = rate.as_float()
         model = self._transact(Empty(MessageId.REQUEST_MODELDEF), (ModelDef,), "MODELDEF")
         assert isinstance(model, ModelDef)
@@ -373,11 +368,9 @@ class NatNetClient(Closing):
         exchange at a time."""
         tries = max(1, self.config.retries)
         with self._transact_lock:
-            while True:  # forget answers to earlier requests
-                try:
+            with contextlib.suppress(queue.Empty):  # forget answers to earlier requests
+                while True:
                     self._replies.get_nowait()
-                except queue.Empty:
-                    break
             for _ in range(tries):
                 self._send(msg)
                 deadline = time.monotonic() + self.config.reply_timeout_s
