@@ -1134,8 +1134,7 @@ def parse_frame(payload: bytes, version: NatNetVersion) -> FrameOfData:
     _check_version(version)
     r = _Reader(bytes(payload))
     frame: FrameOfData = _FRAME.read(r, version)
-    r.need(4, "end-of-data tag")
-    r.pos += 4
+    r.take(4, "end-of-data tag")
     if r.pos != r.end:
         raise r.fail(
             f"{r.end - r.pos} bytes after the end-of-data tag: not a NatNet {version} frame"
