@@ -192,8 +192,7 @@ def _header(client: NatNetClient, state: _ListenState) -> Text:
 
 
 def _summary(client: NatNetClient, state: _ListenState, stats: ClientStats) -> Group:
-    first_ns = state.first_ns
-    span_s = 0.0 if first_ns is None else (state.arrivals_ns[-1] - first_ns) / 1e9
+    span_s = 0.0 if state.first_ns is None else (state.arrivals_ns[-1] - state.first_ns) / 1e9
     rate = (state.frames - 1) / span_s if span_s > 0 else math.nan
     lat = list(state.latencies_s)
     t = Table(title="Summary", title_justify="left", show_header=False)
@@ -219,8 +218,7 @@ def _summary(client: NatNetClient, state: _ListenState, stats: ClientStats) -> G
     for col in ("ID", "Name", "frames", "tracked %", "last x y z (m)", "last qx qy qz qw"):
         per_body.add_column(col, no_wrap=col.startswith("last"))
     names = client.body_names
-    for body_id in sorted(state.bodies):
-        st = state.bodies[body_id]
+    for body_id, st in sorted(state.bodies.items()):
         b = st.body
         per_body.add_row(
             str(body_id),
