@@ -393,9 +393,7 @@ class NatNetClient(Closing):
         try:
             while not self._stop.is_set():
                 unicast = not self.config.multicast and self.server_info is not None
-                timeout = 0.5
-                if unicast:
-                    timeout = max(0.0, min(timeout, next_keepalive - time.monotonic()))
+                timeout = max(0.0, min(0.5, next_keepalive - time.monotonic())) if unicast else 0.5
                 readable, _, _ = select.select(self._socks, [], [], timeout)
                 for s in readable:
                     if s is self._wake_r:
