@@ -1192,8 +1192,7 @@ def _cstr(text: str) -> bytes:
     return raw + b"\x00"
 
 
-def _hello_field(msg: Connect | ServerInfo) -> bytes:
-    """The start of CONNECT and SERVERINFO: the name field and the two versions."""
+def _hello_field(msg: Connect | ServerInfo) -> bytes:  # what _hello reads
     raw = msg.app_name.encode("utf-8")
     if len(raw) >= NAME_FIELD_BYTES or b"\x00" in raw:
         raise ValueError(f"name must be under {NAME_FIELD_BYTES} UTF-8 bytes without NUL")

@@ -59,8 +59,6 @@ from skinlearn.rig.natnet.packets import (
 )
 from skinlearn.rig.natnet.pcap import read_udp
 
-RequestHandler = Callable[[str], Response | None]
-
 _DEFAULT_APP_VERSION = NatNetVersion(0, 1)
 _DEFAULT_NATNET_VERSION = NatNetVersion(4, 1)
 
@@ -126,7 +124,7 @@ class NatNetServer(Closing):
         self,
         config: NatNetServerConfig | None = None,
         model: ModelDef | None = None,
-        request_handler: RequestHandler | None = None,
+        request_handler: Callable[[str], Response | None] | None = None,
     ) -> None:
         self.config = config or NatNetServerConfig()
         self._request_handler = request_handler
