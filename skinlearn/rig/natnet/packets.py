@@ -132,8 +132,7 @@ _VERSIONS = struct.Struct("<4B4B")
 _SERVERINFO_V3 = struct.Struct("<QHB4s")  # clock Hz, data port, multicast flag, group address
 
 TRACKING_VALID = 0x01  # rigid-body params bit 0
-FRAME_RECORDING = 0x01  # frame params bits
-FRAME_MODELS_CHANGED = 0x02
+FRAME_MODELS_CHANGED = 0x02  # frame params bit 1 (bit 0: recording)
 
 
 # --- records -----------------------------------------------------------------------------------
@@ -527,10 +526,6 @@ class FrameOfData:
     precision_timestamp_s: int = 0
     precision_timestamp_frac: int = 0
     params: int = 0
-
-    @property
-    def is_recording(self) -> bool:
-        return bool(self.params & FRAME_RECORDING)
 
     @property
     def models_changed(self) -> bool:
