@@ -40,8 +40,7 @@ import json
 import math
 import time
 import warnings
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from decimal import Decimal
 from fractions import Fraction
@@ -105,9 +104,8 @@ class SplitSettings:
         test_last: a chronological hold-out: the last share of the whole recording (the
             non-test sessions in order) is ``split="test"``, and ``fractions`` are shares of
             the whole too, summing to 1 − ``test_last`` (see :func:`chronological_labels`).
-        features: the model inputs written to the manifest (:func:`choose_features`):
-            ``auto`` (the paper's ``uni`` or ``bi`` for a two-skin rig; otherwise the
-            commanded compartments and every skin), ``uni``, ``bi``, ``all`` or a list.
+        features: the model inputs written to the manifest: ``auto``, ``uni``, ``bi``,
+            ``all`` or a list (:func:`choose_features`).
         name: the dataset's name in the manifest (default: the output folder's name).
         overwrite: replace an existing dataset in the output folder.
     """
@@ -401,25 +399,20 @@ def _names(value: str | None) -> tuple[str, ...]:
 
 
 def read_streams(path: str | Path) -> SessionStreams:
-    """Read and decode the build's topics of one session file (see the module docstring)."""
+    """Read and decode the build's topics of one session file (see the module docstring).
+
+    The cyclic garbage collector is paused meanwhile: decoding allocates ~10⁵ small acyclic
+    dicts and lists per file, and the collector's passes over them would cost as much as the
+    decoding."""
     path = Path(path)
-    with _gc_paused():
-        try:
-            data = read_bytes(path)
-            raw = scan_mcap(data, str(path), (*BUILD_TOPICS, SEGMENT_TOPIC))
-        except SessionFileError as e:
-            raise BuildError(str(e)) from e
-        return decode_streams(raw, path, hashlib.sha256(data).hexdigest())
-
-
-@contextmanager
-def _gc_paused() -> Iterator[None]:
-    """Pause the cyclic garbage collector: decoding allocates ~10⁵ small acyclic dicts and
-    lists per file, and the collector's passes over them would cost as much as the decoding."""
     was_enabled = gc.isenabled()
     gc.disable()
     try:
-        yield
+        data = read_bytes(path)
+        raw = scan_mcap(data, str(path), (*BUILD_TOPICS, SEGMENT_TOPIC))
+        return decode_streams(raw, path, hashlib.sha256(data).hexdigest())
+    except SessionFileError as e:  # the reader's: an empty file, not MCAP, no such file
+        raise BuildError(str(e)) from e
     finally:
         if was_enabled:
             gc.enable()
@@ -1057,13 +1050,10 @@ def finish_table(
 ) -> pd.DataFrame:
     """Join per-session tables, adding the ``session`` and ``split`` columns."""
     labels = assign_splits(tables, is_test, fractions, test_last)
-    parts = []
-    for t, sid, lab in zip(tables, sessions, labels, strict=True):
-        t = t.copy()
-        t.insert(0, "session", sid)
-        t["split"] = lab
-        parts.append(t)
-    return pd.concat(parts, ignore_index=True)
+    table = pd.concat(tables, ignore_index=True)
+    table.insert(0, "session", np.repeat(np.array(sessions, object), [len(t) for t in tables]))
+    table["split"] = np.concatenate(labels)
+    return table
 
 
 def build_dataset(
