@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from skinlearn.data.schema import SPLITS, DatasetError, Manifest, manifest_hash
+from skinlearn.data.schema import SPLITS, Channel, DatasetError, Manifest, manifest_hash
 from skinlearn.data.table import read_dataset
 
 
@@ -70,10 +70,12 @@ class DatasetInfo:
         return self.rows / self.manifest.rate_hz
 
 
-def _range(values: np.ndarray, column: str, unit: str) -> ColumnRange:
+def _range(values: np.ndarray, c: Channel) -> ColumnRange:
+    """A channel's range in its unit; a target's in degrees."""
+    values, unit = (np.degrees(values), "deg") if c.kind == "target" else (values, c.unit)
     finite = values[np.isfinite(values)]
     low, high = (float(finite.min()), float(finite.max())) if len(finite) else (math.nan,) * 2
-    return ColumnRange(column, unit, low, high, len(values) - len(finite))
+    return ColumnRange(c.name, unit, low, high, len(values) - len(finite))
 
 
 def dataset_info(folder: str | Path) -> DatasetInfo:
@@ -114,12 +116,7 @@ def dataset_info(folder: str | Path) -> DatasetInfo:
                 splits={str(k): int(v) for k, v in sub["split"].value_counts(sort=False).items()},
             )
         )
-    info.ranges = [
-        _range(np.degrees(table[c.name].to_numpy(float)), c.name, "deg")
-        if c.kind == "target"
-        else _range(table[c.name].to_numpy(float), c.name, c.unit)
-        for c in manifest.channels
-    ]
+    info.ranges = [_range(table[c.name].to_numpy(float), c) for c in manifest.channels]
     return info
 
 
@@ -168,10 +165,9 @@ def plot_session(
     )  # fmt: skip
     axes = axes[:, 0]
     for ax in axes:
-        for s in SPLITS:
+        for s in SPLITS[1:]:  # train is left white
             for a, b in _runs(split == s):
-                if s != "train":
-                    ax.axvspan(t[a], t[b - 1], color=_SPLIT_COLOURS[s], lw=0, zorder=0)
+                ax.axvspan(t[a], t[b - 1], color=_SPLIT_COLOURS[s], lw=0, zorder=0)
     for ax, kind in zip(axes, panels, strict=False):
         units = sorted({c.unit for c in by_kind[kind]})
         for i, c in enumerate(by_kind[kind]):

@@ -25,10 +25,9 @@ def columns(manifest: Manifest) -> list[str]:
 
 def dtypes(manifest: Manifest) -> dict[str, str]:
     """Column → dtype: inputs and sensors float32, targets float64."""
-    out = dict(META_DTYPES)
-    for c in manifest.channels:
-        out[c.name] = "float64" if c.kind == "target" else "float32"
-    return out
+    return META_DTYPES | {
+        c.name: "float64" if c.kind == "target" else "float32" for c in manifest.channels
+    }
 
 
 def write_dataset(folder: str | Path, table: pd.DataFrame, manifest: Manifest) -> Path:
