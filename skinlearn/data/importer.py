@@ -86,10 +86,6 @@ class ChannelMap:
     field: str
     unit: str
 
-    @property
-    def stored_unit(self) -> str:
-        return RAD if self.kind == "target" else self.unit
-
 
 def parse_channel(kind: ChannelKind, item: str) -> ChannelMap:
     """``--input/--sensor/--target NAME:UNIT=FIELD`` → a :class:`ChannelMap`."""
@@ -148,8 +144,7 @@ def _map_kind(column: str) -> tuple[ChannelKind, str] | None:
 
 
 def check_mapping(mapping: dict[str, str]) -> None:
-    """``--map`` columns must be ``pwm_X``, ``skin_X``, one curvature unit, t_s, session or
-    valid."""
+    """``--map`` columns are ``pwm_X``, ``skin_X``, one curvature unit, t_s, session or valid."""
     for column in mapping:
         try:
             _map_kind(column)
@@ -252,8 +247,8 @@ class ImportResult:
 class _Source:
     """A source file's fields by name, each a 1-D array (numbers or strings)."""
 
-    def __init__(self, path: Path, kind: str, fields: dict[str, Any], hint: str = "") -> None:
-        self.path, self.kind, self.fields, self.hint = path, kind, fields, hint
+    def __init__(self, path: Path, fields: dict[str, Any], hint: str = "") -> None:
+        self.path, self.fields, self.hint = path, fields, hint
 
     @property
     def names(self) -> list[str]:
@@ -320,13 +315,13 @@ def read_source(path: str | Path) -> _Source:
             df = pd.read_csv(path, sep=_sniff_delimiter(path), skipinitialspace=True)
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
             raise ImportTableError(f"{path}: not a readable CSV table ({e})") from e
-        return _Source(path, kind, {str(c).strip(): df[c].to_numpy() for c in df.columns})
+        return _Source(path, {str(c).strip(): df[c].to_numpy() for c in df.columns})
     if kind == "parquet":
         try:
             df = pd.read_parquet(path)
         except Exception as e:  # pyarrow raises several types for a damaged file
             raise ImportTableError(f"{path}: not a readable Parquet file ({e})") from e
-        return _Source(path, kind, {str(c): df[c].to_numpy() for c in df.columns})
+        return _Source(path, {str(c): df[c].to_numpy() for c in df.columns})
     return _read_mat(path)
 
 
@@ -355,8 +350,7 @@ def _read_mat(path: Path) -> _Source:
             opaque.append(name)
         elif isinstance(value, dict):
             structs.append(name)
-            for k, v in value.items():
-                fields[f"{name}.{k}"] = v
+            fields.update({f"{name}.{k}": v for k, v in value.items()})
         elif (
             isinstance(value, list | np.ndarray)
             and len(value)
@@ -377,7 +371,7 @@ def _read_mat(path: Path) -> _Source:
             f" ({', '.join(opaque)}: MATLAB table or object, which scipy cannot read; in "
             "MATLAB: S = table2struct(T, 'ToScalar', true); save('file.mat', '-struct', 'S'))"
         )
-    return _Source(path, "mat", fields, hint)
+    return _Source(path, fields, hint)
 
 
 # --------------------------------------------------------------------------------------------
@@ -395,25 +389,19 @@ def _numeric(src: _Source, field_name: str, column: str, allow_nan: bool) -> np.
         text = pd.Series(raw).astype("string").str.strip()
         empty = text.isna() | (text == "") | text.str.lower().isin(["nan", "na", "null"])
         bad = np.isnan(values) & ~empty.to_numpy(bool)
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise ImportTableError(
-            f"{src.path}: field {field_name!r} ({column}) is not numeric: row {i + 1} is "
-            f"{raw[i]!r} ({int(bad.sum())} such rows)"
-        )
-    if np.isinf(values).any():
-        i = int(np.argmax(np.isinf(values)))
-        raise ImportTableError(
-            f"{src.path}: field {field_name!r} ({column}) is {raw[i]!r} at row {i + 1} "
-            f"({int(np.isinf(values).sum())} such rows): values must be finite"
-        )
-    if not allow_nan and np.isnan(values).any():
-        i = int(np.argmax(np.isnan(values)))
-        raise ImportTableError(
-            f"{src.path}: field {field_name!r} ({column}) is NaN at row {i + 1} "
-            f"({int(np.isnan(values).sum())} missing values): inputs and sensors must be "
-            "present at every sample"
-        )
+    for rows, says in (
+        (bad, "is not numeric: row {row} is {value} ({n} such rows)"),
+        (np.isinf(values), "is {value} at row {row} ({n} such rows): values must be finite"),
+        (
+            np.isnan(values) & (not allow_nan),
+            "is NaN at row {row} ({n} missing values): inputs and sensors must be present at "
+            "every sample",
+        ),
+    ):
+        if rows.any():
+            i = int(np.argmax(rows))
+            says = says.format(row=i + 1, value=repr(raw[i]), n=int(rows.sum()))
+            raise ImportTableError(f"{src.path}: field {field_name!r} ({column}) {says}")
     return values
 
 
@@ -529,8 +517,7 @@ def source_parts(src: _Source, cfg: ImportSettings, warn: list[str]) -> list[_Pa
     if session is None:
         groups = [(src.path.stem, None, np.arange(rows))]
     else:
-        _, first = np.unique(session, return_index=True)
-        labels = [str(session[i]) for i in sorted(first)]
+        labels = list(dict.fromkeys(session.tolist()))  # in order of first appearance
         groups = [(f"{src.path.stem}-{v}", v, np.flatnonzero(session == v)) for v in labels]
     out = []
     for sid, value, idx in groups:
@@ -541,10 +528,8 @@ def source_parts(src: _Source, cfg: ImportSettings, warn: list[str]) -> list[_Pa
             t, part, ok, note = _timed(src, sid, t_all[idx], idx, part, targets, ok, cfg, warn)
         else:
             t = np.arange(len(idx)) / cfg.rate_hz
-        df = pd.DataFrame({"t_s": t, **part})
-        for name in targets:
-            df[name] = np.where(ok, df[name], np.nan)
-        df["valid"] = ok
+        masked = {name: np.where(ok, part[name], np.nan) for name in targets}
+        df = pd.DataFrame({"t_s": t, **part, **masked, "valid": ok})
         if cfg.drop_first_s > 0:
             df = df.loc[df["t_s"] >= cfg.drop_first_s - 1e-9].reset_index(drop=True)
         bad = int((~df["valid"]).sum())
@@ -643,11 +628,13 @@ def import_tables(
         raise ImportTableError("no rows left to import")
     sids = [s.sid for s in sessions]
     is_test = match_test([(s.sid, s.path) for s in sessions], cfg.test, [s.value for s in sessions])
-    rows = [s.rows for s in sessions]
-    table = finish_table(rows, sids, is_test, cfg.fractions, cfg.test_last)
+    table = finish_table([s.rows for s in sessions], sids, is_test, cfg.fractions, cfg.test_last)
     counts, invalid_by_split = split_counts(table)
     channels = tuple(
-        Channel(cm.name, cm.kind, cm.stored_unit, f"{cm.field} [{cm.unit}]") for cm in maps
+        Channel(
+            cm.name, cm.kind, RAD if cm.kind == "target" else cm.unit, f"{cm.field} [{cm.unit}]"
+        )
+        for cm in maps
     )
     features = choose_features(table, cfg.features, str(out), channels)
     unused = [cm for cm in maps if cm.kind != "target" and cm.name not in features]
