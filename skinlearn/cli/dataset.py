@@ -78,9 +78,9 @@ def _warn(message: str) -> None:
 
 
 class _LazyProgress(Progress):
-    """A progress bar over files that appears only once a build has run for a while."""
+    """A progress bar over files that appears only once a build has run for a second."""
 
-    def __init__(self, after_s: float = 1.0) -> None:
+    def __init__(self) -> None:
         super().__init__(
             TextColumn("decoding"),
             BarColumn(),
@@ -90,13 +90,12 @@ class _LazyProgress(Progress):
             console=console_err,
             transient=True,
         )
-        self.after_s = after_s
         self.t0 = time.perf_counter()
         self.files: TaskID | None = None
 
     def __call__(self, done: int, total: int, path: Path) -> None:
         if self.files is None:
-            if time.perf_counter() - self.t0 < self.after_s or done >= total:
+            if time.perf_counter() - self.t0 < 1.0 or done >= total:
                 return
             self.start()
             self.files = self.add_task(path.name, total=total)
@@ -124,11 +123,9 @@ def _table(title: str, *columns: str, left: tuple[str, ...] = ("session", "split
 
 def _counts_table(counts: dict[str, int], invalid: dict[str, int], rate_hz: float) -> Table:
     table = _table("splits", "split", "ticks", "invalid", "duration", left=("split",))
-    for s, label in SPLIT_NAMES.items():
-        n = counts.get(s, 0)
-        table.add_row(label, f"{n:,}", f"{invalid.get(s, 0):,}", f"{n / rate_hz:,.1f} s")
-    total = sum(counts.values())
-    table.add_row("all", f"{total:,}", f"{sum(invalid.values()):,}", f"{total / rate_hz:,.1f} s")
+    rows = [(label, counts.get(s, 0), invalid.get(s, 0)) for s, label in SPLIT_NAMES.items()]
+    for label, n, bad in [*rows, ("all", sum(counts.values()), sum(invalid.values()))]:
+        table.add_row(label, f"{n:,}", f"{bad:,}", f"{n / rate_hz:,.1f} s")
     return table
 
 
