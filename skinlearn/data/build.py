@@ -680,12 +680,11 @@ def align_session(s: SessionStreams, cfg: BuildSettings) -> tuple[pd.DataFrame, 
     q, covered = _at_pose_times(
         log_ns, s.curv_log_ns, s.curv_latency_s, ok, s.curv_rad, cfg.max_gap_s
     )
-    seg_q = []
+    targets = {TARGET: q}
     for i in range(s.segments):
-        qi, cov_i = _at_pose_times(
+        targets[segment_target(i)], cov_i = _at_pose_times(
             log_ns, s.seg_log_ns, s.seg_latency_s, s.seg_valid, s.seg_rad[:, i], cfg.max_gap_s
         )
-        seg_q.append(qi)
         covered &= cov_i
 
     keep = np.ones(len(tick), dtype=bool)
@@ -697,19 +696,18 @@ def align_session(s: SessionStreams, cfg: BuildSettings) -> tuple[pd.DataFrame, 
     keep &= has_skin
     valid = covered & ~stale & ~lost
 
-    cols: dict[str, Any] = {"t_s": t_s[keep]}
     names = [
         c.name for c in recording_channels(s.compartments, s.skin_channels) if c.kind != "target"
     ]
     sources = contract.feature_sources(names, s.compartments, s.skin_channels)
     x = contract.feature_matrix(duty[keep], s.skin_adc[k[keep]], sources)
-    for i, column in enumerate(names):
-        cols[column] = x[:, i].astype(np.float32)
     v = valid[keep]
-    cols["curvature_rad"] = np.where(v, q[keep], np.nan)
-    for i, qi in enumerate(seg_q):
-        cols[segment_target(i)] = np.where(v, qi[keep], np.nan)
-    cols["valid"] = v
+    cols = {
+        "t_s": t_s[keep],
+        **{column: x[:, i].astype(np.float32) for i, column in enumerate(names)},
+        **{name: np.where(v, qi[keep], np.nan) for name, qi in targets.items()},
+        "valid": v,
+    }
     return pd.DataFrame(cols), {
         "ticks_read": len(tick),
         "warmup_dropped": warmup_dropped,
