@@ -40,8 +40,7 @@ import json
 import math
 import time
 import warnings
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from decimal import Decimal
 from fractions import Fraction
@@ -105,9 +104,8 @@ class SplitSettings:
         test_last: a chronological hold-out: the last share of the whole recording (the
             non-test sessions in order) is ``split="test"``, and ``fractions`` are shares of
             the whole too, summing to 1 − ``test_last`` (see :func:`chronological_labels`).
-        features: the model inputs written to the manifest (:func:`choose_features`):
-            ``auto`` (the paper's ``uni`` or ``bi`` for a two-skin rig; otherwise the
-            commanded compartments and every skin), ``uni``, ``bi``, ``all`` or a list.
+        features: the model inputs written to the manifest: ``auto``, ``uni``, ``bi``,
+            ``all`` or a list (:func:`choose_features`).
         name: the dataset's name in the manifest (default: the output folder's name).
         overwrite: replace an existing dataset in the output folder.
     """
@@ -401,25 +399,20 @@ def _names(value: str | None) -> tuple[str, ...]:
 
 
 def read_streams(path: str | Path) -> SessionStreams:
-    """Read and decode the build's topics of one session file (see the module docstring)."""
+    """Read and decode the build's topics of one session file (see the module docstring).
+
+    The cyclic garbage collector is paused meanwhile: decoding allocates ~10⁵ small acyclic
+    dicts and lists per file, and the collector's passes over them would cost as much as the
+    decoding."""
     path = Path(path)
-    with _gc_paused():
-        try:
-            data = read_bytes(path)
-            raw = scan_mcap(data, str(path), (*BUILD_TOPICS, SEGMENT_TOPIC))
-        except SessionFileError as e:
-            raise BuildError(str(e)) from e
-        return decode_streams(raw, path, hashlib.sha256(data).hexdigest())
-
-
-@contextmanager
-def _gc_paused() -> Iterator[None]:
-    """Pause the cyclic garbage collector: decoding allocates ~10⁵ small acyclic dicts and
-    lists per file, and the collector's passes over them would cost as much as the decoding."""
     was_enabled = gc.isenabled()
     gc.disable()
     try:
-        yield
+        data = read_bytes(path)
+        raw = scan_mcap(data, str(path), (*BUILD_TOPICS, SEGMENT_TOPIC))
+        return decode_streams(raw, path, hashlib.sha256(data).hexdigest())
+    except SessionFileError as e:  # the reader's: an empty file, not MCAP, no such file
+        raise BuildError(str(e)) from e
     finally:
         if was_enabled:
             gc.enable()
@@ -687,12 +680,11 @@ def align_session(s: SessionStreams, cfg: BuildSettings) -> tuple[pd.DataFrame, 
     q, covered = _at_pose_times(
         log_ns, s.curv_log_ns, s.curv_latency_s, ok, s.curv_rad, cfg.max_gap_s
     )
-    seg_q = []
+    targets = {TARGET: q}
     for i in range(s.segments):
-        qi, cov_i = _at_pose_times(
+        targets[segment_target(i)], cov_i = _at_pose_times(
             log_ns, s.seg_log_ns, s.seg_latency_s, s.seg_valid, s.seg_rad[:, i], cfg.max_gap_s
         )
-        seg_q.append(qi)
         covered &= cov_i
 
     keep = np.ones(len(tick), dtype=bool)
@@ -704,19 +696,18 @@ def align_session(s: SessionStreams, cfg: BuildSettings) -> tuple[pd.DataFrame, 
     keep &= has_skin
     valid = covered & ~stale & ~lost
 
-    cols: dict[str, Any] = {"t_s": t_s[keep]}
     names = [
         c.name for c in recording_channels(s.compartments, s.skin_channels) if c.kind != "target"
     ]
     sources = contract.feature_sources(names, s.compartments, s.skin_channels)
     x = contract.feature_matrix(duty[keep], s.skin_adc[k[keep]], sources)
-    for i, column in enumerate(names):
-        cols[column] = x[:, i].astype(np.float32)
     v = valid[keep]
-    cols["curvature_rad"] = np.where(v, q[keep], np.nan)
-    for i, qi in enumerate(seg_q):
-        cols[segment_target(i)] = np.where(v, qi[keep], np.nan)
-    cols["valid"] = v
+    cols = {
+        "t_s": t_s[keep],
+        **{column: x[:, i].astype(np.float32) for i, column in enumerate(names)},
+        **{name: np.where(v, qi[keep], np.nan) for name, qi in targets.items()},
+        "valid": v,
+    }
     return pd.DataFrame(cols), {
         "ticks_read": len(tick),
         "warmup_dropped": warmup_dropped,
@@ -1057,13 +1048,10 @@ def finish_table(
 ) -> pd.DataFrame:
     """Join per-session tables, adding the ``session`` and ``split`` columns."""
     labels = assign_splits(tables, is_test, fractions, test_last)
-    parts = []
-    for t, sid, lab in zip(tables, sessions, labels, strict=True):
-        t = t.copy()
-        t.insert(0, "session", sid)
-        t["split"] = lab
-        parts.append(t)
-    return pd.concat(parts, ignore_index=True)
+    table = pd.concat(tables, ignore_index=True)
+    table.insert(0, "session", np.repeat(np.array(sessions, object), [len(t) for t in tables]))
+    table["split"] = np.concatenate(labels)
+    return table
 
 
 def build_dataset(
