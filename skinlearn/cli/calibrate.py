@@ -7,7 +7,6 @@ import math
 import time
 import warnings
 from dataclasses import replace
-from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
@@ -33,6 +32,7 @@ from skinlearn.cli.common import (
     output_console,
     print_json,
     session_rig,
+    stamped,
 )
 from skinlearn.record.session import SessionConfig, SessionStats
 from skinlearn.rig.open import open_rig
@@ -130,9 +130,7 @@ def calibrate_cmd(
             if as_json:
                 print_json({**written, "session": None})
             return
-        mcap = check_out(
-            out or Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-calib.mcap", overwrite
-        )
+        mcap = check_out(out or stamped("data/raw", "calib.mcap"), overwrite)
         rig_cfg, meta = session_rig(rig, skin_port, valve_port, natnet_server, seed, live)
         cfg = _mounted(cfg, rig_cfg, mounting, tilt)
         the_rig = open_rig(rig_cfg)
@@ -207,10 +205,8 @@ def _mounted(
         tw = rig_cfg.twin
         changes = {"mounting": tw.mounting, "tilt_rad": tw.tilt_rad,
                    "lengths_m": (tw.segment.length_m,) * tw.segments}  # fmt: skip
-    if mounting is not None:
-        changes["mounting"] = mounting
-    if tilt is not None:
-        changes["tilt_rad"] = math.radians(tilt)
+    given = {"mounting": mounting, "tilt_rad": None if tilt is None else math.radians(tilt)}
+    changes |= {k: v for k, v in given.items() if v is not None}
     try:
         return replace(cfg, **changes)
     except ValueError as e:

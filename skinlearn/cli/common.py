@@ -8,6 +8,7 @@ import json
 import math
 import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from datetime import datetime
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -128,6 +129,11 @@ def print_or_write(text: str, out: Path | None, overwrite: bool) -> None:
     else:
         check_out(out, overwrite).write_text(text)
         console.print(escape(f"wrote {out}"))
+
+
+def stamped(folder: str, name: str) -> Path:
+    """A default output path: ``FOLDER/<local time>-NAME``."""
+    return Path(folder) / f"{datetime.now():%Y%m%d-%H%M%S}-{name}"
 
 
 def check_out(path: Path, overwrite: bool, flag: str = "'--out'") -> Path:

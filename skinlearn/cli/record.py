@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from datetime import datetime
 from pathlib import Path
 from typing import Annotated
 
@@ -30,6 +29,7 @@ from skinlearn.cli.common import (
     print_json,
     session_progress,
     session_rig,
+    stamped,
 )
 from skinlearn.config import dumps_toml
 from skinlearn.record.patterns import (
@@ -184,7 +184,7 @@ def record_cmd(
     rig_cfg, rig_meta = session_rig(rig, skin_port, valve_port, natnet_server, seed, live)
     if out is None:
         stem = Path(pattern).stem if pattern.endswith(".csv") else pattern
-        out = Path("data/raw") / f"{datetime.now():%Y%m%d-%H%M%S}-{stem}-s{pattern_seed}.mcap"
+        out = stamped("data/raw", f"{stem}-s{pattern_seed}.mcap")
     check_out(out, overwrite)
     the_rig = open_rig(rig_cfg)
     n_comp = len(the_rig.info.compartments)

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from datetime import datetime
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -33,6 +32,7 @@ from skinlearn.cli.common import (
     print_json,
     session_progress,
     session_rig,
+    stamped,
 )
 from skinlearn.config import Range, dumps_toml
 from skinlearn.control.bundle import load_bundle
@@ -245,14 +245,9 @@ def run_cmd(
         )
     the_rig = open_rig(rig_cfg)
     if out is None:
-        stem = (
-            trajectory
-            if trajectory in PRESETS
-            else ("csv" if trajectory.endswith(".csv") else "expr")
-        )
-        out = check_out(
-            Path("data/runs") / f"{datetime.now():%Y%m%d-%H%M%S}-{stem}.mcap", overwrite
-        )
+        kind = "csv" if trajectory.endswith(".csv") else "expr"
+        stem = trajectory if trajectory in PRESETS else kind
+        out = check_out(stamped("data/runs", f"{stem}.mcap"), overwrite)
     prefix = (plot_out or out.with_suffix("")) if plot else None
     meta = {
         "bundle": str(bundle),

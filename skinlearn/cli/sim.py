@@ -27,6 +27,7 @@ from skinlearn.cli.common import (
     kv_table,
     number,
     print_or_write,
+    stamped,
 )
 from skinlearn.config import ConfigError, Range, dumps_toml, load_toml
 from skinlearn.record.patterns import PatternConfig, PatternKind, generate
@@ -252,13 +253,9 @@ def control_cmd(
 
     shown = output_console(as_json)
     twin_cfg = load_twin_config(config, seed)
-    changes: dict[str, object] = {}
-    if segments is not None:
-        changes["segments"] = segments
-    if mounting is not None:
-        changes["mounting"] = mounting
-    if tilt is not None:
-        changes["tilt_rad"] = math.radians(tilt)
+    tilt_rad = None if tilt is None else math.radians(tilt)
+    given = {"segments": segments, "mounting": mounting, "tilt_rad": tilt_rad}
+    changes = {k: v for k, v in given.items() if v is not None}
     if changes:
         try:
             twin_cfg = replace(twin_cfg, **changes)  # type: ignore[arg-type]
@@ -277,7 +274,7 @@ def control_cmd(
     traj = parse_trajectory(trajectory, n)
     if out is None:
         stem = trajectory if trajectory in (*PRESETS, *SHAPES) else "custom"
-        out = Path("data/runs") / f"{datetime.now():%Y%m%d-%H%M%S}-sim-{stem}.mcap"
+        out = stamped("data/runs", f"sim-{stem}.mcap")
     check_out(out, overwrite)
     shown.print(f"controlling {n} segment(s), {twin_cfg.mounting}, {traj.name} on mocap → {out}")
     meta = {"trajectory_spec": trajectory, "feedback": "mocap", "twin_toml": dumps_toml(twin_cfg)}
