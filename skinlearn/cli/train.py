@@ -87,11 +87,6 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def parse_lrs(text: str) -> list[float]:
-    """``--lr``: ``2e-3`` or a list ``1e-3,3e-3`` (each checked by :class:`TrainConfig`)."""
-    return _parse_list(text, float, "numbers like 2e-3 or 1e-3,3e-3", "--lr")
-
-
 def _fmt(v: float | None, digits: int = 3) -> str:
     return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
 
@@ -322,7 +317,9 @@ def train_cmd(
         raise typer.BadParameter("give the dataset folder", param_hint="'DATA'")
     sizes = parse_hidden(hidden)
     seeds = parse_seeds(seed) if seed is not None else None
-    rates = parse_lrs(lr) if lr is not None else None
+    rates = None  # each checked by TrainConfig below
+    if lr is not None:
+        rates = _parse_list(lr, float, "numbers like 2e-3 or 1e-3,3e-3", "--lr")
     if backend not in ("local", "ray"):
         raise typer.BadParameter("expected local or ray", param_hint="--backend")
     if address is not None and backend != "ray":
@@ -402,7 +399,6 @@ def failure_line(result: SweepReport) -> str | None:
     """The one line ``train`` exits with when a candidate or a whole dataset failed: how
     many, the first of each, and what was saved (None when nothing failed)."""
     from skinlearn.train.backends import describe
-    from skinlearn.train.sweep import label
 
     failed = [(r, f) for r in result.reports for f in r.failed]
     if not failed and not result.lost:
@@ -412,9 +408,8 @@ def failure_line(result: SweepReport) -> str | None:
     if failed:
         r, f = failed[0]
         total = sum(len(r.failed) + len(r.candidates) for r in result.reports)
-        point = replace(r.chosen.config, hidden=f.hidden, lr=f.lr, seed=f.seed, ensemble=1)
         tag = Path(r.chosen.metrics["dataset"]).name if several else None
-        first = f"{label(point, r.grid, tag)} on {ran_on(f.where)}: {f.error}"
+        first = f"{_point(r, f, tag)} on {ran_on(f.where)}: {f.error}"
         parts.append(f"{len(failed)} of {total} candidates failed ({first})")
     if result.lost:
         d, e = next(iter(result.lost.items()))
@@ -429,6 +424,15 @@ def failure_line(result: SweepReport) -> str | None:
     else:
         parts.append(f"saved {saved}")
     return "; ".join(parts)
+
+
+def _point(report: FitReport, r: Any, tag: str | None = None) -> str:
+    """A candidate's or a failure's setting (``r``: its config, or the failure): H=30, lr=…,
+    s2 as the grid varied them."""
+    from skinlearn.train.sweep import label
+
+    cfg = replace(report.chosen.config, hidden=r.hidden, lr=r.lr, seed=r.seed, ensemble=1)
+    return label(cfg, report.grid, tag)
 
 
 def ran_on(where: dict[str, Any]) -> str:
@@ -477,8 +481,6 @@ def fit_summary(report: FitReport) -> dict[str, Any]:
 def print_fit(report: FitReport, data: Path) -> None:
     """``train``'s table: every candidate and baseline (and with several seeds, each setting's
     mean ± SD over them), the stop, the comparison."""
-    from skinlearn.train.sweep import label
-
     table = Table(title=f"curvature estimators on {data} (RMSE in degrees)")
     wheres = [r.metrics.get("ran_on", {}) for r in report.candidates]
     wheres += [f.where for f in report.failed]
@@ -491,10 +493,6 @@ def print_fit(report: FitReport, data: Path) -> None:
     k = chosen.config.ensemble
     seeds = report.grid is not None and len(report.grid.seed) > 1
 
-    def point(r: Any) -> str:  # a candidate's or a failure's cell: H=30, lr=…, s2 as varied
-        cfg = replace(chosen.config, hidden=r.hidden, lr=r.lr, seed=r.seed, ensemble=1)
-        return label(cfg, report.grid)
-
     for r in report.candidates:
         m = r.metrics
         mark = " ← chosen" if r is chosen and len(report.candidates) > 1 else ""
@@ -503,14 +501,14 @@ def print_fit(report: FitReport, data: Path) -> None:
             add_row("  member", setting, *_scores(member), str(member["iterations"]), "", "")
         add_row(
             "LSTM" if k == 1 else f"LSTM × {k} (mean)",
-            f"{point(r.config)}{mark}",
+            f"{_point(report, r.config)}{mark}",
             *_scores(m),
             str(m["iterations"]),
             f"{m['train_wall_s']:.1f}",
             ran_on(m["ran_on"]),
         )
     for f in report.failed:
-        add_row("LSTM", f"{point(f)} failed", "—", "—", "—", "—", "—", ran_on(f.where))
+        add_row("LSTM", f"{_point(report, f)} failed", "—", "—", "—", "—", "—", ran_on(f.where))
     for b in report.baselines:
         add_row(b.name, b.setting, *_scores(b.to_dict()), "—", f"{b.fit_s:.1f}", "here")
     m = chosen.metrics
