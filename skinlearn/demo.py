@@ -93,10 +93,6 @@ class DemoPlan:
         )
 
 
-def _labelled(progress: Callable[[str, Status], None], kind: str) -> Callable[[str, Status], None]:
-    return lambda run, status: progress(f"{kind} {run}", status)
-
-
 def stopped_by_signal(stats: SessionStats) -> None:
     """A signal that ended one of the demo's sessions ends the demo: the session vented and
     finished its file; the demo raises :class:`Interrupted` (exit 128 + the signal)."""
@@ -282,13 +278,12 @@ def run_segments_estimated(
         on_warning=lambda w: None,
     )
     say("train n2 (one model, 2 outputs; per-segment models beside it)")
-    follow = _labelled(progress, "n2") if progress is not None else None
     report = fit(
         out / "data" / "n2",
         out / "models" / "n2",
         TrainConfig(max_epochs=plan.max_epochs),
         hidden=(30,),
-        progress=follow,
+        progress=None if progress is None else lambda run, s: progress(f"n2 {run}", s),
         jobs=0,
     )
     say("deploy n2")
@@ -651,6 +646,7 @@ def write_report(
     grav_runs: dict[tuple[str, str, str], RunResult] | None = None,
 ) -> Path:
     earlier = earlier or {}
+    col = " earlier run |" if earlier else ""  # the header cell of each column from earlier
     on = "the MuJoCo rod plant" if plant == "rod" else "the digital twin"
     lines = [f"# skinlearn on {on}: the paper's results beside ours", ""]
     lines += [
@@ -672,20 +668,15 @@ def write_report(
         "| | paper uni | ours uni | paper bi | ours bi |",
         "|---|---|---|---|---|",
     ]
-    for key, label in (
-        ("points", "points"),
-        ("train", "training"),
-        ("alpha", "α-validation"),
-        ("beta", "β-validation"),
-    ):
-        ours = {
-            k: (
-                sum(data[k]["counts"].get(s, 0) for s in ("train", "alpha", "beta"))
-                if key == "points"
-                else data[k]["counts"].get(key, 0)
-            )
-            for k in ("uni", "bi")
-        }
+    rows = {
+        "points": "points",
+        "train": "training",
+        "alpha": "α-validation",
+        "beta": "β-validation",
+    }
+    for key, label in rows.items():
+        splits = ("train", "alpha", "beta") if key == "points" else (key,)  # points: all three
+        ours = {k: sum(data[k]["counts"].get(s, 0) for s in splits) for k in ("uni", "bi")}
         lines.append(
             f"| {label} | {PAPER['uni'][key]:,} | {ours['uni']:,} | "
             f"{PAPER['bi'][key]:,} | {ours['bi']:,} |"
@@ -696,24 +687,20 @@ def write_report(
         "",
         "## Estimation (held-out test session)",
         "",
-        "| | paper | ours: LSTM | H chosen | static polynomial | lagged ridge |"
-        + (" earlier run |" if earlier else ""),
+        "| | paper | ours: LSTM | H chosen | static polynomial | lagged ridge |" + col,
         "|---|---|---|---|---|---|" + ("---|" if earlier else ""),
     ]
     for kind in ("uni", "bi"):
         r = data[kind]["report"]
         m = r.chosen.metrics
         base = {b.name: b.test_rmse_deg for b in r.baselines}
+        then = earlier.get("estimation_deg", {}).get(kind, math.nan)
         lines.append(
             f"| {kind} | {PAPER[kind]['test_rmse']}° (H = 30) | "
             f"{_f(m['test_rmse_deg'], 3)}° | {r.chosen.config.hidden} | "
             f"{_f(base.get('static polynomial', math.nan), 3)}° | "
             f"{_f(base.get('lagged ridge (NARX)', math.nan), 3)}° |"
-            + (
-                f" {_f(earlier.get('estimation_deg', {}).get(kind, math.nan), 3)}° |"
-                if earlier
-                else ""
-            )
+            + (f" {_f(then, 3)}° |" if earlier else "")
         )
     lines += [
         "",
@@ -754,10 +741,7 @@ def write_report(
         "",
         "## Tracking (closed loop, estimate only)",
         "",
-        "| trajectory | tracking RMSE paper | ours |"
-        + (" earlier run |" if earlier else "")
-        + " estimation RMSE paper | ours |"
-        + (" earlier run |" if earlier else ""),
+        f"| trajectory | tracking RMSE paper | ours |{col} estimation RMSE paper | ours |{col}",
         "|---|---|---|---|---|" + ("---|---|" if earlier else ""),
     ]
     for name, (pt, pe) in PAPER_RMSE_DEG.items():
@@ -804,8 +788,8 @@ def write_report(
                     k: data[k]["report"].chosen.metrics["test_rmse_deg"] for k in ("uni", "bi")
                 },
                 "calibration": {
-                    "stiffness_nm_per_rad": cal_report.calibration.stiffness_nm_per_rad.value,
-                    "damping_nms_per_rad": cal_report.calibration.damping_nms_per_rad.value,
+                    "stiffness_nm_per_rad": cal.stiffness_nm_per_rad.value,
+                    "damping_nms_per_rad": cal.damping_nms_per_rad.value,
                 },
                 "runs": {n: _rmse(r) for n, r in runs.items()},
                 "segments": {
