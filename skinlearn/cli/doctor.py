@@ -45,18 +45,16 @@ def doctor_cmd(
     cfg = rig_config_from_options(rig, skin_port, valve_port, natnet_server)
     with console.status("checking the rig"):
         checks = check_rig(cfg, move=move)
-    flags = bool(skin_port or valve_port or natnet_server)
-    t = Table(title=escape(f"skinlearn doctor: {describe_rig(rig, cfg, flags)}"))
-    t.add_column("")
-    t.add_column("check")
-    t.add_column("found")
-    t.add_column("how to fix")
+    where = describe_rig(rig, cfg, bool(skin_port or valve_port or natnet_server))
+    t = Table(title=escape(f"skinlearn doctor: {where}"))
+    for col in ("", "check", "found", "how to fix"):
+        t.add_column(col)
     for c in checks:
         t.add_row(MARK[c.status], escape(c.name), escape(c.detail), escape(c.fix))
     console.print(t)
     failed = [c for c in checks if c.status == "fail"]
     if as_json:
-        print_json({"rig": describe_rig(rig, cfg, flags), "ready": not failed, "checks": checks})
+        print_json({"rig": where, "ready": not failed, "checks": checks})
     if failed:
         console.print(
             f"[red]{len(failed)} check(s) failed[/]: {escape(', '.join(c.name for c in failed))}"
