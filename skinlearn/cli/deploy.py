@@ -56,6 +56,5 @@ def deploy_cmd(
         ("test RMSE (training)", test),
         ("files", ", ".join(("model.onnx", *rep.calibrations, "controller.toml"))),
     ]
-    t = kv_table(f"bundle {rep.bundle}", rows)
-    console.print(t)
+    console.print(kv_table(f"bundle {rep.bundle}", rows))
     console.print(escape(f"run it: skinlearn run {rep.bundle} --trajectory uni-low"))

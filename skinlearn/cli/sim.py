@@ -74,7 +74,7 @@ def run_cmd(
 ) -> None:
     """Run the twin through an actuation pattern, record it, and plot curvature, pressures
     and skins (the session file goes beside the PNG)."""
-    from skinlearn.record.session import SessionConfig, record
+    from skinlearn.record.session import record
     from skinlearn.record.trace import session_trace
     from skinlearn.rig.sim import SimRig
     from skinlearn.sim.plot import plot_session
@@ -112,8 +112,7 @@ def run_cmd(
     for i, ch in enumerate(trace.skin_channels):
         adc = trace.skin_adc[:, i]
         rows.append((f"skin {ch} range", f"{adc.min()} … {adc.max()} counts"))
-    table = kv_table("twin session", rows)
-    console.print(table)
+    console.print(kv_table("twin session", rows))
     console.print(f"wrote {escape(str(path))} and {escape(str(mcap))}")
 
 
