@@ -123,7 +123,8 @@ class _Bars:
                                                   best="—", left="—", note="")  # fmt: skip
         return self.tasks[label]
 
-    def _over(self) -> None:
+    def _over(self, task: Any) -> None:  # the run of task is over, trained or lost
+        self.bar.stop_task(task)
         if self.overall is not None:
             self.bar.update(self.overall, completed=self.trained + self.lost, note=self._note())
 
@@ -133,16 +134,14 @@ class _Bars:
                         alpha=_fmt(s.alpha_rmse_deg), best=_fmt(s.best_rmse_deg),
                         left=s.patience_left)  # fmt: skip
         if s.done:
-            self.bar.stop_task(task)
             self.trained += 1
-            self._over()
+            self._over(task)
 
     def failed(self, label: str, error: str) -> None:
         task = self._task(label)
         self.bar.update(task, note="[red]failed[/]")  # the error: in the table and the exit line
-        self.bar.stop_task(task)
         self.lost += 1
-        self._over()
+        self._over(task)
 
 
 @contextmanager
@@ -571,9 +570,7 @@ def print_settings(report: FitReport) -> None:
             str(s.hidden),
             f"{s.lr:g}",
             f"{len(s.runs)}{lost}",
-            _spread(s.spread("alpha_rmse_deg")),
-            _spread(s.spread("beta_rmse_deg")),
-            _spread(s.spread("test_rmse_deg")),
+            *(_spread(s.spread(f"{split}_rmse_deg")) for split in SPLITS),
             "—" if its is None else f"{its.mean:.0f}",
             "← chosen" if s is chosen and len(report.settings) > 1 else "",
         )
