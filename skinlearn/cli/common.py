@@ -258,12 +258,12 @@ def session_rig(
     ``twin.seed``, 0 for ``--rig sim``, stays; a hardware rig has no twin to seed); a twin
     watched ``--live`` runs in real time (a hardware rig always does)."""
     cfg = rig_config_from_options(rig, skin_port, valve_port, natnet_server)
-    if cfg.kind == "sim" and seed is not None:
-        cfg = dataclasses.replace(cfg, twin=dataclasses.replace(cfg.twin, seed=seed))
-    if cfg.kind == "sim" and live is not None:
-        cfg = dataclasses.replace(cfg, realtime=True)
     meta: dict[str, object] = {"rig_spec": rig}
     if cfg.kind == "sim":
+        if seed is not None:
+            cfg = dataclasses.replace(cfg, twin=dataclasses.replace(cfg.twin, seed=seed))
+        if live is not None:
+            cfg = dataclasses.replace(cfg, realtime=True)
         meta["twin_seed"] = cfg.twin.seed
     return cfg, meta
 
