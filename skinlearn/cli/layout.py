@@ -48,12 +48,10 @@ def layout() -> Any:
         )
 
     strain = plot("skin strain (raw ADC)", "ADC counts", [
-        (_path(schema.SKIN, "adc", 0), "skin A", None),
-        (_path(schema.SKIN, "adc", 1), "skin B", None),
+        (_path(schema.SKIN, "adc", i), f"skin {c}", None) for i, c in enumerate("AB")
     ])  # fmt: skip
     pwm = plot("PWM duty sent", "duty", [
-        (_path(schema.PWM, "duty", 0), "compartment A", None),
-        (_path(schema.PWM, "duty", 1), "compartment B", None),
+        (_path(schema.PWM, "duty", i), f"compartment {c}", None) for i, c in enumerate("AB")
     ])  # fmt: skip
     curvature = plot("degree of curvature", "rad", [
         (_path(CONTROL, "q_hat_rad", 0), "estimate q̂", _hex(ARCS["estimate"])),
@@ -62,9 +60,8 @@ def layout() -> Any:
         (_path(schema.TRUTH, "curvature_rad"), "twin truth", _hex(ARCS["truth"])),
     ])  # fmt: skip
     theta = plot("Θ̂ = [m·L², K, D]", "Θ̂", [
-        (_path(CONTROL, "theta", 0), "m·L² (kg·m²)", None),
-        (_path(CONTROL, "theta", 1), "K (N·m/rad)", None),
-        (_path(CONTROL, "theta", 2), "D (N·m·s/rad)", None),
+        (_path(CONTROL, "theta", i), name, None)
+        for i, name in enumerate(("m·L² (kg·m²)", "K (N·m/rad)", "D (N·m·s/rad)"))
     ])  # fmt: skip
     lateness = plot("tick lateness", "ns", [
         (_path(schema.TICK, "late_ns"), "late (start − scheduled)", None),
