@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 import warnings
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
@@ -192,7 +191,7 @@ def _save(
         table.title = f"{where}{table.title or ''}"
     console.print(table)
     console.print(escape(f"wrote {' and '.join(written)} ({time.perf_counter() - t0:.1f} s)"))
-    return {**dataclasses.asdict(report), "wrote": written}
+    return {**asdict(report), "wrote": written}
 
 
 def _mounted(
