@@ -8,6 +8,7 @@ import json
 import math
 import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from datetime import datetime
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -128,6 +129,11 @@ def print_or_write(text: str, out: Path | None, overwrite: bool) -> None:
     else:
         check_out(out, overwrite).write_text(text)
         console.print(escape(f"wrote {out}"))
+
+
+def stamped(folder: str, name: str) -> Path:
+    """A default output path: ``FOLDER/<local time>-NAME``."""
+    return Path(folder) / f"{datetime.now():%Y%m%d-%H%M%S}-{name}"
 
 
 def check_out(path: Path, overwrite: bool, flag: str = "'--out'") -> Path:
@@ -252,12 +258,12 @@ def session_rig(
     ``twin.seed``, 0 for ``--rig sim``, stays; a hardware rig has no twin to seed); a twin
     watched ``--live`` runs in real time (a hardware rig always does)."""
     cfg = rig_config_from_options(rig, skin_port, valve_port, natnet_server)
-    if cfg.kind == "sim" and seed is not None:
-        cfg = dataclasses.replace(cfg, twin=dataclasses.replace(cfg.twin, seed=seed))
-    if cfg.kind == "sim" and live is not None:
-        cfg = dataclasses.replace(cfg, realtime=True)
     meta: dict[str, object] = {"rig_spec": rig}
     if cfg.kind == "sim":
+        if seed is not None:
+            cfg = dataclasses.replace(cfg, twin=dataclasses.replace(cfg.twin, seed=seed))
+        if live is not None:
+            cfg = dataclasses.replace(cfg, realtime=True)
         meta["twin_seed"] = cfg.twin.seed
     return cfg, meta
 
