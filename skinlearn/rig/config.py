@@ -113,30 +113,29 @@ def check_segments(
     """Raise ValueError naming the field (``segments[k]``, counted from 1 base to tip) unless
     ``segments`` share out the valve ``compartments`` and skin ``channels`` of the boards,
     each at most once, and name a chain of ring bodies equal to ``bodies`` (base → tip)."""
+    boards = (  # a segment's field, the board it names channels of, their rig TOML key
+        ("compartments", "valve", compartments, "valves.compartments", "the valve board has"),
+        ("skins", "skin", channels, "skin.channels", "the skin board reads"),
+    )
     owner: dict[tuple[str, str], int] = {}
     for k, seg in enumerate(segments, start=1):
-        for key, names in (("compartments", seg.compartments), ("skins", seg.skins)):
+        for key, kind, *_ in boards:
+            names = getattr(seg, key)
             for name in names:
                 other = owner.setdefault((key, name), k)
                 if other != k or list(names).count(name) > 1:
                     whose = "this segment" if other == k else f"segments[{other}]"
                     raise ValueError(
                         f"segments[{k}].{key}: {name!r} is used twice (also by {whose}); each "
-                        f"{'valve' if key == 'compartments' else 'skin'} channel belongs to "
-                        "one segment"
+                        f"{kind} channel belongs to one segment"
                     )
-    used = [c for s in segments for c in s.compartments]
-    if len(used) > len(compartments):
-        raise ValueError(
-            f"segments name {len(used)} compartments but the valve board has "
-            f"{len(compartments)} (valves.compartments = [{', '.join(compartments)}])"
-        )
-    skins = [c for s in segments for c in s.skins]
-    if len(skins) > len(channels):
-        raise ValueError(
-            f"segments name {len(skins)} skins but the skin board reads {len(channels)} "
-            f"(skin.channels = [{', '.join(channels)}])"
-        )
+    for key, _, board, table, has in boards:
+        used = [c for s in segments for c in getattr(s, key)]
+        if len(used) > len(board):
+            raise ValueError(
+                f"segments name {len(used)} {key} but {has} {len(board)} "
+                f"({table} = [{', '.join(board)}])"
+            )
     for k, seg in enumerate(segments, start=1):
         where = f"segments[{k}]"
         if len(seg.compartments) != 2:
@@ -144,11 +143,8 @@ def check_segments(
                 f"{where}.compartments must name 2 valve channels (its A, then its B), got "
                 f"{list(seg.compartments)}"
             )
-        for key, names, board, table in (
-            ("compartments", seg.compartments, compartments, "valves.compartments"),
-            ("skins", seg.skins, channels, "skin.channels"),
-        ):
-            for name in names:
+        for key, _, board, table, _ in boards:
+            for name in getattr(seg, key):
                 if name not in board:
                     raise ValueError(
                         f"{where}.{key}: {name!r} is not in {table} = [{', '.join(board)}]"
