@@ -23,7 +23,6 @@ those, never their own guess. Closing a rig vents every compartment, whatever en
 from __future__ import annotations
 
 import dataclasses
-import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -153,7 +152,7 @@ class Rig(Closing, ABC):
 
     def limit_duty(self, max_duty: float) -> None:
         """Lower the clamp of :meth:`set_pwm` to ``max_duty`` (never raise it)."""
-        if not (math.isfinite(max_duty) and 0.0 < max_duty <= 1.0):
+        if not 0.0 < max_duty <= 1.0:  # NaN and ±inf fail it too
             raise ValueError(f"max_duty must be within (0, 1], got {max_duty}")
         self.info = dataclasses.replace(self.info, max_duty=min(self.info.max_duty, max_duty))
 

@@ -296,7 +296,7 @@ class Doctor:
         valves.expect_trips = True
         before = valves.stats.watchdog_trips
         try:
-            valves.set_duty([0.0] * len(names), wait=True, timeout_s=1.0)
+            valves.vent(timeout_s=1.0)
         except RigError as e:
             self.add("valve watchdog", FAIL, str(e), FIRMWARE_FIX)
             return valves
@@ -332,10 +332,8 @@ class Doctor:
                 "Motive's network",
             )
             return
-        try:
+        with contextlib.closing(client):
             self._stream(client)
-        finally:
-            client.close()
 
     def _stream(self, client: NatNetClient) -> None:
         m = self.cfg.mocap
@@ -536,9 +534,8 @@ class Doctor:
                     f"{name}compartments", not fix, ", ".join(found) + f" at {duty:.0%} duty", fix
                 )
                 swings.append(np.concatenate(swing))
-            channels = rig.info.skin_channels
             for k, seg in enumerate(segments, start=1):
-                self._skins(k, many, seg.skins, channels, swings)
+                self._skins(k, many, seg.skins, rig.info.skin_channels, swings)
         except RigError as e:
             self.add("segments" if many else "compartments", FAIL, str(e), PORT_FIX)
         finally:

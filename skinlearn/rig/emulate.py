@@ -398,20 +398,18 @@ class EmulatedRig(Closing):
         data = self.valve_pty.read()
         if data and self._host_t0_ns is None:
             self._host_t0_ns = t_ns
-        self.valve_pty.write(valve.feed(data, now_us) if data else valve.tick(now_us))
+        self.valve_pty.write(valve.feed(data, now_us))  # no bytes: the watchdog check alone
         self.stats.watchdog_trips = self.valve_board.trips
         duty = self.valve_board.duty
         tap = self.tap
-        if tap is not None and tuple(duty) != self._tapped_duty:
-            self._tapped_duty = tuple(duty)
-            tap("duty", t_ns, self._tapped_duty)
+        if tap is not None and duty != self._tapped_duty:
+            self._tapped_duty = duty
+            tap("duty", t_ns, duty)
         self.twin.set_duty(*duty)
         self.twin.advance(t_ns)
         twin, board = self.twin, self.skin_board
         if self.combined is None:
-            skin_in = self.skin_pty.read()
-            if skin_in:
-                self.skin_pty.write(board.feed(skin_in, now_us))
+            self.skin_pty.write(board.feed(self.skin_pty.read(), now_us))
         slow = active.get("slow-board")
         rate = round(slow.value or 0) if slow is not None else board.rate_hz
         if rate != round(twin.skin_rate_hz):

@@ -431,8 +431,7 @@ class ValveLink(_BoardLink[ValveIdentity]):
     """PWM duties for the valve board, with acknowledgements and a keep-alive.
 
     Args:
-        port: a URL or device path, an open ``serial.SerialBase``, or a shared
-            :class:`BoardPort` (for a combined board).
+        port, baudrate: as for :class:`SkinLink`.
         compartments: duties per command (A, B).
         max_duty: the host's duty ceiling as a fraction of the PWM period; :meth:`identify`
             lowers it to the board's own ceiling if that is lower.
@@ -440,7 +439,6 @@ class ValveLink(_BoardLink[ValveIdentity]):
             so the board's 200 ms watchdog does not trip while the host is idle.
         ack_timeout_s: :meth:`set_duty` raises :class:`DeviceLost` when commands have gone
             unacknowledged for this long, in s.
-        baudrate: line rate in baud.
 
     Call :meth:`identify` first: it learns the board's ceiling and waits for the board to
     boot (opening a real Arduino's port resets it).
