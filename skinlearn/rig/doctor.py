@@ -67,12 +67,10 @@ SKIN_MIN_COUNTS = 4.0
 twin's skins give 2–3 counts per degree)."""
 
 
-def _probe(
-    port: BoardPort, want: BoardKind, timeout_s: float = IDENTIFY_TIMEOUT_S
-) -> dict[str, object]:
+def _probe(port: BoardPort, want: BoardKind) -> dict[str, object]:
     """Ask the board on ``port`` what it is (``I``, resent every 0.25 s) until the ``want``
     board answers, the other kind of board has answered (and ``want`` did not within
-    :data:`OTHER_BOARD_GRACE_S`), or ``timeout_s`` passes.
+    :data:`OTHER_BOARD_GRACE_S`), or :data:`~skinlearn.rig.hardware.IDENTIFY_TIMEOUT_S` passes.
 
     Returns what answered, by kind: ``"skin"`` / ``"valve"`` → its identity, ``"frames"`` →
     True when skin frames arrived (a skin board streams from boot). Raises :class:`RigError`
@@ -96,11 +94,11 @@ def _probe(
 
     port.add_listener(listen)
     try:
-        port.request(encode(Identify()), done, timeout_s=timeout_s, what="identify")
+        port.request(encode(Identify()), done, timeout_s=IDENTIFY_TIMEOUT_S, what="identify")
     except DeviceLost:
         raise
     except RigError:
-        pass  # no answer within timeout_s: what did answer is in ``seen``
+        pass  # no answer in time: what did answer is in ``seen``
     finally:
         port.remove_listener(listen)
     return dict(seen)
@@ -535,34 +533,28 @@ class Doctor:
                 )
                 swings.append(np.concatenate(swing))
             for k, seg in enumerate(segments, start=1):
-                self._skins(k, many, seg.skins, rig.info.skin_channels, swings)
+                self._skins(k, seg.skins, swings)
         except RigError as e:
             self.add("segments" if many else "compartments", FAIL, str(e), PORT_FIX)
         finally:
             with contextlib.suppress(RigError):
                 rig.close()
 
-    def _skins(
-        self,
-        k: int,
-        many: bool,
-        skins: tuple[str, ...],
-        channels: tuple[str, ...],
-        swings: list[np.ndarray],
-    ) -> None:
+    def _skins(self, k: int, skins: tuple[str, ...], swings: list[np.ndarray]) -> None:
         """Segment ``k``'s skins (from 1) must each have swung by :data:`SKIN_MIN_COUNTS` or
         more while it stepped, and more than while any other segment stepped (``swings``: the
-        counts during each segment's steps)."""
-        name = f"segment {k} skins" if many else "skins"
+        counts during each segment's steps, one entry a segment)."""
+        name = f"segment {k} skins" if len(swings) > 1 else "skins"
         if not skins:
             self.add(name, OK, "none on this segment ([[segments]] skins)")
             return
         if any(len(a) == 0 for a in swings):
             self.add(name, FAIL, "no skin frame while the segments stepped", PORT_FIX)
             return
-        span = {c: [float(np.ptp(a[:, channels.index(c)])) for a in swings] for c in skins}
         found, fix = [], ""
-        for c, spans in span.items():
+        for c in skins:
+            col = self.cfg.skin.channels.index(c)
+            spans = [float(np.ptp(a[:, col])) for a in swings]
             own = spans[k - 1]
             found.append(f"{c} swung {own:.0f} counts")
             most = int(np.argmax(spans)) + 1
