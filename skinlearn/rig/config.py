@@ -193,13 +193,13 @@ class RigConfig:
     def __post_init__(self) -> None:
         if not 0.0 < self.max_duty <= 1.0:
             raise ValueError(f"max_duty must be within (0, 1], got {self.max_duty}")
-        for key, names, most in (
-            ("valves.compartments", self.valves.compartments, MAX_CHANNELS),
-            ("skin.channels", self.skin.channels, MAX_CHANNELS),
+        for key, names in (
+            ("valves.compartments", self.valves.compartments),
+            ("skin.channels", self.skin.channels),
         ):
-            if not 1 <= len(names) <= most or not all(names):
+            if not 1 <= len(names) <= MAX_CHANNELS or not all(names):
                 raise ValueError(
-                    f"{key} must name 1 to {most} channels (the line protocol's limit), "
+                    f"{key} must name 1 to {MAX_CHANNELS} channels (the line protocol's limit), "
                     f"got {len(names)}"
                 )
             if (twice := _twice(names)) is not None:

@@ -364,14 +364,12 @@ class EmulatedRig(Closing):
             ),
         )
 
-    def write_rig_toml(self, path: str | Path, multicast: bool = False) -> Path:
-        cfg = self.rig_config()
-        cfg = replace(cfg, mocap=replace(cfg.mocap, multicast=multicast and self.cfg.multicast))
+    def write_rig_toml(self, path: str | Path) -> Path:
         path = Path(path)
         partial = path.with_name(path.name + ".partial")  # a reader never sees half a file
         partial.write_text(
             "# Connects to a running `skinlearn rig emulate`.\n"
-            + dumps_toml(replace(cfg, twin=TwinConfig())).split("[twin]")[0]
+            + dumps_toml(replace(self.rig_config(), twin=TwinConfig())).split("[twin]")[0]
         )
         partial.replace(path)
         return path

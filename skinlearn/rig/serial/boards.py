@@ -259,10 +259,6 @@ class CombinedBoardModel:
         """One loop step, in the firmware's order: the watchdog check, then a skin frame if due."""
         return self.valve.tick(now_us) + self.skin.poll(now_us, adc)
 
-    def tick(self, now_us: int) -> bytes:
-        """The watchdog check at ``now_us``."""
-        return self.valve.tick(now_us)
-
     def feed(self, data: bytes, now_us: int) -> bytes:
         """Bytes from the host arriving at ``now_us``; returns the board's replies."""
         out = [self.valve.tick(now_us)]
