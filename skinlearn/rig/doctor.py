@@ -482,9 +482,8 @@ class Doctor:
                             qs.append(
                                 segment_curvatures([b.orientation for b in rings if b], normal)
                             )
-                width = len(bodies) - 1
                 return (
-                    np.array(qs, dtype=float).reshape(-1, width),
+                    np.array(qs, dtype=float).reshape(-1, len(bodies) - 1),
                     np.array(adc, dtype=float).reshape(-1, len(rig.info.skin_channels)),
                 )
 

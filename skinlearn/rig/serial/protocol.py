@@ -205,8 +205,7 @@ class ValveIdentity(_Message):
     """``V,VALVE``: what the valve board is; sent at boot (all compartments vented) and on ``I``.
 
     Attributes:
-        protocol: protocol version (:data:`PROTOCOL_VERSION`).
-        firmware: firmware version, ``MAJOR.MINOR.PATCH``.
+        protocol, firmware: as in :class:`SkinIdentity`.
         compartments: duties per ``P`` command.
         max_duty_permille: the board clamps every duty to this (per mille of the PWM period).
     """
