@@ -17,11 +17,10 @@ from rich.table import Table
 
 from skinlearn.calibrate.fit import FitReport, map_torque
 from skinlearn.calibrate.pwm_map import CompartmentMap
+from skinlearn.sim.plot import save_figure
 
 
 def plot(report: FitReport, out: str | Path) -> Path:
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     cal = report.calibration
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
     ax, ax_r = axes
@@ -60,9 +59,7 @@ def plot(report: FitReport, out: str | Path) -> Path:
     ax_r.set_title("residuals of the cubic")
     ax_r.legend(fontsize=8)
     ax_r.grid(alpha=0.3)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, dpi=110)
 
 
 def table(report: FitReport) -> Table:

@@ -4,12 +4,23 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
+
+
+def save_figure(fig: Figure, out: str | Path, **savefig: Any) -> Path:
+    """Write ``fig`` to ``out`` (making its folder), close it and return the path."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, **savefig)
+    plt.close(fig)
+    return out
 
 
 @dataclass
@@ -36,8 +47,6 @@ class SessionTrace:
 
 def plot_session(trace: SessionTrace, out: str | Path, title: str = "") -> Path:
     """Write a three-panel PNG of ``trace`` to ``out`` and return its path."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True, constrained_layout=True)
     ax = axes[0]
     ax.plot(trace.tick_t, np.degrees(trace.tick_q), lw=1.2, label="true (twin)")
@@ -69,9 +78,7 @@ def plot_session(trace: SessionTrace, out: str | Path, title: str = "") -> Path:
         )
     if title:
         fig.suptitle(title)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, dpi=110)
 
 
 def plot_rod_shapes(snapshots: list[tuple[float, np.ndarray]], out: str | Path) -> Path:
@@ -107,8 +114,4 @@ def plot_rod_shapes(snapshots: list[tuple[float, np.ndarray]], out: str | Path) 
     ax.set_title("rod (solid) vs PCC arc of the same tip angle (dashed)")
     ax.legend(fontsize=8, loc="lower left")
     ax.grid(alpha=0.3)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, dpi=120, bbox_inches="tight")
