@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from skinlearn.calibrate.pwm_map import CompartmentMap
+from skinlearn.calibrate.pwm_map import CompartmentMap, compartment_duty
 from skinlearn.config import bounded, check_ranges
 from skinlearn.record.session import Tick
 from skinlearn.sim.chain import gravity_in_base
@@ -127,10 +127,6 @@ class SteadyDetector:
         return float(np.mean([v for _, v in self.samples])) if self.samples else math.nan
 
 
-def _duty(compartment: str, level: float) -> tuple[float, float]:
-    return (level, 0.0) if compartment == "A" else (0.0, level)
-
-
 class StepExperiment:
     """The experiment as an :class:`~skinlearn.record.session.ActuationPolicy`.
 
@@ -177,13 +173,11 @@ class StepExperiment:
         elapsed = t_s - self._phase_start
         if obs.curvature_valid:
             self._detector.add(t_s, obs.curvature_rad)
-        done, settled = False, False
         if kind in ("rest", "step_rest"):
             # tilted, the vented robot sags under its weight: rest is steady, not straight
             straight = abs(self._detector.mean()) < cfg.rest_rad or cfg.mounting == "tilt"
-            at_rest = self._detector.steady() and straight
-            done, settled = elapsed >= cfg.min_settle_s and at_rest, at_rest
-            done = done or elapsed >= cfg.settle_s
+            settled = self._detector.steady() and straight
+            done = (elapsed >= cfg.min_settle_s and settled) or elapsed >= cfg.settle_s
         elif kind == "level":
             settled = elapsed >= cfg.min_settle_s and self._detector.steady()
             done = settled or elapsed >= cfg.settle_s
@@ -204,7 +198,7 @@ class StepExperiment:
     def _current_duty(self) -> tuple[float, float]:
         kind, comp, duty = self._steps[self._i]
         if kind == "level":
-            return _duty(comp, duty)
+            return compartment_duty(comp, duty)
         if kind == "step":
             return self._step_duty[comp]
         return (0.0, 0.0)
@@ -213,7 +207,7 @@ class StepExperiment:
         if kind == "step":
             m = self._fit_levels(comp, self.levels[comp])
             torque = min(self.cfg.step_torque_nm, self.cfg.step_fraction * m.torque_max_nm)
-            self._step_duty[comp] = _duty(comp, m.duty(torque))
+            self._step_duty[comp] = compartment_duty(comp, m.duty(torque))
             self._log(
                 obs, "calib_step_start", compartment=comp, t_s=t_s, duty=list(self._step_duty[comp])
             )

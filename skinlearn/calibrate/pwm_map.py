@@ -45,6 +45,11 @@ def _number(name: str, v: Any, unknown_ok: bool = False) -> float:
     return v
 
 
+def compartment_duty(compartment: str, duty: float) -> tuple[float, float]:
+    """(duty A, duty B) with ``duty`` on ``compartment`` ("A" or "B") and the other vented."""
+    return (duty, 0.0) if compartment == "A" else (0.0, duty)
+
+
 def _coefficients(name: str, v: Any) -> None:
     if not isinstance(v, tuple) or not 1 <= len(v) <= 4:
         raise ValueError(f"{name} must hold 1 to 4 polynomial coefficients, got {v!r}")
@@ -195,7 +200,7 @@ class Calibration:
         mag = abs(torque_nm)
         duty = min(m.duty(mag), self.max_duty)
         saturated = mag > m.torque_max_nm
-        return ((duty, 0.0) if name == "A" else (0.0, duty)), saturated
+        return compartment_duty(name, duty), saturated
 
     @property
     def torque_range_nm(self) -> tuple[float, float]:
@@ -236,18 +241,13 @@ class Calibration:
                 where = f"{path}: compartments.{name}"
                 if not isinstance(v, dict):
                     raise ValueError(f"expected an object, got {v!r}")
-                levels = v.get("levels", ())
-                if not isinstance(levels, list | tuple):
-                    raise ValueError(f"levels must be a list, got {levels!r}")
+                levels = _tuple(v.get("levels", ()), "levels")
                 maps[name] = CompartmentMap(
                     **{
                         **v,
                         "torque_to_duty": _tuple(v["torque_to_duty"], "torque_to_duty"),
                         "duty_to_torque": _tuple(v["duty_to_torque"], "duty_to_torque"),
-                        "levels": tuple(
-                            tuple(_null_to_nan(x) for x in _tuple(lv, f"levels[{i}]"))
-                            for i, lv in enumerate(levels)
-                        ),
+                        "levels": tuple(_floats(lv, f"levels[{i}]") for i, lv in enumerate(levels)),
                     }
                 )
             estimates = {}
@@ -283,10 +283,8 @@ def _gravity(v: Any) -> GravityFit | None:
         return GravityFit(
             mounting=v["mounting"],
             tilt_rad=v.get("tilt_rad", 0.0),
-            mgl_nm=tuple(_null_to_nan(x) for x in _tuple(v["mgl_nm"], "gravity.mgl_nm")),
-            mgl_std_nm=tuple(
-                _null_to_nan(x) for x in _tuple(v["mgl_std_nm"], "gravity.mgl_std_nm")
-            ),
+            mgl_nm=_floats(v["mgl_nm"], "gravity.mgl_nm"),
+            mgl_std_nm=_floats(v["mgl_std_nm"], "gravity.mgl_std_nm"),
         )
     except KeyError as e:
         raise ValueError(f"gravity is missing {e}") from e
@@ -307,3 +305,8 @@ def _tuple(v: Any, name: str) -> tuple[Any, ...]:
 
 def _null_to_nan(v: Any) -> Any:
     return math.nan if v is None else v
+
+
+def _floats(v: Any, name: str) -> tuple[Any, ...]:
+    """The list ``v`` with its nulls (values not identified) read back as NaN."""
+    return tuple(_null_to_nan(x) for x in _tuple(v, name))
