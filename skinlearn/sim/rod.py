@@ -174,21 +174,19 @@ class Rod:
                         "stiffness: unstable beyond)"
                     )
         self.length_m = sum(s.length_m for s in segments)
-        # Hinge positions, element lengths, per-hinge stiffness/damping/segment index.
+        self._starts = np.cumsum([0.0] + [s.length_m for s in segments])  # segment k's base
+        # Hinge positions, element lengths and segment index, per hinge.
         s_j, ds_j, seg_j = [], [], []
-        start = 0.0
         for k, seg in enumerate(segments):
             ds = seg.length_m / seg.elements
-            s_j += [start + (j + 0.5) * ds for j in range(seg.elements)]
+            s_j += [self._starts[k] + (j + 0.5) * ds for j in range(seg.elements)]
             ds_j += [ds] * seg.elements
             seg_j += [k] * seg.elements
-            start += seg.length_m
         self.hinge_s = np.array(s_j)
         self.element_s = np.array(ds_j)
         self._segment_of = np.array(seg_j)
         ends = np.cumsum([0] + [seg.elements for seg in segments]).tolist()
         self._bounds = list(itertools.pairwise(ends))  # each segment's hinges [a, b)
-        self._starts = np.cumsum([0.0] + [s.length_m for s in segments])
         self.skin_spans = tuple((float(a), float(b)) for a, b in skins)
         for a, b in self.skin_spans:
             if not 0 <= a < b <= self.length_m + 1e-12:
