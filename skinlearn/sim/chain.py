@@ -79,18 +79,16 @@ STANDARD_GRAVITY = 9.80665
 _TERMS = 7  # series terms in q²: the first dropped is < 1e-17 of the leading one at |q| < 0.5
 
 
-def _even(coeff: Sequence[float]) -> list[list[float]]:
+def _even(a: list[float]) -> list[list[float]]:
     """Coefficients in q² of an even series Σ a_k q^{2k}, of its derivative (odd, as
     q·Σ b_k q^{2k}) and of its second derivative (even), ``_TERMS`` each."""
-    a = list(coeff)
     d1 = [2 * (k + 1) * a[k + 1] for k in range(_TERMS)]
     d2 = [(2 * k + 2) * (2 * k + 1) * a[k + 1] for k in range(_TERMS)]
     return [a[:_TERMS], d1, d2]
 
 
-def _odd(coeff: Sequence[float]) -> list[list[float]]:
+def _odd(a: list[float]) -> list[list[float]]:
     """As :func:`_even` for an odd series q·Σ a_k q^{2k} (derivative even, second odd)."""
-    a = list(coeff)
     d1 = [(2 * k + 1) * a[k] for k in range(_TERMS)]
     d2 = [(2 * k + 3) * (2 * k + 2) * a[k + 1] for k in range(_TERMS)]
     return [a[:_TERMS], d1, d2]
@@ -199,12 +197,8 @@ class Chain:
         """(x, y, φ) of the base (0, 0, 0) and of each ring 1 … n in the base frame (m, rad)."""
         return self._walk(q)[0]
 
-    def centres(self, q: Sequence[float]) -> list[Vec2]:
-        """The centre of mass of each segment in the base frame (m)."""
-        return self._walk(q)[1]
-
     def _walk(self, q: Sequence[float]) -> tuple[list[tuple[float, float, float]], list[Vec2]]:
-        """The rings from base to tip (x, y, φ) and the segments' centres of mass."""
+        """The rings from base to tip (x, y, φ) and the segments' centres of mass (m)."""
         rings, centres = [(0.0, 0.0, 0.0)], []
         for L, qi in zip(self.lengths_m, q, strict=True):
             x, y, phi = rings[-1]
@@ -387,7 +381,7 @@ class Chain:
         gx, gy = self.gravity
         grav = -sum(
             m_l2[i] / self.lengths_m[i] ** 2 * (p[0] * gx + p[1] * gy)
-            for i, p in enumerate(self.centres(q))
+            for i, p in enumerate(self._walk(q)[1])
         )
         return kinetic + elastic + grav
 

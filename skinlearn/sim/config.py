@@ -193,9 +193,8 @@ class SkinBoardConfig:
 
     def __post_init__(self) -> None:
         check_ranges(self)
-        if not 1 <= len(self.channels) <= MAX_SKINS or len(set(self.channels)) != len(
-            self.channels
-        ):
+        n = len(self.channels)
+        if not 1 <= n <= MAX_SKINS or len(set(self.channels)) != n:
             raise ValueError(f"channels name 1 to {MAX_SKINS} different skins")
 
 
@@ -421,10 +420,7 @@ class TwinConfig:
         compartment it sits over, whose bending and inflation strain it."""
         out = {}
         for name, skin in self.skins.items():
-            if name in self.compartments:  # a segment's own: its side, its segment
-                k = self.compartments.index(name)
-                out[name] = (k // 2, "AB".index(skin.over_chamber))
-            else:
-                k = self.compartments.index(skin.over_chamber)
-                out[name] = (k // 2, k % 2)
+            own = name in self.compartments  # a segment's own: its segment, its side
+            k = self.compartments.index(name if own else skin.over_chamber)
+            out[name] = (k // 2, "AB".index(skin.over_chamber) if own else k % 2)
         return out

@@ -129,12 +129,8 @@ class SimMocap:
         for x, y, phi in rings:
             off = rotate(self.mount, (x, y, 0.0))
             bend = quat_from_axis_angle((0.0, 0.0, 1.0), phi)
-            out.append(
-                (
-                    (base_p[0] + off[0], base_p[1] + off[1], base_p[2] + off[2]),
-                    quat_mul(quat_mul(self.mount, bend), self._body_offset),
-                )
-            )
+            position = (base_p[0] + off[0], base_p[1] + off[1], base_p[2] + off[2])
+            out.append((position, quat_mul(quat_mul(self.mount, bend), self._body_offset)))
         return out
 
     def frame(
@@ -157,16 +153,8 @@ class SimMocap:
             self._trackers, poses, self.ids, self.names, strict=True
         ):
             pos, ori, valid = tracker.update(t_exposure_s, self._noisy(p, q))
-            bodies.append(
-                RigidBody(
-                    id=body_id,
-                    position_m=pos,
-                    orientation=ori,
-                    valid=valid,
-                    mean_error_m=0.0003 if valid else 0.0,
-                    name=name,
-                )
-            )
+            error = 0.0003 if valid else 0.0
+            bodies.append(RigidBody(body_id, pos, ori, valid, mean_error_m=error, name=name))
         self.frame_number += 1
         return MocapFrame(
             frame_number=self.frame_number,

@@ -57,9 +57,7 @@ class Skin:
         self._widths = tuple(r * cfg.full_scale_strain for r in cfg.hysteresis_widths)
         self._noise = noise
         x0 = self.slack_strain(cfg.prestrain)
-        self.x = x0
-        self.x_relax = x0
-        self.x_creep = x0
+        self.x = self.x_relax = self.x_creep = x0
         self.plays = [x0] * len(self._widths)
         self.cycles = initial_cycles
         self.drift = 0.0

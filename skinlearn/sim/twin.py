@@ -126,11 +126,8 @@ class Twin:
         self.torque_seg = [0.0] * n
         self._skin_period_ns = 1e9 / board.rate_hz
         self._mocap_period_ns = 1e9 / cfg.mocap.rate_hz
-        self._skin_k = 0
-        self._skin_epoch_ns = 0
-        self._mocap_k = 0
-        self._last_skin_host_ns = 0
-        self._last_mocap_host_ns = 0
+        self._skin_k = self._skin_epoch_ns = self._mocap_k = 0
+        self._last_skin_host_ns = self._last_mocap_host_ns = 0
         self.skin_out: deque[SkinFrame] = deque()
         self.mocap_out: deque[MocapFrame] = deque()
 
@@ -290,9 +287,7 @@ class Twin:
         """A mocap frame at ``t_ns`` with the segments bent to ``q`` and, off the arcs, rings
         1 … n at ``ring_xy`` in the base frame (m)."""
         cfg = self.cfg.mocap
-        jitter = abs(self._noise["latency"].normal()) * 0.0002
-        latency_s = cfg.latency_s + jitter
-        host = t_ns + round((latency_s + cfg.network_s) * 1e9)
-        host = max(host, self._last_mocap_host_ns)
+        latency_s = cfg.latency_s + abs(self._noise["latency"].normal()) * 0.0002
+        host = max(t_ns + round((latency_s + cfg.network_s) * 1e9), self._last_mocap_host_ns)
         self._last_mocap_host_ns = host
         self.mocap_out.append(self.mocap.frame(t_ns * 1e-9, q, host, latency_s, ring_xy))
