@@ -323,8 +323,7 @@ def fit_session(src: SessionFile, cfg: CalibrationConfig) -> FitReport:
             continue
         t_on, t_off, t_end = start["t_s"], ends[name]["t_s"], vents[name]["t_s"]
         sel = (t_curv >= t_on - 0.5) & (t_curv <= t_end)
-        duty = start["duty"]
-        tau_cmd = maps[name].torque(max(duty))
+        tau_cmd = maps[name].torque(max(start["duty"]))
         sign = 1.0 if name == "A" else -1.0
         load = None
         if grav is not None:  # gravity opposes A's torque as it does +θ: in A's direction
@@ -342,11 +341,8 @@ def fit_session(src: SessionFile, cfg: CalibrationConfig) -> FitReport:
         tau_a = float(np.mean([s["tau_fill_s"] for s in steps.values()]))
     else:
         warn.append("no torque step in the file: K and D not identified (nominal K, D = nan)")
-        stiffness, damping, tau_a = (
-            Estimate(cfg.k_nominal_nm_per_rad, math.nan),
-            Estimate(math.nan, math.nan),
-            math.nan,
-        )
+        stiffness = Estimate(cfg.k_nominal_nm_per_rad, math.nan)
+        damping, tau_a = Estimate(math.nan, math.nan), math.nan
     for w in warn:
         warnings.warn(w, CalibrationWarning, stacklevel=2)
     meta = src.session_metadata()

@@ -35,19 +35,13 @@ def plot(report: FitReport, out: str | Path) -> Path:
         used = lv[:, 2].astype(bool)
         ax.plot(sign * lv[used, 1], lv[used, 0], "o", color=color, label=f"{name}: measured")
         ax.plot(sign * lv[~used, 1], lv[~used, 0], "x", color=color, label=f"{name}: left out")
+        p = Polynomial(m.torque_to_duty)
         grid = np.linspace(0, m.torque_max_nm, 200)
-        ax.plot(
-            sign * grid,
-            Polynomial(m.torque_to_duty)(grid),
-            "-",
-            color=color,
-            label=f"{name}: cubic fit",
-        )
+        ax.plot(sign * grid, p(grid), "-", color=color, label=f"{name}: cubic fit")
         t_meas = lv[used, 1]
-        t_hat = map_torque(Polynomial(m.torque_to_duty), m.torque_max_nm, lv[used, 0])
-        ax_r.plot(
-            sign * t_meas, 100 * (t_hat - t_meas) / m.torque_max_nm, "o-", color=color, label=name
-        )
+        t_hat = map_torque(p, m.torque_max_nm, lv[used, 0])
+        resid = 100 * (t_hat - t_meas) / m.torque_max_nm
+        ax_r.plot(sign * t_meas, resid, "o-", color=color, label=name)
     ax.set_xlabel("torque τ = K_nom·θ_ss [Nm]  (+: compartment A, −: B)")
     ax.set_ylabel("PWM duty")
     ax.set_title("PWM vs torque")

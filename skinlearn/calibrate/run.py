@@ -74,15 +74,8 @@ def calibrate(
     if segments > 1:
         actuation = SegmentSlot(experiment, segment, segments)
         meta["calibration_segment"] = segment + 1
-    stats = record(
-        rig,
-        actuation,
-        out_mcap,
-        SessionConfig(rate_hz=rate_hz),
-        meta,
-        on_progress=on_progress,
-        live=live,
-    )
+    session = SessionConfig(rate_hz=rate_hz)
+    stats = record(rig, actuation, out_mcap, session, meta, on_progress=on_progress, live=live)
     if stats.ended != "completed":  # a signal stopped it: nothing complete to fit
         return None, stats
     with warnings.catch_warnings():
