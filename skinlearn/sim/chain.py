@@ -117,7 +117,6 @@ def arc_functions(q: float) -> tuple[Vec2, Vec2, Vec2, Vec2, Vec2, Vec2]:
             v0, v1, v2, v3 = v0 * x + a0, v1 * x + a1, v2 * x + a2, v3 * x + a3
             v4, v5, v6, v7 = v4 * x + a4, v5 * x + a5, v6 * x + a6, v7 * x + a7
             v8, v9, v10, v11 = v8 * x + a8, v9 * x + a9, v10 * x + a10, v11 * x + a11
-        # the odd ones carry a factor q (_ODD)
         return (
             (v0, q * v1),
             (q * v2, v3),

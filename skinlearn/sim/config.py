@@ -36,7 +36,7 @@ class SegmentConfig:
             the motion's time constant.
         friction_nm: 0.004 — Coulomb friction of the ball transfers under the tip (rolling
             friction ~0.02 of a ~0.5 N load at ~0.1 m lever arm); holds ≈ 0.2° of deadband.
-        step_s: 0.001 — the implicit Euler step (see ``segment.step``): 0.25 % error in the
+        step_s: 0.001 — the implicit Euler step (see ``Chain.step``): 0.25 % error in the
             slow time constant, stable for any step.
     """
 
@@ -342,9 +342,8 @@ class TwinConfig:
         tilt_rad: 0.0.
 
     ``extra_skins`` are skins C, D, … beside each segment's two (several over one chamber, or
-    cut from other batches: each with its own parameters and noise); each names in its
-    ``chamber`` the compartment it sits over (A or B with one segment; A1, B1, A2, … with n,
-    so also its segment). The skin board reads those its ``channels`` name.
+    cut from other batches: each with its own parameters and noise), each over the
+    compartment its ``chamber`` names. The skin board reads those its ``channels`` name.
     """
 
     seed: int = 0

@@ -18,12 +18,9 @@ At the switch both agree to ~1e-12 relative.
 
 Integration: :math:`D/M \approx 4000\ \mathrm{s^{-1}}`, so the system is stiff (a fast mode of
 ~0.25 ms beside the slow one of :math:`D/K \approx 0.2` s). Explicit schemes need steps below
-~0.5 ms. :meth:`skinlearn.sim.chain.Chain.step` (one segment or n) is a linearly implicit
-(backward) Euler step: damping, stiffness and the Coriolis term are taken at the new velocity,
-which makes it unconditionally stable; the slow time constant comes out as
-:math:`D/K + \Delta t/2` (0.25 % long at the default 1 ms step). Coulomb friction is resolved
-inside the same implicit step as a set-valued force, so the segment sticks exactly when the
-net torque cannot overcome it (no chattering, no stiff regularisation).
+~0.5 ms. :meth:`skinlearn.sim.chain.Chain.step` (one segment or n; friction and all) is a
+linearly implicit Euler step, unconditionally stable; the slow time constant comes out as
+:math:`D/K + \Delta t/2` (0.25 % long at the default 1 ms step).
 """
 
 from __future__ import annotations
