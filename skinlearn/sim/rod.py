@@ -465,6 +465,7 @@ class RodTwin(Twin):
         p, seg, n = cfg.plant, cfg.segment, cfg.segments
         length = seg.length_m
         gravity = rotate(quat_conj(self.mocap.mount), (0.0, -p.gravity_m_s2, 0.0))
+        obstacle = Obstacle(*p.obstacle_position_m, p.obstacle_radius_m, p.obstacle_friction)
         # Skin footprints, in self.skins' order: a segment's A and B over that segment (arc
         # length from the rod's base); extra skins read their segment's q (no footprint).
         spans = {0: p.skin_a_span, 1: p.skin_b_span}
@@ -477,27 +478,21 @@ class RodTwin(Twin):
                 footprints.append(((k + a) * length, (k + b) * length))
             else:
                 skin_rows.append((k, None))
+        segment = RodSegment(
+            length_m=length,
+            mass_kg=seg.mass_kg,
+            bending_stiffness_nm2=seg.stiffness_nm_per_rad * length,
+            retardation_s=seg.damping_nms_per_rad / seg.stiffness_nm_per_rad,
+            elements=p.elements,
+            chamber_profile=p.chamber_profile,
+            friction_nm=seg.friction_nm,
+        )
         self.rod = Rod(
-            [
-                RodSegment(
-                    length_m=length,
-                    mass_kg=seg.mass_kg,
-                    bending_stiffness_nm2=seg.stiffness_nm_per_rad * length,
-                    retardation_s=seg.damping_nms_per_rad / seg.stiffness_nm_per_rad,
-                    elements=p.elements,
-                    chamber_profile=p.chamber_profile,
-                    friction_nm=seg.friction_nm,
-                )
-            ]
-            * n,
+            [segment] * n,
             self.dt_s,
             gravity_m_s2=gravity,
             thickness_m=p.thickness_m,
-            obstacle=(
-                Obstacle(*p.obstacle_position_m, p.obstacle_radius_m, p.obstacle_friction)
-                if p.obstacle
-                else None
-            ),
+            obstacle=obstacle if p.obstacle else None,
             tip_load_n=p.tip_load_n,
             skins=footprints,
         )

@@ -181,17 +181,8 @@ class Twin:
     def state(self) -> TwinState:
         pressure = tuple(x for p in self.pneumatics_seg for x in p.pressure_kpa)
         duty = tuple(x for p in self.pneumatics_seg for x in p.duty)
-        return TwinState(
-            self.t_ns,
-            self.q_seg[0],
-            self.qd_seg[0],
-            pressure,
-            self.torque_seg[0],
-            duty,
-            tuple(self.q_seg),
-            tuple(self.qd_seg),
-            tuple(self.torque_seg),
-        )
+        q, qd, torque = tuple(self.q_seg), tuple(self.qd_seg), tuple(self.torque_seg)
+        return TwinState(self.t_ns, q[0], qd[0], pressure, torque[0], duty, q, qd, torque)
 
     @property
     def normal_in_base(self) -> tuple[float, float, float]:
@@ -256,22 +247,16 @@ class Twin:
 
     def _emit_skin(self, t_ns: int, bend: list[float]) -> None:
         """A skin frame at ``t_ns``; ``bend`` is the bending angle (rad) under each skin, in
-        :attr:`skins` order (on the PCC segments :meth:`skin_bend` of the skin's segment; on
-        the rod L × the mean curvature under A's and B's footprints, q under the extra
-        skins)."""
+        :attr:`skins` order (:meth:`skin_bend`; the rod's: :class:`~skinlearn.sim.rod.RodTwin`)."""
         board = self.cfg.skin_board
         t_s = t_ns * 1e-9
         resistance = {}
         for (name, skin), b in zip(self.skins.items(), bend, strict=True):
             i, side = self._chamber[name]
             resistance[name] = skin.sample(t_s, b, self.pneumatics_seg[i].pressure_kpa[side])
-        adc_noise = self._noise["adc"].normal
+        adc_noise, counts = self._noise["adc"].normal, board.adc_noise_counts
         adc = tuple(
-            adc_counts(
-                resistance[ch],
-                self.skins[ch].cfg.divider_ohm,
-                board.adc_noise_counts * adc_noise(),
-            )
+            adc_counts(resistance[ch], self.skins[ch].cfg.divider_ohm, counts * adc_noise())
             for ch in board.channels
         )
         device_us = (self._device_start_us + int(t_ns * (1 + board.clock_ppm * 1e-6)) // 1000) % U32
