@@ -206,7 +206,6 @@ class Rod:
         self._stiffness = [s.bending_stiffness_nm2 / s.length_m for s in self.segments]
         self._hinge_bodies = [self.model.body(f"e{j}").id for j in range(len(self.hinge_s))]
         self._tip_force = np.zeros(2)
-        self.friction_nm = np.zeros(self._n_seg)
         # What the sensors read, linear in the hinge angles: q_k per segment, then the mean
         # curvature under each skin (element j holds θ_j over [s_j − Δs/2, s_j + Δs/2]).
         lo, hi = self.hinge_s - 0.5 * self.element_s, self.hinge_s + 0.5 * self.element_s
@@ -393,7 +392,7 @@ class Rod:
                 f -= (tip_x - hx) * fy - (tip_y - hy) * fx
             limit = self._friction[k]
             f = limit if f > limit else -limit if f < -limit else f
-            self.friction_nm[k] = ctrl[n + k] = f
+            ctrl[n + k] = f
         mujoco.mj_step2(m, d)
 
     # -- state ----------------------------------------------------------------------------
