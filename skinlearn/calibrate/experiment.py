@@ -207,10 +207,8 @@ class StepExperiment:
         if kind == "step":
             m = self._fit_levels(comp, self.levels[comp])
             torque = min(self.cfg.step_torque_nm, self.cfg.step_fraction * m.torque_max_nm)
-            self._step_duty[comp] = compartment_duty(comp, m.duty(torque))
-            self._log(
-                obs, "calib_step_start", compartment=comp, t_s=t_s, duty=list(self._step_duty[comp])
-            )
+            self._step_duty[comp] = duty = compartment_duty(comp, m.duty(torque))
+            self._log(obs, "calib_step_start", compartment=comp, t_s=t_s, duty=list(duty))
 
     def _finish_phase(
         self, t_s: float, obs: Tick, kind: str, comp: str, duty: float, settled: bool

@@ -199,8 +199,7 @@ class Calibration:
         m = self.compartments[name]
         mag = abs(torque_nm)
         duty = min(m.duty(mag), self.max_duty)
-        saturated = mag > m.torque_max_nm
-        return compartment_duty(name, duty), saturated
+        return compartment_duty(name, duty), mag > m.torque_max_nm
 
     @property
     def torque_range_nm(self) -> tuple[float, float]:
