@@ -36,7 +36,7 @@ class SegmentConfig:
             the motion's time constant.
         friction_nm: 0.004 — Coulomb friction of the ball transfers under the tip (rolling
             friction ~0.02 of a ~0.5 N load at ~0.1 m lever arm); holds ≈ 0.2° of deadband.
-        step_s: 0.001 — the implicit Euler step (see ``segment.step``): 0.25 % error in the
+        step_s: 0.001 — the implicit Euler step (see ``Chain.step``): 0.25 % error in the
             slow time constant, stable for any step.
     """
 
@@ -193,9 +193,8 @@ class SkinBoardConfig:
 
     def __post_init__(self) -> None:
         check_ranges(self)
-        if not 1 <= len(self.channels) <= MAX_SKINS or len(set(self.channels)) != len(
-            self.channels
-        ):
+        n = len(self.channels)
+        if not 1 <= n <= MAX_SKINS or len(set(self.channels)) != n:
             raise ValueError(f"channels name 1 to {MAX_SKINS} different skins")
 
 
@@ -343,9 +342,8 @@ class TwinConfig:
         tilt_rad: 0.0.
 
     ``extra_skins`` are skins C, D, … beside each segment's two (several over one chamber, or
-    cut from other batches: each with its own parameters and noise); each names in its
-    ``chamber`` the compartment it sits over (A or B with one segment; A1, B1, A2, … with n,
-    so also its segment). The skin board reads those its ``channels`` name.
+    cut from other batches: each with its own parameters and noise), each over the
+    compartment its ``chamber`` names. The skin board reads those its ``channels`` name.
     """
 
     seed: int = 0
@@ -421,10 +419,7 @@ class TwinConfig:
         compartment it sits over, whose bending and inflation strain it."""
         out = {}
         for name, skin in self.skins.items():
-            if name in self.compartments:  # a segment's own: its side, its segment
-                k = self.compartments.index(name)
-                out[name] = (k // 2, "AB".index(skin.over_chamber))
-            else:
-                k = self.compartments.index(skin.over_chamber)
-                out[name] = (k // 2, k % 2)
+            own = name in self.compartments  # a segment's own: its segment, its side
+            k = self.compartments.index(name if own else skin.over_chamber)
+            out[name] = (k // 2, "AB".index(skin.over_chamber) if own else k % 2)
         return out

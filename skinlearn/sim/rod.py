@@ -174,21 +174,19 @@ class Rod:
                         "stiffness: unstable beyond)"
                     )
         self.length_m = sum(s.length_m for s in segments)
-        # Hinge positions, element lengths, per-hinge stiffness/damping/segment index.
+        self._starts = np.cumsum([0.0] + [s.length_m for s in segments])  # segment k's base
+        # Hinge positions, element lengths and segment index, per hinge.
         s_j, ds_j, seg_j = [], [], []
-        start = 0.0
         for k, seg in enumerate(segments):
             ds = seg.length_m / seg.elements
-            s_j += [start + (j + 0.5) * ds for j in range(seg.elements)]
+            s_j += [self._starts[k] + (j + 0.5) * ds for j in range(seg.elements)]
             ds_j += [ds] * seg.elements
             seg_j += [k] * seg.elements
-            start += seg.length_m
         self.hinge_s = np.array(s_j)
         self.element_s = np.array(ds_j)
         self._segment_of = np.array(seg_j)
         ends = np.cumsum([0] + [seg.elements for seg in segments]).tolist()
         self._bounds = list(itertools.pairwise(ends))  # each segment's hinges [a, b)
-        self._starts = np.cumsum([0.0] + [s.length_m for s in segments])
         self.skin_spans = tuple((float(a), float(b)) for a, b in skins)
         for a, b in self.skin_spans:
             if not 0 <= a < b <= self.length_m + 1e-12:
@@ -208,7 +206,6 @@ class Rod:
         self._stiffness = [s.bending_stiffness_nm2 / s.length_m for s in self.segments]
         self._hinge_bodies = [self.model.body(f"e{j}").id for j in range(len(self.hinge_s))]
         self._tip_force = np.zeros(2)
-        self.friction_nm = np.zeros(self._n_seg)
         # What the sensors read, linear in the hinge angles: q_k per segment, then the mean
         # curvature under each skin (element j holds θ_j over [s_j − Δs/2, s_j + Δs/2]).
         lo, hi = self.hinge_s - 0.5 * self.element_s, self.hinge_s + 0.5 * self.element_s
@@ -395,7 +392,7 @@ class Rod:
                 f -= (tip_x - hx) * fy - (tip_y - hy) * fx
             limit = self._friction[k]
             f = limit if f > limit else -limit if f < -limit else f
-            self.friction_nm[k] = ctrl[n + k] = f
+            ctrl[n + k] = f
         mujoco.mj_step2(m, d)
 
     # -- state ----------------------------------------------------------------------------
@@ -467,6 +464,7 @@ class RodTwin(Twin):
         p, seg, n = cfg.plant, cfg.segment, cfg.segments
         length = seg.length_m
         gravity = rotate(quat_conj(self.mocap.mount), (0.0, -p.gravity_m_s2, 0.0))
+        obstacle = Obstacle(*p.obstacle_position_m, p.obstacle_radius_m, p.obstacle_friction)
         # Skin footprints, in self.skins' order: a segment's A and B over that segment (arc
         # length from the rod's base); extra skins read their segment's q (no footprint).
         spans = {0: p.skin_a_span, 1: p.skin_b_span}
@@ -479,27 +477,21 @@ class RodTwin(Twin):
                 footprints.append(((k + a) * length, (k + b) * length))
             else:
                 skin_rows.append((k, None))
+        segment = RodSegment(
+            length_m=length,
+            mass_kg=seg.mass_kg,
+            bending_stiffness_nm2=seg.stiffness_nm_per_rad * length,
+            retardation_s=seg.damping_nms_per_rad / seg.stiffness_nm_per_rad,
+            elements=p.elements,
+            chamber_profile=p.chamber_profile,
+            friction_nm=seg.friction_nm,
+        )
         self.rod = Rod(
-            [
-                RodSegment(
-                    length_m=length,
-                    mass_kg=seg.mass_kg,
-                    bending_stiffness_nm2=seg.stiffness_nm_per_rad * length,
-                    retardation_s=seg.damping_nms_per_rad / seg.stiffness_nm_per_rad,
-                    elements=p.elements,
-                    chamber_profile=p.chamber_profile,
-                    friction_nm=seg.friction_nm,
-                )
-            ]
-            * n,
+            [segment] * n,
             self.dt_s,
             gravity_m_s2=gravity,
             thickness_m=p.thickness_m,
-            obstacle=(
-                Obstacle(*p.obstacle_position_m, p.obstacle_radius_m, p.obstacle_friction)
-                if p.obstacle
-                else None
-            ),
+            obstacle=obstacle if p.obstacle else None,
             tip_load_n=p.tip_load_n,
             skins=footprints,
         )
