@@ -88,24 +88,22 @@ def check_ranges(obj: Any) -> None:
             r.check(f.name, value)
 
 
+_SCALARS: dict[Any, tuple[Any, str]] = {
+    float: ((int, float), "a number"),
+    int: (int, "an integer"),
+    bool: (bool, "true or false"),
+    str: (str, "a string"),
+}
+"""What a TOML value of each scalar type must be (a bool is no number), and its name."""
+
+
 def _check_scalar(value: Any, hint: Any, where: str) -> Any:
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
-        return float(value)
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+    if hint not in _SCALARS:
         return value
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
-        return value
-    if hint is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
-        return value
-    return value
+    allowed, what = _SCALARS[hint]
+    if not isinstance(value, allowed) or (isinstance(value, bool) and hint is not bool):
+        raise ConfigError(f"{where}: expected {what}, got {value!r}")
+    return float(value) if hint is float else value
 
 
 def _convert(value: Any, hint: Any, where: str, base: Any = None) -> Any:
@@ -119,8 +117,8 @@ def _convert(value: Any, hint: Any, where: str, base: Any = None) -> Any:
         if not isinstance(value, list | tuple):
             raise ConfigError(f"{where}: expected a list, got {value!r}")
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
-        if len(args) != len(value):
+            args = (args[0],) * len(value)
+        elif len(args) != len(value):
             raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
         return tuple(
             _convert(v, a, f"{where}[{i}]")
@@ -164,12 +162,7 @@ def from_dict(
     except TypeError:
         start = None
     kwargs = {
-        name: _convert(
-            value,
-            hints[name],
-            f"{where}.{name}",
-            getattr(start, name) if start is not None else None,
-        )
+        name: _convert(value, hints[name], f"{where}.{name}", getattr(start, name, None))
         for name, value in data.items()
     }
     try:
@@ -214,11 +207,9 @@ def load_toml(cls: type[T], path: str | Path, table: str | None = None) -> T:
     """Load ``cls`` from a TOML file (optionally from one table of it)."""
     path = Path(path)
     data = read_toml(path)
-    where = str(path)
-    if table is not None:
-        where = f"{path}[{table}]"
-        data = data.get(table, {})
-    return from_dict(cls, data, where)
+    if table is None:
+        return from_dict(cls, data, str(path))
+    return from_dict(cls, data.get(table, {}), f"{path}[{table}]")
 
 
 def json_safe(v: Any) -> Any:
