@@ -138,11 +138,7 @@ class MocapFrame:
 
     def tracked(self, *names: str) -> bool:
         """Whether every one of these bodies is in the frame and tracked (``valid``)."""
-        for name in names:
-            b = self.body(name)
-            if b is None or not b.valid:
-                return False
-        return True
+        return all(b is not None and b.valid for b in map(self.body, names))
 
 
 def unwrap_u32(previous_unwrapped: int | None, raw: int) -> int:

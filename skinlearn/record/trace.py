@@ -20,6 +20,7 @@ def session_trace(path: str | Path, warmup_end_s: float = 0.0) -> SessionTrace:
     truth = [(t, m) for t, _, m in src.decoded("/twin/truth")]
     skin = src.decoded("/skin")
     curv = src.decoded("/curvature")
+    skin_metadata = next(c.metadata for c in src.channels.values() if c.topic == "/skin")
     return SessionTrace(
         tick_t=np.array([(t - t0) * 1e-9 for t, _ in truth]),
         tick_duty=np.array([m["duty"] for m in pwm], dtype=float).reshape(-1, 2),
@@ -27,11 +28,7 @@ def session_trace(path: str | Path, warmup_end_s: float = 0.0) -> SessionTrace:
         tick_pressure_kpa=np.array([m["pressure_kpa"] for _, m in truth]).reshape(-1, 2),
         skin_t=np.array([(t - t0) * 1e-9 for t, _, _ in skin]),
         skin_adc=np.array([m["adc"] for _, _, m in skin], dtype=int),
-        skin_channels=tuple(
-            next(c.metadata for c in src.channels.values() if c.topic == "/skin")["channels"].split(
-                ","
-            )
-        ),
+        skin_channels=tuple(skin_metadata["channels"].split(",")),
         mocap_t=np.array([(t - t0) * 1e-9 for t, _, _ in curv]),
         mocap_q=np.array(
             [c["curvature_rad"] if c["valid"] else math.nan for _, _, c in curv], dtype=float

@@ -82,17 +82,14 @@ class SessionWriter:
 
     def flush(self) -> None:
         """Close the open chunk and hand everything to the OS now."""
+        self._last_flush = time.monotonic()  # the interval runs from a flush's start
         self._writer.flush()
         self._file.flush()
-        self._last_flush = time.monotonic()
 
     def maybe_flush(self) -> None:
         """Flush the open chunk if ``flush_interval_s`` of wall time has passed."""
-        now = time.monotonic()
-        if now - self._last_flush >= self.flush_interval_s:
-            self._writer.flush()
-            self._file.flush()
-            self._last_flush = now
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self.flush()
 
     def metadata(self, name: str, data: dict[str, Any]) -> None:
         """A metadata record; values are stored as strings (non-strings as JSON)."""
