@@ -205,12 +205,8 @@ class ShapeView:
                 out["reference"] = c["q_ref_rad"]
         if (d := self._latest.get(schema.TRUTH.name)) is not None:
             out["truth"] = json.loads(d)["curvatures_rad"]
-        whole = {}
-        for k, v in out.items():
-            qs = [x for x in v if x is not None and math.isfinite(x)]
-            if len(v) == n and len(qs) == n:
-                whole[k] = qs
-        return whole
+        finite = {k: [x for x in v if x is not None and math.isfinite(x)] for k, v in out.items()}
+        return {k: qs for k, qs in finite.items() if len(out[k]) == len(qs) == n}
 
     def angles(self) -> dict[str, float]:
         """Each source's newest base-to-tip curvature (rad: the segments' sum), where it has
@@ -227,11 +223,11 @@ class ShapeView:
         base_p, base_q = base
         normal_w = rotate(base_q, self.normal_in_base)
         segment_angles = self.segment_angles()
-        angles = {k: math.fsum(v) for k, v in segment_angles.items()}
         curvature = self._latest.get(schema.CURVATURE.name)
         tracked = curvature is not None and json.loads(curvature)["valid"]
-        if tip is not None and tracked and "mocap" in angles:
-            t_w, length = tangent_and_length(base_p, tip[0], normal_w, angles["mocap"])
+        if tip is not None and tracked and "mocap" in segment_angles:
+            q = math.fsum(segment_angles["mocap"])
+            t_w, length = tangent_and_length(base_p, tip[0], normal_w, q)
             if math.isfinite(length) and length > 0:
                 self._tangent_in_base, self._length = rotate(quat_conj(base_q), t_w), length
         if self._tangent_in_base is None:

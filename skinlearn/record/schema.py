@@ -163,19 +163,14 @@ class PoseInFrameMsg:
 
 
 # -- topics: schema and encoder from the message's fields --------------------------------------
-def _is_nullable_float(t: Any) -> bool:
-    return isinstance(t, types.UnionType) and set(typing.get_args(t)) == {float, type(None)}
-
-
 def _json_schema(t: Any) -> dict[str, Any]:
     """The JSON Schema of a field type (int, float, float | None, str, bool, list[...], a
     message dataclass)."""
     if dataclasses.is_dataclass(t):
         hints = typing.get_type_hints(t)
         props = {f.name: _json_schema(hints[f.name]) for f in dataclasses.fields(t)}
-        out: dict[str, Any] = {"type": "object", "properties": props, "required": list(props)}
-        return out
-    if _is_nullable_float(t):
+        return {"type": "object", "properties": props, "required": list(props)}
+    if isinstance(t, types.UnionType) and set(typing.get_args(t)) == {float, type(None)}:
         return {"type": ["number", "null"]}
     if typing.get_origin(t) is list:
         return {"type": "array", "items": _json_schema(typing.get_args(t)[0])}
