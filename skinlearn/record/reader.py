@@ -392,27 +392,19 @@ class _Walk:
         if not 8 < summary_start <= fpos or (
             crc and zlib.crc32(self.view[summary_start : n - 12]) != crc
         ):
-            self.out.damage.append(
-                Damage(
-                    summary_start,
-                    fpos,
-                    "summary",
-                    "no intact summary: read without the index",
-                    messages=0,
-                )
-            )
-            return fpos
-        try:
-            self.summary(summary_start, fpos)
-        except _Bad as e:
-            self.known.clear()
-            self.chunk_index.clear()
-            self.out.damage.append(
-                Damage(summary_start, fpos, "summary", f"{e}: read without the index", messages=0)
-            )
-            return fpos
-        self.out.indexed = True
-        return summary_start
+            why = "no intact summary"
+        else:
+            try:
+                self.summary(summary_start, fpos)
+                self.out.indexed = True
+                return summary_start
+            except _Bad as e:
+                self.known.clear()
+                self.chunk_index.clear()
+                why = str(e)
+        why += ": read without the index"
+        self.out.damage.append(Damage(summary_start, fpos, "summary", why, messages=0))
+        return fpos
 
     def summary(self, start: int, end: int) -> None:
         pos, view, out = start, self.view, self.out
@@ -516,11 +508,8 @@ class _Walk:
             raise _Bad(f"its length field says {length} bytes, the index {indexed - 9}")
         self.body(op, self.view[pos + 9 : pos + indexed])
         why = f"its length field says {length} bytes, the chunk index {indexed - 9}"
-        self.out.damage.append(
-            Damage(
-                pos, pos + indexed, "chunk", f"{why}: read by the index, CRC-checked", 0, kept=True
-            )
-        )
+        reason = f"{why}: read by the index, CRC-checked"
+        self.out.damage.append(Damage(pos, pos + indexed, "chunk", reason, 0, kept=True))
 
     def parse(self, op: int, body: memoryview) -> Any:
         """Parse (and check) one record body: a chunk gives its decompressed records."""

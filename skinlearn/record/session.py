@@ -208,10 +208,10 @@ class Policy:
     per compartment, clamped by the rig), or None to end the session. ``after`` runs once the
     command is out with the duties that were sent: bookkeeping, and a function that returns
     the extra messages the policy wants logged (called on the log's thread: encoding stays off
-    the tick). ``topics``
-    are registered in the file for them. ``prewarm`` runs shortly before each deadline where
-    the session asks for it, and must not change the policy's state. ``metadata`` goes into
-    the session metadata; ``warmup_end_s`` marks the end of a warm-up (0: none)."""
+    the tick). ``topics`` are registered in the file for them. ``prewarm`` runs shortly before
+    each deadline where the session asks for it, and must not change the policy's state.
+    ``metadata`` goes into the session metadata; ``warmup_end_s`` marks the end of a warm-up
+    (0: none)."""
 
     duration_s: float = 0.0
     warmup_end_s: float = 0.0
@@ -293,17 +293,14 @@ class SessionLog:
             return
         if self._thread is None:
             try:
-                self._write(expand(payload))
+                for message in expand(payload):
+                    self.writer.write(*message)
                 self.writer.maybe_flush()
             except Exception as e:
                 self.error = e
         else:
             self._queue.append((expand, payload))
             self._wake.set()
-
-    def _write(self, messages: Iterable[Message]) -> None:
-        for topic, t, data, pub in messages:
-            self.writer.write(topic, t, data, pub)
 
     def _drain(self) -> None:
         """Write what is queued, then flush if it is time. The thread drains right after a
@@ -387,20 +384,12 @@ def _messages(p: TickLog) -> Iterator[Message]:
         yield (schema.EVENTS.name, now, schema.encode_event(kind, message), None)
     if sent is not None:
         yield (schema.PWM.name, now, schema.encode_pwm(k, sent), scheduled)
-        yield (
-            schema.TICK.name,
-            now,
-            schema.encode_tick(k, scheduled, late, skin_seq, frame),
-            scheduled,
-        )
+        tick = schema.encode_tick(k, scheduled, late, skin_seq, frame)
+        yield (schema.TICK.name, now, tick, scheduled)
         if truth is not None:
             yield (schema.TRUTH.name, now, schema.encode_truth(truth), scheduled)
     if extra is not None:
         yield from extra()
-
-
-def _messages_of(messages: list[Message]) -> list[Message]:
-    return messages
 
 
 # -- signals -----------------------------------------------------------------------------------
@@ -556,7 +545,7 @@ class Session:
     def event(self, t_ns: int, kind: str, message: str = "", device: str = "") -> None:
         if self.log is not None:
             data = schema.encode_event(kind, message, device)
-            self.log.put(_messages_of, [(schema.EVENTS.name, t_ns, data, None)])
+            self.log.put(list, [(schema.EVENTS.name, t_ns, data, None)])
 
     def tick(self, k: int) -> bool:
         """Tick ``k``; False when the policy has ended the session (nothing was sent)."""
@@ -712,7 +701,7 @@ class Session:
         if self.log is not None:
             t = rig.now_ns()
             data = schema.encode_pwm(-1, sent)
-            self.log.put(_messages_of, [(schema.PWM.name, t, data, t)])
+            self.log.put(list, [(schema.PWM.name, t, data, t)])
 
     def finish_stats(self) -> SessionStats:
         st, h = self.stats, self.health
@@ -824,10 +813,9 @@ def run_session(
                         last = time.monotonic()
                         on_progress(session)
                 st.ended = "completed"
-            except Interrupted as e:
-                st.ended, st.signal = "interrupted", signal.Signals(e.signum).name
-            except KeyboardInterrupt:
-                st.ended, st.signal = "interrupted", "SIGINT"
+            except KeyboardInterrupt as e:  # Interrupted names its signal; a bare one is SIGINT
+                signum = e.signum if isinstance(e, Interrupted) else signal.SIGINT
+                st.ended, st.signal = "interrupted", signal.Signals(signum).name
             except RigError as e:
                 failure = e
                 st.ended, st.fault, st.fault_device = "fault", e.message, e.device
