@@ -138,7 +138,11 @@ class MocapFrame:
 
     def tracked(self, *names: str) -> bool:
         """Whether every one of these bodies is in the frame and tracked (``valid``)."""
-        return all(b is not None and b.valid for b in map(self.body, names))
+        for name in names:
+            b = self.body(name)
+            if b is None or not b.valid:
+                return False
+        return True
 
 
 def unwrap_u32(previous_unwrapped: int | None, raw: int) -> int:
