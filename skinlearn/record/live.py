@@ -390,12 +390,6 @@ class LiveServer:
         waiting = len(self._queue)
         return LiveStats(c.queued, c.sent, max(0, c.queued - c.taken - waiting), c.scenes)
 
-    @property
-    def topics(self) -> list[str]:
-        """The advertised topics."""
-        with self._lock:
-            return [*self._channels, *([SCENE_TOPIC] if self._scene_channel is not None else [])]
-
     # -- the live thread -------------------------------------------------------------------------
     def _run(self) -> None:
         """Wake when the session hands over messages — right after a tick's log, so that this

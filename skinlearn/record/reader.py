@@ -192,11 +192,9 @@ class McapRead:
     """
 
     where: str
-    size: int
     complete: bool = False
     ending: str = ""
     damage: list[Damage] = field(default_factory=list)
-    profile: str = ""
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     streams: dict[int, ChannelMessages] = field(default_factory=dict)
@@ -369,7 +367,7 @@ class _Walk:
 
     def __init__(self, data: bytes, where: str, topics: frozenset[str] | None) -> None:
         self.data, self.view, self.topics = data, memoryview(data), topics
-        self.out = McapRead(where=where, size=len(data))
+        self.out = McapRead(where=where)
         self.known: dict[int, int] = {}  # offset -> length of an indexed record (with header)
         self.known_at: list[int] = []  # the same offsets, sorted
         self.chunk_index: dict[int, ChunkIndex] = {}
@@ -555,8 +553,6 @@ class _Walk:
             out.metadata[record.name] = dict(record.metadata)
         elif op == Op.ATTACHMENT:
             out.attachments.append(record)
-        elif op == Op.HEADER:
-            out.profile = record.profile
         self.lost = None
 
     def describe_lost(self, index: MessageIndex) -> None:

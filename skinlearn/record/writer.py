@@ -21,7 +21,7 @@ from skinlearn.record.schema import FORMAT_VERSION, PROFILE, TOPICS, Topic, pose
 
 
 class SessionWriter:
-    """Writes messages by topic name; call :meth:`close` (or use ``with``) to finish the file.
+    """Writes messages by topic name; call :meth:`close` to finish the file.
 
     Registers the recording topics, a pose topic per body in ``pose_bodies``, and
     ``extra_topics`` (e.g. the controller's); :attr:`topics` lists them. ``tap``, when set,
@@ -33,14 +33,13 @@ class SessionWriter:
         channel_metadata: dict[str, dict[str, str]] | None = None,
         pose_bodies: tuple[str, ...] = (),
         flush_interval_s: float = 0.5,
-        chunk_size: int = 1 << 20,
         extra_topics: tuple[Topic, ...] = (),
     ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: IO[bytes] = self.path.open("wb")
         self._finished = False
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._file, chunk_size=1 << 20, compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE, library=f"skinlearn/{FORMAT_VERSION}")
         self._channels: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
@@ -98,13 +97,7 @@ class SessionWriter:
         )
 
     def attachment(self, name: str, media_type: str, data: bytes, log_time_ns: int = 0) -> None:
-        self._writer.add_attachment(
-            create_time=time.time_ns(),
-            log_time=log_time_ns,
-            name=name,
-            media_type=media_type,
-            data=data,
-        )
+        self._writer.add_attachment(time.time_ns(), log_time_ns, name, media_type, data)
 
     def close(self) -> None:
         if self._finished:
@@ -121,9 +114,3 @@ class SessionWriter:
         self._finished = True
         with contextlib.suppress(OSError):
             self._file.close()
-
-    def __enter__(self) -> SessionWriter:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
