@@ -175,21 +175,14 @@ def from_dict(
 
 def to_dict(obj: Any) -> dict[str, Any]:
     """A dataclass as plain TOML/JSON-compatible data (tuples become lists, None is dropped)."""
+    values = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+    return {name: _plain(v) for name, v in values.items() if v is not None}
 
-    def plain(v: Any) -> Any:
-        if dataclasses.is_dataclass(v) and not isinstance(v, type):
-            return {
-                f.name: plain(getattr(v, f.name))
-                for f in dataclasses.fields(v)
-                if getattr(v, f.name) is not None
-            }
-        if isinstance(v, tuple | list):
-            return [plain(x) for x in v]
-        return v
 
-    result = plain(obj)
-    assert isinstance(result, dict)
-    return result
+def _plain(v: Any) -> Any:
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return to_dict(v)
+    return [_plain(x) for x in v] if isinstance(v, tuple | list) else v
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
