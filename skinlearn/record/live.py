@@ -341,15 +341,11 @@ class LiveServer:
         self._thread.start()
 
     # -- what a session calls ------------------------------------------------------------------
-    def advertise(
-        self,
-        topics: Iterable[schema.Topic],
-        info: RigInfo,
-        channel_metadata: dict[str, dict[str, str]] | None = None,
-    ) -> None:
-        """Advertise ``topics`` (JSON, their JSON Schemas) and the scene of ``info``'s rig."""
+    def advertise(self, topics: Iterable[schema.Topic], info: RigInfo) -> None:
+        """Advertise ``topics`` (JSON, their JSON Schemas, the file's channel metadata of
+        ``info``'s rig) and the scene of that rig."""
         fx = self._foxglove
-        metadata = channel_metadata if channel_metadata is not None else {}
+        metadata = schema.channel_metadata(info)
         with self._lock:
             for t in topics:
                 if t.name in self._channels:
@@ -467,7 +463,7 @@ class DeviceFeed:
         self._curvature = math.nan
         self._duties = 0
         topics = (*self.TOPICS, *(schema.pose_topic(b) for b in self.bodies))
-        live.advertise(topics, info, schema.channel_metadata(info))
+        live.advertise(topics, info)
 
     def __call__(self, kind: str, t_ns: int, what: Any) -> None:
         put = self.live.put

@@ -251,7 +251,6 @@ class McapRead:
             if not len(s):
                 continue
             schema = self.schemas.get(s.channel.schema_id)
-            gaps = int((np.diff(s.sequence) != 1).sum())
             first, last = int(s.log_ns.min()), int(s.log_ns.max())
             name = schema.name if schema else ""
             st = out.setdefault(
@@ -259,7 +258,7 @@ class McapRead:
             )
             st.count += len(s)
             st.first_ns, st.last_ns = min(st.first_ns, first), max(st.last_ns, last)
-            st.sequence_gaps += gaps
+            st.sequence_gaps += int((np.diff(s.sequence) != 1).sum())
         return out
 
     def metadata_values(self, name: str) -> dict[str, Any]:

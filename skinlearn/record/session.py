@@ -244,8 +244,7 @@ class ActuationPolicy(Policy):
         self.warmup_end_s = float(actuation.warmup_end_s)
 
     def command(self, tick: Tick) -> Sequence[float] | None:
-        duty: Sequence[float] | None = self.actuation.command(tick.t_s, tick)
-        return duty
+        return self.actuation.command(tick.t_s, tick)
 
 
 class SessionFault(RigError):
@@ -779,7 +778,7 @@ def run_session(
                     writer.attachment(name, media_type, data)
                 writer.flush()
                 if live is not None:
-                    live.advertise(writer.topics, info, schema.channel_metadata(info))
+                    live.advertise(writer.topics, info)
                     writer.tap = live.put
                 session.log = SessionLog(writer, threaded=rig.realtime)
                 session.stats.path = str(out)
