@@ -303,8 +303,6 @@ class LiveServer:
         port: int = DEFAULT_PORT,
         queue_size: int = QUEUE_SIZE,
         backlog: int = BACKLOG,
-        scene_rate_hz: float = SCENE_RATE_HZ,
-        poll_s: float = 0.1,
     ) -> None:
         try:
             import foxglove
@@ -330,10 +328,9 @@ class LiveServer:
         self._channels: dict[str, Any] = {}
         self._scene_channel: Any = None
         self._shape: ShapeView | None = None
-        self._scene_period_ns = round(1e9 / scene_rate_hz)
+        self._scene_period_ns = round(1e9 / SCENE_RATE_HZ)
         self._last_scene_wall = 0
         self._last_t_ns = 0
-        self._poll_s = poll_s
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._lock = threading.Lock()  # between advertise (the session) and the live thread
@@ -389,9 +386,9 @@ class LiveServer:
     # -- the live thread -------------------------------------------------------------------------
     def _run(self) -> None:
         """Wake when the session hands over messages — right after a tick's log, so that this
-        thread's work lands between ticks, as the log's own does — or every ``poll_s``."""
+        thread's work lands between ticks, as the log's own does — or every 0.1 s."""
         while not self._stop.is_set():
-            self._wake.wait(self._poll_s)
+            self._wake.wait(0.1)
             self._wake.clear()
             if not self._stop.is_set():
                 self._drain()

@@ -115,14 +115,11 @@ class Schedule:
 
 def warmup_steps(interval_s: float, duty: float) -> list[tuple[float, float, float]]:
     """Two inflate/deflate cycles of A, then of B: (start time, duty A, duty B) steps."""
-    steps = []
+    steps: list[tuple[float, float, float]] = []
     t = 0.0
-    for compartment in (0, 1):
-        for _ in range(2):
-            on = (duty, 0.0) if compartment == 0 else (0.0, duty)
-            steps.append((t, *on))
-            steps.append((t + interval_s, 0.0, 0.0))
-            t += 2 * interval_s
+    for on in [(duty, 0.0)] * 2 + [(0.0, duty)] * 2:
+        steps += [(t, *on), (t + interval_s, 0.0, 0.0)]
+        t += 2 * interval_s
     return steps
 
 
