@@ -205,12 +205,8 @@ class ShapeView:
                 out["reference"] = c["q_ref_rad"]
         if (d := self._latest.get(schema.TRUTH.name)) is not None:
             out["truth"] = json.loads(d)["curvatures_rad"]
-        whole = {}
-        for k, v in out.items():
-            qs = [x for x in v if x is not None and math.isfinite(x)]
-            if len(v) == n and len(qs) == n:
-                whole[k] = qs
-        return whole
+        finite = {k: [x for x in v if x is not None and math.isfinite(x)] for k, v in out.items()}
+        return {k: qs for k, qs in finite.items() if len(out[k]) == len(qs) == n}
 
     def angles(self) -> dict[str, float]:
         """Each source's newest base-to-tip curvature (rad: the segments' sum), where it has
@@ -227,11 +223,11 @@ class ShapeView:
         base_p, base_q = base
         normal_w = rotate(base_q, self.normal_in_base)
         segment_angles = self.segment_angles()
-        angles = {k: math.fsum(v) for k, v in segment_angles.items()}
         curvature = self._latest.get(schema.CURVATURE.name)
         tracked = curvature is not None and json.loads(curvature)["valid"]
-        if tip is not None and tracked and "mocap" in angles:
-            t_w, length = tangent_and_length(base_p, tip[0], normal_w, angles["mocap"])
+        if tip is not None and tracked and "mocap" in segment_angles:
+            q = math.fsum(segment_angles["mocap"])
+            t_w, length = tangent_and_length(base_p, tip[0], normal_w, q)
             if math.isfinite(length) and length > 0:
                 self._tangent_in_base, self._length = rotate(quat_conj(base_q), t_w), length
         if self._tangent_in_base is None:
@@ -307,8 +303,6 @@ class LiveServer:
         port: int = DEFAULT_PORT,
         queue_size: int = QUEUE_SIZE,
         backlog: int = BACKLOG,
-        scene_rate_hz: float = SCENE_RATE_HZ,
-        poll_s: float = 0.1,
     ) -> None:
         try:
             import foxglove
@@ -334,10 +328,9 @@ class LiveServer:
         self._channels: dict[str, Any] = {}
         self._scene_channel: Any = None
         self._shape: ShapeView | None = None
-        self._scene_period_ns = round(1e9 / scene_rate_hz)
+        self._scene_period_ns = round(1e9 / SCENE_RATE_HZ)
         self._last_scene_wall = 0
         self._last_t_ns = 0
-        self._poll_s = poll_s
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._lock = threading.Lock()  # between advertise (the session) and the live thread
@@ -345,15 +338,11 @@ class LiveServer:
         self._thread.start()
 
     # -- what a session calls ------------------------------------------------------------------
-    def advertise(
-        self,
-        topics: Iterable[schema.Topic],
-        info: RigInfo,
-        channel_metadata: dict[str, dict[str, str]] | None = None,
-    ) -> None:
-        """Advertise ``topics`` (JSON, their JSON Schemas) and the scene of ``info``'s rig."""
+    def advertise(self, topics: Iterable[schema.Topic], info: RigInfo) -> None:
+        """Advertise ``topics`` (JSON, their JSON Schemas, the file's channel metadata of
+        ``info``'s rig) and the scene of that rig."""
         fx = self._foxglove
-        metadata = channel_metadata if channel_metadata is not None else {}
+        metadata = schema.channel_metadata(info)
         with self._lock:
             for t in topics:
                 if t.name in self._channels:
@@ -394,18 +383,12 @@ class LiveServer:
         waiting = len(self._queue)
         return LiveStats(c.queued, c.sent, max(0, c.queued - c.taken - waiting), c.scenes)
 
-    @property
-    def topics(self) -> list[str]:
-        """The advertised topics."""
-        with self._lock:
-            return [*self._channels, *([SCENE_TOPIC] if self._scene_channel is not None else [])]
-
     # -- the live thread -------------------------------------------------------------------------
     def _run(self) -> None:
         """Wake when the session hands over messages — right after a tick's log, so that this
-        thread's work lands between ticks, as the log's own does — or every ``poll_s``."""
+        thread's work lands between ticks, as the log's own does — or every 0.1 s."""
         while not self._stop.is_set():
-            self._wake.wait(self._poll_s)
+            self._wake.wait(0.1)
             self._wake.clear()
             if not self._stop.is_set():
                 self._drain()
@@ -477,7 +460,7 @@ class DeviceFeed:
         self._curvature = math.nan
         self._duties = 0
         topics = (*self.TOPICS, *(schema.pose_topic(b) for b in self.bodies))
-        live.advertise(topics, info, schema.channel_metadata(info))
+        live.advertise(topics, info)
 
     def __call__(self, kind: str, t_ns: int, what: Any) -> None:
         put = self.live.put

@@ -192,11 +192,9 @@ class McapRead:
     """
 
     where: str
-    size: int
     complete: bool = False
     ending: str = ""
     damage: list[Damage] = field(default_factory=list)
-    profile: str = ""
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     streams: dict[int, ChannelMessages] = field(default_factory=dict)
@@ -253,7 +251,6 @@ class McapRead:
             if not len(s):
                 continue
             schema = self.schemas.get(s.channel.schema_id)
-            gaps = int((np.diff(s.sequence) != 1).sum())
             first, last = int(s.log_ns.min()), int(s.log_ns.max())
             name = schema.name if schema else ""
             st = out.setdefault(
@@ -261,7 +258,7 @@ class McapRead:
             )
             st.count += len(s)
             st.first_ns, st.last_ns = min(st.first_ns, first), max(st.last_ns, last)
-            st.sequence_gaps += gaps
+            st.sequence_gaps += int((np.diff(s.sequence) != 1).sum())
         return out
 
     def metadata_values(self, name: str) -> dict[str, Any]:
@@ -369,7 +366,7 @@ class _Walk:
 
     def __init__(self, data: bytes, where: str, topics: frozenset[str] | None) -> None:
         self.data, self.view, self.topics = data, memoryview(data), topics
-        self.out = McapRead(where=where, size=len(data))
+        self.out = McapRead(where=where)
         self.known: dict[int, int] = {}  # offset -> length of an indexed record (with header)
         self.known_at: list[int] = []  # the same offsets, sorted
         self.chunk_index: dict[int, ChunkIndex] = {}
@@ -392,27 +389,19 @@ class _Walk:
         if not 8 < summary_start <= fpos or (
             crc and zlib.crc32(self.view[summary_start : n - 12]) != crc
         ):
-            self.out.damage.append(
-                Damage(
-                    summary_start,
-                    fpos,
-                    "summary",
-                    "no intact summary: read without the index",
-                    messages=0,
-                )
-            )
-            return fpos
-        try:
-            self.summary(summary_start, fpos)
-        except _Bad as e:
-            self.known.clear()
-            self.chunk_index.clear()
-            self.out.damage.append(
-                Damage(summary_start, fpos, "summary", f"{e}: read without the index", messages=0)
-            )
-            return fpos
-        self.out.indexed = True
-        return summary_start
+            why = "no intact summary"
+        else:
+            try:
+                self.summary(summary_start, fpos)
+                self.out.indexed = True
+                return summary_start
+            except _Bad as e:
+                self.known.clear()
+                self.chunk_index.clear()
+                why = str(e)
+        why += ": read without the index"
+        self.out.damage.append(Damage(summary_start, fpos, "summary", why, messages=0))
+        return fpos
 
     def summary(self, start: int, end: int) -> None:
         pos, view, out = start, self.view, self.out
@@ -516,11 +505,8 @@ class _Walk:
             raise _Bad(f"its length field says {length} bytes, the index {indexed - 9}")
         self.body(op, self.view[pos + 9 : pos + indexed])
         why = f"its length field says {length} bytes, the chunk index {indexed - 9}"
-        self.out.damage.append(
-            Damage(
-                pos, pos + indexed, "chunk", f"{why}: read by the index, CRC-checked", 0, kept=True
-            )
-        )
+        reason = f"{why}: read by the index, CRC-checked"
+        self.out.damage.append(Damage(pos, pos + indexed, "chunk", reason, 0, kept=True))
 
     def parse(self, op: int, body: memoryview) -> Any:
         """Parse (and check) one record body: a chunk gives its decompressed records."""
@@ -566,8 +552,6 @@ class _Walk:
             out.metadata[record.name] = dict(record.metadata)
         elif op == Op.ATTACHMENT:
             out.attachments.append(record)
-        elif op == Op.HEADER:
-            out.profile = record.profile
         self.lost = None
 
     def describe_lost(self, index: MessageIndex) -> None:
