@@ -10,6 +10,7 @@ matplotlib is imported here only, when figures are asked for.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -39,19 +40,25 @@ def plot_session(
     deg = np.degrees
     paths = []
 
+    def save(fig: Any, suffix: str) -> None:
+        paths.append(prefix.with_name(f"{prefix.name}-{suffix}.png"))
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+
+    def finish(fig: Any, ax: Any, ylabel: str, what: str) -> None:
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(ylabel)
+        ax.legend(loc="upper right", fontsize=8)
+        ax.set_title(f"{title} — {what}" if title else what)
+        save(fig, what)
+
     fig, ax = plt.subplots(figsize=(10, 4), constrained_layout=True)
     ax.plot(t_s, deg(q_ref), "k--", lw=1.2, label="reference $q_d$")
     ax.plot(t_s, deg(q_mocap), lw=1.2, label="motion capture $q$")
     ax.plot(t_s, deg(q_hat), lw=0.9, alpha=0.85, label=r"estimate $\hat q$")
     if q_true is not None and np.isfinite(q_true).any():
         ax.plot(t_s, deg(q_true), lw=0.6, alpha=0.6, label="twin truth")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("degree of curvature [deg]")
-    ax.legend(loc="upper right", fontsize=8)
-    ax.set_title(f"{title} — tracking" if title else "tracking")
-    paths.append(prefix.with_name(prefix.name + "-tracking.png"))
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    finish(fig, ax, "degree of curvature [deg]", "tracking")
 
     fig, ax = plt.subplots(figsize=(10, 4), constrained_layout=True)
     ax.plot(t_s, deg(q_mocap - q_ref), lw=1.0, label="tracking error (mocap − reference)")
@@ -59,13 +66,7 @@ def plot_session(
         t_s, deg(q_hat - q_mocap), lw=0.8, alpha=0.85, label="estimation error (estimate − mocap)"
     )
     ax.axhline(0.0, color="k", lw=0.5)
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("error [deg]")
-    ax.legend(loc="upper right", fontsize=8)
-    ax.set_title(f"{title} — error" if title else "error")
-    paths.append(prefix.with_name(prefix.name + "-error.png"))
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    finish(fig, ax, "error [deg]", "error")
 
     fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True, constrained_layout=True)
     for i, name in enumerate(
@@ -82,7 +83,5 @@ def plot_session(
     axes[2].set_ylabel("PWM duty")
     axes[2].legend(loc="upper right", fontsize=8)
     axes[2].set_xlabel("time [s]")
-    paths.append(prefix.with_name(prefix.name + "-params.png"))
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    save(fig, "params")
     return paths
