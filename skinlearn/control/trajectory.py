@@ -72,8 +72,7 @@ class Trajectory(ABC):
 
     def at(self, t_s: float) -> Reference:
         """The reference at one time, as one segment's."""
-        q, qd, qdd = self.sample(np.array([t_s], dtype=float))
-        return Reference((float(q[0]),), (float(qd[0]),), (float(qdd[0]),))
+        return as_segments(self).at(t_s)
 
 
 @dataclass(frozen=True, eq=False)
@@ -210,21 +209,18 @@ def load_csv(path: str | Path, segments: int = 1) -> Spline | Segments:
         with path.open(newline="") as f:
             reader = csv.DictReader(f)
             cols = [c.strip() for c in (reader.fieldnames or [])]
-            unit = next((u for u in ("deg", "rad") if all(f"{q}_{u}" in cols for q in stems)), "")
-            if (
-                "t_s" not in cols
-                or not unit
-                or all(f"{q}_{o}" in cols for q in stems for o in ("deg", "rad"))
-            ):
+            found = [u for u in ("deg", "rad") if all(f"{q}_{u}" in cols for q in stems)]
+            if "t_s" not in cols or len(found) != 1:  # none, or both: which one is meant?
                 want = (
                     "'q_deg' or 'q_rad'"
                     if segments == 1
-                    else (f"'q1_deg' … 'q{segments}_deg' or the same in _rad")
+                    else f"'q1_deg' … 'q{segments}_deg' or the same in _rad"
                 )
                 raise TrajectoryError(
                     f"{path}: need a 't_s' column and exactly one of {want} "
                     f"(found: {', '.join(cols) or 'no header'})"
                 )
+            (unit,) = found
             units = [f"{q}_{unit}" for q in stems]
             reader.fieldnames = cols
             rows: list[tuple[float, ...]] = []
@@ -261,19 +257,12 @@ def load_csv(path: str | Path, segments: int = 1) -> Spline | Segments:
         )
         for col, q in zip(units, qs, strict=True)
     ]
-    if segments == 1:
-        return splines[0]
-    return Segments(str(path), tuple(splines), float(t[-1]))
+    return splines[0] if segments == 1 else Segments(str(path), tuple(splines), float(t[-1]))
 
 
 # -- expressions ---------------------------------------------------------------------------------
 FUNCTIONS: dict[str, Callable[[Array], Array]] = {
-    "sin": np.sin,
-    "cos": np.cos,
-    "tan": np.tan,
-    "exp": np.exp,
-    "sqrt": np.sqrt,
-    "abs": np.abs,
+    name: getattr(np, name) for name in ("sin", "cos", "tan", "exp", "sqrt", "abs")
 }
 """The functions an expression may call."""
 NAMES = {"pi": math.pi, "deg": math.pi / 180}
@@ -420,20 +409,16 @@ def parse_trajectory(spec: str, segments: int = 1) -> Trajectory | Segments:
     with ``segments`` > 1 a :class:`Segments` (a preset on every segment, phase-shifted; a
     shape; a CSV column or an expression per segment)."""
     spec = spec.strip()
-    if segments == 1 and spec not in SHAPES:
-        if spec in PRESETS:
-            return PRESETS[spec]
-        if spec.lower().endswith(".csv"):
-            return load_csv(spec)
-        if not spec:
-            raise TrajectoryError(f"empty trajectory (presets: {', '.join(PRESETS)})")
-        return Expression.parse(spec)
     if spec == "s-bend":
         return s_bend(segments)
     if spec in PRESETS:
-        return on_every_segment(PRESETS[spec], segments)
+        return PRESETS[spec] if segments == 1 else on_every_segment(PRESETS[spec], segments)
     if spec.lower().endswith(".csv"):
         return load_csv(spec, segments)
+    if segments == 1:
+        if not spec:
+            raise TrajectoryError(f"empty trajectory (presets: {', '.join(PRESETS)})")
+        return Expression.parse(spec)
     parts = [p.strip() for p in spec.split(";")]
     if len(parts) != segments or not all(parts):
         raise TrajectoryError(
