@@ -101,14 +101,11 @@ class PerSegment:
         self.features = tuple(
             f"{name}{i + 1}" for i, m in enumerate(self.models) for name in m.features
         )
-        self._widths = [len(m.features) for m in self.models]
+        ends = np.cumsum([len(m.features) for m in self.models]).tolist()
+        self._slices = [slice(a, b) for a, b in zip([0, *ends], ends, strict=False)]
 
     def step(self, x: Sequence[float]) -> tuple[float, ...]:
-        out, at = [], 0
-        for m, w in zip(self.models, self._widths, strict=True):
-            out.append(float(m.step(x[at : at + w])))
-            at += w
-        return tuple(out)
+        return tuple(float(m.step(x[s])) for m, s in zip(self.models, self._slices, strict=True))
 
     def reset(self) -> None:
         for m in self.models:
@@ -165,8 +162,7 @@ class OnnxEstimator:
             )
         except Exception as e:  # onnxruntime raises its own Fail/InvalidGraph types
             raise EstimatorError(f"{path}: not a loadable ONNX model ({e})") from e
-        meta = dict(self._session.get_modelmeta().custom_metadata_map)
-        self.metadata = meta
+        self.metadata = meta = dict(self._session.get_modelmeta().custom_metadata_map)
         for key in ("features", "rate_hz", "hidden_size"):
             if key not in meta:
                 raise EstimatorError(f"{path}: metadata_props lack {key!r} (found: {sorted(meta)})")
@@ -189,18 +185,16 @@ class OnnxEstimator:
         if not 1 <= self.outputs <= 8:
             raise EstimatorError(f"{path}: outputs {self.outputs} not in [1, 8]")
         self._check_io()
-        f, h = len(self.features), self.hidden_size
-        self._h0 = self._initial(meta, "initial_h", h)
-        self._c0 = self._initial(meta, "initial_c", h)
+        self._h0, self._c0 = self._initial("initial_h"), self._initial("initial_c")
         self.has_sigma = "sigma" in {o.name for o in self._session.get_outputs()}
         self._nan = math.nan if self.outputs == 1 else (math.nan,) * self.outputs
         self.sigma: float | tuple[float, ...] | None = self._nan if self.has_sigma else None
-        self._bind(f, h)
+        self._bind()
         self.strict = False  # the warm-up only exercises the session; its outputs are unused
         self.last_finite = True
         self.steps = 0
         for _ in range(warmup_steps):
-            self.step([0.0] * f)
+            self.step([0.0] * len(self.features))
         self.reset()
         self.steps = 0
         self.strict = strict
@@ -239,13 +233,13 @@ class OnnxEstimator:
         the buffers the next step overwrites; the state it reads is untouched."""
         self._session.run_with_iobinding(self._binding[self._side])
 
-    def _bind(self, features: int, hidden: int) -> None:
+    def _bind(self) -> None:
         """Bind every input and output to a preallocated array, twice (I/O binding: no
         per-step allocation or argument checking in Python; sources §10). Binding ``i`` reads
         the state pair ``i`` and writes pair ``1 − i``; a step runs ``_binding[_side]`` and
         flips ``_side`` when its output is finite, so the new state becomes the next input."""
         zeros = np.zeros
-        self._x = zeros((1, features), dtype=np.float32)
+        self._x = zeros((1, len(self.features)), dtype=np.float32)
         self._y = zeros((1, self.outputs), dtype=np.float32)
         self._sigma_out = zeros((1, self.outputs), dtype=np.float32)
         self._state = [(self._h0.copy(), self._c0.copy()), (self._h0.copy(), self._c0.copy())]
@@ -263,15 +257,15 @@ class OnnxEstimator:
             self._binding.append(b)
         self._side = 0
 
-    def _initial(self, meta: dict[str, str], key: str, hidden: int) -> np.ndarray:
+    def _initial(self, key: str) -> np.ndarray:
         """The state a session starts from: metadata ``key`` (a JSON list), else zeros."""
-        if key not in meta:
-            return np.zeros((1, 1, hidden), dtype=np.float32)
+        shape = (1, 1, self.hidden_size)
+        if key not in self.metadata:
+            return np.zeros(shape, dtype=np.float32)
         try:
-            values = np.asarray(json.loads(meta[key]), dtype=np.float32).reshape(1, 1, hidden)
+            return np.asarray(json.loads(self.metadata[key]), dtype=np.float32).reshape(shape)
         except (ValueError, TypeError) as e:
             raise EstimatorError(f"{self.path}: bad {key} metadata ({e})") from e
-        return values
 
     def reset(self) -> None:
         """Back to the model's initial state (``initial_h``/``initial_c``, zero if absent)."""
