@@ -194,8 +194,6 @@ class ControlPolicy(Policy):
         self.estimator, self.cfg = estimator, cfg
         self.n_seg = n_seg = cfg.n_segments
         self.calibrations = cals = _calibrations(calibration, n_seg)
-        self.calibration = cals[0]
-        self.rate_hz = rate_hz
         self.dt_s = 1.0 / rate_hz
         self.law = SlotineLi.from_config(cfg, [c.torque_range_nm for c in cals])
         self.state: AdaptiveState = self.law.initial_state(initial_theta(cfg, cals))
@@ -210,21 +208,16 @@ class ControlPolicy(Policy):
         q, qd, qdd = (np.asarray(x, dtype=float).reshape(len(t), -1) for x in (q, qd, qdd))
         if q.shape[1] != n_seg:
             raise ValueError(f"the reference has {q.shape[1]} segments, the model {n_seg}")
-        self.ref_t = t
         # Plain tuples per tick: the tick reads them without numpy.
         self._refs = [
             Reference(tuple(a), tuple(b), tuple(c))
             for a, b, c in zip(q.tolist(), qd.tolist(), qdd.tolist(), strict=True)
         ]
-        self.n_track = len(self.ref_t)
-        if cfg.warmup:
-            steps = warmup_steps(cfg.warmup_interval_s, 1.0)
-            self._warm_times = [s[0] for s in steps]
-            self._warm_duty = [(s[1], s[2]) * n_seg for s in steps]
-            self.n_warm = round(8 * cfg.warmup_interval_s * rate_hz)
-        else:
-            self._warm_times, self._warm_duty, self.n_warm = [], [], 0
-        self.n_ticks = n = self.n_warm + self.n_track
+        steps = warmup_steps(cfg.warmup_interval_s, 1.0) if cfg.warmup else []
+        self._warm_times = [s[0] for s in steps]
+        self._warm_duty = [(s[1], s[2]) * n_seg for s in steps]
+        self.n_warm = round(8 * cfg.warmup_interval_s * rate_hz) if cfg.warmup else 0
+        self.n_ticks = n = self.n_warm + len(t)
         self.duration_s = n / rate_hz
         self.warmup_end_s = self.n_warm / rate_hz
         self.safety = Watchdog(cfg.curvature_limit_rad, cfg.sigma_limit_rad)
@@ -487,16 +480,14 @@ def summarise(policy: ControlPolicy, result: RunResult) -> np.ndarray:
         "rmse_tracking_truth_deg": q_true - q_ref,
         "rmse_estimation_truth_deg": q_hat - q_true,
     }
-    for name, err in pairs.items():
-        setattr(result, name, _rms_deg(err))
-    result.max_abs_tracking_error_deg = _max_deg(qm - q_ref)
-    result.segments = [
-        SegmentFigures(
-            **{name: _rms_deg(err[:, i]) for name, err in pairs.items()},
-            max_abs_tracking_error_deg=_max_deg(qm[:, i] - q_ref[:, i]),
-        )
-        for i in range(policy.n_seg)
-    ]
+
+    def figures(s: int | slice) -> SegmentFigures:  # one segment's, or all of them together
+        rmse = {name: _rms_deg(err[:, s]) for name, err in pairs.items()}
+        return SegmentFigures(**rmse, max_abs_tracking_error_deg=_max_deg(qm[:, s] - q_ref[:, s]))
+
+    for name, value in dataclasses.asdict(figures(slice(None))).items():
+        setattr(result, name, value)
+    result.segments = [figures(i) for i in range(policy.n_seg)]
     theta = policy.h_theta[track].reshape(track.stop - track.start, 3 * policy.n_seg)
     theta = theta[np.isfinite(theta).all(axis=1)]
     if len(theta):
@@ -640,12 +631,10 @@ def _figures(
     except ImportError:  # matplotlib is not on every lab PC
         log.warning("matplotlib is not installed: no figures")
         return []
-    n = policy.ticks_done
-    sl = slice(policy.n_warm, n)
+    sl = slice(policy.n_warm, policy.ticks_done)
     t = (policy.h_t_ns[sl] - policy.h_t_ns[policy.n_warm]) * 1e-9
     paths: list[Path] = []
     for i in range(policy.n_seg):  # one figure set per segment
-        q_true = policy.h_q_true[sl, i]
         one = policy.n_seg == 1
         paths += plot_session(
             prefix if one else f"{prefix}-seg{i + 1}",
@@ -653,7 +642,7 @@ def _figures(
             policy.h_q_ref[sl, i],
             policy.h_q_hat[sl, i],
             q_mocap[sl, i],
-            q_true if np.isfinite(q_true).any() else None,
+            policy.h_q_true[sl, i],  # NaN off the twin: not drawn
             policy.h_theta[sl, i],
             policy.h_tau[sl, i],
             policy.h_duty[sl, i],
