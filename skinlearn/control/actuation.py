@@ -35,7 +35,6 @@ class TorqueToDuty:
         self._a = (tuple(float(c) for c in a.torque_to_duty), float(a.torque_max_nm))
         self._b = (tuple(float(c) for c in b.torque_to_duty), float(b.torque_max_nm))
         self.max_duty = float(calibration.max_duty)
-        self.torque_range_nm = calibration.torque_range_nm
 
     def __call__(self, torque_nm: float) -> tuple[tuple[float, float], bool]:
         if not math.isfinite(torque_nm) or torque_nm == 0.0:

@@ -51,10 +51,8 @@ def regressor(
     rows = []
     for k in range(n):
         row = [0.0] * (3 * n)
-        for i in range(n):
-            row[3 * i] = w[k][i]
-        row[3 * k + 1] = q[k]
-        row[3 * k + 2] = qd_r[k]
+        row[0::3] = w[k]  # every segment's m·L² column
+        row[3 * k + 1], row[3 * k + 2] = q[k], qd_r[k]
         rows.append(tuple(row))
     return tuple(rows)
 

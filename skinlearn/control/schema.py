@@ -55,4 +55,3 @@ class ControlMsg:
 
 
 CONTROL = Topic("/control", "skinlearn.ControlTick", ControlMsg)
-TOPICS = (CONTROL,)
