@@ -147,14 +147,11 @@ def split_blocks(
             f"{where}: has no train/alpha/beta splits (only {sorted(set(table['split']))}); "
             "build it with splits, or use it with `skinlearn evaluate`"
         )
-    if not out["train"] or not any(b.valid.any() for b in out["train"]):
+    if not any(b.valid.any() for b in out["train"]):  # no block at all, or none valid
         raise TrainError(f"{where}: the training split is empty (no valid train rows)")
-    for s in ("alpha", "beta"):
-        if not out[s] or not any(b.valid.any() for b in out[s]):
-            raise TrainError(
-                f"{where}: no valid rows in the {s} split "
-                f"({'early stopping' if s == 'alpha' else 'model selection'} needs it)"
-            )
+    for s, need in (("alpha", "early stopping"), ("beta", "model selection")):
+        if not any(b.valid.any() for b in out[s]):
+            raise TrainError(f"{where}: no valid rows in the {s} split ({need} needs it)")
     return out
 
 
@@ -259,15 +256,9 @@ def make_optimizer(model: CurvatureLSTM, cfg: TrainConfig, lr: float) -> torch.o
     """Adam with coupled L2 on the weights only (MATLAB's BiasL2Factor is 0; the learned
     initial state is not decayed either)."""
     named = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
-    weights = [p for n, p in named if "weight" in n]
-    others = [p for n, p in named if "weight" not in n]
-    return torch.optim.Adam(
-        [
-            {"params": weights, "weight_decay": cfg.weight_decay},
-            {"params": others, "weight_decay": 0.0},
-        ],
-        lr=lr,
-    )
+    decayed = {"params": [p for n, p in named if "weight" in n], "weight_decay": cfg.weight_decay}
+    others = {"params": [p for n, p in named if "weight" not in n], "weight_decay": 0.0}
+    return torch.optim.Adam([decayed, others], lr=lr)
 
 
 def masked_half_mse(pred: torch.Tensor, z: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
@@ -417,15 +408,13 @@ def ensemble(members: list[TrainResult]) -> TrainResult:
     assert all(isinstance(m, CurvatureLSTM) for m in models)
     with torch.no_grad():
         model = CurvatureEnsemble(cast(list[CurvatureLSTM], models)).eval()
-        split = first.blocks
-        mean, raw = predict_spread(model, split["alpha"])
-        alpha = split["alpha"]
+        split, alpha = first.blocks, first.blocks["alpha"]
+        mean, raw = predict_spread(model, alpha)
         err = [torch.from_numpy((p - b.y_rad)[b.valid]) for b, p in zip(alpha, mean, strict=True)]
         spread = [torch.from_numpy(r[b.valid]) for b, r in zip(alpha, raw, strict=True)]
         scale = calibrate_sigma(torch.cat(err), torch.cat(spread))
         model.sigma_scale.fill_(scale)
-        last = {"sigma_scale": model.sigma_scale.clone()}  # the members' last weights
-        last |= {
+        last = {"sigma_scale": model.sigma_scale.clone()} | {  # and the members' last weights
             f"members.{i}.{k}": v for i, m in enumerate(members) for k, v in m.last_state.items()
         }
         preds, sigmas = {}, {}
@@ -450,17 +439,14 @@ def ensemble(members: list[TrainResult]) -> TrainResult:
         "sigma_coverage_2": cover,
         "members": [{"seed": m.config.seed, **{k: m.metrics[k] for k in EACH}} for m in members],
     }
-    return TrainResult(
+    return replace(  # the first member's features, normalisation, history and blocks
+        first,
         config=replace(first.config, ensemble=len(members)),
-        features=first.features,
-        normalisation=first.normalisation,
         model=model,
         last_state=last,
-        history=first.history,
-        losses=first.losses,
         metrics=metrics,
         predictions=preds,
-        blocks=split,
+        baselines=[],
         members=members,
         sigmas=sigmas,
     )
