@@ -220,10 +220,8 @@ def plot_loss(result: TrainResult, path: Path) -> Path:
             if not result.members:
                 ax1.semilogy(it, loss, lw=0.4, alpha=0.35, color=colour, label="per iteration")
             ax1.semilogy(it[k - 1 :], smooth, lw=1.2, color=colour, label=f"{tag}mean of {k}")
-        v_it = [v.iteration for v in r.history]
-        v_rmse = [v.alpha_rmse_deg for v in r.history]
-        ax2.plot(v_it, v_rmse, "o-", ms=3, color=colour if result.members else "C1",
-                 label=f"{tag}α RMSE")  # fmt: skip
+        ax2.plot([v.iteration for v in r.history], [v.alpha_rmse_deg for v in r.history], "o-",
+                 ms=3, color=colour if result.members else "C1", label=f"{tag}α RMSE")  # fmt: skip
         best = r.metrics["best_iteration"]
         ax2.axvline(best, color=colour if result.members else "C2", ls="--", lw=1,
                     label=f"{tag}best (iteration {best})")  # fmt: skip

@@ -69,11 +69,10 @@ class Normalisation:
 
     @classmethod
     def from_json(cls, text: str) -> Normalisation:
-        d = json.loads(text)
-        back: dict[str, Any] = {
-            k: tuple(v) if isinstance(v, list) else float(v) for k, v in d.items()
+        back: dict[str, Any] = {  # lists back to tuples
+            k: tuple(v) if isinstance(v, list) else float(v) for k, v in json.loads(text).items()
         }
-        return cls(**back)  # lists back to tuples
+        return cls(**back)
 
 
 def load(folder: str | Path) -> tuple[pd.DataFrame, Manifest]:

@@ -71,10 +71,9 @@ def score_blocks(
         raise TrainError(f"context must be one of {', '.join(CONTEXTS)}, got {context!r}")
     if split == "auto":
         split = "test" if (table["split"] == "test").any() else "all"
-    chosen = blocks(
+    return split, blocks(
         table, features, None if split == "all" else split, context == "session", target
     )
-    return split, chosen
 
 
 def describe_context(chosen: list[Block], context: str) -> str:
