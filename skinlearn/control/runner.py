@@ -585,7 +585,7 @@ def run_trajectory(
         duration_s=duration_s,
         warmup_ticks=policy.n_warm,
     )
-    q_mocap = np.full(policy.n_ticks, np.nan)
+    q_mocap = np.full((policy.n_ticks, policy.n_seg), np.nan)  # tick × segment, as summarise
 
     def on_end(session: Session) -> dict[str, Any]:
         nonlocal q_mocap
