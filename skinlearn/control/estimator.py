@@ -34,6 +34,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
+from itertools import pairwise
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -102,7 +103,7 @@ class PerSegment:
             f"{name}{i + 1}" for i, m in enumerate(self.models) for name in m.features
         )
         ends = np.cumsum([len(m.features) for m in self.models]).tolist()
-        self._slices = [slice(a, b) for a, b in zip([0, *ends], ends, strict=False)]
+        self._slices = [slice(a, b) for a, b in pairwise([0, *ends])]
 
     def step(self, x: Sequence[float]) -> tuple[float, ...]:
         return tuple(float(m.step(x[s])) for m, s in zip(self.models, self._slices, strict=True))

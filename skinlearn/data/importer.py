@@ -389,11 +389,12 @@ def _numeric(src: _Source, field_name: str, column: str, allow_nan: bool) -> np.
         text = pd.Series(raw).astype("string").str.strip()
         empty = text.isna() | (text == "") | text.str.lower().isin(["nan", "na", "null"])
         bad = np.isnan(values) & ~empty.to_numpy(bool)
+    missing = np.isnan(values) if not allow_nan else np.zeros(len(values), dtype=bool)
     for rows, says in (
         (bad, "is not numeric: row {row} is {value} ({n} such rows)"),
         (np.isinf(values), "is {value} at row {row} ({n} such rows): values must be finite"),
         (
-            np.isnan(values) & (not allow_nan),
+            missing,
             "is NaN at row {row} ({n} missing values): inputs and sensors must be present at "
             "every sample",
         ),

@@ -17,9 +17,11 @@ from matplotlib.figure import Figure
 def save_figure(fig: Figure, out: str | Path, **savefig: Any) -> Path:
     """Write ``fig`` to ``out`` (making its folder), close it and return the path."""
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, **savefig)
-    plt.close(fig)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, **savefig)
+    finally:
+        plt.close(fig)  # closed whether or not it could be written
     return out
 
 
