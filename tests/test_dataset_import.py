@@ -216,8 +216,8 @@ def test_cli_refuses_an_infinite_skin_value_by_name(tmp_path: Path) -> None:
     src.to_csv(tmp_path / "run1.csv", index=False)
     proc = skinlearn("dataset", "import", tmp_path / "run1.csv", *CLI_MAP, "--out", tmp_path / "d")
     line = error_line(proc)
-    assert "run1.csv" in line and "'Strain1' (skin_a)" in line and "row 6" in line
-    assert "inf" in line
+    assert "run1.csv" in line and "'Strain1' (skin_a) is inf at row 6" in line, line
+    assert "np.float64" not in line  # the value as the file has it, not numpy's repr
     assert not (tmp_path / "d").exists()
 
 

@@ -401,7 +401,9 @@ def _numeric(src: _Source, field_name: str, column: str, allow_nan: bool) -> np.
     ):
         if rows.any():
             i = int(np.argmax(rows))
-            says = says.format(row=i + 1, value=repr(raw[i]), n=int(rows.sum()))
+            # the value as the file has it: inf, not numpy's np.float64(inf)
+            value = raw[i].item() if isinstance(raw[i], np.generic) else raw[i]
+            says = says.format(row=i + 1, value=repr(value), n=int(rows.sum()))
             raise ImportTableError(f"{src.path}: field {field_name!r} ({column}) {says}")
     return values
 
