@@ -104,6 +104,17 @@ def frame_curvature(
     return curvature_from_poses(base.orientation, tip.orientation, normal_in_base), True
 
 
+def frame_segment_curvatures(
+    frame: MocapFrame, bodies: Sequence[str], normal_in_base: Vec3
+) -> list[float] | None:
+    """Each segment's curvature (rad) in one mocap frame, from the ring ``bodies`` (base →
+    tip), or None unless every one of them is tracked in it."""
+    rings = [frame.body(name) for name in bodies]
+    if not all(b is not None and b.valid for b in rings):
+        return None
+    return segment_curvatures([b.orientation for b in rings if b is not None], normal_in_base)
+
+
 def pcc_tip_position(q: float, length_m: float) -> Vec3:
     r"""Tip position of a constant-curvature arc in its base frame (x tangent, y bending).
 

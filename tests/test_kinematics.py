@@ -7,8 +7,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from skinlearn.frames import MocapFrame, RigidBody
 from skinlearn.kinematics import (
     curvature_from_poses,
+    frame_segment_curvatures,
     pcc_tip_position,
     quat_from_axis_angle,
     quat_mul,
@@ -51,6 +53,27 @@ def test_insensitive_to_small_off_axis_rotation(theta: float, axis, angle: float
     ax = (axis[0], 0.0, axis[2]) if math.hypot(axis[0], axis[2]) > 1e-3 else (1.0, 0.0, 0.0)
     noisy = quat_mul(tip, quat_from_axis_angle(ax, angle))
     assert abs(curvature_from_poses(base, noisy, (0, 1, 0)) - theta) <= angle**2 + 1e-12
+
+
+def test_frame_segment_curvatures_bend_between_consecutive_rings() -> None:
+    normal = (0.0, 0.0, 1.0)
+    base = quat_from_axis_angle((1, 2, 3), 0.7)  # any mounting of the base ring
+    mid = quat_mul(base, quat_from_axis_angle(normal, 0.3))  # segment 1 bends 0.3 rad
+    tip = quat_mul(mid, quat_from_axis_angle(normal, -0.5))  # segment 2 bends −0.5 rad
+
+    def frame(tip_valid: bool = True, names: tuple[str, ...] = ("r0", "r1", "r2")) -> MocapFrame:
+        valid = (True, True, tip_valid)
+        bodies = tuple(
+            RigidBody(i, (0.0, 0.0, 0.0), q, v, name=n)
+            for i, (q, v, n) in enumerate(zip((base, mid, tip), valid, names, strict=True))
+        )
+        return MocapFrame(1, 0.0, 0.0, bodies, 0)
+
+    q = frame_segment_curvatures(frame(), ("r0", "r1", "r2"), normal)
+    assert q == pytest.approx([0.3, -0.5], abs=1e-12)
+    assert frame_segment_curvatures(frame(tip_valid=False), ("r0", "r1", "r2"), normal) is None
+    missing = frame(names=("r0", "r1", "other"))
+    assert frame_segment_curvatures(missing, ("r0", "r1", "r2"), normal) is None
 
 
 def test_pcc_tip_position() -> None:

@@ -17,7 +17,7 @@ from typing import Literal
 import numpy as np
 
 from skinlearn.frames import MocapFrame
-from skinlearn.kinematics import segment_curvatures
+from skinlearn.kinematics import frame_segment_curvatures
 from skinlearn.rig.base import DeviceLost, RigError
 from skinlearn.rig.config import RigConfig
 from skinlearn.rig.hardware import IDENTIFY_TIMEOUT_S, HardwareRig
@@ -433,11 +433,10 @@ class Doctor:
                 "view of them and Motive's rigid-body definitions",
             )
         if both:  # each segment's curvature (one: base to tip), each near 0 when vented
-            n = m.normal_in_base
             # the median over the window: one frame carries Motive's orientation noise
+            n = m.normal_in_base
             per_frame = [
-                segment_curvatures([b.orientation for name in m.bodies if (b := f.body(name))], n)
-                for f in both
+                q for f in both if (q := frame_segment_curvatures(f, m.bodies, n)) is not None
             ]
             qs = np.degrees(np.median(per_frame, axis=0)).tolist()
             now = ", ".join(
@@ -477,11 +476,8 @@ class Doctor:
                     time.sleep(0.02)
                     adc += [f.adc for f in rig.read_skin()]
                     for f in rig.read_mocap():
-                        rings = [f.body(name) for name in bodies]
-                        if all(b is not None and b.valid for b in rings):
-                            qs.append(
-                                segment_curvatures([b.orientation for b in rings if b], normal)
-                            )
+                        if (q := frame_segment_curvatures(f, bodies, normal)) is not None:
+                            qs.append(q)
                 return (
                     np.array(qs, dtype=float).reshape(-1, len(bodies) - 1),
                     np.array(adc, dtype=float).reshape(-1, len(rig.info.skin_channels)),
