@@ -178,6 +178,10 @@ def test_curvature_is_the_median_of_the_window_not_its_last_frame() -> None:
     assert abs(float(curvature.detail.split("° now")[0])) == pytest.approx(3.0, abs=0.05)
     assert "(the median of 10 frames)" in curvature.detail
 
+    doctor = Doctor(cfg, move=False)  # a straight robot, a hair below zero: no "-0.0°"
+    doctor._tracking([frame(k, -0.01) for k in range(5)])
+    assert _by_name(doctor.checks)["curvature"].detail.startswith("0.0° now")
+
 
 def test_skin_rate_is_counted_over_the_time_that_passed(
     emulator: EmulatedRig, monkeypatch: pytest.MonkeyPatch

@@ -439,9 +439,11 @@ class Doctor:
                 q for f in both if (q := frame_segment_curvatures(f, m.bodies, n)) is not None
             ]
             qs = np.degrees(np.median(per_frame, axis=0)).tolist()
-            now = ", ".join(
-                f"{q:.1f}°" if len(qs) == 1 else f"segment {i} {q:.1f}°"
-                for i, q in enumerate(qs, start=1)
+            deg = [f"{round(q, 1) + 0.0:.1f}°" for q in qs]  # + 0.0: no "-0.0°" when straight
+            now = (
+                deg[0]
+                if len(deg) == 1
+                else ", ".join(f"segment {i} {d}" for i, d in enumerate(deg, start=1))
             )
             self.add(
                 "curvature",
